@@ -76,16 +76,7 @@ impl IndexBox {
 impl fmt::Display for IndexBox {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let h = self.hi();
-        write!(
-            f,
-            "[{}..{}, {}..{}, {}..{}]",
-            self.lo[0],
-            h[0] - 1,
-            self.lo[1],
-            h[1] - 1,
-            self.lo[2],
-            h[2] - 1
-        )
+        write!(f, "[{}..{}, {}..{}, {}..{}]", self.lo[0], h[0] - 1, self.lo[1], h[1] - 1, self.lo[2], h[2] - 1)
     }
 }
 
@@ -238,13 +229,13 @@ impl Hierarchy {
                 if level.ratio < 2 {
                     return Err(HierarchyError::BadRatio { level: l, ratio: level.ratio });
                 }
-                r = r.checked_mul(level.ratio).ok_or_else(|| {
-                    HierarchyError::Domain(format!("level {l}: index space overflows 64 bits"))
-                })?;
+                r = r
+                    .checked_mul(level.ratio)
+                    .ok_or_else(|| HierarchyError::Domain(format!("level {l}: index space overflows 64 bits")))?;
                 self.domain_dims.iter().try_for_each(|d| {
-                    d.checked_mul(r).map(|_| ()).ok_or_else(|| {
-                        HierarchyError::Domain(format!("level {l}: index space overflows 64 bits"))
-                    })
+                    d.checked_mul(r)
+                        .map(|_| ())
+                        .ok_or_else(|| HierarchyError::Domain(format!("level {l}: index space overflows 64 bits")))
                 })?;
             }
             let domain = self.level_domain(l);
@@ -362,7 +353,10 @@ mod tests {
             length_unit: "code_length".into(),
             levels: vec![
                 Level { ratio: 1, boxes: vec![IndexBox::new([0; 3], [8; 3])] },
-                Level { ratio: 2, boxes: vec![IndexBox::new([3, 5, 1], [6, 4, 9]), IndexBox::new([9, 5, 1], [2, 2, 2])] },
+                Level {
+                    ratio: 2,
+                    boxes: vec![IndexBox::new([3, 5, 1], [6, 4, 9]), IndexBox::new([9, 5, 1], [2, 2, 2])],
+                },
             ],
             fields: vec![],
             source: "test".into(),

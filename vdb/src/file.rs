@@ -34,14 +34,18 @@ fn path_str(path: &Path) -> Result<std::ffi::CString> {
 
 /// Writes `grids` and the file-level metadata to `path` in one call.
 /// (Callers wanting atomic files write to a temporary path and rename.)
-pub fn write_grids(path: impl AsRef<Path>, grids: &[&FloatGrid], meta: &MetaMap, compression: Compression) -> Result<()> {
+pub fn write_grids(
+    path: impl AsRef<Path>,
+    grids: &[&FloatGrid],
+    meta: &MetaMap,
+    compression: Compression,
+) -> Result<()> {
     let path = path.as_ref();
     let c = path_str(path)?;
     let ptrs: Vec<*mut ffi::avdb_grid> = grids.iter().map(|g| g.as_ptr()).collect();
-    check(
-        unsafe { ffi::avdb_write(c.as_ptr(), ptrs.as_ptr(), ptrs.len(), meta.as_ptr(), compression.flags()) },
-        || format!("write {}", path.display()),
-    )
+    check(unsafe { ffi::avdb_write(c.as_ptr(), ptrs.as_ptr(), ptrs.len(), meta.as_ptr(), compression.flags()) }, || {
+        format!("write {}", path.display())
+    })
 }
 
 /// A `.vdb` file open for reading.

@@ -118,10 +118,9 @@ impl FloatGrid {
     /// Sets the linear transform `world = index * scale + translation`
     /// (per axis). OpenVDB refuses scales whose product is below ~3e-15.
     pub fn set_transform(&mut self, scale: [f64; 3], translation: [f64; 3]) -> Result<()> {
-        check(
-            unsafe { ffi::avdb_grid_set_transform(self.ptr.as_ptr(), scale.as_ptr(), translation.as_ptr()) },
-            || format!("set transform (voxel size {scale:?}, origin {translation:?})"),
-        )
+        check(unsafe { ffi::avdb_grid_set_transform(self.ptr.as_ptr(), scale.as_ptr(), translation.as_ptr()) }, || {
+            format!("set transform (voxel size {scale:?}, origin {translation:?})")
+        })
     }
 
     /// The transform as a 4x4 matrix in OpenVDB's row-vector convention
