@@ -2,6 +2,11 @@
 //! issues land) stereo volume renders to multi-view EXR.
 //!
 //! The modules follow the data flow: [`amr`] (hierarchy model and readers)
-//! → [`vdbio`] (the `.vdb` writer and the renderer-side loader).
+//! → [`vdbio`] (the `.vdb` writer and the renderer-side loader);
+//! [`source`] opens any supported input by name.
 
 pub mod amr;
+pub mod atomic;
+pub mod progress;
+pub mod source;
+pub mod vdbio;

@@ -1,1 +1,188 @@
-fn main() {}
+//! The `amrcast` command line: a thin layer over the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand, ValueEnum};
+
+use amrcast::amr::Selection;
+use amrcast::source::{self, InputKind};
+use amrcast::vdbio::{self, StoredHierarchy, WriteOptions};
+
+#[derive(Parser)]
+#[command(name = "amrcast", version, about = "AMR data to OpenVDB and stereo volume renders")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Convert AMR data (GDF/HDF5 file, AMReX plotfile directory, or
+    /// synthetic:NAME[:BASE]) into an OpenVDB file: one FloatGrid per
+    /// (field, level) plus the hierarchy metadata.
+    Convert {
+        /// Input: a .gdf/.h5 file, a plotfile directory, or synthetic:NAME[:BASE]
+        /// (names: gauss, gauss4, linear, constant, deep).
+        input: String,
+        /// Output .vdb path (written atomically).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Comma-separated fields to convert (default: all).
+        #[arg(long, value_delimiter = ',')]
+        fields: Option<Vec<String>>,
+        /// Finest level to convert (default: all).
+        #[arg(long)]
+        max_level: Option<usize>,
+        /// On-disk compression.
+        #[arg(long, value_enum, default_value_t = Codec::Blosc)]
+        compression: Codec,
+        /// No progress bar and no summary.
+        #[arg(short, long)]
+        quiet: bool,
+    },
+    /// Print the hierarchy (levels, boxes, cells, fields, value ranges) of a
+    /// .vdb or of any readable input.
+    Info {
+        input: String,
+        /// Print the hierarchy record as JSON instead.
+        #[arg(long)]
+        json: bool,
+        /// List every box (default: the first 8 per level).
+        #[arg(long)]
+        boxes: bool,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Codec {
+    Blosc,
+    Zip,
+    None,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Convert { input, output, fields, max_level, compression, quiet } => {
+            convert(&input, &output, Selection { fields, max_level }, compression, quiet)
+        }
+        Command::Info { input, json, boxes } => info(&input, json, boxes),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("amrcast: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn convert(input: &str, output: &std::path::Path, sel: Selection, codec: Codec, quiet: bool) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let h = source::load(input, &sel)?;
+    let t_read = t0.elapsed();
+    let compression = match codec {
+        Codec::Blosc => openvdb_sys::Compression::Blosc,
+        Codec::Zip => openvdb_sys::Compression::Zip,
+        Codec::None => openvdb_sys::Compression::None,
+    };
+    let t1 = Instant::now();
+    let report = vdbio::write_vdb(&h, output, &WriteOptions { compression, progress: !quiet })?;
+    let t_write = t1.elapsed();
+    for (field, level, s) in report.nonfinite() {
+        eprintln!(
+            "amrcast: warning: {input}: field \"{field}\" level {level} holds {} NaN and {} infinite values \
+             (stored as they are; the renderer treats them explicitly)",
+            s.nan, s.inf
+        );
+    }
+    if !quiet {
+        let secs = (t_read + t_write).as_secs_f64();
+        eprintln!(
+            "wrote {}: {} grids ({} fields x {} levels), {} cells, {:.1} MB; read {:.2} s, write {:.2} s ({:.2} M cells/s)",
+            output.display(),
+            report.grids,
+            h.fields.len(),
+            h.levels.len(),
+            report.cells,
+            report.bytes as f64 / 1e6,
+            t_read.as_secs_f64(),
+            t_write.as_secs_f64(),
+            report.cells as f64 / secs / 1e6
+        );
+    }
+    Ok(())
+}
+
+fn info(input: &str, json: bool, all_boxes: bool) -> anyhow::Result<()> {
+    let (stored, header) = if source::kind_of(input)? == InputKind::Vdb {
+        let (file, stored) = vdbio::read_layout(std::path::Path::new(input))?;
+        let header = format!("OpenVDB file (format {}), {} grids", file.version(), file.grid_names().len());
+        (stored, header)
+    } else {
+        let h = source::load(input, &Selection::all())?;
+        (vdbio::describe(&h), "read directly".to_string())
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&stored).context("serialising the hierarchy")?);
+        return Ok(());
+    }
+    print!("{}", render_info(input, &header, &stored, all_boxes));
+    Ok(())
+}
+
+fn render_info(input: &str, header: &str, s: &StoredHierarchy, all_boxes: bool) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let _ = writeln!(o, "{input}: {header}; source {}", s.source);
+    let _ = writeln!(
+        o,
+        "domain: {:?} .. {:?} ({}), level 0 = {} x {} x {} cells",
+        s.domain_left, s.domain_right, s.length_unit, s.domain_dims[0], s.domain_dims[1], s.domain_dims[2]
+    );
+    if s.world.scale != 1.0 {
+        let _ = writeln!(o, "world: (position - {:?}) * {}", s.world.offset, s.world.scale);
+    }
+    let _ = writeln!(o, "levels: {}, cells: {}", s.levels.len(), s.total_cells());
+    for (l, lv) in s.levels.iter().enumerate() {
+        let cells: u64 = lv.boxes.iter().map(|b| b.cells()).sum();
+        let _ = writeln!(
+            o,
+            "  level {l}: ratio {}, cell size {:?}, {} boxes, {} cells",
+            lv.ratio,
+            lv.cell_size,
+            lv.boxes.len(),
+            cells
+        );
+        let shown = if all_boxes { lv.boxes.len() } else { lv.boxes.len().min(8) };
+        for (i, b) in lv.boxes.iter().take(shown).enumerate() {
+            let _ = writeln!(o, "    box {i}: {b} ({} cells)", b.cells());
+        }
+        if shown < lv.boxes.len() {
+            let _ = writeln!(o, "    ... {} more (--boxes lists all)", lv.boxes.len() - shown);
+        }
+    }
+    let _ = writeln!(o, "fields: {}", s.fields.len());
+    for f in &s.fields {
+        let units = if f.units.is_empty() { "no units".to_string() } else { f.units.clone() };
+        let _ = writeln!(o, "  {} ({units}), grids {}", f.name, f.grids.join(", "));
+        for (l, st) in f.stats.iter().enumerate() {
+            let range = match (st.min, st.max) {
+                (Some(a), Some(b)) => format!("{a:.6e} .. {b:.6e}"),
+                _ => "no finite values".into(),
+            };
+            let mut line = format!("    level {l}: {range}");
+            if let Some(p) = st.min_positive {
+                let _ = write!(line, ", smallest positive {p:.6e}");
+            }
+            if st.nonfinite() > 0 {
+                let _ = write!(line, ", {} NaN, {} Inf", st.nan, st.inf);
+            }
+            let _ = writeln!(o, "{line}");
+        }
+    }
+    o
+}

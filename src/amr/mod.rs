@@ -1,5 +1,10 @@
 //! AMR data: the hierarchy model and the readers that build it.
 
+pub mod gdf;
 pub mod hierarchy;
+pub mod plotfile;
+pub mod stats;
+pub mod synthetic;
 
 pub use hierarchy::{Field, FieldInfo, Hierarchy, HierarchyError, IndexBox, Level, Selection};
+pub use stats::FieldStats;

@@ -14,6 +14,7 @@
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 
+#include <cmath>
 #include <cstdlib>
 #include <cstring>
 #include <string>
@@ -239,6 +240,17 @@ int avdb_grid_copy_from_dense(avdb_grid *g, const int32_t min[3], const int32_t 
         openvdb::MaskTree mask(false);
         mask.fill(bbox, true, true);
         grid.tree().topologyUnion(mask);
+        // copyFromDense treats NaN as "equal to the background" and drops it;
+        // NaN is data (reported, handled by the renderer), so put it back.
+        const size_t n = size_t(dims[0]) * dims[1] * dims[2];
+        openvdb::FloatGrid::Accessor acc = grid.getAccessor();
+        for (size_t i = 0; i < n; ++i) {
+            if (std::isnan(data[i])) {
+                const size_t x = i / (size_t(dims[1]) * dims[2]), r = i % (size_t(dims[1]) * dims[2]);
+                acc.setValue(openvdb::Coord(min[0] + int32_t(x), min[1] + int32_t(r / dims[2]), min[2] + int32_t(r % dims[2])),
+                             data[i]);
+            }
+        }
         return AVDB_OK;
     });
 }

@@ -1,0 +1,84 @@
+//! Opens any input amrcast reads, by name: `synthetic:NAME[:BASE]`, an
+//! AMReX plotfile directory, a GDF file (`.gdf`, `.h5`, `.hdf5`, or any
+//! HDF5 file) or a `.vdb` written by `amrcast convert`.
+
+use std::path::Path;
+
+use anyhow::{bail, Context};
+
+use crate::amr::{self, FieldInfo, Hierarchy, Selection};
+use crate::vdbio;
+
+/// The kinds of input, as recognised from the name and the first bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputKind {
+    Synthetic,
+    Plotfile,
+    Gdf,
+    Vdb,
+}
+
+const HDF5_SIGNATURE: &[u8] = b"\x89HDF\r\n\x1a\n";
+const VDB_MAGIC: [u8; 4] = [0x20, 0x42, 0x44, 0x56]; // 0x56444220, "VDB " little-endian
+
+/// Decides what `input` is, or says why it cannot be read.
+pub fn kind_of(input: &str) -> anyhow::Result<InputKind> {
+    if input.starts_with("synthetic:") {
+        return Ok(InputKind::Synthetic);
+    }
+    let p = Path::new(input);
+    if !p.exists() {
+        bail!("{input}: no such file or directory");
+    }
+    if p.is_dir() {
+        if amr::plotfile::is_plotfile(p) {
+            return Ok(InputKind::Plotfile);
+        }
+        bail!("{input}: a directory but not an AMReX plotfile (no Header starting with HyperCLaw-V1.1)");
+    }
+    let mut head = [0u8; 8];
+    let n = {
+        use std::io::Read;
+        let mut f = std::fs::File::open(p).with_context(|| format!("cannot open {input}"))?;
+        f.read(&mut head).with_context(|| format!("cannot read {input}"))?
+    };
+    if n >= 4 && head[..4] == VDB_MAGIC {
+        return Ok(InputKind::Vdb);
+    }
+    if n == 8 && head == HDF5_SIGNATURE {
+        return Ok(InputKind::Gdf);
+    }
+    let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("");
+    match ext {
+        "vdb" => bail!("{input}: not an OpenVDB file (bad magic number); truncated or corrupt?"),
+        "gdf" | "h5" | "hdf5" => bail!("{input}: not an HDF5 file (no HDF5 signature); truncated or corrupt?"),
+        _ => bail!(
+            "{input}: unknown input; expected a .gdf/.h5 file, an AMReX plotfile directory, a .vdb, or synthetic:NAME"
+        ),
+    }
+}
+
+/// Loads the selected part of `input`.
+pub fn load(input: &str, sel: &Selection) -> anyhow::Result<Hierarchy> {
+    match kind_of(input)? {
+        InputKind::Synthetic => amr::synthetic::generate(&input["synthetic:".len()..], sel),
+        InputKind::Plotfile => amr::plotfile::read_plotfile(Path::new(input), sel),
+        InputKind::Gdf => amr::gdf::read_gdf(Path::new(input), sel),
+        InputKind::Vdb => vdbio::load_vdb(Path::new(input), sel),
+    }
+}
+
+/// The fields `input` offers, without reading their data where possible.
+pub fn fields(input: &str) -> anyhow::Result<Vec<FieldInfo>> {
+    match kind_of(input)? {
+        InputKind::Synthetic => Ok(load(input, &Selection::all())?.fields.into_iter().map(|f| f.info).collect()),
+        InputKind::Plotfile => amr::plotfile::plotfile_fields(Path::new(input)),
+        InputKind::Gdf => amr::gdf::gdf_fields(Path::new(input)),
+        InputKind::Vdb => Ok(vdbio::read_layout(Path::new(input))?
+            .1
+            .fields
+            .into_iter()
+            .map(|f| FieldInfo { name: f.name, units: f.units })
+            .collect()),
+    }
+}

@@ -1,0 +1,95 @@
+//! `.vdb` → hierarchy: the renderer-side loader. Only the requested fields
+//! and levels are read; voxel data comes in through delayed loading, box by
+//! box, so unrequested grids cost nothing.
+
+use std::path::Path;
+
+use anyhow::{bail, Context};
+use openvdb_sys::{MetaValue, VdbFile};
+
+use super::layout::{StoredHierarchy, FORMAT_NAME, FORMAT_VERSION, HIERARCHY_KEY};
+use crate::amr::{Field, FieldInfo, Hierarchy, Level, Selection};
+
+/// Opens `path` and parses its hierarchy record.
+pub fn read_layout(path: &Path) -> anyhow::Result<(VdbFile, StoredHierarchy)> {
+    let file = VdbFile::open(path, true).with_context(|| format!("cannot read {}", path.display()))?;
+    let meta = file.metadata()?;
+    let json = match meta.get(HIERARCHY_KEY)? {
+        Some(MetaValue::String(s)) => s,
+        Some(other) => bail!("{}: metadata \"{HIERARCHY_KEY}\" is {other:?}, expected a JSON string", path.display()),
+        None => bail!(
+            "{}: no \"{HIERARCHY_KEY}\" metadata, so not written by `amrcast convert` (grids: {})",
+            path.display(),
+            file.grid_names().join(", ")
+        ),
+    };
+    let stored: StoredHierarchy = serde_json::from_str(&json)
+        .with_context(|| format!("{}: metadata \"{HIERARCHY_KEY}\" is not a valid hierarchy record", path.display()))?;
+    if stored.format != FORMAT_NAME || stored.version > FORMAT_VERSION {
+        bail!(
+            "{}: hierarchy record is {} version {}; this amrcast reads {FORMAT_NAME} up to version {FORMAT_VERSION}",
+            path.display(),
+            stored.format,
+            stored.version
+        );
+    }
+    Ok((file, stored))
+}
+
+/// Rebuilds the hierarchy stored in `path`, with only the selected fields
+/// and levels. The result is validated.
+pub fn load_vdb(path: &Path, sel: &Selection) -> anyhow::Result<Hierarchy> {
+    let (mut file, stored) = read_layout(path)?;
+    let names: Vec<String> = stored.fields.iter().map(|f| f.name.clone()).collect();
+    let wanted = sel.pick_fields(&names, &path.display().to_string())?;
+    let nlevels = match sel.max_level {
+        Some(m) => (m + 1).min(stored.levels.len()),
+        None => stored.levels.len(),
+    };
+    let levels: Vec<Level> =
+        stored.levels[..nlevels].iter().map(|l| Level { ratio: l.ratio, boxes: l.boxes.clone() }).collect();
+
+    let mut fields = Vec::with_capacity(wanted.len());
+    for name in &wanted {
+        let sf = stored.field(name).expect("picked from the record");
+        if sf.grids.len() < nlevels {
+            bail!("{}: field \"{name}\" lists {} grids for {nlevels} levels", path.display(), sf.grids.len());
+        }
+        let mut per_level = Vec::with_capacity(nlevels);
+        for (l, sl) in stored.levels[..nlevels].iter().enumerate() {
+            let gname = &sf.grids[l];
+            let grid =
+                file.read_grid(gname).with_context(|| format!("{}: field \"{name}\" level {l}", path.display()))?;
+            let want = sl.cell_size.map(|h| h * stored.world.scale);
+            let got = grid.voxel_size()?;
+            if (0..3).any(|a| ((got[a] - want[a]) / want[a]).abs() > 1e-9) {
+                bail!(
+                    "{}: grid \"{gname}\" has voxel size {got:?} but the hierarchy record says {want:?}",
+                    path.display()
+                );
+            }
+            let mut boxes = Vec::with_capacity(sl.boxes.len());
+            for b in &sl.boxes {
+                let lo = [0, 1, 2].map(|a| (b.lo[a] - sl.index_offset[a]) as i32);
+                let mut values = vec![0f32; b.cells() as usize];
+                grid.copy_to_dense(lo, b.dims.map(|d| d as i32), &mut values)
+                    .with_context(|| format!("{}: grid \"{gname}\" box {b}", path.display()))?;
+                boxes.push(values);
+            }
+            per_level.push(boxes);
+        }
+        fields.push(Field { info: FieldInfo { name: sf.name.clone(), units: sf.units.clone() }, levels: per_level });
+    }
+
+    let h = Hierarchy {
+        domain_left: stored.domain_left,
+        domain_right: stored.domain_right,
+        domain_dims: stored.domain_dims,
+        length_unit: stored.length_unit.clone(),
+        levels,
+        fields,
+        source: stored.source.clone(),
+    };
+    h.validate().with_context(|| format!("{}: stored hierarchy is invalid", path.display()))?;
+    Ok(h)
+}

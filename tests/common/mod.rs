@@ -1,0 +1,65 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use amrcast::amr::Hierarchy;
+
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Runs the `amrcast` binary built for this test run.
+pub fn amrcast(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_amrcast")).args(args).output().expect("cannot start amrcast")
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Runs an oracle script and returns its stdout. A missing interpreter or
+/// module fails the test (tools/test installs them); it never skips.
+pub fn oracle(python: &str, script: &str, args: &[&str]) -> String {
+    let path = repo().join("tools/oracles").join(script);
+    let out = Command::new(python).arg(&path).args(args).output().unwrap_or_else(|e| {
+        panic!("cannot run {python} {} ({e}); run tools/test to install the oracles", path.display())
+    });
+    assert!(
+        out.status.success(),
+        "{python} {} {args:?} failed (run tools/test to install the oracles):\n{}",
+        path.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("oracle output is UTF-8")
+}
+
+/// Asserts two hierarchies are equal, comparing values bit for bit (so NaN
+/// payloads count) and naming the first difference.
+pub fn assert_same_hierarchy(a: &Hierarchy, b: &Hierarchy) {
+    assert_eq!(a.domain_left, b.domain_left, "domain_left");
+    assert_eq!(a.domain_right, b.domain_right, "domain_right");
+    assert_eq!(a.domain_dims, b.domain_dims, "domain_dims");
+    assert_eq!(a.levels, b.levels, "levels and boxes");
+    assert_eq!(a.field_names(), b.field_names(), "fields");
+    for (fa, fb) in a.fields.iter().zip(&b.fields) {
+        assert_eq!(fa.info, fb.info);
+        for (l, (la, lb)) in fa.levels.iter().zip(&fb.levels).enumerate() {
+            for (i, (ba, bb)) in la.iter().zip(lb).enumerate() {
+                assert_eq!(ba.len(), bb.len());
+                if let Some(c) = (0..ba.len()).find(|&c| ba[c].to_bits() != bb[c].to_bits()) {
+                    panic!("field {} level {l} box {i} cell {c}: {} != {}", fa.info.name, ba[c], bb[c]);
+                }
+            }
+        }
+    }
+}
+
+pub fn no_leftovers(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp-"))
+        .collect()
+}
