@@ -7,6 +7,14 @@
 
 pub mod amr;
 pub mod atomic;
+pub mod camera;
+pub mod integrate;
+pub mod kdtree;
+pub mod output;
 pub mod progress;
+pub mod reconstruct;
+pub mod render;
+pub mod scene;
 pub mod source;
+pub mod transfer;
 pub mod vdbio;
