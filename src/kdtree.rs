@@ -22,12 +22,16 @@ pub struct Brick {
     pub level: usize,
     /// Index of the covering box in `levels[level].boxes`.
     pub box_index: usize,
-    /// The brick's cells in its level's index space.
+    /// The cells of its level the brick touches (outward rounded: a fine
+    /// box's face may cut a coarse cell, so a coarse brick can hold part of
+    /// a cell at its edge).
     pub cells: IndexBox,
+    /// The exact region, in the finest level's index space.
+    pub region: IndexBox,
     /// Corners in dataset positions.
     pub left_edge: [f64; 3],
     pub right_edge: [f64; 3],
-    /// Estimated cost to render: its cell count.
+    /// Estimated cost to render: its volume in cells of its level.
     pub cost: f64,
 }
 
@@ -97,14 +101,17 @@ impl KdTree {
         let finest: Vec<&Candidate> = cands.iter().filter(|c| c.level == top).collect();
         if let Some(c) = finest.iter().find(|c| c.global.contains_box(&region)) {
             let r = ctx.h.refinement(ctx.finest) / ctx.h.refinement(top);
-            let cells = IndexBox::new(region.lo.map(|v| v / r), region.dims.map(|v| v / r));
+            let lo = region.lo.map(|v| v.div_euclid(r));
+            let hi = region.hi().map(|v| (v + r - 1).div_euclid(r));
+            let cells = IndexBox::new(lo, [0, 1, 2].map(|a| hi[a] - lo[a]));
             let brick = Brick {
                 level: top,
                 box_index: c.index,
                 left_edge: ctx.position(region.lo),
                 right_edge: ctx.position(region.hi()),
-                cost: cells.cells() as f64,
+                cost: region.cells() as f64 / (r * r * r) as f64,
                 cells,
+                region,
             };
             self.nodes[id as usize] = Node::Leaf(self.bricks.len() as u32);
             self.bricks.push(brick);

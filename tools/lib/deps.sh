@@ -6,7 +6,7 @@
 BUILD_PACKAGES=(libopenvdb-dev libboost-dev libhdf5-dev libclang-dev clang pkg-config)
 # Independent readers the tests use: pyopenvdb for /usr/bin/python3,
 # vdb_print, h5dump.
-TEST_PACKAGES=(python3-openvdb python3-numpy libopenvdb-tools hdf5-tools)
+TEST_PACKAGES=(python3-openvdb python3-numpy libopenvdb-tools hdf5-tools openexr openimageio-tools)
 
 as_root() {
     if [ "$(id -u)" = 0 ]; then "$@"; else sudo "$@"; fi
@@ -29,9 +29,7 @@ install_debian() {
 PYTHON=${PYTHON:-python3}
 
 install_python_oracles() {
-    if ! "$PYTHON" -c "import yt, h5py, numpy" 2>/dev/null ||
-        [ "$("$PYTHON" -c 'import yt; print(yt.__version__)' 2>/dev/null)" != "4.4.3" ]; then
-        echo "installing Python oracles into $("$PYTHON" -c 'import sys; print(sys.prefix)')"
-        "$PYTHON" -m pip install -q --disable-pip-version-check -r tools/oracles/requirements.txt
-    fi
+    # pip is quick when everything pinned is already there.
+    echo "checking Python oracles in $("$PYTHON" -c 'import sys; print(sys.prefix)')"
+    "$PYTHON" -m pip install -q --disable-pip-version-check --root-user-action=ignore -r tools/oracles/requirements.txt
 }

@@ -1,0 +1,474 @@
+//! OpenEXR output: mono RGBA files and single-part multi-view stereo files.
+//!
+//! # Layout
+//!
+//! Every file is a single-part scan-line image with data window = display
+//! window = `(0,0)–(width-1,height-1)`, pixel aspect 1, screen window centre
+//! (0,0) and width 1, line order increasing Y (row 0 = top of the image, as
+//! in [`Image`]), and a `software` attribute `amrcast <version>`.
+//! Channels are stored sorted by name (byte order), as EXR requires.
+//!
+//! * **Mono** ([`write_exr`]): `R`, `G`, `B`, `A`, plus one channel
+//!   `<layer>.<channel>` per AOV (e.g. `depth.Z`).
+//! * **Stereo** ([`write_exr_stereo`]): the layout OpenEXR's `exrmultiview`
+//!   makes and Nuke/Blender read as stereo. Header `multiView` (stringvector)
+//!   = `["left", "right"]`; the default view (left) keeps the unprefixed
+//!   `R`, `G`, `B`, `A`, the right view is `right.R` …; AOVs carry the view
+//!   second to last: `depth.left.Z`, `depth.right.Z`. Sorted, a stereo file
+//!   with a depth AOV holds `A B G R depth.left.Z depth.right.Z right.A
+//!   right.B right.G right.R`.
+//!
+//! # Values
+//!
+//! RGB is premultiplied by alpha and scene-linear; no colour transform is
+//! applied. RGBA is stored as [`PixelType`] (`HALF` by default); AOV planes
+//! are always stored as 32-bit `FLOAT` (depth in half precision is too coarse
+//! for compositing). Non-finite input is refused with an error naming the
+//! first bad pixel. Half cannot hold magnitudes above 65504
+//! ([`HALF_MAX`]); such values would round to ±Inf, so they are clamped to
+//! ±65504 first (round-to-nearest-even otherwise), and a half file never
+//! contains Inf or NaN.
+//!
+//! [`Compression::Zip`] (zlib, 16-line blocks; lossless) is the default;
+//! `Piz` is lossless too; `Dwaa` is lossy (DCT on R, G, B; level 45, the
+//! OpenEXR default).
+//!
+//! Files are written to a temporary sibling and renamed into place, so a
+//! failed write leaves nothing under the target name.
+
+use std::collections::HashSet;
+use std::path::Path;
+
+use ::exr::image::{AnyChannel, AnyChannels, Encoding, FlatSamples, Layer};
+use ::exr::math::Vec2;
+use ::exr::meta::attribute::{AttributeValue, LineOrder, Text};
+use ::exr::meta::header::LayerAttributes;
+use ::exr::prelude::{f16, Blocks, ReadChannels, ReadLayers, WritableImage};
+use anyhow::{bail, ensure, Context};
+
+use super::image::{Aov, Image};
+use crate::atomic::TempTarget;
+
+/// The largest finite half-float value; larger magnitudes are clamped to it.
+pub const HALF_MAX: f32 = 65504.0;
+
+/// The names of the two views of a stereo file, default (left) view first.
+pub const STEREO_VIEWS: [&str; 2] = ["left", "right"];
+
+/// Storage type of the RGBA channels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PixelType {
+    /// 16-bit half float (EXR `HALF`).
+    #[default]
+    Half,
+    /// 32-bit float (EXR `FLOAT`).
+    Float,
+}
+
+/// Pixel compression.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Compression {
+    /// zlib on 16-scan-line blocks (EXR `ZIP_COMPRESSION`); lossless.
+    #[default]
+    Zip,
+    /// Wavelet + Huffman (EXR `PIZ_COMPRESSION`); lossless.
+    Piz,
+    /// DreamWorks DCT, 32 lines (EXR `DWAA_COMPRESSION`); lossy on R, G, B.
+    Dwaa,
+    /// Uncompressed.
+    None,
+}
+
+/// A header attribute value. Names must not be ones the writer sets itself
+/// (`channels`, `dataWindow`, `multiView`, …). Standard OpenEXR attributes
+/// of type string (`owner`, `comments`, `capDate`, `software` — replacing the
+/// default `amrcast <version>` — …), float (`near`, `far`,
+/// `fieldOfViewHorizontal`, `expTime`, …) and m44f (`worldToCamera`,
+/// `worldToNDC`) must have that type; any other name is written as given.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AttrValue {
+    /// `string` (stored as UTF-8 bytes).
+    String(String),
+    /// `int`.
+    Int(i32),
+    /// `float`.
+    Float(f32),
+    /// `double`.
+    Double(f64),
+    /// `v3f`.
+    V3f([f32; 3]),
+    /// `m44f`, row-major as OpenEXR's `Imath::M44f` (`m[row][col]`).
+    M44f([[f32; 4]; 4]),
+    /// `stringvector`.
+    StringVector(Vec<String>),
+}
+
+/// How to write a file.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ExrOptions {
+    pub pixel: PixelType,
+    pub compression: Compression,
+    /// Extra header attributes, written in addition to the standard ones.
+    pub attributes: Vec<(String, AttrValue)>,
+}
+
+/// Attribute names the writer owns; user attributes may not use them.
+const RESERVED_ATTRIBUTES: &[&str] = &[
+    "channels",
+    "chunkCount",
+    "compression",
+    "dataWindow",
+    "displayWindow",
+    "dwaCompressionLevel",
+    "lineOrder",
+    "maxSamplesPerPixel",
+    "multiView",
+    "name",
+    "pixelAspectRatio",
+    "screenWindowCenter",
+    "screenWindowWidth",
+    "tiles",
+    "type",
+    "version",
+    "view",
+];
+
+/// Writes one view: channels `R`, `G`, `B`, `A` and an `<layer>.<channel>`
+/// channel per AOV, in one part. See the module docs for the exact layout.
+pub fn write_exr(path: &Path, image: &Image, opts: &ExrOptions) -> anyhow::Result<()> {
+    write_views(path, &[image], opts).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Writes a stereo pair as one single-part multi-view file: `multiView` =
+/// `["left", "right"]`, left = default view (`R`, `G`, `B`, `A`), right =
+/// `right.R` …, AOVs `<layer>.left.<ch>` / `<layer>.right.<ch>`. Both views
+/// must have the same size and the same AOV planes.
+pub fn write_exr_stereo(path: &Path, left: &Image, right: &Image, opts: &ExrOptions) -> anyhow::Result<()> {
+    write_views(path, &[left, right], opts).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Reads the default view's RGBA (and its AOVs) from an EXR file.
+///
+/// The default view is the whole file without a `multiView` attribute, or
+/// the first listed view; channel names follow OpenEXR's multi-view rule
+/// (the view, if any, is the second-to-last dot-separated component; an
+/// unprefixed name belongs to the default view). Missing `A` reads as 1.
+/// The image covers the data window. Other channels of the default view
+/// come back as [`Aov`]s (`depth.Z` → layer `depth`, channel `Z`).
+pub fn read_exr_rgba(path: &Path) -> anyhow::Result<Image> {
+    read_default_view(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
+fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Result<()> {
+    let stereo = views.len() == 2;
+    let view_names: &[&str] = if stereo { &STEREO_VIEWS } else { &[] };
+    for (k, im) in views.iter().enumerate() {
+        let which = if stereo { format!("{} view: ", view_names[k]) } else { String::new() };
+        im.validate().map_err(|e| anyhow::anyhow!("{which}{e}"))?;
+    }
+    let (width, height) = (views[0].width, views[0].height);
+    if stereo {
+        let (l, r) = (views[0], views[1]);
+        ensure!(
+            (l.width, l.height) == (r.width, r.height),
+            "left view is {}x{} but right view is {}x{}",
+            l.width,
+            l.height,
+            r.width,
+            r.height
+        );
+        let names = |im: &Image| im.aovs.iter().map(|a| format!("{}.{}", a.layer, a.channel)).collect::<Vec<_>>();
+        let (mut ln, mut rn) = (names(l), names(r));
+        ln.sort();
+        rn.sort();
+        ensure!(ln == rn, "left view has AOVs {ln:?} but right view has {rn:?}");
+    }
+    ensure!(
+        i32::try_from(width).is_ok() && i32::try_from(height).is_ok(),
+        "image {width}x{height} is too large for EXR"
+    );
+
+    let mut channels: Vec<AnyChannel<FlatSamples>> = Vec::new();
+    for (k, im) in views.iter().enumerate() {
+        let view = view_names.get(k).copied();
+        for (c, base) in ["R", "G", "B", "A"].into_iter().enumerate() {
+            // the default (first) view keeps unprefixed R, G, B, A
+            let name = match view {
+                Some(v) if k > 0 => format!("{v}.{base}"),
+                _ => base.to_string(),
+            };
+            let values = im.rgba.iter().map(|p| p[c]);
+            let samples = match opts.pixel {
+                PixelType::Half => FlatSamples::F16(values.map(to_half).collect()),
+                PixelType::Float => FlatSamples::F32(values.collect()),
+            };
+            channels.push(channel(&name, samples));
+        }
+        for aov in &im.aovs {
+            let name = aov_channel_name(aov, view);
+            channels.push(channel(&name, FlatSamples::F32(aov.values.clone())));
+        }
+    }
+    let mut seen = HashSet::new();
+    for ch in &channels {
+        ensure!(seen.insert(ch.name.clone()), "two channels are named {}", ch.name);
+    }
+
+    let mut attributes = LayerAttributes {
+        software_name: Some(Text::from(concat!("amrcast ", env!("CARGO_PKG_VERSION")))),
+        ..LayerAttributes::default()
+    };
+    if stereo {
+        attributes.multi_view_names = Some(view_names.iter().map(|v| Text::from(*v)).collect());
+    }
+    let mut user_names = HashSet::new();
+    for (name, value) in &opts.attributes {
+        ensure!(
+            !name.is_empty() && name.is_ascii() && !name.chars().any(|c| c.is_ascii_control()),
+            "attribute name {name:?} must be non-empty printable ASCII"
+        );
+        ensure!(
+            !RESERVED_ATTRIBUTES.contains(&name.as_str()),
+            "attribute {name:?} is set by the EXR writer itself and cannot be given"
+        );
+        ensure!(user_names.insert(name.as_str()), "attribute {name:?} is given twice");
+        set_attribute(&mut attributes, name, value)?;
+    }
+
+    let encoding = Encoding {
+        compression: match opts.compression {
+            Compression::Zip => ::exr::compression::Compression::ZIP16,
+            Compression::Piz => ::exr::compression::Compression::PIZ,
+            Compression::Dwaa => ::exr::compression::Compression::DWAA(None),
+            Compression::None => ::exr::compression::Compression::Uncompressed,
+        },
+        blocks: Blocks::ScanLines,
+        line_order: LineOrder::Increasing,
+    };
+    let layer = Layer::new(Vec2(width, height), attributes, encoding, AnyChannels::sort(channels.into()));
+    // display window = data window = (0,0)..(w-1,h-1); pixel aspect 1
+    let exr_image = ::exr::image::Image::from_layer(layer);
+
+    let target = TempTarget::new(path)?;
+    exr_image.write().to_file(target.path()).map_err(|e| anyhow::anyhow!("EXR encoder: {e}"))?;
+    target.commit()
+}
+
+/// `depth.Z` (mono or the first stereo view without a name) or
+/// `depth.right.Z`.
+fn aov_channel_name(aov: &Aov, view: Option<&str>) -> String {
+    match view {
+        Some(v) => format!("{}.{v}.{}", aov.layer, aov.channel),
+        None => format!("{}.{}", aov.layer, aov.channel),
+    }
+}
+
+fn channel(name: &str, samples: FlatSamples) -> AnyChannel<FlatSamples> {
+    // OpenEXR's default pLinear = false for every channel (the exr crate
+    // would guess from the name and mark `right.R` linear but `R` not).
+    AnyChannel { name: text(name), sample_data: samples, quantize_linearly: false, sampling: Vec2(1, 1) }
+}
+
+/// Finite f32 → half, clamped to ±[`HALF_MAX`] instead of overflowing to Inf.
+pub fn to_half(v: f32) -> f16 {
+    f16::from_f32(v.clamp(-HALF_MAX, HALF_MAX))
+}
+
+/// EXR strings are byte strings; store UTF-8 bytes as they are.
+fn text(s: &str) -> Text {
+    Text::from_bytes_unchecked(s.as_bytes().into())
+}
+
+/// Standard attributes the exr crate keeps in typed fields (it refuses them
+/// as custom attributes); the others go in as custom attributes.
+fn set_attribute(a: &mut LayerAttributes, name: &str, value: &AttrValue) -> anyhow::Result<()> {
+    let string = |v: &AttrValue| match v {
+        AttrValue::String(s) => Ok(Some(text(s))),
+        _ => Err(anyhow::anyhow!("standard attribute {name:?} must be a string")),
+    };
+    let float = |v: &AttrValue| match v {
+        AttrValue::Float(f) => Ok(Some(*f)),
+        _ => Err(anyhow::anyhow!("standard attribute {name:?} must be a float")),
+    };
+    let matrix = |v: &AttrValue| match attribute_value(v) {
+        AttributeValue::Matrix4x4(m) => Ok(Some(m)),
+        _ => Err(anyhow::anyhow!("standard attribute {name:?} must be an m44f")),
+    };
+    match name {
+        "software" => a.software_name = string(value)?,
+        "owner" => a.owner = string(value)?,
+        "comments" => a.comments = string(value)?,
+        "capDate" => a.capture_date = string(value)?,
+        "renderingTransform" => a.rendering_transform_name = string(value)?,
+        "lookModTransform" => a.look_modification_transform_name = string(value)?,
+        "wrapmodes" => a.wrap_mode_name = string(value)?,
+        "whiteLuminance" => a.white_luminance = float(value)?,
+        "xDensity" => a.horizontal_density = float(value)?,
+        "utcOffset" => a.utc_offset = float(value)?,
+        "longitude" => a.longitude = float(value)?,
+        "latitude" => a.latitude = float(value)?,
+        "altitude" => a.altitude = float(value)?,
+        "focus" => a.focus = float(value)?,
+        "expTime" => a.exposure = float(value)?,
+        "aperture" => a.aperture = float(value)?,
+        "isoSpeed" => a.iso_speed = float(value)?,
+        "near" => a.near_clip_plane = float(value)?,
+        "far" => a.far_clip_plane = float(value)?,
+        "fieldOfViewHorizontal" => a.horizontal_field_of_view = float(value)?,
+        "fieldOfViewVertical" => a.vertical_field_of_view = float(value)?,
+        "worldToCamera" => a.world_to_camera = matrix(value)?,
+        "worldToNDC" => a.world_to_normalized_device = matrix(value)?,
+        _ if ::exr::meta::header::standard_names::ALL.contains(&name.as_bytes()) => {
+            bail!("standard attribute {name:?} is not supported as an extra attribute")
+        }
+        _ => {
+            a.other.insert(text(name), attribute_value(value));
+        }
+    }
+    Ok(())
+}
+
+fn attribute_value(v: &AttrValue) -> AttributeValue {
+    match v {
+        AttrValue::String(s) => AttributeValue::Text(text(s)),
+        AttrValue::Int(i) => AttributeValue::I32(*i),
+        AttrValue::Float(f) => AttributeValue::F32(*f),
+        AttrValue::Double(d) => AttributeValue::F64(*d),
+        AttrValue::V3f([x, y, z]) => AttributeValue::FloatVec3((*x, *y, *z)),
+        AttrValue::M44f(m) => {
+            let mut flat = [0.0f32; 16];
+            for (r, row) in m.iter().enumerate() {
+                flat[r * 4..r * 4 + 4].copy_from_slice(row);
+            }
+            AttributeValue::Matrix4x4(flat)
+        }
+        AttrValue::StringVector(v) => AttributeValue::TextVector(v.iter().map(|s| text(s)).collect()),
+    }
+}
+
+fn read_default_view(path: &Path) -> anyhow::Result<Image> {
+    let file = ::exr::prelude::read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .all_layers()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| anyhow::anyhow!("EXR decoder: {e}"))?;
+    let layers = &file.layer_data;
+    ensure!(!layers.is_empty(), "file has no image part");
+    let views: Vec<String> = layers
+        .iter()
+        .find_map(|l| l.attributes.multi_view_names.as_ref())
+        .map(|v| v.iter().map(|t| String::from_utf8_lossy(t.as_slice()).into_owned()).collect())
+        .unwrap_or_default();
+    let default_view = views.first().cloned();
+    // multi-part multi-view files name each part's view; prefer the default's
+    let layer = layers
+        .iter()
+        .find(|l| {
+            default_view.is_some()
+                && l.attributes.view_name.as_ref().map(|t| t.as_slice()) == default_view.as_ref().map(|v| v.as_bytes())
+        })
+        .unwrap_or(&layers[0]);
+    let (width, height) = (layer.size.x(), layer.size.y());
+    let n = width * height;
+
+    let mut rgba = vec![[0.0, 0.0, 0.0, 1.0]; n];
+    let mut found = [false; 4];
+    let mut aovs = Vec::new();
+    for ch in &layer.channel_data.list {
+        let name = String::from_utf8_lossy(ch.name.as_slice()).into_owned();
+        let mut parts: Vec<&str> = name.split('.').collect();
+        // OpenEXR's rule: the view is the second-to-last component, if listed
+        if parts.len() >= 2 && views.iter().any(|v| v == parts[parts.len() - 2]) {
+            let view = parts.remove(parts.len() - 2);
+            if Some(view) != default_view.as_deref() {
+                continue;
+            }
+        }
+        ensure!(ch.sampling == Vec2(1, 1), "channel {name} is subsampled; not supported");
+        let values: Vec<f32> = ch.sample_data.values_as_f32().collect();
+        ensure!(values.len() == n, "channel {name} has {} values for {width}x{height} pixels", values.len());
+        let base = parts.join(".");
+        match ["R", "G", "B", "A"].iter().position(|c| *c == base) {
+            Some(c) => {
+                found[c] = true;
+                for (px, v) in rgba.iter_mut().zip(values) {
+                    px[c] = v;
+                }
+            }
+            None => {
+                let channel = parts.pop().unwrap_or_default().to_string();
+                aovs.push(Aov { layer: parts.join("."), channel, values });
+            }
+        }
+    }
+    ensure!(
+        found[..3].iter().all(|f| *f),
+        "the default view has no R, G, B channels (found: {})",
+        layer.channel_data.list.iter().map(|c| c.name.to_string()).collect::<Vec<_>>().join(", ")
+    );
+    Ok(Image { width, height, rgba, aovs })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn half_clamps_instead_of_overflowing() {
+        assert_eq!(to_half(1.0e6).to_f32(), HALF_MAX);
+        assert_eq!(to_half(-1.0e6).to_f32(), -HALF_MAX);
+        assert_eq!(to_half(65519.0).to_f32(), HALF_MAX);
+        assert_eq!(to_half(0.1).to_bits(), f16::from_f32(0.1).to_bits());
+    }
+
+    #[test]
+    fn mono_roundtrip_keeps_rows_and_aovs() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("a.exr");
+        let mut im = Image::new(3, 2);
+        *im.pixel_mut(0, 0) = [4.0, 2.0, 1.0, 1.0];
+        *im.pixel_mut(2, 1) = [0.25, 0.5, 0.125, 0.5];
+        im.aovs.push(Aov { layer: "depth".into(), channel: "Z".into(), values: vec![1.5, 2.0, 3.0, 4.0, 5.0, 6.25] });
+        let opts = ExrOptions { pixel: PixelType::Float, ..ExrOptions::default() };
+        write_exr(&p, &im, &opts).unwrap();
+        assert_eq!(read_exr_rgba(&p).unwrap(), im);
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn stereo_reads_back_left_view() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("s.exr");
+        let mut l = Image::new(2, 2);
+        l.rgba[0] = [1.0, 0.0, 0.0, 1.0];
+        l.aovs.push(Aov { layer: "depth".into(), channel: "Z".into(), values: vec![1.0; 4] });
+        let mut r = l.clone();
+        r.rgba[0] = [0.0, 0.0, 1.0, 1.0];
+        r.aovs[0].values = vec![2.0; 4];
+        write_exr_stereo(&p, &l, &r, &ExrOptions::default()).unwrap();
+        assert_eq!(read_exr_rgba(&p).unwrap(), l);
+        r.aovs.clear();
+        let e = format!("{:#}", write_exr_stereo(&p, &l, &r, &ExrOptions::default()).unwrap_err());
+        assert!(e.contains("AOVs"), "{e}");
+    }
+
+    #[test]
+    fn reserved_and_duplicate_attributes_are_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("a.exr");
+        let im = Image::new(1, 1);
+        for attrs in [
+            vec![("multiView".to_string(), AttrValue::StringVector(vec!["x".into()]))],
+            vec![("a".to_string(), AttrValue::Int(1)), ("a".to_string(), AttrValue::Int(2))],
+            vec![("software".to_string(), AttrValue::Int(1))],
+        ] {
+            let opts = ExrOptions { attributes: attrs, ..ExrOptions::default() };
+            let e = format!("{:#}", write_exr(&p, &im, &opts).unwrap_err());
+            assert!(e.contains("cannot write") && e.contains("attribute"), "{e}");
+        }
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 0);
+    }
+}

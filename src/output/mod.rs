@@ -1,0 +1,13 @@
+//! What a render hands to the outside world: the film ([`Image`]) and the
+//! OpenEXR writer ([`write_exr`], [`write_exr_stereo`]).
+//!
+//! The exact EXR layout (channel names, `multiView`, pixel types, header
+//! attributes) is documented in [`exr`].
+
+pub mod exr;
+pub mod image;
+
+pub use self::exr::{
+    read_exr_rgba, write_exr, write_exr_stereo, AttrValue, Compression, ExrOptions, PixelType, HALF_MAX, STEREO_VIEWS,
+};
+pub use self::image::{Aov, Image};

@@ -1,0 +1,562 @@
+//! Transfer functions: field value → RGB emission and absorption per unit length.
+//!
+//! A transfer function is defined on the *scaled* value `s` of a field value `v`:
+//! `s = log10(v)` (`scale = "log"`) or `s = v` (`scale = "linear"`), see
+//! [`TransferFunction::to_scaled`]. It returns `(ε_r, ε_g, ε_b, κ)`: emission per unit length
+//! in three channels and absorption (extinction) per unit length, both in scene units, as the
+//! emission–absorption integrator needs them (see `docs/transfer.md`).
+//!
+//! # Scene file
+//!
+//! ```toml
+//! [transfer]
+//! scale = "log"                    # "log" (log10 of the field) or "linear"
+//! range = [-3.0, 3.0]              # [lo, hi] in scaled units
+//! mode = "emission-absorption"     # default; or "emission-only" (κ forced to 0)
+//! layers = [{ center = 0.5, width = 0.05, color = [1.0, 0.6, 0.2], emission = 5.0, absorption = 1.0 },
+//!           { center = 1.5, width = 0.05, colormap = "inferno", emission = 5.0, absorption = 1.0 }]
+//! colormap = { name = "viridis", emission = 1.0, absorption = 0.5 }
+//! points = [{ value = 0.0, emission = [0, 0, 0], absorption = 0.0 },
+//!           { value = 10.0, emission = [10, 10, 10], absorption = 0.0 }]
+//! # table_size = 4096
+//! ```
+//!
+//! Any combination of `layers`, `colormap` and `points` may be given (at least one); their
+//! emission and absorption **add**. With `t = (s - lo) / (hi - lo)`:
+//!
+//! * **Gaussian layer**: `g(s) = exp(-(s - center)² / (2 width²))`,
+//!   `ε_rgb(s) = emission · color · g(s)`, `κ(s) = absorption · g(s)`. `center` and `width` are
+//!   in scaled units; `width` is the standard deviation (yt's `add_gaussian(x0, w, h)` uses
+//!   `exp(-(x - x0)² / w)`, i.e. `w = 2 width²`; yt also combines layers by maximum, not sum).
+//!   `color` is an explicit RGB triple, or `colormap = "name"` takes the colormap's colour at
+//!   `t(center)` (clamped to `[0, 1]`), as yt's `sample_colormap` does.
+//! * **Colormap**: `ε_rgb(s) = emission · cmap(t)`, `κ(s) = absorption · t`. `cmap(t)`
+//!   interpolates linearly between the 256 entries (entry `i` at `t = i/255`).
+//! * **Points**: piecewise-linear interpolation of `(emission, absorption)` between control
+//!   points given in strictly increasing `value` (scaled units); zero outside
+//!   `[first value, last value]`.
+//!
+//! Outside `[lo, hi]`, and for NaN, the transfer function is **zero** (transparent), like yt.
+//! In `"emission-only"` mode κ is zero everywhere, which makes the rendered image the plain
+//! line integral of ε: independent of sample order and directly comparable to a yt projection.
+//!
+//! # Runtime
+//!
+//! [`TransferFunction::lookup`] interpolates linearly in a table of `table_size` nodes spread
+//! evenly over `[lo, hi]` (node `i` at `lo + i (hi - lo) / (table_size - 1)`), filled from
+//! [`TransferFunction::eval_exact`]. The default [`DEFAULT_TABLE_SIZE`] keeps the error for a
+//! Gaussian of width 0.005 of the range below 1e-3 of its peak (measured study in
+//! `docs/transfer.md`). [`TransferFunction::max_on`] and [`TransferFunction::is_zero_on`] bound
+//! the *table* lookup (not the exact function) over an interval of scaled values, for exact
+//! empty-space skipping.
+
+pub mod colormaps;
+pub mod spec;
+
+use anyhow::{bail, ensure};
+
+pub use spec::{ColormapSpec, LayerSpec, Mode, PointSpec, Scale, TransferSpec};
+
+/// Default number of table nodes. With 4096 nodes a Gaussian layer of width 0.005 · (hi - lo)
+/// is reproduced by [`TransferFunction::lookup`] to about 3e-4 of its peak (see `docs/transfer.md`).
+pub const DEFAULT_TABLE_SIZE: usize = 4096;
+/// Largest accepted `table_size`.
+pub const MAX_TABLE_SIZE: usize = 1 << 24;
+/// Block length of the block maxima used by [`TransferFunction::max_on`].
+const BLOCK: usize = 64;
+
+/// Samples a 256-entry colormap at `t` (clamped to `[0, 1]`; NaN reads as 0), interpolating
+/// linearly between entries; entry `i` sits at `t = i / 255`.
+pub fn sample_colormap(table: &[[f32; 3]; 256], t: f64) -> [f64; 3] {
+    let t = if t.is_nan() { 0.0 } else { t.clamp(0.0, 1.0) };
+    let x = t * 255.0;
+    let i = (x as usize).min(254);
+    let f = x - i as f64;
+    let (a, b) = (table[i], table[i + 1]);
+    std::array::from_fn(|c| a[c] as f64 + f * (b[c] as f64 - a[c] as f64))
+}
+
+/// One additive component, in the form [`TransferFunction::eval_exact`] evaluates.
+#[derive(Clone)]
+enum Component {
+    Gaussian { center: f64, inv_two_w2: f64, rgb: [f64; 3], kappa: f64 },
+    Colormap { name: String, table: &'static [[f32; 3]; 256], emission: f64, absorption: f64 },
+    Points { values: Vec<f64>, eka: Vec<[f64; 4]> },
+}
+
+impl std::fmt::Debug for Component {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Component::Gaussian { center, inv_two_w2, rgb, kappa } => f
+                .debug_struct("Gaussian")
+                .field("center", center)
+                .field("width", &(0.5 / inv_two_w2).sqrt())
+                .field("rgb", rgb)
+                .field("kappa", kappa)
+                .finish(),
+            Component::Colormap { name, emission, absorption, .. } => f
+                .debug_struct("Colormap")
+                .field("name", name)
+                .field("emission", emission)
+                .field("absorption", absorption)
+                .finish(),
+            Component::Points { values, eka } => {
+                f.debug_struct("Points").field("values", values).field("emission_absorption", eka).finish()
+            }
+        }
+    }
+}
+
+impl Component {
+    /// Adds this component at `s` (known to lie inside `[lo, hi]`) into `out`.
+    fn add_to(&self, s: f64, lo: f64, span: f64, out: &mut [f64; 4]) {
+        match self {
+            Component::Gaussian { center, inv_two_w2, rgb, kappa } => {
+                let d = s - center;
+                let g = (-d * d * inv_two_w2).exp();
+                for c in 0..3 {
+                    out[c] += rgb[c] * g;
+                }
+                out[3] += kappa * g;
+            }
+            Component::Colormap { table, emission, absorption, .. } => {
+                let t = ((s - lo) / span).clamp(0.0, 1.0);
+                let rgb = sample_colormap(table, t);
+                for c in 0..3 {
+                    out[c] += emission * rgb[c];
+                }
+                out[3] += absorption * t;
+            }
+            Component::Points { values, eka } => {
+                let n = values.len();
+                if !(s >= values[0] && s <= values[n - 1]) {
+                    return;
+                }
+                let j = values.partition_point(|&v| v <= s).clamp(1, n - 1);
+                let (x0, x1) = (values[j - 1], values[j]);
+                let f = ((s - x0) / (x1 - x0)).clamp(0.0, 1.0);
+                let (a, b) = (eka[j - 1], eka[j]);
+                for c in 0..4 {
+                    out[c] += a[c] + f * (b[c] - a[c]);
+                }
+            }
+        }
+    }
+}
+
+/// A validated transfer function with its precomputed lookup table.
+#[derive(Clone)]
+pub struct TransferFunction {
+    scale: Scale,
+    lo: f64,
+    hi: f64,
+    emission_only: bool,
+    components: Vec<Component>,
+    /// `n` nodes plus one copy of the last, so `lookup` may always read `i + 1`.
+    table: Box<[[f32; 4]]>,
+    /// Maximum of `table[k * BLOCK .. (k + 1) * BLOCK]` per block `k` (last block partial).
+    block_max: Box<[[f32; 4]]>,
+    lo32: f32,
+    hi32: f32,
+    /// `(n - 1) / (hi - lo)` in f32.
+    inv_step: f32,
+    /// `n - 1` as f32: the largest table coordinate.
+    last: f32,
+}
+
+impl std::fmt::Debug for TransferFunction {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TransferFunction")
+            .field("scale", &self.scale)
+            .field("range", &[self.lo, self.hi])
+            .field("emission_only", &self.emission_only)
+            .field("components", &self.components)
+            .field("table_size", &self.table_size())
+            .finish()
+    }
+}
+
+fn check_nonneg(what: &str, v: f64) -> anyhow::Result<()> {
+    ensure!(v.is_finite() && v >= 0.0, "{what} must be finite and >= 0 (got {v})");
+    Ok(())
+}
+
+fn colormap_by_name(what: &str, name: &str) -> anyhow::Result<&'static [[f32; 3]; 256]> {
+    match colormaps::by_name(name) {
+        Some(t) => Ok(t),
+        None => bail!("{what}: unknown colormap {name:?} (available: {})", colormaps::NAMES.join(", ")),
+    }
+}
+
+impl TransferFunction {
+    /// Validates `spec` and builds the lookup table.
+    ///
+    /// Errors (each naming the offending key): `range` not finite, not `lo < hi`, or too large
+    /// for f32; a layer `width` not finite and > 0; any emission, absorption or colour not
+    /// finite and >= 0; a layer with both or neither of `color` / `colormap`; an unknown
+    /// colormap name (the message lists the available ones); fewer than two `points` or
+    /// values not strictly increasing; no component at all; `table_size` outside
+    /// `2..=MAX_TABLE_SIZE`; values that overflow f32 in the table.
+    pub fn from_spec(spec: &TransferSpec) -> anyhow::Result<Self> {
+        let [lo, hi] = spec.range;
+        ensure!(lo.is_finite() && hi.is_finite(), "transfer.range must be finite (got [{lo}, {hi}])");
+        ensure!(lo < hi, "transfer.range must have lo < hi (got [{lo}, {hi}])");
+        let span = hi - lo;
+        let (lo32, hi32) = (lo as f32, hi as f32);
+        ensure!(
+            span.is_finite() && lo32 < hi32 && ((lo - span) as f32).is_finite() && ((hi + span) as f32).is_finite(),
+            "transfer.range [{lo}, {hi}] is not representable in f32 with room for the floor and ceiling"
+        );
+        let n = spec.table_size.unwrap_or(DEFAULT_TABLE_SIZE);
+        ensure!((2..=MAX_TABLE_SIZE).contains(&n), "transfer.table_size must be in 2..={MAX_TABLE_SIZE} (got {n})");
+        let inv_step = ((n - 1) as f64 / span) as f32;
+        ensure!(
+            inv_step.is_finite() && inv_step > 0.0,
+            "transfer.range [{lo}, {hi}] is too narrow for a table of {n} nodes in f32"
+        );
+
+        let mut components = Vec::new();
+        for (k, l) in spec.layers.iter().enumerate() {
+            let what = format!("transfer.layers[{k}]");
+            ensure!(l.center.is_finite(), "{what}.center must be finite (got {})", l.center);
+            ensure!(l.width.is_finite() && l.width > 0.0, "{what}.width must be finite and > 0 (got {})", l.width);
+            check_nonneg(&format!("{what}.emission"), l.emission)?;
+            check_nonneg(&format!("{what}.absorption"), l.absorption)?;
+            let color = match (&l.color, &l.colormap) {
+                (Some(c), None) => {
+                    for (i, &v) in c.iter().enumerate() {
+                        check_nonneg(&format!("{what}.color[{i}]"), v)?;
+                    }
+                    *c
+                }
+                (None, Some(name)) => {
+                    let table = colormap_by_name(&format!("{what}.colormap"), name)?;
+                    sample_colormap(table, (l.center - lo) / span)
+                }
+                (Some(_), Some(_)) => bail!("{what}: give either `color` or `colormap`, not both"),
+                (None, None) => bail!("{what}: needs a `color = [r, g, b]` or a `colormap = \"name\"`"),
+            };
+            let w = l.width;
+            components.push(Component::Gaussian {
+                center: l.center,
+                inv_two_w2: 1.0 / (2.0 * w * w),
+                rgb: color.map(|c| c * l.emission),
+                kappa: l.absorption,
+            });
+        }
+        if let Some(cm) = &spec.colormap {
+            let table = colormap_by_name("transfer.colormap.name", &cm.name)?;
+            check_nonneg("transfer.colormap.emission", cm.emission)?;
+            check_nonneg("transfer.colormap.absorption", cm.absorption)?;
+            components.push(Component::Colormap {
+                name: cm.name.clone(),
+                table,
+                emission: cm.emission,
+                absorption: cm.absorption,
+            });
+        }
+        if !spec.points.is_empty() {
+            ensure!(
+                spec.points.len() >= 2,
+                "transfer.points needs at least 2 points to interpolate between (got {})",
+                spec.points.len()
+            );
+            let mut values = Vec::with_capacity(spec.points.len());
+            let mut eka = Vec::with_capacity(spec.points.len());
+            for (k, p) in spec.points.iter().enumerate() {
+                let what = format!("transfer.points[{k}]");
+                ensure!(p.value.is_finite(), "{what}.value must be finite (got {})", p.value);
+                if k > 0 {
+                    let prev = spec.points[k - 1].value;
+                    ensure!(
+                        p.value > prev,
+                        "transfer.points must be strictly increasing in value: points[{k}].value = {} is not \
+                         greater than points[{}].value = {prev}",
+                        p.value,
+                        k - 1
+                    );
+                }
+                for (i, &v) in p.emission.iter().enumerate() {
+                    check_nonneg(&format!("{what}.emission[{i}]"), v)?;
+                }
+                check_nonneg(&format!("{what}.absorption"), p.absorption)?;
+                values.push(p.value);
+                eka.push([p.emission[0], p.emission[1], p.emission[2], p.absorption]);
+            }
+            components.push(Component::Points { values, eka });
+        }
+        ensure!(
+            !components.is_empty(),
+            "transfer: nothing to render; give at least one of `layers`, `colormap`, `points`"
+        );
+
+        let mut tf = TransferFunction {
+            scale: spec.scale,
+            lo,
+            hi,
+            emission_only: spec.mode == Mode::EmissionOnly,
+            components,
+            table: Box::new([]),
+            block_max: Box::new([]),
+            lo32,
+            hi32,
+            inv_step,
+            last: (n - 1) as f32,
+        };
+        let mut table = Vec::with_capacity(n + 1);
+        for i in 0..n {
+            let s = if i == n - 1 { hi } else { lo + span * (i as f64 / (n - 1) as f64) };
+            let v = tf.eval_exact(s).map(|x| x as f32);
+            ensure!(
+                v.iter().all(|x| x.is_finite()),
+                "transfer function overflows f32 at s = {s} ({v:?}); reduce emission/absorption"
+            );
+            table.push(v);
+        }
+        table.push(table[n - 1]);
+        tf.block_max = table
+            .chunks(BLOCK)
+            .map(|c| c.iter().fold([0.0f32; 4], |m, v| std::array::from_fn(|k| m[k].max(v[k]))))
+            .collect();
+        tf.table = table.into_boxed_slice();
+        Ok(tf)
+    }
+
+    /// The field scaling.
+    pub fn scale(&self) -> Scale {
+        self.scale
+    }
+
+    /// `[lo, hi]` in scaled units.
+    pub fn range(&self) -> [f64; 2] {
+        [self.lo, self.hi]
+    }
+
+    /// True in `"emission-only"` mode (κ ≡ 0).
+    pub fn emission_only(&self) -> bool {
+        self.emission_only
+    }
+
+    /// Number of table nodes.
+    pub fn table_size(&self) -> usize {
+        self.table.len() - 1
+    }
+
+    /// The scaled value given to non-positive values in log scale and to -∞: `lo - (hi - lo)`,
+    /// one range width below the range (so it is transparent, finite, and interpolating from it
+    /// toward a value inside the range behaves like interpolating from a small positive value).
+    pub fn floor(&self) -> f64 {
+        self.lo - (self.hi - self.lo)
+    }
+
+    /// The scaled value given to +∞: `hi + (hi - lo)`.
+    pub fn ceiling(&self) -> f64 {
+        self.hi + (self.hi - self.lo)
+    }
+
+    /// Field value → scaled value `s`, always finite unless `v` is NaN (NaN stays NaN).
+    ///
+    /// * Log10: `v > 0` → `log10(v)`; `v <= 0` (including `-0.0`) → [`floor`](Self::floor);
+    ///   `+∞` → [`ceiling`](Self::ceiling). Subnormal `v` are fine (`log10` is finite).
+    /// * Linear: identity; `±∞` → floor / ceiling.
+    ///
+    /// In both scales the result is then clamped to `[floor, ceiling]`, so the map is monotone
+    /// and `v → 0⁺` in log scale tends to the same floor as `v = 0`. Clamping only moves values
+    /// that lie more than one range width outside the range, where the transfer function is zero.
+    #[inline]
+    pub fn to_scaled(&self, v: f64) -> f64 {
+        let (floor, ceiling) = (self.floor(), self.ceiling());
+        let s = match self.scale {
+            Scale::Linear => v,
+            Scale::Log10 => {
+                if v > 0.0 {
+                    v.log10()
+                } else if v <= 0.0 {
+                    floor
+                } else {
+                    return f64::NAN;
+                }
+            }
+        };
+        // f64::clamp keeps NaN and maps ±∞ to the bounds.
+        s.clamp(floor, ceiling)
+    }
+
+    /// `(ε_r, ε_g, ε_b, κ)` per unit length at scaled value `s`, by linear interpolation in the
+    /// table. Zero outside `[lo, hi]` (as f32) and for NaN; κ = 0 in emission-only mode.
+    /// Branch-free apart from a bounds check that never fails; no allocation.
+    #[inline]
+    pub fn lookup(&self, s: f32) -> [f32; 4] {
+        // Non-short-circuit `&` and a 0/1 multiplier instead of an early return: no data-
+        // dependent branch. False for NaN.
+        let inside = f32::from(u8::from((s >= self.lo32) & (s <= self.hi32)));
+        let x = self.coord(s);
+        // SAFETY: `coord` returns a finite value in [0, last] and last < 2^24, so the
+        // conversion is exact truncation with no overflow.
+        let i = unsafe { x.to_int_unchecked::<u32>() } as usize;
+        let f = x - i as f32;
+        match self.table.get(i..i + 2) {
+            Some(&[a, b]) => std::array::from_fn(|c| (a[c] + f * (b[c] - a[c])) * inside),
+            _ => [0.0; 4],
+        }
+    }
+
+    /// Exact `(ε_r, ε_g, ε_b, κ)` at `s`, without the table: zero outside `[lo, hi]` and for
+    /// NaN, κ = 0 in emission-only mode.
+    pub fn eval_exact(&self, s: f64) -> [f64; 4] {
+        let mut out = [0.0; 4];
+        if !(s >= self.lo && s <= self.hi) {
+            return out;
+        }
+        let span = self.hi - self.lo;
+        for c in &self.components {
+            c.add_to(s, self.lo, span, &mut out);
+        }
+        if self.emission_only {
+            out[3] = 0.0;
+        }
+        out
+    }
+
+    /// The table coordinate of `s`: finite and in `[0, last]` for every `s` (`max` maps NaN to
+    /// 0, ±∞ land on the ends). Monotone non-decreasing in `s`, which `max_on` relies on.
+    #[inline]
+    fn coord(&self, s: f32) -> f32 {
+        ((s - self.lo32) * self.inv_step).max(0.0).min(self.last)
+    }
+
+    /// The cell (left node index) [`lookup`](Self::lookup) uses for `s`.
+    #[inline]
+    fn cell(&self, s: f32) -> usize {
+        // SAFETY: as in `lookup`.
+        (unsafe { self.coord(s).to_int_unchecked::<u32>() }) as usize
+    }
+
+    /// Upper bounds, per channel, of `(ε_r, ε_g, ε_b, κ)` as returned by [`lookup`](Self::lookup)
+    /// for every `s` in `[a, b]` (the order of `a` and `b` does not matter; a NaN bound means the
+    /// whole range). The bound is the maximum over the table nodes of every cell the interval
+    /// touches (lookup is a convex combination of its cell's two nodes), raised by a few ulps
+    /// for the rounding of the interpolation. Exactly zero where every such node is zero, and
+    /// `[0; 4]` when the interval misses `[lo, hi]`. Costs O(cells / 64 + 128).
+    pub fn max_on(&self, a: f32, b: f32) -> [f32; 4] {
+        let (a, b) = if a.is_nan() || b.is_nan() { (self.lo32, self.hi32) } else { (a.min(b), a.max(b)) };
+        let (a, b) = (a.max(self.lo32), b.min(self.hi32));
+        if a > b {
+            return [0.0; 4];
+        }
+        let m = self.node_max(self.cell(a), self.cell(b) + 1);
+        m.map(|v| if v > 0.0 { (v * (1.0 + 1e-6)).next_up() } else { 0.0 })
+    }
+
+    /// True when [`lookup`](Self::lookup) returns exactly `[0; 4]` for every `s` in `[a, b]`
+    /// (never true where lookup could be non-zero; see [`max_on`](Self::max_on)).
+    pub fn is_zero_on(&self, a: f32, b: f32) -> bool {
+        self.max_on(a, b) == [0.0; 4]
+    }
+
+    /// Channel-wise maximum of `table[j0..=j1]`.
+    fn node_max(&self, j0: usize, j1: usize) -> [f32; 4] {
+        let j1 = j1.min(self.table.len() - 1);
+        let fold = |m: [f32; 4], v: &[f32; 4]| -> [f32; 4] { std::array::from_fn(|k| m[k].max(v[k])) };
+        let (b0, b1) = (j0.div_ceil(BLOCK), (j1 + 1) / BLOCK); // whole blocks b0..b1
+        if b0 >= b1 {
+            return self.table[j0..=j1].iter().fold([0.0; 4], fold);
+        }
+        let m = self.table[j0..b0 * BLOCK].iter().fold([0.0; 4], fold);
+        let m = self.block_max[b0..b1].iter().fold(m, fold);
+        self.table[b1 * BLOCK..=j1].iter().fold(m, fold)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(range: [f64; 2]) -> TransferSpec {
+        TransferSpec {
+            scale: Scale::Linear,
+            range,
+            mode: Mode::EmissionAbsorption,
+            layers: vec![],
+            colormap: None,
+            points: vec![],
+            table_size: None,
+        }
+    }
+
+    fn layer(center: f64, width: f64) -> LayerSpec {
+        LayerSpec { center, width, color: Some([1.0, 0.5, 0.25]), colormap: None, emission: 2.0, absorption: 3.0 }
+    }
+
+    #[test]
+    fn colormap_sampling_interpolates_and_clamps() {
+        let t = &colormaps::VIRIDIS;
+        assert_eq!(sample_colormap(t, 0.0), t[0].map(f64::from));
+        assert_eq!(sample_colormap(t, -5.0), t[0].map(f64::from));
+        assert_eq!(sample_colormap(t, f64::NAN), t[0].map(f64::from));
+        assert_eq!(sample_colormap(t, 1.0), t[255].map(f64::from));
+        assert_eq!(sample_colormap(t, 7.0), t[255].map(f64::from));
+        let mid = sample_colormap(t, 10.5 / 255.0);
+        for c in 0..3 {
+            approx::assert_relative_eq!(mid[c], 0.5 * (t[10][c] as f64 + t[11][c] as f64), max_relative = 1e-12);
+        }
+        for name in colormaps::NAMES {
+            assert!(colormaps::by_name(name).is_some(), "{name}");
+        }
+        assert!(colormaps::by_name("nope").is_none());
+    }
+
+    #[test]
+    fn table_nodes_are_exact_at_nodes() {
+        let mut s = spec([0.0, 1.0]);
+        s.layers.push(layer(0.3, 0.1));
+        s.table_size = Some(11);
+        let tf = TransferFunction::from_spec(&s).unwrap();
+        assert_eq!(tf.table_size(), 11);
+        assert_eq!(tf.table.len(), 12);
+        assert_eq!(tf.table[10], tf.table[11]);
+        for i in 0..=10 {
+            let x = i as f64 / 10.0;
+            let e = tf.eval_exact(x);
+            let l = tf.lookup(x as f32);
+            for c in 0..4 {
+                approx::assert_relative_eq!(l[c] as f64, e[c], max_relative = 1e-5, epsilon = 1e-7);
+            }
+        }
+    }
+
+    #[test]
+    fn node_max_blocks_agree_with_scan() {
+        let mut s = spec([0.0, 1.0]);
+        s.layers.push(layer(0.3, 0.02));
+        s.layers.push(layer(0.8, 0.05));
+        s.table_size = Some(1000);
+        let tf = TransferFunction::from_spec(&s).unwrap();
+        let n = tf.table.len();
+        let mut x = 12345u64;
+        for _ in 0..2000 {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let j0 = (x >> 33) as usize % n;
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let j1 = j0 + (x >> 33) as usize % (n - j0);
+            let scan = tf.table[j0..=j1].iter().fold([0.0f32; 4], |m, v| std::array::from_fn(|k| m[k].max(v[k])));
+            assert_eq!(tf.node_max(j0, j1), scan, "{j0}..={j1}");
+        }
+    }
+
+    #[test]
+    fn f32_unrepresentable_ranges_are_rejected() {
+        assert!(TransferFunction::from_spec(&{
+            let mut s = spec([0.0, 1e300]);
+            s.layers.push(layer(0.0, 1.0));
+            s
+        })
+        .is_err());
+        assert!(TransferFunction::from_spec(&{
+            let mut s = spec([1.0, 1.0 + 1e-12]);
+            s.layers.push(layer(1.0, 1.0));
+            s
+        })
+        .is_err());
+    }
+}

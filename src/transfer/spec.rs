@@ -1,0 +1,105 @@
+//! The `[transfer]` table of a scene file, as serde types.
+//!
+//! These types only describe what was written; [`TransferFunction::from_spec`](super::TransferFunction::from_spec)
+//! validates them (finite ranges, positive widths, known colormaps, increasing points, …) and
+//! builds the runtime table. Every struct denies unknown fields, so a typo such as `colour = …`
+//! or `abosrption = …` is a parse error naming the key rather than a silently ignored setting.
+
+use serde::{Deserialize, Serialize};
+
+/// How field values are mapped to the scaled value `s` the transfer function is defined on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Scale {
+    /// `s = v` (scene files: `"linear"`).
+    #[serde(rename = "linear")]
+    Linear,
+    /// `s = log10(v)` (scene files: `"log"`, also accepted: `"log10"`).
+    #[serde(rename = "log", alias = "log10")]
+    Log10,
+}
+
+/// Whether the transfer function absorbs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// Emission and absorption (the default; `"emission-absorption"`).
+    #[default]
+    EmissionAbsorption,
+    /// Absorption forced to zero (`"emission-only"`): the image is the plain line integral of the
+    /// emission, independent of sample order, and comparable to a yt projection.
+    EmissionOnly,
+}
+
+/// The `[transfer]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransferSpec {
+    /// `"log"` or `"linear"`.
+    pub scale: Scale,
+    /// `[lo, hi]` in scaled units (log10 values when `scale = "log"`). Outside it the transfer
+    /// function is zero (transparent).
+    pub range: [f64; 2],
+    /// `"emission-absorption"` (default) or `"emission-only"`.
+    #[serde(default)]
+    pub mode: Mode,
+    /// Gaussian layers; they add.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub layers: Vec<LayerSpec>,
+    /// A continuous colormap component over the whole range.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub colormap: Option<ColormapSpec>,
+    /// Piecewise-linear control points, strictly increasing in `value`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub points: Vec<PointSpec>,
+    /// Number of nodes of the precomputed lookup table (default
+    /// [`DEFAULT_TABLE_SIZE`](super::DEFAULT_TABLE_SIZE)).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub table_size: Option<usize>,
+}
+
+/// A Gaussian layer: `ε_rgb(s) = emission · color · g(s)`, `κ(s) = absorption · g(s)` with
+/// `g(s) = exp(-(s - center)² / (2 width²))`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LayerSpec {
+    /// Centre in scaled units.
+    pub center: f64,
+    /// Standard deviation in scaled units (> 0). Note yt's `add_gaussian(location, w, …)` uses
+    /// `exp(-(x - x0)² / w)`, i.e. `w = 2 width²`.
+    pub width: f64,
+    /// Explicit RGB colour (components finite and ≥ 0). Give this or `colormap`, not both.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub color: Option<[f64; 3]>,
+    /// Take the colour from this colormap at the centre's position in the range.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub colormap: Option<String>,
+    /// Peak emission per unit length (multiplies `color`).
+    pub emission: f64,
+    /// Peak absorption per unit length.
+    pub absorption: f64,
+}
+
+/// The continuous colormap component: with `t = (s - lo) / (hi - lo)`,
+/// `ε_rgb(s) = emission · cmap(t)`, `κ(s) = absorption · t`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ColormapSpec {
+    /// One of [`colormaps::NAMES`](super::colormaps::NAMES).
+    pub name: String,
+    /// Emission per unit length multiplying the colormap's RGB.
+    pub emission: f64,
+    /// Absorption per unit length at the top of the range (it ramps linearly from 0 at `lo`).
+    pub absorption: f64,
+}
+
+/// A control point of the piecewise-linear component.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointSpec {
+    /// Position in scaled units.
+    pub value: f64,
+    /// RGB emission per unit length at `value`.
+    pub emission: [f64; 3],
+    /// Absorption per unit length at `value`.
+    pub absorption: f64,
+}

@@ -1,0 +1,526 @@
+//! The render core against exact answers: analytic integrals, convergence
+//! order, kD-tree properties, seam-free reconstruction, determinism, and the
+//! hard cases for numerical stability.
+
+mod common;
+
+use amrcast::amr::{synthetic, Field, FieldInfo, Hierarchy, IndexBox, Level, Selection};
+use amrcast::camera::{Camera, Frame, Lens, Perspective, Planar};
+use amrcast::integrate::{Integrator, Volume};
+use amrcast::kdtree::{KdTree, View};
+use amrcast::render::{prepare, render};
+use amrcast::transfer::{TransferFunction, TransferSpec};
+
+fn tf(toml_text: &str) -> TransferFunction {
+    let spec: TransferSpec = toml::from_str(toml_text).unwrap();
+    TransferFunction::from_spec(&spec).unwrap()
+}
+
+/// Constant ε (all channels) and κ over linear values 0..2.
+fn constant_tf(eps: f64, kappa: f64) -> TransferFunction {
+    tf(&format!(
+        "scale = \"linear\"\nrange = [0.0, 2.0]\npoints = [{{ value = 0.0, emission = [{eps}, {eps}, {eps}], absorption = {kappa} }}, \
+         {{ value = 2.0, emission = [{eps}, {eps}, {eps}], absorption = {kappa} }}]"
+    ))
+}
+
+fn exact(it: f64) -> Integrator {
+    Integrator { step_density: it, min_transmittance: 0.0 }
+}
+
+fn planar(focus: [f64; 3], forward: [f64; 3], up: [f64; 3], width: [f64; 3], res: [usize; 2]) -> Camera {
+    Camera { lens: Lens::Planar(Planar { focus, frame: Frame::new(forward, up).unwrap(), width }), resolution: res }
+}
+
+/// Face-on planar view of the unit cube along −z.
+fn face_on(res: usize) -> Camera {
+    planar([0.5, 0.5, 0.5], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 1.0, 2.0], [res, res])
+}
+
+/// A hierarchy with `f` sampled at the cell centres of the given boxes.
+fn sampled(
+    left: [f64; 3],
+    right: [f64; 3],
+    dims: [i64; 3],
+    levels: &[(i64, Vec<IndexBox>)],
+    f: &dyn Fn([f64; 3]) -> f64,
+) -> Hierarchy {
+    let mut h = Hierarchy {
+        domain_left: left,
+        domain_right: right,
+        domain_dims: dims,
+        length_unit: "code_length".into(),
+        levels: levels.iter().map(|(r, b)| Level { ratio: *r, boxes: b.clone() }).collect(),
+        fields: vec![],
+        source: "test".into(),
+    };
+    let data = (0..h.levels.len())
+        .map(|l| {
+            let dx = h.cell_size(l);
+            h.levels[l]
+                .boxes
+                .iter()
+                .map(|b| {
+                    let mut v = Vec::with_capacity(b.cells() as usize);
+                    for i in b.lo[0]..b.hi()[0] {
+                        for j in b.lo[1]..b.hi()[1] {
+                            for k in b.lo[2]..b.hi()[2] {
+                                let c = [i, j, k];
+                                v.push(f([0, 1, 2].map(|a| left[a] + (c[a] as f64 + 0.5) * dx[a])) as f32);
+                            }
+                        }
+                    }
+                    v
+                })
+                .collect()
+        })
+        .collect();
+    h.fields.push(Field { info: FieldInfo { name: "density".into(), units: String::new() }, levels: data });
+    h.validate().unwrap();
+    h
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    ((a - b) / b).abs()
+}
+
+#[test]
+fn constant_box_matches_the_analytic_solution() {
+    let h = synthetic::generate("constant:8", &Selection::all()).unwrap();
+    for (eps, kappa) in [(2.0, 1.0), (1.0, 3.5), (0.5, 1e-3)] {
+        let vol = prepare(&h, "density", constant_tf(eps, kappa)).unwrap();
+        let (img, _) = render(&vol, &face_on(16), &exact(2.0), false);
+        let want = eps / kappa * (1.0 - (-kappa).exp());
+        let want_a = 1.0 - (-kappa).exp();
+        let mut worst = 0f64;
+        for p in &img.rgba {
+            worst = worst.max(rel(p[0] as f64, want)).max(rel(p[3] as f64, want_a));
+        }
+        println!("constant box eps={eps} kappa={kappa}: max relative error {worst:.2e}");
+        assert!(worst < 1e-5, "eps={eps} kappa={kappa}: {worst:e}");
+    }
+}
+
+#[test]
+fn image_does_not_depend_on_depth_or_step_only_converges() {
+    let h = synthetic::generate("gauss:8", &Selection::all()).unwrap();
+    // A smooth transfer function whose range holds all the data: a colormap
+    // table has kinks every 1/256 of the range, and the cut to zero at the
+    // range's ends is a jump, either of which spoils the midpoint rule's order.
+    let smooth = "scale = \"log\"\nrange = [-4.0, 4.0]\nlayers = [{ center = 0.0, width = 1.5, color = [1.0, 0.8, 0.5], emission = 2.0, absorption = 3.0 }]";
+    let vol = prepare(&h, "density", tf(smooth)).unwrap();
+    let cam = |depth: f64| planar([0.5; 3], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 1.0, depth], [24, 24]);
+    let it = Integrator::default();
+    let (a, _) = render(&vol, &cam(1.5), &it, false);
+    let (b, _) = render(&vol, &cam(40.0), &it, false);
+    assert!(a.rgba == b.rgba, "image changed with the image-plane depth");
+    // Convergence: error against a dense reference falls at second order.
+    let (reference, _) = render(&vol, &cam(2.0), &exact(64.0), false);
+    let err = |d: f64| {
+        let (img, _) = render(&vol, &cam(2.0), &exact(d), false);
+        img.rgba.iter().zip(&reference.rgba).map(|(p, q)| (p[1] - q[1]).abs() as f64).sum::<f64>()
+            / img.rgba.len() as f64
+    };
+    let errs: Vec<f64> = [1.0, 2.0, 4.0, 8.0].iter().map(|&d| err(d)).collect();
+    let orders: Vec<f64> = errs.windows(2).map(|w| (w[0] / w[1]).log2()).collect();
+    println!("mean abs error at step densities 1, 2, 4, 8: {errs:?}; observed orders {orders:.2?}");
+    assert!(errs.windows(2).all(|w| w[1] < w[0]), "error must fall: {errs:?}");
+    let mean = orders.iter().sum::<f64>() / orders.len() as f64;
+    assert!((1.7..2.6).contains(&mean), "expected second order, got {orders:?}");
+}
+
+#[test]
+fn linear_field_projection_is_the_exact_line_integral() {
+    let h = synthetic::generate("linear:8", &Selection::all()).unwrap();
+    // ε = value (per unit length), emission only.
+    let t = tf("scale = \"linear\"\nrange = [0.0, 20.0]\nmode = \"emission-only\"\n\
+                points = [{ value = 0.0, emission = [0, 0, 0], absorption = 0.0 }, { value = 20.0, emission = [20, 20, 20], absorption = 0.0 }]");
+    let vol = prepare(&h, "density", t).unwrap();
+    let cam = face_on(20);
+    let (img, _) = render(&vol, &cam, &exact(1.0), false);
+    let mut worst = 0f64;
+    for y in 0..20 {
+        for x in 0..20 {
+            let r = cam.ray(x, y);
+            // ∫0^1 (1 + 2x + 3y + 4z) dz
+            let want = 1.0 + 2.0 * r.origin[0] + 3.0 * r.origin[1] + 2.0;
+            worst = worst.max(rel(img.pixel(x, y)[0] as f64, want));
+            assert_eq!(img.pixel(x, y)[3], 0.0, "emission-only has no opacity");
+        }
+    }
+    println!("linear projection: max relative error {worst:.2e}");
+    assert!(worst < 2e-6, "{worst:e}");
+}
+
+/// Checks the kD-tree invariants on `h`.
+fn check_tree(h: &Hierarchy) {
+    let t = KdTree::build(h);
+    let b = t.bricks();
+    let vol = |l: [f64; 3], r: [f64; 3]| (0..3).map(|a| r[a] - l[a]).product::<f64>();
+    let dom = vol(h.domain_left, h.domain_right);
+    let sum: f64 = b.iter().map(|x| vol(x.left_edge, x.right_edge)).sum();
+    assert!(rel(sum, dom) < 1e-12, "leaves must tile the domain: {sum} vs {dom}");
+    let finest = h.levels.len() - 1;
+    let gl = |x: &amrcast::kdtree::Brick| x.region;
+    for (i, x) in b.iter().enumerate() {
+        // Covered by its box, single resolution, nothing finer inside.
+        let r = h.refinement(finest) / h.refinement(x.level);
+        assert!(h.levels[x.level].boxes[x.box_index].refine(r).contains_box(&x.region));
+        assert!(x.cells.refine(r).contains_box(&x.region));
+        for (l, level) in h.levels.iter().enumerate().skip(x.level + 1) {
+            let r = h.refinement(finest) / h.refinement(l);
+            for fb in &level.boxes {
+                assert!(
+                    fb.refine(r).intersect(&gl(x)).is_empty(),
+                    "brick {i} (level {}) overlaps a level-{l} box",
+                    x.level
+                );
+            }
+        }
+        for y in &b[i + 1..] {
+            assert!(gl(x).intersect(&gl(y)).is_empty(), "bricks overlap");
+        }
+    }
+    // Visibility: for every pair (a before b) front to back there is a
+    // separating plane with the viewer on a's side — b cannot occlude a.
+    let mut seed = 12345u64;
+    let mut rnd = || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for trial in 0..12 {
+        let v = [rnd() * 3.0 - 1.0, rnd() * 3.0 - 1.0, rnd() * 3.0 - 1.0];
+        let view = if trial % 2 == 0 { View::Point(v) } else { View::Direction([v[0] - 0.5, v[1] - 0.5, v[2] - 0.5]) };
+        let order = t.order(view, true);
+        assert_eq!(order.len(), b.len());
+        for (n, &ia) in order.iter().enumerate() {
+            let a = &b[ia as usize];
+            for &ib in &order[n + 1..] {
+                let c = &b[ib as usize];
+                let ok = (0..3).any(|ax| match view {
+                    // A plane between them with the viewer on a's side.
+                    View::Point(p) => {
+                        (a.right_edge[ax] <= c.left_edge[ax] && p[ax] <= c.left_edge[ax])
+                            || (c.right_edge[ax] <= a.left_edge[ax] && p[ax] >= c.right_edge[ax])
+                    }
+                    View::Direction(d) => {
+                        (a.right_edge[ax] <= c.left_edge[ax] && d[ax] >= 0.0)
+                            || (c.right_edge[ax] <= a.left_edge[ax] && d[ax] <= 0.0)
+                    }
+                });
+                assert!(ok, "brick {ib} may occlude earlier brick {ia} from {view:?}");
+            }
+        }
+    }
+    // Load balancing: chunks cover every brick once, costs near equal.
+    for n in [1, 2, 3, 4, 7] {
+        let chunks = t.cost_chunks(View::Point([2.0, 0.3, -1.0]), n);
+        let mut all: Vec<u32> = chunks.iter().flatten().copied().collect();
+        all.sort_unstable();
+        assert_eq!(all, (0..b.len() as u32).collect::<Vec<_>>());
+        let subs = t.breadth_first_subtrees(n);
+        assert!(subs.len() <= n);
+        let mut all: Vec<u32> = subs.iter().flat_map(|&s| t.bricks_under(s)).collect();
+        all.sort_unstable();
+        assert_eq!(all, (0..b.len() as u32).collect::<Vec<_>>(), "subtrees partition the bricks");
+        assert_eq!(t.order_subtrees(&subs, View::Direction([0.0, 0.0, -1.0])).len(), subs.len());
+    }
+}
+
+#[test]
+fn kdtree_leaves_partition_the_domain_and_order_is_visibility_correct() {
+    for name in ["gauss:8", "gauss4:4", "linear:8", "constant:4"] {
+        check_tree(&synthetic::generate(name, &Selection::all()).unwrap());
+    }
+    let h = synthetic::generate("deep:8", &Selection { fields: None, max_level: Some(8) }).unwrap();
+    check_tree(&h);
+}
+
+#[test]
+fn no_seam_at_level_boundaries() {
+    // A smooth field; the fine box sits inside, its faces cutting coarse cells.
+    let f = |p: [f64; 3]| 1.0 + p[0] * p[0] + 0.5 * p[1] * p[1] + (3.0 * p[2]).sin();
+    let h = sampled(
+        [0.0; 3],
+        [1.0; 3],
+        [8, 8, 8],
+        &[(1, vec![IndexBox::new([0; 3], [8; 3])]), (2, vec![IndexBox::new([5, 4, 3], [7, 8, 9])])],
+        &f,
+    );
+    // Continuity of the reconstruction across every face of the fine box.
+    let vol = prepare(
+        &h,
+        "density",
+        tf("scale = \"linear\"\nrange = [0.0, 10.0]\nmode = \"emission-only\"\n\
+            points = [{ value = 0.0, emission = [0, 0, 0], absorption = 0.0 }, { value = 10.0, emission = [10, 10, 10], absorption = 0.0 }]"),
+    )
+    .unwrap();
+    let coarse = &vol.field.levels[0][0];
+    let fine = &vol.field.levels[1][0];
+    let (flo, fhi) = ([5.0 / 16.0, 4.0 / 16.0, 3.0 / 16.0], [12.0 / 16.0, 12.0 / 16.0, 12.0 / 16.0]);
+    let mut jump = 0f32;
+    for i in 0..=20 {
+        for j in 0..=20 {
+            let (u, v) = (i as f64 / 20.0, j as f64 / 20.0);
+            for ax in 0..3 {
+                for face in [flo[ax], fhi[ax]] {
+                    let mut p = [0.0; 3];
+                    p[ax] = face;
+                    p[(ax + 1) % 3] = flo[(ax + 1) % 3] + u * (fhi[(ax + 1) % 3] - flo[(ax + 1) % 3]);
+                    p[(ax + 2) % 3] = flo[(ax + 2) % 3] + v * (fhi[(ax + 2) % 3] - flo[(ax + 2) % 3]);
+                    jump = jump.max((coarse.sample(p) - fine.sample(p)).abs());
+                }
+            }
+        }
+    }
+    println!("largest jump across the level boundary: {jump:e}");
+    assert!(jump < 2e-6, "reconstruction jumps by {jump} across the level boundary");
+    // The projected image: error near the fine box's edges no larger than
+    // in the coarse interior.
+    let cam = face_on(64);
+    let (img, _) = render(&vol, &cam, &exact(4.0), false);
+    let (mut edge, mut interior) = (0f64, 0f64);
+    for y in 0..64 {
+        for x in 0..64 {
+            let o = cam.ray(x, y).origin;
+            let want = 1.0 + o[0] * o[0] + 0.5 * o[1] * o[1] + (1.0 - 3f64.cos()) / 3.0;
+            let e = (img.pixel(x, y)[0] as f64 - want).abs();
+            let near = |ax: usize| (o[ax] - flo[ax]).abs().min((o[ax] - fhi[ax]).abs()) < 1.0 / 8.0;
+            let inside = |ax: usize| o[ax] > flo[ax] - 1.0 / 8.0 && o[ax] < fhi[ax] + 1.0 / 8.0;
+            if (near(0) && inside(1)) || (near(1) && inside(0)) {
+                edge = edge.max(e);
+            } else if !inside(0) || !inside(1) {
+                interior = interior.max(e);
+            }
+        }
+    }
+    println!("seam test: max error near level boundary {edge:.3e}, coarse interior {interior:.3e}");
+    assert!(edge <= interior * 1.05, "boundary error {edge:e} exceeds interior {interior:e}");
+}
+
+#[test]
+fn threads_do_not_change_a_single_bit() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("s.toml");
+    std::fs::write(
+        &scene,
+        r#"[volume]
+file = "synthetic:gauss:12"
+field = "density"
+[transfer]
+scale = "log"
+range = [-3.0, 3.0]
+layers = [{ center = 1.0, width = 0.3, colormap = "magma", emission = 8.0, absorption = 2.0 }]
+[camera.p]
+type = "Camera"
+lens = "perspective"
+position = [1.3, 1.1, 1.9]
+focus = [0.5, 0.5, 0.5]
+fov = 40.0
+resolution = [48, 40]
+[[output]]
+camera = "p"
+path = "out.exr"
+pixel = "float"
+"#,
+    )
+    .unwrap();
+    let mut outs = Vec::new();
+    for threads in ["1", "2"] {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_amrcast"))
+            .args(["render", scene.to_str().unwrap(), "--quiet"])
+            .env("RAYON_NUM_THREADS", threads)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        outs.push(std::fs::read(d.path().join("out.exr")).unwrap());
+    }
+    assert!(outs[0] == outs[1], "1 and 2 threads gave different EXR files");
+}
+
+// ---- hard cases --------------------------------------------------------
+
+fn assert_finite(img: &amrcast::output::Image) {
+    for (i, p) in img.rgba.iter().enumerate() {
+        assert!(p.iter().all(|v| v.is_finite() && *v >= 0.0), "pixel {i} = {p:?}");
+    }
+}
+
+#[test]
+fn huge_and_tiny_optical_depths() {
+    // Optical depth 1e4 inside a single cell: I = ε/κ.
+    let one = sampled([0.0; 3], [1.0; 3], [1, 1, 1], &[(1, vec![IndexBox::new([0; 3], [1; 3])])], &|_| 1.0);
+    let vol = prepare(&one, "density", constant_tf(3.0, 1e4)).unwrap();
+    let (img, _) = render(&vol, &face_on(4), &Integrator::default(), false);
+    assert_finite(&img);
+    assert!(rel(img.rgba[5][0] as f64, 3.0 / 1e4) < 1e-5 && img.rgba[5][3] == 1.0, "{:?}", img.rgba[5]);
+    // Optical depth 1e-8 over the whole ray: I = ε L (1 - κL/2), alpha = κL.
+    let h = synthetic::generate("constant:4", &Selection::all()).unwrap();
+    let vol = prepare(&h, "density", constant_tf(2.0, 1e-8)).unwrap();
+    let (img, _) = render(&vol, &face_on(4), &Integrator::default(), false);
+    let p = img.rgba[0];
+    assert!(rel(p[0] as f64, 2.0 * (1.0 - 0.5e-8)) < 1e-6, "{p:?}");
+    assert!(rel(p[3] as f64, 1e-8) < 1e-4, "alpha {}", p[3]);
+}
+
+#[test]
+fn twenty_levels_deep() {
+    let h = synthetic::generate("deep", &Selection::all()).unwrap();
+    let h19 = h.cell_size(19)[0];
+    let b = h.levels[19].boxes[0];
+    let centre = [0, 1, 2].map(|a| (b.lo[a] as f64 + 4.0) * h19);
+    let t = tf("scale = \"log\"\nrange = [0.0, 8.0]\nmode = \"emission-only\"\ncolormap = { name = \"gray\", emission = 1.0, absorption = 0.0 }");
+    let vol = prepare(&h, "density", t).unwrap();
+    // A 16x16 view 4 finest cells wide, centred in the finest box.
+    // Rays only through the finest box (depth 8 cells), so the finest level
+    // is what the pixels show.
+    let cam = planar(centre, [0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [4.0 * h19, 4.0 * h19, 8.0 * h19], [16, 16]);
+    let (a, _) = render(&vol, &cam, &Integrator::default(), false);
+    let (b2, _) = render(&vol, &cam, &exact(8.0), false);
+    assert_finite(&a);
+    let diff = a.rgba.iter().zip(&b2.rgba).map(|(p, q)| rel(p[0] as f64, q[0] as f64)).fold(0.0, f64::max);
+    // Pixels 1/4 of a finest cell apart must differ (up to the field's
+    // radial symmetry): the finest level is resolved, not lost to rounding.
+    let mut bits: Vec<u32> = a.rgba.iter().map(|p| p[0].to_bits()).collect();
+    bits.sort_unstable();
+    bits.dedup();
+    println!("20 levels: default vs 4x step density differ by {diff:.2e}; {} distinct pixel values of 256", bits.len());
+    assert!(diff < 1e-2 && bits.len() > 64 && a.rgba[0][0] > 0.0);
+}
+
+#[test]
+fn rays_on_faces_split_planes_and_grazing() {
+    // Constant data on a many-brick hierarchy: every ray sees the same.
+    let mut h = synthetic::generate("gauss:8", &Selection::all()).unwrap();
+    for f in &mut h.fields {
+        f.levels.iter_mut().flatten().flatten().for_each(|v| *v = 1.0);
+    }
+    let vol = prepare(&h, "density", constant_tf(1.0, 2.0)).unwrap();
+    assert!(vol.tree.bricks().len() > 10);
+    let want = 0.5 * (1.0 - (-2.0f64).exp());
+    // 16 pixels: centres at (2i+1)/32, on level-2 cell faces and split planes.
+    let (img, _) = render(&vol, &face_on(16), &exact(2.0), false);
+    assert_finite(&img);
+    for p in &img.rgba {
+        assert!(rel(p[0] as f64, want) < 1e-5, "{p:?} vs {want}");
+    }
+    // Rays lying in the domain's upper and lower faces count too.
+    let on_face = planar([0.5, 1.0, 0.5], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 2.0], [8, 1]);
+    let (img, _) = render(&vol, &on_face, &exact(2.0), false);
+    assert!(img.rgba.iter().all(|p| rel(p[0] as f64, want) < 1e-5), "upper face: {:?}", img.rgba);
+    // Grazing: nearly parallel to x, through the whole 1-unit cube.
+    let d = [1.0, 1e-9, -1e-12];
+    let graze = planar([0.5; 3], d, [0.0, 1.0, 0.0], [0.5, 0.5, 3.0], [8, 8]);
+    let (img, _) = render(&vol, &graze, &exact(2.0), false);
+    assert_finite(&img);
+    assert!(img.rgba.iter().all(|p| rel(p[0] as f64, want) < 1e-5), "grazing");
+}
+
+#[test]
+fn camera_inside_the_volume_and_inside_a_brick() {
+    let h = synthetic::generate("gauss:8", &Selection::all()).unwrap();
+    let mut h1 = h.clone();
+    for f in &mut h1.fields {
+        f.levels.iter_mut().flatten().flatten().for_each(|v| *v = 1.0);
+    }
+    let t = tf("scale = \"linear\"\nrange = [0.0, 2.0]\nmode = \"emission-only\"\n\
+                points = [{ value = 0.0, emission = [1, 1, 1], absorption = 0.0 }, { value = 2.0, emission = [1, 1, 1], absorption = 0.0 }]");
+    let vol = prepare(&h1, "density", t).unwrap();
+    let pos = [0.55, 0.45, 0.52]; // inside a level-2 brick
+    let cam = Camera {
+        lens: Lens::Perspective(Perspective {
+            position: pos,
+            frame: Frame::new([0.3, -0.2, -1.0], [0.0, 1.0, 0.0]).unwrap(),
+            focal_length: 10.0,
+            aperture: [20.0, 20.0],
+            aperture_offset: [0.0, 0.0],
+            clipping_range: [0.0, f64::INFINITY],
+        }),
+        resolution: [12, 12],
+    };
+    let (img, _) = render(&vol, &cam, &exact(2.0), false);
+    for y in 0..12 {
+        for x in 0..12 {
+            let r = cam.ray(x, y);
+            // ε = 1: I = distance from the camera to the cube's exit.
+            let exit = (0..3)
+                .map(|a| {
+                    if r.dir[a] > 0.0 {
+                        (1.0 - pos[a]) / r.dir[a]
+                    } else if r.dir[a] < 0.0 {
+                        -pos[a] / r.dir[a]
+                    } else {
+                        f64::INFINITY
+                    }
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert!(rel(img.pixel(x, y)[0] as f64, exit) < 1e-5, "({x},{y}): {} vs {exit}", img.pixel(x, y)[0]);
+        }
+    }
+}
+
+#[test]
+fn extreme_values_nan_and_empty() {
+    // 1e-30 .. 1e30, linear in log10 along x: log-scale reconstruction exact.
+    let h = sampled([0.0; 3], [1.0; 3], [8, 8, 8], &[(1, vec![IndexBox::new([0; 3], [8; 3])])], &|p| {
+        10f64.powf(-30.0 + 60.0 * p[0])
+    });
+    let t = tf("scale = \"log\"\nrange = [-40.0, 40.0]\nmode = \"emission-only\"\n\
+                points = [{ value = -40.0, emission = [0, 0, 0], absorption = 0.0 }, { value = 40.0, emission = [80, 80, 80], absorption = 0.0 }]");
+    let vol = prepare(&h, "density", t).unwrap();
+    let cam = face_on(8);
+    let (img, _) = render(&vol, &cam, &exact(1.0), false);
+    assert_finite(&img);
+    for x in 0..8 {
+        let o = cam.ray(x, 3).origin;
+        let want = 40.0 + (-30.0 + 60.0 * o[0]); // ε = s + 40, along z constant
+        assert!(rel(img.pixel(x, 3)[0] as f64, want) < 1e-5, "x={x}: {} vs {want}", img.pixel(x, 3)[0]);
+    }
+    // NaN, Inf, zeros and negatives under a log scale never leak NaN.
+    let mut h2 = synthetic::generate("gauss:8", &Selection::all()).unwrap();
+    let v = &mut h2.fields[0].levels[1][0];
+    for (i, x) in v.iter_mut().enumerate() {
+        *x = [f32::NAN, f32::INFINITY, 0.0, -1.0, f32::NEG_INFINITY, *x][i % 6];
+    }
+    let vol = prepare(
+        &h2,
+        "density",
+        tf("scale = \"log\"\nrange = [-3.0, 3.0]\ncolormap = { name = \"plasma\", emission = 3.0, absorption = 2.0 }"),
+    )
+    .unwrap();
+    let (img, _) = render(&vol, &face_on(32), &Integrator::default(), false);
+    assert_finite(&img);
+    // An empty volume: the transfer function maps everything to nothing.
+    let vol = prepare(
+        &h,
+        "density",
+        tf("scale = \"log\"\nrange = [50.0, 60.0]\ncolormap = { name = \"plasma\", emission = 3.0, absorption = 2.0 }"),
+    )
+    .unwrap();
+    let (img, _) = render(&vol, &face_on(8), &Integrator::default(), false);
+    assert!(img.rgba.iter().all(|p| *p == [0.0; 4]));
+}
+
+#[test]
+fn non_cubic_domain_and_ratio_four() {
+    let h = sampled(
+        [-2.0, 0.0, 10.0],
+        [2.0, 1.0, 10.5],
+        [8, 4, 3],
+        &[(1, vec![IndexBox::new([0; 3], [8, 4, 3])])],
+        &|_| 1.0,
+    );
+    let vol: Volume = prepare(&h, "density", constant_tf(1.0, 2.0)).unwrap();
+    let cam = planar([0.0, 0.5, 10.25], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [4.0, 1.0, 2.0], [16, 4]);
+    let (img, _) = render(&vol, &cam, &exact(2.0), false);
+    let want = 0.5 * (1.0 - (-1.0f64).exp()); // depth 0.5
+    assert!(img.rgba.iter().all(|p| rel(p[0] as f64, want) < 1e-5), "{:?}", img.rgba[0]);
+    let mut h4 = synthetic::generate("gauss4:4", &Selection::all()).unwrap();
+    for f in &mut h4.fields {
+        f.levels.iter_mut().flatten().flatten().for_each(|v| *v = 1.0);
+    }
+    let vol = prepare(&h4, "density", constant_tf(1.0, 2.0)).unwrap();
+    let (img, _) = render(&vol, &face_on(16), &exact(2.0), false);
+    let want = 0.5 * (1.0 - (-2.0f64).exp());
+    assert!(img.rgba.iter().all(|p| rel(p[0] as f64, want) < 1e-5));
+}
