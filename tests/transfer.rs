@@ -375,33 +375,22 @@ fn default_table_meets_the_narrow_gaussian_error_budget() {
     assert!(err < 1.1 * h_over_w * h_over_w / 8.0 + 1e-5, "{err}");
 }
 
-/// The study quoted in docs/transfer.md: `cargo test --release --test transfer -- --ignored --nocapture`.
+/// The study quoted in docs/transfer.md (`cargo test --test transfer table_size_study -- --nocapture`):
+/// the table error falls as (h/w)^2/8, four times per doubling.
 #[test]
-#[ignore]
 fn table_size_study() {
     println!("| table_size | h/width | max abs error / peak | (h/w)^2/8 |");
     println!("|---:|---:|---:|---:|");
+    let mut last = f64::INFINITY;
     for n in [256usize, 512, 1024, 2048, 4096, 8192, 16384] {
         let h_over_w = 1.0 / ((n - 1) as f64 * 0.005);
         let err = gaussian_table_error(n, 0.005);
         println!("| {n} | {h_over_w:.4} | {err:.3e} | {:.3e} |", h_over_w * h_over_w / 8.0);
-    }
-    // Lookup throughput, for orientation (an L1-resident batch of scattered s, 20 % outside the range).
-    let tf = build(EXAMPLE).unwrap();
-    let xs: Vec<f32> = (0..4096).map(|i| -4.0 + 8.0 * ((i * 2477) % 4096) as f32 / 4096.0).collect();
-    let reps = 5000;
-    let t = std::time::Instant::now();
-    let mut acc = [0.0f32; 4];
-    for _ in 0..reps {
-        for &x in &xs {
-            let v = tf.lookup(std::hint::black_box(x));
-            for c in 0..4 {
-                acc[c] += v[c];
-            }
+        if n <= 4096 {
+            assert!(err < last / 3.0 && err > last / 5.0 || last.is_infinite(), "table {n}: {err} after {last}");
         }
+        last = err;
     }
-    let ns = t.elapsed().as_secs_f64() * 1e9 / (reps as f64 * xs.len() as f64);
-    println!("lookup: {ns:.2} ns per call (table of {}) {acc:?}", tf.table_size());
 }
 
 /// Random intervals: max_on bounds every lookup on a dense sampling, and is_zero_on implies
