@@ -4,7 +4,7 @@
 
 mod common;
 
-use amrcast::amr::{synthetic, Field, FieldInfo, Hierarchy, IndexBox, Level, Selection};
+use amrcast::amr::{synthetic, Hierarchy, IndexBox, Level, Selection};
 use amrcast::camera::{Camera, Frame, Lens, Perspective, Planar};
 use amrcast::integrate::{Integrator, Volume};
 use amrcast::kdtree::{KdTree, View};
@@ -43,7 +43,7 @@ fn sampled(
     right: [f64; 3],
     dims: [i64; 3],
     levels: &[(i64, Vec<IndexBox>)],
-    f: &dyn Fn([f64; 3]) -> f64,
+    f: &(dyn Fn([f64; 3]) -> f64 + Sync),
 ) -> Hierarchy {
     let mut h = Hierarchy {
         domain_left: left,
@@ -54,28 +54,7 @@ fn sampled(
         fields: vec![],
         source: "test".into(),
     };
-    let data = (0..h.levels.len())
-        .map(|l| {
-            let dx = h.cell_size(l);
-            h.levels[l]
-                .boxes
-                .iter()
-                .map(|b| {
-                    let mut v = Vec::with_capacity(b.cells() as usize);
-                    for i in b.lo[0]..b.hi()[0] {
-                        for j in b.lo[1]..b.hi()[1] {
-                            for k in b.lo[2]..b.hi()[2] {
-                                let c = [i, j, k];
-                                v.push(f([0, 1, 2].map(|a| left[a] + (c[a] as f64 + 0.5) * dx[a])) as f32);
-                            }
-                        }
-                    }
-                    v
-                })
-                .collect()
-        })
-        .collect();
-    h.fields.push(Field { info: FieldInfo { name: "density".into(), units: String::new() }, levels: data });
+    h.fields.push(synthetic::sample(&h, "density", "", f));
     h.validate().unwrap();
     h
 }

@@ -111,7 +111,7 @@ fn nested_blob(base: i64, ratio: i64) -> Hierarchy {
     ];
     let mut h = skeleton(n0, levels);
     h.fields =
-        vec![sample(&h, "density", "code_density", gauss_density), sample(&h, "temperature", "K", gauss_temperature)];
+        vec![sample(&h, "density", "code_density", &gauss_density), sample(&h, "temperature", "K", &gauss_temperature)];
     h
 }
 
@@ -124,14 +124,14 @@ fn linear(base: i64) -> Hierarchy {
         Level { ratio: 2, boxes: vec![frac_box(n1, [0.45, 0.2, 0.3], [1.0, 0.7, 0.8])] },
     ];
     let mut h = skeleton(n0, levels);
-    h.fields = vec![sample(&h, "density", "code_density", linear_density)];
+    h.fields = vec![sample(&h, "density", "code_density", &linear_density)];
     h
 }
 
 fn constant(base: i64) -> Hierarchy {
     let n0 = [base; 3];
     let mut h = skeleton(n0, vec![Level { ratio: 1, boxes: vec![IndexBox::new([0; 3], n0)] }]);
-    h.fields = vec![sample(&h, "density", "code_density", |_| 1.0)];
+    h.fields = vec![sample(&h, "density", "code_density", &|_| 1.0)];
     h
 }
 
@@ -145,7 +145,7 @@ fn deep(edge: i64) -> Hierarchy {
         levels.push(Level { ratio: 2, boxes: vec![IndexBox::new(lo, [edge; 3])] });
     }
     let mut h = skeleton(n0, levels);
-    h.fields = vec![sample(&h, "density", "code_density", deep_density)];
+    h.fields = vec![sample(&h, "density", "code_density", &deep_density)];
     h
 }
 
@@ -161,8 +161,10 @@ fn skeleton(domain_dims: [i64; 3], levels: Vec<Level>) -> Hierarchy {
     }
 }
 
-/// Evaluates `f` at every cell centre of every box, in parallel over x slabs.
-fn sample(h: &Hierarchy, name: &str, units: &str, f: fn([f64; 3]) -> f64) -> Field {
+/// Evaluates `f` at every cell centre of every box of `h` (in parallel over
+/// x slabs): the field every synthetic dataset is made of, and a way for
+/// tests to put any analytic function on any hierarchy.
+pub fn sample(h: &Hierarchy, name: &str, units: &str, f: &(dyn Fn([f64; 3]) -> f64 + Sync)) -> Field {
     let levels = (0..h.levels.len())
         .map(|l| {
             let dx = h.cell_size(l);
