@@ -1,0 +1,272 @@
+#!/usr/bin/env python3
+"""The yt peer for the render benchmarks (tools/bench-render, docs/performance.md).
+
+Usage:
+    python3 tools/yt_render.py make OUT.gdf [--base 64]
+    python3 tools/yt_render.py project GDF OUT.npy [camera options] [--threads N] [--repeat R]
+    python3 tools/yt_render.py render GDF OUT_PREFIX --tf TF.json --samples 1,2,5 [camera options]
+                                      [--threads 1,2] [--repeat R]
+
+Camera options (the plane-parallel camera, in code units, written the way amrcast's
+scene files are, so both renderers get the same numbers):
+    --center X Y Z      focus / image-plane centre (default 0.5 0.5 0.5)
+    --normal X Y Z      view direction, from the camera into the scene (default 0 0 -1)
+    --north X Y Z       up vector (default 0 1 0)
+    --width W           image-plane width = height, yt's meaning: the span from the
+                        first to the last ray (see "Conventions" below)
+    --depth D           image-plane depth (default 1)
+    --res N             N x N pixels (default 512)
+
+Sub-commands
+  make     Writes the benchmark dataset as GDF: the layout of amrcast's
+           synthetic:gauss:BASE (3 levels, ratio 2; the same log-Gaussian density at
+           cell centres, rounded to float32 as amrcast's generator stores it) built with
+           yt.load_amr_grids and written with write_to_gdf.  One change: yt requires a
+           fine grid's left edge on a parent cell edge (YTIllDefinedAMR otherwise), and
+           synthetic:gauss forces its box starts odd, so each box start is rounded down
+           to even (one fine cell lower); box ends are kept.  amrcast renders this same
+           GDF, so both renderers see identical cells.
+  project  yt.off_axis_projection(ds, center, normal, width, N, ("gdf", "density"),
+           north_vector=north, depth=D): the line integral of density, converted to
+           code units (code_mass/code_length**2).  Times the call (3x by default; each
+           call reads the grids again, yt clears them per grid).
+  render   The yt volume-rendering Scene: KDTreeVolumeSource on ("gdf", "density"),
+           log10 field, a ColorTransferFunction (grey_opacity=True) with the Gaussian
+           layers of TF.json, the PlaneParallelLens camera.  One process loads and
+           builds the kD-tree bricks once (the first render, reported as "prepare"),
+           then renders each num_samples value (yt's samples per cell crossed,
+           VolumeSource.num_samples, default 10) at each thread count R times.
+
+TF.json: {"range": [lo, hi], "layers": [{"center": c, "width": w, "color": [r, g, b],
+"emission": e, "absorption": a}, ...]} with amrcast's meanings (log10 units, width =
+standard deviation, emission and absorption per unit length).  Translated to yt:
+add_gaussian(c, 2 w^2, [r e D, g e D, b e D, a D]) because yt's sampler measures the
+path in units of the camera depth D (t runs 0..1 over the depth) and writes the
+Gaussian as exp(-(x - c)^2 / w_yt).  yt takes the maximum of overlapping Gaussians,
+amrcast their sum; the layers here are many widths apart, so the two agree.
+
+Output: every image is saved as a float64 .npy of shape (N, N) (project) or (N, N, 3)
+(render: premultiplied RGB, like amrcast's EXR), already put into amrcast's pixel
+layout: row 0 = top of the image (largest "north"), column 0 = left (smallest
+normal x north).  yt's own array is image[i, j] with i along yt's east vector
+(north x normal, which is amrcast's -right) and j along north, so the conversion is
+    ours = transpose(yt[::-1, ::-1])            (--raw keeps yt's array).
+Timings are printed one JSON object per line on stdout.
+
+Conventions compensated (see docs/performance.md):
+  * yt's plane-parallel rays run through x_i = -W/2 + W i/(N-1), i = 0..N-1 (the
+    first and last rays on the edges of the width); amrcast's go through pixel
+    centres, x_i = W' ((i + 1/2)/N - 1/2).  The same rays need W' = W N / (N - 1).
+  * yt puts the camera at center - D normal and steps rays along +normal, but
+    composites each new sample *in front of* what it has (rgba = dt e + (1 - dt a) rgba,
+    bricks near the camera first): its emission-absorption image is the one seen
+    from the far side (laid out as seen from the near side).  Projections do not care.
+"""
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+# amrcast's src/amr/synthetic.rs
+BLOB_CENTRE = np.array([0.53, 0.47, 0.51])
+BLOB_SIGMA = 0.12
+LEVEL_BOXES = [
+    [([0.27, 0.24, 0.26], [0.79, 0.71, 0.77])],
+    [([0.36, 0.33, 0.35], [0.53, 0.61, 0.66]), ([0.53, 0.31, 0.37], [0.69, 0.59, 0.64])],
+]
+
+
+def gauss_density(x, y, z):
+    r2 = (x - BLOB_CENTRE[0]) ** 2 + (y - BLOB_CENTRE[1]) ** 2 + (z - BLOB_CENTRE[2]) ** 2
+    return 10.0 ** (-3.0 + 6.0 * np.exp(-r2 / (2.0 * BLOB_SIGMA * BLOB_SIGMA)))
+
+
+def frac_box(n, lo_f, hi_f):
+    """synthetic.rs frac_box (start forced odd), then the start rounded down to even."""
+    lo = [(int(round(lo_f[a] * n)) | 1) for a in range(3)]
+    hi = [min(int(round(hi_f[a] * n)), n) for a in range(3)]
+    lo = [v & ~1 for v in lo]
+    return lo, [hi[a] - lo[a] for a in range(3)]
+
+
+def make(args):
+    import yt
+    from yt.utilities.grid_data_format.writer import write_to_gdf
+
+    yt.set_log_level(40)
+    base = args.base
+    boxes = [(0, [0, 0, 0], [base] * 3)]
+    for lev, bl in enumerate(LEVEL_BOXES, start=1):
+        for lo_f, hi_f in bl:
+            lo, dims = frac_box(base * 2**lev, lo_f, hi_f)
+            boxes.append((lev, lo, dims))
+    grids = []
+    cells = 0
+    for lev, lo, dims in boxes:
+        dx = 1.0 / (base * 2**lev)
+        c = [(lo[a] + np.arange(dims[a]) + 0.5) * dx for a in range(3)]
+        x, y, z = np.meshgrid(*c, indexing="ij")
+        rho = gauss_density(x, y, z).astype(np.float32).astype(np.float64)
+        le = np.array(lo) * dx
+        grids.append(
+            dict(
+                left_edge=le,
+                right_edge=le + np.array(dims) * dx,
+                level=lev,
+                dimensions=np.array(dims),
+                density=(rho, "code_mass/code_length**3"),
+            )
+        )
+        cells += int(np.prod(dims))
+    ds = yt.load_amr_grids(
+        grids,
+        np.array([base] * 3),
+        bbox=np.array([[0.0, 1.0]] * 3),
+        refine_by=2,
+        periodicity=(False, False, False),
+    )
+    write_to_gdf(ds, args.out, overwrite=True)
+    print(json.dumps({"wrote": args.out, "cells": cells, "boxes": [[l, lo, d] for l, lo, d in boxes]}))
+
+
+def to_ours(img, raw):
+    img = np.asarray(img, dtype=np.float64)
+    return img if raw else np.ascontiguousarray(np.swapaxes(img[::-1, ::-1], 0, 1))
+
+
+def load(path):
+    import yt
+
+    yt.set_log_level(40)
+    t0 = time.perf_counter()
+    ds = yt.load(path)
+    ds.index
+    return ds, time.perf_counter() - t0
+
+
+def unit(v):
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+def project(args):
+    import yt
+
+    ds, t_load = load(args.gdf)
+    centre = ds.arr(args.center, "code_length")
+    width = ds.arr([args.width, args.width, args.depth], "code_length")
+    times = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        im = yt.off_axis_projection(
+            ds,
+            centre,
+            unit(args.normal),
+            width,
+            args.res,
+            ("gdf", "density"),
+            north_vector=unit(args.north),
+            num_threads=args.threads,
+        )
+        times.append(time.perf_counter() - t0)
+    img = im.to("code_mass/code_length**2").d
+    np.save(args.out, to_ours(img, args.raw))
+    print(json.dumps({"what": "off_axis_projection", "load_s": t_load, "threads": args.threads,
+                      "res": args.res, "times_s": times, "out": args.out}))
+
+
+def render(args):
+    from yt.visualization.volume_rendering.api import ColorTransferFunction, Scene
+    from yt.visualization.volume_rendering.render_source import KDTreeVolumeSource
+
+    with open(args.tf) as fh:
+        spec = json.load(fh)
+    ds, t_load = load(args.gdf)
+    D = args.depth
+    lo, hi = spec["range"]
+    tf = ColorTransferFunction((lo, hi), nbins=args.nbins, grey_opacity=True)
+    for layer in spec["layers"]:
+        e, a = layer["emission"], layer["absorption"]
+        r, g, b = layer["color"]
+        tf.add_gaussian(layer["center"], 2.0 * layer["width"] ** 2, [r * e * D, g * e * D, b * e * D, a * D])
+
+    sc = Scene()
+    src = KDTreeVolumeSource(ds.all_data(), ("gdf", "density"))
+    src.set_log(True)
+    src.set_transfer_function(tf)
+    sc.add_source(src)
+    cam = sc.add_camera(ds, lens_type="plane-parallel")
+    cam.resolution = (args.res, args.res)
+    cam.set_width(ds.arr([args.width, args.width, D], "code_length"))
+    normal = unit(args.normal)
+    centre = ds.arr(args.center, "code_length")
+    cam.position = centre - ds.arr(D * normal, "code_length")
+    cam.focus = centre
+    cam.switch_orientation(normal, unit(args.north))
+
+    samples = [int(s) for s in args.samples.split(",")]
+    threads = [int(t) for t in args.threads.split(",")]
+    # First render: builds the kD-tree bricks (vertex-centred data) once.
+    src.num_samples = samples[0]
+    src.num_threads = threads[0]
+    t0 = time.perf_counter()
+    sc.render()
+    t_first = time.perf_counter() - t0
+    print(json.dumps({"what": "prepare", "load_s": t_load, "first_render_s": t_first,
+                      "num_samples": samples[0], "threads": threads[0], "res": args.res}), flush=True)
+    for n in samples:
+        for th in threads:
+            src.num_samples = n
+            src.num_threads = th
+            times = []
+            for _ in range(args.repeat):
+                t0 = time.perf_counter()
+                im = sc.render()
+                times.append(time.perf_counter() - t0)
+            out = f"{args.out}.s{n}.npy"
+            np.save(out, to_ours(np.asarray(im)[:, :, :3], args.raw))
+            print(json.dumps({"what": "volume_render", "num_samples": n, "threads": th, "res": args.res,
+                              "times_s": times, "out": out}), flush=True)
+
+
+def camera_args(p):
+    p.add_argument("--center", type=float, nargs=3, default=[0.5, 0.5, 0.5])
+    p.add_argument("--normal", type=float, nargs=3, default=[0.0, 0.0, -1.0])
+    p.add_argument("--north", type=float, nargs=3, default=[0.0, 1.0, 0.0])
+    p.add_argument("--width", type=float, default=1.0)
+    p.add_argument("--depth", type=float, default=1.0)
+    p.add_argument("--res", type=int, default=512)
+    p.add_argument("--raw", action="store_true", help="save yt's own array layout")
+
+
+def main(argv):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("make")
+    p.add_argument("out")
+    p.add_argument("--base", type=int, default=64)
+    p = sub.add_parser("project")
+    p.add_argument("gdf")
+    p.add_argument("out")
+    camera_args(p)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--repeat", type=int, default=3)
+    p = sub.add_parser("render")
+    p.add_argument("gdf")
+    p.add_argument("out", help="prefix; writes OUT.s<num_samples>.npy")
+    camera_args(p)
+    p.add_argument("--tf", required=True)
+    p.add_argument("--samples", default="10")
+    p.add_argument("--threads", default="1")
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--nbins", type=int, default=4096)
+    args = ap.parse_args(argv[1:])
+    {"make": make, "project": project, "render": render}[args.cmd](args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
