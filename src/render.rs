@@ -43,9 +43,11 @@ pub fn render(vol: &Volume, cam: &Camera, it: &Integrator, progress: bool) -> (I
             let mut n = 0;
             for (i, p) in px.iter_mut().enumerate() {
                 let (x, y) = (i % w, band * ROWS + i / w);
-                let r = vol.integrate(&cam.ray(x, y), it);
-                n += r.samples;
-                *p = [r.rgb[0] as f32, r.rgb[1] as f32, r.rgb[2] as f32, r.alpha() as f32];
+                if let Some(ray) = cam.ray(x, y) {
+                    let r = vol.integrate(&ray, it);
+                    n += r.samples;
+                    *p = [r.rgb[0] as f32, r.rgb[1] as f32, r.rgb[2] as f32, r.alpha() as f32];
+                }
             }
             bar.inc();
             n

@@ -335,7 +335,7 @@ fn build_camera(c: &CameraSpec, (lo, hi): ([f64; 3], [f64; 3])) -> anyhow::Resul
             })
         }
     };
-    Ok(Camera { lens, resolution: c.resolution })
+    Ok(Camera::new(lens, c.resolution))
 }
 
 #[cfg(test)]

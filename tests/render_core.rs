@@ -29,7 +29,7 @@ fn exact(it: f64) -> Integrator {
 }
 
 fn planar(focus: [f64; 3], forward: [f64; 3], up: [f64; 3], width: [f64; 3], res: [usize; 2]) -> Camera {
-    Camera { lens: Lens::Planar(Planar { focus, frame: Frame::new(forward, up).unwrap(), width }), resolution: res }
+    Camera::new(Lens::Planar(Planar { focus, frame: Frame::new(forward, up).unwrap(), width }), res)
 }
 
 /// Face-on planar view of the unit cube along −z.
@@ -120,7 +120,7 @@ fn linear_field_projection_is_the_exact_line_integral() {
     let mut worst = 0f64;
     for y in 0..20 {
         for x in 0..20 {
-            let r = cam.ray(x, y);
+            let r = cam.ray(x, y).unwrap();
             // ∫0^1 (1 + 2x + 3y + 4z) dz
             let want = 1.0 + 2.0 * r.origin[0] + 3.0 * r.origin[1] + 2.0;
             worst = worst.max(rel(img.pixel(x, y)[0] as f64, want));
@@ -261,7 +261,7 @@ fn no_seam_at_level_boundaries() {
     let (mut edge, mut interior) = (0f64, 0f64);
     for y in 0..64 {
         for x in 0..64 {
-            let o = cam.ray(x, y).origin;
+            let o = cam.ray(x, y).unwrap().origin;
             let want = 1.0 + o[0] * o[0] + 0.5 * o[1] * o[1] + (1.0 - 3f64.cos()) / 3.0;
             let e = (img.pixel(x, y)[0] as f64 - want).abs();
             let near = |ax: usize| (o[ax] - flo[ax]).abs().min((o[ax] - fhi[ax]).abs()) < 1.0 / 8.0;
@@ -406,8 +406,8 @@ fn camera_inside_the_volume_and_inside_a_brick() {
                 points = [{ value = 0.0, emission = [1, 1, 1], absorption = 0.0 }, { value = 2.0, emission = [1, 1, 1], absorption = 0.0 }]");
     let vol = prepare(&h1, "density", t).unwrap();
     let pos = [0.55, 0.45, 0.52]; // inside a level-2 brick
-    let cam = Camera {
-        lens: Lens::Perspective(Perspective {
+    let cam = Camera::new(
+        Lens::Perspective(Perspective {
             position: pos,
             frame: Frame::new([0.3, -0.2, -1.0], [0.0, 1.0, 0.0]).unwrap(),
             focal_length: 10.0,
@@ -415,12 +415,12 @@ fn camera_inside_the_volume_and_inside_a_brick() {
             aperture_offset: [0.0, 0.0],
             clipping_range: [0.0, f64::INFINITY],
         }),
-        resolution: [12, 12],
-    };
+        [12, 12],
+    );
     let (img, _) = render(&vol, &cam, &exact(2.0), false);
     for y in 0..12 {
         for x in 0..12 {
-            let r = cam.ray(x, y);
+            let r = cam.ray(x, y).unwrap();
             // ε = 1: I = distance from the camera to the cube's exit.
             let exit = (0..3)
                 .map(|a| {
@@ -451,7 +451,7 @@ fn extreme_values_nan_and_empty() {
     let (img, _) = render(&vol, &cam, &exact(1.0), false);
     assert_finite(&img);
     for x in 0..8 {
-        let o = cam.ray(x, 3).origin;
+        let o = cam.ray(x, 3).unwrap().origin;
         let want = 40.0 + (-30.0 + 60.0 * o[0]); // ε = s + 40, along z constant
         assert!(rel(img.pixel(x, 3)[0] as f64, want) < 1e-5, "x={x}: {} vs {want}", img.pixel(x, 3)[0]);
     }

@@ -14,6 +14,22 @@
 //!   `x ∈ [(−hAp/2 + hOff)/fl, (hAp/2 + hOff)/fl]`, `y` likewise with the
 //!   vertical aperture and offset; rays are clipped to the clipping range,
 //!   measured along the view axis.
+//! - [`Fisheye`]: the dome-master projection. A square frame whose inscribed
+//!   circle is the dome: equidistant (the angle from the view direction grows
+//!   linearly with the distance from the centre), `fov` across the circle
+//!   (180° default), the view direction (the dome's zenith) at the centre,
+//!   the camera's `up` towards the top edge, so the bottom edge is the front
+//!   of the dome; `tilt` turns the zenith towards the front. Pixels outside
+//!   the circle have no ray (transparent).
+//! - [`Equirect`]: longitude across (−180°..180°, the view direction at the
+//!   centre, increasing to the right), latitude up (−90°..90°, `up` at the
+//!   top edge).
+//!
+//! Stereo eyes of omni-directional stereo (ODS) keep one lens but move each
+//! ray's origin sideways by half the interocular distance, perpendicular to
+//! the ray's horizontal direction ([`Ods`]).
+
+pub mod stereo;
 
 use anyhow::{bail, ensure};
 
@@ -97,9 +113,55 @@ pub struct Perspective {
 }
 
 #[derive(Debug, Clone, PartialEq)]
+pub struct Fisheye {
+    pub position: V3,
+    /// `forward` is the dome's zenith (the image centre), `up` the top edge.
+    pub frame: Frame,
+    /// Field of view across the inscribed circle, radians.
+    pub fov: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Equirect {
+    pub position: V3,
+    pub frame: Frame,
+}
+
+/// Omni-directional stereo: a ray in direction `d` starts at
+/// `position + eye_offset * a(d) * (h × pole)/|h × pole|`, where `h` is `d`
+/// without its component along `pole`, and `a(d) = |h|^pole_power`
+/// attenuates the offset towards the poles (no disparity straight up or
+/// down, where ODS cannot be consistent).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ods {
+    /// Signed half interocular distance: negative for the left eye.
+    pub eye_offset: f64,
+    /// The axis about which the eyes turn (equirect: up; dome: the zenith).
+    pub pole: V3,
+    pub pole_power: f64,
+}
+
+impl Ods {
+    /// The ray origin for direction `d` seen from `position`.
+    #[inline]
+    pub fn origin(&self, position: V3, d: V3) -> V3 {
+        let h = sub(d, scale(self.pole, dot(d, self.pole)));
+        let hn = norm(h);
+        if hn < 1e-12 {
+            return position;
+        }
+        // Right of the horizontal view direction: h × pole.
+        let right = scale(cross(h, self.pole), 1.0 / hn);
+        add(position, scale(right, self.eye_offset * hn.powf(self.pole_power)))
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
 pub enum Lens {
     Planar(Planar),
     Perspective(Perspective),
+    Fisheye(Fisheye),
+    Equirect(Equirect),
 }
 
 /// A lens and a resolution: what renders one view.
@@ -107,20 +169,63 @@ pub enum Lens {
 pub struct Camera {
     pub lens: Lens,
     pub resolution: [usize; 2],
+    /// Set on the eyes of an omni-directional stereo pair.
+    pub ods: Option<Ods>,
 }
 
 impl Camera {
-    /// The ray through the centre of pixel `(x, y)`, `y = 0` at the top.
+    /// A camera without stereo offsets.
+    pub fn new(lens: Lens, resolution: [usize; 2]) -> Camera {
+        Camera { lens, resolution, ods: None }
+    }
+
+    /// The ray through the centre of pixel `(x, y)`, `y = 0` at the top;
+    /// `None` where the lens has no ray (outside a fisheye's circle).
     #[inline]
-    pub fn ray(&self, x: usize, y: usize) -> Ray {
+    pub fn ray(&self, x: usize, y: usize) -> Option<Ray> {
         let [w, h] = self.resolution;
         // Image-plane coordinates in [-1/2, 1/2], +v up.
         let u = (x as f64 + 0.5) / w as f64 - 0.5;
         let v = 0.5 - (y as f64 + 0.5) / h as f64;
+        self.ray_at(u, v)
+    }
+
+    /// The ray through image-plane point `(u, v)`, both in [−1/2, 1/2]
+    /// with `v` up.
+    pub fn ray_at(&self, u: f64, v: f64) -> Option<Ray> {
+        let central = |position: V3, dir: V3| {
+            let origin = match &self.ods {
+                Some(o) => o.origin(position, dir),
+                None => position,
+            };
+            Some(Ray { origin, dir, t0: 0.0, t1: f64::INFINITY })
+        };
         match &self.lens {
             Lens::Planar(p) => {
                 let origin = add(p.focus, add(scale(p.frame.right, u * p.width[0]), scale(p.frame.up, v * p.width[1])));
-                Ray { origin, dir: p.frame.forward, t0: -0.5 * p.width[2], t1: 0.5 * p.width[2] }
+                Some(Ray { origin, dir: p.frame.forward, t0: -0.5 * p.width[2], t1: 0.5 * p.width[2] })
+            }
+            Lens::Fisheye(f) => {
+                let r = 2.0 * (u * u + v * v).sqrt();
+                if r > 1.0 {
+                    return None;
+                }
+                let theta = r * 0.5 * f.fov;
+                let (st, ct) = theta.sin_cos();
+                let phi = v.atan2(u);
+                let (sp, cp) = phi.sin_cos();
+                let fr = &f.frame;
+                let d = add(scale(fr.forward, ct), add(scale(fr.right, st * cp), scale(fr.up, st * sp)));
+                central(f.position, normalize(d))
+            }
+            Lens::Equirect(e) => {
+                let lon = u * std::f64::consts::TAU;
+                let lat = v * std::f64::consts::PI;
+                let fr = &e.frame;
+                let (sl, cl) = lon.sin_cos();
+                let (sa, ca) = lat.sin_cos();
+                let d = add(scale(add(scale(fr.right, sl), scale(fr.forward, cl)), ca), scale(fr.up, sa));
+                central(e.position, normalize(d))
             }
             Lens::Perspective(p) => {
                 let fl = p.focal_length;
@@ -129,12 +234,12 @@ impl Camera {
                 let d = add(p.frame.forward, add(scale(p.frame.right, sx), scale(p.frame.up, sy)));
                 let len = norm(d);
                 // Clipping planes are at view-axis distances: t = z * |d|.
-                Ray {
+                Some(Ray {
                     origin: p.position,
                     dir: scale(d, 1.0 / len),
                     t0: p.clipping_range[0] * len,
                     t1: p.clipping_range[1] * len,
-                }
+                })
             }
         }
     }
@@ -144,6 +249,54 @@ impl Camera {
         match &self.lens {
             Lens::Planar(p) => View::Direction(p.frame.forward),
             Lens::Perspective(p) => View::Point(p.position),
+            Lens::Fisheye(f) => View::Point(f.position),
+            Lens::Equirect(e) => View::Point(e.position),
+        }
+    }
+
+    /// Where the camera is (planar: the focus) and its frame.
+    pub fn pose(&self) -> (V3, Frame) {
+        match &self.lens {
+            Lens::Planar(p) => (p.focus, p.frame),
+            Lens::Perspective(p) => (p.position, p.frame),
+            Lens::Fisheye(f) => (f.position, f.frame),
+            Lens::Equirect(e) => (e.position, e.frame),
+        }
+    }
+
+    /// The pixel a world point projects to, as continuous coordinates
+    /// (`x` right, `y` down, pixel centres at +0.5), or `None` behind the
+    /// camera / outside the lens. (For tests and the parallax budget.)
+    pub fn project(&self, p: V3) -> Option<[f64; 2]> {
+        let [w, h] = self.resolution.map(|v| v as f64);
+        let to_px = |u: f64, v: f64| [(u + 0.5) * w, (0.5 - v) * h];
+        let (o, fr) = self.pose();
+        let d = sub(p, o);
+        let (x, y, z) = (dot(d, fr.right), dot(d, fr.up), dot(d, fr.forward));
+        match &self.lens {
+            Lens::Planar(pl) => Some(to_px(x / pl.width[0], y / pl.width[1])),
+            Lens::Perspective(pp) => {
+                if z <= 0.0 {
+                    return None;
+                }
+                let u = ((x / z) * pp.focal_length - pp.aperture_offset[0]) / pp.aperture[0];
+                let v = ((y / z) * pp.focal_length - pp.aperture_offset[1]) / pp.aperture[1];
+                Some(to_px(u, v))
+            }
+            Lens::Fisheye(f) => {
+                let theta = (x * x + y * y).sqrt().atan2(z);
+                let r = theta / (0.5 * f.fov);
+                if r > 1.0 {
+                    return None;
+                }
+                let phi = y.atan2(x);
+                Some(to_px(0.5 * r * phi.cos(), 0.5 * r * phi.sin()))
+            }
+            Lens::Equirect(_) => {
+                let lon = x.atan2(z);
+                let lat = y.atan2((x * x + z * z).sqrt());
+                Some(to_px(lon / std::f64::consts::TAU, lat / std::f64::consts::PI))
+            }
         }
     }
 }
@@ -156,8 +309,8 @@ mod tests {
     fn perspective_follows_usd_window_and_clipping() {
         let frame = Frame::new([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]).unwrap();
         assert_eq!(frame.right, [1.0, 0.0, 0.0]);
-        let cam = Camera {
-            lens: Lens::Perspective(Perspective {
+        let cam = Camera::new(
+            Lens::Perspective(Perspective {
                 position: [0.0; 3],
                 frame,
                 focal_length: 50.0,
@@ -165,10 +318,10 @@ mod tests {
                 aperture_offset: [5.0, 0.0],
                 clipping_range: [1.0, 10.0],
             }),
-            resolution: [2, 1],
-        };
+            [2, 1],
+        );
         // Right pixel centre: u = 0.25 -> x = (0.25*20 + 5)/50 = 0.2 at z = -1.
-        let r = cam.ray(1, 0);
+        let r = cam.ray(1, 0).unwrap();
         assert!((r.dir[0] / -r.dir[2] - 0.2).abs() < 1e-15);
         // The near plane sits at view distance 1.
         assert!((r.t0 * -r.dir[2] - 1.0).abs() < 1e-15);
@@ -177,15 +330,15 @@ mod tests {
 
     #[test]
     fn planar_rays_pass_through_pixel_centres() {
-        let cam = Camera {
-            lens: Lens::Planar(Planar {
+        let cam = Camera::new(
+            Lens::Planar(Planar {
                 focus: [0.5; 3],
                 frame: Frame::new([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]).unwrap(),
                 width: [1.0, 0.5, 2.0],
             }),
-            resolution: [4, 2],
-        };
-        let r = cam.ray(0, 0);
+            [4, 2],
+        );
+        let r = cam.ray(0, 0).unwrap();
         assert_eq!(r.origin, [0.5 - 0.375, 0.5 + 0.125, 0.5]);
         assert_eq!((r.t0, r.t1), (-1.0, 1.0));
     }

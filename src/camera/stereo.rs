@@ -1,0 +1,325 @@
+//! Stereo pairs: two eye cameras made from one camera.
+//!
+//! - **Toe-in** (the seed's method): each eye moves by half the interocular
+//!   distance along the camera's right vector and is re-aimed at the original
+//!   focus. Works for every lens; it shows keystone (vertical) parallax
+//!   towards the corners.
+//! - **Off-axis** (the correct method the seed wanted): the eyes move the
+//!   same way but keep the camera's view direction; their frusta are sheared
+//!   (aperture offsets `∓ e·fl/Z0`) so that the plane at the zero-parallax
+//!   distance `Z0` lands on the same pixels in both eyes. No vertical
+//!   parallax anywhere. Perspective lens only (parallel rays have no parallax).
+//! - **ODS** (omni-directional stereo, fisheye domes and equirect VR): each
+//!   ray starts half the interocular distance to the side of its own
+//!   horizontal direction, attenuated towards the poles (`Ods`).
+//!
+//! The interocular distance is either absolute or relative to the width of
+//! the image plane at the focus (planar: `width[0]`; perspective: the frustum
+//! width at the focus distance; fisheye/equirect: the focus distance).
+
+use anyhow::{bail, ensure};
+
+use super::{add, dot, norm, scale, sub, Camera, Frame, Lens, Ods, V3};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StereoMode {
+    ToeIn,
+    OffAxis,
+    Ods,
+}
+
+/// `interocular = 0.03` (relative) or `interocular = { absolute = 0.065 }`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(untagged)]
+pub enum Interocular {
+    Relative(f64),
+    Absolute { absolute: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stereo {
+    pub mode: StereoMode,
+    pub interocular: Interocular,
+    /// Distance of the zero-parallax plane (default: the focus distance).
+    pub zero_parallax: Option<f64>,
+    /// ODS: offset ∝ cos(latitude)^pole_attenuation.
+    pub pole_attenuation: f64,
+}
+
+/// The eye cameras `[left, right]`, and the interocular distance used.
+pub fn eyes(cam: &Camera, focus: V3, s: &Stereo) -> anyhow::Result<([Camera; 2], f64)> {
+    let (pos, fr) = cam.pose();
+    let to_focus = sub(focus, pos);
+    let focus_dist = dot(to_focus, fr.forward);
+    let iod = match s.interocular {
+        Interocular::Absolute { absolute } => absolute,
+        Interocular::Relative(r) => {
+            let plane = match &cam.lens {
+                Lens::Planar(p) => p.width[0],
+                Lens::Perspective(p) => {
+                    ensure!(focus_dist > 0.0, "the focus must be in front of the camera for a relative interocular");
+                    focus_dist * p.aperture[0] / p.focal_length
+                }
+                Lens::Fisheye(_) | Lens::Equirect(_) => norm(to_focus),
+            };
+            r * plane
+        }
+    };
+    ensure!(iod.is_finite() && iod >= 0.0, "interocular distance {iod} must be finite and >= 0");
+    let half = 0.5 * iod;
+    let mut out = [cam.clone(), cam.clone()];
+    match s.mode {
+        StereoMode::ToeIn => {
+            let planar_dist = s.zero_parallax.unwrap_or(focus_dist);
+            for (eye, sign) in out.iter_mut().zip([-1.0, 1.0]) {
+                let shift = scale(fr.right, sign * half);
+                match &mut eye.lens {
+                    Lens::Planar(p) => {
+                        // The eye sits `planar_dist` behind the focus; re-aim
+                        // the parallel rays at the focus from there.
+                        ensure!(
+                            planar_dist > 0.0,
+                            "toe-in on a planar lens needs a camera position (or zero_parallax) behind the focus"
+                        );
+                        let eye_pos = add(sub(focus, scale(fr.forward, planar_dist)), shift);
+                        p.frame = Frame::new(sub(focus, eye_pos), fr.up)?;
+                    }
+                    Lens::Perspective(p) => {
+                        p.position = add(pos, shift);
+                        p.frame = Frame::new(sub(focus, p.position), fr.up)?;
+                    }
+                    Lens::Fisheye(f) => {
+                        f.position = add(pos, shift);
+                        f.frame = Frame::new(sub(focus, f.position), fr.up)?;
+                    }
+                    Lens::Equirect(e) => {
+                        e.position = add(pos, shift);
+                        e.frame = Frame::new(sub(focus, e.position), fr.up)?;
+                    }
+                }
+            }
+        }
+        StereoMode::OffAxis => {
+            let z0 = s.zero_parallax.unwrap_or(focus_dist);
+            ensure!(z0 > 0.0 && z0.is_finite(), "zero-parallax distance {z0} must be positive");
+            for (eye, sign) in out.iter_mut().zip([-1.0, 1.0]) {
+                match &mut eye.lens {
+                    Lens::Perspective(p) => {
+                        p.position = add(pos, scale(fr.right, sign * half));
+                        // A point straight ahead at z0 is at x = -sign*half in
+                        // this eye: shift the window so it maps to the centre.
+                        p.aperture_offset[0] -= sign * half * p.focal_length / z0;
+                    }
+                    _ => bail!("off-axis stereo needs lens = \"perspective\" (use toe-in for planar, ods for fisheye/equirect)"),
+                }
+            }
+        }
+        StereoMode::Ods => {
+            let pole = match &cam.lens {
+                Lens::Equirect(e) => e.frame.up,
+                Lens::Fisheye(f) => f.frame.forward,
+                _ => bail!("ods stereo needs lens = \"fisheye\" or \"equirect\""),
+            };
+            ensure!(s.pole_attenuation >= 0.0, "pole_attenuation must be >= 0");
+            for (eye, sign) in out.iter_mut().zip([-1.0, 1.0]) {
+                eye.ods = Some(Ods { eye_offset: sign * half, pole, pole_power: s.pole_attenuation });
+            }
+        }
+    }
+    Ok((out, iod))
+}
+
+/// The largest on-screen horizontal parallax, as a fraction of the image
+/// width, for content inside the box `lo..hi` (estimated from the nearest
+/// and farthest depths of the box seen from the centre camera).
+pub fn max_parallax(cam: &Camera, focus: V3, s: &Stereo, iod: f64, (lo, hi): (V3, V3)) -> f64 {
+    let (pos, fr) = cam.pose();
+    let corners: Vec<V3> = (0..8).map(|i| [0, 1, 2].map(|a| if i >> a & 1 == 0 { lo[a] } else { hi[a] })).collect();
+    let depths: Vec<f64> = corners.iter().map(|c| dot(sub(*c, pos), fr.forward)).collect();
+    let far = depths.iter().cloned().fold(f64::MIN, f64::max);
+    // Nearest point of the box to the camera (0 inside it).
+    let nearest = norm([0, 1, 2].map(|a| (lo[a] - pos[a]).max(0.0).max(pos[a] - hi[a])));
+    let focus_dist = dot(sub(focus, pos), fr.forward);
+    match (&cam.lens, s.mode) {
+        (Lens::Planar(p), _) => {
+            let d = s.zero_parallax.unwrap_or(focus_dist);
+            let offs = corners.iter().map(|c| dot(sub(*c, focus), fr.forward).abs()).fold(0.0, f64::max);
+            if d <= 0.0 {
+                return f64::INFINITY;
+            }
+            2.0 * offs * (0.5 * iod / d) / p.width[0]
+        }
+        (Lens::Perspective(p), _) => {
+            let z0 = s.zero_parallax.unwrap_or(focus_dist);
+            let near = depths.iter().cloned().fold(f64::MAX, f64::min).max(nearest).max(1e-12 * z0.abs());
+            let px = |z: f64| (iod * (1.0 / z0 - 1.0 / z) * p.focal_length / p.aperture[0]).abs();
+            px(near).max(px(far.max(near)))
+        }
+        (Lens::Fisheye(f), _) => iod / nearest.max(1e-12) / f.fov,
+        (Lens::Equirect(_), _) => iod / nearest.max(1e-12) / std::f64::consts::TAU,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Equirect, Fisheye, Perspective, Planar};
+
+    fn persp() -> Camera {
+        Camera::new(
+            Lens::Perspective(Perspective {
+                position: [0.0, 0.0, 5.0],
+                frame: Frame::new([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]).unwrap(),
+                focal_length: 35.0,
+                aperture: [36.0, 24.0],
+                aperture_offset: [0.0, 0.0],
+                clipping_range: [0.0, f64::INFINITY],
+            }),
+            [300, 200],
+        )
+    }
+
+    fn stereo(mode: StereoMode, iod: f64) -> Stereo {
+        Stereo {
+            mode,
+            interocular: Interocular::Absolute { absolute: iod },
+            zero_parallax: None,
+            pole_attenuation: 1.0,
+        }
+    }
+
+    /// Deterministic points in a box in front of the camera.
+    fn points() -> Vec<V3> {
+        let mut s = 7u64;
+        (0..200)
+            .map(|_| {
+                [0, 1, 2].map(|_| {
+                    s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn off_axis_has_no_vertical_parallax_and_zero_parallax_at_z0() {
+        let ([l, r], _) = eyes(&persp(), [0.0; 3], &stereo(StereoMode::OffAxis, 0.3)).unwrap();
+        for p in points() {
+            let (a, b) = (l.project(p).unwrap(), r.project(p).unwrap());
+            assert!((a[1] - b[1]).abs() < 1e-9, "vertical parallax {} at {p:?}", a[1] - b[1]);
+        }
+        // Points on the zero-parallax plane (z = 0, 5 units ahead) coincide.
+        for p in [[0.0, 0.0, 0.0], [1.3, -0.7, 0.0], [-2.0, 1.0, 0.0]] {
+            let (a, b) = (l.project(p).unwrap(), r.project(p).unwrap());
+            assert!((a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9, "{p:?}: {a:?} vs {b:?}");
+        }
+        // Behind the plane: uncrossed (right eye sees it further right).
+        let far = [0.0, 0.0, -5.0];
+        assert!(r.project(far).unwrap()[0] > l.project(far).unwrap()[0]);
+    }
+
+    #[test]
+    fn toe_in_shows_keystone_vertical_parallax_at_the_corners() {
+        let ([l, r], _) = eyes(&persp(), [0.0; 3], &stereo(StereoMode::ToeIn, 0.3)).unwrap();
+        // The focus lands on the centre of both eyes.
+        for e in [&l, &r] {
+            let c = e.project([0.0; 3]).unwrap();
+            assert!((c[0] - 150.0).abs() < 1e-9 && (c[1] - 100.0).abs() < 1e-9);
+        }
+        // A point off to the upper left, behind the focus plane: vertical parallax.
+        let corner = [-1.5, 1.0, -1.0];
+        let (a, b) = (l.project(corner).unwrap(), r.project(corner).unwrap());
+        assert!((a[1] - b[1]).abs() > 0.05, "toe-in keystone expected: {a:?} vs {b:?}");
+        // On the vertical through the centre the keystone vanishes.
+        let (a, b) = (l.project([0.0, 1.0, 0.0]).unwrap(), r.project([0.0, 1.0, 0.0]).unwrap());
+        assert!((a[1] - b[1]).abs() < 1e-9);
+    }
+
+    #[test]
+    fn relative_interocular_follows_the_image_plane_width() {
+        let s = Stereo { interocular: Interocular::Relative(0.03), ..stereo(StereoMode::OffAxis, 0.0) };
+        let (_, iod) = eyes(&persp(), [0.0; 3], &s).unwrap();
+        // Frustum width at distance 5: 5 * 36/35.
+        assert!((iod - 0.03 * 5.0 * 36.0 / 35.0).abs() < 1e-12);
+        let planar = Camera::new(
+            Lens::Planar(Planar {
+                focus: [0.0; 3],
+                frame: Frame::new([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]).unwrap(),
+                width: [2.0, 2.0, 4.0],
+            }),
+            [8, 8],
+        );
+        let s = Stereo {
+            interocular: Interocular::Relative(0.05),
+            zero_parallax: Some(3.0),
+            ..stereo(StereoMode::ToeIn, 0.0)
+        };
+        let ([l, r], iod) = eyes(&planar, [0.0; 3], &s).unwrap();
+        assert!((iod - 0.1).abs() < 1e-15);
+        let (Lens::Planar(a), Lens::Planar(b)) = (&l.lens, &r.lens) else { panic!() };
+        // Each eye turned by atan(0.05 / 3) towards the focus.
+        assert!((a.frame.forward[0] - (0.05f64 / 3.0).atan().sin()).abs() < 1e-12);
+        assert!((b.frame.forward[0] + (0.05f64 / 3.0).atan().sin()).abs() < 1e-12);
+        assert!(eyes(&planar, [0.0; 3], &stereo(StereoMode::OffAxis, 0.1)).is_err());
+    }
+
+    #[test]
+    fn ods_disparity_is_constant_on_the_horizon_and_vanishes_at_the_poles() {
+        let eq = Camera::new(
+            Lens::Equirect(Equirect {
+                position: [0.0; 3],
+                frame: Frame::new([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]).unwrap(),
+            }),
+            [64, 32],
+        );
+        let ([l, r], iod) = eyes(&eq, [0.0, 0.0, -2.0], &stereo(StereoMode::Ods, 0.064)).unwrap();
+        assert_eq!(iod, 0.064);
+        for i in 0..16 {
+            let u = -0.5 + (i as f64 + 0.5) / 16.0;
+            let (a, b) = (l.ray_at(u, 0.0).unwrap(), r.ray_at(u, 0.0).unwrap());
+            assert!((norm(sub(a.origin, b.origin)) - 0.064).abs() < 1e-12, "baseline on the horizon");
+            assert!(dot(sub(b.origin, a.origin), a.dir).abs() < 1e-12, "baseline perpendicular to the ray");
+        }
+        let (a, b) = (l.ray_at(0.1, 0.5).unwrap(), r.ray_at(0.1, 0.5).unwrap());
+        assert!(norm(sub(a.origin, b.origin)) < 1e-12, "no disparity at the pole");
+        let (a, b) = (l.ray_at(0.1, 0.25).unwrap(), r.ray_at(0.1, 0.25).unwrap());
+        assert!((norm(sub(a.origin, b.origin)) - 0.064 * (0.25 * std::f64::consts::PI).cos()).abs() < 1e-12);
+        // Dome: zenith at the centre, full baseline at the rim.
+        let dome = Camera::new(
+            Lens::Fisheye(Fisheye {
+                position: [0.0; 3],
+                frame: Frame::new([0.0, 1.0, 0.0], [0.0, 0.0, -1.0]).unwrap(),
+                fov: std::f64::consts::PI,
+            }),
+            [32, 32],
+        );
+        let ([l, r], _) = eyes(&dome, [0.0, 5.0, 0.0], &stereo(StereoMode::Ods, 0.064)).unwrap();
+        let (a, b) = (l.ray_at(0.0, 0.0).unwrap(), r.ray_at(0.0, 0.0).unwrap());
+        assert!(norm(sub(a.origin, b.origin)) < 1e-12);
+        let (a, b) = (l.ray_at(0.0, -0.5).unwrap(), r.ray_at(0.0, -0.5).unwrap());
+        assert!((norm(sub(a.origin, b.origin)) - 0.064).abs() < 1e-9);
+        assert!(eyes(&persp(), [0.0; 3], &stereo(StereoMode::Ods, 0.1)).is_err());
+    }
+
+    #[test]
+    fn fisheye_maps_the_view_to_the_centre_and_ninety_degrees_to_the_circle() {
+        let fr = Frame::new([0.0, 1.0, 0.0], [0.0, 0.0, -1.0]).unwrap();
+        let dome = Camera::new(
+            Lens::Fisheye(Fisheye { position: [0.0; 3], frame: fr, fov: std::f64::consts::PI }),
+            [100, 100],
+        );
+        let c = dome.project([0.0, 3.0, 0.0]).unwrap();
+        assert!((c[0] - 50.0).abs() < 1e-9 && (c[1] - 50.0).abs() < 1e-9);
+        // 90° off the zenith, towards -up (the front of the dome): bottom edge.
+        let front = dome.project(scale(fr.up, -1.0)).unwrap();
+        assert!((front[0] - 50.0).abs() < 1e-9 && (front[1] - 100.0).abs() < 1e-9, "{front:?}");
+        let side = dome.project(fr.right).unwrap();
+        assert!((side[0] - 100.0).abs() < 1e-9 && (side[1] - 50.0).abs() < 1e-9, "{side:?}");
+        // ray_at and project are inverse.
+        let r = dome.ray_at(0.2, -0.1).unwrap();
+        let p = dome.project(r.dir).unwrap();
+        assert!((p[0] - 70.0).abs() < 1e-9 && (p[1] - 60.0).abs() < 1e-9, "{p:?}");
+        assert!(dome.ray_at(0.45, 0.45).is_none(), "outside the circle");
+    }
+}
