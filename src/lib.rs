@@ -15,6 +15,7 @@ pub mod progress;
 pub mod reconstruct;
 pub mod render;
 pub mod scene;
+pub mod sequence;
 pub mod source;
 pub mod transfer;
 pub mod vdbio;

@@ -43,9 +43,20 @@ enum Command {
         #[arg(short, long)]
         quiet: bool,
     },
-    /// Render a scene file (TOML or JSON): every [[output]] it lists.
+    /// Render a scene file (TOML or JSON): every [[output]] it lists, over
+    /// its frames. Frames already complete are skipped (resume).
     Render {
         scene: PathBuf,
+        /// Only frames A-B (or N).
+        #[arg(long)]
+        frames: Option<String>,
+        /// Take shard I of N (0 <= I < N) of the frames, round robin; default
+        /// from SLURM_ARRAY_TASK_ID / SLURM_ARRAY_TASK_COUNT.
+        #[arg(long)]
+        shard: Option<String>,
+        /// Render frames even when their files are complete.
+        #[arg(long)]
+        force: bool,
         /// No progress bar and no summary.
         #[arg(short, long)]
         quiet: bool,
@@ -77,7 +88,7 @@ fn main() -> ExitCode {
             convert(&input, &output, Selection { fields, max_level }, compression, quiet)
         }
         Command::Info { input, json, boxes } => info(&input, json, boxes),
-        Command::Render { scene, quiet } => render(&scene, quiet),
+        Command::Render { scene, frames, shard, force, quiet } => render(&scene, frames, shard, force, quiet),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -125,49 +136,25 @@ fn convert(input: &str, output: &std::path::Path, sel: Selection, codec: Codec, 
     Ok(())
 }
 
-fn render(path: &std::path::Path, quiet: bool) -> anyhow::Result<()> {
-    use amrcast::output::{write_exr, ExrOptions, PixelType};
-    use amrcast::scene::{PixelKind, Scene};
-    use amrcast::transfer::TransferFunction;
+fn render(
+    path: &std::path::Path,
+    frames: Option<String>,
+    shard: Option<String>,
+    force: bool,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    use amrcast::scene::{parse_frames, Scene};
+    use amrcast::sequence::{parse_shard, run, shard_from_env, RunOptions};
 
     let scene = Scene::load(path)?;
-    let f = &scene.file;
-    let tf = TransferFunction::from_spec(&f.transfer).with_context(|| format!("{}: [transfer]", path.display()))?;
-    let input = scene.resolve(&f.volume.file);
-    let input = input.to_string_lossy();
-    let t0 = Instant::now();
-    let sel = Selection { fields: Some(vec![f.volume.field.clone()]), max_level: f.volume.max_level };
-    let h = source::load(&input, &sel).with_context(|| format!("{}: [volume]", path.display()))?;
-    let vol = amrcast::render::prepare(&h, &f.volume.field, tf)?;
-    let t_load = t0.elapsed();
-    let it = scene.integrator();
-    for o in &f.output {
-        let cam = scene.camera(&o.camera, (h.domain_left, h.domain_right))?;
-        let t1 = Instant::now();
-        let (img, stats) = amrcast::render::render(&vol, &cam, &it, !quiet);
-        let secs = t1.elapsed().as_secs_f64();
-        let out = scene.resolve(&o.path);
-        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        }
-        let pixel = match o.pixel {
-            PixelKind::Half => PixelType::Half,
-            PixelKind::Float => PixelType::Float,
-        };
-        write_exr(&out, &img, &ExrOptions { pixel, ..Default::default() })?;
-        if !quiet {
-            eprintln!(
-                "wrote {} ({}x{}, camera \"{}\"): {:.2} s, {:.1} M samples/s, {:.2} s/Mpixel; load {:.2} s",
-                out.display(),
-                cam.resolution[0],
-                cam.resolution[1],
-                o.camera,
-                secs,
-                stats.samples as f64 / secs / 1e6,
-                secs / (stats.rays as f64 / 1e6),
-                t_load.as_secs_f64()
-            );
-        }
+    let frames = frames.map(|f| parse_frames(&f).context("--frames")).transpose()?;
+    let shard = match shard {
+        Some(s) => Some(parse_shard(&s).context("--shard")?),
+        None => shard_from_env()?,
+    };
+    let summary = run(&scene, &RunOptions { frames, shard, force, quiet })?;
+    if !quiet && !summary.skipped.is_empty() && summary.rendered.is_empty() {
+        eprintln!("all {} frames already complete (use --force to render again)", summary.skipped.len());
     }
     Ok(())
 }

@@ -35,7 +35,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use serde::Deserialize;
 
-use crate::camera::{self, Camera, Frame, Lens, Perspective, Planar};
+use crate::camera::path::{CameraPath, PathSpec, Pose};
+use crate::camera::stereo::{self, Interocular, Stereo, StereoMode};
+use crate::camera::{self, Camera, Equirect, Fisheye, Frame, Lens, Perspective, Planar};
 use crate::integrate::{Integrator, DEFAULT_MIN_TRANSMITTANCE, DEFAULT_STEP_DENSITY};
 use crate::transfer::TransferSpec;
 
@@ -55,6 +57,8 @@ pub enum LensKind {
     #[default]
     Planar,
     Perspective,
+    Fisheye,
+    Equirect,
 }
 
 /// One `[camera.NAME]` table.
@@ -63,8 +67,7 @@ pub enum LensKind {
 pub struct CameraSpec {
     #[serde(rename = "type")]
     pub kind: String,
-    #[serde(default)]
-    pub lens: LensKind,
+    pub lens: Option<LensKind>,
     pub position: Option<[f64; 3]>,
     pub focus: Option<[f64; 3]>,
     /// View direction (from the camera into the scene), instead of `position`.
@@ -72,16 +75,67 @@ pub struct CameraSpec {
     pub up: Option<[f64; 3]>,
     /// Planar: image-plane width, height and depth.
     pub width: Option<[f64; 3]>,
-    pub resolution: [usize; 2],
+    pub resolution: Option<[usize; 2]>,
     /// Perspective (UsdGeomCamera; focal length and apertures in one unit).
     pub focal_length: Option<f64>,
     pub horizontal_aperture: Option<f64>,
     pub vertical_aperture: Option<f64>,
     pub horizontal_aperture_offset: Option<f64>,
     pub vertical_aperture_offset: Option<f64>,
-    /// Horizontal field of view in degrees (sets the focal length).
+    /// Perspective: horizontal field of view in degrees (sets the focal
+    /// length). Fisheye: the field of view across the circle (default 180).
     pub fov: Option<f64>,
     pub clipping_range: Option<[f64; 2]>,
+    /// Fisheye: degrees the dome's zenith is tilted towards its front.
+    pub tilt: Option<f64>,
+    /// StereoPair: the camera whose eyes these are.
+    pub camera: Option<String>,
+    /// StereoPair: toe-in | off-axis | ods (default: off-axis for
+    /// perspective, toe-in for planar, ods for fisheye and equirect).
+    pub mode: Option<StereoMode>,
+    /// StereoPair: relative to the image-plane width, or `{ absolute = d }`.
+    pub interocular: Option<Interocular>,
+    /// StereoPair: distance of the zero-parallax plane (default: the focus).
+    pub zero_parallax: Option<f64>,
+    /// StereoPair (ods): offset ∝ cos(latitude)^pole_attenuation (default 1).
+    pub pole_attenuation: Option<f64>,
+    /// StereoPair: warn when on-screen parallax exceeds this fraction of
+    /// the image width (default 1/30).
+    pub parallax_budget: Option<f64>,
+}
+
+/// Names of the keys only a StereoPair may set, and whether `c` sets them.
+fn stereo_keys(c: &CameraSpec) -> [(&'static str, bool); 6] {
+    [
+        ("camera", c.camera.is_some()),
+        ("mode", c.mode.is_some()),
+        ("interocular", c.interocular.is_some()),
+        ("zero_parallax", c.zero_parallax.is_some()),
+        ("pole_attenuation", c.pole_attenuation.is_some()),
+        ("parallax_budget", c.parallax_budget.is_some()),
+    ]
+}
+
+/// Keys only a Camera may set.
+fn lens_keys(c: &CameraSpec) -> [(&'static str, bool); 16] {
+    [
+        ("position", c.position.is_some()),
+        ("focus", c.focus.is_some()),
+        ("normal", c.normal.is_some()),
+        ("up", c.up.is_some()),
+        ("width", c.width.is_some()),
+        ("resolution", c.resolution.is_some()),
+        ("focal_length", c.focal_length.is_some()),
+        ("horizontal_aperture", c.horizontal_aperture.is_some()),
+        ("vertical_aperture", c.vertical_aperture.is_some()),
+        ("horizontal_aperture_offset", c.horizontal_aperture_offset.is_some()),
+        ("vertical_aperture_offset", c.vertical_aperture_offset.is_some()),
+        ("fov", c.fov.is_some()),
+        ("clipping_range", c.clipping_range.is_some()),
+        ("tilt", c.tilt.is_some()),
+        ("lens", c.lens.is_some()),
+        ("type", false),
+    ]
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -118,7 +172,10 @@ pub enum PixelKind {
 #[serde(deny_unknown_fields)]
 pub struct OutputSpec {
     pub camera: String,
+    /// File name; `#` runs are replaced by the zero-padded frame number.
     pub path: String,
+    /// `"A-B"` or `"N"`; default: the camera path's key range, else `"1"`.
+    pub frames: Option<String>,
     #[serde(default)]
     pub pixel: PixelKind,
 }
@@ -133,7 +190,26 @@ pub struct SceneFile {
     #[serde(default)]
     pub render: RenderSpec,
     #[serde(default)]
+    pub path: BTreeMap<String, PathSpec>,
+    #[serde(default)]
     pub output: Vec<OutputSpec>,
+}
+
+/// A domain box: (left, right) corners.
+pub type Bounds = ([f64; 3], [f64; 3]);
+
+/// What an output renders at one frame.
+#[derive(Debug, Clone)]
+pub enum Shot {
+    Mono(Camera),
+    /// Left and right eyes, with the interocular distance used and the
+    /// estimated largest parallax (fraction of the image width) and budget.
+    Stereo {
+        eyes: Box<[Camera; 2]>,
+        interocular: f64,
+        parallax: f64,
+        budget: f64,
+    },
 }
 
 /// A parsed scene and where it came from.
@@ -141,6 +217,8 @@ pub struct SceneFile {
 pub struct Scene {
     pub path: PathBuf,
     pub file: SceneFile,
+    /// Compiled `[path.*]`, keyed by the camera they move.
+    paths: BTreeMap<String, CameraPath>,
 }
 
 impl Scene {
@@ -164,8 +242,12 @@ impl Scene {
                 anyhow::anyhow!("{}: {at}{}", path.display(), e.message())
             })?
         };
-        let scene = Scene { path: path.to_path_buf(), file };
+        let mut scene = Scene { path: path.to_path_buf(), file, paths: BTreeMap::new() };
         scene.check()?;
+        for (name, ps) in &scene.file.path {
+            let compiled = CameraPath::from_spec(ps).with_context(|| format!("{}: [path.{name}]", path.display()))?;
+            scene.paths.insert(ps.camera.clone(), compiled);
+        }
         Ok(scene)
     }
 
@@ -173,8 +255,53 @@ impl Scene {
         let p = self.path.display();
         let f = &self.file;
         for (name, c) in &f.camera {
-            if c.kind != "Camera" {
-                bail!("{p}: [camera.{name}]: type = \"{}\"; expected \"Camera\"", c.kind);
+            match c.kind.as_str() {
+                "Camera" => {
+                    if let Some((k, _)) = stereo_keys(c).iter().find(|(_, set)| *set) {
+                        bail!("{p}: [camera.{name}]: {k} belongs to a StereoPair, not a Camera");
+                    }
+                    if c.resolution.is_none() {
+                        bail!("{p}: [camera.{name}]: missing resolution = [width, height]");
+                    }
+                }
+                "StereoPair" => {
+                    if let Some((k, _)) = lens_keys(c).iter().find(|(_, set)| *set) {
+                        bail!(
+                            "{p}: [camera.{name}]: {k} belongs to the Camera a StereoPair names, not to the StereoPair"
+                        );
+                    }
+                    let Some(base) = &c.camera else {
+                        bail!("{p}: [camera.{name}]: a StereoPair needs camera = \"NAME\" (the camera whose eyes it makes)");
+                    };
+                    match f.camera.get(base) {
+                        None => bail!(
+                            "{p}: [camera.{name}]: camera = \"{base}\" names no camera (defined: {})",
+                            names(&f.camera)
+                        ),
+                        Some(b) if b.kind != "Camera" => {
+                            bail!(
+                                "{p}: [camera.{name}]: camera = \"{base}\" is a {}; a StereoPair needs a Camera",
+                                b.kind
+                            )
+                        }
+                        _ => {}
+                    }
+                }
+                other => bail!("{p}: [camera.{name}]: type = \"{other}\"; expected \"Camera\" or \"StereoPair\""),
+            }
+        }
+        for (name, ps) in &f.path {
+            match f.camera.get(&ps.camera) {
+                None => bail!("{p}: [path.{name}]: camera = \"{}\" names no camera (defined: {})", ps.camera, names(&f.camera)),
+                Some(c) if c.kind != "Camera" => bail!(
+                    "{p}: [path.{name}]: camera = \"{}\" is a {}; paths move Cameras (a StereoPair follows its camera's path)",
+                    ps.camera,
+                    c.kind
+                ),
+                _ => {}
+            }
+            if let Some((other, _)) = f.path.iter().find(|(n, o)| *n != name && o.camera == ps.camera) {
+                bail!("{p}: [path.{name}] and [path.{other}] both move camera \"{}\"", ps.camera);
             }
         }
         let r = &f.render;
@@ -197,8 +324,85 @@ impl Scene {
                     if have.is_empty() { "no cameras".to_string() } else { format!("only: {}", have.join(", ")) }
                 );
             }
+            if let Some(fr) = &o.frames {
+                parse_frames(fr).with_context(|| format!("{p}: output {}: frames", i + 1))?;
+            }
         }
         Ok(())
+    }
+
+    /// The frames output `i` renders, in order.
+    pub fn output_frames(&self, i: usize) -> anyhow::Result<Vec<i64>> {
+        let o = &self.file.output[i];
+        let (a, b) = match &o.frames {
+            Some(f) => parse_frames(f)?,
+            None => match self.path_for(&o.camera) {
+                Some(path) => {
+                    let (a, b) = path.frame_range();
+                    (a.round() as i64, b.round() as i64)
+                }
+                None => (1, 1),
+            },
+        };
+        let frames: Vec<i64> = (a..=b).collect();
+        if frames.len() > 1 && !o.path.contains('#') {
+            bail!(
+                "{}: output {}: {} frames but path \"{}\" has no #### for the frame number",
+                self.path.display(),
+                i + 1,
+                frames.len(),
+                o.path
+            );
+        }
+        Ok(frames)
+    }
+
+    /// The file output `i` writes at `frame`.
+    pub fn output_path(&self, i: usize, frame: i64) -> PathBuf {
+        self.resolve(&expand_frame(&self.file.output[i].path, frame))
+    }
+
+    /// The path moving a camera (a StereoPair's: its camera's).
+    fn path_for(&self, camera: &str) -> Option<&CameraPath> {
+        let c = self.file.camera.get(camera)?;
+        let base = if c.kind == "StereoPair" { c.camera.as_deref()? } else { camera };
+        self.paths.get(base)
+    }
+
+    /// What camera `name` sees at `frame`: one view, or two eyes.
+    pub fn shot(&self, name: &str, frame: i64, domain: Bounds) -> anyhow::Result<Shot> {
+        let p = self.path.display();
+        let c = self.file.camera.get(name).with_context(|| format!("{p}: no camera \"{name}\""))?;
+        let (base_name, pair) =
+            if c.kind == "StereoPair" { (c.camera.clone().unwrap(), Some(c)) } else { (name.to_string(), None) };
+        let mut base = self.file.camera[&base_name].clone();
+        if let Some(path) = self.paths.get(&base_name) {
+            apply_pose(&mut base, &path.at(frame as f64));
+        }
+        let cam = build_camera(&base, domain).with_context(|| format!("{p}: [camera.{base_name}] at frame {frame}"))?;
+        let Some(pair) = pair else { return Ok(Shot::Mono(cam)) };
+        let centre = [0, 1, 2].map(|a| 0.5 * (domain.0[a] + domain.1[a]));
+        let focus = base.focus.unwrap_or(centre);
+        let mode = pair.mode.unwrap_or(match cam.lens {
+            Lens::Planar(_) => StereoMode::ToeIn,
+            Lens::Perspective(_) => StereoMode::OffAxis,
+            Lens::Fisheye(_) | Lens::Equirect(_) => StereoMode::Ods,
+        });
+        let s = Stereo {
+            mode,
+            interocular: pair.interocular.unwrap_or(Interocular::Relative(0.03)),
+            zero_parallax: pair.zero_parallax,
+            pole_attenuation: pair.pole_attenuation.unwrap_or(1.0),
+        };
+        let (eyes, iod) =
+            stereo::eyes(&cam, focus, &s).with_context(|| format!("{p}: [camera.{name}] at frame {frame}"))?;
+        let parallax = stereo::max_parallax(&cam, focus, &s, iod, domain);
+        Ok(Shot::Stereo {
+            eyes: Box::new(eyes),
+            interocular: iod,
+            parallax,
+            budget: pair.parallax_budget.unwrap_or(1.0 / 30.0),
+        })
     }
 
     /// A path in the scene, relative to the scene file's directory.
@@ -217,10 +421,13 @@ impl Scene {
         }
     }
 
-    /// Builds the named camera; `domain` (left, right) supplies defaults.
-    pub fn camera(&self, name: &str, domain: ([f64; 3], [f64; 3])) -> anyhow::Result<Camera> {
-        let c = self.file.camera.get(name).with_context(|| format!("{}: no camera \"{name}\"", self.path.display()))?;
-        build_camera(c, domain).with_context(|| format!("{}: [camera.{name}]", self.path.display()))
+    /// The named mono camera at frame 1; `domain` (left, right) supplies
+    /// defaults.
+    pub fn camera(&self, name: &str, domain: Bounds) -> anyhow::Result<Camera> {
+        match self.shot(name, 1, domain)? {
+            Shot::Mono(c) => Ok(c),
+            Shot::Stereo { .. } => bail!("{}: camera \"{name}\" is a StereoPair", self.path.display()),
+        }
     }
 }
 
@@ -232,6 +439,60 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, col)
 }
 
+fn names<T>(m: &BTreeMap<String, T>) -> String {
+    if m.is_empty() {
+        "none".into()
+    } else {
+        m.keys().cloned().collect::<Vec<_>>().join(", ")
+    }
+}
+
+/// `"A-B"` or `"N"` → inclusive range.
+pub fn parse_frames(s: &str) -> anyhow::Result<(i64, i64)> {
+    let bad = || anyhow::anyhow!("\"{s}\" is not a frame range; expected \"A-B\" or \"N\" with A <= B");
+    let (a, b) = match s.trim().split_once('-') {
+        Some((a, b)) if !a.trim().is_empty() => {
+            (a.trim().parse().map_err(|_| bad())?, b.trim().parse().map_err(|_| bad())?)
+        }
+        _ => {
+            let n: i64 = s.trim().parse().map_err(|_| bad())?;
+            (n, n)
+        }
+    };
+    if a > b || b - a > 10_000_000 {
+        return Err(bad());
+    }
+    Ok((a, b))
+}
+
+/// Replaces the first run of `#` with the zero-padded frame number.
+pub fn expand_frame(path: &str, frame: i64) -> String {
+    let Some(start) = path.find('#') else { return path.to_string() };
+    let len = path[start..].chars().take_while(|&c| c == '#').count();
+    format!("{}{:0width$}{}", &path[..start], frame, &path[start + len..], width = len)
+}
+
+/// Overrides a camera's keyframeable values with a path's pose.
+fn apply_pose(c: &mut CameraSpec, pose: &Pose) {
+    if let Some(p) = pose.position {
+        c.position = Some(p);
+        c.normal = None;
+    }
+    if let Some(f) = pose.focus {
+        c.focus = Some(f);
+    }
+    if let Some(u) = pose.up {
+        c.up = Some(u);
+    }
+    if let Some(w) = pose.width {
+        c.width = Some(w);
+    }
+    if let Some(f) = pose.fov {
+        c.fov = Some(f);
+        c.focal_length = None;
+    }
+}
+
 fn finite3(v: [f64; 3], what: &str) -> anyhow::Result<[f64; 3]> {
     if v.iter().all(|x| x.is_finite()) {
         Ok(v)
@@ -240,8 +501,8 @@ fn finite3(v: [f64; 3], what: &str) -> anyhow::Result<[f64; 3]> {
     }
 }
 
-fn build_camera(c: &CameraSpec, (lo, hi): ([f64; 3], [f64; 3])) -> anyhow::Result<Camera> {
-    let [w, h] = c.resolution;
+fn build_camera(c: &CameraSpec, (lo, hi): Bounds) -> anyhow::Result<Camera> {
+    let Some([w, h]) = c.resolution else { bail!("missing resolution = [width, height]") };
     if w == 0 || h == 0 || w > 65536 || h > 65536 || (w as u64 * h as u64) > 1 << 30 {
         bail!("resolution = [{w}, {h}]; expected 1..=65536 pixels per side and at most 2^30 pixels");
     }
@@ -273,7 +534,11 @@ fn build_camera(c: &CameraSpec, (lo, hi): ([f64; 3], [f64; 3])) -> anyhow::Resul
         ("fov", c.fov.is_some()),
         ("clipping_range", c.clipping_range.is_some()),
     ];
-    let lens = match c.lens {
+    let lens_kind = c.lens.unwrap_or_default();
+    if c.tilt.is_some() && lens_kind != LensKind::Fisheye {
+        bail!("tilt applies to lens = \"fisheye\"");
+    }
+    let lens = match lens_kind {
         LensKind::Planar => {
             if let Some((k, _)) = perspective_only.iter().find(|(_, set)| *set) {
                 bail!("{k} applies to lens = \"perspective\", not \"planar\"");
@@ -289,6 +554,30 @@ fn build_camera(c: &CameraSpec, (lo, hi): ([f64; 3], [f64; 3])) -> anyhow::Resul
                 bail!("width = {width:?}; expected positive width, height and depth");
             }
             Lens::Planar(Planar { focus, frame, width })
+        }
+        LensKind::Fisheye | LensKind::Equirect => {
+            let kind = if lens_kind == LensKind::Fisheye { "fisheye" } else { "equirect" };
+            if let Some((k, _)) = perspective_only.iter().find(|(k, set)| *set && !(*k == "fov" && kind == "fisheye")) {
+                bail!("{k} does not apply to lens = \"{kind}\"");
+            }
+            if c.width.is_some() {
+                bail!("width applies to lens = \"planar\", not \"{kind}\"");
+            }
+            let Some(position) = c.position else { bail!("a {kind} camera needs a position") };
+            if lens_kind == LensKind::Equirect {
+                Lens::Equirect(Equirect { position, frame })
+            } else {
+                let fov = c.fov.unwrap_or(180.0);
+                if !(fov > 0.0 && fov <= 360.0) {
+                    bail!("fov = {fov}; expected degrees in (0, 360] for a fisheye lens");
+                }
+                let tilt = c.tilt.unwrap_or(0.0).to_radians();
+                // Tilt the zenith towards the front of the dome (-up).
+                let (st, ct) = tilt.sin_cos();
+                let fwd = camera::add(camera::scale(frame.forward, ct), camera::scale(frame.up, -st));
+                let up = camera::add(camera::scale(frame.up, ct), camera::scale(frame.forward, st));
+                Lens::Fisheye(Fisheye { position, frame: Frame::new(fwd, up)?, fov: fov.to_radians() })
+            }
         }
         LensKind::Perspective => {
             if c.width.is_some() {
@@ -335,7 +624,7 @@ fn build_camera(c: &CameraSpec, (lo, hi): ([f64; 3], [f64; 3])) -> anyhow::Resul
             })
         }
     };
-    Ok(Camera::new(lens, c.resolution))
+    Ok(Camera::new(lens, [w, h]))
 }
 
 #[cfg(test)]

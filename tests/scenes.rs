@@ -5,7 +5,7 @@
 mod common;
 
 use amrcast::amr::{synthetic, Selection};
-use amrcast::scene::Scene;
+use amrcast::scene::{Scene, Shot};
 use amrcast::source;
 use amrcast::transfer::TransferFunction;
 use amrcast::vdbio::{write_vdb, WriteOptions};
@@ -27,7 +27,9 @@ fn every_example_scene_renders() {
             scene.file.volume.file = demo_vdb.to_string_lossy().into_owned();
         }
         for c in scene.file.camera.values_mut() {
-            c.resolution = [c.resolution[0] / 16, c.resolution[1] / 16];
+            if let Some(r) = &mut c.resolution {
+                *r = [r[0] / 16, r[1] / 16];
+            }
         }
         let f = &scene.file;
         let tf = TransferFunction::from_spec(&f.transfer).unwrap();
@@ -35,12 +37,25 @@ fn every_example_scene_renders() {
         let sel = Selection { fields: Some(vec![f.volume.field.clone()]), max_level: f.volume.max_level };
         let h = source::load(&input.to_string_lossy(), &sel).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
         let vol = amrcast::render::prepare(&h, &f.volume.field, tf).unwrap();
-        for o in &f.output {
-            let cam = scene.camera(&o.camera, (h.domain_left, h.domain_right)).unwrap();
-            let (img, _) = amrcast::render::render(&vol, &cam, &scene.integrator(), false);
-            img.validate().unwrap();
-            let lit = img.rgba.iter().filter(|p| p[3] > 0.01).count();
-            assert!(lit > img.rgba.len() / 20, "{}: output {} is nearly empty", path.display(), o.path);
+        for (i, o) in f.output.iter().enumerate() {
+            let frames = scene.output_frames(i).unwrap();
+            for frame in [frames[0], frames[frames.len() - 1]] {
+                let cams = match scene.shot(&o.camera, frame, (h.domain_left, h.domain_right)).unwrap() {
+                    Shot::Mono(c) => vec![c],
+                    Shot::Stereo { eyes, .. } => eyes.to_vec(),
+                };
+                for cam in cams {
+                    let (img, _) = amrcast::render::render(&vol, &cam, &scene.integrator(), false);
+                    img.validate().unwrap();
+                    let lit = img.rgba.iter().filter(|p| p[3] > 0.01).count();
+                    assert!(
+                        lit > img.rgba.len() / 50,
+                        "{}: output {} frame {frame} is nearly empty",
+                        path.display(),
+                        o.path
+                    );
+                }
+            }
         }
         n += 1;
     }

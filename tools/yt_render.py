@@ -3,6 +3,7 @@
 
 Usage:
     python3 tools/yt_render.py make OUT.gdf [--base 64]
+    python3 tools/yt_render.py make-slabs OUT.gdf
     python3 tools/yt_render.py project GDF OUT.npy [camera options] [--threads N] [--repeat R]
     python3 tools/yt_render.py render GDF OUT_PREFIX --tf TF.json --samples 1,2,5 [camera options]
                                       [--threads 1,2] [--repeat R]
@@ -21,11 +22,17 @@ Sub-commands
   make     Writes the benchmark dataset as GDF: the layout of amrcast's
            synthetic:gauss:BASE (3 levels, ratio 2; the same log-Gaussian density at
            cell centres, rounded to float32 as amrcast's generator stores it) built with
-           yt.load_amr_grids and written with write_to_gdf.  One change: yt requires a
-           fine grid's left edge on a parent cell edge (YTIllDefinedAMR otherwise), and
-           synthetic:gauss forces its box starts odd, so each box start is rounded down
-           to even (one fine cell lower); box ends are kept.  amrcast renders this same
-           GDF, so both renderers see identical cells.
+           yt.load_amr_grids and written with write_to_gdf.  One change: yt needs
+           properly nested grids.  load_amr_grids refuses a fine grid whose left edge
+           is not a parent cell edge (YTIllDefinedAMR), and a right edge in the middle
+           of a parent cell is accepted but mis-rendered (the parent's child mask
+           covers the whole parent cell: a half-cell slab is counted twice or not at
+           all, visible as lines along those box faces).  synthetic:gauss forces box
+           starts odd and keeps odd ends, so here both ends are moved out to the next
+           even index (one fine cell); 1.02 M cells instead of 0.96 M.  amrcast renders
+           this same GDF, so both renderers see identical cells.
+  make-slabs  Two slabs (log10 density +1 for z < 1/2, -1 above), 32^3 cells: an
+           image that shows the order in which a renderer composites along the ray.
   project  yt.off_axis_projection(ds, center, normal, width, N, ("gdf", "density"),
            north_vector=north, depth=D): the line integral of density, converted to
            code units (code_mass/code_length**2).  Times the call (3x by default; each
@@ -39,11 +46,14 @@ Sub-commands
 
 TF.json: {"range": [lo, hi], "layers": [{"center": c, "width": w, "color": [r, g, b],
 "emission": e, "absorption": a}, ...]} with amrcast's meanings (log10 units, width =
-standard deviation, emission and absorption per unit length).  Translated to yt:
-add_gaussian(c, 2 w^2, [r e D, g e D, b e D, a D]) because yt's sampler measures the
-path in units of the camera depth D (t runs 0..1 over the depth) and writes the
-Gaussian as exp(-(x - c)^2 / w_yt).  yt takes the maximum of overlapping Gaussians,
-amrcast their sum; the layers here are many widths apart, so the two agree.
+standard deviation, emission and absorption per unit length, layers added).  yt's
+ColorTransferFunction cannot say this through add_gaussian: its emitted colour is
+the colour table *times* the alpha table (the colour tables are weighted by table 3),
+and its path length is measured in units of the camera depth D (t runs 0..1 over the
+depth).  So the tables are written node by node: alpha = kappa D, rgb = eps / kappa.
+(add_gaussian(c, 2 w^2, [r, g, b, a]) would emit r a g(s)^2: a narrower, different
+layer.  A pure emission TF, kappa = 0, cannot be expressed at all; yt's emission-only
+route is the ProjectionTransferFunction.)
 
 Output: every image is saved as a float64 .npy of shape (N, N) (project) or (N, N, 3)
 (render: premultiplied RGB, like amrcast's EXR), already put into amrcast's pixel
@@ -52,6 +62,8 @@ normal x north).  yt's own array is image[i, j] with i along yt's east vector
 (north x normal, which is amrcast's -right) and j along north, so the conversion is
     ours = transpose(yt[::-1, ::-1])            (--raw keeps yt's array).
 Timings are printed one JSON object per line on stdout.
+  exact    The analytic column density of the function synthetic:gauss samples, for
+           the face-on view through amrcast's pixel centres: a reference for both.
 
 Conventions compensated (see docs/performance.md):
   * yt's plane-parallel rays run through x_i = -W/2 + W i/(N-1), i = 0..N-1 (the
@@ -85,10 +97,12 @@ def gauss_density(x, y, z):
 
 
 def frac_box(n, lo_f, hi_f):
-    """synthetic.rs frac_box (start forced odd), then the start rounded down to even."""
+    """synthetic.rs frac_box (start forced odd), then both ends moved out to even
+    indices, so that every box edge is a parent cell edge (yt's proper nesting)."""
     lo = [(int(round(lo_f[a] * n)) | 1) for a in range(3)]
     hi = [min(int(round(hi_f[a] * n)), n) for a in range(3)]
     lo = [v & ~1 for v in lo]
+    hi = [min(v + (v & 1), n) for v in hi]
     return lo, [hi[a] - lo[a] for a in range(3)]
 
 
@@ -132,9 +146,36 @@ def make(args):
     print(json.dumps({"wrote": args.out, "cells": cells, "boxes": [[l, lo, d] for l, lo, d in boxes]}))
 
 
-def to_ours(img, raw):
+def make_slabs(args):
+    """Two slabs for the compositing-order check: log10 density +1 for z < 1/2 and -1
+    for z > 1/2, one 32^3 grid on the unit cube."""
+    import yt
+    from yt.utilities.grid_data_format.writer import write_to_gdf
+
+    yt.set_log_level(40)
+    n = 32
+    z = (np.arange(n) + 0.5) / n
+    rho = np.broadcast_to(np.where(z < 0.5, 10.0, 0.1), (n, n, n)).copy()
+    g = dict(left_edge=np.zeros(3), right_edge=np.ones(3), level=0, dimensions=np.array([n] * 3),
+             density=(rho, "code_mass/code_length**3"))
+    ds = yt.load_amr_grids([g], np.array([n] * 3), bbox=np.array([[0.0, 1.0]] * 3),
+                           periodicity=(False, False, False))
+    write_to_gdf(ds, args.out, overwrite=True)
+    print(json.dumps({"wrote": args.out, "cells": n**3}))
+
+
+def to_ours(img, raw, scene=False):
+    """yt's image array -> amrcast's layout (row 0 = top, x to the right).
+
+    The samplers fill image[i, j] with i along east = north x normal (amrcast's -right)
+    and j along north; off_axis_projection returns that array, Scene.render() returns
+    it turned by 180 degrees (np.rot90(im, k=2) in Scene.composite)."""
     img = np.asarray(img, dtype=np.float64)
-    return img if raw else np.ascontiguousarray(np.swapaxes(img[::-1, ::-1], 0, 1))
+    if raw:
+        return img
+    if not scene:
+        img = img[::-1, ::-1]
+    return np.ascontiguousarray(np.swapaxes(img, 0, 1))
 
 
 def load(path):
@@ -178,44 +219,39 @@ def project(args):
                       "res": args.res, "times_s": times, "out": args.out}))
 
 
-def render(args):
-    from yt.visualization.volume_rendering.api import ColorTransferFunction, Scene
+def setup_scene(ds, args, tf, log):
+    """A Scene with one KDTreeVolumeSource on ("gdf", "density") and a plane-parallel
+    camera set up the way off_axis_projection does it."""
+    from yt.visualization.volume_rendering.api import Scene
     from yt.visualization.volume_rendering.render_source import KDTreeVolumeSource
-
-    with open(args.tf) as fh:
-        spec = json.load(fh)
-    ds, t_load = load(args.gdf)
-    D = args.depth
-    lo, hi = spec["range"]
-    tf = ColorTransferFunction((lo, hi), nbins=args.nbins, grey_opacity=True)
-    for layer in spec["layers"]:
-        e, a = layer["emission"], layer["absorption"]
-        r, g, b = layer["color"]
-        tf.add_gaussian(layer["center"], 2.0 * layer["width"] ** 2, [r * e * D, g * e * D, b * e * D, a * D])
 
     sc = Scene()
     src = KDTreeVolumeSource(ds.all_data(), ("gdf", "density"))
-    src.set_log(True)
+    src.set_log(log)
     src.set_transfer_function(tf)
     sc.add_source(src)
     cam = sc.add_camera(ds, lens_type="plane-parallel")
     cam.resolution = (args.res, args.res)
-    cam.set_width(ds.arr([args.width, args.width, D], "code_length"))
+    cam.set_width(ds.arr([args.width, args.width, args.depth], "code_length"))
     normal = unit(args.normal)
     centre = ds.arr(args.center, "code_length")
-    cam.position = centre - ds.arr(D * normal, "code_length")
+    cam.position = centre - ds.arr(args.depth * normal, "code_length")
     cam.focus = centre
     cam.switch_orientation(normal, unit(args.north))
+    return sc, src
 
+
+def timed_renders(sc, src, args, label, save):
+    """The first render builds the kD-tree bricks (vertex-centred data); then each
+    num_samples value at each thread count is rendered args.repeat times."""
     samples = [int(s) for s in args.samples.split(",")]
     threads = [int(t) for t in args.threads.split(",")]
-    # First render: builds the kD-tree bricks (vertex-centred data) once.
     src.num_samples = samples[0]
     src.num_threads = threads[0]
     t0 = time.perf_counter()
     sc.render()
     t_first = time.perf_counter() - t0
-    print(json.dumps({"what": "prepare", "load_s": t_load, "first_render_s": t_first,
+    print(json.dumps({"what": "prepare", "render": label, "first_render_s": t_first,
                       "num_samples": samples[0], "threads": threads[0], "res": args.res}), flush=True)
     for n in samples:
         for th in threads:
@@ -227,9 +263,78 @@ def render(args):
                 im = sc.render()
                 times.append(time.perf_counter() - t0)
             out = f"{args.out}.s{n}.npy"
-            np.save(out, to_ours(np.asarray(im)[:, :, :3], args.raw))
-            print(json.dumps({"what": "volume_render", "num_samples": n, "threads": th, "res": args.res,
+            np.save(out, save(np.asarray(im)))
+            print(json.dumps({"what": label, "num_samples": n, "threads": th, "res": args.res,
                               "times_s": times, "out": out}), flush=True)
+
+
+def render(args):
+    from yt.visualization.volume_rendering.api import ColorTransferFunction
+
+    with open(args.tf) as fh:
+        spec = json.load(fh)
+    ds, t_load = load(args.gdf)
+    print(json.dumps({"what": "load", "load_s": t_load}), flush=True)
+    D = args.depth
+    lo, hi = spec["range"]
+    tf = ColorTransferFunction((lo, hi), nbins=args.nbins, grey_opacity=True)
+    # yt's ColorTransferFunction weights each colour table by the alpha table
+    # (add_field_table(..., weight_table_id=3)): emission = rgb(s) * alpha(s),
+    # absorption = alpha(s), both per unit t (t runs 0..1 over the depth D).  amrcast's
+    # emission eps(s) and absorption kappa(s) per unit length are therefore set as
+    # alpha = kappa D and rgb = eps / kappa, node by node (yt's nodes are
+    # linspace(lo, hi, nbins), amrcast's too), with the layers added as amrcast does.
+    x = tf.alpha.x
+    eps = np.zeros((3, x.size))
+    kap = np.zeros(x.size)
+    for layer in spec["layers"]:
+        g = np.exp(-((x - layer["center"]) ** 2) / (2.0 * layer["width"] ** 2))
+        eps += np.outer(np.array(layer["color"]) * layer["emission"], g)
+        kap += layer["absorption"] * g
+    tf.alpha.y = kap * D
+    for i in range(3):
+        tf.funcs[i].y = np.where(kap > 0, eps[i] / np.where(kap > 0, kap, 1.0), 0.0)
+    sc, src = setup_scene(ds, args, tf, log=True)
+    src.set_use_ghost_zones(args.ghost)
+    timed_renders(sc, src, args, "volume_render", lambda im: to_ours(im[:, :, :3], args.raw, scene=True))
+
+
+def iproject(args):
+    from yt.visualization.volume_rendering.api import ProjectionTransferFunction
+
+    ds, t_load = load(args.gdf)
+    print(json.dumps({"what": "load", "load_s": t_load}), flush=True)
+    # yt switches ghost zones (and log) off for a ProjectionTransferFunction
+    # (render_source.invalidate_volume), so there is no --ghost here.
+    sc, src = setup_scene(ds, args, ProjectionTransferFunction(), log=False)
+    # The sampler integrates over t in [0, 1] across the depth: times D for a length.
+    label = "interpolated_projection"
+    timed_renders(sc, src, args, label, lambda im: to_ours(im[:, :, 0] * args.depth, args.raw, scene=True))
+
+
+def exact(args):
+    """The analytic column density of synthetic:gauss's function (not of its cells)
+    for the face-on view (normal -z) through pixel centres of an image of width
+    --width (amrcast's meaning) centred on the domain: a reference for both methods."""
+    N, W = args.res, args.width
+    # The column depends only on the distance r from the blob axis (z limits 0..1).
+    r = np.linspace(0.0, 1.5, 30001)
+    nz = 4001  # Simpson on [0, 1]; the profile's narrowest scale is ~0.03
+    z = np.linspace(0.0, 1.0, nz)
+    wts = np.ones(nz)
+    wts[1:-1:2], wts[2:-1:2] = 4.0, 2.0
+    wts /= 3.0 * (nz - 1)
+    col = np.empty_like(r)
+    for i0 in range(0, r.size, 2000):
+        rr = r[i0:i0 + 2000, None]
+        rho = 10.0 ** (-3.0 + 6.0 * np.exp(-(rr**2 + (z[None, :] - BLOB_CENTRE[2]) ** 2) / (2 * BLOB_SIGMA**2)))
+        col[i0:i0 + 2000] = rho @ wts
+    u = 0.5 + W * ((np.arange(N) + 0.5) / N - 0.5)
+    x = u[None, :]
+    y = (1.0 - u)[:, None]
+    img = np.interp(np.hypot(x - BLOB_CENTRE[0], y - BLOB_CENTRE[1]), r, col)
+    np.save(args.out, img)
+    print(json.dumps({"what": "exact", "res": N, "out": args.out}))
 
 
 def camera_args(p):
@@ -248,23 +353,33 @@ def main(argv):
     p = sub.add_parser("make")
     p.add_argument("out")
     p.add_argument("--base", type=int, default=64)
+    p = sub.add_parser("make-slabs")
+    p.add_argument("out")
     p = sub.add_parser("project")
     p.add_argument("gdf")
     p.add_argument("out")
     camera_args(p)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--repeat", type=int, default=3)
-    p = sub.add_parser("render")
-    p.add_argument("gdf")
-    p.add_argument("out", help="prefix; writes OUT.s<num_samples>.npy")
-    camera_args(p)
-    p.add_argument("--tf", required=True)
-    p.add_argument("--samples", default="10")
-    p.add_argument("--threads", default="1")
-    p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--nbins", type=int, default=4096)
+    for name in ("render", "iproject"):
+        p = sub.add_parser(name)
+        p.add_argument("gdf")
+        p.add_argument("out", help="prefix; writes OUT.s<num_samples>.npy")
+        camera_args(p)
+        if name == "render":
+            p.add_argument("--tf", required=True)
+            p.add_argument("--nbins", type=int, default=4096)
+        p.add_argument("--samples", default="10")
+        p.add_argument("--threads", default="1")
+        p.add_argument("--repeat", type=int, default=3)
+        if name == "render":
+            p.add_argument("--ghost", action="store_true", help="vertex data from ghost zones (use_ghost_zones)")
+    p = sub.add_parser("exact")
+    p.add_argument("out")
+    p.add_argument("--res", type=int, default=512)
+    p.add_argument("--width", type=float, default=1.0)
     args = ap.parse_args(argv[1:])
-    {"make": make, "project": project, "render": render}[args.cmd](args)
+    {"make": make, "make-slabs": make_slabs, "project": project, "render": render, "iproject": iproject, "exact": exact}[args.cmd](args)
     return 0
 
 

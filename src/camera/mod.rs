@@ -29,6 +29,7 @@
 //! ray's origin sideways by half the interocular distance, perpendicular to
 //! the ray's horizontal direction ([`Ods`]).
 
+pub mod path;
 pub mod stereo;
 
 use anyhow::{bail, ensure};

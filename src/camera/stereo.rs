@@ -131,16 +131,17 @@ pub fn eyes(cam: &Camera, focus: V3, s: &Stereo) -> anyhow::Result<([Camera; 2],
 }
 
 /// The largest on-screen horizontal parallax, as a fraction of the image
-/// width, for content inside the box `lo..hi` (estimated from the nearest
-/// and farthest depths of the box seen from the centre camera).
+/// width, estimated for content at the focus and at the corners of the box
+/// `lo..hi` (the nearest and farthest of those in front of the camera).
+/// Content nearer than all of them (a camera inside the data) can exceed it.
 pub fn max_parallax(cam: &Camera, focus: V3, s: &Stereo, iod: f64, (lo, hi): (V3, V3)) -> f64 {
     let (pos, fr) = cam.pose();
     let corners: Vec<V3> = (0..8).map(|i| [0, 1, 2].map(|a| if i >> a & 1 == 0 { lo[a] } else { hi[a] })).collect();
     let depths: Vec<f64> = corners.iter().map(|c| dot(sub(*c, pos), fr.forward)).collect();
     let far = depths.iter().cloned().fold(f64::MIN, f64::max);
-    // Nearest point of the box to the camera (0 inside it).
-    let nearest = norm([0, 1, 2].map(|a| (lo[a] - pos[a]).max(0.0).max(pos[a] - hi[a])));
     let focus_dist = dot(sub(focus, pos), fr.forward);
+    // Distances (not depths) for the all-round lenses.
+    let nearest = corners.iter().map(|c| norm(sub(*c, pos))).fold(norm(sub(focus, pos)), f64::min);
     match (&cam.lens, s.mode) {
         (Lens::Planar(p), _) => {
             let d = s.zero_parallax.unwrap_or(focus_dist);
@@ -152,7 +153,7 @@ pub fn max_parallax(cam: &Camera, focus: V3, s: &Stereo, iod: f64, (lo, hi): (V3
         }
         (Lens::Perspective(p), _) => {
             let z0 = s.zero_parallax.unwrap_or(focus_dist);
-            let near = depths.iter().cloned().fold(f64::MAX, f64::min).max(nearest).max(1e-12 * z0.abs());
+            let near = depths.iter().cloned().filter(|&d| d > 0.0).fold(focus_dist.max(1e-12), f64::min);
             let px = |z: f64| (iod * (1.0 / z0 - 1.0 / z) * p.focal_length / p.aperture[0]).abs();
             px(near).max(px(far.max(near)))
         }
