@@ -1,0 +1,317 @@
+//! Cameras in renders, scene errors, and sequences (frames, shards, resume
+//! after SIGKILL).
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use amrcast::amr::{synthetic, Hierarchy, IndexBox, Level, Selection};
+use amrcast::camera::{Camera, Fisheye, Frame, Lens, Perspective};
+use amrcast::integrate::Integrator;
+use amrcast::render::{prepare, render};
+use amrcast::scene::Scene;
+use amrcast::transfer::{TransferFunction, TransferSpec};
+use common::*;
+
+/// One bright cell in a dark 32³ box.
+fn bright_point() -> (Hierarchy, [f64; 3]) {
+    let mut h = Hierarchy {
+        domain_left: [0.0; 3],
+        domain_right: [1.0; 3],
+        domain_dims: [32; 3],
+        length_unit: "code_length".into(),
+        levels: vec![Level { ratio: 1, boxes: vec![IndexBox::new([0; 3], [32; 3])] }],
+        fields: vec![],
+        source: "test".into(),
+    };
+    let c = [20i64, 9, 13];
+    let centre = c.map(|v| (v as f64 + 0.5) / 32.0);
+    h.fields.push(synthetic::sample(&h, "density", "", &move |p| {
+        if (0..3).all(|a| (p[a] - centre[a]).abs() < 1.0 / 64.0) {
+            1000.0
+        } else {
+            0.0
+        }
+    }));
+    (h, centre)
+}
+
+fn emission_tf() -> TransferFunction {
+    let spec: TransferSpec = toml::from_str(
+        "scale = \"linear\"\nrange = [0.0, 1000.0]\nmode = \"emission-only\"\n\
+         points = [{ value = 0.0, emission = [0, 0, 0], absorption = 0.0 }, { value = 1000.0, emission = [1000, 1000, 1000], absorption = 0.0 }]",
+    )
+    .unwrap();
+    TransferFunction::from_spec(&spec).unwrap()
+}
+
+/// Intensity-weighted centroid of the image, in pixel coordinates.
+fn centroid(img: &amrcast::output::Image) -> [f64; 2] {
+    let (mut sx, mut sy, mut s) = (0.0, 0.0, 0.0);
+    for y in 0..img.height {
+        for x in 0..img.width {
+            let v = img.pixel(x, y)[0] as f64;
+            sx += v * (x as f64 + 0.5);
+            sy += v * (y as f64 + 0.5);
+            s += v;
+        }
+    }
+    assert!(s > 0.0, "the point is not in the image");
+    [sx / s, sy / s]
+}
+
+#[test]
+fn bright_point_lands_where_the_usd_pinhole_puts_it() {
+    let (h, point) = bright_point();
+    let vol = prepare(&h, "density", emission_tf()).unwrap();
+    let position = [0.2, 0.9, 2.4];
+    let up = [0.1, 1.0, 0.0];
+    let forward = [0.3, -0.35, -1.0];
+    let (fl, hap, vap, hoff, voff) = (30.0, 36.0, 24.0, 3.0, -2.0);
+    let cam = Camera::new(
+        Lens::Perspective(Perspective {
+            position,
+            frame: Frame::new(forward, up).unwrap(),
+            focal_length: fl,
+            aperture: [hap, vap],
+            aperture_offset: [hoff, voff],
+            clipping_range: [0.1, 100.0],
+        }),
+        [240, 160],
+    );
+    let (img, _) = render(&vol, &cam, &Integrator { step_density: 8.0, min_transmittance: 0.0 }, false);
+    // The UsdGeomCamera projection, written out independently of the lens code:
+    // camera looks down -Z, +Y up; window at distance 1 is
+    // x in [(-hAp/2 + hOff)/fl, (hAp/2 + hOff)/fl].
+    let n = |v: [f64; 3]| {
+        let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        v.map(|x| x / l)
+    };
+    let cross =
+        |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let zc = n(forward).map(|v| -v); // camera +Z points backwards
+    let xc = n(cross(up, zc));
+    let yc = cross(zc, xc);
+    let d = [0, 1, 2].map(|a| point[a] - position[a]);
+    let (x, y, z) = (dot(d, xc), dot(d, yc), dot(d, zc));
+    let (wx, wy) = (x / -z, y / -z);
+    let u = (wx * fl - hoff) / hap + 0.5; // 0..1 left to right
+    let v = (wy * fl - voff) / vap + 0.5; // 0..1 bottom to top
+    let want = [u * 240.0, (1.0 - v) * 160.0];
+    let got = centroid(&img);
+    println!("bright point: rendered centroid {got:.3?}, pinhole projection {want:.3?}");
+    assert!((got[0] - want[0]).abs() < 0.5 && (got[1] - want[1]).abs() < 0.5, "{got:?} vs {want:?}");
+    let p = cam.project(point).unwrap();
+    assert!((p[0] - want[0]).abs() < 1e-9 && (p[1] - want[1]).abs() < 1e-9);
+}
+
+#[test]
+fn fisheye_is_equidistant_from_the_centre() {
+    let (h, point) = bright_point();
+    let vol = prepare(&h, "density", emission_tf()).unwrap();
+    // Zenith along +z; the point 60° off the zenith towards +x.
+    let a = 60f64.to_radians();
+    let position = [point[0] - 0.3 * a.sin(), point[1], point[2] - 0.3 * a.cos()];
+    let dome = Camera::new(
+        Lens::Fisheye(Fisheye {
+            position,
+            frame: Frame::new([0.0, 0.0, 1.0], [0.0, 1.0, 0.0]).unwrap(),
+            fov: std::f64::consts::PI,
+        }),
+        [200, 200],
+    );
+    let (img, _) = render(&vol, &dome, &Integrator { step_density: 8.0, min_transmittance: 0.0 }, false);
+    let c = centroid(&img);
+    // right = forward × up = z × y = -x, so +x is to the left; 180° spans
+    // the circle's diameter of 200 px, so 60° lies 66.7 px from the centre.
+    let want = 100.0 - 200.0 * 60.0 / 180.0;
+    println!("fisheye: 60° point centroid {c:.2?}, equidistant projection x = {want:.2}");
+    assert!((c[1] - 100.0).abs() < 0.1 && (c[0] - want).abs() < 0.5, "{c:?}");
+}
+
+fn scene_error(text: &str) -> String {
+    format!("{:#}", Scene::parse(text, Path::new("shot.toml")).unwrap_err())
+}
+
+const BASE: &str = r#"[volume]
+file = "synthetic:gauss:8"
+field = "density"
+[transfer]
+scale = "log"
+range = [-3.0, 3.0]
+colormap = { name = "viridis", emission = 1.0, absorption = 1.0 }
+[camera.main]
+type = "Camera"
+lens = "perspective"
+position = [0.5, 0.5, 2.0]
+focus = [0.5, 0.5, 0.5]
+resolution = [32, 24]
+[camera.eyes]
+type = "StereoPair"
+camera = "main"
+interocular = 0.03
+[path.zoom]
+camera = "main"
+keys = [{ frame = 1, position = [0.5, 0.5, 2.0] }, { frame = 6, position = [0.5, 0.5, 1.2] }]
+[[output]]
+camera = "eyes"
+path = "out/f.####.exr"
+"#;
+
+#[test]
+fn scene_errors_name_file_line_and_problem() {
+    Scene::parse(BASE, Path::new("shot.toml")).unwrap();
+    let cases = [
+        (
+            BASE.replace("interocular = 0.03", "interoculr = 0.03"),
+            "shot.toml: line 17, column 1: unknown field `interoculr`",
+        ),
+        (BASE.replace("resolution = [32, 24]", "resolution = \"big\""), "shot.toml: line 13"),
+        (
+            BASE.replace("camera = \"main\"\ninterocular", "camera = \"mian\"\ninterocular"),
+            "[camera.eyes]: camera = \"mian\" names no camera",
+        ),
+        (
+            BASE.replace("[path.zoom]\ncamera = \"main\"", "[path.zoom]\ncamera = \"side\""),
+            "[path.zoom]: camera = \"side\" names no camera",
+        ),
+        (
+            BASE.replace("[path.zoom]\ncamera = \"main\"", "[path.zoom]\ncamera = \"eyes\""),
+            "a StereoPair follows its camera's path",
+        ),
+        (BASE.replace("camera = \"eyes\"\npath", "camera = \"left\"\npath"), "output 1 names camera \"left\""),
+        (
+            BASE.replace("interocular = 0.03", "interocular = 0.03\nfov = 30.0"),
+            "fov belongs to the Camera a StereoPair names",
+        ),
+        (
+            BASE.replace("resolution = [32, 24]", "resolution = [32, 24]\nmode = \"ods\""),
+            "mode belongs to a StereoPair",
+        ),
+        (BASE.replace("type = \"StereoPair\"", "type = \"Stereo\""), "expected \"Camera\" or \"StereoPair\""),
+        (BASE.replace("interocular = 0.03", "mode = \"sideways\""), "line 17"),
+        (BASE.replace("{ frame = 6, position", "{ frame = 0, position"), "[path.zoom]: keys[1].frame"),
+        (BASE.replace("path = \"out/f.####.exr\"", "path = \"out/f.####.exr\"\nframes = \"9-3\""), "not a frame range"),
+    ];
+    for (text, want) in cases {
+        let e = scene_error(&text);
+        assert!(e.contains(want), "expected {want:?} in: {e}");
+    }
+    let s = Scene::parse(&BASE.replace("out/f.####.exr", "out/f.exr"), Path::new("shot.toml")).unwrap();
+    let e = format!("{:#}", s.output_frames(0).unwrap_err());
+    assert!(e.contains("6 frames but path \"out/f.exr\" has no ####"), "{e}");
+    // An impossible camera at some frame is refused with the frame named.
+    let s =
+        Scene::parse(&BASE.replace("position = [0.5, 0.5, 1.2]", "position = [0.5, 0.5, 0.5]"), Path::new("shot.toml"))
+            .unwrap();
+    let e = format!("{:#}", s.shot("eyes", 6, ([0.0; 3], [1.0; 3])).unwrap_err());
+    assert!(e.contains("[camera.main] at frame 6") && e.contains("same point"), "{e}");
+}
+
+fn write_scene(dir: &Path, frames: usize, res: usize) -> std::path::PathBuf {
+    let text = BASE
+        .replace("resolution = [32, 24]", &format!("resolution = [{res}, {res}]"))
+        .replace("{ frame = 6,", &format!("{{ frame = {frames},"))
+        .replace("file = \"synthetic:gauss:8\"", "file = \"synthetic:gauss:16\"");
+    let p = dir.join("seq.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn frame_files(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir.join("out"))
+        .map(|r| r.map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+fn valid_exr(p: &Path) -> bool {
+    amrcast::output::read_exr_rgba(p).is_ok()
+}
+
+#[test]
+fn sigkill_mid_sequence_resumes_and_finishes() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = write_scene(d.path(), 12, 96);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_amrcast"))
+        .args(["render", scene.to_str().unwrap(), "--quiet"])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !d.path().join("out/f.0002.exr").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(120), "no frame appeared");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let after_kill: Vec<String> =
+        frame_files(d.path()).into_iter().filter(|n| n.ends_with(".exr") && !n.starts_with('.')).collect();
+    assert!(after_kill.len() < 12, "the run finished before the kill; make frames slower");
+    for n in &after_kill {
+        assert!(valid_exr(&d.path().join("out").join(n)), "{n} is not a complete EXR after SIGKILL");
+    }
+    let o = amrcast(&["render", scene.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let names = frame_files(d.path());
+    let want: Vec<String> = (1..=12).map(|f| format!("f.{f:04}.exr")).collect();
+    assert_eq!(names, want, "exactly the 12 frames, no temporary files left");
+    for n in &names {
+        assert!(valid_exr(&d.path().join("out").join(n)), "{n}");
+    }
+    let e = stderr(&o);
+    assert!(e.contains(&format!("({} already complete, skipped)", after_kill.len())), "{e}");
+    println!("SIGKILL after {} of 12 frames; resume rendered the other {}", after_kill.len(), 12 - after_kill.len());
+}
+
+#[test]
+fn shards_and_frame_ranges_split_the_work() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = write_scene(d.path(), 5, 16);
+    let s = scene.to_str().unwrap();
+    let o = amrcast(&["render", s, "--quiet", "--shard", "1/2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(frame_files(d.path()), ["f.0002.exr", "f.0004.exr"]);
+    // The other shard from the job-array environment.
+    let o = Command::new(env!("CARGO_BIN_EXE_amrcast"))
+        .args(["render", s, "--quiet"])
+        .env("SLURM_ARRAY_TASK_ID", "0")
+        .env("SLURM_ARRAY_TASK_COUNT", "2")
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    assert_eq!(frame_files(d.path()), ["f.0001.exr", "f.0002.exr", "f.0003.exr", "f.0004.exr", "f.0005.exr"]);
+    let o = amrcast(&["render", s, "--shard", "2/2"]);
+    assert!(!o.status.success() && stderr(&o).contains("0 <= I < N"));
+    // A frame range, forced, rewrites just those.
+    let before = std::fs::metadata(d.path().join("out/f.0001.exr")).unwrap().modified().unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    let o = amrcast(&["render", s, "--frames", "3-4", "--force"]);
+    assert!(o.status.success());
+    assert_eq!(std::fs::metadata(d.path().join("out/f.0001.exr")).unwrap().modified().unwrap(), before);
+    // Stereo frames are single-part multi-view files.
+    let meta = exr::meta::MetaData::read_from_file(d.path().join("out/f.0003.exr"), false).unwrap();
+    let names: Vec<String> = meta.headers[0].channels.list.iter().map(|c| c.name.to_string()).collect();
+    assert_eq!(names, ["A", "B", "G", "R", "right.A", "right.B", "right.G", "right.R"]);
+}
+
+#[test]
+fn stereo_eyes_differ_and_follow_the_path() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = Scene::load(&write_scene(d.path(), 6, 16)).unwrap();
+    let h = synthetic::generate("gauss:16", &Selection::all()).unwrap();
+    let dom = (h.domain_left, h.domain_right);
+    let (amrcast::scene::Shot::Stereo { eyes: e1, .. }, amrcast::scene::Shot::Stereo { eyes: e6, .. }) =
+        (scene.shot("eyes", 1, dom).unwrap(), scene.shot("eyes", 6, dom).unwrap())
+    else {
+        panic!("a StereoPair gives two eyes")
+    };
+    let pos = |c: &Camera| c.pose().0;
+    let mid = |e: &[Camera; 2]| [0, 1, 2].map(|a| 0.5 * (pos(&e[0])[a] + pos(&e[1])[a]));
+    assert!((mid(&e1)[2] - 2.0).abs() < 1e-12 && (mid(&e6)[2] - 1.2).abs() < 1e-12, "eyes follow the path keys");
+    assert!((pos(&e1[1])[0] - pos(&e1[0])[0]) > 0.0, "right eye to the right");
+}
