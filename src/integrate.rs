@@ -35,6 +35,9 @@ pub struct Integrator {
     pub min_transmittance: f64,
 }
 
+/// Opacity at which the depth AOV records a ray's distance (default 0.5).
+pub const DEFAULT_DEPTH_OPACITY: f64 = 0.5;
+
 /// The default step density, chosen from the error study in
 /// docs/performance.md.
 pub const DEFAULT_STEP_DENSITY: f64 = 2.0;
@@ -53,6 +56,9 @@ pub struct RayResult {
     pub rgb: [f64; 3],
     /// Total optical depth along the ray (until termination).
     pub tau: f64,
+    /// Ray parameter `t` where the optical depth first reached the depth
+    /// threshold (exact for the piecewise-constant absorption), if it did.
+    pub depth_t: Option<f64>,
     /// Samples taken.
     pub samples: u64,
 }
@@ -111,6 +117,12 @@ impl Volume {
 
     /// Integrates one ray.
     pub fn integrate(&self, ray: &Ray, it: &Integrator) -> RayResult {
+        self.integrate_with_depth(ray, it, f64::INFINITY)
+    }
+
+    /// Integrates one ray, also recording where its optical depth reaches
+    /// `depth_tau` (= −ln(1 − opacity threshold)).
+    pub fn integrate_with_depth(&self, ray: &Ray, it: &Integrator, depth_tau: f64) -> RayResult {
         let mut out = RayResult::default();
         let Some((t0, t1)) = self.clip(ray) else { return out };
         let stop_tau = -it.min_transmittance.ln();
@@ -135,7 +147,11 @@ impl Volume {
                 for (acc, &em) in out.rgb.iter_mut().zip(&e[..3]) {
                     *acc += w * em as f64;
                 }
-                out.tau += kappa * dt;
+                let next = out.tau + kappa * dt;
+                if out.depth_t.is_none() && next >= depth_tau {
+                    out.depth_t = Some(t - 0.5 * dt + (depth_tau - out.tau) / kappa);
+                }
+                out.tau = next;
                 out.samples += 1;
                 if out.tau > stop_tau {
                     return false;

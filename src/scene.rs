@@ -39,6 +39,7 @@ use crate::camera::path::{CameraPath, PathSpec, Pose};
 use crate::camera::stereo::{self, Interocular, Stereo, StereoMode};
 use crate::camera::{self, Camera, Equirect, Fisheye, Frame, Lens, Perspective, Planar};
 use crate::integrate::{Integrator, DEFAULT_MIN_TRANSMITTANCE, DEFAULT_STEP_DENSITY};
+use crate::output::normalize::NormMode;
 use crate::transfer::TransferSpec;
 
 #[derive(Debug, Clone, Deserialize)]
@@ -172,12 +173,55 @@ pub enum PixelKind {
 #[serde(deny_unknown_fields)]
 pub struct OutputSpec {
     pub camera: String,
-    /// File name; `#` runs are replaced by the zero-padded frame number.
+    /// File name; `#` runs are replaced by the zero-padded frame number,
+    /// `{eye}` by `left`/`right` when `per_eye` is set.
     pub path: String,
     /// `"A-B"` or `"N"`; default: the camera path's key range, else `"1"`.
     pub frames: Option<String>,
     #[serde(default)]
     pub pixel: PixelKind,
+    #[serde(default)]
+    pub compression: CompressionKind,
+    /// Extra planes: "depth", "optical_depth", "transmittance".
+    #[serde(default)]
+    pub aovs: Vec<AovKind>,
+    /// Opacity at which `depth` records the distance (default 0.5).
+    pub depth_opacity: Option<f64>,
+    /// none | frame | sequence (default sequence).
+    #[serde(default = "default_norm")]
+    pub normalization: NormMode,
+    /// Percentile of lit pixels' luminance used as the reference level.
+    pub normalization_percentile: Option<f64>,
+    /// Temporal smoothing (Gaussian σ, frames) of the sequence mode.
+    pub normalization_smoothing: Option<f64>,
+    /// Multiply the pixels by the scale (default: only record it).
+    #[serde(default)]
+    pub apply_normalization: bool,
+    /// A StereoPair writes one file per eye instead of one multi-view file.
+    #[serde(default)]
+    pub per_eye: bool,
+}
+
+fn default_norm() -> NormMode {
+    NormMode::Sequence
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum CompressionKind {
+    #[default]
+    Zip,
+    Piz,
+    Dwaa,
+    None,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AovKind {
+    Depth,
+    OpticalDepth,
+    Transmittance,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -327,6 +371,25 @@ impl Scene {
             if let Some(fr) = &o.frames {
                 parse_frames(fr).with_context(|| format!("{p}: output {}: frames", i + 1))?;
             }
+            if let Some(d) = o.depth_opacity {
+                if !(d > 0.0 && d < 1.0) {
+                    bail!("{p}: output {}: depth_opacity = {d}; expected a number in (0, 1)", i + 1);
+                }
+            }
+            if let Some(q) = o.normalization_percentile {
+                if !(q > 0.0 && q <= 100.0) {
+                    bail!("{p}: output {}: normalization_percentile = {q}; expected (0, 100]", i + 1);
+                }
+            }
+            if let Some(sm) = o.normalization_smoothing {
+                if !(sm >= 0.0 && sm.is_finite()) {
+                    bail!("{p}: output {}: normalization_smoothing = {sm}; expected frames >= 0", i + 1);
+                }
+            }
+            let stereo = f.camera.get(&o.camera).is_some_and(|c| c.kind == "StereoPair");
+            if o.per_eye && !stereo {
+                bail!("{p}: output {}: per_eye needs a StereoPair camera, and \"{}\" is a Camera", i + 1, o.camera);
+            }
         }
         Ok(())
     }
@@ -357,9 +420,33 @@ impl Scene {
         Ok(frames)
     }
 
-    /// The file output `i` writes at `frame`.
-    pub fn output_path(&self, i: usize, frame: i64) -> PathBuf {
-        self.resolve(&expand_frame(&self.file.output[i].path, frame))
+    /// The file output `i` writes at `frame` (`eye` for per-eye outputs).
+    pub fn output_path(&self, i: usize, frame: i64, eye: Option<&str>) -> PathBuf {
+        let mut pattern = self.file.output[i].path.clone();
+        if let Some(eye) = eye {
+            pattern = if pattern.contains("{eye}") {
+                pattern.replace("{eye}", eye)
+            } else {
+                // Before the frame number, else before the extension.
+                let at =
+                    pattern.find('#').map(|i| pattern[..i].trim_end_matches(['.', '_']).len()).unwrap_or_else(|| {
+                        pattern.rfind('.').filter(|&d| !pattern[d..].contains('/')).unwrap_or(pattern.len())
+                    });
+                format!("{}_{eye}{}", &pattern[..at], &pattern[at..])
+            };
+        }
+        self.resolve(&expand_frame(&pattern, frame))
+    }
+
+    /// The sidecar of output `i`: its path without the frame number and
+    /// extension, plus `.normalization.json`.
+    pub fn sidecar_path(&self, i: usize) -> PathBuf {
+        let pattern = self.file.output[i].path.replace("{eye}", "");
+        let stem = match pattern.find('#') {
+            Some(h) => pattern[..h].trim_end_matches(['.', '_', '-']).to_string(),
+            None => pattern.rsplit_once('.').map_or(pattern.clone(), |(a, _)| a.to_string()),
+        };
+        self.resolve(&format!("{stem}.normalization.json"))
     }
 
     /// The path moving a camera (a StereoPair's: its camera's).

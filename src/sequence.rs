@@ -6,17 +6,25 @@
 //! a rerun skips the frames already complete (resume) and removes temporary
 //! files a killed run left for the frames it renders again.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
 
 use crate::amr::Selection;
+use crate::atomic::TempTarget;
+use crate::camera::Camera;
 use crate::integrate::Volume;
-use crate::output::{write_exr, write_exr_stereo, ExrOptions, PixelType};
+use crate::integrate::DEFAULT_DEPTH_OPACITY;
+use crate::output::normalize::{
+    frame_stats, scale_for, sequence_scales, FrameStats, NormMode, Sidecar, SidecarFrame, DEFAULT_PERCENTILE,
+    DEFAULT_SMOOTHING,
+};
+use crate::output::{write_exr, write_exr_stereo, AttrValue, Compression, ExrOptions, Image, PixelType, STEREO_VIEWS};
 use crate::progress::Progress;
-use crate::render::{prepare, render};
-use crate::scene::{Bounds, PixelKind, Scene, Shot};
+use crate::render::{prepare, render, render_with, AovRequest};
+use crate::scene::{AovKind, Bounds, CompressionKind, OutputSpec, PixelKind, Scene, Shot};
 use crate::source;
 use crate::transfer::TransferFunction;
 
@@ -59,11 +67,11 @@ pub fn shard_from_env() -> anyhow::Result<Option<(usize, usize)>> {
     parse_shard(&format!("{}/{count}", id.saturating_sub(min))).map(Some)
 }
 
-/// One frame file to make.
+/// One frame of one output: one file, or two for per-eye stereo.
 struct Job {
     output: usize,
     frame: i64,
-    path: PathBuf,
+    paths: Vec<PathBuf>,
 }
 
 /// What a run did.
@@ -105,6 +113,112 @@ pub fn load_volume(scene: &Scene) -> anyhow::Result<(Volume, Bounds)> {
     Ok((prepare(&h, &f.volume.field, tf)?, domain))
 }
 
+/// The normalisation scales of output `i` for all its frames, from a
+/// low-resolution pre-pass (about 64 pixels on the long side).
+fn prepass_scales(scene: &Scene, i: usize, vol: &Volume, domain: Bounds) -> anyhow::Result<BTreeMap<i64, (f64, f64)>> {
+    let o = &scene.file.output[i];
+    let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
+    let it = scene.integrator();
+    let mut levels = Vec::new();
+    for frame in scene.output_frames(i)? {
+        let small = |c: &Camera| {
+            let mut c = c.clone();
+            let k = (c.resolution[0].max(c.resolution[1]) as f64 / 64.0).max(1.0);
+            c.resolution = c.resolution.map(|v| ((v as f64 / k).round() as usize).max(1));
+            c
+        };
+        let views: Vec<Image> = match scene.shot(&o.camera, frame, domain)? {
+            Shot::Mono(c) => vec![render(vol, &small(&c), &it, false).0],
+            Shot::Stereo { eyes, .. } => eyes.iter().map(|c| render(vol, &small(c), &it, false).0).collect(),
+        };
+        let refs: Vec<&Image> = views.iter().collect();
+        levels.push((frame, frame_stats(&refs, q).reference));
+    }
+    let scales = sequence_scales(&levels, o.normalization_smoothing.unwrap_or(DEFAULT_SMOOTHING));
+    Ok(levels.iter().zip(scales).map(|(&(f, l), s)| (f, (s, l))).collect())
+}
+
+/// A short stable hash of the scene file's text (FNV-1a, 64 bits).
+fn scene_hash(scene: &Scene) -> String {
+    let bytes = std::fs::read(&scene.path).unwrap_or_default();
+    let h = bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3));
+    format!("{h:016x}")
+}
+
+fn m44f(m: [[f64; 4]; 4]) -> AttrValue {
+    AttrValue::M44f(m.map(|r| r.map(|v| v as f32)))
+}
+
+/// Header attributes of one frame file.
+fn attributes(
+    scene: &Scene,
+    o: &OutputSpec,
+    frame: i64,
+    cams: &[(&str, &Camera)],
+    stats: &FrameStats,
+    scale: f64,
+    hash: &str,
+) -> Vec<(String, AttrValue)> {
+    let mut a: Vec<(String, AttrValue)> = Vec::new();
+    let s = |v: &str| AttrValue::String(v.to_string());
+    for (k, (view, cam)) in cams.iter().enumerate() {
+        // The default (first) view gets OpenEXR's standard names.
+        let suffix = if k == 0 { String::new() } else { format!("_{view}") };
+        a.push((format!("worldToCamera{suffix}"), m44f(cam.world_to_camera())));
+        if let Some(ndc) = cam.world_to_ndc() {
+            a.push((format!("worldToNDC{suffix}"), m44f(ndc)));
+        }
+    }
+    a.push(("amrcast.frame".into(), AttrValue::Int(frame as i32)));
+    a.push(("amrcast.camera".into(), s(&o.camera)));
+    a.push((
+        "amrcast.scene".into(),
+        s(&scene.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()),
+    ));
+    a.push(("amrcast.scene_hash".into(), s(hash)));
+    a.push(("amrcast.normalization.mode".into(), s(o.normalization.name())));
+    a.push(("amrcast.normalization.scale".into(), AttrValue::Double(scale)));
+    a.push(("amrcast.normalization.applied".into(), AttrValue::Int(o.apply_normalization as i32)));
+    a.push((
+        "amrcast.normalization.percentile".into(),
+        AttrValue::Double(o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE)),
+    ));
+    for (k, v) in [
+        ("luminance_max", stats.luminance_max),
+        ("luminance_mean", stats.luminance_mean),
+        ("luminance_p50", stats.luminance_p50),
+        ("luminance_p99", stats.luminance_p99),
+        ("luminance_p999", stats.luminance_p999),
+        ("alpha_p50", stats.alpha_p50),
+        ("alpha_p99", stats.alpha_p99),
+        ("reference", stats.reference),
+    ] {
+        a.push((format!("amrcast.stats.{k}"), AttrValue::Double(v)));
+    }
+    a
+}
+
+/// Writes the sidecar atomically, merging frames already recorded (so that
+/// `frame`-mode shards add to each other's entries).
+fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()> {
+    if let Ok(text) = std::fs::read_to_string(path) {
+        if let Ok(old) = serde_json::from_str::<Sidecar>(&text) {
+            if old.mode == side.mode && old.percentile == side.percentile && old.applied == side.applied {
+                for (k, v) in old.frames {
+                    side.frames.entry(k).or_insert(v);
+                }
+            }
+        }
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let t = TempTarget::new(path)?;
+    std::fs::write(t.path(), serde_json::to_string_pretty(&side)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    t.commit()
+}
+
 /// Renders the scene's outputs as `opts` asks.
 pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
     let mut summary = Summary::default();
@@ -114,23 +228,31 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
             if opts.frames.is_some_and(|(a, b)| frame < a || frame > b) {
                 continue;
             }
-            jobs.push(Job { output: i, frame, path: scene.output_path(i, frame) });
+            let o = &scene.file.output[i];
+            let paths = if o.per_eye {
+                STEREO_VIEWS.iter().map(|eye| scene.output_path(i, frame, Some(eye))).collect()
+            } else {
+                vec![scene.output_path(i, frame, None)]
+            };
+            jobs.push(Job { output: i, frame, paths });
         }
     }
     if let Some((i, n)) = opts.shard {
         jobs = jobs.into_iter().enumerate().filter(|(k, _)| k % n == i).map(|(_, j)| j).collect();
     }
-    for w in jobs.windows(2) {
-        if w[0].path == w[1].path {
+    let mut seen = std::collections::HashSet::new();
+    for p in jobs.iter().flat_map(|j| &j.paths) {
+        if !seen.insert(p.clone()) {
             bail!(
                 "{}: two frames would write {}; give the output path a #### frame number",
                 scene.path.display(),
-                w[0].path.display()
+                p.display()
             );
         }
     }
-    let (todo, done): (Vec<Job>, Vec<Job>) = jobs.into_iter().partition(|j| opts.force || !complete(&j.path));
-    summary.skipped = done.into_iter().map(|j| j.path).collect();
+    let (todo, done): (Vec<Job>, Vec<Job>) =
+        jobs.into_iter().partition(|j| opts.force || !j.paths.iter().all(|p| complete(p)));
+    summary.skipped = done.into_iter().flat_map(|j| j.paths).collect();
     if todo.is_empty() {
         return Ok(summary);
     }
@@ -139,31 +261,61 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
     let (vol, domain) = load_volume(scene)?;
     let load_secs = t0.elapsed().as_secs_f64();
     let it = scene.integrator();
+    let hash = scene_hash(scene);
+    // Sequence normalisation: one pre-pass per output that has work.
+    let mut scales: BTreeMap<usize, BTreeMap<i64, (f64, f64)>> = BTreeMap::new();
+    for job in &todo {
+        let o = &scene.file.output[job.output];
+        if o.normalization == NormMode::Sequence && !scales.contains_key(&job.output) {
+            let sc = prepass_scales(scene, job.output, &vol, domain)?;
+            let mut side = Sidecar::new(
+                NormMode::Sequence,
+                o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE),
+                o.normalization_smoothing.unwrap_or(DEFAULT_SMOOTHING),
+                o.apply_normalization,
+            );
+            for (f, (scale, reference)) in &sc {
+                side.frames.insert(f.to_string(), SidecarFrame { scale: *scale, reference: *reference });
+            }
+            write_sidecar(&scene.sidecar_path(job.output), side)?;
+            scales.insert(job.output, sc);
+        }
+    }
     let many = todo.len() > 1;
     let bar = Progress::new(!opts.quiet && many, todo.len() as u64, "frames");
     let mut warned = vec![false; scene.file.output.len()];
     for job in &todo {
         let o = &scene.file.output[job.output];
         let shot = scene.shot(&o.camera, job.frame, domain)?;
-        let exr = ExrOptions {
+        let mut exr = ExrOptions {
             pixel: match o.pixel {
                 PixelKind::Half => PixelType::Half,
                 PixelKind::Float => PixelType::Float,
             },
+            compression: match o.compression {
+                CompressionKind::Zip => Compression::Zip,
+                CompressionKind::Piz => Compression::Piz,
+                CompressionKind::Dwaa => Compression::Dwaa,
+                CompressionKind::None => Compression::None,
+            },
             ..Default::default()
         };
-        if let Some(dir) = job.path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let aovs = AovRequest {
+            depth: o.aovs.contains(&AovKind::Depth),
+            optical_depth: o.aovs.contains(&AovKind::OpticalDepth),
+            transmittance: o.aovs.contains(&AovKind::Transmittance),
+            depth_opacity: o.depth_opacity.unwrap_or(DEFAULT_DEPTH_OPACITY),
+        };
+        for p in &job.paths {
+            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            }
+            remove_stale_temps(p);
         }
-        remove_stale_temps(&job.path);
         let t1 = Instant::now();
         let row_bar = !opts.quiet && !many;
-        let (samples, pixels) = match &shot {
-            Shot::Mono(cam) => {
-                let (img, st) = render(&vol, cam, &it, row_bar);
-                write_exr(&job.path, &img, &exr)?;
-                (st.samples, st.rays)
-            }
+        let (cams, labels): (Vec<Camera>, Vec<&str>) = match &shot {
+            Shot::Mono(cam) => (vec![cam.clone()], vec![""]),
             Shot::Stereo { eyes, parallax, budget, interocular } => {
                 if *parallax > *budget && !warned[job.output] {
                     warned[job.output] = true;
@@ -178,18 +330,58 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
                     eprintln!("amrcast: warning: {w}");
                     summary.warnings.push(w);
                 }
-                let (l, sl) = render(&vol, &eyes[0], &it, row_bar);
-                let (r, sr) = render(&vol, &eyes[1], &it, row_bar);
-                write_exr_stereo(&job.path, &l, &r, &exr)?;
-                (sl.samples + sr.samples, sl.rays + sr.rays)
+                (eyes.to_vec(), STEREO_VIEWS.to_vec())
             }
         };
+        let mut views = Vec::with_capacity(cams.len());
+        let (mut samples, mut pixels) = (0, 0);
+        for cam in &cams {
+            let (img, st) = render_with(&vol, cam, &it, &aovs, row_bar);
+            samples += st.samples;
+            pixels += st.rays;
+            views.push(img);
+        }
+        let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
+        let stats = frame_stats(&views.iter().collect::<Vec<_>>(), q);
+        let scale = match o.normalization {
+            NormMode::None => 1.0,
+            NormMode::Frame => scale_for(stats.reference),
+            NormMode::Sequence => scales[&job.output][&job.frame].0,
+        };
+        if o.apply_normalization && scale != 1.0 {
+            for v in &mut views {
+                for p in &mut v.rgba {
+                    for c in &mut p[..3] {
+                        *c = (*c as f64 * scale) as f32;
+                    }
+                }
+            }
+        }
+        let named: Vec<(&str, &Camera)> = labels.iter().copied().zip(cams.iter()).collect();
+        exr.attributes = attributes(scene, o, job.frame, &named, &stats, scale, &hash);
+        match (views.len(), o.per_eye) {
+            (1, _) => write_exr(&job.paths[0], &views[0], &exr)?,
+            (_, false) => write_exr_stereo(&job.paths[0], &views[0], &views[1], &exr)?,
+            (_, true) => {
+                for (k, (p, v)) in job.paths.iter().zip(&views).enumerate() {
+                    let mut one = exr.clone();
+                    one.attributes = attributes(scene, o, job.frame, &named[k..=k], &stats, scale, &hash);
+                    one.attributes.push(("amrcast.eye".into(), AttrValue::String(labels[k].into())));
+                    write_exr(p, v, &one)?;
+                }
+            }
+        }
+        if o.normalization == NormMode::Frame {
+            let mut side = Sidecar::new(NormMode::Frame, q, 0.0, o.apply_normalization);
+            side.frames.insert(job.frame.to_string(), SidecarFrame { scale, reference: stats.reference });
+            write_sidecar(&scene.sidecar_path(job.output), side)?;
+        }
         let secs = t1.elapsed().as_secs_f64();
         bar.inc();
         if !opts.quiet && !many {
             eprintln!(
                 "wrote {} (camera \"{}\", frame {}): {:.2} s, {:.1} M samples/s, {:.2} s/Mpixel; load {:.2} s",
-                job.path.display(),
+                job.paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
                 o.camera,
                 job.frame,
                 secs,
@@ -198,7 +390,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
                 load_secs
             );
         }
-        summary.rendered.push(job.path.clone());
+        summary.rendered.extend(job.paths.iter().cloned());
     }
     bar.finish();
     if !opts.quiet && many {

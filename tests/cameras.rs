@@ -225,6 +225,8 @@ fn frame_files(dir: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir.join("out"))
         .map(|r| r.map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect())
         .unwrap_or_default();
+    // The normalisation sidecar sits beside the frames.
+    v.retain(|n: &String| !n.ends_with(".normalization.json"));
     v.sort();
     v
 }
@@ -260,6 +262,7 @@ fn sigkill_mid_sequence_resumes_and_finishes() {
     let names = frame_files(d.path());
     let want: Vec<String> = (1..=12).map(|f| format!("f.{f:04}.exr")).collect();
     assert_eq!(names, want, "exactly the 12 frames, no temporary files left");
+    assert!(d.path().join("out/f.normalization.json").is_file());
     for n in &names {
         assert!(valid_exr(&d.path().join("out").join(n)), "{n}");
     }

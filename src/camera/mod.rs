@@ -265,6 +265,67 @@ impl Camera {
         }
     }
 
+    /// OpenEXR's `worldToCamera`: row-vector convention (`p_cam = [p 1]·M`),
+    /// camera at the origin looking down −Z with +Y up and +X right. The
+    /// origin is the camera position (planar: the near face of the ray slab).
+    pub fn world_to_camera(&self) -> [[f64; 4]; 4] {
+        let (mut o, fr) = self.pose();
+        if let Lens::Planar(p) = &self.lens {
+            o = sub(p.focus, scale(fr.forward, 0.5 * p.width[2]));
+        }
+        let z = scale(fr.forward, -1.0);
+        let (x, y) = (fr.right, fr.up);
+        [
+            [x[0], y[0], z[0], 0.0],
+            [x[1], y[1], z[1], 0.0],
+            [x[2], y[2], z[2], 0.0],
+            [-dot(o, x), -dot(o, y), -dot(o, z), 1.0],
+        ]
+    }
+
+    /// OpenEXR's `worldToNDC` (row vectors, divide by w): the image maps to
+    /// x, y in [−1, 1] (+y up); z maps the clipping range (planar: the ray
+    /// slab) to [−1, 1]. `None` for fisheye and equirect, which no 4×4
+    /// matrix describes.
+    pub fn world_to_ndc(&self) -> Option<[[f64; 4]; 4]> {
+        let mut p = [[0.0; 4]; 4];
+        match &self.lens {
+            Lens::Perspective(c) => {
+                let [ha, va] = c.aperture;
+                let [ho, vo] = c.aperture_offset;
+                let (n, f) = (c.clipping_range[0], c.clipping_range[1]);
+                p[0][0] = 2.0 * c.focal_length / ha;
+                p[1][1] = 2.0 * c.focal_length / va;
+                p[2][0] = 2.0 * ho / ha;
+                p[2][1] = 2.0 * vo / va;
+                p[2][3] = -1.0;
+                if f.is_finite() {
+                    p[2][2] = -(f + n) / (f - n);
+                    p[3][2] = -2.0 * f * n / (f - n);
+                } else {
+                    p[2][2] = -1.0;
+                    p[3][2] = -2.0 * n;
+                }
+            }
+            Lens::Planar(c) => {
+                p[0][0] = 2.0 / c.width[0];
+                p[1][1] = 2.0 / c.width[1];
+                p[2][2] = -2.0 / c.width[2];
+                p[3][2] = -1.0;
+                p[3][3] = 1.0;
+            }
+            Lens::Fisheye(_) | Lens::Equirect(_) => return None,
+        }
+        let m = self.world_to_camera();
+        let mut out = [[0.0; 4]; 4];
+        for (r, row) in out.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = (0..4).map(|k| m[r][k] * p[k][c]).sum();
+            }
+        }
+        Some(out)
+    }
+
     /// The pixel a world point projects to, as continuous coordinates
     /// (`x` right, `y` down, pixel centres at +0.5), or `None` behind the
     /// camera / outside the lens. (For tests and the parallax budget.)
@@ -327,6 +388,47 @@ mod tests {
         // The near plane sits at view distance 1.
         assert!((r.t0 * -r.dir[2] - 1.0).abs() < 1e-15);
         assert!(Frame::new([0.0, 1.0, 0.0], [0.0, 2.0, 0.0]).is_err());
+    }
+
+    #[test]
+    fn exr_matrices_agree_with_the_projection() {
+        let persp = Camera::new(
+            Lens::Perspective(Perspective {
+                position: [0.3, 0.2, 2.0],
+                frame: Frame::new([0.1, -0.2, -1.0], [0.0, 1.0, 0.1]).unwrap(),
+                focal_length: 35.0,
+                aperture: [36.0, 20.0],
+                aperture_offset: [2.0, -1.5],
+                clipping_range: [0.1, 100.0],
+            }),
+            [320, 180],
+        );
+        let planar = Camera::new(
+            Lens::Planar(Planar {
+                focus: [0.5; 3],
+                frame: Frame::new([0.0, -1.0, -1.0], [0.0, 1.0, 0.0]).unwrap(),
+                width: [1.0, 0.8, 3.0],
+            }),
+            [100, 80],
+        );
+        for cam in [persp, planar] {
+            let m = cam.world_to_ndc().unwrap();
+            for p in [[0.5, 0.4, 0.3], [0.1, 0.9, 0.6], [0.7, 0.2, 0.9]] {
+                let h: Vec<f64> = (0..4).map(|c| p[0] * m[0][c] + p[1] * m[1][c] + p[2] * m[2][c] + m[3][c]).collect();
+                let (x, y) = (h[0] / h[3], h[1] / h[3]);
+                let px = cam.project(p).unwrap();
+                let [w, hh] = cam.resolution.map(|v| v as f64);
+                assert!((px[0] - (x + 1.0) * 0.5 * w).abs() < 1e-9, "{p:?}");
+                assert!((px[1] - (1.0 - y) * 0.5 * hh).abs() < 1e-9, "{p:?}");
+            }
+            // worldToCamera sends the camera position to the origin.
+            let w2c = cam.world_to_camera();
+            let (o, _) = cam.pose();
+            if let Lens::Perspective(_) = cam.lens {
+                let cam_space: Vec<f64> = (0..3).map(|c| (0..3).map(|r| o[r] * w2c[r][c]).sum::<f64>() + w2c[3][c]).collect();
+                assert!(cam_space.iter().all(|v| v.abs() < 1e-12), "{cam_space:?}");
+            }
+        }
     }
 
     #[test]

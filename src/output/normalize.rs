@@ -1,0 +1,225 @@
+//! Brightness normalisation (the seed's missing piece): per-frame statistics
+//! and a scale per frame that keeps a movie from jumping in brightness.
+//!
+//! Pixels stay scene-linear; the scale is metadata (EXR header and a JSON
+//! sidecar) that a compositor applies with a Multiply/Grade node, unless the
+//! output asks for it to be applied to the pixels.
+//!
+//! - The **reference level** of an image is a high percentile (default
+//!   99.5 %) of the luminance `L = 0.2126 R + 0.7152 G + 0.0722 B` of its
+//!   lit pixels (`L > 0`): robust to a few hot pixels, unlike the maximum.
+//! - `frame`: each frame's scale is `1 / reference` of that frame.
+//! - `sequence`: a cheap low-resolution pre-pass renders every frame of the
+//!   output, the logarithms of their reference levels are smoothed over time
+//!   with a Gaussian of `smoothing` frames (σ), and `scale = 1 / exp(smoothed)`.
+//!   Every shard of a job array computes the same pre-pass, so scales agree
+//!   across shards.
+//! - `none`: scale 1.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use super::Image;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum NormMode {
+    #[default]
+    None,
+    Frame,
+    Sequence,
+}
+
+impl NormMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            NormMode::None => "none",
+            NormMode::Frame => "frame",
+            NormMode::Sequence => "sequence",
+        }
+    }
+}
+
+pub const DEFAULT_PERCENTILE: f64 = 99.5;
+pub const DEFAULT_SMOOTHING: f64 = 8.0;
+
+/// Rec. 709 luminance of scene-linear RGB.
+#[inline]
+pub fn luminance(p: &[f32; 4]) -> f64 {
+    0.2126 * p[0] as f64 + 0.7152 * p[1] as f64 + 0.0722 * p[2] as f64
+}
+
+/// Statistics of one frame (over all its views).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct FrameStats {
+    pub luminance_max: f64,
+    pub luminance_mean: f64,
+    pub luminance_p50: f64,
+    pub luminance_p99: f64,
+    pub luminance_p999: f64,
+    pub alpha_p50: f64,
+    pub alpha_p99: f64,
+    /// The chosen percentile of the lit pixels' luminance.
+    pub reference: f64,
+}
+
+/// The `q`-th percentile (0..100) of sorted values, by linear interpolation.
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let x = q / 100.0 * (sorted.len() - 1) as f64;
+    let i = x.floor() as usize;
+    let j = (i + 1).min(sorted.len() - 1);
+    sorted[i] + (sorted[j] - sorted[i]) * (x - i as f64)
+}
+
+/// Statistics of the views of one frame; `reference` at `q` percent.
+pub fn frame_stats(views: &[&Image], q: f64) -> FrameStats {
+    let mut lum: Vec<f64> = Vec::new();
+    let mut alpha: Vec<f64> = Vec::new();
+    for v in views {
+        lum.extend(v.rgba.iter().map(luminance));
+        alpha.extend(v.rgba.iter().map(|p| p[3] as f64));
+    }
+    let n = lum.len().max(1) as f64;
+    let mean = lum.iter().sum::<f64>() / n;
+    lum.sort_by(f64::total_cmp);
+    alpha.sort_by(f64::total_cmp);
+    let lit: Vec<f64> = lum.iter().copied().filter(|&l| l > 0.0).collect();
+    FrameStats {
+        luminance_max: lum.last().copied().unwrap_or(0.0),
+        luminance_mean: mean,
+        luminance_p50: percentile(&lum, 50.0),
+        luminance_p99: percentile(&lum, 99.0),
+        luminance_p999: percentile(&lum, 99.9),
+        alpha_p50: percentile(&alpha, 50.0),
+        alpha_p99: percentile(&alpha, 99.0),
+        reference: percentile(&lit, q),
+    }
+}
+
+/// `1 / level`, or 1 for a dark frame.
+pub fn scale_for(level: f64) -> f64 {
+    if level > 0.0 && level.is_finite() {
+        1.0 / level
+    } else {
+        1.0
+    }
+}
+
+/// Smooths the log reference levels (frame, level) with a Gaussian of
+/// `sigma` frames and returns the scale per frame. Dark frames (level 0)
+/// take no part and get the smoothed value of their neighbours.
+pub fn sequence_scales(levels: &[(i64, f64)], sigma: f64) -> Vec<f64> {
+    let lit: Vec<(f64, f64)> =
+        levels.iter().filter(|(_, l)| *l > 0.0 && l.is_finite()).map(|&(f, l)| (f as f64, l.ln())).collect();
+    levels
+        .iter()
+        .map(|&(f, _)| {
+            if lit.is_empty() {
+                return 1.0;
+            }
+            let (mut sw, mut s) = (0.0, 0.0);
+            for &(g, ll) in &lit {
+                let w = if sigma > 0.0 {
+                    (-0.5 * ((f as f64 - g) / sigma).powi(2)).exp()
+                } else {
+                    (f as f64 == g) as u8 as f64
+                };
+                sw += w;
+                s += w * ll;
+            }
+            if sw < 1e-300 {
+                // Far from every lit frame: the nearest one.
+                let near = lit.iter().min_by(|a, b| (a.0 - f as f64).abs().total_cmp(&(b.0 - f as f64).abs())).unwrap();
+                return scale_for(near.1.exp());
+            }
+            scale_for((s / sw).exp())
+        })
+        .collect()
+}
+
+/// The JSON sidecar written beside a sequence (`<shot>.normalization.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Sidecar {
+    pub format: String,
+    pub version: u32,
+    pub mode: NormMode,
+    pub percentile: f64,
+    pub smoothing_frames: f64,
+    /// Whether the scales were already applied to the pixels.
+    pub applied: bool,
+    /// How to use it, for people opening the file.
+    pub how_to_apply: String,
+    /// Per frame (by frame number): the scale and the reference level it
+    /// came from (the pre-pass level for `sequence`).
+    pub frames: BTreeMap<String, SidecarFrame>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SidecarFrame {
+    pub scale: f64,
+    pub reference: f64,
+}
+
+pub const HOW_TO_APPLY: &str =
+    "Pixels are scene-linear and unscaled (unless applied = true). Multiply RGB (not alpha) \
+    by frames[N].scale: Nuke: a Multiply node (channels rgb) with value = scale, or read the EXR header attribute \
+    amrcast.normalization.scale in an expression; Blender compositor: a Mix (Multiply) or RGB Curves node, or \
+    set the value per frame with a driver.";
+
+impl Sidecar {
+    pub fn new(mode: NormMode, percentile: f64, smoothing: f64, applied: bool) -> Sidecar {
+        Sidecar {
+            format: "amrcast-normalization".into(),
+            version: 1,
+            mode,
+            percentile,
+            smoothing_frames: smoothing,
+            applied,
+            how_to_apply: HOW_TO_APPLY.into(),
+            frames: BTreeMap::new(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_and_scales() {
+        let mut img = Image::new(10, 10);
+        for (i, p) in img.rgba.iter_mut().enumerate() {
+            let v = i as f32 / 99.0;
+            *p = [v, v, v, 1.0];
+        }
+        let s = frame_stats(&[&img], 50.0);
+        assert!((s.luminance_max - 1.0).abs() < 1e-6);
+        assert!((s.luminance_p50 - 0.5).abs() < 1e-6);
+        // Lit pixels exclude the single zero.
+        assert!(s.reference > 0.5);
+        assert_eq!(scale_for(0.0), 1.0);
+        assert_eq!(scale_for(4.0), 0.25);
+    }
+
+    #[test]
+    fn sequence_scales_are_smooth_and_exact_for_geometric_growth() {
+        // Reference levels growing geometrically: log-linear, so Gaussian
+        // smoothing (symmetric) keeps them away from the ends.
+        let levels: Vec<(i64, f64)> = (1..=60).map(|f| (f, 2f64.powf(f as f64 / 10.0))).collect();
+        let s = sequence_scales(&levels, 4.0);
+        for (i, &(f, _)) in levels.iter().enumerate().skip(20).take(20) {
+            assert!((s[i] * 2f64.powf(f as f64 / 10.0) - 1.0).abs() < 1e-4, "frame {f}");
+        }
+        // A single flash is smoothed away.
+        let mut flash: Vec<(i64, f64)> = (1..=41).map(|f| (f, 1.0)).collect();
+        flash[20].1 = 100.0;
+        let s = sequence_scales(&flash, 6.0);
+        let jumps = s.windows(2).map(|w| (w[1] / w[0]).ln().abs()).fold(0.0, f64::max);
+        assert!(jumps < 0.2, "largest frame-to-frame change {jumps}");
+        assert_eq!(sequence_scales(&[(1, 0.0), (2, 0.0)], 3.0), [1.0, 1.0]);
+    }
+}
