@@ -39,7 +39,7 @@ use crate::camera::path::{CameraPath, PathSpec, Pose};
 use crate::camera::stereo::{self, Interocular, Stereo, StereoMode};
 use crate::camera::{self, Camera, Equirect, Fisheye, Frame, Lens, Perspective, Planar};
 use crate::integrate::{Integrator, DEFAULT_MIN_TRANSMITTANCE, DEFAULT_STEP_DENSITY};
-use crate::output::normalize::NormMode;
+use crate::output::normalize::{Metering, NormMode};
 use crate::transfer::TransferSpec;
 
 #[derive(Debug, Clone, Deserialize)]
@@ -190,6 +190,9 @@ pub struct OutputSpec {
     /// none | frame | sequence (default sequence).
     #[serde(default = "default_norm")]
     pub normalization: NormMode,
+    /// highlight (a percentile of lit pixels, default) | average.
+    #[serde(default)]
+    pub normalization_metering: Metering,
     /// Percentile of lit pixels' luminance used as the reference level.
     pub normalization_percentile: Option<f64>,
     /// Temporal smoothing (Gaussian σ, frames) of the sequence mode.

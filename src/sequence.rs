@@ -18,7 +18,7 @@ use crate::camera::Camera;
 use crate::integrate::Volume;
 use crate::integrate::DEFAULT_DEPTH_OPACITY;
 use crate::output::normalize::{
-    frame_stats, scale_for, sequence_scales, FrameStats, NormMode, Sidecar, SidecarFrame, DEFAULT_PERCENTILE,
+    frame_stats, scale_for, sequence_scales, FrameStats, Metering, NormMode, Sidecar, SidecarFrame, DEFAULT_PERCENTILE,
     DEFAULT_SMOOTHING,
 };
 use crate::output::{write_exr, write_exr_stereo, AttrValue, Compression, ExrOptions, Image, PixelType, STEREO_VIEWS};
@@ -132,7 +132,7 @@ fn prepass_scales(scene: &Scene, i: usize, vol: &Volume, domain: Bounds) -> anyh
             Shot::Stereo { eyes, .. } => eyes.iter().map(|c| render(vol, &small(c), &it, false).0).collect(),
         };
         let refs: Vec<&Image> = views.iter().collect();
-        levels.push((frame, frame_stats(&refs, q).reference));
+        levels.push((frame, frame_stats(&refs, q, o.normalization_metering).reference));
     }
     let scales = sequence_scales(&levels, o.normalization_smoothing.unwrap_or(DEFAULT_SMOOTHING));
     Ok(levels.iter().zip(scales).map(|(&(f, l), s)| (f, (s, l))).collect())
@@ -179,6 +179,11 @@ fn attributes(
     a.push(("amrcast.normalization.mode".into(), s(o.normalization.name())));
     a.push(("amrcast.normalization.scale".into(), AttrValue::Double(scale)));
     a.push(("amrcast.normalization.applied".into(), AttrValue::Int(o.apply_normalization as i32)));
+    let metering = match o.normalization_metering {
+        Metering::Highlight => "highlight",
+        Metering::Average => "average",
+    };
+    a.push(("amrcast.normalization.metering".into(), s(metering)));
     a.push((
         "amrcast.normalization.percentile".into(),
         AttrValue::Double(o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE)),
@@ -203,7 +208,11 @@ fn attributes(
 fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()> {
     if let Ok(text) = std::fs::read_to_string(path) {
         if let Ok(old) = serde_json::from_str::<Sidecar>(&text) {
-            if old.mode == side.mode && old.percentile == side.percentile && old.applied == side.applied {
+            if old.mode == side.mode
+                && old.metering == side.metering
+                && old.percentile == side.percentile
+                && old.applied == side.applied
+            {
                 for (k, v) in old.frames {
                     side.frames.entry(k).or_insert(v);
                 }
@@ -270,6 +279,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
             let sc = prepass_scales(scene, job.output, &vol, domain)?;
             let mut side = Sidecar::new(
                 NormMode::Sequence,
+                o.normalization_metering,
                 o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE),
                 o.normalization_smoothing.unwrap_or(DEFAULT_SMOOTHING),
                 o.apply_normalization,
@@ -342,7 +352,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
             views.push(img);
         }
         let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
-        let stats = frame_stats(&views.iter().collect::<Vec<_>>(), q);
+        let stats = frame_stats(&views.iter().collect::<Vec<_>>(), q, o.normalization_metering);
         let scale = match o.normalization {
             NormMode::None => 1.0,
             NormMode::Frame => scale_for(stats.reference),
@@ -372,7 +382,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
             }
         }
         if o.normalization == NormMode::Frame {
-            let mut side = Sidecar::new(NormMode::Frame, q, 0.0, o.apply_normalization);
+            let mut side = Sidecar::new(NormMode::Frame, o.normalization_metering, q, 0.0, o.apply_normalization);
             side.frames.insert(job.frame.to_string(), SidecarFrame { scale, reference: stats.reference });
             write_sidecar(&scene.sidecar_path(job.output), side)?;
         }

@@ -5,9 +5,13 @@
 //! sidecar) that a compositor applies with a Multiply/Grade node, unless the
 //! output asks for it to be applied to the pixels.
 //!
-//! - The **reference level** of an image is a high percentile (default
-//!   99.5 %) of the luminance `L = 0.2126 R + 0.7152 G + 0.0722 B` of its
-//!   lit pixels (`L > 0`): robust to a few hot pixels, unlike the maximum.
+//! - The **reference level** of an image depends on the metering:
+//!   `highlight` (default) takes a high percentile (default 99.5 %) of the
+//!   luminance `L = 0.2126 R + 0.7152 G + 0.0722 B` of its lit pixels
+//!   (`L > 0`) — robust to a few hot pixels, and a given density keeps its
+//!   look as the camera moves; `average` takes the mean luminance of the
+//!   whole frame, like a camera's auto-exposure — the frame's overall
+//!   brightness stays put, even as a blob grows to fill the frame.
 //! - `frame`: each frame's scale is `1 / reference` of that frame.
 //! - `sequence`: a cheap low-resolution pre-pass renders every frame of the
 //!   output, the logarithms of their reference levels are smoothed over time
@@ -42,6 +46,15 @@ impl NormMode {
 }
 
 pub const DEFAULT_PERCENTILE: f64 = 99.5;
+
+/// What the reference level measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Metering {
+    #[default]
+    Highlight,
+    Average,
+}
 pub const DEFAULT_SMOOTHING: f64 = 8.0;
 
 /// Rec. 709 luminance of scene-linear RGB.
@@ -60,7 +73,8 @@ pub struct FrameStats {
     pub luminance_p999: f64,
     pub alpha_p50: f64,
     pub alpha_p99: f64,
-    /// The chosen percentile of the lit pixels' luminance.
+    /// The reference level: the chosen percentile of the lit pixels'
+    /// luminance (highlight metering) or the mean luminance (average).
     pub reference: f64,
 }
 
@@ -75,8 +89,9 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[i] + (sorted[j] - sorted[i]) * (x - i as f64)
 }
 
-/// Statistics of the views of one frame; `reference` at `q` percent.
-pub fn frame_stats(views: &[&Image], q: f64) -> FrameStats {
+/// Statistics of the views of one frame; `reference` by `metering` (at `q`
+/// percent for highlight metering).
+pub fn frame_stats(views: &[&Image], q: f64, metering: Metering) -> FrameStats {
     let mut lum: Vec<f64> = Vec::new();
     let mut alpha: Vec<f64> = Vec::new();
     for v in views {
@@ -96,7 +111,10 @@ pub fn frame_stats(views: &[&Image], q: f64) -> FrameStats {
         luminance_p999: percentile(&lum, 99.9),
         alpha_p50: percentile(&alpha, 50.0),
         alpha_p99: percentile(&alpha, 99.0),
-        reference: percentile(&lit, q),
+        reference: match metering {
+            Metering::Highlight => percentile(&lit, q),
+            Metering::Average => mean,
+        },
     }
 }
 
@@ -147,6 +165,7 @@ pub struct Sidecar {
     pub format: String,
     pub version: u32,
     pub mode: NormMode,
+    pub metering: Metering,
     pub percentile: f64,
     pub smoothing_frames: f64,
     /// Whether the scales were already applied to the pixels.
@@ -171,11 +190,12 @@ pub const HOW_TO_APPLY: &str =
     set the value per frame with a driver.";
 
 impl Sidecar {
-    pub fn new(mode: NormMode, percentile: f64, smoothing: f64, applied: bool) -> Sidecar {
+    pub fn new(mode: NormMode, metering: Metering, percentile: f64, smoothing: f64, applied: bool) -> Sidecar {
         Sidecar {
             format: "amrcast-normalization".into(),
             version: 1,
             mode,
+            metering,
             percentile,
             smoothing_frames: smoothing,
             applied,
@@ -196,7 +216,7 @@ mod tests {
             let v = i as f32 / 99.0;
             *p = [v, v, v, 1.0];
         }
-        let s = frame_stats(&[&img], 50.0);
+        let s = frame_stats(&[&img], 50.0, Metering::Highlight);
         assert!((s.luminance_max - 1.0).abs() < 1e-6);
         assert!((s.luminance_p50 - 0.5).abs() < 1e-6);
         // Lit pixels exclude the single zero.
