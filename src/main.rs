@@ -72,6 +72,11 @@ enum Command {
         #[arg(long)]
         boxes: bool,
     },
+    /// Pictures to look at from EXR frames (PNG/TIFF, 8 or 16 bit): one eye,
+    /// side-by-side, over-under, red-cyan anaglyph or per-eye dome masters,
+    /// through the display transform of docs/compositing.md; optionally a
+    /// contact sheet of the sequence.
+    Preview(amrcast::output::preview::PreviewArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -89,6 +94,7 @@ fn main() -> ExitCode {
         }
         Command::Info { input, json, boxes } => info(&input, json, boxes),
         Command::Render { scene, frames, shard, force, quiet } => render(&scene, frames, shard, force, quiet),
+        Command::Preview(args) => preview(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -155,6 +161,18 @@ fn render(
     let summary = run(&scene, &RunOptions { frames, shard, force, quiet })?;
     if !quiet && !summary.skipped.is_empty() && summary.rendered.is_empty() {
         eprintln!("all {} frames already complete (use --force to render again)", summary.skipped.len());
+    }
+    Ok(())
+}
+
+fn preview(args: &amrcast::output::preview::PreviewArgs) -> anyhow::Result<()> {
+    let written = amrcast::output::preview::run(args)?;
+    if !args.quiet {
+        match written.as_slice() {
+            [one] => eprintln!("wrote {}", one.display()),
+            [first, .., last] => eprintln!("wrote {} files: {} .. {}", written.len(), first.display(), last.display()),
+            [] => {}
+        }
     }
     Ok(())
 }

@@ -17,7 +17,12 @@ use common::*;
 
 fn header_double(path: &Path, key: &str) -> f64 {
     let meta = exr::meta::MetaData::read_from_file(path, false).unwrap();
-    let attr = meta.headers[0].own_attributes.other.iter().find(|(k, _)| k.as_slice() == key.as_bytes()).map(|(_, v)| v.clone());
+    let attr = meta.headers[0]
+        .own_attributes
+        .other
+        .iter()
+        .find(|(k, _)| k.as_slice() == key.as_bytes())
+        .map(|(_, v)| v.clone());
     match attr {
         Some(exr::meta::attribute::AttributeValue::F64(v)) => v,
         other => panic!("{}: attribute {key} is {other:?}", path.display()),

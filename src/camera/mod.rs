@@ -425,7 +425,8 @@ mod tests {
             let w2c = cam.world_to_camera();
             let (o, _) = cam.pose();
             if let Lens::Perspective(_) = cam.lens {
-                let cam_space: Vec<f64> = (0..3).map(|c| (0..3).map(|r| o[r] * w2c[r][c]).sum::<f64>() + w2c[3][c]).collect();
+                let cam_space: Vec<f64> =
+                    (0..3).map(|c| (0..3).map(|r| o[r] * w2c[r][c]).sum::<f64>() + w2c[3][c]).collect();
                 assert!(cam_space.iter().all(|v| v.abs() < 1e-12), "{cam_space:?}");
             }
         }

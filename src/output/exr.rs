@@ -412,6 +412,101 @@ fn read_default_view(path: &Path) -> anyhow::Result<Image> {
     Ok(Image { width, height, rgba, aovs })
 }
 
+/// Reads every view of an EXR file, in the file's order: `[("", image)]`
+/// for a file without a `multiView` attribute, else one `(view, image)` per
+/// listed view — `[("left", ..), ("right", ..)]` for amrcast's stereo files.
+///
+/// Channels are assigned to views by OpenEXR's multi-view rule, as in
+/// [`read_exr_rgba`]: a name whose second-to-last component is a listed view
+/// belongs to that view (`right.R`, `depth.right.Z`), an unprefixed name to
+/// the part's `view` (multi-part files) or else to the default (first) view.
+/// Missing `A` reads as 1; every view must have `R`, `G`, `B`; the other
+/// channels of a view come back as its [`Aov`]s, without the view component.
+pub fn read_exr_views(path: &Path) -> anyhow::Result<Vec<(String, Image)>> {
+    read_every_view(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
+fn read_every_view(path: &Path) -> anyhow::Result<Vec<(String, Image)>> {
+    let file = ::exr::prelude::read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .all_layers()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| anyhow::anyhow!("EXR decoder: {e}"))?;
+    let layers = &file.layer_data;
+    ensure!(!layers.is_empty(), "file has no image part");
+    let lossy = |t: &Text| String::from_utf8_lossy(t.as_slice()).into_owned();
+    let views: Vec<String> = layers
+        .iter()
+        .find_map(|l| l.attributes.multi_view_names.as_ref())
+        .map(|v| v.iter().map(lossy).collect())
+        .unwrap_or_default();
+    if views.is_empty() {
+        return Ok(vec![(String::new(), view_of_layer(&layers[0], &views, None, None)?)]);
+    }
+    views
+        .iter()
+        .map(|v| {
+            // multi-part multi-view files name each part's view
+            let part = layers.iter().find(|l| l.attributes.view_name.as_ref().map(lossy).as_deref() == Some(v));
+            let layer = part.unwrap_or(&layers[0]);
+            let owner = layer.attributes.view_name.as_ref().map(lossy).unwrap_or_else(|| views[0].clone());
+            let image = view_of_layer(layer, &views, Some(v), Some(&owner)).with_context(|| format!("view {v}"))?;
+            Ok((v.clone(), image))
+        })
+        .collect()
+}
+
+/// The channels of `layer` that belong to view `want` (all of them when
+/// `want` is `None`); unprefixed channels belong to `owner`.
+fn view_of_layer(
+    layer: &Layer<AnyChannels<FlatSamples>>,
+    views: &[String],
+    want: Option<&str>,
+    owner: Option<&str>,
+) -> anyhow::Result<Image> {
+    let (width, height) = (layer.size.x(), layer.size.y());
+    let n = width * height;
+    let mut rgba = vec![[0.0, 0.0, 0.0, 1.0]; n];
+    let mut found = [false; 4];
+    let mut aovs = Vec::new();
+    for ch in &layer.channel_data.list {
+        let name = String::from_utf8_lossy(ch.name.as_slice()).into_owned();
+        let mut parts: Vec<&str> = name.split('.').collect();
+        let mut view = owner;
+        if parts.len() >= 2 && views.iter().any(|v| v == parts[parts.len() - 2]) {
+            view = Some(parts.remove(parts.len() - 2));
+        }
+        if want.is_some() && view != want {
+            continue;
+        }
+        ensure!(ch.sampling == Vec2(1, 1), "channel {name} is subsampled; not supported");
+        let values: Vec<f32> = ch.sample_data.values_as_f32().collect();
+        ensure!(values.len() == n, "channel {name} has {} values for {width}x{height} pixels", values.len());
+        let base = parts.join(".");
+        match ["R", "G", "B", "A"].iter().position(|c| *c == base) {
+            Some(c) => {
+                found[c] = true;
+                for (px, v) in rgba.iter_mut().zip(values) {
+                    px[c] = v;
+                }
+            }
+            None => {
+                let channel = parts.pop().unwrap_or_default().to_string();
+                aovs.push(Aov { layer: parts.join("."), channel, values });
+            }
+        }
+    }
+    ensure!(
+        found[..3].iter().all(|f| *f),
+        "no R, G, B channels (the file has: {})",
+        layer.channel_data.list.iter().map(|c| c.name.to_string()).collect::<Vec<_>>().join(", ")
+    );
+    Ok(Image { width, height, rgba, aovs })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

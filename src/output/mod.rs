@@ -4,8 +4,11 @@
 //! The exact EXR layout (channel names, `multiView`, pixel types, header
 //! attributes) is documented in [`exr`].
 
+pub mod display;
 pub mod exr;
 pub mod image;
+pub mod normalize;
+pub mod preview;
 
 pub use self::exr::{
     read_exr_rgba, write_exr, write_exr_stereo, AttrValue, Compression, ExrOptions, PixelType, HALF_MAX, STEREO_VIEWS,
