@@ -318,3 +318,19 @@ fn stereo_eyes_differ_and_follow_the_path() {
     assert!((mid(&e1)[2] - 2.0).abs() < 1e-12 && (mid(&e6)[2] - 1.2).abs() < 1e-12, "eyes follow the path keys");
     assert!((pos(&e1[1])[0] - pos(&e1[0])[0]) > 0.0, "right eye to the right");
 }
+
+#[test]
+fn too_much_parallax_is_warned_about() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = write_scene(d.path(), 1, 16);
+    let text = std::fs::read_to_string(&scene).unwrap();
+    std::fs::write(&scene, text.replace("interocular = 0.03", "interocular = 0.5")).unwrap();
+    let o = amrcast(&["render", scene.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("warning") && e.contains("parallax") && e.contains("exceeds the budget 0.033"), "{e}");
+    // The default interocular stays inside the budget.
+    std::fs::write(&scene, text).unwrap();
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--force"]);
+    assert!(!stderr(&o).contains("parallax"), "{}", stderr(&o));
+}
