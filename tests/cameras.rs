@@ -322,15 +322,15 @@ fn stereo_eyes_differ_and_follow_the_path() {
 #[test]
 fn too_much_parallax_is_warned_about() {
     let d = tempfile::tempdir().unwrap();
-    let scene = write_scene(d.path(), 1, 16);
+    let scene = write_scene(d.path(), 2, 16);
     let text = std::fs::read_to_string(&scene).unwrap();
     std::fs::write(&scene, text.replace("interocular = 0.03", "interocular = 0.5")).unwrap();
-    let o = amrcast(&["render", scene.to_str().unwrap()]);
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--frames", "1"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let e = stderr(&o);
     assert!(e.contains("warning") && e.contains("parallax") && e.contains("exceeds the budget 0.033"), "{e}");
     // The default interocular stays inside the budget.
     std::fs::write(&scene, text).unwrap();
-    let o = amrcast(&["render", scene.to_str().unwrap(), "--force"]);
-    assert!(!stderr(&o).contains("parallax"), "{}", stderr(&o));
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--force", "--frames", "1"]);
+    assert!(o.status.success() && !stderr(&o).contains("parallax"), "{}", stderr(&o));
 }
