@@ -73,13 +73,18 @@ impl RayResult {
 /// emission, stable for x → 0 and x → ∞.
 #[inline]
 pub fn segment_weight(kappa: f64, delta: f64) -> f64 {
+    segment(kappa, delta).0
+}
+
+/// The segment's emission weight and its attenuation `e^(−κΔ)`, with one
+/// exponential: below κΔ = 1e-3 a series (error < x⁴/120 relative), above
+/// it `(1 − e^(−x))/κ`, whose cancellation error is below 1e-13 there.
+#[inline]
+fn segment(kappa: f64, delta: f64) -> (f64, f64) {
     let x = kappa * delta;
-    if x < 1e-5 {
-        // expm1 would be exact too, except when κΔ underflows to 0.
-        delta * (1.0 - x * (0.5 - x / 6.0))
-    } else {
-        -(-x).exp_m1() / kappa
-    }
+    let att = (-x).exp();
+    let w = if x < 1e-3 { delta * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0))) } else { (1.0 - att) / kappa };
+    (w, att)
 }
 
 /// The volume a ray crosses: bricks, their reconstruction and the transfer
@@ -92,6 +97,8 @@ pub struct Volume {
     pub domain_right: [f64; 3],
     /// Smallest cell edge per level.
     pub cell_size: Vec<f64>,
+    /// Per brick: the transfer function is zero over all its values.
+    pub empty: Vec<bool>,
 }
 
 impl Volume {
@@ -130,11 +137,16 @@ impl Volume {
         let tf = &self.transfer;
         self.tree.traverse(ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
             let brick = &bricks[b as usize];
-            let vb = &self.field.levels[brick.level][brick.box_index];
             let len = tb - ta;
-            if len <= 0.0 {
+            if len <= 0.0 || self.empty[b as usize] {
+                // Empty-space skipping: the transfer function is exactly zero
+                // over the brick's value range, so nothing would change.
                 return true;
             }
+            let vb = &self.field.levels[brick.level][brick.box_index];
+            // Transmittance as a running product (one exp per sample),
+            // re-derived from τ at every brick so rounding cannot drift.
+            let mut trans = (-out.tau).exp();
             let h = self.cell_size[brick.level];
             let n = (len * it.step_density / h).ceil().max(1.0);
             let dt = len / n;
@@ -143,7 +155,9 @@ impl Volume {
                 let x = [0, 1, 2].map(|a| ray.origin[a] + t * ray.dir[a]);
                 let e = tf.lookup(vb.sample(x));
                 let kappa = e[3] as f64;
-                let w = (-out.tau).exp() * segment_weight(kappa, dt);
+                let (sw, att) = segment(kappa, dt);
+                let w = trans * sw;
+                trans *= att;
                 for (acc, &em) in out.rgb.iter_mut().zip(&e[..3]) {
                     *acc += w * em as f64;
                 }
@@ -173,9 +187,9 @@ mod tests {
         let w = segment_weight(1e-12, 1.0);
         assert!((w - 1.0).abs() < 1e-12);
         assert!((segment_weight(1e4, 1.0) - 1e-4).abs() < 1e-16);
-        for x in [1e-4f64, 9.99e-4, 1e-3, 1.01e-3, 0.1, 3.0] {
+        for x in [1e-6f64, 1e-4, 9.99e-4, 1e-3, 1.01e-3, 0.1, 3.0, 40.0] {
             let exact = -(-x).exp_m1() / x;
-            assert!((segment_weight(x, 1.0) - exact).abs() < 1e-15, "{x}");
+            assert!((segment_weight(x, 1.0) - exact).abs() < 1e-13 * exact, "{x}");
         }
         assert!(segment_weight(f64::MAX, 1.0).is_finite());
     }

@@ -72,6 +72,25 @@ impl VertexBox {
         a * x0 + b * x1
     }
 
+    /// Smallest and largest non-NaN vertex value over the vertices of
+    /// `cells` (a sub-box of this box): bounds every sample inside it.
+    pub fn range_of(&self, cells: &IndexBox) -> [f32; 2] {
+        let (sx, sy) = self.stride();
+        let mut r = [f32::INFINITY, f32::NEG_INFINITY];
+        let lo = [0, 1, 2].map(|a| (cells.lo[a] - self.cells.lo[a]).max(0) as usize);
+        let hi = [0, 1, 2].map(|a| ((cells.hi()[a] - self.cells.lo[a]) as usize).min(self.cells.dims[a] as usize));
+        for i in lo[0]..=hi[0] {
+            for j in lo[1]..=hi[1] {
+                for v in &self.values[i * sx + j * sy + lo[2]..=i * sx + j * sy + hi[2]] {
+                    if !v.is_nan() {
+                        r = [r[0].min(*v), r[1].max(*v)];
+                    }
+                }
+            }
+        }
+        r
+    }
+
     /// Trilinear sample at a dataset position.
     #[inline]
     pub fn sample(&self, x: [f64; 3]) -> f32 {

@@ -19,7 +19,24 @@ pub fn prepare(h: &Hierarchy, field: &str, tf: TransferFunction) -> anyhow::Resu
     let to_scaled = |v: f64| tf.to_scaled(v);
     let recon = Reconstruction::build(h, field, &to_scaled)?;
     let cell_size = (0..h.levels.len()).map(|l| h.cell_size(l).into_iter().fold(f64::INFINITY, f64::min)).collect();
-    Ok(Volume { tree, field: recon, transfer: tf, domain_left: h.domain_left, domain_right: h.domain_right, cell_size })
+    let empty = tree
+        .bricks()
+        .par_iter()
+        .map(|b| {
+            let [lo, hi] = recon.levels[b.level][b.box_index].range_of(&b.cells);
+            // All NaN (lo > hi) maps to nothing too.
+            lo > hi || tf.is_zero_on(lo, hi)
+        })
+        .collect();
+    Ok(Volume {
+        tree,
+        field: recon,
+        transfer: tf,
+        domain_left: h.domain_left,
+        domain_right: h.domain_right,
+        cell_size,
+        empty,
+    })
 }
 
 /// Statistics of a render.

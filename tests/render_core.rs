@@ -503,3 +503,22 @@ fn non_cubic_domain_and_ratio_four() {
     let want = 0.5 * (1.0 - (-2.0f64).exp());
     assert!(img.rgba.iter().all(|p| rel(p[0] as f64, want) < 1e-5));
 }
+
+#[test]
+fn empty_space_skipping_is_exact() {
+    let h = synthetic::generate("gauss:8", &Selection::all()).unwrap();
+    // Only the dense core (log density > 1.5) emits: most bricks are empty.
+    let t = "scale = \"log\"\nrange = [1.5, 3.0]\n\
+             points = [{ value = 1.5, emission = [0, 0, 0], absorption = 0.0 }, { value = 3.0, emission = [9, 6, 3], absorption = 4.0 }]";
+    let mut vol = prepare(&h, "density", tf(t)).unwrap();
+    let skipped = vol.empty.iter().filter(|e| **e).count();
+    assert!(skipped > vol.empty.len() / 2, "{skipped} of {} bricks skipped", vol.empty.len());
+    let cam = planar([0.5; 3], [0.2, -0.1, -1.0], [0.0, 1.0, 0.0], [1.2, 1.2, 3.0], [24, 24]);
+    let (a, sa) = render(&vol, &cam, &Integrator::default(), false);
+    vol.empty.iter_mut().for_each(|e| *e = false);
+    let (b, sb) = render(&vol, &cam, &Integrator::default(), false);
+    assert!(a.rgba == b.rgba, "skipping changed the image");
+    assert!(a.rgba.iter().any(|p| p[3] > 0.1), "the core shows");
+    println!("empty-space skipping: {skipped} of {} bricks, samples {} vs {}", vol.empty.len(), sa.samples, sb.samples);
+    assert!(sa.samples < sb.samples / 2);
+}
