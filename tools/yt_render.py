@@ -242,17 +242,18 @@ def setup_scene(ds, args, tf, log):
 
 
 def timed_renders(sc, src, args, label, save):
-    """The first render builds the kD-tree bricks (vertex-centred data); then each
-    num_samples value at each thread count is rendered args.repeat times."""
+    """The first render (num_samples 1) builds the kD-tree bricks (vertex-centred
+    data); then each num_samples value at each thread count is rendered args.repeat
+    times."""
     samples = [int(s) for s in args.samples.split(",")]
     threads = [int(t) for t in args.threads.split(",")]
-    src.num_samples = samples[0]
+    src.num_samples = 1
     src.num_threads = threads[0]
     t0 = time.perf_counter()
     sc.render()
     t_first = time.perf_counter() - t0
     print(json.dumps({"what": "prepare", "render": label, "first_render_s": t_first,
-                      "num_samples": samples[0], "threads": threads[0], "res": args.res}), flush=True)
+                      "num_samples": 1, "threads": threads[0], "res": args.res}), flush=True)
     for n in samples:
         for th in threads:
             src.num_samples = n

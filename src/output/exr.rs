@@ -156,7 +156,9 @@ pub fn write_exr_stereo(path: &Path, left: &Image, right: &Image, opts: &ExrOpti
 /// The image covers the data window. Other channels of the default view
 /// come back as [`Aov`]s (`depth.Z` → layer `depth`, channel `Z`).
 pub fn read_exr_rgba(path: &Path) -> anyhow::Result<Image> {
-    read_default_view(path).with_context(|| format!("cannot read {}", path.display()))
+    let mut views = read_exr_views(path)?;
+    // The default view is the first: multiView's first name, or the only one.
+    Ok(views.swap_remove(0).1)
 }
 
 fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Result<()> {
@@ -344,72 +346,6 @@ fn attribute_value(v: &AttrValue) -> AttributeValue {
         }
         AttrValue::StringVector(v) => AttributeValue::TextVector(v.iter().map(|s| text(s)).collect()),
     }
-}
-
-fn read_default_view(path: &Path) -> anyhow::Result<Image> {
-    let file = ::exr::prelude::read()
-        .no_deep_data()
-        .largest_resolution_level()
-        .all_channels()
-        .all_layers()
-        .all_attributes()
-        .from_file(path)
-        .map_err(|e| anyhow::anyhow!("EXR decoder: {e}"))?;
-    let layers = &file.layer_data;
-    ensure!(!layers.is_empty(), "file has no image part");
-    let views: Vec<String> = layers
-        .iter()
-        .find_map(|l| l.attributes.multi_view_names.as_ref())
-        .map(|v| v.iter().map(|t| String::from_utf8_lossy(t.as_slice()).into_owned()).collect())
-        .unwrap_or_default();
-    let default_view = views.first().cloned();
-    // multi-part multi-view files name each part's view; prefer the default's
-    let layer = layers
-        .iter()
-        .find(|l| {
-            default_view.is_some()
-                && l.attributes.view_name.as_ref().map(|t| t.as_slice()) == default_view.as_ref().map(|v| v.as_bytes())
-        })
-        .unwrap_or(&layers[0]);
-    let (width, height) = (layer.size.x(), layer.size.y());
-    let n = width * height;
-
-    let mut rgba = vec![[0.0, 0.0, 0.0, 1.0]; n];
-    let mut found = [false; 4];
-    let mut aovs = Vec::new();
-    for ch in &layer.channel_data.list {
-        let name = String::from_utf8_lossy(ch.name.as_slice()).into_owned();
-        let mut parts: Vec<&str> = name.split('.').collect();
-        // OpenEXR's rule: the view is the second-to-last component, if listed
-        if parts.len() >= 2 && views.iter().any(|v| v == parts[parts.len() - 2]) {
-            let view = parts.remove(parts.len() - 2);
-            if Some(view) != default_view.as_deref() {
-                continue;
-            }
-        }
-        ensure!(ch.sampling == Vec2(1, 1), "channel {name} is subsampled; not supported");
-        let values: Vec<f32> = ch.sample_data.values_as_f32().collect();
-        ensure!(values.len() == n, "channel {name} has {} values for {width}x{height} pixels", values.len());
-        let base = parts.join(".");
-        match ["R", "G", "B", "A"].iter().position(|c| *c == base) {
-            Some(c) => {
-                found[c] = true;
-                for (px, v) in rgba.iter_mut().zip(values) {
-                    px[c] = v;
-                }
-            }
-            None => {
-                let channel = parts.pop().unwrap_or_default().to_string();
-                aovs.push(Aov { layer: parts.join("."), channel, values });
-            }
-        }
-    }
-    ensure!(
-        found[..3].iter().all(|f| *f),
-        "the default view has no R, G, B channels (found: {})",
-        layer.channel_data.list.iter().map(|c| c.name.to_string()).collect::<Vec<_>>().join(", ")
-    );
-    Ok(Image { width, height, rgba, aovs })
 }
 
 /// Reads every view of an EXR file, in the file's order: `[("", image)]`
