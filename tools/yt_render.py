@@ -4,45 +4,57 @@
 Usage:
     python3 tools/yt_render.py make OUT.gdf [--base 64]
     python3 tools/yt_render.py make-slabs OUT.gdf
-    python3 tools/yt_render.py project GDF OUT.npy [camera options] [--threads N] [--repeat R]
-    python3 tools/yt_render.py render GDF OUT_PREFIX --tf TF.json --samples 1,2,5 [camera options]
-                                      [--threads 1,2] [--repeat R]
+    python3 tools/yt_render.py project  GDF OUT.npy [camera] [--threads N] [--repeat R]
+    python3 tools/yt_render.py iproject GDF OUT_PREFIX [camera] [--samples 1,10] [--threads 1,2] [--repeat R]
+    python3 tools/yt_render.py render   GDF OUT_PREFIX --tf TF.json [camera] [--samples 1,2,5]
+                                        [--threads 1,2] [--repeat R] [--nbins 4096] [--ghost] [--log-first]
+    python3 tools/yt_render.py exact OUT.npy [--res N] [--width W]
 
-Camera options (the plane-parallel camera, in code units, written the way amrcast's
-scene files are, so both renderers get the same numbers):
+Camera options (the plane-parallel camera, in code units):
     --center X Y Z      focus / image-plane centre (default 0.5 0.5 0.5)
     --normal X Y Z      view direction, from the camera into the scene (default 0 0 -1)
     --north X Y Z       up vector (default 0 1 0)
-    --width W           image-plane width = height, yt's meaning: the span from the
-                        first to the last ray (see "Conventions" below)
+    --width W           image-plane width = height in yt's meaning: the span from the
+                        first to the last ray (amrcast's width W' = W N / (N - 1))
     --depth D           image-plane depth (default 1)
     --res N             N x N pixels (default 512)
+    --raw               save yt's own array layout instead of amrcast's
 
 Sub-commands
-  make     Writes the benchmark dataset as GDF: the layout of amrcast's
-           synthetic:gauss:BASE (3 levels, ratio 2; the same log-Gaussian density at
-           cell centres, rounded to float32 as amrcast's generator stores it) built with
-           yt.load_amr_grids and written with write_to_gdf.  One change: yt needs
-           properly nested grids.  load_amr_grids refuses a fine grid whose left edge
-           is not a parent cell edge (YTIllDefinedAMR), and a right edge in the middle
-           of a parent cell is accepted but mis-rendered (the parent's child mask
-           covers the whole parent cell: a half-cell slab is counted twice or not at
-           all, visible as lines along those box faces).  synthetic:gauss forces box
-           starts odd and keeps odd ends, so here both ends are moved out to the next
-           even index (one fine cell); 1.02 M cells instead of 0.96 M.  amrcast renders
-           this same GDF, so both renderers see identical cells.
+  make      Writes the benchmark dataset as GDF: the layout of amrcast's
+            synthetic:gauss:BASE (3 levels, ratio 2; the same log-Gaussian density at
+            cell centres, rounded to float32 as amrcast's generator stores it) built with
+            yt.load_amr_grids and written with write_to_gdf.  One change: yt needs
+            properly nested grids.  load_amr_grids refuses a fine grid whose left edge
+            is not a parent cell edge (YTIllDefinedAMR), and a right edge in the middle
+            of a parent cell is accepted but mis-rendered (the parent's child mask
+            covers the whole parent cell: a half-cell slab is counted twice or not at
+            all, visible as lines along those box faces).  synthetic:gauss forces box
+            starts odd and keeps odd ends, so here both ends are moved out to the next
+            even index (one fine cell); 1.02 M cells instead of 0.96 M.  amrcast renders
+            this same GDF, so both renderers see identical cells.
   make-slabs  Two slabs (log10 density +1 for z < 1/2, -1 above), 32^3 cells: an
-           image that shows the order in which a renderer composites along the ray.
-  project  yt.off_axis_projection(ds, center, normal, width, N, ("gdf", "density"),
-           north_vector=north, depth=D): the line integral of density, converted to
-           code units (code_mass/code_length**2).  Times the call (3x by default; each
-           call reads the grids again, yt clears them per grid).
-  render   The yt volume-rendering Scene: KDTreeVolumeSource on ("gdf", "density"),
-           log10 field, a ColorTransferFunction (grey_opacity=True) with the Gaussian
-           layers of TF.json, the PlaneParallelLens camera.  One process loads and
-           builds the kD-tree bricks once (the first render, reported as "prepare"),
-           then renders each num_samples value (yt's samples per cell crossed,
-           VolumeSource.num_samples, default 10) at each thread count R times.
+            image that shows the order in which a renderer composites along the ray.
+  project   yt.off_axis_projection(ds, center, normal, width, N, ("gdf", "density"),
+            north_vector=north): for grid data a ray caster integrating the
+            cell-constant field exactly, cell by cell (ProjectionSampler).  Converted to
+            code units (code_mass/code_length**2).  Each call reads the grids again.
+  iproject  The Scene route to a projection: KDTreeVolumeSource + ProjectionTransferFunction
+            -> InterpolatedProjectionSampler (vertex-centred, trilinear, num_samples
+            midpoints per cell crossed), times the depth D.
+  render    Emission-absorption: the Scene with KDTreeVolumeSource on ("gdf", "density")
+            (log10 field), a ColorTransferFunction (grey_opacity=True) holding the layers
+            of TF.json, and the PlaneParallelLens camera.  --log-first renders
+            log10(density) as a linear field instead, so that yt averages logs into its
+            vertices (amrcast's order) rather than densities.
+  exact     The analytic column density of the function synthetic:gauss samples, for
+            the face-on view (normal -z) through amrcast's pixel centres.
+
+iproject and render load the data and build yt's kD-tree bricks once (the first render,
+at num_samples 1, reported as "prepare"), then render each num_samples value (yt's
+samples per cell crossed, VolumeSource.num_samples, default 10) at each thread count
+--repeat times, timing the Scene.render() call only, and save OUT_PREFIX.s<n>.npy.
+Timings are printed one JSON object per line on stdout.
 
 TF.json: {"range": [lo, hi], "layers": [{"center": c, "width": w, "color": [r, g, b],
 "emission": e, "absorption": a}, ...]} with amrcast's meanings (log10 units, width =
@@ -55,15 +67,12 @@ depth).  So the tables are written node by node: alpha = kappa D, rgb = eps / ka
 layer.  A pure emission TF, kappa = 0, cannot be expressed at all; yt's emission-only
 route is the ProjectionTransferFunction.)
 
-Output: every image is saved as a float64 .npy of shape (N, N) (project) or (N, N, 3)
-(render: premultiplied RGB, like amrcast's EXR), already put into amrcast's pixel
-layout: row 0 = top of the image (largest "north"), column 0 = left (smallest
-normal x north).  yt's own array is image[i, j] with i along yt's east vector
-(north x normal, which is amrcast's -right) and j along north, so the conversion is
-    ours = transpose(yt[::-1, ::-1])            (--raw keeps yt's array).
-Timings are printed one JSON object per line on stdout.
-  exact    The analytic column density of the function synthetic:gauss samples, for
-           the face-on view through amrcast's pixel centres: a reference for both.
+Output images are float64 .npy, (N, N) for projections, (N, N, 3) premultiplied RGB
+for render, in amrcast's pixel layout: row 0 = top (largest north), column 0 = left.
+yt's samplers fill image[i, j] with i along yt's east vector (north x normal, which is
+amrcast's -right) and j along north; off_axis_projection returns that array,
+Scene.render() returns it turned by 180 degrees.  So ours = transpose(raw[::-1, ::-1])
+= transpose(scene).
 
 Conventions compensated (see docs/performance.md):
   * yt's plane-parallel rays run through x_i = -W/2 + W i/(N-1), i = 0..N-1 (the
@@ -219,14 +228,14 @@ def project(args):
                       "res": args.res, "times_s": times, "out": args.out}))
 
 
-def setup_scene(ds, args, tf, log):
-    """A Scene with one KDTreeVolumeSource on ("gdf", "density") and a plane-parallel
+def setup_scene(ds, args, tf, log, field=("gdf", "density")):
+    """A Scene with one KDTreeVolumeSource on `field` and a plane-parallel
     camera set up the way off_axis_projection does it."""
     from yt.visualization.volume_rendering.api import Scene
     from yt.visualization.volume_rendering.render_source import KDTreeVolumeSource
 
     sc = Scene()
-    src = KDTreeVolumeSource(ds.all_data(), ("gdf", "density"))
+    src = KDTreeVolumeSource(ds.all_data(), field)
     src.set_log(log)
     src.set_transfer_function(tf)
     sc.add_source(src)
@@ -295,7 +304,16 @@ def render(args):
     tf.alpha.y = kap * D
     for i in range(3):
         tf.funcs[i].y = np.where(kap > 0, eps[i] / np.where(kap > 0, kap, 1.0), 0.0)
-    sc, src = setup_scene(ds, args, tf, log=True)
+    field = ("gdf", "density")
+    if args.log_first:
+        # log10 before yt averages cells into vertices (amrcast's order), instead of
+        # yt's: average density, then log10 the vertex values.
+        def _log_density(field, data):
+            return np.log10(data["gdf", "density"].d)
+
+        ds.add_field(("gdf", "log_density"), function=_log_density, sampling_type="cell", units="")
+        field = ("gdf", "log_density")
+    sc, src = setup_scene(ds, args, tf, log=not args.log_first, field=field)
     src.set_use_ghost_zones(args.ghost)
     timed_renders(sc, src, args, "volume_render", lambda im: to_ours(im[:, :, :3], args.raw, scene=True))
 
@@ -375,6 +393,8 @@ def main(argv):
         p.add_argument("--repeat", type=int, default=3)
         if name == "render":
             p.add_argument("--ghost", action="store_true", help="vertex data from ghost zones (use_ghost_zones)")
+            p.add_argument("--log-first", action="store_true",
+                           help="render log10(density) as a linear field, so yt averages logs into vertices")
     p = sub.add_parser("exact")
     p.add_argument("out")
     p.add_argument("--res", type=int, default=512)
