@@ -266,6 +266,8 @@ pub struct Scene {
     pub file: SceneFile,
     /// Compiled `[path.*]`, keyed by the camera they move.
     paths: BTreeMap<String, CameraPath>,
+    /// The file's text, to point semantic errors at a line.
+    text: String,
 }
 
 impl Scene {
@@ -289,13 +291,41 @@ impl Scene {
                 anyhow::anyhow!("{}: {at}{}", path.display(), e.message())
             })?
         };
-        let mut scene = Scene { path: path.to_path_buf(), file, paths: BTreeMap::new() };
+        let mut scene = Scene { path: path.to_path_buf(), file, paths: BTreeMap::new(), text: text.to_string() };
         scene.check()?;
         for (name, ps) in &scene.file.path {
             let compiled = CameraPath::from_spec(ps).with_context(|| format!("{}: [path.{name}]", path.display()))?;
             scene.paths.insert(ps.camera.clone(), compiled);
         }
         Ok(scene)
+    }
+
+    /// `FILE: line L, column C` of `key` inside the `nth` table whose header
+    /// is `header` (or of the header itself), for errors TOML parsing cannot
+    /// see; just `FILE` when it cannot be found (JSON, inline tables).
+    fn at(&self, header: &str, nth: usize, key: Option<&str>) -> String {
+        let file = self.path.display().to_string();
+        let lines: Vec<&str> = self.text.lines().collect();
+        let Some(start) =
+            lines.iter().enumerate().filter(|(_, l)| l.trim_start().starts_with(header)).map(|(i, _)| i).nth(nth)
+        else {
+            return file;
+        };
+        let mut found = (start, lines[start].len() - lines[start].trim_start().len());
+        if let Some(key) = key {
+            for (i, l) in lines.iter().enumerate().skip(start + 1) {
+                let t = l.trim_start();
+                if t.starts_with('[') {
+                    break;
+                }
+                if t.strip_prefix(key).is_some_and(|r| r.trim_start().starts_with('=')) {
+                    let value = l.find('=').map_or(0, |e| e + 1 + l[e + 1..].len() - l[e + 1..].trim_start().len());
+                    found = (i, value);
+                    break;
+                }
+            }
+        }
+        format!("{file}: line {}, column {}", found.0 + 1, found.1 + 1)
     }
 
     fn check(&self) -> anyhow::Result<()> {
@@ -305,43 +335,64 @@ impl Scene {
             match c.kind.as_str() {
                 "Camera" => {
                     if let Some((k, _)) = stereo_keys(c).iter().find(|(_, set)| *set) {
-                        bail!("{p}: [camera.{name}]: {k} belongs to a StereoPair, not a Camera");
+                        bail!(
+                            "{}: [camera.{name}]: {k} belongs to a StereoPair, not a Camera",
+                            self.at(&cam_hdr(name), 0, Some(k))
+                        );
                     }
                     if c.resolution.is_none() {
-                        bail!("{p}: [camera.{name}]: missing resolution = [width, height]");
+                        bail!(
+                            "{}: [camera.{name}]: missing resolution = [width, height]",
+                            self.at(&cam_hdr(name), 0, None)
+                        );
                     }
                 }
                 "StereoPair" => {
                     if let Some((k, _)) = lens_keys(c).iter().find(|(_, set)| *set) {
                         bail!(
-                            "{p}: [camera.{name}]: {k} belongs to the Camera a StereoPair names, not to the StereoPair"
+                            "{}: [camera.{name}]: {k} belongs to the Camera a StereoPair names, not to the StereoPair",
+                            self.at(&cam_hdr(name), 0, Some(k))
                         );
                     }
                     let Some(base) = &c.camera else {
-                        bail!("{p}: [camera.{name}]: a StereoPair needs camera = \"NAME\" (the camera whose eyes it makes)");
+                        bail!(
+                            "{}: [camera.{name}]: a StereoPair needs camera = \"NAME\" (the camera whose eyes it makes)",
+                            self.at(&cam_hdr(name), 0, None)
+                        );
                     };
                     match f.camera.get(base) {
                         None => bail!(
-                            "{p}: [camera.{name}]: camera = \"{base}\" names no camera (defined: {})",
+                            "{}: [camera.{name}]: camera = \"{base}\" names no camera (defined: {})",
+                            self.at(&cam_hdr(name), 0, Some("camera")),
                             names(&f.camera)
                         ),
                         Some(b) if b.kind != "Camera" => {
                             bail!(
-                                "{p}: [camera.{name}]: camera = \"{base}\" is a {}; a StereoPair needs a Camera",
+                                "{}: [camera.{name}]: camera = \"{base}\" is a {}; a StereoPair needs a Camera",
+                                self.at(&cam_hdr(name), 0, Some("camera")),
                                 b.kind
                             )
                         }
                         _ => {}
                     }
                 }
-                other => bail!("{p}: [camera.{name}]: type = \"{other}\"; expected \"Camera\" or \"StereoPair\""),
+                other => bail!(
+                    "{}: [camera.{name}]: type = \"{other}\"; expected \"Camera\" or \"StereoPair\"",
+                    self.at(&cam_hdr(name), 0, Some("type"))
+                ),
             }
         }
         for (name, ps) in &f.path {
             match f.camera.get(&ps.camera) {
-                None => bail!("{p}: [path.{name}]: camera = \"{}\" names no camera (defined: {})", ps.camera, names(&f.camera)),
+                None => bail!(
+                    "{}: [path.{name}]: camera = \"{}\" names no camera (defined: {})",
+                    self.at(&format!("[path.{name}]"), 0, Some("camera")),
+                    ps.camera,
+                    names(&f.camera)
+                ),
                 Some(c) if c.kind != "Camera" => bail!(
-                    "{p}: [path.{name}]: camera = \"{}\" is a {}; paths move Cameras (a StereoPair follows its camera's path)",
+                    "{}: [path.{name}]: camera = \"{}\" is a {}; paths move Cameras (a StereoPair follows its camera's path)",
+                    self.at(&format!("[path.{name}]"), 0, Some("camera")),
                     ps.camera,
                     c.kind
                 ),
@@ -365,7 +416,8 @@ impl Scene {
             if !f.camera.contains_key(&o.camera) {
                 let have: Vec<&str> = f.camera.keys().map(|s| s.as_str()).collect();
                 bail!(
-                    "{p}: output {} names camera \"{}\", but the scene defines {}",
+                    "{}: output {} names camera \"{}\", but the scene defines {}",
+                    self.at("[[output]]", i, Some("camera")),
                     i + 1,
                     o.camera,
                     if have.is_empty() { "no cameras".to_string() } else { format!("only: {}", have.join(", ")) }
@@ -527,6 +579,10 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let line = before.matches('\n').count() + 1;
     let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
     (line, col)
+}
+
+fn cam_hdr(name: &str) -> String {
+    format!("[camera.{name}]")
 }
 
 fn names<T>(m: &BTreeMap<String, T>) -> String {

@@ -172,20 +172,23 @@ fn scene_errors_name_file_line_and_problem() {
         (BASE.replace("resolution = [32, 24]", "resolution = \"big\""), "shot.toml: line 13"),
         (
             BASE.replace("camera = \"main\"\ninterocular", "camera = \"mian\"\ninterocular"),
-            "[camera.eyes]: camera = \"mian\" names no camera",
+            "shot.toml: line 16, column 10: [camera.eyes]: camera = \"mian\" names no camera",
         ),
         (
             BASE.replace("[path.zoom]\ncamera = \"main\"", "[path.zoom]\ncamera = \"side\""),
-            "[path.zoom]: camera = \"side\" names no camera",
+            "shot.toml: line 19, column 10: [path.zoom]: camera = \"side\" names no camera",
         ),
         (
             BASE.replace("[path.zoom]\ncamera = \"main\"", "[path.zoom]\ncamera = \"eyes\""),
             "a StereoPair follows its camera's path",
         ),
-        (BASE.replace("camera = \"eyes\"\npath", "camera = \"left\"\npath"), "output 1 names camera \"left\""),
+        (
+            BASE.replace("camera = \"eyes\"\npath", "camera = \"left\"\npath"),
+            "shot.toml: line 22, column 10: output 1 names camera \"left\"",
+        ),
         (
             BASE.replace("interocular = 0.03", "interocular = 0.03\nfov = 30.0"),
-            "fov belongs to the Camera a StereoPair names",
+            "shot.toml: line 18, column 7: [camera.eyes]: fov belongs to the Camera a StereoPair names",
         ),
         (
             BASE.replace("resolution = [32, 24]", "resolution = [32, 24]\nmode = \"ods\""),
