@@ -118,7 +118,7 @@ fn stereo_keys(c: &CameraSpec) -> [(&'static str, bool); 6] {
 }
 
 /// Keys only a Camera may set.
-fn lens_keys(c: &CameraSpec) -> [(&'static str, bool); 16] {
+fn lens_keys(c: &CameraSpec) -> [(&'static str, bool); 15] {
     [
         ("position", c.position.is_some()),
         ("focus", c.focus.is_some()),
@@ -135,7 +135,6 @@ fn lens_keys(c: &CameraSpec) -> [(&'static str, bool); 16] {
         ("clipping_range", c.clipping_range.is_some()),
         ("tilt", c.tilt.is_some()),
         ("lens", c.lens.is_some()),
-        ("type", false),
     ]
 }
 
@@ -671,15 +670,18 @@ fn build_camera(c: &CameraSpec, (lo, hi): Bounds) -> anyhow::Result<Camera> {
     let frame = Frame::new(forward, up)?;
     let extent = [0, 1, 2].map(|a| hi[a] - lo[a]);
     let diag = camera::norm(extent);
-    let perspective_only = [
-        ("focal_length", c.focal_length.is_some()),
-        ("horizontal_aperture", c.horizontal_aperture.is_some()),
-        ("vertical_aperture", c.vertical_aperture.is_some()),
-        ("horizontal_aperture_offset", c.horizontal_aperture_offset.is_some()),
-        ("vertical_aperture_offset", c.vertical_aperture_offset.is_some()),
-        ("fov", c.fov.is_some()),
-        ("clipping_range", c.clipping_range.is_some()),
+    // The perspective-only keys, in lens_keys' order.
+    const PERSPECTIVE_ONLY: [&str; 7] = [
+        "focal_length",
+        "horizontal_aperture",
+        "vertical_aperture",
+        "horizontal_aperture_offset",
+        "vertical_aperture_offset",
+        "fov",
+        "clipping_range",
     ];
+    let perspective_only: Vec<(&str, bool)> =
+        lens_keys(c).into_iter().filter(|(k, _)| PERSPECTIVE_ONLY.contains(k)).collect();
     let lens_kind = c.lens.unwrap_or_default();
     if c.tilt.is_some() && lens_kind != LensKind::Fisheye {
         bail!("tilt applies to lens = \"fisheye\"");
