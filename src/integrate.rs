@@ -21,10 +21,8 @@
 //! Early termination: the ray stops once T < `min_transmittance` (default
 //! 1e-4); what it leaves out is at most that fraction of what lies behind.
 
+use crate::bricks::BuiltBrick;
 use crate::camera::Ray;
-use crate::kdtree::KdTree;
-use crate::reconstruct::Reconstruction;
-use crate::transfer::TransferFunction;
 
 /// Integration settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -87,19 +85,7 @@ fn segment(kappa: f64, delta: f64) -> (f64, f64) {
     (w, att)
 }
 
-/// The volume a ray crosses: bricks, their reconstruction and the transfer
-/// function, plus the domain box rays are clipped to.
-pub struct Volume {
-    pub tree: KdTree,
-    pub field: Reconstruction,
-    pub transfer: TransferFunction,
-    pub domain_left: [f64; 3],
-    pub domain_right: [f64; 3],
-    /// Smallest cell edge per level.
-    pub cell_size: Vec<f64>,
-    /// Per brick: the transfer function is zero over all its values.
-    pub empty: Vec<bool>,
-}
+pub use crate::volume::Volume;
 
 impl Volume {
     /// The part of `[t0, t1]` inside the domain box (faces included, so rays
@@ -128,22 +114,36 @@ impl Volume {
     }
 
     /// Integrates one ray, also recording where its optical depth reaches
-    /// `depth_tau` (= −ln(1 − opacity threshold)).
+    /// `depth_tau` (= −ln(1 − opacity threshold)). The volume must be
+    /// resident.
     pub fn integrate_with_depth(&self, ray: &Ray, it: &Integrator, depth_tau: f64) -> RayResult {
         let mut out = RayResult::default();
-        let Some((t0, t1)) = self.clip(ray) else { return out };
+        self.integrate_pass(ray, it, depth_tau, &self.bricks, &mut out);
+        out
+    }
+
+    /// Continues `out` through the bricks that have data in `data` (indexed
+    /// by brick), front to back. Bricks without data are passed over: a ray
+    /// integrated pass by pass over batches taken in the view's
+    /// front-to-back order performs exactly the operations of one pass over
+    /// all bricks, so the result is bit-identical.
+    pub fn integrate_pass(&self, ray: &Ray, it: &Integrator, depth_tau: f64, data: &[BuiltBrick], out: &mut RayResult) {
         let stop_tau = -it.min_transmittance.ln();
+        if out.tau > stop_tau {
+            return;
+        }
+        let Some((t0, t1)) = self.clip(ray) else { return };
         let bricks = self.tree.bricks();
         let tf = &self.transfer;
         self.tree.traverse(ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
-            let brick = &bricks[b as usize];
             let len = tb - ta;
-            if len <= 0.0 || self.empty[b as usize] {
-                // Empty-space skipping: the transfer function is exactly zero
-                // over the brick's value range, so nothing would change.
+            // No data: empty space (the transfer function is exactly zero
+            // over the brick's values), or not this pass's brick.
+            let Some(vb) = data[b as usize].as_deref() else { return true };
+            if len <= 0.0 {
                 return true;
             }
-            let vb = &self.field.levels[brick.level][brick.box_index];
+            let brick = &bricks[b as usize];
             // Transmittance as a running product (one exp per sample),
             // re-derived from τ at every brick so rounding cannot drift.
             let mut trans = (-out.tau).exp();
@@ -173,7 +173,6 @@ impl Volume {
             }
             true
         });
-        out
     }
 }
 

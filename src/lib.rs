@@ -7,6 +7,7 @@
 
 pub mod amr;
 pub mod atomic;
+pub mod bricks;
 pub mod camera;
 pub mod integrate;
 pub mod kdtree;
@@ -19,3 +20,4 @@ pub mod sequence;
 pub mod source;
 pub mod transfer;
 pub mod vdbio;
+pub mod volume;

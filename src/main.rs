@@ -45,22 +45,7 @@ enum Command {
     },
     /// Render a scene file (TOML or JSON): every [[output]] it lists, over
     /// its frames. Frames already complete are skipped (resume).
-    Render {
-        scene: PathBuf,
-        /// Only frames A-B (or N).
-        #[arg(long)]
-        frames: Option<String>,
-        /// Take shard I of N (0 <= I < N) of the frames, round robin; default
-        /// from SLURM_ARRAY_TASK_ID / SLURM_ARRAY_TASK_COUNT.
-        #[arg(long)]
-        shard: Option<String>,
-        /// Render frames even when their files are complete.
-        #[arg(long)]
-        force: bool,
-        /// No progress bar and no summary.
-        #[arg(short, long)]
-        quiet: bool,
-    },
+    Render(RenderArgs),
     /// Print the hierarchy (levels, boxes, cells, fields, value ranges) of a
     /// .vdb or of any readable input.
     Info {
@@ -93,7 +78,7 @@ fn main() -> ExitCode {
             convert(&input, &output, Selection { fields, max_level }, compression, quiet)
         }
         Command::Info { input, json, boxes } => info(&input, json, boxes),
-        Command::Render { scene, frames, shard, force, quiet } => render(&scene, frames, shard, force, quiet),
+        Command::Render(args) => render(args),
         Command::Preview(args) => preview(&args),
     };
     match result {
@@ -142,23 +127,42 @@ fn convert(input: &str, output: &std::path::Path, sel: Selection, codec: Codec, 
     Ok(())
 }
 
-fn render(
-    path: &std::path::Path,
+#[derive(clap::Args)]
+struct RenderArgs {
+    scene: PathBuf,
+    /// Only frames A-B (or N).
+    #[arg(long)]
     frames: Option<String>,
+    /// Take shard I of N (0 <= I < N) of the frames, round robin; default
+    /// from SLURM_ARRAY_TASK_ID / SLURM_ARRAY_TASK_COUNT.
+    #[arg(long)]
     shard: Option<String>,
+    /// Render frames even when their files are complete.
+    #[arg(long)]
     force: bool,
+    /// Cap on resident brick data (e.g. 512M, 2G; K/M/G are powers of
+    /// 1024). Bricks are then built batch by batch from the .vdb, front to
+    /// back, and released after their pass; the image is the same.
+    #[arg(long, value_name = "BUDGET")]
+    memory: Option<String>,
+    /// No progress bar and no summary.
+    #[arg(short, long)]
     quiet: bool,
-) -> anyhow::Result<()> {
-    use amrcast::scene::{parse_frames, Scene};
-    use amrcast::sequence::{parse_shard, run, shard_from_env, RunOptions};
+}
 
-    let scene = Scene::load(path)?;
+fn render(args: RenderArgs) -> anyhow::Result<()> {
+    use amrcast::scene::{parse_frames, Scene};
+    use amrcast::sequence::{parse_bytes, parse_shard, run, shard_from_env, RunOptions};
+
+    let RenderArgs { scene: path, frames, shard, force, memory, quiet } = args;
+    let scene = Scene::load(&path)?;
     let frames = frames.map(|f| parse_frames(&f).context("--frames")).transpose()?;
     let shard = match shard {
         Some(s) => Some(parse_shard(&s).context("--shard")?),
         None => shard_from_env()?,
     };
-    let summary = run(&scene, &RunOptions { frames, shard, force, quiet })?;
+    let memory = memory.map(|m| parse_bytes(&m).context("--memory")).transpose()?;
+    let summary = run(&scene, &RunOptions { frames, shard, force, quiet, memory })?;
     if !quiet && !summary.skipped.is_empty() && summary.rendered.is_empty() {
         eprintln!("all {} frames already complete (use --force to render again)", summary.skipped.len());
     }

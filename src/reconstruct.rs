@@ -20,24 +20,57 @@
 //!    vertices inside (axis by axis), so linear fields are reproduced
 //!    exactly up to the domain boundary.
 //!
-//! Sampling a box is then plain trilinear interpolation of its vertex array.
-//! Within a level, neighbouring boxes compute shared vertices from the same
-//! cells, so they agree bit for bit.
-
-use rayon::prelude::*;
+//! Sampling is then plain trilinear interpolation of a vertex array.
+//!
+//! Every rule above looks only at a vertex's eight cells, the two vertices
+//! inward of a domain face, and the coarser level near the vertex. So the
+//! vertices of any part of a box can be computed on their own, from the
+//! cells around that part: [`Reconstructor::brick`] builds one kD-tree
+//! brick's vertices from a [`CellSource`] (an in-memory hierarchy, or a
+//! `.vdb` read region by region), which is what lets a renderer hold only
+//! the bricks it needs (`--memory`, MPI ranks). The result is a pure
+//! function of the brick, so a brick built twice is built bit for bit the
+//! same, and vertices shared by neighbouring bricks agree.
 
 use crate::amr::{Hierarchy, IndexBox};
 
-/// Vertex values of one AMR box: `(dims + 1)` per axis, x slowest.
+/// Vertex values of one brick (or box): `(dims + 1)` per axis, x slowest.
 #[derive(Debug, Clone)]
 pub struct VertexBox {
     pub cells: IndexBox,
-    /// Dataset position of the box's lower corner, and cells per unit length.
+    /// Dataset position of the lower corner, and cells per unit length.
     pub left_edge: [f64; 3],
     pub inv_cell: [f64; 3],
     pub values: Vec<f32>,
     /// Smallest and largest non-NaN vertex value (for empty-space skipping).
     pub range: [f32; 2],
+}
+
+/// Trilinear interpolation of the cell with lower vertex `base` in a vertex
+/// array with strides `(sx, sy, 1)`, at fractions `f`.
+#[inline]
+fn trilinear(v: &[f32], base: usize, sx: usize, sy: usize, f: [f32; 3]) -> f32 {
+    let c = |o: usize| v[base + o];
+    let (x0, x1) = (1.0 - f[0], f[0]);
+    let (y0, y1) = (1.0 - f[1], f[1]);
+    let (z0, z1) = (1.0 - f[2], f[2]);
+    let a = (c(0) * z0 + c(1) * z1) * y0 + (c(sy) * z0 + c(sy + 1) * z1) * y1;
+    let b = (c(sx) * z0 + c(sx + 1) * z1) * y0 + (c(sx + sy) * z0 + c(sx + sy + 1) * z1) * y1;
+    a * x0 + b * x1
+}
+
+/// The cell holding `p` (in cells from the lower corner of a block of
+/// `dims` cells; clamped onto the block) and the fractions inside it.
+#[inline]
+fn cell_of(p: [f64; 3], dims: [i64; 3]) -> ([i64; 3], [f32; 3]) {
+    let mut i = [0i64; 3];
+    let mut f = [0f32; 3];
+    for a in 0..3 {
+        let x = p[a].clamp(0.0, dims[a] as f64);
+        i[a] = (x.floor() as i64).min(dims[a] - 1);
+        f[a] = (x - i[a] as f64) as f32;
+    }
+    (i, f)
 }
 
 impl VertexBox {
@@ -47,29 +80,14 @@ impl VertexBox {
         (ny * nz, nz)
     }
 
-    /// Trilinear sample at `p`, given in cells from the box's lower corner
+    /// Trilinear sample at `p`, given in cells from the lower corner
     /// (vertex `(i, j, k)` sits at `p = (i, j, k)`). Points slightly outside
-    /// the box are clamped onto it.
+    /// are clamped onto the box.
     #[inline]
     pub fn sample_local(&self, p: [f64; 3]) -> f32 {
         let (sx, sy) = self.stride();
-        let mut base = 0usize;
-        let mut f = [0f32; 3];
-        for a in 0..3 {
-            let n = self.cells.dims[a];
-            let x = p[a].clamp(0.0, n as f64);
-            let i = (x.floor() as i64).min(n - 1);
-            f[a] = (x - i as f64) as f32;
-            base += i as usize * [sx, sy, 1][a];
-        }
-        let v = &self.values;
-        let c = |o: usize| v[base + o];
-        let (x0, x1) = (1.0 - f[0], f[0]);
-        let (y0, y1) = (1.0 - f[1], f[1]);
-        let (z0, z1) = (1.0 - f[2], f[2]);
-        let a = (c(0) * z0 + c(1) * z1) * y0 + (c(sy) * z0 + c(sy + 1) * z1) * y1;
-        let b = (c(sx) * z0 + c(sx + 1) * z1) * y0 + (c(sx + sy) * z0 + c(sx + sy + 1) * z1) * y1;
-        a * x0 + b * x1
+        let (i, f) = cell_of(p, self.cells.dims);
+        trilinear(&self.values, i[0] as usize * sx + i[1] as usize * sy + i[2] as usize, sx, sy, f)
     }
 
     /// Smallest and largest non-NaN vertex value over the vertices of
@@ -96,190 +114,333 @@ impl VertexBox {
     pub fn sample(&self, x: [f64; 3]) -> f32 {
         self.sample_local([0, 1, 2].map(|a| (x[a] - self.left_edge[a]) * self.inv_cell[a]))
     }
+
+    /// Bytes held (what `--memory` counts).
+    pub fn bytes(&self) -> usize {
+        self.values.len() * std::mem::size_of::<f32>() + std::mem::size_of::<Self>()
+    }
 }
 
-/// The reconstruction of one field over the whole hierarchy.
-#[derive(Debug, Clone)]
-pub struct Reconstruction {
-    pub levels: Vec<Vec<VertexBox>>,
+/// Where cell values come from: raw values of a part of one box.
+pub trait CellSource: Sync {
+    /// Fills `out` (x slowest) with the cells `part` of box `b` of level `l`
+    /// (`part` lies inside the box).
+    fn read(&self, l: usize, b: usize, part: &IndexBox, out: &mut [f32]) -> anyhow::Result<()>;
+}
+
+/// A field of an in-memory hierarchy as a cell source.
+pub struct HierarchyCells<'a> {
+    pub h: &'a Hierarchy,
+    pub field: usize,
+}
+
+impl<'a> HierarchyCells<'a> {
+    pub fn new(h: &'a Hierarchy, field: &str) -> anyhow::Result<Self> {
+        let i = h
+            .fields
+            .iter()
+            .position(|f| f.info.name == field)
+            .ok_or_else(|| anyhow::anyhow!("no field \"{field}\" loaded (have: {})", h.field_names().join(", ")))?;
+        Ok(HierarchyCells { h, field: i })
+    }
+}
+
+impl CellSource for HierarchyCells<'_> {
+    fn read(&self, l: usize, b: usize, part: &IndexBox, out: &mut [f32]) -> anyhow::Result<()> {
+        let bx = &self.h.levels[l].boxes[b];
+        let src = &self.h.fields[self.field].levels[l][b];
+        let mut o = 0;
+        for x in part.lo[0]..part.hi()[0] {
+            for y in part.lo[1]..part.hi()[1] {
+                let row = bx.offset([x, y, part.lo[2]]);
+                let n = part.dims[2] as usize;
+                out[o..o + n].copy_from_slice(&src[row..row + n]);
+                o += n;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Builds vertex values of bricks: the hierarchy's geometry (its field data
+/// is not used; it may have none), a cell source, and the map from values
+/// to the transfer function's scale (log10 or linear).
+pub struct Reconstructor<'a> {
+    pub geometry: &'a Hierarchy,
+    pub cells: &'a dyn CellSource,
+    pub to_scaled: &'a (dyn Fn(f64) -> f64 + Sync),
+}
+
+/// Vertex values over an inclusive vertex range `lo ..= lo + dims - 1` of
+/// one box (absolute level indices), x slowest.
+struct Patch {
+    lo: [i64; 3],
+    dims: [i64; 3],
+    values: Vec<f32>,
+}
+
+impl Patch {
+    fn at(&self, v: [i64; 3]) -> usize {
+        (((v[0] - self.lo[0]) * self.dims[1] + (v[1] - self.lo[1])) * self.dims[2] + (v[2] - self.lo[2])) as usize
+    }
 }
 
 const COVERED: u8 = 1;
 const UNCOVERED: u8 = 2;
 const OUTSIDE: u8 = 3;
 
-impl Reconstruction {
-    /// Builds vertex values for `field`, mapping each cell value through
-    /// `to_scaled` first (e.g. log10 with a floor for values <= 0).
-    pub fn build(h: &Hierarchy, field: &str, to_scaled: &(dyn Fn(f64) -> f64 + Sync)) -> anyhow::Result<Self> {
-        let f = h
-            .field(field)
-            .ok_or_else(|| anyhow::anyhow!("no field \"{field}\" loaded (have: {})", h.field_names().join(", ")))?;
-        let mut levels: Vec<Vec<VertexBox>> = Vec::with_capacity(h.levels.len());
-        for l in 0..h.levels.len() {
-            let boxes = &h.levels[l].boxes;
-            let domain = h.level_domain(l);
-            let dx = h.cell_size(l);
-            let scaled: Vec<Vec<f64>> =
-                f.levels[l].par_iter().map(|v| v.iter().map(|&x| to_scaled(x as f64)).collect()).collect();
-            let coarser = if l > 0 { Some((&levels[l - 1], h.levels[l].ratio)) } else { None };
-            let built: Vec<VertexBox> = (0..boxes.len())
-                .into_par_iter()
-                .map(|b| vertex_box(h, l, b, boxes, &scaled, &domain, dx, coarser))
-                .collect();
-            levels.push(built);
+impl Reconstructor<'_> {
+    /// The vertices of `cells` (a part of box `b` of level `l`), ready to
+    /// sample.
+    pub fn brick(&self, l: usize, b: usize, cells: IndexBox) -> anyhow::Result<VertexBox> {
+        let p = self.patch(l, b, cells.lo, cells.hi())?;
+        let vd = cells.dims.map(|d| d + 1);
+        let mut values = Vec::with_capacity((vd[0] * vd[1] * vd[2]) as usize);
+        for i in 0..vd[0] {
+            for j in 0..vd[1] {
+                let row = p.at([cells.lo[0] + i, cells.lo[1] + j, cells.lo[2]]);
+                values.extend_from_slice(&p.values[row..row + vd[2] as usize]);
+            }
         }
-        Ok(Reconstruction { levels })
-    }
-
-    /// The box of `level` containing `q` (in that level's index units,
-    /// upper faces inclusive), and `q` relative to its lower corner.
-    fn locate(boxes: &[VertexBox], q: [f64; 3]) -> Option<(&VertexBox, [f64; 3])> {
-        boxes.iter().find_map(|b| {
-            let hi = b.cells.hi();
-            let inside = (0..3).all(|a| q[a] >= b.cells.lo[a] as f64 && q[a] <= hi[a] as f64);
-            inside.then(|| (b, [0, 1, 2].map(|a| q[a] - b.cells.lo[a] as f64)))
+        let range = values
+            .iter()
+            .filter(|v| !v.is_nan())
+            .fold([f32::INFINITY, f32::NEG_INFINITY], |r, &v| [r[0].min(v), r[1].max(v)]);
+        let h = self.geometry;
+        Ok(VertexBox {
+            cells,
+            left_edge: h.left_edge(l, cells.lo),
+            inv_cell: h.cell_size(l).map(|d| 1.0 / d),
+            values,
+            range,
         })
     }
-}
 
-/// Vertex values of box `b` of level `l`.
-#[allow(clippy::too_many_arguments)]
-fn vertex_box(
-    h: &Hierarchy,
-    l: usize,
-    b: usize,
-    boxes: &[IndexBox],
-    scaled: &[Vec<f64>],
-    domain: &IndexBox,
-    dx: [f64; 3],
-    coarser: Option<(&Vec<VertexBox>, i64)>,
-) -> VertexBox {
-    let bx = boxes[b];
-    // Cells of the box grown by one, with their status.
-    let grown = IndexBox::new(bx.lo.map(|v| v - 1), bx.dims.map(|v| v + 2));
-    let n = grown.cells() as usize;
-    let mut val = vec![f64::NAN; n];
-    let mut status = vec![UNCOVERED; n];
-    for (i, ob) in boxes.iter().enumerate() {
-        let part = ob.intersect(&grown);
-        if part.is_empty() {
-            continue;
-        }
-        let src = &scaled[i];
-        for x in part.lo[0]..part.hi()[0] {
-            for y in part.lo[1]..part.hi()[1] {
-                for z in part.lo[2]..part.hi()[2] {
-                    let g = grown.offset([x, y, z]);
-                    val[g] = src[ob.offset([x, y, z])];
-                    status[g] = COVERED;
-                }
-            }
-        }
-    }
-    let dhi = domain.hi();
-    for x in grown.lo[0]..grown.hi()[0] {
-        for y in grown.lo[1]..grown.hi()[1] {
-            for z in grown.lo[2]..grown.hi()[2] {
-                let c = [x, y, z];
-                if (0..3).any(|a| c[a] < 0 || c[a] >= dhi[a]) {
-                    status[grown.offset(c)] = OUTSIDE;
-                }
-            }
-        }
-    }
+    /// Vertex values of box `b` of level `l` over the vertices `vlo ..= vhi`
+    /// (clipped to the box), computed over a margin of two vertices so the
+    /// domain-face extrapolation sees the vertices it reads.
+    fn patch(&self, l: usize, b: usize, vlo: [i64; 3], vhi: [i64; 3]) -> anyhow::Result<Patch> {
+        let h = self.geometry;
+        let boxes = &h.levels[l].boxes;
+        let bx = boxes[b];
+        let (blo, bhi) = (bx.lo, bx.hi());
+        let elo = [0, 1, 2].map(|a| (vlo[a] - 2).max(blo[a]));
+        let ehi = [0, 1, 2].map(|a| (vhi[a] + 2).min(bhi[a]));
+        let vd = [0, 1, 2].map(|a| ehi[a] - elo[a] + 1);
 
-    let vd = bx.dims.map(|d| d + 1);
-    let mut values = vec![0f32; (vd[0] * vd[1] * vd[2]) as usize];
-    let mut constrained = vec![false; values.len()];
-    let voff = |v: [i64; 3]| ((v[0] * vd[1] + v[1]) * vd[2] + v[2]) as usize;
-    for i in 0..vd[0] {
-        for j in 0..vd[1] {
-            for k in 0..vd[2] {
-                // Neighbouring cells of vertex (i, j, k): grown-box offsets (i..=i+1, ...).
-                let (mut sum, mut cnt, mut hanging) = (0.0f64, 0u32, false);
-                for o in 0..8 {
-                    let c =
-                        [bx.lo[0] - 1 + i + (o >> 2 & 1), bx.lo[1] - 1 + j + (o >> 1 & 1), bx.lo[2] - 1 + k + (o & 1)];
-                    let g = grown.offset(c);
-                    match status[g] {
-                        COVERED if !val[g].is_nan() => {
-                            sum += val[g];
-                            cnt += 1;
-                        }
-                        UNCOVERED => hanging = true,
-                        _ => {}
-                    }
-                }
-                let at = voff([i, j, k]);
-                values[at] = match (hanging, coarser) {
-                    (true, Some((cboxes, r))) => {
-                        let q = [0, 1, 2].map(|a| (bx.lo[a] + [i, j, k][a]) as f64 / r as f64);
-                        constrained[at] = true;
-                        match Reconstruction::locate(cboxes, q) {
-                            Some((cb, p)) => cb.sample_local(p),
-                            None => f32::NAN, // not nested: validation prevents this
-                        }
-                    }
-                    _ if cnt > 0 => (sum / cnt as f64) as f32,
-                    _ => f32::NAN,
-                };
-            }
-        }
-    }
-    // Linear extrapolation onto the domain faces, axis by axis.
-    for a in 0..3 {
-        if bx.dims[a] < 2 {
-            continue;
-        }
-        let faces = [(bx.lo[a] == 0, 0i64, 1i64), (bx.hi()[a] == dhi[a], bx.dims[a], -1)];
-        for (on_face, plane, step) in faces {
-            if !on_face {
+        // The cells around those vertices, with their status.
+        let grown = IndexBox::new(elo.map(|v| v - 1), vd.map(|d| d + 1));
+        let n = grown.cells() as usize;
+        let mut val = vec![f64::NAN; n];
+        let mut status = vec![UNCOVERED; n];
+        let mut buf = Vec::new();
+        for (i, ob) in boxes.iter().enumerate() {
+            let part = ob.intersect(&grown);
+            if part.is_empty() {
                 continue;
             }
-            let (u, w) = ((a + 1) % 3, (a + 2) % 3);
-            for p in 0..vd[u] {
-                for q in 0..vd[w] {
-                    let mut v = [0i64; 3];
-                    v[a] = plane;
-                    v[u] = p;
-                    v[w] = q;
-                    let at = voff(v);
-                    if constrained[at] {
-                        continue;
+            buf.resize(part.cells() as usize, 0f32);
+            self.cells.read(l, i, &part, &mut buf)?;
+            let mut src = buf.iter();
+            for x in part.lo[0]..part.hi()[0] {
+                for y in part.lo[1]..part.hi()[1] {
+                    for z in part.lo[2]..part.hi()[2] {
+                        let g = grown.offset([x, y, z]);
+                        val[g] = (self.to_scaled)(*src.next().expect("sized to the part") as f64);
+                        status[g] = COVERED;
                     }
-                    let mut v1 = v;
-                    v1[a] += step;
-                    let mut v2 = v;
-                    v2[a] += 2 * step;
-                    values[at] = 2.0 * values[voff(v1)] - values[voff(v2)];
                 }
             }
         }
+        let dhi = h.level_domain(l).hi();
+        for x in grown.lo[0]..grown.hi()[0] {
+            for y in grown.lo[1]..grown.hi()[1] {
+                for z in grown.lo[2]..grown.hi()[2] {
+                    let c = [x, y, z];
+                    if (0..3).any(|a| c[a] < 0 || c[a] >= dhi[a]) {
+                        status[grown.offset(c)] = OUTSIDE;
+                    }
+                }
+            }
+        }
+
+        let mut p = Patch { lo: elo, dims: vd, values: vec![0f32; (vd[0] * vd[1] * vd[2]) as usize] };
+        let mut constrained = vec![false; p.values.len()];
+        let mut hanging = Vec::new();
+        for i in 0..vd[0] {
+            for j in 0..vd[1] {
+                for k in 0..vd[2] {
+                    let v = [elo[0] + i, elo[1] + j, elo[2] + k];
+                    let (mut sum, mut cnt, mut is_hanging) = (0.0f64, 0u32, false);
+                    for o in 0..8 {
+                        let g = grown.offset([v[0] - 1 + (o >> 2 & 1), v[1] - 1 + (o >> 1 & 1), v[2] - 1 + (o & 1)]);
+                        match status[g] {
+                            COVERED if !val[g].is_nan() => {
+                                sum += val[g];
+                                cnt += 1;
+                            }
+                            UNCOVERED => is_hanging = true,
+                            _ => {}
+                        }
+                    }
+                    let at = p.at(v);
+                    if is_hanging && l > 0 {
+                        constrained[at] = true;
+                        hanging.push((at, v));
+                    }
+                    p.values[at] = if cnt > 0 { (sum / cnt as f64) as f32 } else { f32::NAN };
+                }
+            }
+        }
+        if !hanging.is_empty() {
+            self.constrain(l, &hanging, &mut p.values)?;
+        }
+
+        // Linear extrapolation onto the domain faces, axis by axis.
+        for a in 0..3 {
+            if bx.dims[a] < 2 {
+                continue;
+            }
+            let faces = [(blo[a] == 0, 0i64, 1i64), (bhi[a] == dhi[a], dhi[a], -1)];
+            for (on_face, plane, step) in faces {
+                if !on_face || plane < elo[a] || plane > ehi[a] {
+                    continue;
+                }
+                let (u, w) = ((a + 1) % 3, (a + 2) % 3);
+                for s in elo[u]..=ehi[u] {
+                    for t in elo[w]..=ehi[w] {
+                        let mut v = [0i64; 3];
+                        v[a] = plane;
+                        v[u] = s;
+                        v[w] = t;
+                        let at = p.at(v);
+                        if constrained[at] {
+                            continue;
+                        }
+                        let mut v1 = v;
+                        v1[a] += step;
+                        let mut v2 = v;
+                        v2[a] += 2 * step;
+                        p.values[at] = 2.0 * p.values[p.at(v1)] - p.values[p.at(v2)];
+                    }
+                }
+            }
+        }
+        Ok(p)
     }
-    let range = values
-        .iter()
-        .filter(|v| !v.is_nan())
-        .fold([f32::INFINITY, f32::NEG_INFINITY], |r, &v| [r[0].min(v), r[1].max(v)]);
-    VertexBox { cells: bx, left_edge: h.left_edge(l, bx.lo), inv_cell: dx.map(|d| 1.0 / d), values, range }
+
+    /// Hanging vertices of level `l` take the coarser level's reconstruction
+    /// at their position: the first coarse box holding the point (upper
+    /// faces included), sampled trilinearly in the coarse cell holding it.
+    fn constrain(&self, l: usize, hanging: &[(usize, [i64; 3])], values: &mut [f32]) -> anyhow::Result<()> {
+        let h = self.geometry;
+        let r = h.levels[l].ratio;
+        let coarse = &h.levels[l - 1].boxes;
+        // Per coarse box: the points it answers and the vertices they need.
+        struct Group {
+            coarse_box: usize,
+            /// (vertex offset, point relative to the coarse box)
+            points: Vec<(usize, [f64; 3])>,
+            lo: [i64; 3],
+            hi: [i64; 3],
+        }
+        let mut groups: Vec<Group> = Vec::new();
+        for &(at, v) in hanging {
+            let q = v.map(|c| c as f64 / r as f64);
+            let found = coarse.iter().position(|cb| {
+                let hi = cb.hi();
+                (0..3).all(|a| q[a] >= cb.lo[a] as f64 && q[a] <= hi[a] as f64)
+            });
+            let Some(cb) = found else {
+                values[at] = f32::NAN; // not nested: validation prevents this
+                continue;
+            };
+            let bx = coarse[cb];
+            let local = [0, 1, 2].map(|a| q[a] - bx.lo[a] as f64);
+            let (i, _) = cell_of(local, bx.dims);
+            let (lo, hi) = ([0, 1, 2].map(|a| bx.lo[a] + i[a]), [0, 1, 2].map(|a| bx.lo[a] + i[a] + 1));
+            match groups.iter_mut().find(|g| g.coarse_box == cb) {
+                Some(g) => {
+                    g.points.push((at, local));
+                    g.lo = [0, 1, 2].map(|a| g.lo[a].min(lo[a]));
+                    g.hi = [0, 1, 2].map(|a| g.hi[a].max(hi[a]));
+                }
+                None => groups.push(Group { coarse_box: cb, points: vec![(at, local)], lo, hi }),
+            }
+        }
+        for Group { coarse_box: cb, points, lo, hi } in groups {
+            let bx = coarse[cb];
+            let patch = self.patch(l - 1, cb, lo, hi)?;
+            let (sx, sy) = ((patch.dims[1] * patch.dims[2]) as usize, patch.dims[2] as usize);
+            for (at, local) in points {
+                let (i, f) = cell_of(local, bx.dims);
+                let base = patch.at([0, 1, 2].map(|a| bx.lo[a] + i[a]));
+                values[at] = trilinear(&patch.values, base, sx, sy, f);
+            }
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::amr::{synthetic, Selection};
+    use crate::kdtree::KdTree;
+
+    fn whole_boxes(r: &Reconstructor, h: &Hierarchy) -> Vec<Vec<VertexBox>> {
+        (0..h.levels.len())
+            .map(|l| (0..h.levels[l].boxes.len()).map(|b| r.brick(l, b, h.levels[l].boxes[b]).unwrap()).collect())
+            .collect()
+    }
 
     #[test]
     fn linear_field_is_reproduced_exactly_everywhere() {
         let h = synthetic::generate("linear:8", &Selection::all()).unwrap();
-        let r = Reconstruction::build(&h, "density", &|v| v).unwrap();
-        for (l, level) in r.levels.iter().enumerate() {
+        let cells = HierarchyCells::new(&h, "density").unwrap();
+        let r = Reconstructor { geometry: &h, cells: &cells, to_scaled: &|v| v };
+        for (l, level) in whole_boxes(&r, &h).iter().enumerate() {
             for vb in level {
                 for &p in &[[0.0; 3], [0.5, 0.25, 0.75], [1.0, 1.0, 1.0], [0.999, 0.001, 0.5]] {
                     let x = [0, 1, 2].map(|a| vb.left_edge[a] + p[a] * vb.cells.dims[a] as f64 / vb.inv_cell[a]);
                     let got = vb.sample(x) as f64;
                     let want = synthetic::linear_density(x);
                     assert!((got - want).abs() < 2e-5 * want, "level {l} at {x:?}: {got} vs {want}");
+                }
+            }
+        }
+    }
+
+    /// A brick built on its own holds exactly the vertex values of its box
+    /// built whole: the local rules make the reconstruction a function of
+    /// position only.
+    #[test]
+    fn bricks_built_alone_equal_their_box_bit_for_bit() {
+        for spec in ["gauss4:24", "deep:6", "linear:8"] {
+            let h = synthetic::generate(spec, &Selection::all()).unwrap();
+            let cells = HierarchyCells::new(&h, "density").unwrap();
+            let r = Reconstructor { geometry: &h, cells: &cells, to_scaled: &|v| v.max(1e-30).log10() };
+            let whole = whole_boxes(&r, &h);
+            let tree = KdTree::build(&h);
+            for br in tree.bricks() {
+                let vb = r.brick(br.level, br.box_index, br.cells).unwrap();
+                let wb = &whole[br.level][br.box_index];
+                let (sx, sy) = wb.stride();
+                let (bsx, bsy) = vb.stride();
+                for i in 0..=br.cells.dims[0] {
+                    for j in 0..=br.cells.dims[1] {
+                        for k in 0..=br.cells.dims[2] {
+                            let g = [0, 1, 2].map(|a| br.cells.lo[a] + [i, j, k][a] - wb.cells.lo[a]);
+                            let want = wb.values[g[0] as usize * sx + g[1] as usize * sy + g[2] as usize];
+                            let got = vb.values[i as usize * bsx + j as usize * bsy + k as usize];
+                            assert_eq!(
+                                got.to_bits(),
+                                want.to_bits(),
+                                "{spec}: brick {:?} vertex {i},{j},{k}",
+                                br.cells
+                            );
+                        }
+                    }
                 }
             }
         }

@@ -4,40 +4,12 @@
 
 use rayon::prelude::*;
 
-use crate::amr::Hierarchy;
 use crate::camera::{Camera, Lens};
-use crate::integrate::{Integrator, Volume};
-use crate::kdtree::KdTree;
+use crate::integrate::{Integrator, RayResult, Volume};
 use crate::output::{Aov, Image};
 use crate::progress::Progress;
-use crate::reconstruct::Reconstruction;
-use crate::transfer::TransferFunction;
 
-/// Builds the renderable volume for `field` of `h` under `tf`.
-pub fn prepare(h: &Hierarchy, field: &str, tf: TransferFunction) -> anyhow::Result<Volume> {
-    let tree = KdTree::build(h);
-    let to_scaled = |v: f64| tf.to_scaled(v);
-    let recon = Reconstruction::build(h, field, &to_scaled)?;
-    let cell_size = (0..h.levels.len()).map(|l| h.cell_size(l).into_iter().fold(f64::INFINITY, f64::min)).collect();
-    let empty = tree
-        .bricks()
-        .par_iter()
-        .map(|b| {
-            let [lo, hi] = recon.levels[b.level][b.box_index].range_of(&b.cells);
-            // All NaN (lo > hi) maps to nothing too.
-            lo > hi || tf.is_zero_on(lo, hi)
-        })
-        .collect();
-    Ok(Volume {
-        tree,
-        field: recon,
-        transfer: tf,
-        domain_left: h.domain_left,
-        domain_right: h.domain_right,
-        cell_size,
-        empty,
-    })
-}
+pub use crate::volume::{prepare, prepare_with};
 
 /// Statistics of a render.
 #[derive(Debug, Clone, Copy, Default)]
@@ -63,7 +35,7 @@ pub struct AovRequest {
 pub const NO_DEPTH: f32 = 1e10;
 
 /// Renders one view. Pixels are premultiplied RGBA; rows top to bottom.
-pub fn render(vol: &Volume, cam: &Camera, it: &Integrator, progress: bool) -> (Image, RenderStats) {
+pub fn render(vol: &Volume, cam: &Camera, it: &Integrator, progress: bool) -> anyhow::Result<(Image, RenderStats)> {
     render_with(vol, cam, it, &AovRequest::default(), progress)
 }
 
@@ -74,54 +46,104 @@ pub fn render_with(
     it: &Integrator,
     aovs: &AovRequest,
     progress: bool,
-) -> (Image, RenderStats) {
+) -> anyhow::Result<(Image, RenderStats)> {
+    let rays = trace(vol, cam, it, depth_tau(aovs), progress)?;
+    Ok(finish(&rays, cam, aovs))
+}
+
+/// The optical depth at which the depth AOV is recorded (∞ without it).
+pub fn depth_tau(aovs: &AovRequest) -> f64 {
+    if aovs.depth {
+        -(1.0 - aovs.depth_opacity).ln()
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// Rows per parallel work item.
+const ROWS: usize = 8;
+
+/// Integrates every pixel's ray of `cam` through the bricks `vol` renders:
+/// in one pass when the volume is resident, else in passes over batches
+/// that fit its budget (bit-identical; see `Volume::integrate_pass`).
+pub fn trace(
+    vol: &Volume,
+    cam: &Camera,
+    it: &Integrator,
+    depth_tau: f64,
+    progress: bool,
+) -> anyhow::Result<Vec<RayResult>> {
+    let [w, h] = cam.resolution;
+    let mut rays = vec![RayResult::default(); w * h];
+    if vol.resident {
+        let bar = Progress::new(progress, h.div_ceil(ROWS) as u64, "rendering");
+        pass(vol, cam, it, depth_tau, &vol.bricks, &mut rays, &bar);
+        bar.finish();
+    } else {
+        let batches = vol.batches(cam.view());
+        let bar = Progress::new(progress, (h.div_ceil(ROWS) * batches.len()) as u64, "rendering (batched)");
+        for batch in &batches {
+            let data = vol.load(batch)?;
+            pass(vol, cam, it, depth_tau, &data, &mut rays, &bar);
+        }
+        bar.finish();
+    }
+    Ok(rays)
+}
+
+/// One pass of every ray over the bricks with data in `data`.
+fn pass(
+    vol: &Volume,
+    cam: &Camera,
+    it: &Integrator,
+    depth_tau: f64,
+    data: &[crate::bricks::BuiltBrick],
+    rays: &mut [RayResult],
+    bar: &Progress,
+) {
+    let w = cam.resolution[0];
+    rays.par_chunks_mut(w * ROWS).enumerate().for_each(|(band, px)| {
+        for (i, r) in px.iter_mut().enumerate() {
+            if let Some(ray) = cam.ray(i % w, band * ROWS + i / w) {
+                vol.integrate_pass(&ray, it, depth_tau, data, r);
+            }
+        }
+        bar.inc();
+    });
+}
+
+/// The image (and AOV planes) of traced rays.
+pub fn finish(rays: &[RayResult], cam: &Camera, aovs: &AovRequest) -> (Image, RenderStats) {
     let [w, h] = cam.resolution;
     let mut img = Image::new(w, h);
-    const ROWS: usize = 8;
-    let depth_tau = if aovs.depth { -(1.0 - aovs.depth_opacity).ln() } else { f64::INFINITY };
     let (_, frame) = cam.pose();
-    // Per pixel: RGBA, depth, tau.
-    let mut extra = vec![(NO_DEPTH, 0f32); w * h];
-    let bar = Progress::new(progress, h.div_ceil(ROWS) as u64, "rendering");
-    let samples: u64 = img
-        .rgba
-        .par_chunks_mut(w * ROWS)
-        .zip(extra.par_chunks_mut(w * ROWS))
-        .enumerate()
-        .map(|(band, (px, ex))| {
-            let mut n = 0;
-            for (i, (p, e)) in px.iter_mut().zip(ex.iter_mut()).enumerate() {
-                let (x, y) = (i % w, band * ROWS + i / w);
-                if let Some(ray) = cam.ray(x, y) {
-                    let r = vol.integrate_with_depth(&ray, it, depth_tau);
-                    n += r.samples;
-                    *p = [r.rgb[0] as f32, r.rgb[1] as f32, r.rgb[2] as f32, r.alpha() as f32];
-                    let depth = r.depth_t.map(|t| match &cam.lens {
-                        // Planar: from the near face of the ray slab; perspective:
-                        // along the view axis (camera-space Z); all-round
-                        // lenses: along the ray.
-                        Lens::Planar(_) => t - ray.t0,
-                        Lens::Perspective(_) => t * crate::camera::dot(ray.dir, frame.forward),
-                        _ => t,
-                    });
-                    *e = (depth.map_or(NO_DEPTH, |d| d as f32), r.tau.min(f32::MAX as f64) as f32);
-                }
-            }
-            bar.inc();
-            n
-        })
-        .sum();
-    bar.finish();
+    let mut depth = vec![NO_DEPTH; w * h];
+    for (i, (p, r)) in img.rgba.iter_mut().zip(rays).enumerate() {
+        *p = [r.rgb[0] as f32, r.rgb[1] as f32, r.rgb[2] as f32, r.alpha() as f32];
+        if let (Some(t), Some(ray)) = (r.depth_t, cam.ray(i % w, i / w)) {
+            let d = match &cam.lens {
+                // Planar: from the near face of the ray slab; perspective:
+                // along the view axis (camera-space Z); all-round lenses:
+                // along the ray.
+                Lens::Planar(_) => t - ray.t0,
+                Lens::Perspective(_) => t * crate::camera::dot(ray.dir, frame.forward),
+                _ => t,
+            };
+            depth[i] = d as f32;
+        }
+    }
     let plane =
         |layer: &str, channel: &str, values: Vec<f32>| Aov { layer: layer.into(), channel: channel.into(), values };
+    let tau = || rays.iter().map(|r| r.tau.min(f32::MAX as f64) as f32);
     if aovs.depth {
-        img.aovs.push(plane("depth", "Z", extra.iter().map(|e| e.0).collect()));
+        img.aovs.push(plane("depth", "Z", depth));
     }
     if aovs.optical_depth {
-        img.aovs.push(plane("optical_depth", "Y", extra.iter().map(|e| e.1).collect()));
+        img.aovs.push(plane("optical_depth", "Y", tau().collect()));
     }
     if aovs.transmittance {
-        img.aovs.push(plane("transmittance", "Y", extra.iter().map(|e| (-(e.1 as f64)).exp() as f32).collect()));
+        img.aovs.push(plane("transmittance", "Y", tau().map(|t| (-(t as f64)).exp() as f32).collect()));
     }
+    let samples = rays.iter().map(|r| r.samples).sum();
     (img, RenderStats { samples, rays: (w * h) as u64 })
 }

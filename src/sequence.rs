@@ -23,10 +23,11 @@ use crate::output::normalize::{
 };
 use crate::output::{write_exr, write_exr_stereo, AttrValue, Compression, ExrOptions, Image, PixelType, STEREO_VIEWS};
 use crate::progress::Progress;
-use crate::render::{prepare, render, render_with, AovRequest};
+use crate::render::{render, render_with, AovRequest};
 use crate::scene::{AovKind, Bounds, CompressionKind, OutputSpec, PixelKind, Scene, Shot};
 use crate::source;
 use crate::transfer::TransferFunction;
+use crate::volume::VolumeOptions;
 
 /// Which part of the work this run does.
 #[derive(Debug, Clone, Default)]
@@ -39,6 +40,8 @@ pub struct RunOptions {
     /// Re-render frames that already exist.
     pub force: bool,
     pub quiet: bool,
+    /// Cap on resident brick data in bytes (`--memory`).
+    pub memory: Option<usize>,
 }
 
 /// Parses `I/N` (0 <= I < N).
@@ -51,6 +54,27 @@ pub fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
         return Err(bad());
     }
     Ok((i, n))
+}
+
+/// Parses a byte count: a number with an optional K, M, G or T suffix
+/// (powers of 1024; `KiB`, `MB` and the like accepted), e.g. `512M`, `1.5G`.
+pub fn parse_bytes(s: &str) -> anyhow::Result<usize> {
+    let t = s.trim();
+    let split = t.find(|c: char| c.is_ascii_alphabetic()).unwrap_or(t.len());
+    let (num, unit) = t.split_at(split);
+    let shift = match unit.to_ascii_uppercase().trim_end_matches('B').trim_end_matches('I') {
+        "" => 0,
+        "K" => 10,
+        "M" => 20,
+        "G" => 30,
+        "T" => 40,
+        _ => bail!("\"{s}\": unknown unit \"{unit}\" (use K, M, G or T, powers of 1024)"),
+    };
+    let v: f64 = num.trim().parse().map_err(|_| anyhow::anyhow!("\"{s}\" is not a size such as 512M or 2G"))?;
+    if !(v.is_finite() && v > 0.0) {
+        bail!("\"{s}\": the size must be positive");
+    }
+    Ok((v * (1u64 << shift) as f64) as usize)
 }
 
 /// The shard from `SLURM_ARRAY_TASK_ID` / `SLURM_ARRAY_TASK_COUNT` (offset by
@@ -101,16 +125,18 @@ fn remove_stale_temps(path: &Path) {
     }
 }
 
-/// Loads the volume a scene needs (only its field, up to its max level).
-pub fn load_volume(scene: &Scene) -> anyhow::Result<(Volume, Bounds)> {
+/// Opens the volume a scene needs (only its field, up to its max level;
+/// from a `.vdb`, only the bricks a render uses are read, within `opts`).
+pub fn load_volume(scene: &Scene, opts: &VolumeOptions) -> anyhow::Result<(Volume, Bounds)> {
     let f = &scene.file;
     let p = scene.path.display();
     let tf = TransferFunction::from_spec(&f.transfer).with_context(|| format!("{p}: [transfer]"))?;
     let input = scene.resolve(&f.volume.file);
     let sel = Selection { fields: Some(vec![f.volume.field.clone()]), max_level: f.volume.max_level };
-    let h = source::load(&input.to_string_lossy(), &sel).with_context(|| format!("{p}: [volume]"))?;
-    let domain = (h.domain_left, h.domain_right);
-    Ok((prepare(&h, &f.volume.field, tf)?, domain))
+    let src =
+        source::bricks(&input.to_string_lossy(), &f.volume.field, &sel).with_context(|| format!("{p}: [volume]"))?;
+    let domain = (src.geometry.domain_left, src.geometry.domain_right);
+    Ok((Volume::open(src, tf, opts).with_context(|| format!("{p}: [volume]"))?, domain))
 }
 
 /// The normalisation scales of output `i` for all its frames, from a
@@ -128,8 +154,10 @@ fn prepass_scales(scene: &Scene, i: usize, vol: &Volume, domain: Bounds) -> anyh
             c
         };
         let views: Vec<Image> = match scene.shot(&o.camera, frame, domain)? {
-            Shot::Mono(c) => vec![render(vol, &small(&c), &it, false).0],
-            Shot::Stereo { eyes, .. } => eyes.iter().map(|c| render(vol, &small(c), &it, false).0).collect(),
+            Shot::Mono(c) => vec![render(vol, &small(&c), &it, false)?.0],
+            Shot::Stereo { eyes, .. } => {
+                eyes.iter().map(|c| Ok(render(vol, &small(c), &it, false)?.0)).collect::<anyhow::Result<_>>()?
+            }
         };
         let refs: Vec<&Image> = views.iter().collect();
         levels.push((frame, frame_stats(&refs, q, o.normalization_metering).reference));
@@ -267,7 +295,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
     }
 
     let t0 = Instant::now();
-    let (vol, domain) = load_volume(scene)?;
+    let (vol, domain) = load_volume(scene, &VolumeOptions { budget: opts.memory, ..Default::default() })?;
     let load_secs = t0.elapsed().as_secs_f64();
     let it = scene.integrator();
     let hash = scene_hash(scene);
@@ -346,7 +374,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
         let mut views = Vec::with_capacity(cams.len());
         let (mut samples, mut pixels) = (0, 0);
         for cam in &cams {
-            let (img, st) = render_with(&vol, cam, &it, &aovs, row_bar);
+            let (img, st) = render_with(&vol, cam, &it, &aovs, row_bar)?;
             samples += st.samples;
             pixels += st.rays;
             views.push(img);

@@ -82,3 +82,12 @@ pub fn fields(input: &str) -> anyhow::Result<Vec<FieldInfo>> {
             .collect()),
     }
 }
+
+/// A brick source for `field` of `input`: a `.vdb` is read region by region
+/// as bricks are built; other inputs are loaded into memory first.
+pub fn bricks(input: &str, field: &str, sel: &Selection) -> anyhow::Result<crate::bricks::BrickSource> {
+    match kind_of(input)? {
+        InputKind::Vdb => crate::bricks::BrickSource::vdb(Path::new(input), field, sel),
+        _ => crate::bricks::BrickSource::in_memory(load(input, sel)?, field),
+    }
+}

@@ -68,7 +68,7 @@ fn constant_box_matches_the_analytic_solution() {
     let h = synthetic::generate("constant:8", &Selection::all()).unwrap();
     for (eps, kappa) in [(2.0, 1.0), (1.0, 3.5), (0.5, 1e-3)] {
         let vol = prepare(&h, "density", constant_tf(eps, kappa)).unwrap();
-        let (img, _) = render(&vol, &face_on(16), &exact(2.0), false);
+        let (img, _) = render(&vol, &face_on(16), &exact(2.0), false).unwrap();
         let want = eps / kappa * (1.0 - (-kappa).exp());
         let want_a = 1.0 - (-kappa).exp();
         let mut worst = 0f64;
@@ -90,13 +90,13 @@ fn image_does_not_depend_on_depth_or_step_only_converges() {
     let vol = prepare(&h, "density", tf(smooth)).unwrap();
     let cam = |depth: f64| planar([0.5; 3], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 1.0, depth], [24, 24]);
     let it = Integrator::default();
-    let (a, _) = render(&vol, &cam(1.5), &it, false);
-    let (b, _) = render(&vol, &cam(40.0), &it, false);
+    let (a, _) = render(&vol, &cam(1.5), &it, false).unwrap();
+    let (b, _) = render(&vol, &cam(40.0), &it, false).unwrap();
     assert!(a.rgba == b.rgba, "image changed with the image-plane depth");
     // Convergence: error against a dense reference falls at second order.
-    let (reference, _) = render(&vol, &cam(2.0), &exact(64.0), false);
+    let (reference, _) = render(&vol, &cam(2.0), &exact(64.0), false).unwrap();
     let err = |d: f64| {
-        let (img, _) = render(&vol, &cam(2.0), &exact(d), false);
+        let (img, _) = render(&vol, &cam(2.0), &exact(d), false).unwrap();
         img.rgba.iter().zip(&reference.rgba).map(|(p, q)| (p[1] - q[1]).abs() as f64).sum::<f64>()
             / img.rgba.len() as f64
     };
@@ -116,7 +116,7 @@ fn linear_field_projection_is_the_exact_line_integral() {
                 points = [{ value = 0.0, emission = [0, 0, 0], absorption = 0.0 }, { value = 20.0, emission = [20, 20, 20], absorption = 0.0 }]");
     let vol = prepare(&h, "density", t).unwrap();
     let cam = face_on(20);
-    let (img, _) = render(&vol, &cam, &exact(1.0), false);
+    let (img, _) = render(&vol, &cam, &exact(1.0), false).unwrap();
     let mut worst = 0f64;
     for y in 0..20 {
         for x in 0..20 {
@@ -234,8 +234,19 @@ fn no_seam_at_level_boundaries() {
             points = [{ value = 0.0, emission = [0, 0, 0], absorption = 0.0 }, { value = 10.0, emission = [10, 10, 10], absorption = 0.0 }]"),
     )
     .unwrap();
-    let coarse = &vol.field.levels[0][0];
-    let fine = &vol.field.levels[1][0];
+    // The reconstruction of one level at a point: a brick of that level
+    // whose closed region holds it (on a fine box's face, the coarse
+    // bricks outside it and the fine bricks inside it meet).
+    let at_level = |level: usize, p: [f64; 3]| -> f32 {
+        let (id, _) = vol
+            .tree
+            .bricks()
+            .iter()
+            .enumerate()
+            .find(|(_, b)| b.level == level && (0..3).all(|a| b.left_edge[a] <= p[a] && p[a] <= b.right_edge[a]))
+            .unwrap_or_else(|| panic!("no level-{level} brick at {p:?}"));
+        vol.bricks[id].as_ref().expect("resident").sample(p)
+    };
     let (flo, fhi) = ([5.0 / 16.0, 4.0 / 16.0, 3.0 / 16.0], [12.0 / 16.0, 12.0 / 16.0, 12.0 / 16.0]);
     let mut jump = 0f32;
     for i in 0..=20 {
@@ -247,7 +258,7 @@ fn no_seam_at_level_boundaries() {
                     p[ax] = face;
                     p[(ax + 1) % 3] = flo[(ax + 1) % 3] + u * (fhi[(ax + 1) % 3] - flo[(ax + 1) % 3]);
                     p[(ax + 2) % 3] = flo[(ax + 2) % 3] + v * (fhi[(ax + 2) % 3] - flo[(ax + 2) % 3]);
-                    jump = jump.max((coarse.sample(p) - fine.sample(p)).abs());
+                    jump = jump.max((at_level(0, p) - at_level(1, p)).abs());
                 }
             }
         }
@@ -257,7 +268,7 @@ fn no_seam_at_level_boundaries() {
     // The projected image: error near the fine box's edges no larger than
     // in the coarse interior.
     let cam = face_on(64);
-    let (img, _) = render(&vol, &cam, &exact(4.0), false);
+    let (img, _) = render(&vol, &cam, &exact(4.0), false).unwrap();
     let (mut edge, mut interior) = (0f64, 0f64);
     for y in 0..64 {
         for x in 0..64 {
@@ -330,13 +341,13 @@ fn huge_and_tiny_optical_depths() {
     // Optical depth 1e4 inside a single cell: I = ε/κ.
     let one = sampled([0.0; 3], [1.0; 3], [1, 1, 1], &[(1, vec![IndexBox::new([0; 3], [1; 3])])], &|_| 1.0);
     let vol = prepare(&one, "density", constant_tf(3.0, 1e4)).unwrap();
-    let (img, _) = render(&vol, &face_on(4), &Integrator::default(), false);
+    let (img, _) = render(&vol, &face_on(4), &Integrator::default(), false).unwrap();
     assert_finite(&img);
     assert!(rel(img.rgba[5][0] as f64, 3.0 / 1e4) < 1e-5 && img.rgba[5][3] == 1.0, "{:?}", img.rgba[5]);
     // Optical depth 1e-8 over the whole ray: I = ε L (1 - κL/2), alpha = κL.
     let h = synthetic::generate("constant:4", &Selection::all()).unwrap();
     let vol = prepare(&h, "density", constant_tf(2.0, 1e-8)).unwrap();
-    let (img, _) = render(&vol, &face_on(4), &Integrator::default(), false);
+    let (img, _) = render(&vol, &face_on(4), &Integrator::default(), false).unwrap();
     let p = img.rgba[0];
     assert!(rel(p[0] as f64, 2.0 * (1.0 - 0.5e-8)) < 1e-6, "{p:?}");
     assert!(rel(p[3] as f64, 1e-8) < 1e-4, "alpha {}", p[3]);
@@ -354,8 +365,8 @@ fn twenty_levels_deep() {
     // Rays only through the finest box (depth 8 cells), so the finest level
     // is what the pixels show.
     let cam = planar(centre, [0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [4.0 * h19, 4.0 * h19, 8.0 * h19], [16, 16]);
-    let (a, _) = render(&vol, &cam, &Integrator::default(), false);
-    let (b2, _) = render(&vol, &cam, &exact(8.0), false);
+    let (a, _) = render(&vol, &cam, &Integrator::default(), false).unwrap();
+    let (b2, _) = render(&vol, &cam, &exact(8.0), false).unwrap();
     assert_finite(&a);
     let diff = a.rgba.iter().zip(&b2.rgba).map(|(p, q)| rel(p[0] as f64, q[0] as f64)).fold(0.0, f64::max);
     // Pixels 1/4 of a finest cell apart must differ (up to the field's
@@ -378,19 +389,19 @@ fn rays_on_faces_split_planes_and_grazing() {
     assert!(vol.tree.bricks().len() > 10);
     let want = 0.5 * (1.0 - (-2.0f64).exp());
     // 16 pixels: centres at (2i+1)/32, on level-2 cell faces and split planes.
-    let (img, _) = render(&vol, &face_on(16), &exact(2.0), false);
+    let (img, _) = render(&vol, &face_on(16), &exact(2.0), false).unwrap();
     assert_finite(&img);
     for p in &img.rgba {
         assert!(rel(p[0] as f64, want) < 1e-5, "{p:?} vs {want}");
     }
     // Rays lying in the domain's upper and lower faces count too.
     let on_face = planar([0.5, 1.0, 0.5], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 2.0], [8, 1]);
-    let (img, _) = render(&vol, &on_face, &exact(2.0), false);
+    let (img, _) = render(&vol, &on_face, &exact(2.0), false).unwrap();
     assert!(img.rgba.iter().all(|p| rel(p[0] as f64, want) < 1e-5), "upper face: {:?}", img.rgba);
     // Grazing: nearly parallel to x, through the whole 1-unit cube.
     let d = [1.0, 1e-9, -1e-12];
     let graze = planar([0.5; 3], d, [0.0, 1.0, 0.0], [0.5, 0.5, 3.0], [8, 8]);
-    let (img, _) = render(&vol, &graze, &exact(2.0), false);
+    let (img, _) = render(&vol, &graze, &exact(2.0), false).unwrap();
     assert_finite(&img);
     assert!(img.rgba.iter().all(|p| rel(p[0] as f64, want) < 1e-5), "grazing");
 }
@@ -417,7 +428,7 @@ fn camera_inside_the_volume_and_inside_a_brick() {
         }),
         [12, 12],
     );
-    let (img, _) = render(&vol, &cam, &exact(2.0), false);
+    let (img, _) = render(&vol, &cam, &exact(2.0), false).unwrap();
     for y in 0..12 {
         for x in 0..12 {
             let r = cam.ray(x, y).unwrap();
@@ -448,7 +459,7 @@ fn extreme_values_nan_and_empty() {
                 points = [{ value = -40.0, emission = [0, 0, 0], absorption = 0.0 }, { value = 40.0, emission = [80, 80, 80], absorption = 0.0 }]");
     let vol = prepare(&h, "density", t).unwrap();
     let cam = face_on(8);
-    let (img, _) = render(&vol, &cam, &exact(1.0), false);
+    let (img, _) = render(&vol, &cam, &exact(1.0), false).unwrap();
     assert_finite(&img);
     for x in 0..8 {
         let o = cam.ray(x, 3).unwrap().origin;
@@ -467,7 +478,7 @@ fn extreme_values_nan_and_empty() {
         tf("scale = \"log\"\nrange = [-3.0, 3.0]\ncolormap = { name = \"plasma\", emission = 3.0, absorption = 2.0 }"),
     )
     .unwrap();
-    let (img, _) = render(&vol, &face_on(32), &Integrator::default(), false);
+    let (img, _) = render(&vol, &face_on(32), &Integrator::default(), false).unwrap();
     assert_finite(&img);
     // An empty volume: the transfer function maps everything to nothing.
     let vol = prepare(
@@ -476,7 +487,7 @@ fn extreme_values_nan_and_empty() {
         tf("scale = \"log\"\nrange = [50.0, 60.0]\ncolormap = { name = \"plasma\", emission = 3.0, absorption = 2.0 }"),
     )
     .unwrap();
-    let (img, _) = render(&vol, &face_on(8), &Integrator::default(), false);
+    let (img, _) = render(&vol, &face_on(8), &Integrator::default(), false).unwrap();
     assert!(img.rgba.iter().all(|p| *p == [0.0; 4]));
 }
 
@@ -491,7 +502,7 @@ fn non_cubic_domain_and_ratio_four() {
     );
     let vol: Volume = prepare(&h, "density", constant_tf(1.0, 2.0)).unwrap();
     let cam = planar([0.0, 0.5, 10.25], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [4.0, 1.0, 2.0], [16, 4]);
-    let (img, _) = render(&vol, &cam, &exact(2.0), false);
+    let (img, _) = render(&vol, &cam, &exact(2.0), false).unwrap();
     let want = 0.5 * (1.0 - (-1.0f64).exp()); // depth 0.5
     assert!(img.rgba.iter().all(|p| rel(p[0] as f64, want) < 1e-5), "{:?}", img.rgba[0]);
     let mut h4 = synthetic::generate("gauss4:4", &Selection::all()).unwrap();
@@ -499,7 +510,7 @@ fn non_cubic_domain_and_ratio_four() {
         f.levels.iter_mut().flatten().flatten().for_each(|v| *v = 1.0);
     }
     let vol = prepare(&h4, "density", constant_tf(1.0, 2.0)).unwrap();
-    let (img, _) = render(&vol, &face_on(16), &exact(2.0), false);
+    let (img, _) = render(&vol, &face_on(16), &exact(2.0), false).unwrap();
     let want = 0.5 * (1.0 - (-2.0f64).exp());
     assert!(img.rgba.iter().all(|p| rel(p[0] as f64, want) < 1e-5));
 }
@@ -510,15 +521,17 @@ fn empty_space_skipping_is_exact() {
     // Only the dense core (log density > 1.5) emits: most bricks are empty.
     let t = "scale = \"log\"\nrange = [1.5, 3.0]\n\
              points = [{ value = 1.5, emission = [0, 0, 0], absorption = 0.0 }, { value = 3.0, emission = [9, 6, 3], absorption = 4.0 }]";
-    let mut vol = prepare(&h, "density", tf(t)).unwrap();
-    let skipped = vol.empty.iter().filter(|e| **e).count();
-    assert!(skipped > vol.empty.len() / 2, "{skipped} of {} bricks skipped", vol.empty.len());
+    let vol = prepare(&h, "density", tf(t)).unwrap();
+    let skipped = vol.bricks.iter().filter(|b| b.is_none()).count();
+    let n = vol.bricks.len();
+    assert!(skipped > n / 2, "{skipped} of {n} bricks skipped");
     let cam = planar([0.5; 3], [0.2, -0.1, -1.0], [0.0, 1.0, 0.0], [1.2, 1.2, 3.0], [24, 24]);
-    let (a, sa) = render(&vol, &cam, &Integrator::default(), false);
-    vol.empty.iter_mut().for_each(|e| *e = false);
-    let (b, sb) = render(&vol, &cam, &Integrator::default(), false);
+    let (a, sa) = render(&vol, &cam, &Integrator::default(), false).unwrap();
+    let all = amrcast::render::prepare_with(&h, "density", tf(t), true).unwrap();
+    assert!(all.bricks.iter().all(|b| b.is_some()));
+    let (b, sb) = render(&all, &cam, &Integrator::default(), false).unwrap();
     assert!(a.rgba == b.rgba, "skipping changed the image");
     assert!(a.rgba.iter().any(|p| p[3] > 0.1), "the core shows");
-    println!("empty-space skipping: {skipped} of {} bricks, samples {} vs {}", vol.empty.len(), sa.samples, sb.samples);
+    println!("empty-space skipping: {skipped} of {n} bricks, samples {} vs {}", sa.samples, sb.samples);
     assert!(sa.samples < sb.samples / 2);
 }

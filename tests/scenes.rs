@@ -45,7 +45,7 @@ fn every_example_scene_renders() {
                     Shot::Stereo { eyes, .. } => eyes.to_vec(),
                 };
                 for cam in cams {
-                    let (img, _) = amrcast::render::render(&vol, &cam, &scene.integrator(), false);
+                    let (img, _) = amrcast::render::render(&vol, &cam, &scene.integrator(), false).unwrap();
                     img.validate().unwrap();
                     let lit = img.rgba.iter().filter(|p| p[3] > 0.01).count();
                     assert!(

@@ -12,10 +12,12 @@
 //!   rebuild the hierarchy exactly; `amr_*` entries repeat the main facts
 //!   as typed metadata for readers that do not parse JSON.
 
+mod cells;
 mod layout;
 mod load;
 mod write;
 
+pub use cells::{OpenGrids, VdbCells};
 pub use layout::{grid_name, StoredField, StoredHierarchy, StoredLevel, WorldMap, HIERARCHY_KEY};
 pub use load::{load_vdb, read_layout};
 pub use write::{describe, write_vdb, WriteOptions, WriteReport};

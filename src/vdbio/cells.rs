@@ -1,0 +1,100 @@
+//! A `.vdb` field as a [`CellSource`]: the renderer reads cells region by
+//! region instead of loading the hierarchy, so it holds only the bricks it
+//! renders (`--memory`, MPI ranks).
+//!
+//! OpenVDB's delayed loading reads a leaf's voxels from the file the first
+//! time they are touched and then keeps them with the grid. Grids are
+//! therefore opened per batch of bricks ([`VdbCells::open_grids`]) and
+//! dropped after it, which releases what the batch read.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use anyhow::{bail, Context};
+use openvdb_sys::{FloatGrid, VdbFile};
+
+use super::load::read_layout;
+use crate::amr::{Hierarchy, IndexBox, Level, Selection};
+use crate::reconstruct::CellSource;
+
+/// One field of a `.vdb`, its levels up to the selection's maximum.
+pub struct VdbCells {
+    path: PathBuf,
+    file: Mutex<VdbFile>,
+    /// Grid name and index offset per level.
+    grids: Vec<(String, [i64; 3])>,
+}
+
+/// The grids of some levels, open for reading.
+pub struct OpenGrids<'a> {
+    cells: &'a VdbCells,
+    grids: Vec<FloatGrid>,
+}
+
+impl VdbCells {
+    /// Opens `field` of `path` and returns the hierarchy's geometry (levels
+    /// and boxes, no field data) with the cell source. Voxel sizes are
+    /// checked against the hierarchy record, as `load_vdb` does.
+    pub fn open(path: &Path, field: &str, sel: &Selection) -> anyhow::Result<(Hierarchy, VdbCells)> {
+        let (file, stored) = read_layout(path)?;
+        let names: Vec<String> = stored.fields.iter().map(|f| f.name.clone()).collect();
+        let picked = Selection { fields: Some(vec![field.to_string()]), max_level: sel.max_level }
+            .pick_fields(&names, &path.display().to_string())?;
+        let sf = stored.field(&picked[0]).expect("picked from the record");
+        let nlevels = sel.max_level.map_or(stored.levels.len(), |m| (m + 1).min(stored.levels.len()));
+        if sf.grids.len() < nlevels {
+            bail!("{}: field \"{field}\" lists {} grids for {nlevels} levels", path.display(), sf.grids.len());
+        }
+        let mut grids = Vec::with_capacity(nlevels);
+        for (l, sl) in stored.levels[..nlevels].iter().enumerate() {
+            let name = &sf.grids[l];
+            let meta = file
+                .read_grid_metadata(name)
+                .with_context(|| format!("{}: field \"{field}\" level {l}", path.display()))?;
+            let want = sl.cell_size.map(|h| h * stored.world.scale);
+            let got = meta.voxel_size()?;
+            if (0..3).any(|a| ((got[a] - want[a]) / want[a]).abs() > 1e-9) {
+                bail!(
+                    "{}: grid \"{name}\" has voxel size {got:?} but the hierarchy record says {want:?}",
+                    path.display()
+                );
+            }
+            grids.push((name.clone(), sl.index_offset));
+        }
+        let geometry = Hierarchy {
+            domain_left: stored.domain_left,
+            domain_right: stored.domain_right,
+            domain_dims: stored.domain_dims,
+            length_unit: stored.length_unit.clone(),
+            levels: stored.levels[..nlevels].iter().map(|l| Level { ratio: l.ratio, boxes: l.boxes.clone() }).collect(),
+            fields: Vec::new(),
+            source: stored.source.clone(),
+        };
+        geometry.validate().with_context(|| format!("{}: stored hierarchy is invalid", path.display()))?;
+        drop(file);
+        // Reopen so no grid read above stays with the file.
+        let file = VdbFile::open(path, true).with_context(|| format!("cannot read {}", path.display()))?;
+        Ok((geometry, VdbCells { path: path.to_path_buf(), file: Mutex::new(file), grids }))
+    }
+
+    /// Opens the grids of levels `0..levels` (topology only; voxels load as
+    /// they are read).
+    pub fn open_grids(&self, levels: usize) -> anyhow::Result<OpenGrids<'_>> {
+        let mut file = self.file.lock().unwrap_or_else(|e| e.into_inner());
+        let grids = self.grids[..levels]
+            .iter()
+            .map(|(name, _)| file.read_grid(name).with_context(|| format!("{}: grid \"{name}\"", self.path.display())))
+            .collect::<anyhow::Result<_>>()?;
+        Ok(OpenGrids { cells: self, grids })
+    }
+}
+
+impl CellSource for OpenGrids<'_> {
+    fn read(&self, l: usize, b: usize, part: &IndexBox, out: &mut [f32]) -> anyhow::Result<()> {
+        let (name, offset) = &self.cells.grids[l];
+        let lo = [0, 1, 2].map(|a| (part.lo[a] - offset[a]) as i32);
+        self.grids[l]
+            .copy_to_dense(lo, part.dims.map(|d| d as i32), out)
+            .with_context(|| format!("{}: grid \"{name}\" box {b}, cells {part}", self.cells.path.display()))
+    }
+}
