@@ -91,6 +91,48 @@ pub fn trace(
     Ok(rays)
 }
 
+/// Integrates every pixel's ray of `cam` through the bricks `part` only,
+/// from a clear start (T = 1): one rank's share of a distributed render,
+/// to be composited with the other parts in visibility order. Bricks that
+/// are not resident are built (in front-to-back batches within the
+/// volume's budget) and released afterwards.
+pub fn trace_part(
+    vol: &Volume,
+    cam: &Camera,
+    it: &Integrator,
+    depth_tau: f64,
+    part: &[u32],
+    progress: bool,
+) -> anyhow::Result<Vec<RayResult>> {
+    let [w, h] = cam.resolution;
+    let mut rays = vec![RayResult::default(); w * h];
+    let mut wanted = vec![false; vol.bricks.len()];
+    for &b in part {
+        wanted[b as usize] = true;
+    }
+    let batches: Vec<Vec<u32>> = vol
+        .batches(cam.view())
+        .into_iter()
+        .map(|b| b.into_iter().filter(|&i| wanted[i as usize]).collect::<Vec<u32>>())
+        .filter(|b| !b.is_empty())
+        .collect();
+    let bar = Progress::new(progress, (h.div_ceil(ROWS) * batches.len()) as u64, "rendering part");
+    for batch in &batches {
+        let data = if vol.resident {
+            let mut d = vec![None; vol.bricks.len()];
+            for &b in batch {
+                d[b as usize] = vol.bricks[b as usize].clone();
+            }
+            d
+        } else {
+            vol.load(batch)?
+        };
+        pass(vol, cam, it, depth_tau, &data, &mut rays, &bar);
+    }
+    bar.finish();
+    Ok(rays)
+}
+
 /// One pass of every ray over the bricks with data in `data`.
 fn pass(
     vol: &Volume,

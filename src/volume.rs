@@ -39,6 +39,9 @@ pub struct VolumeOptions {
     /// Keep data of bricks the transfer function maps to nothing (for tests
     /// that compare against rendering without empty-space skipping).
     pub keep_empty: bool,
+    /// Build nothing now: bricks are built when a render asks for them
+    /// (view-dependent MPI parts).
+    pub lazy: bool,
 }
 
 /// Share of the budget a batch may fill; the rest covers the renderer's
@@ -84,7 +87,7 @@ impl Volume {
         let ids: Vec<u32> = (0..vol.active.len() as u32).filter(|&b| vol.active[b as usize]).collect();
         let total: usize = ids.iter().map(|&b| source.estimate_bytes(&vol.tree.bricks()[b as usize])).sum();
         vol.budget = opts.budget.unwrap_or(usize::MAX);
-        if total as f64 <= vol.budget as f64 * BATCH_SHARE {
+        if !opts.lazy && total as f64 <= vol.budget as f64 * BATCH_SHARE {
             let per =
                 if source.is_in_memory() { ids.len().max(1) } else { ids.len().div_ceil(RESIDENT_BATCHES).max(1) };
             for chunk in ids.chunks(per) {
@@ -102,8 +105,12 @@ impl Volume {
 
     /// The bricks to render from `view`, front to back, in batches whose
     /// estimated size fits the budget (a brick larger than the budget on its
-    /// own gets a batch to itself).
+    /// own gets a batch to itself); one batch when resident.
     pub fn batches(&self, view: View) -> Vec<Vec<u32>> {
+        if self.resident {
+            let all = self.tree.order(view, true).into_iter().filter(|&b| self.active[b as usize]).collect();
+            return vec![all];
+        }
         let source = self.source.as_ref().expect("a non-resident volume has a source");
         let cap = self.budget as f64 * BATCH_SHARE;
         let mut out: Vec<Vec<u32>> = Vec::new();
