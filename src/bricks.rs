@@ -31,9 +31,17 @@ enum Cells {
 
 /// A built brick's data, or `None` if the transfer function is zero over
 /// all its values (all NaN maps to nothing too) and `keep_empty` is off.
-pub fn keep(vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> BuiltBrick {
+/// Otherwise its empty blocks are marked, unless `keep_empty`.
+pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> BuiltBrick {
+    if keep_empty {
+        return Some(Arc::new(vb));
+    }
     let [lo, hi] = vb.range;
-    (keep_empty || (lo <= hi && !tf.is_zero_on(lo, hi))).then(|| Arc::new(vb))
+    if lo > hi || tf.is_zero_on(lo, hi) {
+        return None;
+    }
+    vb.mark_empty_blocks(|a, b| tf.is_zero_on(a, b));
+    Some(Arc::new(vb))
 }
 
 /// Builds brick data of one field.

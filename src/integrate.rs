@@ -74,15 +74,24 @@ pub fn segment_weight(kappa: f64, delta: f64) -> f64 {
     segment(kappa, delta).0
 }
 
-/// The segment's emission weight and its attenuation `e^(−κΔ)`, with one
-/// exponential: below κΔ = 1e-3 a series (error < x⁴/120 relative), above
-/// it `(1 − e^(−x))/κ`, whose cancellation error is below 1e-13 there.
+/// The segment's emission weight and its attenuation `e^(−κΔ)`. Below
+/// x = κΔ = 1/16 the weight comes from its Taylor series
+/// `Δ·(1 − x/2 + x²/6 − …)` (truncation below x⁷/40320 ≈ 1e-13 relative)
+/// and the attenuation from the weight, `1 − κ·w` (exact algebra), which
+/// avoids the exponential for the thin samples that make up most of a
+/// render; above, one exponential and `(1 − e^(−x))/κ`, whose cancellation
+/// error is below 1e-15 there.
 #[inline]
 fn segment(kappa: f64, delta: f64) -> (f64, f64) {
     let x = kappa * delta;
-    let att = (-x).exp();
-    let w = if x < 1e-3 { delta * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x / 24.0))) } else { (1.0 - att) / kappa };
-    (w, att)
+    if x < 0.0625 {
+        let p =
+            1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0 - x * (1.0 / 720.0 - x / 5040.0)))));
+        (delta * p, 1.0 - x * p)
+    } else {
+        let att = (-x).exp();
+        ((1.0 - att) / kappa, att)
+    }
 }
 
 pub use crate::volume::Volume;
@@ -144,34 +153,61 @@ impl Volume {
                 return true;
             }
             let brick = &bricks[b as usize];
-            // Transmittance as a running product (one exp per sample),
-            // re-derived from τ at every brick so rounding cannot drift.
-            let mut trans = (-out.tau).exp();
             let h = self.cell_size[brick.level];
             let n = (len * it.step_density / h).ceil().max(1.0);
             let dt = len / n;
-            for i in 0..n as u64 {
+            // Positions in cells from the brick's corner, p(t) = p0 + t·dp,
+            // so a sample costs three multiply-adds to place.
+            let p0 = [0, 1, 2].map(|a| (ray.origin[a] - vb.left_edge[a]) * vb.inv_cell[a]);
+            let dp = [0, 1, 2].map(|a| ray.dir[a] * vb.inv_cell[a]);
+            // The ray's state in locals for the brick (registers, not memory).
+            // Transmittance as a running product (one exp per sample),
+            // re-derived from τ at every brick so rounding cannot drift.
+            let mut trans = (-out.tau).exp();
+            let (mut rgb, mut tau) = (out.rgb, out.tau);
+            let mut more = true;
+            let mut taken = 0u64;
+            let mut i = 0u64;
+            let n = n as u64;
+            while i < n {
                 let t = ta + (i as f64 + 0.5) * dt;
-                let x = [0, 1, 2].map(|a| ray.origin[a] + t * ray.dir[a]);
-                let e = tf.lookup(vb.sample(x));
+                let (c, f) = vb.locate([p0[0] + t * dp[0], p0[1] + t * dp[1], p0[2] + t * dp[2]]);
+                if let Some(blocks) = &vb.empty_blocks {
+                    if blocks.is_empty(c) {
+                        // Every sample in the block adds exactly nothing
+                        // (ε = κ = 0: weight·0, attenuation 1): go on from the
+                        // last sample before the block's exit (rounded down a
+                        // little, so no sample of the next block is passed;
+                        // each landing sample is checked again).
+                        let last = ((vb.block_exit(c, p0, dp) - ta) / dt - 0.5 - 1e-6).floor();
+                        i = if last > i as f64 { (last as u64).min(n) } else { i + 1 };
+                        continue;
+                    }
+                }
+                let e = tf.lookup(vb.sample_cell(c, f));
                 let kappa = e[3] as f64;
                 let (sw, att) = segment(kappa, dt);
                 let w = trans * sw;
                 trans *= att;
-                for (acc, &em) in out.rgb.iter_mut().zip(&e[..3]) {
-                    *acc += w * em as f64;
+                rgb[0] += w * e[0] as f64;
+                rgb[1] += w * e[1] as f64;
+                rgb[2] += w * e[2] as f64;
+                let next = tau + kappa * dt;
+                if next >= depth_tau && out.depth_t.is_none() {
+                    out.depth_t = Some(t - 0.5 * dt + (depth_tau - tau) / kappa);
                 }
-                let next = out.tau + kappa * dt;
-                if out.depth_t.is_none() && next >= depth_tau {
-                    out.depth_t = Some(t - 0.5 * dt + (depth_tau - out.tau) / kappa);
-                }
-                out.tau = next;
-                out.samples += 1;
-                if out.tau > stop_tau {
-                    return false;
+                tau = next;
+                taken += 1;
+                i += 1;
+                if tau > stop_tau {
+                    more = false;
+                    break;
                 }
             }
-            true
+            out.rgb = rgb;
+            out.tau = tau;
+            out.samples += taken;
+            more
         });
     }
 }

@@ -44,13 +44,40 @@ pub struct VertexBox {
     pub values: Vec<f32>,
     /// Smallest and largest non-NaN vertex value (for empty-space skipping).
     pub range: [f32; 2],
+    /// Blocks of cells the transfer function maps to nothing, if marked
+    /// (see [`VertexBox::mark_empty_blocks`]).
+    pub empty_blocks: Option<EmptyBlocks>,
+}
+
+/// Edge of an empty-space block, in cells.
+pub const BLOCK: i64 = 8;
+
+/// Which `BLOCK³`-cell blocks of a brick hold only values the transfer
+/// function maps to zero: samples in them add exactly nothing, so a ray
+/// steps over them.
+#[derive(Debug, Clone)]
+pub struct EmptyBlocks {
+    /// Blocks per axis.
+    pub n: [usize; 3],
+    pub empty: Vec<bool>,
+}
+
+impl EmptyBlocks {
+    /// Whether the block holding cell `c` (brick-local) is empty.
+    #[inline(always)]
+    pub fn is_empty(&self, c: [i64; 3]) -> bool {
+        let b = c.map(|v| (v / BLOCK) as usize);
+        self.empty[(b[0] * self.n[1] + b[1]) * self.n[2] + b[2]]
+    }
 }
 
 /// Trilinear interpolation of the cell with lower vertex `base` in a vertex
 /// array with strides `(sx, sy, 1)`, at fractions `f`.
-#[inline]
+#[inline(always)]
 fn trilinear(v: &[f32], base: usize, sx: usize, sy: usize, f: [f32; 3]) -> f32 {
-    let c = |o: usize| v[base + o];
+    // One bounds check for the cell's far corner instead of eight.
+    let v = &v[base..=base + sx + sy + 1];
+    let c = |o: usize| v[o];
     let (x0, x1) = (1.0 - f[0], f[0]);
     let (y0, y1) = (1.0 - f[1], f[1]);
     let (z0, z1) = (1.0 - f[2], f[2]);
@@ -61,13 +88,19 @@ fn trilinear(v: &[f32], base: usize, sx: usize, sy: usize, f: [f32; 3]) -> f32 {
 
 /// The cell holding `p` (in cells from the lower corner of a block of
 /// `dims` cells; clamped onto the block) and the fractions inside it.
-#[inline]
+#[inline(always)]
 fn cell_of(p: [f64; 3], dims: [i64; 3]) -> ([i64; 3], [f32; 3]) {
     let mut i = [0i64; 3];
     let mut f = [0f32; 3];
     for a in 0..3 {
-        let x = p[a].clamp(0.0, dims[a] as f64);
-        i[a] = (x.floor() as i64).min(dims[a] - 1);
+        // `max` maps NaN to 0, so x is finite and in [0, dims].
+        let x = p[a].max(0.0).min(dims[a] as f64);
+        // SAFETY: x is finite, non-negative and below 2^31 (box dimensions
+        // are far smaller), so truncation is the floor and cannot overflow;
+        // the unchecked conversion is one instruction, the checked one a
+        // saturating sequence (and floor() a libm call on baseline x86-64).
+        let c = unsafe { x.to_int_unchecked::<i32>() } as i64;
+        i[a] = c.min(dims[a] - 1);
         f[a] = (x - i[a] as f64) as f32;
     }
     (i, f)
@@ -85,9 +118,63 @@ impl VertexBox {
     /// are clamped onto the box.
     #[inline]
     pub fn sample_local(&self, p: [f64; 3]) -> f32 {
+        let (i, f) = self.locate(p);
+        self.sample_cell(i, f)
+    }
+
+    /// The cell holding local position `p` (clamped onto the box) and the
+    /// fractions inside it.
+    #[inline(always)]
+    pub fn locate(&self, p: [f64; 3]) -> ([i64; 3], [f32; 3]) {
+        cell_of(p, self.cells.dims)
+    }
+
+    /// Trilinear interpolation in cell `i` at fractions `f` (from `locate`).
+    #[inline(always)]
+    pub fn sample_cell(&self, i: [i64; 3], f: [f32; 3]) -> f32 {
         let (sx, sy) = self.stride();
-        let (i, f) = cell_of(p, self.cells.dims);
         trilinear(&self.values, i[0] as usize * sx + i[1] as usize * sy + i[2] as usize, sx, sy, f)
+    }
+
+    /// Marks the blocks whose vertex values (every sample in a block
+    /// interpolates them) all lie where `is_zero(lo, hi)` says the transfer
+    /// function is zero. Leaves `empty_blocks` unset when none is empty.
+    pub fn mark_empty_blocks(&mut self, is_zero: impl Fn(f32, f32) -> bool) {
+        let n = self.cells.dims.map(|d| ((d + BLOCK - 1) / BLOCK) as usize);
+        let mut empty = Vec::with_capacity(n[0] * n[1] * n[2]);
+        for bx in 0..n[0] as i64 {
+            for by in 0..n[1] as i64 {
+                for bz in 0..n[2] as i64 {
+                    let lo = [bx, by, bz].map(|v| v * BLOCK);
+                    let dims = [0, 1, 2].map(|a| BLOCK.min(self.cells.dims[a] - lo[a]));
+                    let cells = IndexBox::new([0, 1, 2].map(|a| self.cells.lo[a] + lo[a]), dims);
+                    let [a, b] = self.range_of(&cells);
+                    empty.push(a > b || is_zero(a, b));
+                }
+            }
+        }
+        if empty.iter().any(|&e| e) {
+            self.empty_blocks = Some(EmptyBlocks { n, empty });
+        }
+    }
+
+    /// The ray parameter where `p0 + t·dp` (local positions) leaves the
+    /// block holding cell `c`.
+    #[inline]
+    pub fn block_exit(&self, c: [i64; 3], p0: [f64; 3], dp: [f64; 3]) -> f64 {
+        let mut t = f64::INFINITY;
+        for a in 0..3 {
+            let lo = c[a] / BLOCK * BLOCK;
+            let face = if dp[a] > 0.0 {
+                (lo + BLOCK).min(self.cells.dims[a]) as f64
+            } else if dp[a] < 0.0 {
+                lo as f64
+            } else {
+                continue;
+            };
+            t = t.min((face - p0[a]) / dp[a]);
+        }
+        t
     }
 
     /// Smallest and largest non-NaN vertex value over the vertices of
@@ -213,6 +300,7 @@ impl Reconstructor<'_> {
             inv_cell: h.cell_size(l).map(|d| 1.0 / d),
             values,
             range,
+            empty_blocks: None,
         })
     }
 

@@ -80,6 +80,7 @@ pub fn trace(
         pass(vol, cam, it, depth_tau, &vol.bricks, &mut rays, &bar);
         bar.finish();
     } else {
+        ensure_one_order(cam)?;
         let batches = vol.batches(cam.view());
         let bar = Progress::new(progress, (h.div_ceil(ROWS) * batches.len()) as u64, "rendering (batched)");
         for batch in &batches {
@@ -106,6 +107,9 @@ pub fn trace_part(
 ) -> anyhow::Result<Vec<RayResult>> {
     let [w, h] = cam.resolution;
     let mut rays = vec![RayResult::default(); w * h];
+    if !vol.resident {
+        ensure_one_order(cam)?;
+    }
     let mut wanted = vec![false; vol.bricks.len()];
     for &b in part {
         wanted[b as usize] = true;
@@ -131,6 +135,18 @@ pub fn trace_part(
     }
     bar.finish();
     Ok(rays)
+}
+
+/// Batched passes need one visibility order for all rays: ODS rays start
+/// at different points, so they have none.
+fn ensure_one_order(cam: &Camera) -> anyhow::Result<()> {
+    if cam.ods.is_some() {
+        anyhow::bail!(
+            "an omni-directional stereo (ODS) eye has no single visibility order, so it cannot be rendered in \
+             batches: render it without --memory (or with a budget that holds the bricks), or as mono eyes"
+        );
+    }
+    Ok(())
 }
 
 /// One pass of every ray over the bricks with data in `data`.

@@ -24,7 +24,8 @@
 //! Any combination of `layers`, `colormap` and `points` may be given (at least one); their
 //! emission and absorption **add**. With `t = (s - lo) / (hi - lo)`:
 //!
-//! * **Gaussian layer**: `g(s) = exp(-(s - center)² / (2 width²))`,
+//! * **Gaussian layer**: `g(s) = exp(-(s - center)² / (2 width²))` within 6 widths of the
+//!   centre, zero beyond (where `g < 1.5e-8`; [`GAUSSIAN_CUTOFF`]),
 //!   `ε_rgb(s) = emission · color · g(s)`, `κ(s) = absorption · g(s)`. `center` and `width` are
 //!   in scaled units; `width` is the standard deviation (yt's `add_gaussian(x0, w, h)` uses
 //!   `exp(-(x - x0)² / w)`, i.e. `w = 2 width²`; yt also combines layers by maximum, not sum).
@@ -56,6 +57,11 @@ pub mod spec;
 use anyhow::{bail, ensure};
 
 pub use spec::{ColormapSpec, LayerSpec, Mode, PointSpec, Scale, TransferSpec};
+
+/// A Gaussian layer is zero beyond `sqrt(2 · 18) = 6` widths from its centre, where it
+/// has fallen to `e^-18 ≈ 1.5e-8` of its peak: far below what an image shows, and what
+/// lets empty-space skipping pass over data outside every layer exactly.
+pub const GAUSSIAN_CUTOFF: f64 = 18.0;
 
 /// Default number of table nodes. With 4096 nodes a Gaussian layer of width 0.005 · (hi - lo)
 /// is reproduced by [`TransferFunction::lookup`] to about 3e-4 of its peak (see `docs/transfer.md`).
@@ -113,7 +119,11 @@ impl Component {
         match self {
             Component::Gaussian { center, inv_two_w2, rgb, kappa } => {
                 let d = s - center;
-                let g = (-d * d * inv_two_w2).exp();
+                let x = d * d * inv_two_w2;
+                if x > GAUSSIAN_CUTOFF {
+                    return;
+                }
+                let g = (-x).exp();
                 for c in 0..3 {
                     out[c] += rgb[c] * g;
                 }
