@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use crate::camera::{Camera, Lens};
+use crate::camera::{Camera, Lens, Ray};
 use crate::integrate::{Integrator, RayResult, Volume};
 use crate::output::{Aov, Image};
 use crate::progress::Progress;
@@ -47,8 +47,71 @@ pub fn render_with(
     aovs: &AovRequest,
     progress: bool,
 ) -> anyhow::Result<(Image, RenderStats)> {
-    let rays = trace(vol, cam, it, depth_tau(aovs), progress)?;
-    Ok(finish(&rays, cam, aovs))
+    if !vol.resident {
+        let rays = trace(vol, cam, it, depth_tau(aovs), progress)?;
+        return Ok(finish(&rays, cam, aovs));
+    }
+    // One pass, straight into the film: no per-pixel ray state is kept
+    // (24 bytes per pixel instead of 80).
+    let [w, h] = cam.resolution;
+    let dtau = depth_tau(aovs);
+    let (_, frame) = cam.pose();
+    let mut img = Image::new(w, h);
+    let mut extra = vec![(NO_DEPTH, 0f32); w * h];
+    let bar = Progress::new(progress, h.div_ceil(ROWS) as u64, "rendering");
+    let samples: u64 = img
+        .rgba
+        .par_chunks_mut(w * ROWS)
+        .zip(extra.par_chunks_mut(w * ROWS))
+        .enumerate()
+        .map(|(band, (px, ex))| {
+            let mut n = 0;
+            for (i, (p, e)) in px.iter_mut().zip(ex.iter_mut()).enumerate() {
+                let (x, y) = (i % w, band * ROWS + i / w);
+                if let Some(ray) = cam.ray(x, y) {
+                    let mut r = RayResult::default();
+                    vol.integrate_pass(&ray, it, dtau, &vol.bricks, &mut r);
+                    n += r.samples;
+                    (*p, *e) = film(&r, cam, &ray, frame.forward);
+                }
+            }
+            bar.inc();
+            n
+        })
+        .sum();
+    bar.finish();
+    Ok((with_aovs(img, &extra, aovs), RenderStats { samples, rays: (w * h) as u64 }))
+}
+
+/// A traced ray on the film: premultiplied RGBA, the depth AOV (distance
+/// where the opacity reached the threshold, `NO_DEPTH` if never) and the
+/// optical depth.
+fn film(r: &RayResult, cam: &Camera, ray: &Ray, forward: [f64; 3]) -> ([f32; 4], (f32, f32)) {
+    let rgba = [r.rgb[0] as f32, r.rgb[1] as f32, r.rgb[2] as f32, r.alpha() as f32];
+    let depth = r.depth_t.map(|t| match &cam.lens {
+        // Planar: from the near face of the ray slab; perspective: along
+        // the view axis (camera-space Z); all-round lenses: along the ray.
+        Lens::Planar(_) => t - ray.t0,
+        Lens::Perspective(_) => t * crate::camera::dot(ray.dir, forward),
+        _ => t,
+    });
+    (rgba, (depth.map_or(NO_DEPTH, |d| d as f32), r.tau.min(f32::MAX as f64) as f32))
+}
+
+/// Adds the requested AOV planes from per-pixel (depth, optical depth).
+fn with_aovs(mut img: Image, extra: &[(f32, f32)], aovs: &AovRequest) -> Image {
+    let plane =
+        |layer: &str, channel: &str, values: Vec<f32>| Aov { layer: layer.into(), channel: channel.into(), values };
+    if aovs.depth {
+        img.aovs.push(plane("depth", "Z", extra.iter().map(|e| e.0).collect()));
+    }
+    if aovs.optical_depth {
+        img.aovs.push(plane("optical_depth", "Y", extra.iter().map(|e| e.1).collect()));
+    }
+    if aovs.transmittance {
+        img.aovs.push(plane("transmittance", "Y", extra.iter().map(|e| (-(e.1 as f64)).exp() as f32).collect()));
+    }
+    img
 }
 
 /// The optical depth at which the depth AOV is recorded (∞ without it).
@@ -175,33 +238,12 @@ pub fn finish(rays: &[RayResult], cam: &Camera, aovs: &AovRequest) -> (Image, Re
     let [w, h] = cam.resolution;
     let mut img = Image::new(w, h);
     let (_, frame) = cam.pose();
-    let mut depth = vec![NO_DEPTH; w * h];
-    for (i, (p, r)) in img.rgba.iter_mut().zip(rays).enumerate() {
-        *p = [r.rgb[0] as f32, r.rgb[1] as f32, r.rgb[2] as f32, r.alpha() as f32];
-        if let (Some(t), Some(ray)) = (r.depth_t, cam.ray(i % w, i / w)) {
-            let d = match &cam.lens {
-                // Planar: from the near face of the ray slab; perspective:
-                // along the view axis (camera-space Z); all-round lenses:
-                // along the ray.
-                Lens::Planar(_) => t - ray.t0,
-                Lens::Perspective(_) => t * crate::camera::dot(ray.dir, frame.forward),
-                _ => t,
-            };
-            depth[i] = d as f32;
+    let mut extra = vec![(NO_DEPTH, 0f32); w * h];
+    for (i, ((p, e), r)) in img.rgba.iter_mut().zip(extra.iter_mut()).zip(rays).enumerate() {
+        if let Some(ray) = cam.ray(i % w, i / w) {
+            (*p, *e) = film(r, cam, &ray, frame.forward);
         }
     }
-    let plane =
-        |layer: &str, channel: &str, values: Vec<f32>| Aov { layer: layer.into(), channel: channel.into(), values };
-    let tau = || rays.iter().map(|r| r.tau.min(f32::MAX as f64) as f32);
-    if aovs.depth {
-        img.aovs.push(plane("depth", "Z", depth));
-    }
-    if aovs.optical_depth {
-        img.aovs.push(plane("optical_depth", "Y", tau().collect()));
-    }
-    if aovs.transmittance {
-        img.aovs.push(plane("transmittance", "Y", tau().map(|t| (-(t as f64)).exp() as f32).collect()));
-    }
     let samples = rays.iter().map(|r| r.samples).sum();
-    (img, RenderStats { samples, rays: (w * h) as u64 })
+    (with_aovs(img, &extra, aovs), RenderStats { samples, rays: (w * h) as u64 })
 }
