@@ -18,4 +18,5 @@ pub mod scene;
 pub mod sequence;
 pub mod source;
 pub mod transfer;
+pub mod usd;
 pub mod vdbio;

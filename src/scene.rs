@@ -41,6 +41,7 @@ use crate::camera::{self, Camera, Equirect, Fisheye, Frame, Lens, Perspective, P
 use crate::integrate::{Integrator, DEFAULT_MIN_TRANSMITTANCE, DEFAULT_STEP_DENSITY};
 use crate::output::normalize::{Metering, NormMode};
 use crate::transfer::TransferSpec;
+use crate::usd;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -103,6 +104,19 @@ pub struct CameraSpec {
     /// StereoPair: warn when on-screen parallax exceeds this fraction of
     /// the image width (default 1/30).
     pub parallax_budget: Option<f64>,
+    /// USD (docs/usd.md): a layer, relative to the scene file, that defines
+    /// this camera (Camera: `prim`; StereoPair: `left`/`right` or by
+    /// stereoRole).
+    pub usd: Option<String>,
+    pub prim: Option<String>,
+    pub left: Option<String>,
+    pub right: Option<String>,
+    /// USD: the length of one dataset unit in metres; converts the stage's
+    /// metersPerUnit (default: a stage unit is a dataset unit).
+    pub meters_per_unit: Option<f64>,
+    /// USD: the frame at which the stage's startTimeCode plays (default:
+    /// time code = frame · timeCodesPerSecond / fps).
+    pub usd_start_frame: Option<f64>,
 }
 
 /// Names of the keys only a StereoPair may set, and whether `c` sets them.
@@ -145,6 +159,13 @@ pub struct RenderSpec {
     pub step_density: f64,
     #[serde(default = "default_min_t")]
     pub min_transmittance: f64,
+    /// Frames per second: maps frames to USD time codes (default 24).
+    #[serde(default = "default_fps")]
+    pub fps: f64,
+}
+
+fn default_fps() -> f64 {
+    24.0
 }
 
 fn default_density() -> f64 {
@@ -156,7 +177,11 @@ fn default_min_t() -> f64 {
 
 impl Default for RenderSpec {
     fn default() -> Self {
-        RenderSpec { step_density: DEFAULT_STEP_DENSITY, min_transmittance: DEFAULT_MIN_TRANSMITTANCE }
+        RenderSpec {
+            step_density: DEFAULT_STEP_DENSITY,
+            min_transmittance: DEFAULT_MIN_TRANSMITTANCE,
+            fps: default_fps(),
+        }
     }
 }
 
@@ -331,6 +356,19 @@ impl Scene {
         let p = self.path.display();
         let f = &self.file;
         for (name, c) in &f.camera {
+            if c.usd.is_some() && (c.kind == "Camera" || c.kind == "StereoPair") {
+                let dir = self.path.parent().unwrap_or(Path::new(""));
+                if let Err(e) = usd::rig::validate(c, &c.kind, dir, f.render.fps) {
+                    bail!("{}: [camera.{name}]: {:#}", self.at(&cam_hdr(name), 0, Some(e.key)), e.error);
+                }
+                continue;
+            }
+            if let Some((k, _)) = usd::rig::usd_only_keys(c).iter().find(|(_, set)| *set) {
+                bail!(
+                    "{}: [camera.{name}]: {k} applies to cameras from USD (usd = \"LAYER\")",
+                    self.at(&cam_hdr(name), 0, Some(k))
+                );
+            }
             match c.kind.as_str() {
                 "Camera" => {
                     if let Some((k, _)) = stereo_keys(c).iter().find(|(_, set)| *set) {
@@ -389,6 +427,11 @@ impl Scene {
                     ps.camera,
                     names(&f.camera)
                 ),
+                Some(c) if c.usd.is_some() => bail!(
+                    "{}: [path.{name}]: camera = \"{}\" comes from USD; its animation is the layer's time samples",
+                    self.at(&format!("[path.{name}]"), 0, Some("camera")),
+                    ps.camera
+                ),
                 Some(c) if c.kind != "Camera" => bail!(
                     "{}: [path.{name}]: camera = \"{}\" is a {}; paths move Cameras (a StereoPair follows its camera's path)",
                     self.at(&format!("[path.{name}]"), 0, Some("camera")),
@@ -404,6 +447,9 @@ impl Scene {
         let r = &f.render;
         if !(r.step_density.is_finite() && r.step_density > 0.0 && r.step_density <= 1e4) {
             bail!("{p}: [render] step_density = {}; expected a number in (0, 1e4]", r.step_density);
+        }
+        if !(r.fps.is_finite() && r.fps > 0.0) {
+            bail!("{p}: [render] fps = {}; expected a positive number", r.fps);
         }
         if !(r.min_transmittance >= 0.0 && r.min_transmittance < 1.0) {
             bail!("{p}: [render] min_transmittance = {}; expected a number in [0, 1)", r.min_transmittance);
@@ -458,7 +504,7 @@ impl Scene {
                     let (a, b) = path.frame_range();
                     (a.round() as i64, b.round() as i64)
                 }
-                None => (1, 1),
+                None => self.usd_frame_range(&o.camera)?.unwrap_or((1, 1)),
             },
         };
         let frames: Vec<i64> = (a..=b).collect();
@@ -510,17 +556,49 @@ impl Scene {
         self.paths.get(base)
     }
 
+    /// The frames of the USD layer a camera (or its StereoPair's camera)
+    /// comes from, when the layer authors a time-code range.
+    fn usd_frame_range(&self, camera: &str) -> anyhow::Result<Option<(i64, i64)>> {
+        let Some(mut c) = self.file.camera.get(camera) else { return Ok(None) };
+        if c.usd.is_none() {
+            match c.camera.as_ref().and_then(|b| self.file.camera.get(b)) {
+                Some(b) => c = b,
+                None => return Ok(None),
+            }
+        }
+        if c.usd.is_none() {
+            return Ok(None);
+        }
+        let dir = self.path.parent().unwrap_or(Path::new(""));
+        usd::rig::frame_range(c, dir, self.file.render.fps)
+            .with_context(|| format!("{}: [camera.{camera}]", self.path.display()))
+    }
+
     /// What camera `name` sees at `frame`: one view, or two eyes.
     pub fn shot(&self, name: &str, frame: i64, domain: Bounds) -> anyhow::Result<Shot> {
         let p = self.path.display();
         let c = self.file.camera.get(name).with_context(|| format!("{p}: no camera \"{name}\""))?;
+        let dir = self.path.parent().unwrap_or(Path::new(""));
+        let fps = self.file.render.fps;
+        if c.kind == "StereoPair" && c.usd.is_some() {
+            let eyes =
+                usd::rig::pair(c, dir, fps, frame).with_context(|| format!("{p}: [camera.{name}] at frame {frame}"))?;
+            let (parallax, interocular) = usd_parallax(&eyes, domain);
+            return Ok(Shot::Stereo {
+                eyes: Box::new(eyes),
+                interocular,
+                parallax,
+                budget: c.parallax_budget.unwrap_or(1.0 / 30.0),
+            });
+        }
         let (base_name, pair) =
             if c.kind == "StereoPair" { (c.camera.clone().unwrap(), Some(c)) } else { (name.to_string(), None) };
         let mut base = self.file.camera[&base_name].clone();
         if let Some(path) = self.paths.get(&base_name) {
             apply_pose(&mut base, &path.at(frame as f64));
         }
-        let cam = build_camera(&base, domain).with_context(|| format!("{p}: [camera.{base_name}] at frame {frame}"))?;
+        let cam = if base.usd.is_some() { usd::rig::mono(&base, dir, fps, frame) } else { build_camera(&base, domain) }
+            .with_context(|| format!("{p}: [camera.{base_name}] at frame {frame}"))?;
         let Some(pair) = pair else { return Ok(Shot::Mono(cam)) };
         let centre = [0, 1, 2].map(|a| 0.5 * (domain.0[a] + domain.1[a]));
         let focus = base.focus.unwrap_or(centre);
@@ -570,6 +648,25 @@ impl Scene {
             Shot::Stereo { .. } => bail!("{}: camera \"{name}\" is a StereoPair", self.path.display()),
         }
     }
+}
+
+/// Largest horizontal parallax (fraction of the image width) of the domain's
+/// corners and centre between two eyes authored in USD, and the distance
+/// between the eyes.
+fn usd_parallax(eyes: &[Camera; 2], (lo, hi): Bounds) -> (f64, f64) {
+    let mut worst: f64 = 0.0;
+    for i in 0..9 {
+        let p = if i == 8 {
+            [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]))
+        } else {
+            [0, 1, 2].map(|a| if i >> a & 1 == 1 { hi[a] } else { lo[a] })
+        };
+        if let (Some(l), Some(r)) = (eyes[0].project(p), eyes[1].project(p)) {
+            worst = worst.max((l[0] - r[0]).abs() / eyes[0].resolution[0] as f64);
+        }
+    }
+    let iod = camera::norm(camera::sub(eyes[0].pose().0, eyes[1].pose().0));
+    (worst, iod)
 }
 
 /// 1-based line and column of a byte offset.

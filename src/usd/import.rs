@@ -1,0 +1,301 @@
+//! UsdGeomCamera prims → our lenses.
+//!
+//! openusd has no schema fallbacks, so an unauthored attribute takes
+//! UsdGeomCamera's documented default here (focalLength 50,
+//! horizontalAperture 20.955, verticalAperture 15.2908, offsets 0,
+//! clippingRange (1, 1e6), projection perspective). The transform is the
+//! prim's local-to-world matrix ([`super::xform`]); the camera looks down its
+//! −Z with +Y up, which is also our perspective convention, so a
+//! perspective camera maps one to one. An orthographic camera becomes our
+//! planar lens: its window is `aperture / 10` scene units wide (USD's
+//! aperture unit), shifted by the offsets, and its rays run over the
+//! clipping range.
+//!
+//! Units: positions, clipping distances and orthographic widths are
+//! multiplied by `k`, the dataset units per stage unit (docs/usd.md).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context};
+use openusd::{sdf, usd};
+
+use super::xform::{self, M4};
+use crate::camera::{self, Frame, Lens, Perspective, Planar};
+
+/// UsdGeomCamera's fallback values (`float` attributes, so the apertures
+/// are the `float` nearest the documented decimals, as pxr reads them).
+pub const FOCAL_LENGTH: f64 = 50.0;
+pub const HORIZONTAL_APERTURE: f64 = 20.955f32 as f64;
+pub const VERTICAL_APERTURE: f64 = 15.2908f32 as f64;
+pub const CLIPPING_RANGE: [f64; 2] = [1.0, 1e6];
+/// Stage fallbacks: UsdGeom's metersPerUnit (centimetres) and USD's time
+/// codes per second.
+pub const STAGE_METERS_PER_UNIT: f64 = 0.01;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Projection {
+    Perspective,
+    Orthographic,
+}
+
+/// A UsdGeomCamera evaluated at one time code, in stage units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraSample {
+    /// Local-to-world (row vectors, translation in the last row).
+    pub to_world: M4,
+    pub projection: Projection,
+    pub focal_length: f64,
+    pub aperture: [f64; 2],
+    pub aperture_offset: [f64; 2],
+    pub clipping_range: [f64; 2],
+}
+
+/// Stage metadata the mapping needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StageInfo {
+    pub meters_per_unit: f64,
+    pub up_axis: String,
+    pub time_codes_per_second: f64,
+    pub start_time_code: f64,
+    pub end_time_code: f64,
+    pub has_time_range: bool,
+}
+
+/// An opened stage (openusd stages are not `Send`: open one where it is
+/// used).
+pub struct UsdFile {
+    pub file: PathBuf,
+    stage: usd::Stage,
+}
+
+impl UsdFile {
+    pub fn open(file: &Path) -> anyhow::Result<UsdFile> {
+        if !file.is_file() {
+            bail!("USD layer {} does not exist", file.display());
+        }
+        let name = file.to_str().ok_or_else(|| anyhow!("USD path {} is not UTF-8", file.display()))?;
+        let stage = usd::Stage::open(name).with_context(|| format!("cannot open USD layer {}", file.display()))?;
+        if let Some(e) = stage.composition_errors().first() {
+            bail!("USD layer {}: composition error: {e}", file.display());
+        }
+        Ok(UsdFile { file: file.to_path_buf(), stage })
+    }
+
+    pub fn info(&self) -> anyhow::Result<StageInfo> {
+        let s = &self.stage;
+        let meters_per_unit = match s.stage_metadata("metersPerUnit")? {
+            None => STAGE_METERS_PER_UNIT,
+            Some(v) => xform::scalar(&v)
+                .filter(|m| m.is_finite() && *m > 0.0)
+                .ok_or_else(|| anyhow!("{}: metersPerUnit = {v:?}; expected a positive number", self.file.display()))?,
+        };
+        let up_axis = match s.stage_metadata("upAxis")? {
+            None => "Y".to_string(),
+            Some(sdf::Value::Token(t)) => t.as_str().to_string(),
+            Some(sdf::Value::String(t)) => t,
+            Some(v) => bail!("{}: upAxis = {v:?}; expected \"Y\" or \"Z\"", self.file.display()),
+        };
+        if up_axis != "Y" && up_axis != "Z" {
+            bail!("{}: upAxis = \"{up_axis}\"; USD allows \"Y\" or \"Z\"", self.file.display());
+        }
+        let tcps = s.time_codes_per_second();
+        if !(tcps.is_finite() && tcps > 0.0) {
+            bail!("{}: timeCodesPerSecond = {tcps}; expected a positive number", self.file.display());
+        }
+        Ok(StageInfo {
+            meters_per_unit,
+            up_axis,
+            time_codes_per_second: tcps,
+            start_time_code: s.start_time_code(),
+            end_time_code: s.end_time_code(),
+            has_time_range: s.has_authored_time_code_range(),
+        })
+    }
+
+    /// The camera prim at `prim`, checked to exist and be a Camera.
+    pub fn camera(&self, prim: &str) -> anyhow::Result<UsdCamera<'_>> {
+        let path = sdf::Path::new(prim)
+            .ok()
+            .filter(|p| p.as_str().starts_with('/'))
+            .ok_or_else(|| anyhow!("prim = \"{prim}\" is not an absolute prim path such as \"/World/Cam\""))?;
+        let handle = self.stage.prim(path.clone());
+        if !handle.is_valid()? {
+            bail!("{}: no prim {prim}{}", self.file.display(), self.list_cameras_hint());
+        }
+        match handle.type_name()? {
+            Some(t) if t.as_str() == "Camera" => {}
+            other => bail!(
+                "{}: prim {prim} is a {}, not a Camera{}",
+                self.file.display(),
+                other.map_or("typeless prim".to_string(), |t| format!("\"{}\"", t.as_str())),
+                self.list_cameras_hint()
+            ),
+        }
+        Ok(UsdCamera { file: self, path })
+    }
+
+    /// Every Camera prim on the stage, in traversal order.
+    pub fn cameras(&self) -> anyhow::Result<Vec<String>> {
+        let mut out = Vec::new();
+        let mut stack: Vec<usd::Prim> = self
+            .stage
+            .root_prims()?
+            .into_iter()
+            .rev()
+            .map(|n| self.stage.prim(format!("/{}", n.as_str()).as_str()))
+            .collect();
+        while let Some(p) = stack.pop() {
+            if p.type_name()?.is_some_and(|t| t.as_str() == "Camera") {
+                out.push(p.path().as_str().to_string());
+            }
+            let mut kids = p.children()?;
+            kids.reverse();
+            stack.extend(kids);
+        }
+        Ok(out)
+    }
+
+    fn list_cameras_hint(&self) -> String {
+        match self.cameras() {
+            Ok(c) if !c.is_empty() => format!(" (cameras in the layer: {})", c.join(", ")),
+            Ok(_) => " (the layer has no Camera prims)".into(),
+            Err(_) => String::new(),
+        }
+    }
+}
+
+pub struct UsdCamera<'a> {
+    file: &'a UsdFile,
+    path: sdf::Path,
+}
+
+impl UsdCamera<'_> {
+    pub fn path(&self) -> &str {
+        self.path.as_str()
+    }
+
+    fn value(&self, name: &str, time: Option<f64>) -> anyhow::Result<Option<sdf::Value>> {
+        let path = self.path.append_property(name)?;
+        match time {
+            Some(t) => xform::value_at(&self.file.stage, &path, t),
+            None => self.file.stage.attribute(path).get::<sdf::Value>(),
+        }
+    }
+
+    fn token(&self, name: &str) -> anyhow::Result<Option<String>> {
+        Ok(match self.value(name, None)? {
+            None => None,
+            Some(sdf::Value::Token(t)) => Some(t.as_str().to_string()),
+            Some(sdf::Value::String(s)) => Some(s),
+            Some(v) => bail!("{}: {}.{name} = {v:?}; expected a token", self.file.file.display(), self.path()),
+        })
+    }
+
+    fn number(&self, name: &str, time: f64, default: f64) -> anyhow::Result<f64> {
+        match self.value(name, Some(time))? {
+            None => Ok(default),
+            Some(v) => xform::scalar(&v).filter(|x| x.is_finite()).ok_or_else(|| {
+                anyhow!("{}: {}.{name} = {v:?}; expected a finite number", self.file.file.display(), self.path())
+            }),
+        }
+    }
+
+    /// `stereoRole` ("mono" when unauthored).
+    pub fn stereo_role(&self) -> anyhow::Result<String> {
+        Ok(self.token("stereoRole")?.unwrap_or_else(|| "mono".into()))
+    }
+
+    /// The camera at time code `time`.
+    pub fn sample(&self, time: f64) -> anyhow::Result<CameraSample> {
+        let f = self.file.file.display();
+        let p = self.path();
+        let projection = match self.token("projection")?.as_deref() {
+            None | Some("perspective") => Projection::Perspective,
+            Some("orthographic") => Projection::Orthographic,
+            Some(other) => bail!("{f}: {p}.projection = \"{other}\"; expected perspective or orthographic"),
+        };
+        let clipping_range = match self.value("clippingRange", Some(time))? {
+            None => CLIPPING_RANGE,
+            Some(sdf::Value::Vec2f(v)) => [v.x as f64, v.y as f64],
+            Some(sdf::Value::Vec2d(v)) => [v.x, v.y],
+            Some(v) => bail!("{f}: {p}.clippingRange = {v:?}; expected float2 (near, far)"),
+        };
+        let to_world = xform::local_to_world(&self.file.stage, &self.path, time).with_context(|| format!("{f}"))?;
+        Ok(CameraSample {
+            to_world,
+            projection,
+            focal_length: self.number("focalLength", time, FOCAL_LENGTH)?,
+            aperture: [
+                self.number("horizontalAperture", time, HORIZONTAL_APERTURE)?,
+                self.number("verticalAperture", time, VERTICAL_APERTURE)?,
+            ],
+            aperture_offset: [
+                self.number("horizontalApertureOffset", time, 0.0)?,
+                self.number("verticalApertureOffset", time, 0.0)?,
+            ],
+            clipping_range,
+        })
+    }
+}
+
+impl CameraSample {
+    /// Our lens for this camera, `k` dataset units per stage unit.
+    pub fn lens(&self, k: f64) -> anyhow::Result<Lens> {
+        let m = &self.to_world;
+        let row = |r: usize| [m[r][0], m[r][1], m[r][2]];
+        if m.iter().flatten().any(|v| !v.is_finite()) {
+            bail!("the camera's world matrix is not finite");
+        }
+        if m[0][3] != 0.0 || m[1][3] != 0.0 || m[2][3] != 0.0 || m[3][3] != 1.0 {
+            bail!(
+                "the camera's world matrix is projective (last column {:?}); expected an affine transform",
+                [m[0][3], m[1][3], m[2][3], m[3][3]]
+            );
+        }
+        let position = camera::scale(row(3), k);
+        // Scale in the transform does not change what a camera sees (GfFrustum
+        // discards it too); the view is −Z and up is +Y of the camera frame.
+        let frame = Frame::new(camera::scale(row(2), -1.0), row(1)).context("the camera's world matrix")?;
+        if camera::dot(frame.right, row(0)) <= 0.0 {
+            bail!("the camera's world matrix mirrors (negative determinant); a camera frame must be right-handed");
+        }
+        let [near, far] = self.clipping_range;
+        if !(near >= 0.0 && far > near) {
+            bail!("clippingRange = ({near}, {far}); expected 0 <= near < far");
+        }
+        let [ha, va] = self.aperture;
+        for (what, v) in [("horizontalAperture", ha), ("verticalAperture", va)] {
+            if v.is_nan() || v <= 0.0 {
+                bail!("{what} = {v}; expected a positive number");
+            }
+        }
+        Ok(match self.projection {
+            Projection::Perspective => {
+                if self.focal_length.is_nan() || self.focal_length <= 0.0 {
+                    bail!("focalLength = {}; expected a positive number", self.focal_length);
+                }
+                Lens::Perspective(Perspective {
+                    position,
+                    frame,
+                    focal_length: self.focal_length,
+                    aperture: self.aperture,
+                    aperture_offset: self.aperture_offset,
+                    clipping_range: [near * k, far * k],
+                })
+            }
+            Projection::Orthographic => {
+                // The window is aperture/10 stage units, centred at offset/10.
+                let [ho, vo] = self.aperture_offset.map(|o| 0.1 * o * k);
+                let mid = 0.5 * (near + far) * k;
+                let focus = camera::add(
+                    position,
+                    camera::add(
+                        camera::scale(frame.forward, mid),
+                        camera::add(camera::scale(frame.right, ho), camera::scale(frame.up, vo)),
+                    ),
+                );
+                Lens::Planar(Planar { focus, frame, width: [0.1 * ha * k, 0.1 * va * k, (far - near) * k] })
+            }
+        })
+    }
+}

@@ -1,0 +1,12 @@
+//! USD interop (docs/usd.md): cameras from a USD layer ([`import`]) and a
+//! stage with the volume and the scene's cameras ([`export`]).
+//!
+//! - [`xform`]: the xformOp stack and the local-to-world walk openusd lacks.
+//! - [`import`]: UsdGeomCamera (with its schema defaults) → our lenses.
+//! - [`rig`]: camera tables of a scene that name USD prims.
+//! - [`timing`]: scene frames ↔ stage time codes, stage units ↔ dataset units.
+
+pub mod import;
+pub mod rig;
+pub mod timing;
+pub mod xform;

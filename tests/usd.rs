@@ -1,0 +1,253 @@
+//! USD interop against pxr (PyPI usd-core): cameras imported from a layer
+//! pxr authored, and stages written by `export-usd` read back by pxr.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use amrcast::camera::{Camera, Lens};
+use amrcast::scene::{Scene, Shot};
+use common::*;
+use serde_json::Value;
+
+/// Dataset units per stage unit in the test scene: stage metersPerUnit 0.5
+/// over the scene's meters_per_unit 0.25.
+const K: f64 = 2.0;
+/// Centre of the synthetic `gauss` blob (dataset units).
+const BLOB: [f64; 3] = [0.53, 0.47, 0.51];
+const DOMAIN: ([f64; 3], [f64; 3]) = ([0.0; 3], [1.0; 3]);
+const RES: [usize; 2] = [64, 48];
+
+fn layout(dir: &Path) -> PathBuf {
+    let p = dir.join("layout.usda");
+    oracle("python3", "usd_camera.py", &["author", p.to_str().unwrap()]);
+    p
+}
+
+const VOLUME: &str = r#"
+[volume]
+file = "synthetic:gauss:32"
+field = "density"
+[transfer]
+scale = "log"
+range = [-3.0, 3.0]
+mode = "emission-only"
+points = [{ value = 2.4, emission = [0, 0, 0], absorption = 0.0 }, { value = 3.0, emission = [400, 400, 400], absorption = 0.0 }]
+[render]
+fps = 24
+step_density = 4.0
+"#;
+
+fn write_scene(dir: &Path, cameras: &str, output_camera: &str) -> PathBuf {
+    let text = format!(
+        "{VOLUME}{cameras}\n[[output]]\ncamera = \"{output_camera}\"\npath = \"out/shot.####.exr\"\nframes = \"1-40\"\n\
+         pixel = \"float\"\nnormalization = \"none\"\n"
+    );
+    let p = dir.join("scene.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn query(file: &Path, prim: &str, times: &[f64], point: Option<[f64; 3]>) -> Vec<Value> {
+    let mut args: Vec<String> = vec!["query".into(), file.to_str().unwrap().into(), prim.into()];
+    args.extend(times.iter().map(|t| t.to_string()));
+    if let Some(p) = point {
+        args.push("--point".into());
+        args.extend(p.iter().map(|v| v.to_string()));
+        args.extend(["--res".into(), RES[0].to_string(), RES[1].to_string()]);
+    }
+    let refs: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+    serde_json::from_str::<Value>(&oracle("python3", "usd_camera.py", &refs)).unwrap().as_array().unwrap().clone()
+}
+
+fn nums(v: &Value) -> Vec<f64> {
+    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+}
+
+/// Our camera's local-to-world matrix in USD's layout (row vectors: right,
+/// up, back, position) with the position in stage units, and its frustum
+/// window and near/far as GfFrustum reports them.
+fn usd_view(cam: &Camera, k: f64) -> (Vec<f64>, [f64; 4], [f64; 2]) {
+    let (pos, fr) = cam.pose();
+    let (pos, window, near_far) = match &cam.lens {
+        Lens::Perspective(p) => {
+            let [ha, va] = p.aperture;
+            let [ho, vo] = p.aperture_offset;
+            let fl = p.focal_length;
+            let w = [(-ha / 2.0 + ho) / fl, (ha / 2.0 + ho) / fl, (-va / 2.0 + vo) / fl, (va / 2.0 + vo) / fl];
+            (pos, w, p.clipping_range.map(|c| c / k))
+        }
+        Lens::Planar(p) => {
+            // The planar slab starts at the camera (near plane); the window
+            // is centred on the focus.
+            let eye = amrcast::camera::sub(p.focus, amrcast::camera::scale(fr.forward, 0.5 * p.width[2]));
+            let _ = eye;
+            panic!("use ortho_view for planar cameras")
+        }
+        _ => panic!("not a USD projection"),
+    };
+    let back = fr.forward.map(|v| -v);
+    let mut m = Vec::new();
+    for row in [fr.right, fr.up, back] {
+        m.extend(row);
+        m.push(0.0);
+    }
+    m.extend(pos.map(|v| v / k));
+    m.push(1.0);
+    (m, window, near_far)
+}
+
+fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+}
+
+/// The brightest pixel (centre coordinates) and the intensity-weighted
+/// centroid of the pixels above half the maximum.
+fn brightest(path: &Path) -> ([f64; 2], [f64; 2]) {
+    let img = amrcast::output::exr::read_exr_rgba(path).unwrap();
+    let lum = |x: usize, y: usize| img.rgba[y * img.width + x][0] as f64;
+    let (mut best, mut at) = (f64::MIN, [0, 0]);
+    for y in 0..img.height {
+        for x in 0..img.width {
+            if lum(x, y) > best {
+                best = lum(x, y);
+                at = [x, y];
+            }
+        }
+    }
+    assert!(best > 0.0, "{}: nothing rendered", path.display());
+    let (mut sx, mut sy, mut s) = (0.0, 0.0, 0.0);
+    for y in 0..img.height {
+        for x in 0..img.width {
+            let v = lum(x, y);
+            if v > 0.5 * best {
+                sx += v * (x as f64 + 0.5);
+                sy += v * (y as f64 + 0.5);
+                s += v;
+            }
+        }
+    }
+    ([at[0] as f64 + 0.5, at[1] as f64 + 0.5], [sx / s, sy / s])
+}
+
+#[test]
+fn animated_usd_camera_matches_pxr_and_renders_where_pxr_projects() {
+    let d = tempfile::tempdir().unwrap();
+    let usd = layout(d.path());
+    let scene_path = write_scene(
+        d.path(),
+        "[camera.shot]\ntype = \"Camera\"\nusd = \"layout.usda\"\nprim = \"/World/Rig/Cam\"\nmeters_per_unit = 0.25\nresolution = [64, 48]\n",
+        "shot",
+    );
+    let scene = Scene::load(&scene_path).unwrap();
+    // fps 24, timeCodesPerSecond 48: frame f plays at time code 2f.
+    let frames = [1i64, 17, 40];
+    let times: Vec<f64> = frames.iter().map(|&f| 2.0 * f as f64).collect();
+    let blob_stage = BLOB.map(|v| v / K);
+    let want = query(&usd, "/World/Rig/Cam", &times, Some(blob_stage));
+    let (mut worst_m, mut worst_w, mut worst_nf, mut worst_px) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for (i, &f) in frames.iter().enumerate() {
+        let Shot::Mono(cam) = scene.shot("shot", f, DOMAIN).unwrap() else { panic!("mono") };
+        let (m, w, nf) = usd_view(&cam, K);
+        let w_want = nums(&want[i]["window"]);
+        let nf_want = nums(&want[i]["near_far"]);
+        worst_m = worst_m.max(max_diff(&m, &nums(&want[i]["transform"])));
+        worst_w = worst_w.max(max_diff(&w, &w_want));
+        worst_nf = worst_nf.max(max_diff(&nf, &nf_want));
+        assert_eq!(want[i]["orthographic"], false);
+        let px = cam.project(BLOB).unwrap();
+        worst_px = worst_px.max(max_diff(&px, &nums(&want[i]["pixel"])));
+    }
+    println!(
+        "USD camera vs pxr GetCamera/GetFrustum at time codes {times:?}: world matrix {worst_m:.2e}, \
+         window {worst_w:.2e}, near/far {worst_nf:.2e}, projected blob {worst_px:.2e} px"
+    );
+    assert!(worst_m < 1e-9 && worst_w < 1e-9 && worst_nf < 1e-9, "{worst_m} {worst_w} {worst_nf}");
+    assert!(worst_px < 1e-6, "{worst_px}");
+
+    // The rendered blob lands where pxr's frustum puts it.
+    for (i, &f) in frames.iter().enumerate() {
+        let o = amrcast(&["render", scene_path.to_str().unwrap(), "--frames", &f.to_string(), "-q"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let (peak, centroid) = brightest(&d.path().join(format!("out/shot.{f:04}.exr")));
+        let px = nums(&want[i]["pixel"]);
+        println!(
+            "frame {f} (time code {}): pxr projects the blob to {px:.2?}; brightest pixel {peak:?}, core centroid {centroid:.2?}",
+            times[i]
+        );
+        assert!((peak[0] - px[0]).abs() <= 1.0 && (peak[1] - px[1]).abs() <= 1.0, "{peak:?} vs {px:?}");
+        assert!((centroid[0] - px[0]).abs() <= 0.5 && (centroid[1] - px[1]).abs() <= 0.5, "{centroid:?} vs {px:?}");
+    }
+}
+
+#[test]
+fn stereo_roles_orthographic_and_reset_xform_stack_follow_pxr() {
+    let d = tempfile::tempdir().unwrap();
+    let usd = layout(d.path());
+    let cams = "[camera.eyes]\ntype = \"StereoPair\"\nusd = \"layout.usda\"\nresolution = [64, 48]\n\
+                [camera.ortho]\ntype = \"Camera\"\nusd = \"layout.usda\"\nprim = \"/World/Ortho\"\nresolution = [64, 48]\n\
+                [camera.reset]\ntype = \"Camera\"\nusd = \"layout.usda\"\nprim = \"/World/Rig/Reset\"\nresolution = [64, 48]\n";
+    let scene = Scene::load(&write_scene(d.path(), cams, "eyes")).unwrap();
+    // The eyes are picked by stereoRole.
+    let Shot::Stereo { eyes, interocular, .. } = scene.shot("eyes", 1, DOMAIN).unwrap() else { panic!("stereo") };
+    for (eye, prim) in eyes.iter().zip(["/World/Rig/CamL", "/World/Rig/CamR"]) {
+        let want = &query(&usd, prim, &[2.0], None)[0];
+        let (m, w, nf) = usd_view(eye, 1.0);
+        let e = max_diff(&m, &nums(&want["transform"])).max(max_diff(&w, &nums(&want["window"])));
+        assert!(e < 1e-9 && max_diff(&nf, &nums(&want["near_far"])) < 1e-9, "{prim}: {e}");
+    }
+    assert!((interocular - 0.04).abs() < 1e-9, "{interocular}");
+    // !resetXformStack! ignores the parent rig.
+    let Shot::Mono(reset) = scene.shot("reset", 1, DOMAIN).unwrap() else { panic!() };
+    let want = &query(&usd, "/World/Rig/Reset", &[2.0], None)[0];
+    assert!(max_diff(&usd_view(&reset, 1.0).0, &nums(&want["transform"])) < 1e-12);
+    assert_eq!(reset.pose().0, [0.3, 0.2, 1.5]);
+    // Orthographic → planar: width = window, centred on the window, rays
+    // over the clipping range.
+    let Shot::Mono(ortho) = scene.shot("ortho", 1, DOMAIN).unwrap() else { panic!() };
+    let want = &query(&usd, "/World/Ortho", &[2.0], None)[0];
+    assert_eq!(want["orthographic"], true);
+    let Lens::Planar(p) = &ortho.lens else { panic!("planar") };
+    let t = nums(&want["transform"]);
+    let w = nums(&want["window"]);
+    let nf = nums(&want["near_far"]);
+    let (right, up, back, pos) = ([t[0], t[1], t[2]], [t[4], t[5], t[6]], [t[8], t[9], t[10]], [t[12], t[13], t[14]]);
+    let (cx, cy, cz) = (0.5 * (w[0] + w[1]), 0.5 * (w[2] + w[3]), -0.5 * (nf[0] + nf[1]));
+    let focus: Vec<f64> = (0..3).map(|a| pos[a] + cx * right[a] + cy * up[a] + cz * back[a]).collect();
+    let e = max_diff(&p.focus, &focus)
+        .max(max_diff(&p.width, &[w[1] - w[0], w[3] - w[2], nf[1] - nf[0]]))
+        .max(max_diff(&p.frame.right, &right))
+        .max(max_diff(&p.frame.up, &up))
+        .max(max_diff(&p.frame.forward, &back.map(|v| -v)));
+    println!("orthographic camera vs pxr frustum: {e:.2e}");
+    assert!(e < 1e-9, "{e}");
+}
+
+fn scene_error(dir: &Path, cameras: &str) -> String {
+    let p = write_scene(dir, cameras, "c");
+    format!("{:#}", Scene::load(&p).unwrap_err())
+}
+
+#[test]
+fn bad_usd_cameras_name_the_file_prim_and_key() {
+    let d = tempfile::tempdir().unwrap();
+    layout(d.path());
+    let cam = |extra: &str| format!("[camera.c]\ntype = \"Camera\"\nresolution = [8, 8]\n{extra}");
+    let e = scene_error(d.path(), &cam("usd = \"missing.usda\"\nprim = \"/Cam\""));
+    assert!(e.contains("scene.toml: line") && e.contains("missing.usda") && e.contains("does not exist"), "{e}");
+    let e = scene_error(d.path(), &cam("usd = \"layout.usda\"\nprim = \"/World/Nope\""));
+    assert!(e.contains("no prim /World/Nope") && e.contains("/World/Rig/Cam") && e.contains("column"), "{e}");
+    let e = scene_error(d.path(), &cam("usd = \"layout.usda\"\nprim = \"/World/NotACam\""));
+    assert!(e.contains("/World/NotACam is a \"Xform\", not a Camera"), "{e}");
+    let e = scene_error(d.path(), &cam("usd = \"layout.usda\"\nprim = \"/World/Shear\""));
+    assert!(e.contains("unsupported xformOp kind \"shear\"") && e.contains("/World/Shear"), "{e}");
+    let e = scene_error(d.path(), &cam("usd = \"layout.usda\"\nprim = \"/World/Rig/Cam\"\nfov = 30"));
+    assert!(e.contains("fov does not apply to a camera from USD"), "{e}");
+    let e = scene_error(d.path(), &cam("prim = \"/World/Rig/Cam\""));
+    assert!(e.contains("prim applies to cameras from USD"), "{e}");
+    // The offending key is located: `prim` is on line 4 of the camera table.
+    let e = scene_error(d.path(), &cam("usd = \"layout.usda\"\nprim = \"/World/Nope\""));
+    let line = VOLUME.lines().count() + 5;
+    assert!(e.contains(&format!("line {line}, column 8")), "{e}");
+}
