@@ -72,11 +72,36 @@ enum Command {
         #[arg(long)]
         boxes: bool,
     },
+    /// Write a USD stage (usda) with the scene's volume (a Volume of
+    /// OpenVDBAsset fields referring to its .vdb) and its cameras, animated
+    /// per frame (time code = frame, timeCodesPerSecond = [render] fps). See
+    /// docs/usd.md.
+    ExportUsd {
+        scene: PathBuf,
+        /// Output .usda (written atomically).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Only frames A-B (or N); default: every output's frames.
+        #[arg(long)]
+        frames: Option<String>,
+        /// The stage's upAxis metadata (positions are not rotated).
+        #[arg(long, value_enum, default_value_t = UpAxisArg::Y)]
+        up_axis: UpAxisArg,
+        /// No summary.
+        #[arg(short, long)]
+        quiet: bool,
+    },
     /// Pictures to look at from EXR frames (PNG/TIFF, 8 or 16 bit): one eye,
     /// side-by-side, over-under, red-cyan anaglyph or per-eye dome masters,
     /// through the display transform of docs/compositing.md; optionally a
     /// contact sheet of the sequence.
     Preview(amrcast::output::preview::PreviewArgs),
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum UpAxisArg {
+    Y,
+    Z,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -95,6 +120,9 @@ fn main() -> ExitCode {
         Command::Info { input, json, boxes } => info(&input, json, boxes),
         Command::Render { scene, frames, shard, force, quiet } => render(&scene, frames, shard, force, quiet),
         Command::Preview(args) => preview(&args),
+        Command::ExportUsd { scene, output, frames, up_axis, quiet } => {
+            export_usd(&scene, &output, frames, up_axis, quiet)
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -161,6 +189,37 @@ fn render(
     let summary = run(&scene, &RunOptions { frames, shard, force, quiet })?;
     if !quiet && !summary.skipped.is_empty() && summary.rendered.is_empty() {
         eprintln!("all {} frames already complete (use --force to render again)", summary.skipped.len());
+    }
+    Ok(())
+}
+
+fn export_usd(
+    path: &std::path::Path,
+    output: &std::path::Path,
+    frames: Option<String>,
+    up_axis: UpAxisArg,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    use amrcast::usd::export::{export_usd, ExportOptions, UpAxis};
+    let scene = amrcast::scene::Scene::load(path)?;
+    let frames = frames.map(|f| amrcast::scene::parse_frames(&f).context("--frames")).transpose()?;
+    let up_axis = match up_axis {
+        UpAxisArg::Y => UpAxis::Y,
+        UpAxisArg::Z => UpAxis::Z,
+    };
+    let report = export_usd(&scene, output, &ExportOptions { frames, up_axis })?;
+    for w in &report.warnings {
+        eprintln!("amrcast: warning: {w}");
+    }
+    if !quiet {
+        eprintln!(
+            "wrote {}: {} fields, cameras {}, frames {}-{}",
+            output.display(),
+            report.fields.len(),
+            report.cameras.join(", "),
+            report.frames.0,
+            report.frames.1
+        );
     }
     Ok(())
 }

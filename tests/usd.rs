@@ -4,6 +4,7 @@
 mod common;
 
 use std::path::{Path, PathBuf};
+use std::process::Command;
 
 use amrcast::camera::{Camera, Lens};
 use amrcast::scene::{Scene, Shot};
@@ -61,7 +62,8 @@ fn query(file: &Path, prim: &str, times: &[f64], point: Option<[f64; 3]>) -> Vec
 }
 
 fn nums(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    // Non-finite numbers come as "inf" / "-inf" strings (JSON has none).
+    v.as_array().unwrap().iter().map(|x| x.as_f64().or_else(|| x.as_str()?.parse().ok()).unwrap()).collect()
 }
 
 /// Our camera's local-to-world matrix in USD's layout (row vectors: right,
@@ -250,4 +252,205 @@ fn bad_usd_cameras_name_the_file_prim_and_key() {
     let e = scene_error(d.path(), &cam("usd = \"layout.usda\"\nprim = \"/World/Nope\""));
     let line = VOLUME.lines().count() + 5;
     assert!(e.contains(&format!("line {line}, column 8")), "{e}");
+}
+
+const EXPORT_SCENE: &str = r#"
+[volume]
+file = "../data/deep.vdb"
+field = "density"
+[transfer]
+scale = "log"
+range = [-3.0, 3.0]
+layers = [{ center = 0.5, width = 0.05, color = [1.0, 0.6, 0.2], emission = 5.0, absorption = 1.0 }]
+[render]
+fps = 30
+[camera.main]
+type = "Camera"
+lens = "perspective"
+position = [0.5, 0.5, 2.5]
+focus = [0.6, 0.4, 0.5]
+horizontal_aperture_offset = 0.7
+clipping_range = [0.1, 50.0]
+resolution = [64, 36]
+[camera.eyes]
+type = "StereoPair"
+camera = "main"
+[camera.top]
+type = "Camera"
+normal = [0.0, -1.0, 0.0]
+up = [0.0, 0.0, -1.0]
+width = [1.0, 0.8, 2.0]
+resolution = [40, 32]
+[camera.dome]
+type = "Camera"
+lens = "fisheye"
+position = [0.5, 0.5, 0.5]
+focus = [0.5, 1.0, 0.5]
+up = [0.0, 0.0, -1.0]
+resolution = [32, 32]
+[path.move]
+camera = "main"
+keys = [{ frame = 1, position = [0.5, 0.5, 2.5], fov = 40.0 }, { frame = 5, position = [0.9, 0.6, 1.5], fov = 25.0 }]
+[[output]]
+camera = "eyes"
+path = "out/e.####.exr"
+[[output]]
+camera = "top"
+path = "out/t.####.exr"
+frames = "2-3"
+"#;
+
+/// `a` and `b` agree to float precision (the lens attributes are `float`).
+fn close_f32(a: f64, b: f64) -> bool {
+    a == b || (a - b).abs() <= 1e-6 * a.abs().max(1.0)
+}
+
+#[test]
+fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
+    use amrcast::usd::export::camera_values;
+    let d = tempfile::tempdir().unwrap();
+    for sub in ["data", "scenes"] {
+        std::fs::create_dir_all(d.path().join(sub)).unwrap();
+    }
+    let vdb = d.path().join("data/deep.vdb");
+    let o = amrcast(&["convert", "synthetic:deep", "-o", vdb.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let scene_path = d.path().join("scenes/s.toml");
+    std::fs::write(&scene_path, EXPORT_SCENE).unwrap();
+    let usda = d.path().join("usd/shot.usda");
+    let o = amrcast(&["export-usd", scene_path.to_str().unwrap(), "-o", usda.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("camera \"dome\": a fisheye lens has no UsdGeomCamera projection"), "{}", stderr(&o));
+    assert!(no_leftovers(&d.path().join("usd")).is_empty());
+
+    let got: Value = serde_json::from_str(&oracle("python3", "usd_export.py", &[usda.to_str().unwrap()])).unwrap();
+    println!(
+        "pxr: {} composition errors, {} findings from {} UsdValidation validators",
+        got["composition_errors"].as_array().unwrap().len(),
+        got["validation"].as_array().unwrap().len(),
+        got["validators"]
+    );
+    assert_eq!(got["composition_errors"], serde_json::json!([]));
+    assert!(got["validators"].as_u64().unwrap() > 10, "{}", got["validators"]);
+    assert_eq!(got["validation"], serde_json::json!([]), "usdchecker's validators found problems");
+    assert_eq!(got["up_axis"], "Y");
+    assert_eq!(got["meters_per_unit"], 1.0); // code_length: no physical unit
+    assert_eq!(got["time_codes_per_second"], 30.0);
+    assert_eq!((got["start"].as_f64(), got["end"].as_f64()), (Some(1.0), Some(5.0)));
+    assert_eq!(got["default_prim"], "/World");
+
+    // Every camera at every frame is what the scene renders.
+    let scene = Scene::load(&scene_path).unwrap();
+    let (_, stored) = amrcast::vdbio::read_layout(&vdb).unwrap();
+    let domain = (stored.domain_left, stored.domain_right);
+    let cams = got["cameras"].as_object().unwrap();
+    let mut checked = 0;
+    let mut worst_m: f64 = 0.0;
+    for (name, prims) in [
+        ("main", vec![("main", "mono")]),
+        ("eyes", vec![("eyes_left", "left"), ("eyes_right", "right")]),
+        ("top", vec![("top", "mono")]),
+        ("dome", vec![("dome", "mono")]),
+    ] {
+        for f in 1..=5i64 {
+            let views = match scene.shot(name, f, domain).unwrap() {
+                Shot::Mono(c) => vec![c],
+                Shot::Stereo { eyes, .. } => eyes.to_vec(),
+            };
+            for (cam, (prim, role)) in views.iter().zip(&prims) {
+                let usd = &cams[&format!("/World/Cameras/{prim}")];
+                assert_eq!(usd["stereo_role"], *role, "{prim}");
+                let at = &usd["frames"][(f - 1) as usize];
+                let want = camera_values(cam);
+                let m: Vec<f64> = want.transform.iter().flatten().copied().collect();
+                worst_m = worst_m.max(max_diff(&m, &nums(&at["transform"])));
+                assert_eq!(at["orthographic"], want.orthographic, "{prim}");
+                let pairs = [
+                    (at["focal_length"].as_f64().unwrap(), want.focal_length),
+                    (nums(&at["aperture"])[0], want.aperture[0]),
+                    (nums(&at["aperture"])[1], want.aperture[1]),
+                    (nums(&at["aperture_offset"])[0], want.aperture_offset[0]),
+                    (nums(&at["aperture_offset"])[1], want.aperture_offset[1]),
+                    (nums(&at["clipping_range"])[0], want.clipping_range[0]),
+                    (nums(&at["clipping_range"])[1], want.clipping_range[1]),
+                ];
+                for (a, b) in pairs {
+                    assert!(close_f32(a, b), "{prim} frame {f}: pxr {a} vs ours {b}");
+                }
+                checked += 1;
+            }
+        }
+    }
+    assert_eq!(checked, 25);
+    assert_eq!(cams["/World/Cameras/dome"]["amrcast_lens"], "fisheye");
+    println!("export: {checked} camera-frames match pxr's GfCamera; world matrices to {worst_m:.1e}");
+    assert!(worst_m < 1e-12, "{worst_m}");
+    // The zoom animates the focal length: time samples, not a constant.
+    let fl: Vec<f64> =
+        (0..5).map(|i| cams["/World/Cameras/main"]["frames"][i]["focal_length"].as_f64().unwrap()).collect();
+    assert!(fl[4] > 1.5 * fl[0], "{fl:?}");
+
+    // Importing the exported cameras gives back the scene's cameras.
+    let back = format!(
+        "{}\n[camera.main_usd]\ntype = \"Camera\"\nusd = \"../usd/shot.usda\"\nprim = \"/World/Cameras/main\"\nresolution = [64, 36]\n\
+         [camera.top_usd]\ntype = \"Camera\"\nusd = \"../usd/shot.usda\"\nprim = \"/World/Cameras/top\"\nresolution = [40, 32]\n",
+        EXPORT_SCENE.replace("[[output]]\ncamera = \"top\"", "[[output]]\ncamera = \"top_usd\"")
+    );
+    let back_path = d.path().join("scenes/back.toml");
+    std::fs::write(&back_path, back).unwrap();
+    let back = Scene::load(&back_path).unwrap();
+    let mut worst_px: f64 = 0.0;
+    for f in 1..=5 {
+        for (a, b) in [("main", "main_usd"), ("top", "top_usd")] {
+            let ours = back.shot(a, f, domain).unwrap();
+            let again = back.shot(b, f, domain).unwrap();
+            let (Shot::Mono(x), Shot::Mono(y)) = (ours, again) else { panic!() };
+            for p in [[0.5, 0.5, 0.5], [0.1, 0.2, 0.9], [0.8, 0.7, 0.1]] {
+                let (px, py) = (x.project(p).unwrap(), y.project(p).unwrap());
+                worst_px = worst_px.max(max_diff(&px, &py));
+            }
+        }
+    }
+    println!("export → import round trip: projected points agree to {worst_px:.1e} px");
+    assert!(worst_px < 1e-5, "{worst_px}");
+
+    // The Volume's fields resolve to the .vdb and name its grids.
+    let vol = &got["volumes"]["/World/Volume"];
+    let listed = Command::new("vdb_print").arg(&vdb).output().unwrap();
+    assert!(listed.status.success());
+    let grids: Vec<String> = String::from_utf8_lossy(&listed.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+        .collect();
+    let fields = vol["fields"].as_array().unwrap();
+    assert_eq!(fields.len(), 20);
+    assert_eq!(grids.len(), 20, "{grids:?}");
+    let real = vdb.canonicalize().unwrap();
+    for fl in fields {
+        assert_eq!(fl["file_path"], "../data/deep.vdb");
+        let resolved = PathBuf::from(fl["resolved"].as_str().unwrap());
+        assert!(resolved.is_file() && resolved.canonicalize().unwrap() == real, "{resolved:?}");
+        let name = fl["field_name"].as_str().unwrap();
+        assert!(grids.iter().any(|g| g == name), "{name} not in {grids:?}");
+    }
+    // Its transform takes the .vdb's world (scaled by 512 for this deep
+    // hierarchy) back to dataset positions.
+    assert_eq!(stored.world.scale, 512.0);
+    let t = nums(&vol["transform"]);
+    for p in [[0.25, 0.5, 0.75], [0.612345, 0.387654, 0.501234]] {
+        let w = stored.world.to_world(p);
+        let back: Vec<f64> = (0..3).map(|c| (0..3).map(|r| w[r] * t[4 * r + c]).sum::<f64>() + t[12 + c]).collect();
+        assert!(max_diff(&back, &p) < 1e-15, "{back:?} vs {p:?}");
+    }
+}
+
+#[test]
+fn export_usd_refuses_a_volume_that_is_not_a_vdb() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("s.toml");
+    std::fs::write(&scene, EXPORT_SCENE.replace("../data/deep.vdb", "synthetic:gauss:8")).unwrap();
+    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", d.path().join("x.usda").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("is not a .vdb") && stderr(&o).contains("amrcast convert"), "{}", stderr(&o));
+    assert!(!d.path().join("x.usda").exists());
 }

@@ -6,6 +6,7 @@
 //! - [`rig`]: camera tables of a scene that name USD prims.
 //! - [`timing`]: scene frames ↔ stage time codes, stage units ↔ dataset units.
 
+pub mod export;
 pub mod import;
 pub mod rig;
 pub mod timing;

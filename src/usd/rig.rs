@@ -117,14 +117,16 @@ fn eye_prims(c: &CameraSpec, file: &UsdFile) -> Result<[String; 2], KeyError> {
                             ),
                         })
                     }
-                    many => return Err(KeyError {
-                        key: "usd",
-                        error: anyhow!(
+                    many => {
+                        return Err(KeyError {
+                            key: "usd",
+                            error: anyhow!(
                             "{}: several Cameras have stereoRole = \"{eye}\" ({}); choose one with {key} = \"/PRIM\"",
                             file.file.display(),
                             many.join(", ")
                         ),
-                    }),
+                        })
+                    }
                 });
             }
         }
