@@ -79,14 +79,7 @@ fn usd_view(cam: &Camera, k: f64) -> (Vec<f64>, [f64; 4], [f64; 2]) {
             let w = [(-ha / 2.0 + ho) / fl, (ha / 2.0 + ho) / fl, (-va / 2.0 + vo) / fl, (va / 2.0 + vo) / fl];
             (pos, w, p.clipping_range.map(|c| c / k))
         }
-        Lens::Planar(p) => {
-            // The planar slab starts at the camera (near plane); the window
-            // is centred on the focus.
-            let eye = amrcast::camera::sub(p.focus, amrcast::camera::scale(fr.forward, 0.5 * p.width[2]));
-            let _ = eye;
-            panic!("use ortho_view for planar cameras")
-        }
-        _ => panic!("not a USD projection"),
+        _ => panic!("a perspective camera expected (orthographic ones are checked against the window directly)"),
     };
     let back = fr.forward.map(|v| -v);
     let mut m = Vec::new();
@@ -453,4 +446,40 @@ fn export_usd_refuses_a_volume_that_is_not_a_vdb() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("is not a .vdb") && stderr(&o).contains("amrcast convert"), "{}", stderr(&o));
     assert!(!d.path().join("x.usda").exists());
+}
+
+#[test]
+fn usdc_layers_and_sublayer_time_offsets_compose_like_pxr() {
+    let d = tempfile::tempdir().unwrap();
+    let usdc = d.path().join("layout.usdc");
+    oracle("python3", "usd_camera.py", &["author", usdc.to_str().unwrap()]);
+    let shot = d.path().join("shot.usda");
+    oracle("python3", "usd_camera.py", &["wrap", shot.to_str().unwrap(), "layout.usdc", "10"]);
+    let cams = "[camera.bin]\ntype = \"Camera\"\nusd = \"layout.usdc\"\nprim = \"/World/Rig/Cam\"\nresolution = [64, 48]\n\
+                [camera.shifted]\ntype = \"Camera\"\nusd = \"shot.usda\"\nprim = \"/World/Rig/Cam\"\nresolution = [64, 48]\n";
+    let scene = Scene::load(&write_scene(d.path(), cams, "bin")).unwrap();
+    // fps 24 and timeCodesPerSecond 48 in both stages: time code = 2 * frame.
+    let frames = [3i64, 25, 52];
+    let times: Vec<f64> = frames.iter().map(|&f| 2.0 * f as f64).collect();
+    let mut worst: f64 = 0.0;
+    for (name, file) in [("bin", &usdc), ("shifted", &shot)] {
+        let want = query(file, "/World/Rig/Cam", &times, None);
+        for (i, &f) in frames.iter().enumerate() {
+            let Shot::Mono(cam) = scene.shot(name, f, DOMAIN).unwrap() else { panic!() };
+            let (m, w, nf) = usd_view(&cam, 1.0);
+            worst = worst
+                .max(max_diff(&m, &nums(&want[i]["transform"])))
+                .max(max_diff(&w, &nums(&want[i]["window"])))
+                .max(max_diff(&nf, &nums(&want[i]["near_far"])));
+        }
+    }
+    // The offset really moved the animation.
+    let (Shot::Mono(a), Shot::Mono(b)) =
+        (scene.shot("bin", 25, DOMAIN).unwrap(), scene.shot("shifted", 25, DOMAIN).unwrap())
+    else {
+        panic!()
+    };
+    assert!(max_diff(&a.pose().0, &b.pose().0) > 1e-3);
+    println!("usdc and a sublayer offset of 10 time codes vs pxr: {worst:.2e}");
+    assert!(worst < 1e-9, "{worst}");
 }

@@ -7,6 +7,9 @@
       the `gauss` blob, aperture offsets), stereo eyes /World/Rig/CamL and
       /World/Rig/CamR (stereoRole), an orthographic /World/Ortho, and a few
       broken prims for error messages.
+  usd_camera.py wrap OUT.usda LAYER OFFSET
+      Writes a stage whose only content is LAYER as a sublayer shifted by
+      OFFSET time codes (composition with a layer offset).
   usd_camera.py query FILE PRIM T [T ...] [--point X Y Z --res W H]
       Prints JSON per time code: GfCamera transform (row-major 16), frustum
       window, nearFar, projection, and where --point projects (pixels, y down).
@@ -92,6 +95,15 @@ def author(out):
     stage.GetRootLayer().Save()
 
 
+def wrap(out, layer, offset):
+    stage = Usd.Stage.CreateNew(out)
+    stage.SetTimeCodesPerSecond(48)  # as the sublayer: no rate rescaling
+    root = stage.GetRootLayer()
+    root.subLayerPaths.append(layer)
+    root.subLayerOffsets[0] = Sdf.LayerOffset(offset)
+    root.Save()
+
+
 def query(path, prim, times, point, res):
     stage = Usd.Stage.Open(path)
     cam = UsdGeom.Camera(stage.GetPrimAtPath(prim))
@@ -119,6 +131,8 @@ def main():
     args = sys.argv[1:]
     if args[0] == "author":
         author(args[1])
+    elif args[0] == "wrap":
+        wrap(args[1], args[2], float(args[3]))
     elif args[0] == "query":
         point = res = None
         if "--point" in args:
