@@ -19,5 +19,6 @@ pub mod scene;
 pub mod sequence;
 pub mod source;
 pub mod transfer;
+pub mod usd;
 pub mod vdbio;
 pub mod volume;
