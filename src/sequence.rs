@@ -379,6 +379,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
             pixels += st.rays;
             views.push(img);
         }
+        let render_secs = t1.elapsed().as_secs_f64();
         let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
         let stats = frame_stats(&views.iter().collect::<Vec<_>>(), q, o.normalization_metering);
         let scale = match o.normalization {
@@ -418,14 +419,16 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
         bar.inc();
         if !opts.quiet && !many {
             eprintln!(
-                "wrote {} (camera \"{}\", frame {}): {:.2} s, {:.1} M samples/s, {:.2} s/Mpixel; load {:.2} s",
+                "wrote {} (camera \"{}\", frame {}): {:.3} s, {:.1} M samples/s, {:.4} s/Mpixel; load {:.2} s; \
+                 write {:.3} s",
                 job.paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
                 o.camera,
                 job.frame,
-                secs,
-                samples as f64 / secs / 1e6,
-                secs / (pixels as f64 / 1e6),
-                load_secs
+                render_secs,
+                samples as f64 / render_secs / 1e6,
+                render_secs / (pixels as f64 / 1e6),
+                load_secs,
+                secs - render_secs
             );
         }
         summary.rendered.extend(job.paths.iter().cloned());
