@@ -9,6 +9,7 @@ pub mod amr;
 pub mod atomic;
 pub mod bricks;
 pub mod camera;
+pub mod dist;
 pub mod integrate;
 pub mod kdtree;
 pub mod output;

@@ -148,25 +148,72 @@ struct RenderArgs {
     /// No progress bar and no summary.
     #[arg(short, long)]
     quiet: bool,
+    /// Run as one rank of an MPI job (under mpirun; needs a build with
+    /// `--features mpi`), sharing the work this way (docs/mpi.md).
+    #[arg(long, value_enum, value_name = "HOW")]
+    mpi_decomposition: Option<amrcast::dist::Decomposition>,
+    /// How the ranks' partial images are composited (chunks and subtrees).
+    #[arg(long, value_enum, default_value_t = Composite::Tree, value_name = "SCHEDULE")]
+    mpi_composite: Composite,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Composite {
+    /// Binary-tree reduction in visibility order.
+    Tree,
+    /// Binary swap (each rank composites a shrinking region).
+    Swap,
 }
 
 fn render(args: RenderArgs) -> anyhow::Result<()> {
     use amrcast::scene::{parse_frames, Scene};
     use amrcast::sequence::{parse_bytes, parse_shard, run, shard_from_env, RunOptions};
 
-    let RenderArgs { scene: path, frames, shard, force, memory, quiet } = args;
-    let scene = Scene::load(&path)?;
+    let RenderArgs { scene: path, frames, shard, force, memory, quiet, mpi_decomposition, mpi_composite } = args;
     let frames = frames.map(|f| parse_frames(&f).context("--frames")).transpose()?;
     let shard = match shard {
         Some(s) => Some(parse_shard(&s).context("--shard")?),
         None => shard_from_env()?,
     };
     let memory = memory.map(|m| parse_bytes(&m).context("--memory")).transpose()?;
-    let summary = run(&scene, &RunOptions { frames, shard, force, quiet, memory })?;
+    let opts = RunOptions { frames, shard, force, quiet, memory };
+    let summary = match mpi_decomposition {
+        None => run(&Scene::load(&path)?, &opts)?,
+        Some(d) => {
+            let method = match mpi_composite {
+                Composite::Tree => amrcast::dist::composite::Method::Tree,
+                Composite::Swap => amrcast::dist::composite::Method::Swap,
+            };
+            match render_mpi(&path, &opts, d, method)? {
+                Some(s) => s,
+                None => return Ok(()), // not rank 0
+            }
+        }
+    };
     if !quiet && !summary.skipped.is_empty() && summary.rendered.is_empty() {
         eprintln!("all {} frames already complete (use --force to render again)", summary.skipped.len());
     }
     Ok(())
+}
+
+#[cfg(feature = "mpi")]
+fn render_mpi(
+    path: &std::path::Path,
+    opts: &amrcast::sequence::RunOptions,
+    d: amrcast::dist::Decomposition,
+    method: amrcast::dist::composite::Method,
+) -> anyhow::Result<Option<amrcast::sequence::Summary>> {
+    amrcast::dist::mpi::render(path, opts, d, method)
+}
+
+#[cfg(not(feature = "mpi"))]
+fn render_mpi(
+    _: &std::path::Path,
+    _: &amrcast::sequence::RunOptions,
+    _: amrcast::dist::Decomposition,
+    _: amrcast::dist::composite::Method,
+) -> anyhow::Result<Option<amrcast::sequence::Summary>> {
+    anyhow::bail!("--mpi-decomposition: this amrcast was built without MPI (build with `--features mpi`, docs/mpi.md)")
 }
 
 fn preview(args: &amrcast::output::preview::PreviewArgs) -> anyhow::Result<()> {

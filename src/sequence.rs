@@ -15,6 +15,7 @@ use anyhow::{bail, Context};
 use crate::amr::Selection;
 use crate::atomic::TempTarget;
 use crate::camera::Camera;
+use crate::integrate::Integrator;
 use crate::integrate::Volume;
 use crate::integrate::DEFAULT_DEPTH_OPACITY;
 use crate::output::normalize::{
@@ -23,7 +24,7 @@ use crate::output::normalize::{
 };
 use crate::output::{write_exr, write_exr_stereo, AttrValue, Compression, ExrOptions, Image, PixelType, STEREO_VIEWS};
 use crate::progress::Progress;
-use crate::render::{render, render_with, AovRequest};
+use crate::render::{render_with, AovRequest, RenderStats};
 use crate::scene::{AovKind, Bounds, CompressionKind, OutputSpec, PixelKind, Scene, Shot};
 use crate::source;
 use crate::transfer::TransferFunction;
@@ -139,9 +140,65 @@ pub fn load_volume(scene: &Scene, opts: &VolumeOptions) -> anyhow::Result<(Volum
     Ok((Volume::open(src, tf, opts).with_context(|| format!("{p}: [volume]"))?, domain))
 }
 
+/// How a run renders its views: [`Serial`] here, or one rank's share of a
+/// distributed render (`dist`). Every rank of a distributed run calls these
+/// in the same sequence.
+pub trait ViewRenderer {
+    /// Opens the volume (once, when there is work); returns the domain.
+    fn open(&mut self, scene: &Scene, memory: Option<usize>) -> anyhow::Result<Bounds>;
+    /// Renders one view; `None` on a rank that does not write.
+    fn render(
+        &mut self,
+        cam: &Camera,
+        it: &Integrator,
+        aovs: &AovRequest,
+        progress: bool,
+    ) -> anyhow::Result<Option<(Image, RenderStats)>>;
+    /// Which jobs to render (`todo[k]`: job k is not complete), as the
+    /// writing rank decided, so that all ranks agree.
+    fn agree(&mut self, todo: Vec<bool>) -> anyhow::Result<Vec<bool>> {
+        Ok(todo)
+    }
+    /// Whether this process writes the frames.
+    fn writes(&self) -> bool {
+        true
+    }
+}
+
+/// The renderer of a single process: the whole volume, opened as `--memory` allows.
+#[derive(Default)]
+pub struct Serial {
+    vol: Option<Volume>,
+}
+
+impl ViewRenderer for Serial {
+    fn open(&mut self, scene: &Scene, memory: Option<usize>) -> anyhow::Result<Bounds> {
+        let (vol, domain) = load_volume(scene, &VolumeOptions { budget: memory, ..Default::default() })?;
+        self.vol = Some(vol);
+        Ok(domain)
+    }
+
+    fn render(
+        &mut self,
+        cam: &Camera,
+        it: &Integrator,
+        aovs: &AovRequest,
+        progress: bool,
+    ) -> anyhow::Result<Option<(Image, RenderStats)>> {
+        let vol = self.vol.as_ref().expect("the volume is opened before rendering");
+        render_with(vol, cam, it, aovs, progress).map(Some)
+    }
+}
+
 /// The normalisation scales of output `i` for all its frames, from a
-/// low-resolution pre-pass (about 64 pixels on the long side).
-fn prepass_scales(scene: &Scene, i: usize, vol: &Volume, domain: Bounds) -> anyhow::Result<BTreeMap<i64, (f64, f64)>> {
+/// low-resolution pre-pass (about 64 pixels on the long side); `None` on a
+/// rank that does not write.
+fn prepass_scales(
+    scene: &Scene,
+    i: usize,
+    r: &mut dyn ViewRenderer,
+    domain: Bounds,
+) -> anyhow::Result<Option<BTreeMap<i64, (f64, f64)>>> {
     let o = &scene.file.output[i];
     let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
     let it = scene.integrator();
@@ -153,17 +210,24 @@ fn prepass_scales(scene: &Scene, i: usize, vol: &Volume, domain: Bounds) -> anyh
             c.resolution = c.resolution.map(|v| ((v as f64 / k).round() as usize).max(1));
             c
         };
-        let views: Vec<Image> = match scene.shot(&o.camera, frame, domain)? {
-            Shot::Mono(c) => vec![render(vol, &small(&c), &it, false)?.0],
-            Shot::Stereo { eyes, .. } => {
-                eyes.iter().map(|c| Ok(render(vol, &small(c), &it, false)?.0)).collect::<anyhow::Result<_>>()?
-            }
+        let cams = match scene.shot(&o.camera, frame, domain)? {
+            Shot::Mono(c) => vec![c],
+            Shot::Stereo { eyes, .. } => eyes.to_vec(),
         };
+        let mut views = Vec::new();
+        for c in &cams {
+            views.extend(r.render(&small(c), &it, &AovRequest::default(), false)?.map(|v| v.0));
+        }
         let refs: Vec<&Image> = views.iter().collect();
-        levels.push((frame, frame_stats(&refs, q, o.normalization_metering).reference));
+        if refs.len() == cams.len() {
+            levels.push((frame, frame_stats(&refs, q, o.normalization_metering).reference));
+        }
+    }
+    if levels.is_empty() {
+        return Ok(None);
     }
     let scales = sequence_scales(&levels, o.normalization_smoothing.unwrap_or(DEFAULT_SMOOTHING));
-    Ok(levels.iter().zip(scales).map(|(&(f, l), s)| (f, (s, l))).collect())
+    Ok(Some(levels.iter().zip(scales).map(|(&(f, l), s)| (f, (s, l))).collect()))
 }
 
 /// A short stable hash of the scene file's text (FNV-1a, 64 bits).
@@ -258,6 +322,12 @@ fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()> {
 
 /// Renders the scene's outputs as `opts` asks.
 pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
+    run_with(scene, opts, &mut Serial::default())
+}
+
+/// As [`run`], rendering views with `r`; files are written only where `r`
+/// returns images.
+pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> anyhow::Result<Summary> {
     let mut summary = Summary::default();
     let mut jobs = Vec::new();
     for i in 0..scene.file.output.len() {
@@ -287,15 +357,21 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
             );
         }
     }
-    let (todo, done): (Vec<Job>, Vec<Job>) =
-        jobs.into_iter().partition(|j| opts.force || !j.paths.iter().all(|p| complete(p)));
-    summary.skipped = done.into_iter().flat_map(|j| j.paths).collect();
+    let wanted = r.agree(jobs.iter().map(|j| opts.force || !j.paths.iter().all(|p| complete(p))).collect())?;
+    let mut todo = Vec::new();
+    for (job, w) in jobs.into_iter().zip(wanted) {
+        if w {
+            todo.push(job);
+        } else {
+            summary.skipped.extend(job.paths);
+        }
+    }
     if todo.is_empty() {
         return Ok(summary);
     }
 
     let t0 = Instant::now();
-    let (vol, domain) = load_volume(scene, &VolumeOptions { budget: opts.memory, ..Default::default() })?;
+    let domain = r.open(scene, opts.memory)?;
     let load_secs = t0.elapsed().as_secs_f64();
     let it = scene.integrator();
     let hash = scene_hash(scene);
@@ -304,7 +380,10 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
     for job in &todo {
         let o = &scene.file.output[job.output];
         if o.normalization == NormMode::Sequence && !scales.contains_key(&job.output) {
-            let sc = prepass_scales(scene, job.output, &vol, domain)?;
+            let Some(sc) = prepass_scales(scene, job.output, r, domain)? else {
+                scales.insert(job.output, BTreeMap::new());
+                continue;
+            };
             let mut side = Sidecar::new(
                 NormMode::Sequence,
                 o.normalization_metering,
@@ -319,6 +398,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
             scales.insert(job.output, sc);
         }
     }
+    let writes = r.writes();
     let many = todo.len() > 1;
     let bar = Progress::new(!opts.quiet && many, todo.len() as u64, "frames");
     let mut warned = vec![false; scene.file.output.len()];
@@ -344,7 +424,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
             transmittance: o.aovs.contains(&AovKind::Transmittance),
             depth_opacity: o.depth_opacity.unwrap_or(DEFAULT_DEPTH_OPACITY),
         };
-        for p in &job.paths {
+        for p in job.paths.iter().filter(|_| writes) {
             if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
             }
@@ -355,7 +435,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
         let (cams, labels): (Vec<Camera>, Vec<&str>) = match &shot {
             Shot::Mono(cam) => (vec![cam.clone()], vec![""]),
             Shot::Stereo { eyes, parallax, budget, interocular } => {
-                if *parallax > *budget && !warned[job.output] {
+                if *parallax > *budget && !warned[job.output] && writes {
                     warned[job.output] = true;
                     let w = format!(
                         "{}: camera \"{}\": largest on-screen parallax ≈ {:.3} of the image width exceeds the budget {:.3} \
@@ -374,10 +454,14 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
         let mut views = Vec::with_capacity(cams.len());
         let (mut samples, mut pixels) = (0, 0);
         for cam in &cams {
-            let (img, st) = render_with(&vol, cam, &it, &aovs, row_bar)?;
-            samples += st.samples;
-            pixels += st.rays;
-            views.push(img);
+            if let Some((img, st)) = r.render(cam, &it, &aovs, row_bar)? {
+                samples += st.samples;
+                pixels += st.rays;
+                views.push(img);
+            }
+        }
+        if views.len() < cams.len() {
+            continue; // a rank that does not write
         }
         let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
         let stats = frame_stats(&views.iter().collect::<Vec<_>>(), q, o.normalization_metering);

@@ -1,0 +1,232 @@
+//! The MPI side of a distributed render (feature `mpi`): initialisation,
+//! the panic hook and error exit that end the whole job, each rank's part
+//! of a view, and the compositing schedule of `composite` executed with
+//! messages. Only rank 0 writes frames (except with `frames`, where every
+//! rank writes its own).
+
+use std::ops::Range;
+use std::path::Path;
+
+use ::mpi::topology::SimpleCommunicator;
+use ::mpi::traits::*;
+use ::mpi::Threading;
+use anyhow::{bail, Context};
+
+use super::composite::{composite_into, pack, unpack, Method, Schedule, PIXEL_F64S};
+use super::{Decomposition, Subtrees};
+use crate::amr::Selection;
+use crate::camera::Camera;
+use crate::integrate::{Integrator, RayResult, Volume};
+use crate::kdtree::KdTree;
+use crate::output::Image;
+use crate::render::{depth_tau, finish, trace_part, AovRequest, RenderStats};
+use crate::scene::{Bounds, Scene};
+use crate::sequence::{run, run_with, RunOptions, Summary, ViewRenderer};
+use crate::transfer::TransferFunction;
+use crate::volume::VolumeOptions;
+
+/// Test hook: the rank named by this variable fails to open its volume
+/// with an I/O-like error (tests/mpi.rs checks that the job then ends).
+pub const TEST_FAIL_RANK: &str = "AMRCAST_TEST_FAIL_RANK";
+
+/// Runs `amrcast render` as one rank of an MPI job. Any error on any rank
+/// ends the whole job: the rank prints `amrcast: rank R of N: …` and calls
+/// MPI_Abort (so does a panic, through the hook). Returns the summary on
+/// rank 0 (`None` elsewhere).
+pub fn render(scene: &Path, opts: &RunOptions, d: Decomposition, method: Method) -> anyhow::Result<Option<Summary>> {
+    let (universe, _) = ::mpi::initialize_with_threading(Threading::Funneled)
+        .context("MPI could not be initialised (or was already)")?;
+    let world = universe.world();
+    let (rank, size) = (world.rank() as usize, world.size() as usize);
+    install_panic_hook(rank, size);
+    let result = render_rank(&world, scene, opts, d, method);
+    match result {
+        Ok(summary) => {
+            drop(universe); // MPI_Finalize
+            Ok((rank == 0).then_some(summary))
+        }
+        Err(e) => {
+            eprintln!("amrcast: rank {rank} of {size}: {e:#}");
+            world.abort(1)
+        }
+    }
+}
+
+fn render_rank(
+    world: &SimpleCommunicator,
+    path: &Path,
+    opts: &RunOptions,
+    d: Decomposition,
+    method: Method,
+) -> anyhow::Result<Summary> {
+    let (rank, size) = (world.rank() as usize, world.size() as usize);
+    let scene = Scene::load(path)?;
+    let mut opts = opts.clone();
+    opts.quiet |= rank != 0;
+    match d {
+        Decomposition::Frames => {
+            // Shard I of N of the job array, then rank k of the job's S:
+            // job k takes frames j with j % (N·S) == I + N·k.
+            let (i, n) = opts.shard.unwrap_or((0, 1));
+            opts.shard = Some((i + n * rank, n * size));
+            if std::env::var(TEST_FAIL_RANK).ok().and_then(|v| v.parse().ok()) == Some(rank) {
+                injected_failure(&scene)?;
+            }
+            run(&scene, &opts)
+        }
+        _ => run_with(&scene, &opts, &mut Distributed { world, rank, size, d, method, vol: None, subtrees: None }),
+    }
+}
+
+fn injected_failure(scene: &Scene) -> anyhow::Result<()> {
+    let input = scene.resolve(&scene.file.volume.file);
+    Err(std::io::Error::other(format!("injected by {TEST_FAIL_RANK}")))
+        .with_context(|| format!("cannot read {}", input.display()))
+}
+
+/// Calls MPI_Abort after the usual panic message, so one panicking rank
+/// ends the job instead of leaving the others waiting for it.
+fn install_panic_hook(rank: usize, size: usize) {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        eprintln!("amrcast: rank {rank} of {size} panicked; aborting the MPI job");
+        default(info);
+        SimpleCommunicator::world().abort(101);
+    }));
+}
+
+/// One rank's renderer of the compositing decompositions.
+struct Distributed<'a> {
+    world: &'a SimpleCommunicator,
+    rank: usize,
+    size: usize,
+    d: Decomposition,
+    method: Method,
+    vol: Option<Volume>,
+    subtrees: Option<(Subtrees, Vec<u32>)>,
+}
+
+impl ViewRenderer for Distributed<'_> {
+    fn open(&mut self, scene: &Scene, memory: Option<usize>) -> anyhow::Result<Bounds> {
+        if std::env::var(TEST_FAIL_RANK).ok().and_then(|v| v.parse().ok()) == Some(self.rank) {
+            injected_failure(scene)?;
+        }
+        // As sequence::load_volume, but the bricks to build depend on the
+        // decomposition, which needs the tree first.
+        let f = &scene.file;
+        let p = scene.path.display();
+        let tf = TransferFunction::from_spec(&f.transfer).with_context(|| format!("{p}: [transfer]"))?;
+        let input = scene.resolve(&f.volume.file);
+        let sel = Selection { fields: Some(vec![f.volume.field.clone()]), max_level: f.volume.max_level };
+        let src = crate::source::bricks(&input.to_string_lossy(), &f.volume.field, &sel)
+            .with_context(|| format!("{p}: [volume]"))?;
+        let domain = (src.geometry.domain_left, src.geometry.domain_right);
+        let opts = match self.d {
+            // Chunks change with the view: build each view's bricks then.
+            Decomposition::Chunks => VolumeOptions { budget: memory, lazy: true, ..Default::default() },
+            // Subtrees do not: build this rank's once, keep them resident.
+            _ => {
+                let tree = KdTree::build(&src.geometry);
+                let s = Subtrees::new(&tree, self.size);
+                let part = s.part(&tree, self.rank);
+                self.subtrees = Some((s, part.clone()));
+                VolumeOptions { budget: memory, part: Some(part), ..Default::default() }
+            }
+        };
+        self.vol = Some(Volume::open(src, tf, &opts).with_context(|| format!("{p}: [volume]"))?);
+        Ok(domain)
+    }
+
+    fn render(
+        &mut self,
+        cam: &Camera,
+        it: &Integrator,
+        aovs: &AovRequest,
+        progress: bool,
+    ) -> anyhow::Result<Option<(Image, RenderStats)>> {
+        let vol = self.vol.as_ref().expect("the volume is opened before rendering");
+        let view = cam.view();
+        let (part, order) = match &self.subtrees {
+            Some((s, part)) => (part.clone(), s.order(&vol.tree, view)),
+            None => {
+                let mut chunks = vol.tree.cost_chunks(view, self.size);
+                (std::mem::take(&mut chunks[self.rank]), (0..self.size).collect())
+            }
+        };
+        let rays = trace_part(vol, cam, it, depth_tau(aovs), &part, progress && self.rank == 0)?;
+        let schedule = Schedule::new(self.method, &order, rays.len());
+        let out = execute(self.world, &schedule, rays);
+        Ok(out.map(|rays| finish(&rays, cam, aovs)))
+    }
+
+    fn agree(&mut self, todo: Vec<bool>) -> anyhow::Result<Vec<bool>> {
+        let root = self.world.process_at_rank(0);
+        let mut n = todo.len() as u64;
+        root.broadcast_into(&mut n);
+        if n != todo.len() as u64 {
+            bail!("rank 0 lists {n} frame jobs and this rank {}; do all ranks read the same scene?", todo.len());
+        }
+        let mut flags: Vec<u8> = todo.iter().map(|&t| t as u8).collect();
+        root.broadcast_into(&mut flags[..]);
+        Ok(flags.into_iter().map(|f| f != 0).collect())
+    }
+
+    fn writes(&self) -> bool {
+        self.rank == 0
+    }
+}
+
+/// Executes `s` with messages: every rank passes its traced part; rank 0
+/// gets the final image. Sends are non-blocking and each round has its own
+/// tag, so pairwise exchanges (binary swap) cannot deadlock.
+fn execute(world: &SimpleCommunicator, s: &Schedule, mut mine: Vec<RayResult>) -> Option<Vec<RayResult>> {
+    let me = world.rank() as usize;
+    let mut sendbuf = Vec::new();
+    for (k, round) in s.rounds.iter().enumerate() {
+        let tag = k as i32;
+        let send = round.iter().find(|op| op.src == me);
+        let recv = round.iter().find(|op| op.dst == me);
+        if send.is_none() && recv.is_none() {
+            continue;
+        }
+        if let Some(op) = send {
+            pack(&mine[op.range.clone()], &mut sendbuf);
+        }
+        let mut recvbuf = vec![0.0f64; recv.map_or(0, |op| op.range.len() * PIXEL_F64S)];
+        ::mpi::request::scope(|scope| {
+            let req =
+                send.map(|op| world.process_at_rank(op.dst as i32).immediate_send_with_tag(scope, &sendbuf[..], tag));
+            if let Some(op) = recv {
+                world.process_at_rank(op.src as i32).receive_into_with_tag(&mut recvbuf[..], tag);
+            }
+            if let Some(r) = req {
+                r.wait();
+            }
+        });
+        if let Some(op) = recv {
+            composite_into(&mut mine[op.range.clone()], &unpack(&recvbuf), op.dst_in_front);
+        }
+    }
+    // The root collects the final pixels from where the schedule left them.
+    let tag = s.rounds.len() as i32;
+    if me == 0 {
+        let mut out = vec![RayResult::default(); mine.len()];
+        for (rank, r) in &s.result {
+            if *rank == 0 {
+                out[r.clone()].copy_from_slice(&mine[r.clone()]);
+            } else {
+                let mut buf = vec![0.0f64; r.len() * PIXEL_F64S];
+                world.process_at_rank(*rank as i32).receive_into_with_tag(&mut buf[..], tag);
+                out[r.clone()].copy_from_slice(&unpack(&buf));
+            }
+        }
+        Some(out)
+    } else {
+        let held: Vec<&Range<usize>> = s.result.iter().filter(|(rank, _)| *rank == me).map(|(_, r)| r).collect();
+        for r in held {
+            pack(&mine[r.clone()], &mut sendbuf);
+            world.process_at_rank(0).send_with_tag(&sendbuf[..], tag);
+        }
+        None
+    }
+}
