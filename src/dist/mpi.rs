@@ -25,9 +25,25 @@ use crate::sequence::{run, run_with, RunOptions, Summary, ViewRenderer};
 use crate::transfer::TransferFunction;
 use crate::volume::VolumeOptions;
 
-/// Test hook: the rank named by this variable fails to open its volume
-/// with an I/O-like error (tests/mpi.rs checks that the job then ends).
+/// Test hook: `AMRCAST_TEST_FAIL_RANK=K` makes rank K fail to open its
+/// volume with an I/O-like error, `K:panic` makes it panic there
+/// (tests/mpi.rs checks that the whole job then ends). Not for production.
 pub const TEST_FAIL_RANK: &str = "AMRCAST_TEST_FAIL_RANK";
+
+/// Fails as [`TEST_FAIL_RANK`] asks, if it names `rank`.
+fn test_hook(scene: &Scene, rank: usize) -> anyhow::Result<()> {
+    let Ok(v) = std::env::var(TEST_FAIL_RANK) else { return Ok(()) };
+    let (k, how) = v.split_once(':').unwrap_or((&v, "error"));
+    if k.trim().parse::<usize>().ok() != Some(rank) {
+        return Ok(());
+    }
+    if how == "panic" {
+        panic!("{TEST_FAIL_RANK}: injected panic");
+    }
+    let input = scene.resolve(&scene.file.volume.file);
+    Err(std::io::Error::other(format!("injected by {TEST_FAIL_RANK}")))
+        .with_context(|| format!("cannot read {}", input.display()))
+}
 
 /// Runs `amrcast render` as one rank of an MPI job. Any error on any rank
 /// ends the whole job: the rank prints `amrcast: rank R of N: …` and calls
@@ -69,19 +85,11 @@ fn render_rank(
             // job k takes frames j with j % (N·S) == I + N·k.
             let (i, n) = opts.shard.unwrap_or((0, 1));
             opts.shard = Some((i + n * rank, n * size));
-            if std::env::var(TEST_FAIL_RANK).ok().and_then(|v| v.parse().ok()) == Some(rank) {
-                injected_failure(&scene)?;
-            }
+            test_hook(&scene, rank)?;
             run(&scene, &opts)
         }
         _ => run_with(&scene, &opts, &mut Distributed { world, rank, size, d, method, vol: None, subtrees: None }),
     }
-}
-
-fn injected_failure(scene: &Scene) -> anyhow::Result<()> {
-    let input = scene.resolve(&scene.file.volume.file);
-    Err(std::io::Error::other(format!("injected by {TEST_FAIL_RANK}")))
-        .with_context(|| format!("cannot read {}", input.display()))
 }
 
 /// Calls MPI_Abort after the usual panic message, so one panicking rank
@@ -108,9 +116,7 @@ struct Distributed<'a> {
 
 impl ViewRenderer for Distributed<'_> {
     fn open(&mut self, scene: &Scene, memory: Option<usize>) -> anyhow::Result<Bounds> {
-        if std::env::var(TEST_FAIL_RANK).ok().and_then(|v| v.parse().ok()) == Some(self.rank) {
-            injected_failure(scene)?;
-        }
+        test_hook(scene, self.rank)?;
         // As sequence::load_volume, but the bricks to build depend on the
         // decomposition, which needs the tree first.
         let f = &scene.file;

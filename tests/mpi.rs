@@ -1,0 +1,234 @@
+//! Distributed renders under `mpirun` (feature `mpi`; docs/mpi.md): every
+//! decomposition at 1, 2 and 4 ranks equals the serial render, repeats bit
+//! for bit, writes only the frames (from rank 0), and a failing rank ends
+//! the job quickly. mpirun must be on PATH (tools/test installs OpenMPI);
+//! without it these tests fail, they never skip.
+#![cfg(feature = "mpi")]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+use amrcast::output::read_exr_rgba;
+use common::*;
+
+const SCENE: &str = r#"[volume]
+file = "g.vdb"
+field = "density"
+[transfer]
+scale = "log"
+range = [-3.5, 3.5]
+layers = [{ center = -2.0, width = 1.0, color = [0.3, 0.4, 1.0], emission = 0.5, absorption = 0.3 },
+          { center = 0.0, width = 0.5, color = [1.0, 0.6, 0.3], emission = 3.0, absorption = 2.0 },
+          { center = 2.0, width = 0.4, color = [0.6, 0.8, 1.0], emission = 10.0, absorption = 3.0 }]
+[camera.flat]
+type = "Camera"
+lens = "planar"
+position = [0.2, 0.9, 2.0]
+focus = [0.5, 0.5, 0.5]
+width = [1.2, 1.2, 3.0]
+resolution = [48, 40]
+[camera.eye]
+type = "Camera"
+lens = "perspective"
+position = [0.55, 0.45, 0.62]
+focus = [0.5, 0.6, 0.0]
+resolution = [40, 32]
+# Ranks trace their parts from a clear start; without early termination the
+# distributed image is the serial one up to rounding.
+[render]
+min_transmittance = 0.0
+[[output]]
+camera = "flat"
+path = "out/flat.exr"
+pixel = "float"
+compression = "none"
+normalization = "none"
+[[output]]
+camera = "eye"
+path = "out/eye.exr"
+pixel = "float"
+compression = "none"
+normalization = "none"
+"#;
+
+const IMAGES: [&str; 2] = ["flat.exr", "eye.exr"];
+
+/// A temp dir with `g.vdb` (synthetic:gauss:24) and `s.toml`.
+fn setup() -> (tempfile::TempDir, PathBuf) {
+    let d = tempfile::tempdir().unwrap();
+    let vdb = d.path().join("g.vdb");
+    let o = amrcast(&["convert", "synthetic:gauss:24", "-o", vdb.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let scene = d.path().join("s.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    (d, scene)
+}
+
+/// `mpirun -np N amrcast ARGS` on loopback, as root if need be.
+fn mpirun(np: usize, env: &[(&str, &str)], args: &[&str]) -> Output {
+    let mut c = Command::new("mpirun");
+    c.env("OMPI_ALLOW_RUN_AS_ROOT", "1").env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1");
+    c.args(["--oversubscribe", "--mca", "btl", "self,vader", "--mca", "oob_tcp_if_include", "lo"]);
+    c.args(["-np", &np.to_string()]);
+    for (k, v) in env {
+        c.env(k, v).args(["-x", k]);
+    }
+    c.arg(env!("CARGO_BIN_EXE_amrcast")).args(args);
+    c.output().unwrap_or_else(|e| panic!("cannot run mpirun ({e}): install OpenMPI (tools/test does)"))
+}
+
+/// Renders the scene (serially, or under mpirun with `mpi_args`) and moves
+/// its output to `dir/NAME`; returns that directory.
+fn render_to(scene: &Path, name: &str, np: Option<usize>, mpi_args: &[&str]) -> PathBuf {
+    let s = scene.to_str().unwrap();
+    let o = match np {
+        None => amrcast(&["render", s, "--quiet", "--force"]),
+        Some(n) => {
+            let mut args = vec!["render", s, "--quiet", "--force"];
+            args.extend_from_slice(mpi_args);
+            mpirun(n, &[], &args)
+        }
+    };
+    assert!(o.status.success(), "{name}: {}\n{}", stderr(&o), String::from_utf8_lossy(&o.stdout));
+    let root = scene.parent().unwrap();
+    let dest = root.join(name);
+    std::fs::rename(root.join("out"), &dest).unwrap();
+    dest
+}
+
+fn files(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    v.sort();
+    v
+}
+
+/// Largest relative difference of two images' RGBA values.
+fn worst_relative(a: &Path, b: &Path) -> f64 {
+    let (ia, ib) = (read_exr_rgba(a).unwrap(), read_exr_rgba(b).unwrap());
+    assert_eq!((ia.width, ia.height), (ib.width, ib.height));
+    let mut worst = 0.0f64;
+    for (pa, pb) in ia.rgba.iter().zip(&ib.rgba) {
+        for c in 0..4 {
+            let (x, y) = (pa[c] as f64, pb[c] as f64);
+            let scale = x.abs().max(y.abs());
+            if scale > 0.0 {
+                worst = worst.max((x - y).abs() / scale);
+            }
+        }
+    }
+    worst
+}
+
+#[test]
+fn every_decomposition_equals_the_serial_render_and_repeats_bit_for_bit() {
+    let (_d, scene) = setup();
+    let serial = render_to(&scene, "serial", None, &[]);
+    // The serial image is not trivial: most pixels see the volume, and
+    // some through real absorption (so the compositing order matters).
+    let img = read_exr_rgba(&serial.join("flat.exr")).unwrap();
+    let lit = img.rgba.iter().filter(|p| p[0] > 1e-3).count();
+    assert!(lit > img.rgba.len() / 2, "{lit} of {} pixels lit", img.rgba.len());
+    assert!(img.rgba.iter().any(|p| p[3] > 0.3), "some pixels are well absorbed");
+
+    let cases: [(&str, &[&str]); 4] = [
+        ("chunks-tree", &["--mpi-decomposition", "chunks"]),
+        ("chunks-swap", &["--mpi-decomposition", "chunks", "--mpi-composite", "swap"]),
+        ("subtrees-tree", &["--mpi-decomposition", "subtrees"]),
+        ("subtrees-swap", &["--mpi-decomposition", "subtrees", "--mpi-composite", "swap"]),
+    ];
+    for (name, args) in cases {
+        for np in [1, 2, 4] {
+            let a = render_to(&scene, &format!("{name}-{np}-a"), Some(np), args);
+            let b = render_to(&scene, &format!("{name}-{np}-b"), Some(np), args);
+            // Rank 0 writes exactly the serial run's files, nothing else
+            // (no temporaries, no per-rank files).
+            assert_eq!(files(&a), files(&serial), "{name} np={np}");
+            for f in IMAGES {
+                let w = worst_relative(&a.join(f), &serial.join(f));
+                eprintln!("{name} np={np} {f}: largest relative difference from serial {w:.2e}");
+                assert!(w <= 1e-6, "{name} np={np} {f}: {w:e} from the serial render");
+                assert_eq!(
+                    read_exr_rgba(&a.join(f)).unwrap().rgba,
+                    read_exr_rgba(&b.join(f)).unwrap().rgba,
+                    "{name} np={np} {f}: two runs differ"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn frames_decomposition_renders_each_frame_once_like_the_serial_run() {
+    let (_d, scene) = setup();
+    let serial = render_to(&scene, "serial", None, &[]);
+    for np in [1, 2, 4] {
+        // Two frame jobs over up to four ranks: some ranks have none.
+        let a = render_to(&scene, &format!("frames-{np}"), Some(np), &["--mpi-decomposition", "frames"]);
+        assert_eq!(files(&a), files(&serial), "np={np}");
+        for f in IMAGES {
+            // The serial renderer on each rank: the very same bits.
+            assert_eq!(
+                read_exr_rgba(&a.join(f)).unwrap().rgba,
+                read_exr_rgba(&serial.join(f)).unwrap().rgba,
+                "np={np} {f}"
+            );
+        }
+    }
+}
+
+#[test]
+fn resume_is_decided_once_for_all_ranks() {
+    let (d, scene) = setup();
+    let s = scene.to_str().unwrap();
+    let args = ["render", s, "--mpi-decomposition", "chunks"];
+    let o = mpirun(3, &[], &args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let first = std::fs::metadata(d.path().join("out/flat.exr")).unwrap().modified().unwrap();
+    // A second run finds every frame complete and renders nothing.
+    let o = mpirun(3, &[], &args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("already complete"), "{}", stderr(&o));
+    assert_eq!(std::fs::metadata(d.path().join("out/flat.exr")).unwrap().modified().unwrap(), first);
+}
+
+/// Runs a job in which rank `rank` of `np` fails as `how` asks; returns its
+/// output and how long it took.
+fn failing_job(np: usize, rank: usize, how: &str, decomposition: &str) -> (Output, Duration) {
+    let (_d, scene) = setup();
+    let hook = format!("{rank}:{how}");
+    let t = Instant::now();
+    let o = mpirun(
+        np,
+        &[("AMRCAST_TEST_FAIL_RANK", &hook)],
+        &["render", scene.to_str().unwrap(), "--quiet", "--mpi-decomposition", decomposition],
+    );
+    let took = t.elapsed();
+    assert!(!scene.parent().unwrap().join("out/flat.exr").exists() || decomposition == "frames");
+    (o, took)
+}
+
+#[test]
+fn a_failing_rank_ends_the_job_quickly_naming_the_rank() {
+    for (decomposition, rank) in [("chunks", 2), ("subtrees", 1), ("frames", 1)] {
+        let (o, took) = failing_job(4, rank, "error", decomposition);
+        let err = stderr(&o);
+        eprintln!("{decomposition}: rank {rank} failing: job ended in {:.2} s", took.as_secs_f64());
+        assert!(!o.status.success(), "{decomposition}: the job succeeded:\n{err}");
+        assert!(err.contains(&format!("amrcast: rank {rank} of 4: cannot read")), "{decomposition}:\n{err}");
+        assert!(took < Duration::from_secs(20), "{decomposition}: the job took {took:?}");
+    }
+}
+
+#[test]
+fn a_panicking_rank_aborts_the_job() {
+    let (o, took) = failing_job(3, 1, "panic", "chunks");
+    let err = stderr(&o);
+    eprintln!("rank 1 panicking: job ended in {:.2} s", took.as_secs_f64());
+    assert!(!o.status.success(), "the job succeeded:\n{err}");
+    assert!(err.contains("amrcast: rank 1 of 3 panicked"), "{err}");
+    assert!(took < Duration::from_secs(20), "the job took {took:?}");
+}
