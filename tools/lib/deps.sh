@@ -7,6 +7,9 @@ BUILD_PACKAGES=(libopenvdb-dev libboost-dev libhdf5-dev libclang-dev clang pkg-c
 # Independent readers the tests use: pyopenvdb for /usr/bin/python3,
 # vdb_print, h5dump.
 TEST_PACKAGES=(python3-openvdb python3-numpy libopenvdb-tools hdf5-tools openexr openimageio-tools)
+# The `mpi` cargo feature (docs/mpi.md): OpenMPI 4.1 to build against, and
+# mpirun for tests/mpi.rs.
+MPI_PACKAGES=(libopenmpi-dev openmpi-bin)
 
 as_root() {
     if [ "$(id -u)" = 0 ]; then "$@"; else sudo "$@"; fi
