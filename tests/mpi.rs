@@ -181,6 +181,26 @@ fn frames_decomposition_renders_each_frame_once_like_the_serial_run() {
 }
 
 #[test]
+fn sequence_normalisation_prepass_runs_distributed() {
+    let (_d, scene) = setup();
+    std::fs::write(&scene, SCENE.replace(r#"normalization = "none""#, r#"normalization = "sequence""#)).unwrap();
+    let serial = render_to(&scene, "serial", None, &[]);
+    let mpi = render_to(&scene, "mpi", Some(3), &["--mpi-decomposition", "chunks", "--mpi-composite", "swap"]);
+    assert_eq!(files(&mpi), files(&serial));
+    for name in ["flat", "eye"] {
+        let side = |dir: &Path| -> f64 {
+            let text = std::fs::read_to_string(dir.join(format!("{name}.normalization.json"))).unwrap();
+            let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            v["frames"]["1"]["scale"].as_f64().unwrap()
+        };
+        let (a, b) = (side(&serial), side(&mpi));
+        assert!(a != 1.0 && (a - b).abs() <= 1e-6 * a, "{name}: scale {b} vs serial {a}");
+        let w = worst_relative(&mpi.join(format!("{name}.exr")), &serial.join(format!("{name}.exr")));
+        assert!(w <= 1e-6, "{name}: {w:e}");
+    }
+}
+
+#[test]
 fn resume_is_decided_once_for_all_ranks() {
     let (d, scene) = setup();
     let s = scene.to_str().unwrap();

@@ -63,7 +63,7 @@ pub fn render(scene: &Path, opts: &RunOptions, d: Decomposition, method: Method)
         }
         Err(e) => {
             eprintln!("amrcast: rank {rank} of {size}: {e:#}");
-            world.abort(1)
+            abort_soon(&world, 1)
         }
     }
 }
@@ -92,6 +92,13 @@ fn render_rank(
     }
 }
 
+/// MPI_Abort, after a moment for mpirun to forward what this rank wrote to
+/// stderr (an abort right away can lose the message that says why).
+fn abort_soon(world: &SimpleCommunicator, code: i32) -> ! {
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    world.abort(code)
+}
+
 /// Calls MPI_Abort after the usual panic message, so one panicking rank
 /// ends the job instead of leaving the others waiting for it.
 fn install_panic_hook(rank: usize, size: usize) {
@@ -99,7 +106,7 @@ fn install_panic_hook(rank: usize, size: usize) {
     std::panic::set_hook(Box::new(move |info| {
         eprintln!("amrcast: rank {rank} of {size} panicked; aborting the MPI job");
         default(info);
-        SimpleCommunicator::world().abort(101);
+        abort_soon(&SimpleCommunicator::world(), 101);
     }));
 }
 
