@@ -163,8 +163,15 @@ fn every_decomposition_equals_the_serial_render_and_repeats_bit_for_bit() {
 
 #[test]
 fn frames_decomposition_renders_each_frame_once_like_the_serial_run() {
-    let (_d, scene) = setup();
+    let (d, scene) = setup();
     let serial = render_to(&scene, "serial", None, &[]);
+    // Rank 0 of 2 renders (and reports) the first job only.
+    let o = mpirun(2, &[], &["render", scene.to_str().unwrap(), "--mpi-decomposition", "frames"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("wrote ") && err.contains("flat.exr") && !err.contains("eye.exr"), "{err}");
+    assert!(d.path().join("out/eye.exr").is_file(), "rank 1 wrote its frame");
+    std::fs::remove_dir_all(d.path().join("out")).unwrap();
     for np in [1, 2, 4] {
         // Two frame jobs over up to four ranks: some ranks have none.
         let a = render_to(&scene, &format!("frames-{np}"), Some(np), &["--mpi-decomposition", "frames"]);

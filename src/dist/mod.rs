@@ -186,7 +186,8 @@ layers = [{ center = -2.0, width = 1.0, color = [0.3, 0.4, 1.0], emission = 0.5,
         let n_bricks = vol.tree.bricks().len();
         for cam in cameras() {
             for d in [Decomposition::Chunks, Decomposition::Subtrees] {
-                for n in 1..=7 {
+                // Up to more ranks than bricks: the extra ranks idle.
+                for n in (1..=7).chain([n_bricks + 3]) {
                     let (parts, order) = split(&vol.tree, d, cam.view(), n);
                     assert_eq!(parts.len(), n);
                     let mut all: Vec<u32> = parts.concat();
