@@ -181,6 +181,50 @@ layers = [{ center = -2.0, width = 1.0, color = [0.3, 0.4, 1.0], emission = 0.5,
     }
 
     #[test]
+    fn with_early_termination_the_difference_stays_within_its_bound() {
+        // Strong absorption, so serial rays terminate in the core.
+        let h = synthetic::generate("gauss:16", &Selection::all()).unwrap();
+        let spec: TransferSpec = toml::from_str(
+            r#"scale = "log"
+range = [-3.5, 3.5]
+layers = [{ center = -1.0, width = 1.5, color = [1.0, 0.6, 0.3], emission = 20.0, absorption = 40.0 }]"#,
+        )
+        .unwrap();
+        let vol = crate::render::prepare(&h, "density", TransferFunction::from_spec(&spec).unwrap()).unwrap();
+        let it = Integrator::default();
+        let full = Integrator { min_transmittance: 0.0, ..it };
+        for cam in cameras() {
+            let serial = crate::render::trace(&vol, &cam, &it, f64::INFINITY, false).unwrap();
+            let unstopped = crate::render::trace(&vol, &cam, &full, f64::INFINITY, false).unwrap();
+            let stopped = serial.iter().zip(&unstopped).filter(|(s, u)| s.samples < u.samples).count();
+            assert!(stopped > serial.len() / 10, "rays terminate early ({stopped} of {})", serial.len());
+            for n in [2, 3, 5] {
+                let (parts, _) = split(&vol.tree, Decomposition::Chunks, cam.view(), n);
+                // Each part's light from a clear start, unterminated: what
+                // either render can leave out is min_transmittance of it.
+                let mut light = vec![0.0f64; serial.len()];
+                for p in &parts {
+                    let rays = crate::render::trace_part(&vol, &cam, &full, f64::INFINITY, p, false).unwrap();
+                    for (l, r) in light.iter_mut().zip(&rays) {
+                        *l += r.rgb.iter().fold(0.0f64, |a, &b| a.max(b));
+                    }
+                }
+                let got = render_local(&vol, &cam, &it, f64::INFINITY, Decomposition::Chunks, Method::Tree, n).unwrap();
+                let mut worst = 0.0f64;
+                for ((g, s), l) in got.iter().zip(&serial).zip(&light) {
+                    let bound = 2.0 * it.min_transmittance * l + 1e-12;
+                    for c in 0..3 {
+                        let d = (g.rgb[c] - s.rgb[c]).abs();
+                        assert!(d <= bound, "n={n}: {d:e} > {bound:e}");
+                        worst = worst.max(d / bound);
+                    }
+                }
+                assert!(worst > 1e-3, "n={n}: the renders should differ somewhat ({worst})");
+            }
+        }
+    }
+
+    #[test]
     fn every_brick_goes_to_exactly_one_rank() {
         let vol = volume();
         let n_bricks = vol.tree.bricks().len();
