@@ -208,6 +208,20 @@ fn sequence_normalisation_prepass_runs_distributed() {
 }
 
 #[test]
+fn ranks_keep_to_a_memory_budget_with_the_same_image() {
+    let (_d, scene) = setup();
+    let serial = render_to(&scene, "serial", None, &[]);
+    for d in ["chunks", "subtrees"] {
+        // 200 KiB per rank: each rank builds its part in several batches.
+        let mpi = render_to(&scene, d, Some(3), &["--mpi-decomposition", d, "--memory", "200K"]);
+        for f in IMAGES {
+            let w = worst_relative(&mpi.join(f), &serial.join(f));
+            assert!(w <= 1e-6, "{d} {f}: {w:e}");
+        }
+    }
+}
+
+#[test]
 fn resume_is_decided_once_for_all_ranks() {
     let (d, scene) = setup();
     let s = scene.to_str().unwrap();
