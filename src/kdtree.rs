@@ -16,6 +16,9 @@
 
 use crate::amr::{Hierarchy, IndexBox};
 
+/// Largest brick edge, in cells of the brick's level.
+pub const MAX_BRICK: i64 = 64;
+
 /// A leaf: a box-aligned block of cells of one level.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Brick {
@@ -101,6 +104,21 @@ impl KdTree {
         let finest: Vec<&Candidate> = cands.iter().filter(|c| c.level == top).collect();
         if let Some(c) = finest.iter().find(|c| c.global.contains_box(&region)) {
             let r = ctx.h.refinement(ctx.finest) / ctx.h.refinement(top);
+            // A large single-resolution region is cut into bricks of at most
+            // MAX_BRICK cells of its level per axis (at multiples of 8 cells,
+            // the empty-space block): bounded memory while a brick is built,
+            // fine-grained batches under --memory and MPI parts, and bricks
+            // that fit in cache.
+            let longest = (0..3).max_by_key(|&a| region.dims[a]).expect("three axes");
+            if region.dims[longest] > MAX_BRICK * r {
+                let hi = region.hi()[longest];
+                let step = 8 * r;
+                let mid = (region.lo[longest] + hi) / 2;
+                let at = (mid + step / 2).div_euclid(step) * step;
+                if at > region.lo[longest] && at < hi {
+                    return self.split(ctx, id, region, cands, longest, at);
+                }
+            }
             let lo = region.lo.map(|v| v.div_euclid(r));
             let hi = region.hi().map(|v| (v + r - 1).div_euclid(r));
             let cells = IndexBox::new(lo, [0, 1, 2].map(|a| hi[a] - lo[a]));
@@ -136,6 +154,12 @@ impl KdTree {
             }
         }
         let (_, axis, at) = best.expect("a box that meets but does not contain a region has a face inside it");
+        self.split(ctx, id, region, cands, axis, at)
+    }
+
+    /// Makes node `id` a split of `region` at `at` along `axis`.
+    fn split(&mut self, ctx: &Ctx, id: u32, region: IndexBox, cands: Vec<Candidate>, axis: usize, at: i64) -> u32 {
+        let hi = region.hi();
         let mut lo_box = region;
         lo_box.dims[axis] = at - region.lo[axis];
         let mut hi_box = region;

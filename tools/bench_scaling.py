@@ -86,9 +86,9 @@ def convert(src, vdb):
 
 
 def cells_of(vdb):
-    # The record: total cells per field (amrcast info prints "N cells").
-    info = convert(None, vdb) if False else subprocess.run([binary, "info", vdb], capture_output=True, text=True).stdout
-    m = re.search(r"([0-9,]+) cells", info)
+    # The record: total cells per field ("levels: L, cells: N" in amrcast info).
+    info = subprocess.run([binary, "info", vdb], capture_output=True, text=True, check=True).stdout
+    m = re.search(r"levels: [0-9]+, cells: ([0-9,]+)", info)
     return int(m.group(1).replace(",", "")) if m else None
 
 
@@ -96,11 +96,11 @@ os.makedirs(out, exist_ok=True)
 os.chdir(out)
 base_vdb = os.path.join(out, "gauss_gdf.vdb")
 convert(gdf, base_vdb)
-# The process floor: a 16x16 render of a one-cell volume.
-subprocess.run([binary, "convert", "synthetic:constant:1", "-o", "one.vdb", "-q"], check=True)
+# The process floor: a 16x16 render of a 4³-cell volume.
+subprocess.run([binary, "convert", "synthetic:constant:4", "-o", "one.vdb", "-q"], check=True)
 scene("floor.toml", "one.vdb", 16, "floor.exr")
 floor_mb = render("floor.toml", 1)[2]
-print(f"Process floor (binary, OpenVDB/TBB/HDF5 libraries, a 16x16 render of one cell): {floor_mb:.0f} MB peak RSS.\n")
+print(f"Process floor (binary, OpenVDB/TBB/HDF5 libraries, a 16x16 render of a 4³-cell volume): {floor_mb:.0f} MB peak RSS.\n")
 
 if "pixels" in sections:
     cells = cells_of(base_vdb)

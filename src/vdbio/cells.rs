@@ -3,12 +3,12 @@
 //! renders (`--memory`, MPI ranks).
 //!
 //! OpenVDB's delayed loading reads a leaf's voxels from the file the first
-//! time they are touched and then keeps them with the grid. Grids are
-//! therefore opened per batch of bricks ([`VdbCells::open_grids`]) and
-//! dropped after it, which releases what the batch read.
+//! time they are touched and then keeps them with the grid, and it reads
+//! through a memory map of the file whose touched pages count as resident
+//! memory. The file and its grids are therefore opened per batch of bricks
+//! ([`VdbCells::open_grids`]) and dropped after it, which releases both.
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 
 use anyhow::{bail, Context};
 use openvdb_sys::{FloatGrid, VdbFile};
@@ -20,7 +20,6 @@ use crate::reconstruct::CellSource;
 /// One field of a `.vdb`, its levels up to the selection's maximum.
 pub struct VdbCells {
     path: PathBuf,
-    file: Mutex<VdbFile>,
     /// Grid name and index offset per level.
     grids: Vec<(String, [i64; 3])>,
 }
@@ -29,6 +28,8 @@ pub struct VdbCells {
 pub struct OpenGrids<'a> {
     cells: &'a VdbCells,
     grids: Vec<FloatGrid>,
+    // Held (never used) so the grids and the file are dropped together.
+    _file: std::sync::Mutex<VdbFile>,
 }
 
 impl VdbCells {
@@ -72,20 +73,19 @@ impl VdbCells {
         };
         geometry.validate().with_context(|| format!("{}: stored hierarchy is invalid", path.display()))?;
         drop(file);
-        // Reopen so no grid read above stays with the file.
-        let file = VdbFile::open(path, true).with_context(|| format!("cannot read {}", path.display()))?;
-        Ok((geometry, VdbCells { path: path.to_path_buf(), file: Mutex::new(file), grids }))
+        Ok((geometry, VdbCells { path: path.to_path_buf(), grids }))
     }
 
     /// Opens the grids of levels `0..levels` (topology only; voxels load as
     /// they are read).
     pub fn open_grids(&self, levels: usize) -> anyhow::Result<OpenGrids<'_>> {
-        let mut file = self.file.lock().unwrap_or_else(|e| e.into_inner());
+        let mut file =
+            VdbFile::open(&self.path, true).with_context(|| format!("cannot read {}", self.path.display()))?;
         let grids = self.grids[..levels]
             .iter()
             .map(|(name, _)| file.read_grid(name).with_context(|| format!("{}: grid \"{name}\"", self.path.display())))
             .collect::<anyhow::Result<_>>()?;
-        Ok(OpenGrids { cells: self, grids })
+        Ok(OpenGrids { cells: self, grids, _file: std::sync::Mutex::new(file) })
     }
 }
 
