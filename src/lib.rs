@@ -9,6 +9,7 @@ pub mod amr;
 pub mod atomic;
 pub mod camera;
 pub mod integrate;
+pub mod interrupt;
 pub mod kdtree;
 pub mod output;
 pub mod progress;

@@ -98,6 +98,10 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<amrcast::interrupt::Interrupted>().is_some() => {
+            eprintln!("amrcast: {e:#}");
+            ExitCode::from(amrcast::interrupt::EXIT_CODE)
+        }
         Err(e) => {
             eprintln!("amrcast: error: {e:#}");
             ExitCode::FAILURE
@@ -152,6 +156,7 @@ fn render(
     use amrcast::scene::{parse_frames, Scene};
     use amrcast::sequence::{parse_shard, run, shard_from_env, RunOptions};
 
+    amrcast::interrupt::install()?;
     let scene = Scene::load(path)?;
     let frames = frames.map(|f| parse_frames(&f).context("--frames")).transpose()?;
     let shard = match shard {
@@ -186,12 +191,15 @@ fn info(input: &str, json: bool, all_boxes: bool) -> anyhow::Result<()> {
         let h = source::load(input, &Selection::all())?;
         (vdbio::describe(&h), "read directly".to_string())
     };
-    if json {
-        println!("{}", serde_json::to_string_pretty(&stored).context("serialising the hierarchy")?);
-        return Ok(());
-    }
-    print!("{}", render_info(input, &header, &stored, all_boxes));
-    Ok(())
+    let text = if json {
+        serde_json::to_string_pretty(&stored).context("serialising the hierarchy")? + "\n"
+    } else {
+        render_info(input, &header, &stored, all_boxes)
+    };
+    // Not print!: a full or closed stdout is an error, not a panic.
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes()).and_then(|_| out.flush()).context("cannot write to standard output")
 }
 
 fn render_info(input: &str, header: &str, s: &StoredHierarchy, all_boxes: bool) -> String {

@@ -89,6 +89,9 @@ pub fn render_with(
         .zip(extra.par_chunks_mut(w * ROWS))
         .enumerate()
         .map(|(band, (px, ex))| {
+            if crate::interrupt::requested() {
+                return 0; // Ctrl-C: the caller discards this frame
+            }
             let mut n = 0;
             for (i, (p, e)) in px.iter_mut().zip(ex.iter_mut()).enumerate() {
                 let (x, y) = (i % w, band * ROWS + i / w);

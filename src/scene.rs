@@ -339,12 +339,15 @@ impl Scene {
                             self.at(&cam_hdr(name), 0, Some(k))
                         );
                     }
-                    if c.resolution.is_none() {
+                    let Some(res) = c.resolution else {
                         bail!(
                             "{}: [camera.{name}]: missing resolution = [width, height]",
                             self.at(&cam_hdr(name), 0, None)
                         );
-                    }
+                    };
+                    check_resolution(res).map_err(|e| {
+                        anyhow::anyhow!("{}: [camera.{name}]: {e}", self.at(&cam_hdr(name), 0, Some("resolution")))
+                    })?;
                 }
                 "StereoPair" => {
                     if let Some((k, _)) = lens_keys(c).iter().find(|(_, set)| *set) {
@@ -461,6 +464,13 @@ impl Scene {
                 None => (1, 1),
             },
         };
+        if b.checked_sub(a).is_none_or(|n| !(0..=MAX_FRAMES).contains(&n)) {
+            bail!(
+                "{}: output {}: frames {a}..{b} (from the camera path's keys); expected at most {MAX_FRAMES} frames",
+                self.path.display(),
+                i + 1
+            );
+        }
         let frames: Vec<i64> = (a..=b).collect();
         if frames.len() > 1 && !o.path.contains('#') {
             bail!(
@@ -592,6 +602,32 @@ fn names<T>(m: &BTreeMap<String, T>) -> String {
     }
 }
 
+/// Most frames one output may span (a range one longer than this is refused).
+pub const MAX_FRAMES: i64 = 10_000_000;
+
+/// Largest image side in pixels.
+pub const MAX_SIDE: usize = 65536;
+
+/// Most pixels one image may have.
+pub const MAX_PIXELS: u64 = 1 << 30;
+
+/// Memory one pixel of one view costs while a frame is made (film, AOVs,
+/// the per-pixel scratch and the EXR encoder's copy), used to refuse images
+/// that cannot fit before any buffer is allocated.
+pub const BYTES_PER_PIXEL: u64 = 64;
+
+/// Checks a resolution against [`MAX_SIDE`], [`MAX_PIXELS`] and the memory
+/// budget (two views for stereo).
+fn check_resolution([w, h]: [usize; 2]) -> anyhow::Result<()> {
+    if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE || (w as u64 * h as u64) > MAX_PIXELS {
+        bail!("resolution = [{w}, {h}]; expected 1..={MAX_SIDE} pixels per side and at most 2^30 pixels");
+    }
+    crate::amr::limits::check_memory(
+        w as u128 * h as u128 * BYTES_PER_PIXEL as u128 * 2,
+        format_args!("resolution = [{w}, {h}] ({} pixels, two views at {BYTES_PER_PIXEL} bytes a pixel)", w * h),
+    )
+}
+
 /// `"A-B"` or `"N"` → inclusive range.
 pub fn parse_frames(s: &str) -> anyhow::Result<(i64, i64)> {
     let bad = || anyhow::anyhow!("\"{s}\" is not a frame range; expected \"A-B\" or \"N\" with A <= B");
@@ -604,7 +640,7 @@ pub fn parse_frames(s: &str) -> anyhow::Result<(i64, i64)> {
             (n, n)
         }
     };
-    if a > b || b - a > 10_000_000 {
+    if a > b || b.checked_sub(a).is_none_or(|n| n > MAX_FRAMES) {
         return Err(bad());
     }
     Ok((a, b))
@@ -648,9 +684,7 @@ fn finite3(v: [f64; 3], what: &str) -> anyhow::Result<[f64; 3]> {
 
 fn build_camera(c: &CameraSpec, (lo, hi): Bounds) -> anyhow::Result<Camera> {
     let Some([w, h]) = c.resolution else { bail!("missing resolution = [width, height]") };
-    if w == 0 || h == 0 || w > 65536 || h > 65536 || (w as u64 * h as u64) > 1 << 30 {
-        bail!("resolution = [{w}, {h}]; expected 1..=65536 pixels per side and at most 2^30 pixels");
-    }
+    check_resolution([w, h])?;
     let centre = [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]));
     let focus = finite3(c.focus.unwrap_or(centre), "focus")?;
     let up = finite3(c.up.unwrap_or([0.0, 1.0, 0.0]), "up")?;

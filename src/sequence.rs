@@ -267,7 +267,22 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
     }
 
     let t0 = Instant::now();
+    let total = todo.len();
+    let skipped = summary.skipped.len();
+    let stop = |completed: usize| -> anyhow::Error {
+        let mut resume = format!("amrcast render {}", scene.path.display());
+        if let Some((a, b)) = opts.frames {
+            resume += &format!(" --frames {a}-{b}");
+        }
+        if let Some((i, n)) = opts.shard {
+            resume += &format!(" --shard {i}/{n}");
+        }
+        crate::interrupt::Interrupted { completed, total, skipped, resume }.into()
+    };
     let (vol, domain) = load_volume(scene)?;
+    if crate::interrupt::requested() {
+        return Err(stop(0));
+    }
     let load_secs = t0.elapsed().as_secs_f64();
     let it = scene.integrator();
     let hash = scene_hash(scene);
@@ -277,6 +292,9 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
         let o = &scene.file.output[job.output];
         if o.normalization == NormMode::Sequence && !scales.contains_key(&job.output) {
             let sc = prepass_scales(scene, job.output, &vol, domain)?;
+            if crate::interrupt::requested() {
+                return Err(stop(0)); // the pre-pass was cut short: record nothing
+            }
             let mut side = Sidecar::new(
                 NormMode::Sequence,
                 o.normalization_metering,
@@ -294,7 +312,11 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
     let many = todo.len() > 1;
     let bar = Progress::new(!opts.quiet && many, todo.len() as u64, "frames");
     let mut warned = vec![false; scene.file.output.len()];
-    for job in &todo {
+    for (done, job) in todo.iter().enumerate() {
+        if crate::interrupt::requested() {
+            bar.finish();
+            return Err(stop(done));
+        }
         let o = &scene.file.output[job.output];
         let shot = scene.shot(&o.camera, job.frame, domain)?;
         let mut exr = ExrOptions {
@@ -350,6 +372,12 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
             samples += st.samples;
             pixels += st.rays;
             views.push(img);
+        }
+        if crate::interrupt::requested() {
+            // Stopped inside the frame (the render loop skips the remaining
+            // rows): nothing of it is written.
+            bar.finish();
+            return Err(stop(done));
         }
         let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
         let stats = frame_stats(&views.iter().collect::<Vec<_>>(), q, o.normalization_metering);

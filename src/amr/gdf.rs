@@ -26,6 +26,7 @@ use std::path::Path;
 use anyhow::{anyhow, bail, ensure, Context, Result};
 use hdf5::types::{FixedAscii, FixedUnicode, TypeDescriptor, VarLenAscii, VarLenUnicode};
 
+use crate::amr::limits::check_memory;
 use crate::amr::{Field, FieldInfo, Hierarchy, HierarchyError, IndexBox, Level, Selection};
 
 /// Longest fixed-length string attribute accepted (bytes).
@@ -92,8 +93,20 @@ pub fn read_gdf(path: &Path, sel: &Selection) -> Result<Hierarchy> {
         fields: Vec::new(),
         source: "gdf".into(),
     };
-    // Check the structure before reading any data.
+    // Check the structure and the memory it claims before reading any data.
     h.validate().map_err(|e| invalid(&p, &e, &grid_of))?;
+    let cells = h.total_cells();
+    let (big, _) = loaded.iter().max_by_key(|(_, g)| g.bx.cells()).expect("nlevels > 0");
+    check_memory(
+        cells as u128 * wanted.len() as u128 * 4,
+        format_args!(
+            "{p}: grid_dimensions: the {} grids to load hold {cells} cells (largest: grid_dimensions[{big}] = {:?}) \
+             x {} fields of 4-byte values",
+            loaded.len(),
+            meta.grids[*big].bx.dims,
+            wanted.len()
+        ),
+    )?;
 
     let mut fields: Vec<Field> = wanted
         .iter()

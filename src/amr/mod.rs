@@ -2,6 +2,7 @@
 
 pub mod gdf;
 pub mod hierarchy;
+pub mod limits;
 pub mod plotfile;
 pub mod stats;
 pub mod synthetic;

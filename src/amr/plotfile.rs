@@ -49,6 +49,9 @@ use crate::amr::{Field, FieldInfo, Hierarchy, IndexBox, Level, Selection};
 /// The version line AMReX's `WriteMultiLevelPlotfile` writes by default.
 pub const PLOTFILE_VERSION: &str = "HyperCLaw-V1.1";
 
+/// Largest box corner coordinate accepted (AMReX's own are 32-bit).
+const MAX_COORD: i64 = 1 << 48;
+
 const IEEE_DOUBLE: [i64; 8] = [64, 11, 52, 0, 1, 12, 0, 1023];
 const IEEE_FLOAT: [i64; 8] = [32, 8, 23, 0, 1, 9, 0, 127];
 
@@ -173,6 +176,16 @@ pub fn read_plotfile(dir: &Path, sel: &Selection) -> Result<Hierarchy> {
                 }
             }
         }
+        let cells: u64 = mf.boxes.iter().map(|b| b.cells()).sum();
+        crate::amr::limits::check_memory(
+            cells as u128 * comps.len() as u128 * 4,
+            format_args!(
+                "{}: level {l}'s {} boxes ({cells} cells) x {} fields of 4-byte values",
+                mf.path.display(),
+                mf.boxes.len(),
+                comps.len()
+            ),
+        )?;
         let data: Vec<Vec<Vec<f32>>> = if comps.is_empty() {
             vec![Vec::new(); mf.boxes.len()]
         } else {
@@ -506,8 +519,8 @@ fn parse_header(dir: &Path, depth: HeaderDepth) -> Result<PlotHeader> {
             Some(&v) => v,
             None => f.dims()[0] / c.dims()[0],
         };
-        if ratio < 2 {
-            return Err(r.err(n, format!("level {l} has refinement ratio {ratio}; expected an integer >= 2")));
+        if !(2..=1024).contains(&ratio) {
+            return Err(r.err(n, format!("level {l} has refinement ratio {ratio}; expected an integer in 2..=1024")));
         }
         let refined = (0..3).all(|a| f.lo[a] == c.lo[a] * ratio && f.dims()[a] == c.dims()[a] * ratio);
         if !refined {
@@ -690,10 +703,15 @@ impl<'a> Cur<'a> {
     /// `((lo) (hi) (type))`
     fn amrex_box(&mut self) -> std::result::Result<AmrexBox, String> {
         self.expect(b'(')?;
+        let at = self.i;
         let lo = self.intvect()?;
         let hi = self.intvect()?;
         let typ = self.intvect()?;
         self.expect(b')')?;
+        // Keeps box arithmetic (sizes, ghost cells, shifts) far from overflow.
+        if lo.iter().chain(&hi).any(|v| v.abs() > MAX_COORD) {
+            return Err(format!("box at column {} has a corner beyond +-2^48: {lo:?} {hi:?}", at + 1));
+        }
         Ok(AmrexBox { lo, hi, typ })
     }
 
@@ -777,8 +795,8 @@ fn read_cell_h(dir: &Path, hdr: &PlotHeader, hl: &HeaderLevel) -> Result<MultiFa
             c.intvect().map_err(|e| r.err(n, format!("the ghost width: {e}")))?
         }
     };
-    if ngrow.iter().any(|&v| v < 0) {
-        return Err(r.err(n, format!("negative ghost width {ngrow:?}")));
+    if ngrow.iter().any(|&v| !(0..=1024).contains(&v)) {
+        return Err(r.err(n, format!("ghost width {ngrow:?}; expected 0..=1024 cells")));
     }
     let (n, open) = r.next("the box array's `(n 0` line")?;
     let count = {

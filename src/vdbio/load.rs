@@ -8,6 +8,7 @@ use anyhow::{bail, Context};
 use openvdb_sys::{MetaValue, VdbFile};
 
 use super::layout::{StoredHierarchy, FORMAT_NAME, FORMAT_VERSION, HIERARCHY_KEY};
+use crate::amr::limits::check_memory;
 use crate::amr::{Field, FieldInfo, Hierarchy, Level, Selection};
 
 /// Opens `path` and parses its hierarchy record.
@@ -23,17 +24,79 @@ pub fn read_layout(path: &Path) -> anyhow::Result<(VdbFile, StoredHierarchy)> {
             file.grid_names().join(", ")
         ),
     };
-    let stored: StoredHierarchy = serde_json::from_str(&json)
-        .with_context(|| format!("{}: metadata \"{HIERARCHY_KEY}\" is not a valid hierarchy record", path.display()))?;
+    let stored = parse_record(&json, path)?;
+    Ok((file, stored))
+}
+
+/// Parses and checks a hierarchy record (the JSON under
+/// [`HIERARCHY_KEY`]) before any grid is read: the format and version, the
+/// structure (domain, ratios, boxes inside the domain, no overlap, nesting),
+/// each level's cell size against the domain, its index offset against
+/// OpenVDB's 32-bit indices, a grid name per (field, level), and finite
+/// world mapping. `path` names the file in errors.
+pub fn parse_record(json: &str, path: &Path) -> anyhow::Result<StoredHierarchy> {
+    let p = path.display();
+    let stored: StoredHierarchy = serde_json::from_str(json)
+        .with_context(|| format!("{p}: metadata \"{HIERARCHY_KEY}\" is not a valid hierarchy record"))?;
     if stored.format != FORMAT_NAME || stored.version > FORMAT_VERSION {
         bail!(
-            "{}: hierarchy record is {} version {}; this amrcast reads {FORMAT_NAME} up to version {FORMAT_VERSION}",
-            path.display(),
+            "{p}: hierarchy record is {} version {}; this amrcast reads {FORMAT_NAME} up to version {FORMAT_VERSION}",
             stored.format,
             stored.version
         );
     }
-    Ok((file, stored))
+    let w = &stored.world;
+    if !(w.scale.is_finite() && w.scale > 0.0 && w.offset.iter().all(|v| v.is_finite())) {
+        bail!("{p}: hierarchy record: world = {w:?}; expected a positive finite scale and a finite offset");
+    }
+    let h = structure(&stored, stored.levels.len());
+    h.validate().with_context(|| format!("{p}: hierarchy record: invalid AMR hierarchy"))?;
+    for (l, sl) in stored.levels.iter().enumerate() {
+        let want = h.cell_size(l);
+        // False for NaN, so a NaN cell size is refused too.
+        let close = |a: usize| ((sl.cell_size[a] - want[a]) / want[a]).abs() <= 1e-9;
+        if (0..3).any(|a| !close(a)) {
+            bail!(
+                "{p}: hierarchy record: levels[{l}].cell_size = {:?}, but the domain and ratios give {want:?}",
+                sl.cell_size
+            );
+        }
+        let fits = |v: i64, o: i64| v.checked_sub(o).is_some_and(|d| i32::try_from(d).is_ok());
+        for (i, b) in sl.boxes.iter().enumerate() {
+            let hi = b.hi();
+            if (0..3).any(|a| !fits(b.lo[a], sl.index_offset[a]) || !fits(hi[a], sl.index_offset[a])) {
+                bail!(
+                    "{p}: hierarchy record: levels[{l}] box {i} {b} minus index_offset {:?} does not fit \
+                     OpenVDB's 32-bit indices",
+                    sl.index_offset
+                );
+            }
+        }
+    }
+    for f in &stored.fields {
+        if f.grids.len() != stored.levels.len() {
+            bail!(
+                "{p}: hierarchy record: field \"{}\" lists {} grids for {} levels",
+                f.name,
+                f.grids.len(),
+                stored.levels.len()
+            );
+        }
+    }
+    Ok(stored)
+}
+
+/// The record's first `nlevels` levels as a hierarchy without fields.
+fn structure(stored: &StoredHierarchy, nlevels: usize) -> Hierarchy {
+    Hierarchy {
+        domain_left: stored.domain_left,
+        domain_right: stored.domain_right,
+        domain_dims: stored.domain_dims,
+        length_unit: stored.length_unit.clone(),
+        levels: stored.levels[..nlevels].iter().map(|l| Level { ratio: l.ratio, boxes: l.boxes.clone() }).collect(),
+        fields: Vec::new(),
+        source: stored.source.clone(),
+    }
 }
 
 /// Rebuilds the hierarchy stored in `path`, with only the selected fields
@@ -46,8 +109,17 @@ pub fn load_vdb(path: &Path, sel: &Selection) -> anyhow::Result<Hierarchy> {
         Some(m) => (m + 1).min(stored.levels.len()),
         None => stored.levels.len(),
     };
-    let levels: Vec<Level> =
-        stored.levels[..nlevels].iter().map(|l| Level { ratio: l.ratio, boxes: l.boxes.clone() }).collect();
+    let levels = structure(&stored, nlevels).levels;
+    let cells: u64 = levels.iter().flat_map(|l| &l.boxes).map(|b| b.cells()).sum();
+    check_memory(
+        cells as u128 * wanted.len() as u128 * 4,
+        format_args!(
+            "{}: the hierarchy record's levels 0..={} ({cells} cells) x {} fields of 4-byte values",
+            path.display(),
+            nlevels.saturating_sub(1),
+            wanted.len()
+        ),
+    )?;
 
     let mut fields = Vec::with_capacity(wanted.len());
     for name in &wanted {

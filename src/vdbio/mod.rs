@@ -17,5 +17,5 @@ mod load;
 mod write;
 
 pub use layout::{grid_name, StoredField, StoredHierarchy, StoredLevel, WorldMap, HIERARCHY_KEY};
-pub use load::{load_vdb, read_layout};
+pub use load::{load_vdb, parse_record, read_layout};
 pub use write::{describe, write_vdb, WriteOptions, WriteReport};

@@ -1,0 +1,69 @@
+//! Ctrl-C (SIGINT) as a request to stop cleanly: `amrcast render` installs
+//! the handler, the frame loop ([`crate::sequence::run`]) checks
+//! [`requested`] between frames and the render loop once per row band, the
+//! frame in progress is dropped (its temporary file removed) and the run
+//! ends with [`Interrupted`], which `main` turns into exit code 130 and a
+//! message saying how many frames are complete and how to resume.
+//!
+//! A second Ctrl-C ends the process at once (exit code 130); frames are
+//! written to temporary names and renamed, so even then no half frame is
+//! left under a frame's name, and a rerun removes the temporary file.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
+
+/// Exit code of a run stopped by SIGINT (128 + 2, as shells report it).
+pub const EXIT_CODE: u8 = 130;
+
+static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+
+/// Installs the SIGINT handler (once; later calls do nothing).
+pub fn install() -> anyhow::Result<()> {
+    if FLAG.get().is_some() {
+        return Ok(());
+    }
+    let flag = Arc::new(AtomicBool::new(false));
+    use signal_hook::consts::SIGINT;
+    // The conditional shutdown must be registered first: it sees the flag
+    // still false on the first Ctrl-C and true on the second.
+    signal_hook::flag::register_conditional_shutdown(SIGINT, EXIT_CODE as i32, flag.clone())
+        .map_err(|e| anyhow::anyhow!("cannot install the SIGINT handler: {e}"))?;
+    signal_hook::flag::register(SIGINT, flag.clone())
+        .map_err(|e| anyhow::anyhow!("cannot install the SIGINT handler: {e}"))?;
+    let _ = FLAG.set(flag);
+    Ok(())
+}
+
+/// Whether SIGINT arrived since [`install`] (false when not installed).
+pub fn requested() -> bool {
+    FLAG.get().is_some_and(|f| f.load(Ordering::Relaxed))
+}
+
+/// The error a run stopped by SIGINT ends with.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Interrupted {
+    /// Frames completed by this run.
+    pub completed: usize,
+    /// Frames this run was asked to render (already complete ones excluded).
+    pub total: usize,
+    /// Frames that were complete before the run (skipped).
+    pub skipped: usize,
+    /// The command line to rerun.
+    pub resume: String,
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "interrupted: {} of {} frames completed{}; the frame in progress was discarded. \
+             Resume with `{}` (complete frames are skipped)",
+            self.completed,
+            self.total,
+            if self.skipped > 0 { format!(" ({} were complete before)", self.skipped) } else { String::new() },
+            self.resume
+        )
+    }
+}
+
+impl std::error::Error for Interrupted {}
