@@ -37,6 +37,8 @@ fn fails_with(o: &Output, want: &[&str]) -> String {
     assert_eq!(o.status.code(), Some(1), "expected exit code 1 (an error, not a panic); stderr:\n{e}");
     assert!(!e.contains("panicked"), "panicked:\n{e}");
     assert!(e.starts_with("amrcast: error: "), "{e}");
+    // A message, not a dump of what a corrupt file held.
+    assert!(e.len() < 4000, "a {}-byte message: {}...", e.len(), &e[..e.len().min(300)]);
     for w in want {
         assert!(e.contains(w), "expected {w:?} in:\n{e}");
     }
@@ -641,7 +643,7 @@ fn full_disk_fails_cleanly_without_leftovers() {
     // convert onto the full disk.
     let target = out.join("g.vdb");
     let o = amrcast(&["convert", "synthetic:gauss:16", "-o", s(&target), "--quiet", "--compression", "none"]);
-    let e = fails_with(&o, &["g.vdb"]);
+    let e = fails_with(&o, &["verifying", "g.vdb (it reads back wrong: a full disk?)"]);
     println!("convert on a full tmpfs: {}", e.trim());
     assert_eq!(files(&out), Vec::<String>::new(), "no partial .vdb");
     // A plotfile onto the full disk (the library writer, atomic too).

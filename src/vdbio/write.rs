@@ -108,7 +108,8 @@ pub fn write_vdb(h: &Hierarchy, path: &Path, opts: &WriteOptions) -> anyhow::Res
         .with_context(|| format!("writing {}", path.display()))?;
     // Read the header back: a short write (full disk) shows up here rather
     // than in the next program that opens the file.
-    let check = VdbFile::open(target.path(), true).with_context(|| format!("verifying {}", path.display()))?;
+    let check = VdbFile::open(target.path(), true)
+        .with_context(|| format!("verifying {} (it reads back wrong: a full disk?)", path.display()))?;
     if check.grid_names().len() != grids.len() {
         bail!("{}: wrote {} grids but {} read back", path.display(), grids.len(), check.grid_names().len());
     }

@@ -30,14 +30,39 @@ impl Error {
     /// The error left by the last failed shim call on this thread.
     pub(crate) fn last(op: impl Into<String>, code: i32) -> Self {
         let msg = unsafe { CStr::from_ptr(crate::ffi::avdb_last_error()) };
-        let msg = msg.to_string_lossy();
-        let msg = if msg.is_empty() { "failed".to_string() } else { msg.into_owned() };
+        let msg = tidy(msg.to_bytes());
+        let msg = if msg.is_empty() { "failed".to_string() } else { msg };
         Error::new(op, msg, code)
     }
 
     pub fn is_not_found(&self) -> bool {
         self.code == crate::ffi::AVDB_NOT_FOUND as i32
     }
+}
+
+/// Longest exception message kept (bytes).
+const MAX_MESSAGE: usize = 500;
+
+/// OpenVDB quotes what it read in some messages (a grid type, a map name);
+/// from a truncated or corrupt file that can be a gigabyte of junk, so runs
+/// of whitespace and control bytes become one space and the message is cut
+/// at [`MAX_MESSAGE`] bytes.
+fn tidy(msg: &[u8]) -> String {
+    let mut out = Vec::with_capacity(msg.len().min(MAX_MESSAGE + 3));
+    for &b in msg {
+        if b.is_ascii_whitespace() || b.is_ascii_control() {
+            if out.last().is_some_and(|&l| l != b' ') {
+                out.push(b' ');
+            }
+        } else {
+            out.push(b);
+        }
+        if out.len() >= MAX_MESSAGE {
+            out.extend_from_slice(b"...");
+            break;
+        }
+    }
+    String::from_utf8_lossy(&out).trim_end().to_string()
 }
 
 /// Turns a shim status into a `Result`.
@@ -61,4 +86,16 @@ pub(crate) fn take_string(p: *mut std::os::raw::c_char) -> Option<String> {
 
 pub(crate) fn cstring(s: &str, what: &str) -> Result<std::ffi::CString> {
     std::ffi::CString::new(s).map_err(|_| Error::new(what, format!("{s:?} contains a NUL byte"), 1))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn junk_in_messages_is_squeezed_and_cut() {
+        let mut m = b"Cannot read grid. Grid type ".to_vec();
+        m.extend(std::iter::repeat_n(b' ', 1 << 20));
+        m.extend_from_slice(b"is not registered.");
+        assert_eq!(super::tidy(&m), "Cannot read grid. Grid type is not registered.");
+        assert_eq!(super::tidy(&[b'x'; 2000]).len(), super::MAX_MESSAGE + 3);
+    }
 }
