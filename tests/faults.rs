@@ -15,7 +15,6 @@ mod common;
 #[path = "../fuzz/gdf_write.rs"]
 mod gdf_write;
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -816,10 +815,15 @@ fn second_sigint_ends_at_once() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(500));
+    // The output directory appears after the handler is installed (with the
+    // pre-pass sidecar), so the first SIGINT is not the default action.
+    let t0 = Instant::now();
+    while !d.path().join("out").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(120), "the run never started");
+        std::thread::sleep(Duration::from_millis(5));
+    }
     sigint(child.id());
     sigint(child.id());
     let st = child.wait().unwrap();
     assert_eq!(st.code(), Some(130), "{st}");
-    let _ = std::io::stdout().flush();
 }
