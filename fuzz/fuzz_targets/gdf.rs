@@ -90,7 +90,7 @@ fuzz_target!(|inp: Input| {
             let shape = match dd.kind % 4 {
                 0 => d.to_vec(),
                 1 => vec![d[2], d[1], d[0]],
-                2 => vec![d.iter().product()],
+                2 => vec![d.iter().try_fold(1usize, |a, &v| a.checked_mul(v)).unwrap_or(usize::MAX)],
                 _ => dd.shape.iter().take(4).map(|&v| v as usize).collect(),
             };
             let n = shape.iter().try_fold(1usize, |a, &v| a.checked_mul(v)).unwrap_or(usize::MAX);
