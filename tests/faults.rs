@@ -686,7 +686,8 @@ fn read_only_output_directory_fails_cleanly() {
 // SIGINT
 
 fn sigint(pid: u32) {
-    let st = Command::new("kill").args(["-INT", &pid.to_string()]).status().expect("cannot run kill");
+    // The shell's builtin kill: no dependency on procps.
+    let st = Command::new("sh").args(["-c", &format!("kill -INT {pid}")]).status().expect("cannot run sh");
     assert!(st.success(), "kill -INT {pid} failed");
 }
 
