@@ -11,6 +11,7 @@ pub mod bricks;
 pub mod camera;
 pub mod dist;
 pub mod integrate;
+pub mod interrupt;
 pub mod kdtree;
 pub mod output;
 pub mod progress;

@@ -111,6 +111,10 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<amrcast::interrupt::Interrupted>().is_some() => {
+            eprintln!("amrcast: {e:#}");
+            ExitCode::from(amrcast::interrupt::EXIT_CODE)
+        }
         Err(e) => {
             eprintln!("amrcast: error: {e:#}");
             ExitCode::FAILURE
@@ -198,6 +202,7 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
     use amrcast::sequence::{parse_bytes, parse_shard, run, shard_from_env, RunOptions};
 
     let RenderArgs { scene: path, frames, shard, force, memory, quiet, mpi_decomposition, mpi_composite } = args;
+    amrcast::interrupt::install()?;
     let frames = frames.map(|f| parse_frames(&f).context("--frames")).transpose()?;
     let shard = match shard {
         Some(s) => Some(parse_shard(&s).context("--shard")?),
@@ -296,12 +301,15 @@ fn info(input: &str, json: bool, all_boxes: bool) -> anyhow::Result<()> {
         let h = source::load(input, &Selection::all())?;
         (vdbio::describe(&h), "read directly".to_string())
     };
-    if json {
-        println!("{}", serde_json::to_string_pretty(&stored).context("serialising the hierarchy")?);
-        return Ok(());
-    }
-    print!("{}", render_info(input, &header, &stored, all_boxes));
-    Ok(())
+    let text = if json {
+        serde_json::to_string_pretty(&stored).context("serialising the hierarchy")? + "\n"
+    } else {
+        render_info(input, &header, &stored, all_boxes)
+    };
+    // Not print!: a full or closed stdout is an error, not a panic.
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes()).and_then(|_| out.flush()).context("cannot write to standard output")
 }
 
 fn render_info(input: &str, header: &str, s: &StoredHierarchy, all_boxes: bool) -> String {

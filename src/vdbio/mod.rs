@@ -19,5 +19,5 @@ mod write;
 
 pub use cells::{OpenGrids, VdbCells};
 pub use layout::{grid_name, StoredField, StoredHierarchy, StoredLevel, WorldMap, HIERARCHY_KEY};
-pub use load::{load_vdb, read_layout};
+pub use load::{load_vdb, parse_record, read_layout};
 pub use write::{describe, write_vdb, WriteOptions, WriteReport};
