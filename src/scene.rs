@@ -950,8 +950,11 @@ path = "x.exr"
             .unwrap();
         let e = format!("{:#}", s.camera("main", ([0.0; 3], [1.0; 3])).unwrap_err());
         assert!(e.contains("[camera.main]") && e.contains("same point"), "{e}");
-        let s = Scene::parse(&GOOD.replace("resolution = [4, 4]", "resolution = [0, 4]"), Path::new("s.toml")).unwrap();
-        assert!(format!("{:#}", s.camera("main", ([0.0; 3], [1.0; 3])).unwrap_err()).contains("resolution"));
+        // A zero resolution is refused when the scene is read, at its line.
+        let e = Scene::parse(&GOOD.replace("resolution = [4, 4]", "resolution = [0, 4]"), Path::new("s.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 13") && e.contains("resolution = [0, 4]"), "{e}");
         let s =
             Scene::parse(&GOOD.replace("[camera.main]", "[camera.main]\nup = [0.0, 0.0, 5.0]"), Path::new("s.toml"))
                 .unwrap();
