@@ -13,8 +13,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use openvdb_sys::{FloatGrid, VdbFile};
 
-use super::load::read_layout;
-use crate::amr::{Hierarchy, IndexBox, Level, Selection};
+use super::load::{check_voxel_size, read_layout, structure};
+use crate::amr::{Hierarchy, IndexBox, Selection};
 use crate::reconstruct::CellSource;
 
 /// One field of a `.vdb`, its levels up to the selection's maximum.
@@ -52,25 +52,10 @@ impl VdbCells {
             let meta = file
                 .read_grid_metadata(name)
                 .with_context(|| format!("{}: field \"{field}\" level {l}", path.display()))?;
-            let want = sl.cell_size.map(|h| h * stored.world.scale);
-            let got = meta.voxel_size()?;
-            if (0..3).any(|a| ((got[a] - want[a]) / want[a]).abs() > 1e-9) {
-                bail!(
-                    "{}: grid \"{name}\" has voxel size {got:?} but the hierarchy record says {want:?}",
-                    path.display()
-                );
-            }
+            check_voxel_size(path, name, meta.voxel_size()?, sl.cell_size.map(|h| h * stored.world.scale))?;
             grids.push((name.clone(), sl.index_offset));
         }
-        let geometry = Hierarchy {
-            domain_left: stored.domain_left,
-            domain_right: stored.domain_right,
-            domain_dims: stored.domain_dims,
-            length_unit: stored.length_unit.clone(),
-            levels: stored.levels[..nlevels].iter().map(|l| Level { ratio: l.ratio, boxes: l.boxes.clone() }).collect(),
-            fields: Vec::new(),
-            source: stored.source.clone(),
-        };
+        let geometry = structure(&stored, nlevels);
         geometry.validate().with_context(|| format!("{}: stored hierarchy is invalid", path.display()))?;
         drop(file);
         Ok((geometry, VdbCells { path: path.to_path_buf(), grids }))

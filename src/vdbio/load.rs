@@ -87,7 +87,7 @@ pub fn parse_record(json: &str, path: &Path) -> anyhow::Result<StoredHierarchy> 
 }
 
 /// The record's first `nlevels` levels as a hierarchy without fields.
-fn structure(stored: &StoredHierarchy, nlevels: usize) -> Hierarchy {
+pub(super) fn structure(stored: &StoredHierarchy, nlevels: usize) -> Hierarchy {
     Hierarchy {
         domain_left: stored.domain_left,
         domain_right: stored.domain_right,
@@ -97,6 +97,15 @@ fn structure(stored: &StoredHierarchy, nlevels: usize) -> Hierarchy {
         fields: Vec::new(),
         source: stored.source.clone(),
     }
+}
+
+/// Refuses a grid whose voxel size is not the record's cell size (in world
+/// units) for its level.
+pub(super) fn check_voxel_size(path: &Path, grid: &str, got: [f64; 3], want: [f64; 3]) -> anyhow::Result<()> {
+    if (0..3).any(|a| ((got[a] - want[a]) / want[a]).abs() > 1e-9) {
+        bail!("{}: grid \"{grid}\" has voxel size {got:?} but the hierarchy record says {want:?}", path.display());
+    }
+    Ok(())
 }
 
 /// Rebuilds the hierarchy stored in `path`, with only the selected fields
@@ -132,14 +141,7 @@ pub fn load_vdb(path: &Path, sel: &Selection) -> anyhow::Result<Hierarchy> {
             let gname = &sf.grids[l];
             let grid =
                 file.read_grid(gname).with_context(|| format!("{}: field \"{name}\" level {l}", path.display()))?;
-            let want = sl.cell_size.map(|h| h * stored.world.scale);
-            let got = grid.voxel_size()?;
-            if (0..3).any(|a| ((got[a] - want[a]) / want[a]).abs() > 1e-9) {
-                bail!(
-                    "{}: grid \"{gname}\" has voxel size {got:?} but the hierarchy record says {want:?}",
-                    path.display()
-                );
-            }
+            check_voxel_size(path, gname, grid.voxel_size()?, sl.cell_size.map(|h| h * stored.world.scale))?;
             let mut boxes = Vec::with_capacity(sl.boxes.len());
             for b in &sl.boxes {
                 let lo = [0, 1, 2].map(|a| (b.lo[a] - sl.index_offset[a]) as i32);
