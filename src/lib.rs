@@ -6,21 +6,14 @@
 //! [`source`] opens any supported input by name.
 
 pub mod amr;
+pub mod app;
 pub mod atomic;
-pub mod bricks;
 pub mod camera;
 pub mod dist;
-pub mod integrate;
-pub mod interrupt;
-pub mod kdtree;
 pub mod output;
-pub mod progress;
-pub mod reconstruct;
 pub mod render;
 pub mod scene;
-pub mod sequence;
 pub mod source;
 pub mod transfer;
 pub mod usd;
 pub mod vdbio;
-pub mod volume;

@@ -111,9 +111,9 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) if e.downcast_ref::<amrcast::interrupt::Interrupted>().is_some() => {
+        Err(e) if e.downcast_ref::<amrcast::app::interrupt::Interrupted>().is_some() => {
             eprintln!("amrcast: {e:#}");
-            ExitCode::from(amrcast::interrupt::EXIT_CODE)
+            ExitCode::from(amrcast::app::interrupt::EXIT_CODE)
         }
         Err(e) => {
             eprintln!("amrcast: error: {e:#}");
@@ -198,11 +198,11 @@ enum Composite {
 }
 
 fn render(args: RenderArgs) -> anyhow::Result<()> {
+    use amrcast::app::sequence::{parse_bytes, parse_shard, run, shard_from_env, RunOptions};
     use amrcast::scene::{parse_frames, Scene};
-    use amrcast::sequence::{parse_bytes, parse_shard, run, shard_from_env, RunOptions};
 
     let RenderArgs { scene: path, frames, shard, force, memory, quiet, mpi_decomposition, mpi_composite } = args;
-    amrcast::interrupt::install()?;
+    amrcast::app::interrupt::install()?;
     let frames = frames.map(|f| parse_frames(&f).context("--frames")).transpose()?;
     let shard = match shard {
         Some(s) => Some(parse_shard(&s).context("--shard")?),
@@ -263,20 +263,20 @@ fn export_usd(
 #[cfg(feature = "mpi")]
 fn render_mpi(
     path: &std::path::Path,
-    opts: &amrcast::sequence::RunOptions,
+    opts: &amrcast::app::sequence::RunOptions,
     d: amrcast::dist::Decomposition,
     method: amrcast::dist::composite::Method,
-) -> anyhow::Result<Option<amrcast::sequence::Summary>> {
+) -> anyhow::Result<Option<amrcast::app::sequence::Summary>> {
     amrcast::dist::mpi::render(path, opts, d, method)
 }
 
 #[cfg(not(feature = "mpi"))]
 fn render_mpi(
     _: &std::path::Path,
-    _: &amrcast::sequence::RunOptions,
+    _: &amrcast::app::sequence::RunOptions,
     _: amrcast::dist::Decomposition,
     _: amrcast::dist::composite::Method,
-) -> anyhow::Result<Option<amrcast::sequence::Summary>> {
+) -> anyhow::Result<Option<amrcast::app::sequence::Summary>> {
     anyhow::bail!("--mpi-decomposition: this amrcast was built without MPI (build with `--features mpi`, docs/mpi.md)")
 }
 

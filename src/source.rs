@@ -85,9 +85,9 @@ pub fn fields(input: &str) -> anyhow::Result<Vec<FieldInfo>> {
 
 /// A brick source for `field` of `input`: a `.vdb` is read region by region
 /// as bricks are built; other inputs are loaded into memory first.
-pub fn bricks(input: &str, field: &str, sel: &Selection) -> anyhow::Result<crate::bricks::BrickSource> {
+pub fn bricks(input: &str, field: &str, sel: &Selection) -> anyhow::Result<crate::render::bricks::BrickSource> {
     match kind_of(input)? {
-        InputKind::Vdb => crate::bricks::BrickSource::vdb(Path::new(input), field, sel),
-        _ => crate::bricks::BrickSource::in_memory(load(input, sel)?, field),
+        InputKind::Vdb => crate::render::bricks::BrickSource::vdb(Path::new(input), field, sel),
+        _ => crate::render::bricks::BrickSource::in_memory(load(input, sel)?, field),
     }
 }

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use amrcast::amr::{synthetic, Hierarchy, IndexBox, Level, Selection};
 use amrcast::camera::{Camera, Fisheye, Frame, Lens, Perspective};
-use amrcast::integrate::Integrator;
+use amrcast::render::integrate::Integrator;
 use amrcast::render::{prepare, render};
 use amrcast::scene::Scene;
 use amrcast::transfer::{TransferFunction, TransferSpec};

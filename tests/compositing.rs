@@ -8,9 +8,9 @@ use std::process::Command;
 
 use amrcast::amr::{synthetic, Selection};
 use amrcast::camera::{Camera, Frame, Lens, Planar};
-use amrcast::integrate::Integrator;
 use amrcast::output::normalize::luminance;
 use amrcast::output::read_exr_rgba;
+use amrcast::render::integrate::Integrator;
 use amrcast::render::{prepare, render_with, AovRequest};
 use amrcast::transfer::{TransferFunction, TransferSpec};
 use common::*;

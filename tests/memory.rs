@@ -2,13 +2,13 @@
 //! a budget give the image of the resident render, bit for bit.
 
 use amrcast::amr::{synthetic, Selection};
-use amrcast::bricks::BrickSource;
 use amrcast::camera::{Camera, Frame, Lens, Perspective, Planar};
-use amrcast::integrate::Integrator;
+use amrcast::render::bricks::BrickSource;
+use amrcast::render::integrate::Integrator;
+use amrcast::render::volume::{Volume, VolumeOptions};
 use amrcast::render::{prepare, render_with, AovRequest};
 use amrcast::transfer::{TransferFunction, TransferSpec};
 use amrcast::vdbio::{write_vdb, WriteOptions};
-use amrcast::volume::{Volume, VolumeOptions};
 
 fn tf() -> TransferFunction {
     let spec: TransferSpec = toml::from_str(

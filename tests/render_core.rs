@@ -6,9 +6,9 @@ mod common;
 
 use amrcast::amr::{synthetic, Hierarchy, IndexBox, Level, Selection};
 use amrcast::camera::{Camera, Frame, Lens, Perspective, Planar};
-use amrcast::integrate::{Integrator, Volume};
-use amrcast::kdtree::{KdTree, View};
+use amrcast::render::kdtree::{KdTree, View};
 use amrcast::render::{prepare, render};
+use amrcast::render::{Integrator, Volume};
 use amrcast::transfer::{TransferFunction, TransferSpec};
 
 fn tf(toml_text: &str) -> TransferFunction {
@@ -140,7 +140,7 @@ fn check_tree(h: &Hierarchy) {
     let sum: f64 = b.iter().map(|x| vol(x.left_edge, x.right_edge)).sum();
     assert!(rel(sum, dom) < 1e-12, "leaves must tile the domain: {sum} vs {dom}");
     let finest = h.levels.len() - 1;
-    let gl = |x: &amrcast::kdtree::Brick| x.region;
+    let gl = |x: &amrcast::render::kdtree::Brick| x.region;
     for (i, x) in b.iter().enumerate() {
         // Covered by its box, single resolution, nothing finer inside.
         let r = h.refinement(finest) / h.refinement(x.level);

@@ -34,7 +34,7 @@ pub mod stereo;
 
 use anyhow::{bail, ensure};
 
-use crate::kdtree::View;
+use crate::render::kdtree::View;
 
 pub type V3 = [f64; 3];
 

@@ -18,7 +18,7 @@
 
 use std::ops::Range;
 
-use crate::integrate::RayResult;
+use crate::render::integrate::RayResult;
 
 /// `front` over `back`, premultiplied: colour `c_f + e^(−τ_f)·c_b`, optical
 /// depth `τ_f + τ_b`, samples added.

@@ -10,8 +10,8 @@ pub mod composite;
 pub mod mpi;
 
 use crate::camera::Camera;
-use crate::integrate::{Integrator, RayResult, Volume};
-use crate::kdtree::{KdTree, View};
+use crate::render::kdtree::{KdTree, View};
+use crate::render::{Integrator, RayResult, Volume};
 use composite::{Method, Schedule};
 
 /// How the work of a render is shared among ranks.

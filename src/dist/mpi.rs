@@ -15,15 +15,15 @@ use anyhow::{bail, Context};
 use super::composite::{composite_into, pack, unpack, Method, Schedule, PIXEL_F64S};
 use super::{Decomposition, Subtrees};
 use crate::amr::Selection;
+use crate::app::sequence::{run, run_with, RunOptions, Summary, ViewRenderer};
 use crate::camera::Camera;
-use crate::integrate::{Integrator, RayResult, Volume};
-use crate::kdtree::KdTree;
 use crate::output::Image;
+use crate::render::kdtree::KdTree;
+use crate::render::volume::VolumeOptions;
 use crate::render::{depth_tau, finish, trace_part, AovRequest, RenderStats};
+use crate::render::{Integrator, RayResult, Volume};
 use crate::scene::{Bounds, Scene};
-use crate::sequence::{run, run_with, RunOptions, Summary, ViewRenderer};
 use crate::transfer::TransferFunction;
-use crate::volume::VolumeOptions;
 
 /// Test hook: `AMRCAST_TEST_FAIL_RANK=K` makes rank K fail to open its
 /// volume with an I/O-like error, `K:panic` makes it panic there

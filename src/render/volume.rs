@@ -5,8 +5,8 @@
 use rayon::prelude::*;
 
 use crate::amr::Hierarchy;
-use crate::bricks::{BrickSource, BuiltBrick};
-use crate::kdtree::{KdTree, View};
+use crate::render::bricks::{BrickSource, BuiltBrick};
+use crate::render::kdtree::{KdTree, View};
 use crate::transfer::TransferFunction;
 
 pub struct Volume {
@@ -155,7 +155,7 @@ pub fn prepare(h: &Hierarchy, field: &str, tf: TransferFunction) -> anyhow::Resu
 /// As [`prepare`], optionally keeping bricks the transfer function maps to
 /// nothing.
 pub fn prepare_with(h: &Hierarchy, field: &str, tf: TransferFunction, keep_empty: bool) -> anyhow::Result<Volume> {
-    use crate::reconstruct::{HierarchyCells, Reconstructor};
+    use crate::render::reconstruct::{HierarchyCells, Reconstructor};
     let mut vol = Volume::empty_shell(h, tf);
     let cells = HierarchyCells::new(h, field)?;
     let tf = &vol.transfer;
@@ -167,7 +167,7 @@ pub fn prepare_with(h: &Hierarchy, field: &str, tf: TransferFunction, keep_empty
         .par_iter()
         .map(|b| {
             let vb = r.brick(b.level, b.box_index, b.cells)?;
-            Ok(crate::bricks::keep(vb, tf, keep_empty))
+            Ok(crate::render::bricks::keep(vb, tf, keep_empty))
         })
         .collect::<anyhow::Result<_>>()?;
     vol.bricks = built;

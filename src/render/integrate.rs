@@ -21,8 +21,8 @@
 //! Early termination: the ray stops once T < `min_transmittance` (default
 //! 1e-4); what it leaves out is at most that fraction of what lies behind.
 
-use crate::bricks::BuiltBrick;
 use crate::camera::Ray;
+use crate::render::bricks::BuiltBrick;
 
 /// Integration settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -94,7 +94,7 @@ fn segment(kappa: f64, delta: f64) -> (f64, f64) {
     }
 }
 
-pub use crate::volume::Volume;
+use super::volume::Volume;
 
 impl Volume {
     /// The part of `[t0, t1]` inside the domain box (faces included, so rays

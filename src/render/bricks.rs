@@ -18,8 +18,8 @@ use anyhow::Context;
 use rayon::prelude::*;
 
 use crate::amr::{Hierarchy, IndexBox, Selection};
-use crate::kdtree::{Brick, KdTree};
-use crate::reconstruct::{CellSource, HierarchyCells, Reconstructor, VertexBox};
+use crate::render::kdtree::{Brick, KdTree};
+use crate::render::reconstruct::{CellSource, HierarchyCells, Reconstructor, VertexBox};
 use crate::transfer::TransferFunction;
 use crate::vdbio::VdbCells;
 

@@ -13,22 +13,22 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 
 use crate::amr::Selection;
+use crate::app::progress::Progress;
 use crate::atomic::TempTarget;
 use crate::camera::Camera;
-use crate::integrate::Integrator;
-use crate::integrate::Volume;
-use crate::integrate::DEFAULT_DEPTH_OPACITY;
 use crate::output::normalize::{
     frame_stats, scale_for, sequence_scales, FrameStats, Metering, NormMode, Sidecar, SidecarFrame, DEFAULT_PERCENTILE,
     DEFAULT_SMOOTHING,
 };
 use crate::output::{write_exr, write_exr_stereo, AttrValue, Compression, ExrOptions, Image, PixelType, STEREO_VIEWS};
-use crate::progress::Progress;
+use crate::render::integrate::Integrator;
+use crate::render::integrate::DEFAULT_DEPTH_OPACITY;
+use crate::render::volume::VolumeOptions;
+use crate::render::Volume;
 use crate::render::{render_with, AovRequest, RenderStats};
 use crate::scene::{AovKind, Bounds, CompressionKind, OutputSpec, PixelKind, Scene, Shot};
 use crate::source;
 use crate::transfer::TransferFunction;
-use crate::volume::VolumeOptions;
 
 /// Which part of the work this run does.
 #[derive(Debug, Clone, Default)]
@@ -381,10 +381,10 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         if let Some((i, n)) = opts.shard {
             resume += &format!(" --shard {i}/{n}");
         }
-        crate::interrupt::Interrupted { completed, total, skipped, resume }.into()
+        crate::app::interrupt::Interrupted { completed, total, skipped, resume }.into()
     };
     let domain = r.open(scene, opts.memory)?;
-    if crate::interrupt::requested() {
+    if crate::app::interrupt::requested() {
         return Err(stop(0));
     }
     let load_secs = t0.elapsed().as_secs_f64();
@@ -399,7 +399,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
                 scales.insert(job.output, BTreeMap::new());
                 continue;
             };
-            if crate::interrupt::requested() {
+            if crate::app::interrupt::requested() {
                 return Err(stop(0)); // the pre-pass was cut short: record nothing
             }
             let mut side = Sidecar::new(
@@ -421,7 +421,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
     let bar = Progress::new(!opts.quiet && many, todo.len() as u64, "frames");
     let mut warned = vec![false; scene.file.output.len()];
     for (done, job) in todo.iter().enumerate() {
-        if crate::interrupt::requested() {
+        if crate::app::interrupt::requested() {
             bar.finish();
             return Err(stop(done));
         }
@@ -482,7 +482,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
                 views.push(img);
             }
         }
-        if crate::interrupt::requested() {
+        if crate::app::interrupt::requested() {
             // Stopped inside the frame (the render loop skips the remaining
             // rows): nothing of it is written.
             bar.finish();

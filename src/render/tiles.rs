@@ -4,12 +4,10 @@
 
 use rayon::prelude::*;
 
+use crate::app::progress::Progress;
 use crate::camera::{Camera, Lens, Ray};
-use crate::integrate::{Integrator, RayResult, Volume};
 use crate::output::{Aov, Image};
-use crate::progress::Progress;
-
-pub use crate::volume::{prepare, prepare_with};
+use crate::render::{Integrator, RayResult, Volume};
 
 /// Statistics of a render.
 #[derive(Debug, Clone, Copy, Default)]
@@ -65,7 +63,7 @@ pub fn render_with(
         .zip(extra.par_chunks_mut(w * ROWS))
         .enumerate()
         .map(|(band, (px, ex))| {
-            if crate::interrupt::requested() {
+            if crate::app::interrupt::requested() {
                 return 0; // Ctrl-C: the caller discards this frame
             }
             let mut n = 0;
@@ -221,7 +219,7 @@ fn pass(
     cam: &Camera,
     it: &Integrator,
     depth_tau: f64,
-    data: &[crate::bricks::BuiltBrick],
+    data: &[crate::render::bricks::BuiltBrick],
     rays: &mut [RayResult],
     bar: &Progress,
 ) {

@@ -474,7 +474,7 @@ impl Reconstructor<'_> {
 mod tests {
     use super::*;
     use crate::amr::{synthetic, Selection};
-    use crate::kdtree::KdTree;
+    use crate::render::kdtree::KdTree;
 
     fn whole_boxes(r: &Reconstructor, h: &Hierarchy) -> Vec<Vec<VertexBox>> {
         (0..h.levels.len())

@@ -38,8 +38,8 @@ use serde::Deserialize;
 use crate::camera::path::{CameraPath, PathSpec, Pose};
 use crate::camera::stereo::{self, Interocular, Stereo, StereoMode};
 use crate::camera::{self, Camera, Equirect, Fisheye, Frame, Lens, Perspective, Planar};
-use crate::integrate::{Integrator, DEFAULT_MIN_TRANSMITTANCE, DEFAULT_STEP_DENSITY};
 use crate::output::normalize::{Metering, NormMode};
+use crate::render::integrate::{Integrator, DEFAULT_MIN_TRANSMITTANCE, DEFAULT_STEP_DENSITY};
 use crate::transfer::TransferSpec;
 use crate::usd;
 

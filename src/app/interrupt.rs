@@ -1,5 +1,5 @@
 //! Ctrl-C (SIGINT) as a request to stop cleanly: `amrcast render` installs
-//! the handler, the frame loop ([`crate::sequence::run`]) checks
+//! the handler, the frame loop ([`crate::app::sequence::run`]) checks
 //! [`requested`] between frames and the render loop once per row band, the
 //! frame in progress is dropped (its temporary file removed) and the run
 //! ends with [`Interrupted`], which `main` turns into exit code 130 and a

@@ -1,0 +1,20 @@
+//! The render core: from a hierarchy's cells to an image of one view.
+//!
+//! The data flow, one file each: [`kdtree`] cuts the hierarchy into
+//! single-resolution bricks and orders them front to back for a view;
+//! [`reconstruct`] computes a brick's seam-free vertex values; [`bricks`]
+//! decides which bricks are built and kept; [`volume`] ties tree, transfer
+//! function and brick data together; [`integrate`] marches one ray through
+//! the bricks (emission–absorption); [`tiles`] is the loop over the pixels of
+//! a camera into a film.
+
+pub mod bricks;
+pub mod integrate;
+pub mod kdtree;
+pub mod reconstruct;
+pub mod tiles;
+pub mod volume;
+
+pub use integrate::{Integrator, RayResult};
+pub use tiles::{depth_tau, finish, render, render_with, trace, trace_part, AovRequest, RenderStats, NO_DEPTH};
+pub use volume::{prepare, prepare_with, Volume, VolumeOptions};
