@@ -25,7 +25,7 @@ enum Command {
     /// (field, level) plus the hierarchy metadata.
     Convert {
         /// Input: a .gdf/.h5 file, a plotfile directory, or synthetic:NAME[:BASE]
-        /// (names: gauss, gauss4, linear, constant, deep).
+        /// (names: gauss, gauss4, linear, constant, deep, turbulence).
         input: String,
         /// Output .vdb path (written atomically).
         #[arg(short, long)]

@@ -9,6 +9,7 @@
 //! | `linear`   | 2 (2)            | density               | f = 1 + 2x + 3y + 4z: trilinear reconstruction is exact |
 //! | `constant` | 1                | density               | 1.0 everywhere: analytic integrals |
 //! | `deep`     | 20 (2 each)      | density               | cells of ~1e-7 of the domain: precision and transforms |
+//! | `turbulence` | 4 (2 each)     | density               | the demo: a log-normal random field in hundreds of clustered patches ([`super::turbulence`]) |
 //!
 //! Values are the analytic function at each cell centre (point sampled), on
 //! every level, including coarse cells under finer boxes.
@@ -25,6 +26,10 @@ pub const DATASETS: &[(&str, &str)] = &[
     ("linear", "2 levels (ratio 2), density = 1 + 2x + 3y + 4z"),
     ("constant", "1 level, density = 1"),
     ("deep", "20 levels (ratio 2) of 8^3-cell boxes zooming on one point"),
+    (
+        "turbulence",
+        "4 levels (ratio 2), log-normal power-law density clustered into many patches (N = 32: 0.6 M cells; N = 360: ~1e9)",
+    ),
 ];
 
 /// Centre of the Gaussian blob: off the cell grid on purpose.
@@ -70,6 +75,7 @@ pub fn generate(spec: &str, sel: &Selection) -> anyhow::Result<Hierarchy> {
         "linear" => linear(base.unwrap_or(16)),
         "constant" => constant(base.unwrap_or(16)),
         "deep" => deep(base.unwrap_or(8)),
+        "turbulence" => super::turbulence::generate(base.unwrap_or(super::turbulence::DEFAULT_N), sel.max_level)?,
         _ => bail!(
             "unknown synthetic dataset \"{name}\"; available: {}",
             DATASETS.iter().map(|d| d.0).collect::<Vec<_>>().join(", ")

@@ -1,0 +1,430 @@
+//! `synthetic:turbulence[:N]`: a log-normal density field with a power-law
+//! spectrum, refined where it is dense by Berger–Rigoutsos clustering into
+//! many patches per level, as an AMR code would have placed them.
+//!
+//! **The field.** `ln ρ = σ g − σ²/2` with σ = [`SIGMA`] and `g` a Gaussian
+//! random field of unit variance made of random Fourier modes (random-phase
+//! synthesis): [`MODES_PER_OCTAVE`] plane waves `a cos(k·x + φ)` per octave of
+//! wavenumber, `|k|/2π` log-uniform in `[2^o, 2^(o+1))` cycles per domain
+//! length, directions uniform on the sphere, phases uniform, amplitudes
+//! giving a 3-D power spectrum `P(k) ∝ k^(−n)` with n = [`SPECTRAL_INDEX`]
+//! (`a² ∝ k^(3−n)`, the power per octave). Sums of many random-phase modes
+//! are Gaussian (central limit); the spectrum is a power law by construction.
+//! Every number comes from a SplitMix64 stream seeded with [`SEED`], so the
+//! field is the same on every run, machine and thread count.
+//!
+//! **Levels sample one continuous field, band-limited to their resolution.**
+//! Level `l` (cells of `1/(N 2^l)`) sums the octaves up to `N 2^l / 4` cycles
+//! per length (wavelengths of ≥ 4 of its cells), evaluated at its cell
+//! centres: each finer level adds one octave of finer structure, and a coarse
+//! cell holds the smoothed field rather than an aliased point sample. The
+//! octaves are shared: the large-scale field is the same for every `N`.
+//!
+//! **The hierarchy.** Level 0 is `N³` cells in boxes of at most
+//! [`ROOT_BLOCK`]³. On each level `l < 3`, cells with `g >` [`THRESHOLDS`]`[l]`
+//! (dense gas) are flagged, the flags grown by [`BUFFER`] cell, and kept only
+//! where the level's boxes cover every cell within [`NESTING`] cell (proper
+//! nesting: a finer patch keeps one parent cell away from the parent level's
+//! edge, except at the domain boundary). Each parent box's flags are clustered
+//! ([`super::cluster`], efficiency [`CLUSTER`]) and the boxes refined by 2
+//! become the next level's patches (at most 32 cells a side). Four levels,
+//! ratio 2; about 20 N³ cells (`N = 32`: 0.6 M cells, ~600 boxes; N = 360:
+//! ~1e9 cells).
+//!
+//! Values are computed per box in parallel (rayon); each cell's value depends
+//! only on its level and index, never on how boxes are scheduled.
+
+use std::collections::HashMap;
+use std::f64::consts::{LN_2, TAU};
+
+use anyhow::bail;
+use rayon::prelude::*;
+
+use super::cluster::{cluster, ClusterParams, Flags};
+use super::limits;
+use super::{Field, FieldInfo, Hierarchy, IndexBox, Level};
+
+/// Level-0 cells per axis when the name gives none.
+pub const DEFAULT_N: i64 = 32;
+/// Levels (ratio 2 each).
+pub const LEVELS: usize = 4;
+/// Standard deviation of `ln ρ` (a Mach ~5 isothermal turbulence's width).
+pub const SIGMA: f64 = 1.5;
+/// `P(k) ∝ k^−n` of `g` (Kolmogorov's 11/3).
+pub const SPECTRAL_INDEX: f64 = 11.0 / 3.0;
+pub const MODES_PER_OCTAVE: usize = 32;
+pub const SEED: u64 = 0x7475_7262_756c_656e; // "turbulen"
+/// Refinement thresholds on `g` for levels 0, 1, 2 (ρ > e^(σ t − σ²/2)).
+pub const THRESHOLDS: [f32; LEVELS - 1] = [1.3, 1.9, 2.5];
+/// Largest side of a level-0 box.
+pub const ROOT_BLOCK: i64 = 16;
+/// Flags are grown by this many cells before clustering.
+pub const BUFFER: i64 = 1;
+/// Proper-nesting width, in parent cells.
+pub const NESTING: i64 = 1;
+/// Clustering knobs, in parent-level cells (patches of at most 32 cells).
+pub const CLUSTER: ClusterParams = ClusterParams { efficiency: 0.7, min_width: 2, max_width: 16 };
+
+/// SplitMix64 (Steele, Lea & Flood 2014): tiny, and ours, so the field never
+/// depends on a crate's version.
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1) with 53 random bits.
+    fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Mode {
+    k: [f64; 3],
+    phase: f64,
+    /// Amplitude, already divided by the field's standard deviation.
+    amp: f64,
+}
+
+/// The random field: its modes (octave by octave) and how many each level uses.
+pub struct Turbulence {
+    pub n: i64,
+    modes: Vec<Mode>,
+    per_level: Vec<usize>,
+}
+
+/// Octaves level `l` sums: those with `2^(o+1) <= N 2^l / 4`.
+fn octaves(n: i64, l: usize) -> usize {
+    let top = (n << l) / 4;
+    (63 - top.max(1).leading_zeros()) as usize
+}
+
+impl Turbulence {
+    pub fn new(n: i64) -> Turbulence {
+        let total = octaves(n, LEVELS - 1);
+        let mut rng = SplitMix64(SEED);
+        let mut modes = Vec::with_capacity(total * MODES_PER_OCTAVE);
+        for o in 0..total {
+            for _ in 0..MODES_PER_OCTAVE {
+                let cz = 2.0 * rng.unit() - 1.0;
+                let az = TAU * rng.unit();
+                let s = (1.0 - cz * cz).max(0.0).sqrt();
+                let cycles = 2f64.powf(o as f64 + rng.unit());
+                let kk = TAU * cycles;
+                let phase = TAU * rng.unit();
+                // Variance a²/2 per mode = the power in its share of the octave.
+                let amp = (2.0 * LN_2 / MODES_PER_OCTAVE as f64 * cycles.powf(3.0 - SPECTRAL_INDEX)).sqrt();
+                modes.push(Mode { k: [kk * s * az.cos(), kk * s * az.sin(), kk * cz], phase, amp });
+            }
+        }
+        let var: f64 = modes.iter().map(|m| m.amp * m.amp / 2.0).sum();
+        let sd = var.sqrt();
+        for m in &mut modes {
+            m.amp /= sd;
+        }
+        let per_level = (0..LEVELS).map(|l| octaves(n, l) * MODES_PER_OCTAVE).collect();
+        Turbulence { n, modes, per_level }
+    }
+
+    /// Modes level `l` sums.
+    pub fn modes_on(&self, l: usize) -> usize {
+        self.per_level[l]
+    }
+
+    /// `g` at the cell centres of `b` on level `l` (C order, x slowest).
+    pub fn gaussian(&self, l: usize, b: &IndexBox) -> Vec<f32> {
+        let m = self.per_level[l];
+        let modes = &self.modes[..m];
+        let dx = 1.0 / (self.n << l) as f64;
+        let [nx, ny, nz] = b.dims.map(|d| d as usize);
+        // e^{i(k_a x_a)} per axis and mode; the amplitude and phase ride on x.
+        let table = |a: usize, len: usize, mode_major: bool| {
+            let mut re = vec![0f32; len * m];
+            let mut im = vec![0f32; len * m];
+            for c in 0..len {
+                let x = (b.lo[a] + c as i64) as f64 * dx + 0.5 * dx;
+                for (q, md) in modes.iter().enumerate() {
+                    let arg = md.k[a] * x + if a == 0 { md.phase } else { 0.0 };
+                    let (s, co) = arg.sin_cos();
+                    let amp = if a == 0 { md.amp } else { 1.0 };
+                    let o = if mode_major { q * len + c } else { c * m + q };
+                    re[o] = (amp * co) as f32;
+                    im[o] = (amp * s) as f32;
+                }
+            }
+            (re, im)
+        };
+        let (xr, xi) = table(0, nx, false);
+        let (yr, yi) = table(1, ny, false);
+        let (zr, zi) = table(2, nz, true);
+        let mut out = vec![0f32; nx * ny * nz];
+        let mut pr = vec![0f32; m];
+        let mut pi = vec![0f32; m];
+        for i in 0..nx {
+            for j in 0..ny {
+                for q in 0..m {
+                    let (a, bb, c, d) = (xr[i * m + q], xi[i * m + q], yr[j * m + q], yi[j * m + q]);
+                    pr[q] = a * c - bb * d;
+                    pi[q] = a * d + bb * c;
+                }
+                let acc = &mut out[(i * ny + j) * nz..][..nz];
+                for q in 0..m {
+                    let (a, bb) = (pr[q], pi[q]);
+                    let (r, s) = (&zr[q * nz..][..nz], &zi[q * nz..][..nz]);
+                    for k in 0..nz {
+                        acc[k] += a * r[k] - bb * s[k];
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The flags of level-`l` box `b` (one of `boxes`, the level's boxes,
+    /// indexed by `index`): dense cells, grown by [`BUFFER`], kept where
+    /// properly nested. Also returns `g` on `b`.
+    pub fn flags(&self, l: usize, b: &IndexBox, index: &BoxIndex) -> (Flags, Vec<f32>) {
+        let domain = IndexBox::new([0; 3], [self.n << l; 3]);
+        let grown = grow(b, BUFFER).intersect(&domain);
+        let g = self.gaussian(l, &grown);
+        let t = THRESHOLDS[l];
+        let mut raw: Vec<bool> = g.iter().map(|&v| v > t).collect();
+        dilate(&mut raw, grown.dims, BUFFER);
+        let flag_g = extract(&raw, &grown, b);
+        let g_b = extract(&g, &grown, b);
+        // Covered cells around b (outside the domain counts as covered).
+        let halo = grow(b, NESTING);
+        let mut cov: Vec<bool> = vec![false; halo.cells() as usize];
+        for_each_cell(&halo, |c, o| {
+            if !domain.contains_box(&IndexBox::new(c, [1; 3])) {
+                cov[o] = true;
+            }
+        });
+        for &n in &index.query(&halo) {
+            let x = index.boxes[n].intersect(&halo);
+            for_each_cell(&x, |c, _| cov[halo.offset(c)] = true);
+        }
+        // Erode: allowed where every cell within NESTING is covered.
+        let mut anti: Vec<bool> = cov.iter().map(|&c| !c).collect();
+        dilate(&mut anti, halo.dims, NESTING);
+        let allowed: Vec<bool> = extract(&anti, &halo, b).into_iter().map(|a| !a).collect();
+        let flag = flag_g.iter().zip(&allowed).map(|(&f, &a)| f && a).collect();
+        (Flags { region: *b, flag, allowed }, g_b)
+    }
+}
+
+/// `b` grown by `w` cells on every side.
+fn grow(b: &IndexBox, w: i64) -> IndexBox {
+    IndexBox::new(b.lo.map(|v| v - w), b.dims.map(|d| d + 2 * w))
+}
+
+fn for_each_cell(b: &IndexBox, mut f: impl FnMut([i64; 3], usize)) {
+    let hi = b.hi();
+    let mut o = 0;
+    for i in b.lo[0]..hi[0] {
+        for j in b.lo[1]..hi[1] {
+            for k in b.lo[2]..hi[2] {
+                f([i, j, k], o);
+                o += 1;
+            }
+        }
+    }
+}
+
+/// The part `inner` of values stored over `outer`.
+fn extract<T: Copy>(v: &[T], outer: &IndexBox, inner: &IndexBox) -> Vec<T> {
+    let mut out = Vec::with_capacity(inner.cells() as usize);
+    for_each_cell(inner, |c, _| out.push(v[outer.offset(c)]));
+    out
+}
+
+/// Boolean dilation by a (2w+1)³ cube, axis by axis (separable).
+fn dilate(v: &mut [bool], dims: [i64; 3], w: i64) {
+    let d = dims.map(|x| x as usize);
+    let strides = [d[1] * d[2], d[2], 1];
+    for a in 0..3 {
+        let src = v.to_vec();
+        for o in 0..v.len() {
+            let c = (o / strides[a]) % d[a];
+            let lo = c.saturating_sub(w as usize);
+            let hi = (c + w as usize).min(d[a] - 1);
+            let base = o - c * strides[a];
+            v[o] = (lo..=hi).any(|cc| src[base + cc * strides[a]]);
+        }
+    }
+}
+
+/// A bucket index of one level's boxes, for neighbour queries.
+pub struct BoxIndex {
+    pub boxes: Vec<IndexBox>,
+    size: i64,
+    buckets: HashMap<[i64; 3], Vec<usize>>,
+}
+
+impl BoxIndex {
+    pub fn new(boxes: Vec<IndexBox>) -> BoxIndex {
+        let size = boxes.iter().flat_map(|b| b.dims).max().unwrap_or(1).max(1);
+        let mut buckets: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
+        for (n, b) in boxes.iter().enumerate() {
+            let hi = b.hi();
+            let (lo, hi) = (b.lo.map(|v| v.div_euclid(size)), [0, 1, 2].map(|a| (hi[a] - 1).div_euclid(size)));
+            for i in lo[0]..=hi[0] {
+                for j in lo[1]..=hi[1] {
+                    for k in lo[2]..=hi[2] {
+                        buckets.entry([i, j, k]).or_default().push(n);
+                    }
+                }
+            }
+        }
+        BoxIndex { boxes, size, buckets }
+    }
+
+    /// Indices of the boxes meeting `q`, ascending.
+    pub fn query(&self, q: &IndexBox) -> Vec<usize> {
+        let s = self.size;
+        let hi = q.hi();
+        let (lo, hi) = (q.lo.map(|v| v.div_euclid(s)), [0, 1, 2].map(|a| (hi[a] - 1).div_euclid(s)));
+        let mut out = Vec::new();
+        for i in lo[0]..=hi[0] {
+            for j in lo[1]..=hi[1] {
+                for k in lo[2]..=hi[2] {
+                    if let Some(v) = self.buckets.get(&[i, j, k]) {
+                        out.extend(v.iter().copied().filter(|&n| !self.boxes[n].intersect(q).is_empty()));
+                    }
+                }
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+}
+
+/// ρ from g.
+fn density(g: f32) -> f32 {
+    (SIGMA * g as f64 - 0.5 * SIGMA * SIGMA).exp() as f32
+}
+
+/// Builds `synthetic:turbulence:N` up to level `max_level` (all four by default).
+pub fn generate(n: i64, max_level: Option<usize>) -> anyhow::Result<Hierarchy> {
+    if n < 8 {
+        bail!("synthetic:turbulence:{n}: N must be at least 8 (the coarsest level needs one octave of structure)");
+    }
+    let levels = max_level.map_or(LEVELS, |m| (m + 1).min(LEVELS));
+    let t = Turbulence::new(n);
+    let mut root = Vec::new();
+    for i in (0..n).step_by(ROOT_BLOCK as usize) {
+        for j in (0..n).step_by(ROOT_BLOCK as usize) {
+            for k in (0..n).step_by(ROOT_BLOCK as usize) {
+                root.push(IndexBox::new([i, j, k], [i, j, k].map(|v| ROOT_BLOCK.min(n - v))));
+            }
+        }
+    }
+    let mut level_boxes = vec![root];
+    let mut values: Vec<Vec<Vec<f32>>> = Vec::new();
+    let mut bytes: u128 = 0;
+    for l in 0..levels {
+        let boxes = level_boxes[l].clone();
+        let cells: u64 = boxes.iter().map(|b| b.cells()).sum();
+        bytes += cells as u128 * 4;
+        limits::check_memory(bytes, format_args!("synthetic:turbulence:{n} up to level {l} ({cells} cells on it)"))?;
+        if l + 1 < levels {
+            let index = BoxIndex::new(boxes.clone());
+            let done: Vec<(Vec<f32>, Vec<IndexBox>)> = boxes
+                .par_iter()
+                .map(|b| {
+                    let (f, g) = t.flags(l, b, &index);
+                    let kids = cluster(&f, &CLUSTER).into_iter().map(|c| c.refine(2)).collect();
+                    (g.into_iter().map(density).collect(), kids)
+                })
+                .collect();
+            let (v, kids): (Vec<_>, Vec<_>) = done.into_iter().unzip();
+            values.push(v);
+            let next: Vec<IndexBox> = kids.into_iter().flatten().collect();
+            if next.is_empty() {
+                break;
+            }
+            level_boxes.push(next);
+        } else {
+            values.push(boxes.par_iter().map(|b| t.gaussian(l, b).into_iter().map(density).collect()).collect());
+        }
+    }
+    level_boxes.truncate(values.len());
+    let h = Hierarchy {
+        domain_left: [0.0; 3],
+        domain_right: [1.0; 3],
+        domain_dims: [n; 3],
+        length_unit: "code_length".into(),
+        levels: level_boxes
+            .into_iter()
+            .enumerate()
+            .map(|(l, boxes)| Level { ratio: if l == 0 { 1 } else { 2 }, boxes })
+            .collect(),
+        fields: vec![Field {
+            info: FieldInfo { name: "density".into(), units: "code_density".into() },
+            levels: values,
+        }],
+        source: "synthetic:turbulence".into(),
+    };
+    Ok(h)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn octaves_grow_one_per_level() {
+        assert_eq!((0..4).map(|l| octaves(32, l)).collect::<Vec<_>>(), [3, 4, 5, 6]);
+        assert_eq!(octaves(8, 0), 1);
+        assert_eq!(octaves(48, 0), 3);
+    }
+
+    #[test]
+    fn gaussian_is_a_pure_function_of_the_cell() {
+        let t = Turbulence::new(16);
+        let big = IndexBox::new([3, 4, 5], [9, 7, 11]);
+        let small = IndexBox::new([5, 6, 9], [3, 2, 4]);
+        let a = t.gaussian(1, &big);
+        let b = t.gaussian(1, &small);
+        assert_eq!(extract(&a, &big, &small), b);
+        // The same sum written plainly, in f64.
+        let dx = 1.0 / 32.0;
+        for_each_cell(&small, |c, o| {
+            let x = c.map(|v| (v as f64 + 0.5) * dx);
+            let want: f64 = t.modes[..t.modes_on(1)]
+                .iter()
+                .map(|m| m.amp * (m.k[0] * x[0] + m.k[1] * x[1] + m.k[2] * x[2] + m.phase).cos())
+                .sum();
+            assert!((b[o] as f64 - want).abs() < 1e-4, "cell {c:?}: {} vs {want}", b[o]);
+        });
+    }
+
+    #[test]
+    fn unit_variance_and_power_law() {
+        let t = Turbulence::new(32);
+        let var: f64 = t.modes.iter().map(|m| m.amp * m.amp / 2.0).sum();
+        assert!((var - 1.0).abs() < 1e-12);
+        // Power per octave falls as 2^((3 - n) o).
+        let per: Vec<f64> =
+            t.modes.chunks(MODES_PER_OCTAVE).map(|c| c.iter().map(|m| m.amp * m.amp / 2.0).sum::<f64>()).collect();
+        for w in per.windows(2) {
+            let r = (w[1] / w[0]).log2();
+            assert!((r - (3.0 - SPECTRAL_INDEX)).abs() < 0.25, "octave power ratio 2^{r}");
+        }
+        // Sample variance of g over a level-2 box is near 1 minus the
+        // missing top octave, and the mean near 0.
+        let b = IndexBox::new([0; 3], [128, 128, 4]);
+        let g = t.gaussian(2, &b);
+        let mean = g.iter().map(|&v| v as f64).sum::<f64>() / g.len() as f64;
+        let v = g.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / g.len() as f64;
+        println!("level-2 slab: mean {mean:.3}, variance {v:.3}");
+        assert!(mean.abs() < 0.3 && (0.5..1.3).contains(&v), "mean {mean}, variance {v}");
+    }
+}
