@@ -4,6 +4,7 @@
 Usage:
     python3 tools/yt_render.py make OUT.gdf [--base 64]
     python3 tools/yt_render.py make-slabs OUT.gdf
+    python3 tools/yt_render.py make-from IN.json OUT.gdf
     python3 tools/yt_render.py project  GDF OUT.npy [camera] [--threads N] [--repeat R]
     python3 tools/yt_render.py iproject GDF OUT_PREFIX [camera] [--samples 1,10] [--threads 1,2] [--repeat R]
     python3 tools/yt_render.py render   GDF OUT_PREFIX --tf TF.json [camera] [--samples 1,2,5]
@@ -35,6 +36,10 @@ Sub-commands
             this same GDF, so both renderers see identical cells.
   make-slabs  Two slabs (log10 density +1 for z < 1/2, -1 above), 32^3 cells: an
             image that shows the order in which a renderer composites along the ray.
+  make-from Writes the hierarchy of IN.json as GDF through yt.load_amr_grids and
+            write_to_gdf: {"domain_dims": [nx, ny, nz], "refine_by": r, "grids": [{"level": l,
+            "lo": [i, j, k], "dims": [...], "density": [values, C order, x slowest]}, ...]}
+            on the unit cube (tests/turbulence.rs: synthetic:turbulence's cells, exactly).
   project   yt.off_axis_projection(ds, center, normal, width, N, ("gdf", "density"),
             north_vector=north): for grid data a ray caster integrating the
             cell-constant field exactly, cell by cell (ProjectionSampler).  Converted to
@@ -202,6 +207,28 @@ def unit(v):
     return v / np.linalg.norm(v)
 
 
+def make_from(args):
+    import yt
+    from yt.utilities.grid_data_format.writer import write_to_gdf
+
+    yt.set_log_level(40)
+    with open(args.json) as f:
+        spec = json.load(f)
+    n0 = np.array(spec["domain_dims"])
+    r = spec["refine_by"]
+    grids = []
+    for g in spec["grids"]:
+        n = n0 * r ** g["level"]
+        lo, dims = np.array(g["lo"]), np.array(g["dims"])
+        grids.append(dict(left_edge=lo / n, right_edge=(lo + dims) / n, level=g["level"], dimensions=dims,
+                          density=(np.array(g["density"], dtype=np.float64).reshape(dims),
+                                   "code_mass/code_length**3")))
+    ds = yt.load_amr_grids(grids, n0, bbox=np.array([[0.0, 1.0]] * 3), refine_by=r,
+                           periodicity=(False, False, False))
+    write_to_gdf(ds, args.out, overwrite=True)
+    print(json.dumps({"wrote": args.out, "grids": len(grids)}))
+
+
 def project(args):
     import yt
 
@@ -326,6 +353,10 @@ def iproject(args):
     # yt switches ghost zones (and log) off for a ProjectionTransferFunction
     # (render_source.invalidate_volume), so there is no --ghost here.
     sc, src = setup_scene(ds, args, ProjectionTransferFunction(), log=False)
+    if args.ghost:
+        # Setting a ProjectionTransferFunction switched ghost zones off; turn
+        # them back on behind the setter's back (vertex data from neighbours).
+        src._use_ghost_zones = True
     # The sampler integrates over t in [0, 1] across the depth: times D for a length.
     label = "interpolated_projection"
     timed_renders(sc, src, args, label, lambda im: to_ours(im[:, :, 0] * args.depth, args.raw, scene=True))
@@ -374,6 +405,9 @@ def main(argv):
     p.add_argument("--base", type=int, default=64)
     p = sub.add_parser("make-slabs")
     p.add_argument("out")
+    p = sub.add_parser("make-from")
+    p.add_argument("json")
+    p.add_argument("out")
     p = sub.add_parser("project")
     p.add_argument("gdf")
     p.add_argument("out")
@@ -391,8 +425,8 @@ def main(argv):
         p.add_argument("--samples", default="10")
         p.add_argument("--threads", default="1")
         p.add_argument("--repeat", type=int, default=3)
+        p.add_argument("--ghost", action="store_true", help="vertex data from ghost zones (use_ghost_zones)")
         if name == "render":
-            p.add_argument("--ghost", action="store_true", help="vertex data from ghost zones (use_ghost_zones)")
             p.add_argument("--log-first", action="store_true",
                            help="render log10(density) as a linear field, so yt averages logs into vertices")
     p = sub.add_parser("exact")
@@ -400,7 +434,7 @@ def main(argv):
     p.add_argument("--res", type=int, default=512)
     p.add_argument("--width", type=float, default=1.0)
     args = ap.parse_args(argv[1:])
-    {"make": make, "make-slabs": make_slabs, "project": project, "render": render, "iproject": iproject, "exact": exact}[args.cmd](args)
+    {"make": make, "make-slabs": make_slabs, "make-from": make_from, "project": project, "render": render, "iproject": iproject, "exact": exact}[args.cmd](args)
     return 0
 
 

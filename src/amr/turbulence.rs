@@ -13,12 +13,14 @@
 //! Every number comes from a SplitMix64 stream seeded with [`SEED`], so the
 //! field is the same on every run, machine and thread count.
 //!
-//! **Levels sample one continuous field, band-limited to their resolution.**
-//! Level `l` (cells of `1/(N 2^l)`) sums the octaves up to `N 2^l / 4` cycles
-//! per length (wavelengths of ≥ 4 of its cells), evaluated at its cell
-//! centres: each finer level adds one octave of finer structure, and a coarse
-//! cell holds the smoothed field rather than an aliased point sample. The
-//! octaves are shared: the large-scale field is the same for every `N`.
+//! **Every level holds cell averages of one continuous field.** The modes
+//! reach `N 2^3 / CELLS_PER_WAVE` cycles per length (waves of ≥
+//! [`CELLS_PER_WAVE`] finest cells; the octaves below are shared, so the
+//! large scales are the same for every `N`). A level-`l` cell holds the exact
+//! mean of `g` over the cell (each mode times `Π_a sinc(k_a h/2)`), so a coarse
+//! cell is the mean of its eight children, as an AMR code's restriction keeps
+//! it, and finer levels show finer structure without aliasing; ρ is then
+//! taken of that mean.
 //!
 //! **The hierarchy.** Level 0 is `N³` cells in boxes of at most
 //! [`ROOT_BLOCK`]³. On each level `l < 3`, cells with `g >` [`THRESHOLDS`]`[l]`
@@ -53,6 +55,8 @@ pub const SIGMA: f64 = 1.5;
 /// `P(k) ∝ k^−n` of `g` (Kolmogorov's 11/3).
 pub const SPECTRAL_INDEX: f64 = 11.0 / 3.0;
 pub const MODES_PER_OCTAVE: usize = 32;
+/// Shortest wavelength on a level, in its cells.
+pub const CELLS_PER_WAVE: i64 = 8;
 pub const SEED: u64 = 0x7475_7262_756c_656e; // "turbulen"
 /// Refinement thresholds on `g` for levels 0, 1, 2 (ρ > e^(σ t − σ²/2)).
 pub const THRESHOLDS: [f32; LEVELS - 1] = [1.3, 1.9, 2.5];
@@ -99,9 +103,9 @@ pub struct Turbulence {
     per_level: Vec<usize>,
 }
 
-/// Octaves level `l` sums: those with `2^(o+1) <= N 2^l / 4`.
+/// Octaves level `l` sums: those with `2^(o+1) <= N 2^l / CELLS_PER_WAVE`.
 fn octaves(n: i64, l: usize) -> usize {
-    let top = (n << l) / 4;
+    let top = (n << l) / CELLS_PER_WAVE;
     (63 - top.max(1).leading_zeros()) as usize
 }
 
@@ -128,13 +132,29 @@ impl Turbulence {
         for m in &mut modes {
             m.amp /= sd;
         }
-        let per_level = (0..LEVELS).map(|l| octaves(n, l) * MODES_PER_OCTAVE).collect();
+        let per_level = vec![modes.len(); LEVELS];
         Turbulence { n, modes, per_level }
     }
 
     /// Modes level `l` sums.
     pub fn modes_on(&self, l: usize) -> usize {
         self.per_level[l]
+    }
+
+    /// The averaging factor of mode `m` over a cube of edge `h`:
+    /// the mean of `cos(k·x + φ)` over a cell is the centre value times
+    /// `Π_a sinc(k_a h / 2)`.
+    fn cell_average(m: &Mode, h: f64) -> f64 {
+        m.k.iter()
+            .map(|&k| {
+                let x = 0.5 * k * h;
+                if x.abs() < 1e-8 {
+                    1.0
+                } else {
+                    x.sin() / x
+                }
+            })
+            .product()
     }
 
     /// `g` at the cell centres of `b` on level `l` (C order, x slowest).
@@ -152,7 +172,7 @@ impl Turbulence {
                 for (q, md) in modes.iter().enumerate() {
                     let arg = md.k[a] * x + if a == 0 { md.phase } else { 0.0 };
                     let (s, co) = arg.sin_cos();
-                    let amp = if a == 0 { md.amp } else { 1.0 };
+                    let amp = if a == 0 { md.amp * Self::cell_average(md, dx) } else { 1.0 };
                     let o = if mode_major { q * len + c } else { c * m + q };
                     re[o] = (amp * co) as f32;
                     im[o] = (amp * s) as f32;
@@ -250,12 +270,12 @@ fn dilate(v: &mut [bool], dims: [i64; 3], w: i64) {
     let strides = [d[1] * d[2], d[2], 1];
     for a in 0..3 {
         let src = v.to_vec();
-        for o in 0..v.len() {
+        for (o, out) in v.iter_mut().enumerate() {
             let c = (o / strides[a]) % d[a];
             let lo = c.saturating_sub(w as usize);
             let hi = (c + w as usize).min(d[a] - 1);
             let base = o - c * strides[a];
-            v[o] = (lo..=hi).any(|cc| src[base + cc * strides[a]]);
+            *out = (lo..=hi).any(|cc| src[base + cc * strides[a]]);
         }
     }
 }
@@ -314,7 +334,7 @@ fn density(g: f32) -> f32 {
 /// Builds `synthetic:turbulence:N` up to level `max_level` (all four by default).
 pub fn generate(n: i64, max_level: Option<usize>) -> anyhow::Result<Hierarchy> {
     if n < 8 {
-        bail!("synthetic:turbulence:{n}: N must be at least 8 (the coarsest level needs one octave of structure)");
+        bail!("synthetic:turbulence:{n}: N must be at least 8");
     }
     let levels = max_level.map_or(LEVELS, |m| (m + 1).min(LEVELS));
     let t = Turbulence::new(n);
@@ -380,30 +400,46 @@ mod tests {
     use super::*;
 
     #[test]
-    fn octaves_grow_one_per_level() {
-        assert_eq!((0..4).map(|l| octaves(32, l)).collect::<Vec<_>>(), [3, 4, 5, 6]);
-        assert_eq!(octaves(8, 0), 1);
-        assert_eq!(octaves(48, 0), 3);
+    fn octaves_reach_the_finest_level() {
+        assert_eq!(octaves(32, LEVELS - 1), 5);
+        assert_eq!(octaves(16, LEVELS - 1), 4);
+        assert_eq!(octaves(48, LEVELS - 1), 5);
     }
 
     #[test]
-    fn gaussian_is_a_pure_function_of_the_cell() {
+    fn values_are_cell_averages_of_one_field() {
         let t = Turbulence::new(16);
         let big = IndexBox::new([3, 4, 5], [9, 7, 11]);
         let small = IndexBox::new([5, 6, 9], [3, 2, 4]);
         let a = t.gaussian(1, &big);
         let b = t.gaussian(1, &small);
-        assert_eq!(extract(&a, &big, &small), b);
-        // The same sum written plainly, in f64.
+        assert_eq!(extract(&a, &big, &small), b, "a cell's value does not depend on its box");
+        // Each parent is the mean of its eight children (conservative
+        // restriction, as AMR codes keep coarse cells), and of a 4^3
+        // midpoint quadrature of the field inside it.
+        let fine = t.gaussian(2, &small.refine(2));
         let dx = 1.0 / 32.0;
+        let mut worst = (0f64, 0f64);
         for_each_cell(&small, |c, o| {
-            let x = c.map(|v| (v as f64 + 0.5) * dx);
-            let want: f64 = t.modes[..t.modes_on(1)]
-                .iter()
-                .map(|m| m.amp * (m.k[0] * x[0] + m.k[1] * x[1] + m.k[2] * x[2] + m.phase).cos())
-                .sum();
-            assert!((b[o] as f64 - want).abs() < 1e-4, "cell {c:?}: {} vs {want}", b[o]);
+            let kids = IndexBox::new(c.map(|v| 2 * v), [2; 3]);
+            let mean: f64 = extract(&fine, &small.refine(2), &kids).iter().map(|&v| v as f64).sum::<f64>() / 8.0;
+            let mut quad = 0.0;
+            for q in 0..64 {
+                let x = [q / 16, (q / 4) % 4, q % 4].map(|s| s as f64);
+                let p: [f64; 3] = [0, 1, 2].map(|a| (c[a] as f64 + (x[a] + 0.5) / 4.0) * dx);
+                quad += t
+                    .modes
+                    .iter()
+                    .map(|m| m.amp * (m.k[0] * p[0] + m.k[1] * p[1] + m.k[2] * p[2] + m.phase).cos())
+                    .sum::<f64>()
+                    / 64.0;
+            }
+            worst.0 = worst.0.max((b[o] as f64 - mean).abs());
+            worst.1 = worst.1.max((b[o] as f64 - quad).abs());
         });
+        println!("parent vs mean of children {:.2e}, vs 4^3 quadrature {:.2e}", worst.0, worst.1);
+        assert!(worst.0 < 1e-4, "{worst:?}");
+        assert!(worst.1 < 0.05, "{worst:?}");
     }
 
     #[test]
