@@ -93,10 +93,14 @@ fn image_does_not_depend_on_depth_or_step_only_converges() {
     let (a, _) = render(&vol, &cam(1.5), &it, false).unwrap();
     let (b, _) = render(&vol, &cam(40.0), &it, false).unwrap();
     assert!(a.rgba == b.rgba, "image changed with the image-plane depth");
-    // Convergence: error against a dense reference falls at second order.
-    let (reference, _) = render(&vol, &cam(2.0), &exact(64.0), false).unwrap();
+    // Convergence: error against a dense reference falls at second order
+    // (the error of the linear model of the field between samples). An
+    // oblique view: along a grid axis the trilinear field is linear between
+    // cell faces, so at whole step densities the model would be exact.
+    let oblique = planar([0.5; 3], [0.31, 0.22, -1.0], [0.0, 1.0, 0.0], [1.0, 1.0, 2.0], [24, 24]);
+    let (reference, _) = render(&vol, &oblique, &exact(64.0), false).unwrap();
     let err = |d: f64| {
-        let (img, _) = render(&vol, &cam(2.0), &exact(d), false).unwrap();
+        let (img, _) = render(&vol, &oblique, &exact(d), false).unwrap();
         img.rgba.iter().zip(&reference.rgba).map(|(p, q)| (p[1] - q[1]).abs() as f64).sum::<f64>()
             / img.rgba.len() as f64
     };

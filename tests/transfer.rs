@@ -292,7 +292,11 @@ fn emission_only_forces_zero_absorption() {
         let (a, b) = (tf.lookup(s as f32), ea.lookup(s as f32));
         assert_eq!(a[3], 0.0);
         assert_eq!(tf.eval_exact(s)[3], 0.0);
-        assert_eq!(&a[..3], &b[..3]);
+        // Equal up to the knot tolerance (the knots of the two tables differ
+        // where κ bends).
+        for c in 0..3 {
+            assert!((a[c] - b[c]).abs() <= 1e-6 * b[c].abs().max(1.0), "{s}: {a:?} vs {b:?}");
+        }
     }
     assert_eq!(tf.max_on(-10.0, 10.0)[3], 0.0);
     assert!(ea.max_on(-10.0, 10.0)[3] > 0.0);

@@ -1,33 +1,36 @@
 //! Emission–absorption integration along one ray (Max 1995), front to back
 //! through the kD-tree's bricks.
 //!
-//! Each brick's part of the ray is cut into `n = ceil(length * density / h)`
-//! equal segments (`h` = the brick's smallest cell edge, `density` = samples
-//! per local cell). On a segment of length Δ the field is sampled at its
-//! midpoint and the transfer function gives emission ε (RGB) and absorption κ
-//! per unit length; with those constant on the segment, the exact solution is
+//! Each brick's part of the ray is cut into `n = ceil(length · density / h)`
+//! equal segments (`h` = the brick's smallest cell edge, `density` =
+//! segments per local cell). The field is sampled at the `n + 1` segment
+//! ends; along a segment the scaled value is taken to vary linearly between
+//! its two samples, and the segment is integrated exactly for that model
+//! and the piecewise-linear transfer function (pre-integration, see
+//! `transfer/segment.rs` and docs/rendering.md): a narrow transfer-function
+//! layer that the field sweeps through inside a segment is integrated, not
+//! point-sampled. What remains is the error of the linear model of the
+//! trilinear field between samples, second order in the segment length.
 //!
-//! ```text
-//! C += T · ε · (1 − e^(−κΔ)) / κ          T *= e^(−κΔ)
-//! ```
-//!
-//! with `(1 − e^(−κΔ))/κ` evaluated stably (series for small κΔ, so κ → 0
-//! gives εΔ exactly; no 0·∞ for huge κΔ). Transmittance is kept as the
-//! accumulated optical depth τ (T = e^(−τ)), which cannot underflow to a
-//! wrong value. Because segments follow brick boundaries and lengths, not the
+//! Transmittance is kept as the accumulated optical depth τ (T = e^(−τ)),
+//! which cannot underflow to a wrong value, and re-derived from it at every
+//! brick. Because segments follow brick boundaries and lengths, not the
 //! image plane, the image does not depend on the image-plane depth, and it
-//! converges (second order, midpoint rule) as `density` grows.
+//! converges as `density` grows.
 //!
 //! Early termination: the ray stops once T < `min_transmittance` (default
 //! 1e-4); what it leaves out is at most that fraction of what lies behind.
 
+use super::bricks::BuiltBrick;
+use super::volume::Volume;
 use crate::camera::Ray;
-use crate::render::bricks::BuiltBrick;
+use crate::transfer::segment::constant_segment;
+use crate::transfer::Light;
 
 /// Integration settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Integrator {
-    /// Samples per cell of the level being crossed.
+    /// Segments per cell of the level being crossed.
     pub step_density: f64,
     /// Stop a ray once its transmittance falls below this.
     pub min_transmittance: f64,
@@ -67,34 +70,12 @@ impl RayResult {
     }
 }
 
-/// `(1 − e^(−x)) / x · Δ` for `x = κΔ ≥ 0`: the weight of a segment's
-/// emission, stable for x → 0 and x → ∞.
+/// `(1 − e^(−x)) / x · Δ` for `x = κΔ ≥ 0`: the weight of a constant
+/// segment's emission, stable for x → 0 and x → ∞.
 #[inline]
 pub fn segment_weight(kappa: f64, delta: f64) -> f64 {
-    segment(kappa, delta).0
+    constant_segment(kappa, delta).0
 }
-
-/// The segment's emission weight and its attenuation `e^(−κΔ)`. Below
-/// x = κΔ = 1/16 the weight comes from its Taylor series
-/// `Δ·(1 − x/2 + x²/6 − …)` (truncation below x⁷/40320 ≈ 1e-13 relative)
-/// and the attenuation from the weight, `1 − κ·w` (exact algebra), which
-/// avoids the exponential for the thin samples that make up most of a
-/// render; above, one exponential and `(1 − e^(−x))/κ`, whose cancellation
-/// error is below 1e-15 there.
-#[inline]
-fn segment(kappa: f64, delta: f64) -> (f64, f64) {
-    let x = kappa * delta;
-    if x < 0.0625 {
-        let p =
-            1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0 - x * (1.0 / 720.0 - x / 5040.0)))));
-        (delta * p, 1.0 - x * p)
-    } else {
-        let att = (-x).exp();
-        ((1.0 - att) / kappa, att)
-    }
-}
-
-use super::volume::Volume;
 
 impl Volume {
     /// The part of `[t0, t1]` inside the domain box (faces included, so rays
@@ -160,55 +141,82 @@ impl Volume {
             // so a sample costs three multiply-adds to place.
             let p0 = [0, 1, 2].map(|a| (ray.origin[a] - vb.left_edge[a]) * vb.inv_cell[a]);
             let dp = [0, 1, 2].map(|a| ray.dir[a] * vb.inv_cell[a]);
+            let at = |i: u64| {
+                let t = ta + i as f64 * dt;
+                vb.locate([p0[0] + t * dp[0], p0[1] + t * dp[1], p0[2] + t * dp[2]])
+            };
             // The ray's state in locals for the brick (registers, not memory).
-            // Transmittance as a running product (one exp per sample),
-            // re-derived from τ at every brick so rounding cannot drift.
-            let mut trans = (-out.tau).exp();
-            let (mut rgb, mut tau) = (out.rgb, out.tau);
+            // Transmittance as a running product, re-derived from τ at every
+            // brick so rounding cannot drift.
+            let mut light = Light { rgb: out.rgb, tau: out.tau, trans: (-out.tau).exp() };
             let mut more = true;
-            let mut taken = 0u64;
-            let mut i = 0u64;
             let n = n as u64;
+            let (c, f) = at(0);
+            let mut s_front = vb.sample_cell(c, f);
+            let mut taken = 1u64;
+            let mut i = 0u64; // the front sample's index
+            if let Some(j) = self.skip_empty(vb, c, p0, dp, ta, dt, 0, n) {
+                i = j;
+                let (c, f) = at(i);
+                s_front = vb.sample_cell(c, f);
+                taken += 1;
+            }
             while i < n {
-                let t = ta + (i as f64 + 0.5) * dt;
-                let (c, f) = vb.locate([p0[0] + t * dp[0], p0[1] + t * dp[1], p0[2] + t * dp[2]]);
-                if let Some(blocks) = &vb.empty_blocks {
-                    if blocks.is_empty(c) {
-                        // Every sample in the block adds exactly nothing
-                        // (ε = κ = 0: weight·0, attenuation 1): go on from the
-                        // last sample before the block's exit (rounded down a
-                        // little, so no sample of the next block is passed;
-                        // each landing sample is checked again).
-                        let last = ((vb.block_exit(c, p0, dp) - ta) / dt - 0.5 - 1e-6).floor();
-                        i = if last > i as f64 { (last as u64).min(n) } else { i + 1 };
-                        continue;
+                let (c, f) = at(i + 1);
+                let s_back = vb.sample_cell(c, f);
+                taken += 1;
+                if let Some(u) = tf.integrate_segment(s_front, s_back, dt, &mut light, depth_tau) {
+                    if out.depth_t.is_none() {
+                        out.depth_t = Some(ta + i as f64 * dt + u);
                     }
                 }
-                let e = tf.lookup(vb.sample_cell(c, f));
-                let kappa = e[3] as f64;
-                let (sw, att) = segment(kappa, dt);
-                let w = trans * sw;
-                trans *= att;
-                rgb[0] += w * e[0] as f64;
-                rgb[1] += w * e[1] as f64;
-                rgb[2] += w * e[2] as f64;
-                let next = tau + kappa * dt;
-                if next >= depth_tau && out.depth_t.is_none() {
-                    out.depth_t = Some(t - 0.5 * dt + (depth_tau - tau) / kappa);
-                }
-                tau = next;
-                taken += 1;
                 i += 1;
-                if tau > stop_tau {
+                s_front = s_back;
+                if light.tau > stop_tau {
                     more = false;
                     break;
                 }
+                // Segments wholly inside an empty block add exactly nothing
+                // (both ends' values lie in the block's range, where the
+                // transfer function is zero): go on from the last sample
+                // before the block's exit.
+                if let Some(j) = self.skip_empty(vb, c, p0, dp, ta, dt, i, n) {
+                    i = j;
+                    let (c, f) = at(i);
+                    s_front = vb.sample_cell(c, f);
+                    taken += 1;
+                }
             }
+            let (rgb, tau) = (light.rgb, light.tau);
             out.rgb = rgb;
             out.tau = tau;
             out.samples += taken;
             more
         });
+    }
+
+    /// If sample `i` (in cell `c`) lies in an empty block of `vb`, the index
+    /// of the last sample before the block's exit when that is beyond `i`
+    /// (rounded down a little, so no sample outside the block is passed).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn skip_empty(
+        &self,
+        vb: &super::reconstruct::VertexBox,
+        c: [i64; 3],
+        p0: [f64; 3],
+        dp: [f64; 3],
+        ta: f64,
+        dt: f64,
+        i: u64,
+        n: u64,
+    ) -> Option<u64> {
+        let blocks = vb.empty_blocks.as_ref()?;
+        if i >= n || !blocks.is_empty(c) {
+            return None;
+        }
+        let last = ((vb.block_exit(c, p0, dp) - ta) / dt - 1e-6).floor();
+        (last > i as f64).then(|| (last as u64).min(n))
     }
 }
 

@@ -52,10 +52,12 @@
 //! empty-space skipping.
 
 pub mod colormaps;
+pub mod segment;
 pub mod spec;
 
 use anyhow::{bail, ensure};
 
+pub use segment::Light;
 pub use spec::{ColormapSpec, LayerSpec, Mode, PointSpec, Scale, TransferSpec};
 
 /// A Gaussian layer is zero beyond `sqrt(2 · 18) = 6` widths from its centre, where it
@@ -172,6 +174,12 @@ pub struct TransferFunction {
     inv_step: f32,
     /// `n - 1` as f32: the largest table coordinate.
     last: f32,
+    /// `(n - 1) / (hi - lo)` in f64, for the segment integrator.
+    inv_step64: f64,
+    /// Per node `j`, the first knot at or above `j` and the last knot at or
+    /// below `j` (see [`TransferFunction::simplify`]).
+    knot_above: Box<[u32]>,
+    knot_below: Box<[u32]>,
 }
 
 impl std::fmt::Debug for TransferFunction {
@@ -312,6 +320,9 @@ impl TransferFunction {
             hi32,
             inv_step,
             last: (n - 1) as f32,
+            inv_step64: (n - 1) as f64 / span,
+            knot_above: Box::new([]),
+            knot_below: Box::new([]),
         };
         let mut table = Vec::with_capacity(n + 1);
         for i in 0..n {
@@ -323,7 +334,10 @@ impl TransferFunction {
             );
             table.push(v);
         }
+        let knots = simplify(&mut table);
         table.push(table[n - 1]);
+        tf.knot_above = knot_index(&knots, n, true);
+        tf.knot_below = knot_index(&knots, n, false);
         tf.block_max = table
             .chunks(BLOCK)
             .map(|c| c.iter().fold([0.0f32; 4], |m, v| std::array::from_fn(|k| m[k].max(v[k]))))
@@ -476,6 +490,84 @@ impl TransferFunction {
         let m = self.block_max[b0..b1].iter().fold(m, fold);
         self.table[b1 * BLOCK..=j1].iter().fold(m, fold)
     }
+}
+
+/// Knot tolerance: a table node is dropped where the straight line between
+/// its neighbouring knots passes it within this fraction of the channel's
+/// largest value (f32's half-ulp, 2⁻²⁴): below the table's own rounding.
+const KNOT_TOLERANCE: f64 = 1.0 / 16_777_216.0;
+
+/// Finds the knots of a tabulated piecewise-linear function and makes the
+/// table exactly linear between them: node 0 and the last node are knots,
+/// and so is every node where the function bends by more than
+/// [`KNOT_TOLERANCE`] of a channel's maximum, or where it starts or stops
+/// being zero (so zero runs stay exactly zero). The segment integrator
+/// then integrates knot to knot: a colormap's 4096 table nodes become its
+/// 256 entries, a zero run one piece. Greedy, O(n) per channel: a run
+/// grows while one line from its first knot stays within the tolerance of
+/// every node (the corridor of admissible slopes is still open).
+fn simplify(table: &mut [[f32; 4]]) -> Vec<usize> {
+    let n = table.len();
+    let max: [f64; 4] = std::array::from_fn(|c| table.iter().fold(0.0f64, |m, v| m.max(v[c] as f64)));
+    let tol: [f64; 4] = std::array::from_fn(|c| max[c] * KNOT_TOLERANCE);
+    let zero = |v: &[f32; 4]| *v == [0.0; 4];
+    let mut knots = vec![0usize];
+    let mut start = 0usize;
+    while start < n - 1 {
+        let a = table[start].map(f64::from);
+        let mut slope_lo = [f64::NEG_INFINITY; 4];
+        let mut slope_hi = [f64::INFINITY; 4];
+        let mut end = start + 1;
+        let mut k = start + 1;
+        while k < n {
+            if zero(&table[k]) != zero(&table[k - 1]) && k - 1 > start {
+                break; // a zero run starts or ends at k - 1: a knot
+            }
+            let d = (k - start) as f64;
+            let v = table[k].map(f64::from);
+            let mut open = true;
+            for c in 0..4 {
+                slope_lo[c] = slope_lo[c].max((v[c] - tol[c] - a[c]) / d);
+                slope_hi[c] = slope_hi[c].min((v[c] + tol[c] - a[c]) / d);
+                open &= slope_lo[c] <= slope_hi[c];
+            }
+            // The chord to k must itself lie in every corridor so far.
+            let chord_ok = (0..4).all(|c| {
+                let s = (v[c] - a[c]) / d;
+                s >= slope_lo[c] && s <= slope_hi[c]
+            });
+            if !open || !chord_ok {
+                break;
+            }
+            end = k;
+            if zero(&table[k]) != zero(&table[start]) {
+                break; // the first node after a zero/non-zero change: a knot
+            }
+            k += 1;
+        }
+        let b = table[end].map(f64::from);
+        for (k, node) in table[start + 1..end].iter_mut().enumerate() {
+            let f = (k + 1) as f64 / (end - start) as f64;
+            *node = std::array::from_fn(|c| (a[c] + f * (b[c] - a[c])) as f32);
+        }
+        knots.push(end);
+        start = end;
+    }
+    knots
+}
+
+/// For every node, the first knot at or above it (`above`) or the last at or
+/// below it.
+fn knot_index(knots: &[usize], n: usize, above: bool) -> Box<[u32]> {
+    let mut out = vec![0u32; n];
+    let mut k = 0;
+    for (j, o) in out.iter_mut().enumerate() {
+        while knots[k] < j {
+            k += 1;
+        }
+        *o = if above || knots[k] == j { knots[k] } else { knots[k - 1] } as u32;
+    }
+    out.into_boxed_slice()
 }
 
 #[cfg(test)]
