@@ -495,6 +495,47 @@ fn extreme_values_nan_and_empty() {
     assert!(img.rgba.iter().all(|p| *p == [0.0; 4]));
 }
 
+/// Transfer functions at the edge of f32, subnormal and NaN data, and a
+/// range too narrow for f32: finite pixels, or a refusal naming the key.
+#[test]
+fn transfer_functions_at_f32_limits_stay_finite() {
+    let h = synthetic::generate("gauss:8", &Selection::all()).unwrap();
+    // Emission and absorption near f32::MAX (each table value finite).
+    for (e, a) in [("3.0e38", "0.0"), ("3.0e38", "3.0e38"), ("1e-38", "1e-38"), ("0.0", "3.0e38")] {
+        let t = tf(&format!(
+            "scale = \"log\"\nrange = [-3.0, 3.0]\n\
+             points = [{{ value = -3.0, emission = [{e}, {e}, {e}], absorption = {a} }}, \
+                       {{ value = 3.0, emission = [{e}, 0.0, {e}], absorption = {a} }}]"
+        ));
+        let vol = prepare(&h, "density", t).unwrap();
+        // Oblique: paths up to √3 long, so 3e38 per unit length overflows f32.
+        let cam = planar([0.5; 3], [0.6, 0.5, -0.6], [0.0, 1.0, 0.0], [1.8, 1.8, 2.0], [16, 16]);
+        let (img, _) = render(&vol, &cam, &Integrator::default(), false).unwrap();
+        assert_finite(&img);
+    }
+    // Subnormal and NaN data under linear and log scales.
+    let mut h2 = h.clone();
+    for (i, x) in h2.fields[0].levels[0][0].iter_mut().enumerate() {
+        *x = [1e-42, f32::MIN_POSITIVE / 4.0, f32::NAN, 1e-45][i % 4];
+    }
+    for scale in ["log", "linear"] {
+        let t = tf(&format!(
+            "scale = \"{scale}\"\nrange = [-50.0, 3.0]\ncolormap = {{ name = \"plasma\", emission = 3.0, absorption = 2.0 }}"
+        ));
+        let vol = prepare(&h2, "density", t).unwrap();
+        let (img, _) = render(&vol, &face_on(16), &Integrator::default(), false).unwrap();
+        assert_finite(&img);
+    }
+    // A range of width 1e-30 cannot be tabulated in f32: refused, naming the key.
+    let spec: TransferSpec = toml::from_str(
+        "scale = \"linear\"\nrange = [1.0, 1.000000000000000000000000000001]\n\
+         colormap = { name = \"gray\", emission = 1.0, absorption = 1.0 }",
+    )
+    .unwrap();
+    let err = TransferFunction::from_spec(&spec).unwrap_err().to_string();
+    assert!(err.contains("transfer.range"), "{err}");
+}
+
 #[test]
 fn non_cubic_domain_and_ratio_four() {
     let h = sampled(

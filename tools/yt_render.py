@@ -2,7 +2,7 @@
 """The yt peer for the render benchmarks (tools/bench-render, docs/performance.md).
 
 Usage:
-    python3 tools/yt_render.py make OUT.gdf [--base 64]
+    python3 tools/yt_render.py make OUT.gdf [--base 64] [--chop C]
     python3 tools/yt_render.py make-slabs OUT.gdf
     python3 tools/yt_render.py project  GDF OUT.npy [camera] [--threads N] [--repeat R]
     python3 tools/yt_render.py iproject GDF OUT_PREFIX [camera] [--samples 1,10] [--threads 1,2] [--repeat R]
@@ -33,6 +33,9 @@ Sub-commands
             starts odd and keeps odd ends, so here both ends are moved out to the next
             even index (one fine cell); 1.02 M cells instead of 0.96 M.  amrcast renders
             this same GDF, so both renderers see identical cells.
+            --chop C cuts every box into grids of at most C cells per axis (C even, so
+            every cut is a parent cell edge): the same cells as many grids, e.g.
+            --chop 8 gives the 1.02 M cells as 2 000+ grids (the many-grid case).
   make-slabs  Two slabs (log10 density +1 for z < 1/2, -1 above), 32^3 cells: an
             image that shows the order in which a renderer composites along the ray.
   project   yt.off_axis_projection(ds, center, normal, width, N, ("gdf", "density"),
@@ -126,6 +129,18 @@ def make(args):
         for lo_f, hi_f in bl:
             lo, dims = frac_box(base * 2**lev, lo_f, hi_f)
             boxes.append((lev, lo, dims))
+    if args.chop:
+        assert args.chop % 2 == 0, "--chop must be even (proper nesting)"
+        pieces = []
+        for lev, lo, dims in boxes:
+            cuts = [list(range(lo[a], lo[a] + dims[a], args.chop)) for a in range(3)]
+            for x0 in cuts[0]:
+                for y0 in cuts[1]:
+                    for z0 in cuts[2]:
+                        p0 = [x0, y0, z0]
+                        pd = [min(args.chop, lo[a] + dims[a] - p0[a]) for a in range(3)]
+                        pieces.append((lev, p0, pd))
+        boxes = pieces
     grids = []
     cells = 0
     for lev, lo, dims in boxes:
@@ -152,7 +167,8 @@ def make(args):
         periodicity=(False, False, False),
     )
     write_to_gdf(ds, args.out, overwrite=True)
-    print(json.dumps({"wrote": args.out, "cells": cells, "boxes": [[l, lo, d] for l, lo, d in boxes]}))
+    print(json.dumps({"wrote": args.out, "cells": cells, "grids": len(boxes),
+                      "boxes": [[l, lo, d] for l, lo, d in boxes]}))
 
 
 def make_slabs(args):
@@ -297,10 +313,19 @@ def render(args):
     x = tf.alpha.x
     eps = np.zeros((3, x.size))
     kap = np.zeros(x.size)
-    for layer in spec["layers"]:
+    for layer in spec.get("layers", []):
         g = np.exp(-((x - layer["center"]) ** 2) / (2.0 * layer["width"] ** 2))
+        g[(x - layer["center"]) ** 2 > 36.0 * layer["width"] ** 2] = 0.0  # amrcast's 6-width cut-off
         eps += np.outer(np.array(layer["color"]) * layer["emission"], g)
         kap += layer["absorption"] * g
+    if "colormap" in spec:
+        # amrcast's colormap component: eps = emission cmap(t), kappa = absorption t.
+        from matplotlib import colormaps
+
+        cm = spec["colormap"]
+        t = (x - lo) / (hi - lo)
+        eps += cm["emission"] * np.asarray(colormaps[cm["name"]](t))[:, :3].T
+        kap += cm["absorption"] * t
     tf.alpha.y = kap * D
     for i in range(3):
         tf.funcs[i].y = np.where(kap > 0, eps[i] / np.where(kap > 0, kap, 1.0), 0.0)
@@ -372,6 +397,7 @@ def main(argv):
     p = sub.add_parser("make")
     p.add_argument("out")
     p.add_argument("--base", type=int, default=64)
+    p.add_argument("--chop", type=int, default=0)
     p = sub.add_parser("make-slabs")
     p.add_argument("out")
     p = sub.add_parser("project")

@@ -88,7 +88,10 @@ pub fn render_with(
 /// where the opacity reached the threshold, `NO_DEPTH` if never) and the
 /// optical depth.
 fn film(r: &RayResult, cam: &Camera, ray: &Ray, forward: [f64; 3]) -> ([f32; 4], (f32, f32)) {
-    let rgba = [r.rgb[0] as f32, r.rgb[1] as f32, r.rgb[2] as f32, r.alpha() as f32];
+    // Colour beyond f32's range (emission near f32::MAX over a long path)
+    // is clamped to the largest finite value, not written as infinity.
+    let c = |v: f64| v.min(f32::MAX as f64) as f32;
+    let rgba = [c(r.rgb[0]), c(r.rgb[1]), c(r.rgb[2]), r.alpha() as f32];
     let depth = r.depth_t.map(|t| match &cam.lens {
         // Planar: from the near face of the ray slab; perspective: along
         // the view axis (camera-space Z); all-round lenses: along the ray.

@@ -140,6 +140,12 @@ impl TransferFunction {
         if hi_x < 0.0 || lo_x > last {
             return None;
         }
+        // The common case: both ends inside the range with no knot between
+        // them, one linear piece.
+        if lo_x >= 0.0 && hi_x <= last && self.knot_above[(lo_x as usize + 1).min(self.last as usize)] as f64 >= hi_x {
+            let (a, b) = (self.node_interp(xf), self.node_interp(xb));
+            return self.piece(a, b, dt, light, depth_tau, 0.0);
+        }
         let per_x = dt / (xb - xf).abs(); // distance per table unit
         let mut depth = None;
         if xb > xf {
@@ -211,6 +217,14 @@ impl TransferFunction {
                 return None;
             }
             return self.constant_piece(a, len, light, depth_tau, u);
+        }
+        if a[3] == 0.0 && b[3] == 0.0 {
+            // No absorption: the trapezoid is exact for linear emission.
+            let w = 0.5 * len * light.trans;
+            for ch in 0..3 {
+                light.rgb[ch] += w * (a[ch] + b[ch]);
+            }
+            return None;
         }
         let tau = 0.5 * len * (a[3] + b[3]);
         if tau > PIECE_TAU && len > 0.0 {

@@ -1,0 +1,296 @@
+#!/usr/bin/env python3
+"""Speed against error of the integrator, amrcast against yt, for the four transfer-function
+classes users render, on two hierarchies, in one run (docs/performance.md, "Integrator").
+
+Usage:
+    python3 tools/bench_integrator.py OUT_DIR [--bin target/release/amrcast] [--res 512]
+        [--runs 3] [--densities 0.5,1,2,4] [--ref-density 16] [--yt-samples 2,10]
+        [--yt-ref 64] [--threads 2] [--no-yt] [--plot docs/images/integrator.png]
+
+Datasets (tools/yt_render.py make): the 3-level Gaussian GDF (synthetic:gauss:64's layout,
+1.02 M cells, 4 grids) and the same cells cut into grids of at most 8 cells per axis
+(--chop 8: 2 000+ grids). Both renderers read the same GDF files.
+
+Classes (range [-3.5, 3.5] of log10 density; the data spans -3 .. 3):
+    narrow      4 Gaussian layers of width 0.007 (1/1000 of the range): isosurface-like shells
+    wide        3 Gaussian layers of width 0.15 (scenes/gauss.toml's, the earlier benchmark)
+    dense       the inferno colormap over the whole range (emission 1, absorption 0.5 t)
+    projection  emission-only line integral of the density along the z axis
+The emission-absorption classes look along an oblique direction.
+
+For each case amrcast renders at each step density and at --ref-density (the converged
+reference; its own error is estimated from the last two densities); errors are the
+relative L1 over RGB (sum |t - r| / sum |r|) and the largest pixel error relative to the
+reference's peak. yt renders at each --yt-samples (num_samples, yt's default is 10) and
+is compared with its own converged render (num_samples --yt-ref), as the two renderers
+reconstruct the field differently (yt's vertex averages of densities, amrcast's of log10).
+For the projection yt's off_axis_projection (exact for its cell-constant model) is timed.
+Timings: medians of --runs renders at --threads threads; amrcast's own report of the
+render (excluding load), yt's Scene.render() (excluding load and the first render that
+builds its bricks).
+
+Writes OUT_DIR/results.json, prints Markdown tables, and draws the plot.
+"""
+
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+YT = [sys.executable, os.path.join(ROOT, "tools", "yt_render.py")]
+LO, HI = -3.5, 3.5
+OBLIQUE = {"normal": [0.6, -0.35, -0.72], "width": 1.8}
+FACE = {"normal": [0.0, 0.0, -1.0], "width": 1.0}
+
+
+def inferno(t):
+    from matplotlib import colormaps
+
+    return [round(float(v), 6) for v in colormaps["inferno"](t)[:3]]
+
+
+def layers(centres, width, emissions, absorptions):
+    return [
+        {"center": c, "width": width, "color": inferno((c - LO) / (HI - LO)), "emission": e, "absorption": a}
+        for c, e, a in zip(centres, emissions, absorptions)
+    ]
+
+
+CLASSES = {
+    "narrow": {"range": [LO, HI],
+               "layers": layers([-2.0, -0.5, 1.0, 2.5], 0.007, [100.0, 400.0, 800.0, 1600.0], [20.0, 80.0, 160.0, 320.0])},
+    "wide": {"range": [LO, HI], "layers": layers([-1.0, 0.5, 2.0], 0.15, [2.0, 10.0, 40.0], [0.5, 2.0, 8.0])},
+    "dense": {"range": [LO, HI], "colormap": {"name": "inferno", "emission": 1.0, "absorption": 0.5}},
+    "projection": None,
+}
+
+
+def transfer_toml(spec):
+    if spec is None:
+        return ('[transfer]\nscale = "linear"\nrange = [0.0, 1e4]\nmode = "emission-only"\n'
+                'points = [{ value = 0.0, emission = [0, 0, 0], absorption = 0.0 }, '
+                '{ value = 1e4, emission = [1e4, 1e4, 1e4], absorption = 0.0 }]\n')
+    out = f'[transfer]\nscale = "log"\nrange = [{spec["range"][0]}, {spec["range"][1]}]\n'
+    if "layers" in spec:
+        items = ", ".join(
+            f'{{ center = {l["center"]}, width = {l["width"]}, color = {l["color"]}, '
+            f'emission = {l["emission"]}, absorption = {l["absorption"]} }}' for l in spec["layers"])
+        out += f"layers = [{items}]\n"
+    if "colormap" in spec:
+        c = spec["colormap"]
+        out += f'colormap = {{ name = "{c["name"]}", emission = {c["emission"]}, absorption = {c["absorption"]} }}\n'
+    return out
+
+
+def scene(path, gdf, exr, res, density, view, tf):
+    n = view["normal"]
+    with open(path, "w") as fh:
+        fh.write(f'[volume]\nfile = "{gdf}"\nfield = "density"\n{tf}'
+                 f'[camera.main]\ntype = "Camera"\nlens = "planar"\nfocus = [0.5, 0.5, 0.5]\n'
+                 f'normal = [{n[0]}, {n[1]}, {n[2]}]\nup = [0.0, 1.0, 0.0]\n'
+                 f'width = [{view["width"]}, {view["width"]}, 2.0]\nresolution = [{res}, {res}]\n'
+                 f'[render]\nstep_density = {density}\n'
+                 f'[[output]]\ncamera = "main"\npath = "{exr}"\npixel = "float"\n')
+
+
+WROTE = re.compile(r"([0-9.]+) s, ([0-9.]+) M samples/s, ([0-9.]+) s/Mpixel")
+
+
+def amrcast(args, scene_path, runs):
+    times, msps = [], []
+    for _ in range(runs):
+        env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads))
+        p = subprocess.run([args.bin, "render", "--force", scene_path], env=env, capture_output=True, text=True)
+        if p.returncode != 0:
+            sys.exit(f"amrcast failed on {scene_path}:\n{p.stderr}")
+        m = WROTE.search(p.stderr + p.stdout)
+        if not m:
+            sys.exit(f"no timing line from amrcast:\n{p.stderr}")
+        times.append(float(m.group(1)))
+        msps.append(float(m.group(2)))
+    t = statistics.median(times)
+    samples = statistics.median(msps) * 1e6 * t
+    return {"s": t, "spread": (max(times) - min(times)) / t, "samples": samples}
+
+
+def load_rgb(path):
+    if path.endswith(".npy"):
+        a = np.load(path).astype(np.float64)
+        return a[:, :, None] if a.ndim == 2 else a[:, :, :3]
+    import OpenEXR
+
+    with OpenEXR.File(path) as f:
+        ch = f.channels()
+        if "RGBA" in ch:
+            return np.asarray(ch["RGBA"].pixels, dtype=np.float64)[:, :, :3]
+        return np.stack([np.asarray(ch[c].pixels, dtype=np.float64) for c in "RGB"], axis=-1)
+
+
+def errors(test, ref, channels=3):
+    t, r = load_rgb(test)[:, :, :channels], load_rgb(ref)[:, :, :channels]
+    d = np.abs(t - r)
+    return {"l1": float(d.sum() / np.abs(r).sum()), "max": float(d.max() / np.abs(r).max())}
+
+
+def yt_runs(args, cmd):
+    p = subprocess.run(YT + cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        sys.exit(f"yt failed: {' '.join(cmd)}\n{p.stderr[-3000:]}")
+    return [json.loads(l) for l in p.stdout.splitlines() if l.startswith("{")]
+
+
+def main(argv):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out")
+    ap.add_argument("--bin", default=os.path.join(ROOT, "target", "release", "amrcast"))
+    ap.add_argument("--res", type=int, default=512)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--densities", default="0.5,1,2,4")
+    ap.add_argument("--ref-density", type=float, default=16.0)
+    ap.add_argument("--yt-samples", default="2,10")
+    ap.add_argument("--yt-ref", type=int, default=64)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-yt", action="store_true")
+    ap.add_argument("--plot", default=os.path.join(ROOT, "docs", "images", "integrator.png"))
+    args = ap.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    out = os.path.abspath(args.out)
+    densities = [float(d) for d in args.densities.split(",")]
+    res = args.res
+    datasets = {}
+    for name, extra in [("gauss", []), ("grids", ["--chop", "8"])]:
+        gdf = os.path.join(out, f"{name}.gdf")
+        info = yt_runs(args, ["make", gdf] + extra)[0]
+        datasets[name] = {"gdf": gdf, "cells": info["cells"], "grids": info["grids"]}
+        print(f"bench_integrator: {name}: {info['cells']} cells in {info['grids']} grids", file=sys.stderr)
+    results = []
+    for dname, d in datasets.items():
+        for cname, spec in CLASSES.items():
+            view = FACE if spec is None else OBLIQUE
+            tf = transfer_toml(spec)
+            case = {"dataset": dname, "class": cname, "amrcast": [], "yt": []}
+            ref_exr = os.path.join(out, f"{dname}_{cname}_ref.exr")
+            sp = os.path.join(out, f"{dname}_{cname}_ref.toml")
+            scene(sp, d["gdf"], ref_exr, res, args.ref_density, view, tf)
+            ref = amrcast(args, sp, 1)
+            # The reference's own error, by Richardson (second order): (r/2 - r) / 3.
+            half_exr = os.path.join(out, f"{dname}_{cname}_half.exr")
+            sp = os.path.join(out, f"{dname}_{cname}_half.toml")
+            scene(sp, d["gdf"], half_exr, res, args.ref_density / 2, view, tf)
+            amrcast(args, sp, 1)
+            e = errors(half_exr, ref_exr)
+            case["ref"] = {"density": args.ref_density, "s": ref["s"], "l1_self": e["l1"] / 3, "max_self": e["max"] / 3}
+            for dens in densities:
+                exr = os.path.join(out, f"{dname}_{cname}_d{dens}.exr")
+                sp = os.path.join(out, f"{dname}_{cname}_d{dens}.toml")
+                scene(sp, d["gdf"], exr, res, dens, view, tf)
+                t = amrcast(args, sp, args.runs)
+                t.update(errors(exr, ref_exr))
+                t["density"] = dens
+                t["ns_per_sample"] = t["s"] * args.threads / t["samples"] * 1e9
+                t["samples_per_ray"] = t["samples"] / (res * res)
+                case["amrcast"].append(t)
+                print(f"bench_integrator: {dname} {cname} d={dens}: {t['s']:.3f} s, L1 {t['l1']:.2e}, "
+                      f"max {t['max']:.2e}", file=sys.stderr)
+            if not args.no_yt:
+                cam = ["--normal", *map(str, view["normal"]), "--width", str(view["width"] * (res - 1) / res),
+                       "--depth", "2", "--res", str(res)]
+                prefix = os.path.join(out, f"yt_{dname}_{cname}")
+                if spec is None:
+                    lines = yt_runs(args, ["project", d["gdf"], prefix + ".npy", *cam, "--threads",
+                                           str(args.threads), "--repeat", str(args.runs)])
+                    ts = lines[0]["times_s"]
+                    case["yt"].append({"method": "off_axis_projection", "s": statistics.median(ts), "l1": 0.0, "max": 0.0,
+                                       "vs_amrcast_ref": errors(prefix + ".npy", ref_exr, 1)})
+                else:
+                    tfj = os.path.join(out, f"{cname}.json")
+                    json.dump(spec, open(tfj, "w"))
+                    samples = args.yt_samples + f",{args.yt_ref}"
+                    lines = yt_runs(args, ["render", d["gdf"], prefix, "--tf", tfj, *cam, "--samples", samples,
+                                           "--threads", str(args.threads), "--repeat", "1"])
+                    by_n = {l["num_samples"]: l for l in lines if l.get("what") == "volume_render"}
+                    for n in [int(s) for s in args.yt_samples.split(",")]:
+                        # Re-time the cheap settings --runs times (the call above rendered once).
+                        ts = by_n[n]["times_s"]
+                        if args.runs > 1:
+                            more = yt_runs(args, ["render", d["gdf"], prefix + "_t", "--tf", tfj, *cam, "--samples",
+                                                  str(n), "--threads", str(args.threads), "--repeat", str(args.runs)])
+                            ts = [l for l in more if l.get("what") == "volume_render"][0]["times_s"]
+                        e = errors(f"{prefix}.s{n}.npy", f"{prefix}.s{args.yt_ref}.npy")
+                        case["yt"].append({"method": f"num_samples {n}", "num_samples": n, "s": statistics.median(ts), **e})
+                for y in case["yt"]:
+                    print(f"bench_integrator: {dname} {cname} yt {y['method']}: {y['s']:.3f} s, L1 {y['l1']:.2e}",
+                          file=sys.stderr)
+            results.append(case)
+            json.dump({"res": res, "threads": args.threads, "datasets": datasets, "results": results},
+                      open(os.path.join(out, "results.json"), "w"), indent=1)
+    tables(results, datasets, res, args)
+    plot(results, datasets, res, args)
+
+
+def tables(results, datasets, res, args):
+    print(f"\n{res}² pixels, {args.threads} threads; errors against each renderer's converged reference "
+          f"(amrcast step density {args.ref_density:g}, yt num_samples {args.yt_ref}).\n")
+    print("| dataset | class | renderer | setting | time (s) | rel L1 | max / peak | samples/ray | ns/sample/thread |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for c in results:
+        d = datasets[c["dataset"]]
+        label = f'{c["dataset"]} ({d["grids"]} grids)'
+        for a in c["amrcast"]:
+            print(f'| {label} | {c["class"]} | amrcast | density {a["density"]:g} | {a["s"]:.3f} | {a["l1"]:.2e} | '
+                  f'{a["max"]:.2e} | {a["samples_per_ray"]:.1f} | {a["ns_per_sample"]:.1f} |')
+        for y in c["yt"]:
+            print(f'| {label} | {c["class"]} | yt | {y["method"]} | {y["s"]:.3f} | {y["l1"]:.2e} | {y["max"]:.2e} | | |')
+        r = c["ref"]
+        print(f'| {label} | {c["class"]} | amrcast ref | density {r["density"]:g} | {r["s"]:.3f} | '
+              f'({r["l1_self"]:.1e}) | ({r["max_self"]:.1e}) | | |')
+
+
+def plot(results, datasets, res, args):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    classes = list(CLASSES)
+    fig, axes = plt.subplots(len(datasets), len(classes), figsize=(4 * len(classes), 3.4 * len(datasets)),
+                             squeeze=False)
+    for i, dname in enumerate(datasets):
+        for j, cname in enumerate(classes):
+            ax = axes[i][j]
+            case = next(c for c in results if c["dataset"] == dname and c["class"] == cname)
+            a = case["amrcast"]
+            ax.loglog([x["s"] for x in a], [max(x["l1"], 1e-7) for x in a], "o-", label="amrcast (step density)")
+            for x in a:
+                ax.annotate(f'{x["density"]:g}', (x["s"], max(x["l1"], 1e-7)), fontsize=7,
+                            textcoords="offset points", xytext=(3, 3))
+            ys = [y for y in case["yt"] if y["l1"] > 0]
+            if ys:
+                ax.loglog([y["s"] for y in ys], [y["l1"] for y in ys], "s--", color="C3", label="yt (num_samples)")
+                for y in ys:
+                    ax.annotate(str(y["num_samples"]), (y["s"], y["l1"]), fontsize=7, textcoords="offset points",
+                                xytext=(3, 3))
+            for y in case["yt"]:
+                if y["l1"] == 0:
+                    ax.axvline(y["s"], color="C3", ls=":", label="yt off_axis_projection")
+            ax.axhline(0.01, color="grey", lw=0.6)
+            ax.set_title(f'{cname}, {dname} ({datasets[dname]["grids"]} grids)', fontsize=9)
+            ax.set_xlabel("render time (s)", fontsize=8)
+            ax.set_ylabel("relative L1 error", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.legend(fontsize=6)
+    fig.suptitle(f"Speed against error, {res}² pixels, {args.threads} threads (tools/bench_integrator.py)", fontsize=10)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(args.plot), exist_ok=True)
+    fig.savefig(args.plot, dpi=90)
+    print(f"bench_integrator: plot in {args.plot}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
