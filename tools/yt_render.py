@@ -378,10 +378,6 @@ def iproject(args):
     # yt switches ghost zones (and log) off for a ProjectionTransferFunction
     # (render_source.invalidate_volume), so there is no --ghost here.
     sc, src = setup_scene(ds, args, ProjectionTransferFunction(), log=False)
-    if args.ghost:
-        # Setting a ProjectionTransferFunction switched ghost zones off; turn
-        # them back on behind the setter's back (vertex data from neighbours).
-        src._use_ghost_zones = True
     # The sampler integrates over t in [0, 1] across the depth: times D for a length.
     label = "interpolated_projection"
     timed_renders(sc, src, args, label, lambda im: to_ours(im[:, :, 0] * args.depth, args.raw, scene=True))
@@ -451,8 +447,8 @@ def main(argv):
         p.add_argument("--samples", default="10")
         p.add_argument("--threads", default="1")
         p.add_argument("--repeat", type=int, default=3)
-        p.add_argument("--ghost", action="store_true", help="vertex data from ghost zones (use_ghost_zones)")
         if name == "render":
+            p.add_argument("--ghost", action="store_true", help="vertex data from ghost zones (use_ghost_zones)")
             p.add_argument("--log-first", action="store_true",
                            help="render log10(density) as a linear field, so yt averages logs into vertices")
     p = sub.add_parser("exact")
