@@ -28,7 +28,7 @@ pub const DATASETS: &[(&str, &str)] = &[
     ("deep", "20 levels (ratio 2) of 8^3-cell boxes zooming on one point"),
     (
         "turbulence",
-        "4 levels (ratio 2), log-normal power-law density clustered into many patches (N = 32: 0.6 M cells; N = 360: ~1e9)",
+        "4 levels (ratio 2), log-normal power-law density clustered into many patches (N = 32: 0.89 M cells, 2,612 boxes; N = 144: 5.3e7, 89 k)",
     ),
 ];
 

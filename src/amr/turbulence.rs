@@ -30,8 +30,9 @@
 //! edge, except at the domain boundary). Each parent box's flags are clustered
 //! ([`super::cluster`], efficiency [`CLUSTER`]) and the boxes refined by 2
 //! become the next level's patches (at most 32 cells a side). Four levels,
-//! ratio 2; about 20 N³ cells (`N = 32`: 0.6 M cells, ~600 boxes; N = 360:
-//! ~1e9 cells).
+//! ratio 2; `N = 32`: 0.89 M cells in 2,612 boxes; N = 104: 2.0e7 cells in
+//! 33 k boxes; N = 144: 5.3e7 cells in 89 k boxes (about 18 N³ cells at large
+//! N, so N ≈ 385 for 1e9 cells).
 //!
 //! Values are computed per box in parallel (rayon); each cell's value depends
 //! only on its level and index, never on how boxes are scheduled.
