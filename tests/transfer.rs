@@ -1,7 +1,9 @@
 //! Transfer functions: scene-file parsing, validation, table accuracy, scaling, and the
 //! conservativeness of the empty-space bounds.
 
-use amrcast::transfer::{colormaps, Mode, Scale, TransferFunction, TransferSpec, DEFAULT_TABLE_SIZE};
+use amrcast::transfer::{
+    colormaps, default_table_size, Mode, Scale, TransferFunction, TransferSpec, DEFAULT_TABLE_SIZE, NODES_PER_WIDTH,
+};
 
 /// The `[transfer]` example of the module documentation and docs/transfer.md, verbatim.
 const EXAMPLE: &str = r#"
@@ -70,7 +72,12 @@ fn parses_the_documented_example() {
     assert_eq!(tf.scale(), Scale::Log10);
     assert_eq!(tf.range(), [-3.0, 3.0]);
     assert!(!tf.emission_only());
-    assert_eq!(tf.table_size(), DEFAULT_TABLE_SIZE);
+    // Sized to the narrowest layer (width 0.05 of a range of 6), with a colormap beside it.
+    assert_eq!(tf.table_size(), (NODES_PER_WIDTH * 6.0 / 0.05).ceil() as usize + 1);
+    assert_eq!(tf.table_size(), default_table_size(&spec));
+    let mut plain = spec.clone();
+    plain.layers.clear();
+    assert_eq!(default_table_size(&plain), DEFAULT_TABLE_SIZE);
     // Round trip through TOML serialisation.
     let text = toml::to_string(&spec).unwrap();
     assert_eq!(toml::from_str::<TransferSpec>(&text).unwrap(), spec);
@@ -308,8 +315,10 @@ fn components_add() {
     let cmap = "colormap = { name = \"plasma\", emission = 0.7, absorption = 0.4 }";
     let pts = "points = [{ value = 0.2, emission = [1, 2, 3], absorption = 0.5 }, \
                { value = 0.9, emission = [3, 2, 1], absorption = 2.5 }]";
-    let all = tf_linear(&format!("{layer}\n{cmap}\n{pts}"));
-    let parts = [tf_linear(layer), tf_linear(cmap), tf_linear(pts)];
+    // One table size for all (the default depends on the components).
+    let sized = |t: &str| tf_linear(&format!("{t}\ntable_size = 4096"));
+    let all = sized(&format!("{layer}\n{cmap}\n{pts}"));
+    let parts = [sized(layer), sized(cmap), sized(pts)];
     let mut r = Lcg(7);
     for _ in 0..500 {
         let s = r.range(-0.1, 1.1);
@@ -372,11 +381,21 @@ fn gaussian_table_error(n: usize, w_rel: f64) -> f64 {
 
 #[test]
 fn default_table_meets_the_narrow_gaussian_error_budget() {
-    let err = gaussian_table_error(DEFAULT_TABLE_SIZE, 0.005);
-    assert!(err < 1e-3, "relative error {err} at the default table size");
-    // And the estimate (h/w)^2/8 explains it (within f32 noise).
-    let h_over_w = 1.0 / ((DEFAULT_TABLE_SIZE - 1) as f64 * 0.005);
-    assert!(err < 1.1 * h_over_w * h_over_w / 8.0 + 1e-5, "{err}");
+    // The default sizes the table to the narrowest layer: the same budget for any width.
+    for w_rel in [0.05, 0.005, 0.001] {
+        let spec: TransferSpec = toml::from_str(&format!(
+            "scale = \"linear\"\nrange = [-3.0, 3.0]\n\
+             layers = [{{ center = 0.0, width = {w}, color = [1, 1, 1], emission = 1.0, absorption = 1.0 }}]",
+            w = 6.0 * w_rel
+        ))
+        .unwrap();
+        let n = default_table_size(&spec);
+        let err = gaussian_table_error(n, w_rel);
+        assert!(err < 1e-3, "width {w_rel}: relative error {err} at the default table size {n}");
+        // And the estimate (h/w)^2/8 explains it (within f32 noise).
+        let h_over_w = 1.0 / ((n - 1) as f64 * w_rel);
+        assert!(err < 1.1 * h_over_w * h_over_w / 8.0 + 1e-5, "{err}");
+    }
 }
 
 /// The study quoted in docs/transfer.md (`cargo test --test transfer table_size_study -- --nocapture`):

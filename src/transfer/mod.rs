@@ -65,9 +65,19 @@ pub use spec::{ColormapSpec, LayerSpec, Mode, PointSpec, Scale, TransferSpec};
 /// lets empty-space skipping pass over data outside every layer exactly.
 pub const GAUSSIAN_CUTOFF: f64 = 18.0;
 
-/// Default number of table nodes. With 4096 nodes a Gaussian layer of width 0.005 · (hi - lo)
-/// is reproduced by [`TransferFunction::lookup`] to about 3e-4 of its peak (see `docs/transfer.md`).
+/// Default number of table nodes without Gaussian layers (colormaps and points are linear
+/// between their own nodes, so the table's knots collapse to those; see `docs/transfer.md`).
 pub const DEFAULT_TABLE_SIZE: usize = 4096;
+/// Table nodes per width (standard deviation) of the narrowest Gaussian layer, by default:
+/// linear interpolation then stays within `(1/12)² / 8 ≈ 8.7e-4` of the layer's peak.
+pub const NODES_PER_WIDTH: f64 = 12.0;
+/// Bounds of the default table size with Gaussian layers: at least this many nodes (1024
+/// when a colormap or points are present too, which then keep a resolution of ~4 nodes per
+/// colormap entry), at most [`MAX_DEFAULT_TABLE_SIZE`] (narrower layers need an explicit
+/// `table_size`).
+pub const MIN_DEFAULT_TABLE_SIZE: usize = 257;
+/// See [`MIN_DEFAULT_TABLE_SIZE`].
+pub const MAX_DEFAULT_TABLE_SIZE: usize = 1 << 16;
 /// Largest accepted `table_size`.
 pub const MAX_TABLE_SIZE: usize = 1 << 24;
 /// Block length of the block maxima used by [`TransferFunction::max_on`].
@@ -225,7 +235,7 @@ impl TransferFunction {
             span.is_finite() && lo32 < hi32 && ((lo - span) as f32).is_finite() && ((hi + span) as f32).is_finite(),
             "transfer.range [{lo}, {hi}] is not representable in f32 with room for the floor and ceiling"
         );
-        let n = spec.table_size.unwrap_or(DEFAULT_TABLE_SIZE);
+        let n = spec.table_size.unwrap_or_else(|| default_table_size(spec));
         ensure!((2..=MAX_TABLE_SIZE).contains(&n), "transfer.table_size must be in 2..={MAX_TABLE_SIZE} (got {n})");
         let inv_step = ((n - 1) as f64 / span) as f32;
         ensure!(
@@ -489,6 +499,27 @@ impl TransferFunction {
         let m = self.table[j0..b0 * BLOCK].iter().fold([0.0; 4], fold);
         let m = self.block_max[b0..b1].iter().fold(m, fold);
         self.table[b1 * BLOCK..=j1].iter().fold(m, fold)
+    }
+}
+
+/// The table size `from_spec` uses when `table_size` is not given: [`DEFAULT_TABLE_SIZE`]
+/// without Gaussian layers; with them, [`NODES_PER_WIDTH`] nodes per width of the narrowest
+/// layer over the range, within [`MIN_DEFAULT_TABLE_SIZE`] (1024 with a colormap or points)
+/// and [`MAX_DEFAULT_TABLE_SIZE`]. The integrator's cost grows with the knots a segment
+/// sweeps through, so a table no finer than the layers need keeps wide layers cheap and
+/// narrow ones exact.
+pub fn default_table_size(spec: &TransferSpec) -> usize {
+    let [lo, hi] = spec.range;
+    let narrowest = spec.layers.iter().map(|l| l.width).fold(f64::INFINITY, f64::min);
+    if !(narrowest.is_finite() && narrowest > 0.0 && hi > lo) {
+        return DEFAULT_TABLE_SIZE;
+    }
+    let min = if spec.colormap.is_some() || !spec.points.is_empty() { 1024 } else { MIN_DEFAULT_TABLE_SIZE };
+    let want = (NODES_PER_WIDTH * (hi - lo) / narrowest).ceil() + 1.0;
+    if want.is_finite() {
+        (want as usize).clamp(min, MAX_DEFAULT_TABLE_SIZE)
+    } else {
+        MAX_DEFAULT_TABLE_SIZE
     }
 }
 

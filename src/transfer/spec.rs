@@ -52,7 +52,7 @@ pub struct TransferSpec {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub points: Vec<PointSpec>,
     /// Number of nodes of the precomputed lookup table (default
-    /// [`DEFAULT_TABLE_SIZE`](super::DEFAULT_TABLE_SIZE)).
+    /// [`default_table_size`](super::default_table_size): sized to the narrowest layer).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub table_size: Option<usize>,
 }
