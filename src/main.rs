@@ -72,6 +72,10 @@ enum Command {
         /// The stage's upAxis metadata (positions are not rotated).
         #[arg(long, value_enum, default_value_t = UpAxisArg::Y)]
         up_axis: UpAxisArg,
+        /// The stage's metersPerUnit (default 1: a dataset unit is a metre
+        /// in a DCC; lens attributes are scaled to read as millimetres).
+        #[arg(long)]
+        meters_per_unit: Option<f64>,
         /// No summary.
         #[arg(short, long)]
         quiet: bool,
@@ -105,8 +109,8 @@ fn main() -> ExitCode {
         Command::Info { input, json, boxes } => info(&input, json, boxes),
         Command::Render(args) => render(args),
         Command::Preview(args) => preview(&args),
-        Command::ExportUsd { scene, output, frames, up_axis, quiet } => {
-            export_usd(&scene, &output, frames, up_axis, quiet)
+        Command::ExportUsd { scene, output, frames, up_axis, meters_per_unit, quiet } => {
+            export_usd(&scene, &output, frames, up_axis, meters_per_unit, quiet)
         }
     };
     match result {
@@ -180,6 +184,10 @@ struct RenderArgs {
     /// No progress bar and no summary.
     #[arg(short, long)]
     quiet: bool,
+    /// A USD stage: the RenderSettings prim to render (default: the
+    /// stage's renderSettingsPrimPath; docs/usd.md).
+    #[arg(long, value_name = "PRIM")]
+    render_settings: Option<String>,
     /// Run as one rank of an MPI job (under mpirun; needs a build with
     /// `--features mpi`), sharing the work this way (docs/mpi.md).
     #[arg(long, value_enum, value_name = "HOW")]
@@ -201,7 +209,17 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
     use amrcast::app::sequence::{parse_bytes, parse_shard, run, shard_from_env, RunOptions};
     use amrcast::scene::{parse_frames, Scene};
 
-    let RenderArgs { scene: path, frames, shard, force, memory, quiet, mpi_decomposition, mpi_composite } = args;
+    let RenderArgs {
+        scene: path,
+        frames,
+        shard,
+        force,
+        memory,
+        quiet,
+        render_settings,
+        mpi_decomposition,
+        mpi_composite,
+    } = args;
     amrcast::app::interrupt::install()?;
     let frames = frames.map(|f| parse_frames(&f).context("--frames")).transpose()?;
     let shard = match shard {
@@ -211,6 +229,7 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
     let memory = memory.map(|m| parse_bytes(&m).context("--memory")).transpose()?;
     let opts = RunOptions { frames, shard, force, quiet, memory };
     let summary = match mpi_decomposition {
+        None if render_settings.is_some() => run(&Scene::from_usd_stage(&path, render_settings.as_deref())?, &opts)?,
         None => run(&Scene::load(&path)?, &opts)?,
         Some(d) => {
             let method = match mpi_composite {
@@ -234,6 +253,7 @@ fn export_usd(
     output: &std::path::Path,
     frames: Option<String>,
     up_axis: UpAxisArg,
+    meters_per_unit: Option<f64>,
     quiet: bool,
 ) -> anyhow::Result<()> {
     use amrcast::usd::export::{export_usd, ExportOptions, UpAxis};
@@ -243,7 +263,7 @@ fn export_usd(
         UpAxisArg::Y => UpAxis::Y,
         UpAxisArg::Z => UpAxis::Z,
     };
-    let report = export_usd(&scene, output, &ExportOptions { frames, up_axis })?;
+    let report = export_usd(&scene, output, &ExportOptions { frames, up_axis, meters_per_unit })?;
     for w in &report.warnings {
         eprintln!("amrcast: warning: {w}");
     }

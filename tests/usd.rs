@@ -327,12 +327,15 @@ fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
     assert!(got["validators"].as_u64().unwrap() > 10, "{}", got["validators"]);
     assert_eq!(got["validation"], serde_json::json!([]), "usdchecker's validators found problems");
     assert_eq!(got["up_axis"], "Y");
-    assert_eq!(got["meters_per_unit"], 1.0); // code_length: no physical unit
+    assert_eq!(got["meters_per_unit"], 1.0); // the default: a dataset unit shows as a metre
     assert_eq!(got["time_codes_per_second"], 30.0);
     assert_eq!((got["start"].as_f64(), got["end"].as_f64()), (Some(1.0), Some(5.0)));
     assert_eq!(got["default_prim"], "/World");
 
-    // Every camera at every frame is what the scene renders.
+    // Every camera at every frame is what the scene renders: the same
+    // matrix, a lens of the same frustum whose focal length and apertures
+    // read as our millimetres (× 100 · metersPerUnit), and a finite
+    // clipping range holding the whole domain.
     let scene = Scene::load(&scene_path).unwrap();
     let (_, stored) = amrcast::vdbio::read_layout(&vdb).unwrap();
     let domain = (stored.domain_left, stored.domain_right);
@@ -341,7 +344,7 @@ fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
     let mut worst_m: f64 = 0.0;
     for (name, prims) in [
         ("main", vec![("main", "mono")]),
-        ("eyes", vec![("eyes_left", "left"), ("eyes_right", "right")]),
+        ("eyes", vec![("eyes/eyes_L", "left"), ("eyes/eyes_R", "right")]),
         ("top", vec![("top", "mono")]),
         ("dome", vec![("dome", "mono")]),
     ] {
@@ -354,21 +357,39 @@ fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
                 let usd = &cams[&format!("/World/Cameras/{prim}")];
                 assert_eq!(usd["stereo_role"], *role, "{prim}");
                 let at = &usd["frames"][(f - 1) as usize];
-                let want = camera_values(cam);
+                let want = camera_values(cam, 1.0);
                 let m: Vec<f64> = want.transform.iter().flatten().copied().collect();
                 worst_m = worst_m.max(max_diff(&m, &nums(&at["transform"])));
                 assert_eq!(at["orthographic"], want.orthographic, "{prim}");
+                // Perspective lens values are in tenths of a stage unit
+                // (metres here): ×100 gives our millimetre-like values.
+                let k = if want.orthographic { 1.0 } else { 100.0 };
                 let pairs = [
-                    (at["focal_length"].as_f64().unwrap(), want.focal_length),
-                    (nums(&at["aperture"])[0], want.aperture[0]),
-                    (nums(&at["aperture"])[1], want.aperture[1]),
-                    (nums(&at["aperture_offset"])[0], want.aperture_offset[0]),
-                    (nums(&at["aperture_offset"])[1], want.aperture_offset[1]),
-                    (nums(&at["clipping_range"])[0], want.clipping_range[0]),
-                    (nums(&at["clipping_range"])[1], want.clipping_range[1]),
+                    (k * at["focal_length"].as_f64().unwrap(), want.focal_length),
+                    (k * nums(&at["aperture"])[0], want.aperture[0]),
+                    (k * nums(&at["aperture"])[1], want.aperture[1]),
+                    (k * nums(&at["aperture_offset"])[0], want.aperture_offset[0]),
+                    (k * nums(&at["aperture_offset"])[1], want.aperture_offset[1]),
                 ];
                 for (a, b) in pairs {
                     assert!(close_f32(a, b), "{prim} frame {f}: pxr {a} vs ours {b}");
+                }
+                let clip = nums(&at["clipping_range"]);
+                assert!(clip[1].is_finite() && clip[0] >= 0.0 && clip[0] < clip[1], "{prim}: {clip:?}");
+                if want.orthographic {
+                    assert!(close_f32(clip[1], want.clipping_range[1]), "{prim}: {clip:?}");
+                } else {
+                    // Every domain corner lies between the planes (view-axis
+                    // depth; a camera inside the domain keeps near = 0).
+                    let t = nums(&at["transform"]);
+                    for c in 0..8 {
+                        let p = [0, 1, 2].map(|a| if c >> a & 1 == 1 { domain.1[a] } else { domain.0[a] });
+                        let z: f64 = (0..3).map(|a| (p[a] - t[12 + a]) * -t[8 + a]).sum();
+                        assert!(
+                            z <= clip[1] && (z >= clip[0] || clip[0] == 0.0),
+                            "{prim} frame {f}: corner depth {z} outside {clip:?}"
+                        );
+                    }
                 }
                 checked += 1;
             }
@@ -382,6 +403,19 @@ fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
     let fl: Vec<f64> =
         (0..5).map(|i| cams["/World/Cameras/main"]["frames"][i]["focal_length"].as_f64().unwrap()).collect();
     assert!(fl[4] > 1.5 * fl[0], "{fl:?}");
+
+    // The render settings: the first output's camera and resolution, a
+    // product per output with its camera, resolution and vars.
+    let rs = &got["render_settings"];
+    assert_eq!(rs["path"], "/Render/Settings");
+    assert_eq!(rs["camera"], serde_json::json!(["/World/Cameras/eyes/eyes_L"]));
+    assert_eq!(rs["resolution"], serde_json::json!([64, 36]));
+    let products = rs["products"].as_array().unwrap();
+    assert_eq!(products.len(), 2);
+    assert_eq!(products[0]["name"], "out/e.####.exr");
+    assert_eq!(products[1]["camera"], serde_json::json!(["/World/Cameras/top"]));
+    assert_eq!(products[1]["resolution"], serde_json::json!([40, 32]));
+    assert_eq!(products[1]["vars"], serde_json::json!([{ "source": "color", "type": "color4h" }]));
 
     // Importing the exported cameras gives back the scene's cameras.
     let back = format!(
@@ -425,6 +459,8 @@ fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
         assert!(resolved.is_file() && resolved.canonicalize().unwrap() == real, "{resolved:?}");
         let name = fl["field_name"].as_str().unwrap();
         assert!(grids.iter().any(|g| g == name), "{name} not in {grids:?}");
+        // Guide purpose: DCCs make no object per field prim.
+        assert_eq!(fl["purpose"], "guide");
     }
     // Its transform takes the .vdb's world (scaled by 512 for this deep
     // hierarchy) back to dataset positions.

@@ -296,8 +296,17 @@ pub struct Scene {
 
 impl Scene {
     pub fn load(path: &Path) -> anyhow::Result<Scene> {
+        if usd::stage::is_stage(path) {
+            return Scene::from_usd_stage(path, None);
+        }
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read scene {}", path.display()))?;
         Scene::parse(&text, path)
+    }
+
+    /// A USD stage as the scene (docs/usd.md): its RenderSettings `settings`
+    /// (default: the stage's renderSettingsPrimPath).
+    pub fn from_usd_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<Scene> {
+        usd::stage::load_scene(path, settings)
     }
 
     /// Parses TOML (or JSON when the name ends in `.json`) and checks it.

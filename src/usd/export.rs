@@ -42,6 +42,9 @@ pub struct ExportOptions {
     /// Frames to write (default: every output's frames).
     pub frames: Option<(i64, i64)>,
     pub up_axis: UpAxis,
+    /// The stage's metersPerUnit (default 1: one dataset unit shows as one
+    /// metre in a DCC).
+    pub meters_per_unit: Option<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -73,7 +76,12 @@ pub struct UsdCameraValues {
 
 /// The UsdGeomCamera that shows what `cam` renders (approximately for
 /// fisheye/equirect: a 90° frustum about the view direction).
-pub fn camera_values(cam: &Camera) -> UsdCameraValues {
+///
+/// `lens_scale` multiplies the perspective focal length and apertures (a
+/// ratio, so the frustum does not change): USD lens attributes are in
+/// tenths of a stage unit, and `1 / (100 · metersPerUnit)` makes our
+/// millimetre-like values read as millimetres in a DCC.
+pub fn camera_values(cam: &Camera, lens_scale: f64) -> UsdCameraValues {
     let (mut pos, fr) = cam.pose();
     let back = camera::scale(fr.forward, -1.0);
     let mut v = UsdCameraValues {
@@ -112,6 +120,11 @@ pub fn camera_values(cam: &Camera) -> UsdCameraValues {
             v.amrcast_lens = Some("equirect");
             v.focal_length = 0.5 * v.aperture[0];
         }
+    }
+    if !v.orthographic {
+        v.focal_length *= lens_scale;
+        v.aperture = v.aperture.map(|a| a * lens_scale);
+        v.aperture_offset = v.aperture_offset.map(|a| a * lens_scale);
     }
     for (r, row) in [fr.right, fr.up, back, pos].into_iter().enumerate() {
         v.transform[r][..3].copy_from_slice(&row);
@@ -194,9 +207,47 @@ fn usda_string(s: &str) -> String {
     format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
 }
 
-fn camera_prim(out: &mut String, name: &str, role: Option<&str>, frames: &[i64], values: &[UsdCameraValues]) {
-    let i = "        ";
-    let _ = writeln!(out, "        def Camera {}\n        {{", usda_string(name));
+/// The clipping range written for a perspective camera: the lens' own
+/// range narrowed to the domain's extent along the view axis over all the
+/// exported frames (DCCs render nothing with an infinite far plane). The
+/// near plane is half the nearest corner's depth (the lens' near when the
+/// camera is inside or beside the domain), the far plane 1 % beyond the
+/// farthest corner, so every ray segment through the domain is unchanged.
+pub fn finite_clipping(values: &[UsdCameraValues], (lo, hi): ([f64; 3], [f64; 3])) -> [f64; 2] {
+    let lens = values[0].clipping_range;
+    let (mut zmin, mut zmax) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values {
+        let t = &v.transform;
+        for i in 0..8 {
+            let c = [0, 1, 2].map(|a| if i >> a & 1 == 1 { hi[a] } else { lo[a] });
+            // Depth along the view axis (−Z of the camera frame).
+            let z: f64 = (0..3).map(|a| (c[a] - t[3][a]) * -t[2][a]).sum();
+            zmin = zmin.min(z);
+            zmax = zmax.max(z);
+        }
+    }
+    let diag = camera::norm(camera::sub(hi, lo));
+    let near = if zmin > 0.0 { lens[0].max(0.5 * zmin) } else { lens[0] };
+    let far = lens[1].min(if zmax > 0.0 { 1.01 * zmax } else { diag });
+    if far > near && far.is_finite() {
+        [near, far]
+    } else if lens[1].is_finite() {
+        lens
+    } else {
+        [lens[0], lens[0] + diag.max(1.0)]
+    }
+}
+
+fn camera_prim(
+    out: &mut String,
+    indent: &str,
+    name: &str,
+    role: Option<&str>,
+    frames: &[i64],
+    values: &[UsdCameraValues],
+) {
+    let i = indent;
+    let _ = writeln!(out, "{i}def Camera {}\n{i}{{", usda_string(name));
     let col = |f: &dyn Fn(&UsdCameraValues) -> String| values.iter().map(f).collect::<Vec<_>>();
     let v0 = &values[0];
     let _ = writeln!(
@@ -239,6 +290,105 @@ fn camera_prim(out: &mut String, name: &str, role: Option<&str>, frames: &[i64],
     let _ = writeln!(out, "{ii}uniform token[] xformOpOrder = [\"xformOp:transform\"]\n{i}}}\n");
 }
 
+fn array(v: impl IntoIterator<Item = String>) -> String {
+    format!("[{}]", v.into_iter().collect::<Vec<_>>().join(", "))
+}
+
+fn tuple3(v: &[f64; 3]) -> String {
+    format!("({}, {}, {})", num(v[0]), num(v[1]), num(v[2]))
+}
+
+/// serde's name of an enum value (`"log"`, `"emission-only"`, …).
+fn serde_token<T: serde::Serialize>(v: &T) -> String {
+    match serde_json::to_value(v) {
+        Ok(serde_json::Value::String(s)) => s,
+        other => format!("{other:?}"),
+    }
+}
+
+/// `[transfer]` as `amrcast:transfer:*` attributes of the Volume (the keys
+/// of the table; tables in arrays become parallel arrays; docs/usd.md).
+fn transfer_attributes(out: &mut String, i: &str, t: &crate::transfer::TransferSpec) {
+    let a = "custom uniform";
+    let _ = writeln!(out, "{i}{a} token amrcast:transfer:scale = \"{}\"", serde_token(&t.scale));
+    let _ = writeln!(out, "{i}{a} double2 amrcast:transfer:range = ({}, {})", num(t.range[0]), num(t.range[1]));
+    let _ = writeln!(out, "{i}{a} token amrcast:transfer:mode = \"{}\"", serde_token(&t.mode));
+    if let Some(n) = t.table_size {
+        let _ = writeln!(out, "{i}{a} int amrcast:transfer:table_size = {n}");
+    }
+    if let Some(c) = &t.colormap {
+        let _ = writeln!(out, "{i}{a} token amrcast:transfer:colormap:name = {}", usda_string(&c.name));
+        let _ = writeln!(out, "{i}{a} double amrcast:transfer:colormap:emission = {}", num(c.emission));
+        let _ = writeln!(out, "{i}{a} double amrcast:transfer:colormap:absorption = {}", num(c.absorption));
+    }
+    let l = &t.layers;
+    if !l.is_empty() {
+        let d = |f: &dyn Fn(&crate::transfer::spec::LayerSpec) -> f64| array(l.iter().map(|x| num(f(x))));
+        let _ = writeln!(out, "{i}{a} double[] amrcast:transfer:layers:center = {}", d(&|x| x.center));
+        let _ = writeln!(out, "{i}{a} double[] amrcast:transfer:layers:width = {}", d(&|x| x.width));
+        let _ = writeln!(out, "{i}{a} double[] amrcast:transfer:layers:emission = {}", d(&|x| x.emission));
+        let _ = writeln!(out, "{i}{a} double[] amrcast:transfer:layers:absorption = {}", d(&|x| x.absorption));
+        if l.iter().any(|x| x.color.is_some()) {
+            let c = array(l.iter().map(|x| tuple3(&x.color.unwrap_or([0.0; 3]))));
+            let _ = writeln!(out, "{i}{a} double3[] amrcast:transfer:layers:color = {c}");
+        }
+        if l.iter().any(|x| x.colormap.is_some()) {
+            let c = array(l.iter().map(|x| usda_string(x.colormap.as_deref().unwrap_or(""))));
+            let _ = writeln!(out, "{i}{a} string[] amrcast:transfer:layers:colormap = {c}");
+        }
+    }
+    let p = &t.points;
+    if !p.is_empty() {
+        let _ =
+            writeln!(out, "{i}{a} double[] amrcast:transfer:points:value = {}", array(p.iter().map(|x| num(x.value))));
+        let _ = writeln!(
+            out,
+            "{i}{a} double3[] amrcast:transfer:points:emission = {}",
+            array(p.iter().map(|x| tuple3(&x.emission)))
+        );
+        let _ = writeln!(
+            out,
+            "{i}{a} double[] amrcast:transfer:points:absorption = {}",
+            array(p.iter().map(|x| num(x.absorption)))
+        );
+    }
+}
+
+/// Samples of the transfer function for a DCC preview material (JSON in
+/// `amrcast:preview`, read by tools/blender/amrcast_volume.py): 32
+/// `(ε_r, ε_g, ε_b, κ)` evenly spaced over the range, and the level grids.
+pub const PREVIEW_SAMPLES: usize = 32;
+
+fn preview_json(t: &crate::transfer::TransferSpec, grids: &[String]) -> anyhow::Result<String> {
+    let tf = crate::transfer::TransferFunction::from_spec(t)?;
+    let [lo, hi] = tf.range();
+    let samples: Vec<[f64; 4]> =
+        (0..PREVIEW_SAMPLES).map(|k| tf.eval_exact(lo + (hi - lo) * k as f64 / (PREVIEW_SAMPLES - 1) as f64)).collect();
+    Ok(serde_json::json!({
+        "scale": serde_token(&t.scale),
+        "range": [lo, hi],
+        "samples": samples,
+        "grids": grids,
+    })
+    .to_string())
+}
+
+/// The Volume's transform: the `.vdb`'s world, `(position − offset)·scale`,
+/// back to dataset positions (row vectors).
+pub fn vdb_to_dataset(w: &crate::vdbio::WorldMap) -> [[f64; 4]; 4] {
+    let inv = 1.0 / w.scale;
+    [[inv, 0.0, 0.0, 0.0], [0.0, inv, 0.0, 0.0], [0.0, 0.0, inv, 0.0], [w.offset[0], w.offset[1], w.offset[2], 1.0]]
+}
+
+/// What one `[[output]]` becomes: a RenderProduct.
+struct Product {
+    name: String,
+    camera: String,
+    resolution: [usize; 2],
+    output: usize,
+    frames: (i64, i64),
+}
+
 /// Writes the stage for `scene` to `out` (atomically).
 pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Result<ExportReport> {
     let vol = &scene.file.volume;
@@ -272,36 +422,75 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
     let frames: Vec<i64> = (first..=last).collect();
     let domain = (stored.domain_left, stored.domain_right);
     let fps = scene.file.render.fps;
+    let mpu = opts.meters_per_unit.unwrap_or(1.0);
+    if !(mpu.is_finite() && mpu > 0.0) {
+        bail!("--meters-per-unit {mpu}: expected a positive number");
+    }
+    let lens_scale = 1.0 / (100.0 * mpu);
 
     let mut warnings = Vec::new();
+    // (prim path under /World/Cameras, role, values); a StereoPair's eyes sit
+    // in an Xform of the pair's name, as NAME_L / NAME_R (Blender's
+    // multiview suffixes).
     let mut cameras: Vec<(String, Option<&str>, Vec<UsdCameraValues>)> = Vec::new();
+    let mut camera_prims: std::collections::BTreeMap<&str, String> = Default::default();
     for name in scene.file.camera.keys() {
         let mut mono = Vec::new();
         let mut eyes = [Vec::new(), Vec::new()];
         for &f in &frames {
             match scene.shot(name, f, domain)? {
-                Shot::Mono(c) => mono.push(camera_values(&c)),
+                Shot::Mono(c) => mono.push(camera_values(&c, lens_scale)),
                 Shot::Stereo { eyes: e, .. } => {
                     for (k, c) in e.iter().enumerate() {
-                        eyes[k].push(camera_values(c));
+                        eyes[k].push(camera_values(c, lens_scale));
                     }
                 }
             }
         }
         let approx = |v: &[UsdCameraValues]| v.first().and_then(|v| v.amrcast_lens);
+        let finite = |v: &mut Vec<UsdCameraValues>| {
+            if !v[0].orthographic {
+                let clip = finite_clipping(v, domain);
+                for x in v.iter_mut() {
+                    x.clipping_range = clip;
+                }
+            }
+        };
+        let n = prim_name(name);
         if !mono.is_empty() {
             if let Some(l) = approx(&mono) {
                 warnings.push(format!("camera \"{name}\": a {l} lens has no UsdGeomCamera projection; exported as a 90° perspective frustum about its view direction with amrcast:lens = \"{l}\""));
             }
-            cameras.push((prim_name(name), None, mono));
+            finite(&mut mono);
+            camera_prims.insert(name, format!("/World/Cameras/{n}"));
+            cameras.push((n, None, mono));
         } else {
             if let Some(l) = approx(&eyes[0]) {
                 warnings.push(format!("camera \"{name}\": a {l} lens has no UsdGeomCamera projection; its eyes are exported as 90° perspective frusta with amrcast:lens = \"{l}\""));
             }
-            let [l, r] = eyes;
-            cameras.push((prim_name(&format!("{name}_left")), Some("left"), l));
-            cameras.push((prim_name(&format!("{name}_right")), Some("right"), r));
+            let [mut l, mut r] = eyes;
+            finite(&mut l);
+            finite(&mut r);
+            camera_prims.insert(name, format!("/World/Cameras/{n}/{n}_L"));
+            cameras.push((format!("{n}/{n}_L"), Some("left"), l));
+            cameras.push((format!("{n}/{n}_R"), Some("right"), r));
         }
+    }
+    let mut products = Vec::new();
+    for (i, o) in scene.file.output.iter().enumerate() {
+        let f = scene.output_frames(i)?;
+        let (a, b) = (f[0].max(first), f[f.len() - 1].min(last));
+        let cam = match scene.shot(&o.camera, a, domain)? {
+            Shot::Mono(c) => c,
+            Shot::Stereo { eyes, .. } => eyes[0].clone(),
+        };
+        products.push(Product {
+            name: format!("output{}", i + 1),
+            camera: camera_prims[o.camera.as_str()].clone(),
+            resolution: cam.resolution,
+            output: i,
+            frames: (a, b),
+        });
     }
 
     let out_dir = match out.parent() {
@@ -314,59 +503,168 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
     if rel.contains('@') {
         bail!("the .vdb path {rel} contains '@', which a USD asset path cannot hold");
     }
-    let mpu = meters_per_length_unit(&stored.length_unit);
+    let physical = meters_per_length_unit(&stored.length_unit);
 
     let mut s = String::new();
     let _ = writeln!(s, "#usda 1.0\n(");
     let _ = writeln!(s, "    defaultPrim = \"World\"");
     let _ = writeln!(s, "    doc = {}", usda_string(&format!("amrcast export-usd {}", scene.path.display())));
     let _ = writeln!(s, "    upAxis = \"{}\"", if opts.up_axis == UpAxis::Z { "Z" } else { "Y" });
-    let _ = writeln!(s, "    metersPerUnit = {}", num(mpu.unwrap_or(1.0)));
+    let _ = writeln!(s, "    metersPerUnit = {}", num(mpu));
     let _ = writeln!(s, "    timeCodesPerSecond = {}\n    framesPerSecond = {}", num(fps), num(fps));
     let _ = writeln!(s, "    startTimeCode = {first}\n    endTimeCode = {last}");
+    let _ = writeln!(s, "    renderSettingsPrimPath = \"/Render/Settings\"");
+    let physical_line = match physical {
+        Some(m) => format!("\n        double amrcast_meters_per_length_unit = {}", num(m)),
+        None => String::new(),
+    };
     let _ = writeln!(
         s,
-        "    customLayerData = {{\n        string amrcast_length_unit = {}\n        bool amrcast_meters_per_unit_known = {}\n    }}",
+        "    customLayerData = {{\n        string amrcast_length_unit = {}{physical_line}\n    }}",
         usda_string(&stored.length_unit),
-        if mpu.is_some() { 1 } else { 0 }
     );
     let _ = writeln!(s, ")\n\ndef Xform \"World\"\n{{");
     // The .vdb's world is (position − offset)·scale; the Volume maps it back.
-    let w = &stored.world;
-    let inv = 1.0 / w.scale;
-    let to_dataset = [
-        [inv, 0.0, 0.0, 0.0],
-        [0.0, inv, 0.0, 0.0],
-        [0.0, 0.0, inv, 0.0],
-        [w.offset[0], w.offset[1], w.offset[2], 1.0],
-    ];
+    let to_dataset = vdb_to_dataset(&stored.world);
     let _ = writeln!(s, "    def Volume \"Volume\"\n    {{");
     for g in &grids {
         let _ = writeln!(s, "        rel field:{} = </World/Volume/{}>", prim_name(g), prim_name(g));
     }
     let _ = writeln!(s, "        matrix4d xformOp:transform = {}", matrix(&to_dataset));
-    let _ = writeln!(s, "        uniform token[] xformOpOrder = [\"xformOp:transform\"]\n");
+    let _ = writeln!(s, "        uniform token[] xformOpOrder = [\"xformOp:transform\"]");
+    transfer_attributes(&mut s, "        ", &scene.file.transfer);
+    let _ = writeln!(
+        s,
+        "        custom uniform string amrcast:preview = {}\n",
+        usda_string(&preview_json(&scene.file.transfer, &grids)?)
+    );
     for g in &grids {
+        // purpose "guide": DCCs do not make an object of each field prim.
         let _ = writeln!(
             s,
-            "        def OpenVDBAsset {}\n        {{\n            asset filePath = @{rel}@\n            token fieldName = {}\n            token fieldDataType = \"float\"\n        }}\n",
+            "        def OpenVDBAsset {}\n        {{\n            asset filePath = @{rel}@\n            token fieldName = {}\n            token fieldDataType = \"float\"\n            uniform token purpose = \"guide\"\n        }}\n",
             usda_string(&prim_name(g)),
             usda_string(g)
         );
     }
     let _ = writeln!(s, "    }}\n\n    def Scope \"Cameras\"\n    {{");
+    let mut open_pair: Option<String> = None;
     for (name, role, values) in &cameras {
-        camera_prim(&mut s, name, *role, &frames, values);
+        match name.split_once('/') {
+            Some((pair, leaf)) => {
+                if open_pair.as_deref() != Some(pair) {
+                    let _ = writeln!(s, "        def Xform {}\n        {{", usda_string(pair));
+                    open_pair = Some(pair.to_string());
+                }
+                camera_prim(&mut s, "            ", leaf, *role, &frames, values);
+                if *role == Some("right") {
+                    let _ = writeln!(s, "        }}\n");
+                    open_pair = None;
+                }
+            }
+            None => camera_prim(&mut s, "        ", name, *role, &frames, values),
+        }
     }
-    let _ = writeln!(s, "    }}\n}}");
+    let _ = writeln!(s, "    }}\n}}\n");
+    render_prims(&mut s, scene, &products, (first, last))?;
 
     let tmp = TempTarget::new(out)?;
     std::fs::write(tmp.path(), s).with_context(|| format!("cannot write {}", out.display()))?;
     tmp.commit()?;
     Ok(ExportReport {
-        cameras: cameras.into_iter().map(|c| c.0).collect(),
+        cameras: cameras.into_iter().map(|c| format!("/World/Cameras/{}", c.0)).collect(),
         fields: grids,
         frames: (first, last),
         warnings,
     })
+}
+
+/// `/Render`: one RenderSettings (the stage's renderSettingsPrimPath) with
+/// a RenderProduct per `[[output]]` and the RenderVars they use.
+fn render_prims(s: &mut String, scene: &Scene, products: &[Product], range: (i64, i64)) -> anyhow::Result<()> {
+    use crate::scene::{AovKind, CompressionKind, PixelKind};
+    let r = &scene.file.render;
+    let p0 = &products[0];
+    let _ = writeln!(s, "def Scope \"Render\"\n{{\n    def RenderSettings \"Settings\"\n    {{");
+    let _ = writeln!(s, "        rel camera = <{}>", p0.camera);
+    let _ = writeln!(s, "        uniform int2 resolution = ({}, {})", p0.resolution[0], p0.resolution[1]);
+    let _ = writeln!(s, "        uniform float pixelAspectRatio = 1");
+    // Our pixels follow the apertures exactly (docs/usd.md).
+    let _ = writeln!(s, "        uniform token aspectRatioConformPolicy = \"adjustPixelAspectRatio\"");
+    let _ = writeln!(
+        s,
+        "        rel products = {}",
+        array(products.iter().map(|p| format!("</Render/Products/{}>", p.name)))
+    );
+    let _ = writeln!(s, "        custom uniform double amrcast:step_density = {}", num(r.step_density));
+    let _ = writeln!(s, "        custom uniform double amrcast:min_transmittance = {}", num(r.min_transmittance));
+    let _ = writeln!(s, "    }}\n\n    def Scope \"Products\"\n    {{");
+    let mut vars: Vec<&str> = Vec::new();
+    for p in products {
+        let o = &scene.file.output[p.output];
+        let colour = if o.pixel == PixelKind::Float { "color_float" } else { "color_half" };
+        let mut ordered = vec![colour];
+        for a in &o.aovs {
+            ordered.push(match a {
+                AovKind::Depth => "depth",
+                AovKind::OpticalDepth => "optical_depth",
+                AovKind::Transmittance => "transmittance",
+            });
+        }
+        for v in &ordered {
+            if !vars.contains(v) {
+                vars.push(v);
+            }
+        }
+        let _ = writeln!(s, "        def RenderProduct \"{}\"\n        {{", p.name);
+        let _ = writeln!(s, "            rel camera = <{}>", p.camera);
+        let _ = writeln!(s, "            uniform int2 resolution = ({}, {})", p.resolution[0], p.resolution[1]);
+        let _ = writeln!(s, "            uniform token productName = {}", usda_string(&o.path));
+        let _ = writeln!(
+            s,
+            "            rel orderedVars = {}",
+            array(ordered.iter().map(|v| format!("</Render/Vars/{v}>")))
+        );
+        let a = "            custom uniform";
+        if p.frames != range {
+            let _ = writeln!(s, "{a} string amrcast:frames = \"{}-{}\"", p.frames.0, p.frames.1);
+        }
+        if o.compression != CompressionKind::Zip {
+            let _ =
+                writeln!(s, "{a} token amrcast:compression = \"{}\"", format!("{:?}", o.compression).to_lowercase());
+        }
+        if let Some(d) = o.depth_opacity {
+            let _ = writeln!(s, "{a} double amrcast:depth_opacity = {}", num(d));
+        }
+        let _ = writeln!(s, "{a} token amrcast:normalization = \"{}\"", serde_token(&o.normalization));
+        let _ =
+            writeln!(s, "{a} token amrcast:normalization_metering = \"{}\"", serde_token(&o.normalization_metering));
+        if let Some(q) = o.normalization_percentile {
+            let _ = writeln!(s, "{a} double amrcast:normalization_percentile = {}", num(q));
+        }
+        if let Some(q) = o.normalization_smoothing {
+            let _ = writeln!(s, "{a} double amrcast:normalization_smoothing = {}", num(q));
+        }
+        if o.apply_normalization {
+            let _ = writeln!(s, "{a} bool amrcast:apply_normalization = 1");
+        }
+        if o.per_eye {
+            let _ = writeln!(s, "{a} bool amrcast:per_eye = 1");
+        }
+        let _ = writeln!(s, "        }}\n");
+    }
+    let _ = writeln!(s, "    }}\n\n    def Scope \"Vars\"\n    {{");
+    for v in vars {
+        let (source, ty) = match v {
+            "color_half" => ("color", "color4h"),
+            "color_float" => ("color", "color4f"),
+            other => (other, "float"),
+        };
+        let _ = writeln!(
+            s,
+            "        def RenderVar \"{v}\"\n        {{\n            uniform string sourceName = \"{source}\"\n            uniform token dataType = \"{ty}\"\n        }}\n"
+        );
+    }
+    let _ = writeln!(s, "    }}\n}}");
+    Ok(())
 }

@@ -65,7 +65,7 @@ pub struct StageInfo {
 /// used).
 pub struct UsdFile {
     pub file: PathBuf,
-    stage: usd::Stage,
+    pub(crate) stage: usd::Stage,
 }
 
 impl UsdFile {

@@ -9,5 +9,6 @@
 pub mod export;
 pub mod import;
 pub mod rig;
+pub mod stage;
 pub mod timing;
 pub mod xform;

@@ -4,13 +4,15 @@
       Prints JSON: stage metadata, composition errors, UsdValidation
       (usdchecker's validators) errors, every Camera prim at every time code
       from startTimeCode to endTimeCode (GfCamera values), and the Volume's
-      fields (OpenVDBAsset filePath resolved by pxr, fieldName) and transform.
+      fields (OpenVDBAsset filePath resolved by pxr, fieldName, purpose) and
+      transform, and the render settings (UsdRender: the stage's settings
+      prim, resolution, camera, products with their vars).
 """
 import json
 import math
 import sys
 
-from pxr import Gf, Usd, UsdGeom, UsdValidation, UsdVol
+from pxr import Gf, Usd, UsdGeom, UsdRender, UsdValidation, UsdVol
 
 
 def num(v):
@@ -73,12 +75,37 @@ def main(path):
                     "file_path": fp.path,
                     "resolved": fp.resolvedPath,
                     "field_name": asset.GetFieldNameAttr().Get(),
+                    "purpose": UsdGeom.Imageable(asset.GetPrim()).ComputePurpose(),
                 })
             m = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default())
             volumes[str(prim.GetPath())] = {
                 "fields": fields,
                 "transform": [m[r][c] for r in range(4) for c in range(4)],
             }
+    settings = UsdRender.Settings.GetStageRenderSettings(stage)
+    if settings:
+        products = []
+        for p in settings.GetProductsRel().GetForwardedTargets():
+            prod = UsdRender.Product(stage.GetPrimAtPath(p))
+            products.append({
+                "path": str(p),
+                "name": prod.GetProductNameAttr().Get(),
+                "camera": [str(c) for c in prod.GetCameraRel().GetForwardedTargets()],
+                "resolution": list(prod.GetResolutionAttr().Get()),
+                "vars": [
+                    {
+                        "source": UsdRender.Var(stage.GetPrimAtPath(v)).GetSourceNameAttr().Get(),
+                        "type": UsdRender.Var(stage.GetPrimAtPath(v)).GetDataTypeAttr().Get(),
+                    }
+                    for v in prod.GetOrderedVarsRel().GetForwardedTargets()
+                ],
+            })
+        out["render_settings"] = {
+            "path": str(settings.GetPath()),
+            "resolution": list(settings.GetResolutionAttr().Get()),
+            "camera": [str(c) for c in settings.GetCameraRel().GetForwardedTargets()],
+            "products": products,
+        }
     out["cameras"] = cams
     out["volumes"] = volumes
     print(json.dumps(out))
