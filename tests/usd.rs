@@ -519,3 +519,237 @@ fn usdc_layers_and_sublayer_time_offsets_compose_like_pxr() {
     println!("usdc and a sublayer offset of 10 time codes vs pxr: {worst:.2e}");
     assert!(worst < 1e-9, "{worst}");
 }
+
+/// A stage authored with pxr (tools/oracles/usd_stage.py CASE) next to a
+/// converted `g.vdb`; pxr's world-to-camera matrices per camera and time.
+fn pxr_stage(dir: &Path, case: &str) -> Value {
+    let vdb = dir.join("g.vdb");
+    if !vdb.exists() {
+        let o = amrcast(&["convert", "synthetic:gauss:16", "-o", vdb.to_str().unwrap(), "-q"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    serde_json::from_str(&oracle("python3", "usd_stage.py", &["author", dir.to_str().unwrap(), case])).unwrap()
+}
+
+fn exr_header(path: &Path) -> Value {
+    assert!(path.is_file(), "{} was not written", path.display());
+    let v: Value =
+        serde_json::from_str(&oracle("python3", "read_exr.py", &[path.to_str().unwrap(), "--no-pixels"])).unwrap();
+    v["parts"][0].clone()
+}
+
+fn m44(v: &Value) -> Vec<f64> {
+    v.as_array().unwrap().iter().flat_map(nums).collect()
+}
+
+#[test]
+fn pxr_authored_stage_renders_its_resolution_camera_frames_products_and_aovs() {
+    let d = tempfile::tempdir().unwrap();
+    let want = pxr_stage(d.path(), "full");
+    let stage = d.path().join("stage.usda");
+    let o = amrcast(&["render", stage.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = d.path().join("out");
+    // Frame range: the stage's startTimeCode..endTimeCode (3-5), and the
+    // products' frame tokens ($F4, <F3>).
+    let mut names: Vec<String> =
+        std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    names.sort();
+    let exrs: Vec<&String> = names.iter().filter(|n| n.ends_with(".exr")).collect();
+    assert_eq!(exrs, ["a.0003.exr", "a.0004.exr", "a.0005.exr", "s.003.exr", "s.004.exr", "s.005.exr"]);
+    let mut worst: f64 = 0.0;
+    for t in 3..=5 {
+        // Product "beauty": the settings' resolution and camera, a float
+        // colour var and the three AOVs.
+        let a = exr_header(&out.join(format!("a.{t:04}.exr")));
+        assert_eq!(a["header"]["dataWindow"], serde_json::json!([[0, 0], [47, 31]]), "resolution 48x32");
+        let chans: Vec<(String, String)> = a["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| (c["name"].as_str().unwrap().to_string(), c["type"].as_str().unwrap().to_string()))
+            .collect();
+        for (name, ty) in [
+            ("R", "FLOAT"),
+            ("A", "FLOAT"),
+            ("depth.Z", "FLOAT"),
+            ("optical_depth.Y", "FLOAT"),
+            ("transmittance.Y", "FLOAT"),
+        ] {
+            assert!(chans.contains(&(name.to_string(), ty.to_string())), "{name} {ty} not in {chans:?}");
+        }
+        worst = worst.max(max_diff(&m44(&a["header"]["worldToCamera"]), &m44(&want["/World/A"][t.to_string()])));
+        // Product "stereo": its own resolution; the left camera's stereoRole
+        // makes a multi-view pair with its right sibling.
+        let s = exr_header(&out.join(format!("s.{t:03}.exr")));
+        assert_eq!(s["header"]["dataWindow"], serde_json::json!([[0, 0], [39, 23]]), "resolution 40x24");
+        assert_eq!(s["header"]["multiView"], serde_json::json!(["left", "right"]));
+        assert_eq!(s["channels"][0]["type"], "HALF");
+        worst = worst
+            .max(max_diff(&m44(&s["header"]["worldToCamera"]), &m44(&want["/World/Rig/L"][t.to_string()])))
+            .max(max_diff(&m44(&s["header"]["worldToCamera_right"]), &m44(&want["/World/Rig/R"][t.to_string()])));
+    }
+    // Something is seen: the blob is in front of camera A.
+    let img = amrcast::output::exr::read_exr_rgba(&out.join("a.0004.exr")).unwrap();
+    assert!(img.rgba.iter().any(|p| p[3] > 0.05), "nothing rendered");
+    // The animated camera moved between time codes 3 and 5.
+    assert!(max_diff(&m44(&want["/World/A"]["3"]), &m44(&want["/World/A"]["5"])) > 0.1);
+    println!("stage render: EXR worldToCamera vs pxr's inverse camera transforms at time codes 3-5: {worst:.2e}");
+    assert!(worst < 2e-6, "{worst}");
+
+    // --render-settings picks another RenderSettings prim.
+    let o = amrcast(&["render", stage.to_str().unwrap(), "--render-settings", "/Render/Alt", "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let alt = exr_header(&out.join("alt.0004.exr"));
+    assert_eq!(alt["header"]["dataWindow"], serde_json::json!([[0, 0], [19, 9]]));
+    let e = max_diff(&m44(&alt["header"]["worldToCamera"]), &m44(&want["/World/B"]["4"]));
+    assert!(e < 2e-6, "{e}");
+    let o = amrcast(&["render", stage.to_str().unwrap(), "--render-settings", "/Render/Nope", "-q"]);
+    assert!(!o.status.success() && stderr(&o).contains("/Render/Nope does not exist"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("/Render/Main, /Render/Alt") || stderr(&o).contains("/Render/Alt, /Render/Main"));
+}
+
+#[test]
+fn bad_stages_name_the_layer_prim_and_attribute() {
+    // No RenderSettings: USD's default resolution, the only camera, a note.
+    let d = tempfile::tempdir().unwrap();
+    pxr_stage(d.path(), "nosettings");
+    let stage = d.path().join("stage.usda");
+    let s = amrcast::usd::stage::read_stage(&stage, None).unwrap();
+    let notes = s.notes.join("\n");
+    assert!(notes.contains("no RenderSettings") && notes.contains("2048x1080"), "{notes}");
+    let o = amrcast(&["render", stage.to_str().unwrap(), "--frames", "4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("note: ") && stderr(&o).contains("no RenderSettings"), "{}", stderr(&o));
+    let h = exr_header(&d.path().join("stage.0004.exr"));
+    assert_eq!(h["header"]["dataWindow"], serde_json::json!([[0, 0], [2047, 1079]]));
+
+    for (case, want) in [
+        ("missingcamera", vec!["stage.usda: prim /Render/Main/beauty, attribute camera", "/World/Nope is not a prim"]),
+        (
+            "missinggrid",
+            vec![
+                "stage.usda: prim /World/Volume/density_level7, attribute fieldName",
+                "\"density_level7\" is not a level grid",
+            ],
+        ),
+        (
+            "unknowninput",
+            vec!["stage.usda: prim /World/Volume, attribute amrcast:transfer:bogus", "unknown transfer-function input"],
+        ),
+    ] {
+        let d = tempfile::tempdir().unwrap();
+        pxr_stage(d.path(), case);
+        let o = amrcast(&["render", d.path().join("stage.usda").to_str().unwrap(), "-q"]);
+        let e = stderr(&o);
+        assert!(!o.status.success(), "{case}: {e}");
+        for w in want {
+            assert!(e.contains(w), "{case}: {w:?} not in {e}");
+        }
+        assert!(!d.path().join("out").exists(), "{case}: something was written");
+    }
+
+    // A truncated usdc.
+    let d = tempfile::tempdir().unwrap();
+    pxr_stage(d.path(), "usdc");
+    let usdc = d.path().join("stage.usdc");
+    let bytes = std::fs::read(&usdc).unwrap();
+    std::fs::write(&usdc, &bytes[..bytes.len() / 2]).unwrap();
+    let o = amrcast(&["render", usdc.to_str().unwrap(), "-q"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("stage.usdc"), "{}", stderr(&o));
+    assert!(!d.path().join("out").exists());
+    println!("truncated usdc: {}", stderr(&o).trim());
+}
+
+/// Every channel of two EXRs (read by OpenEXR) agrees to `tol` × the
+/// larger of 1 and the channel's peak; returns the worst relative gap.
+fn same_pixels(a: &Path, b: &Path, tol: f64) -> f64 {
+    let read = |p: &Path| -> Value {
+        serde_json::from_str(&oracle("python3", "read_exr.py", &[p.to_str().unwrap()])).unwrap()
+    };
+    let (x, y) = (read(a), read(b));
+    let (cx, cy) = (x["parts"][0]["channels"].as_array().unwrap(), y["parts"][0]["channels"].as_array().unwrap());
+    let names = |c: &[Value]| c.iter().map(|c| c["name"].as_str().unwrap().to_string()).collect::<Vec<_>>();
+    assert_eq!(names(cx), names(cy), "{} vs {}", a.display(), b.display());
+    let mut worst: f64 = 0.0;
+    for (p, q) in cx.iter().zip(cy) {
+        let (u, v) = (nums(&p["values"]), nums(&q["values"]));
+        let peak = u.iter().filter(|x| x.is_finite()).fold(1.0f64, |m, x| m.max(x.abs()));
+        let gap = u
+            .iter()
+            .zip(&v)
+            .map(|(s, t)| if s == t || (s.is_nan() && t.is_nan()) { 0.0 } else { (s - t).abs() })
+            .fold(0.0, f64::max);
+        worst = worst.max(gap / peak);
+        assert!(gap <= tol * peak, "{} channel {}: {gap} (peak {peak})", a.display(), p["name"]);
+    }
+    worst
+}
+
+#[test]
+fn toml_to_export_usd_to_render_of_the_stage_gives_the_toml_pixels() {
+    let d = tempfile::tempdir().unwrap();
+    for sub in ["data", "scenes", "stage"] {
+        std::fs::create_dir_all(d.path().join(sub)).unwrap();
+    }
+    let vdb = d.path().join("data/gauss.vdb");
+    let o = amrcast(&["convert", "synthetic:gauss:32", "-o", vdb.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    std::fs::copy(repo().join("scenes/usd_camera.usda"), d.path().join("scenes/usd_camera.usda")).unwrap();
+    let mut report = Vec::new();
+    // Every scene in scenes/ whose cameras UsdGeomCamera describes, at a
+    // quarter of its resolution, two frames at most, float pixels; the
+    // volume a .vdb (a stage refers to OpenVDB files).
+    for name in ["demo", "gauss", "usd_camera", "zoom_stereo", "dome", "vr"] {
+        let text = std::fs::read_to_string(repo().join(format!("scenes/{name}.toml"))).unwrap();
+        let mut out = String::new();
+        for line in text.lines() {
+            let t = line.trim_start();
+            if t.starts_with("file = ") {
+                out.push_str("file = \"../data/gauss.vdb\"\n");
+            } else if let Some(r) = t.strip_prefix("resolution = [") {
+                let v: Vec<usize> = r.trim_end_matches(']').split(',').map(|x| x.trim().parse().unwrap()).collect();
+                out.push_str(&format!("resolution = [{}, {}]\n", v[0] / 4, v[1] / 4));
+            } else if t == "[[output]]" {
+                out.push_str("[[output]]\npixel = \"float\"\n");
+            } else {
+                out.push_str(&line.replace("../demo-out/", "out/"));
+                out.push('\n');
+            }
+        }
+        let toml = d.path().join(format!("scenes/{name}.toml"));
+        std::fs::write(&toml, out).unwrap();
+        let stage = d.path().join(format!("stage/{name}.usda"));
+        let o =
+            amrcast(&["export-usd", toml.to_str().unwrap(), "-o", stage.to_str().unwrap(), "--frames", "1-2", "-q"]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        let o = amrcast(&["render", stage.to_str().unwrap(), "-q"]);
+        if name == "dome" || name == "vr" {
+            // Fisheye and equirect lenses have no UsdGeomCamera projection:
+            // the stage carries stand-ins, which render refuses.
+            assert!(!o.status.success(), "{name}");
+            assert!(stderr(&o).contains("attribute amrcast:lens") && stderr(&o).contains("stand-in"), "{}", stderr(&o));
+            continue;
+        }
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        let o = amrcast(&["render", toml.to_str().unwrap(), "--frames", "1-2", "-q"]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        let mut n = 0;
+        let mut worst: f64 = 0.0;
+        for e in std::fs::read_dir(d.path().join("stage/out")).unwrap() {
+            let f = e.unwrap().file_name();
+            let f = f.to_str().unwrap();
+            if !f.ends_with(".exr") {
+                continue;
+            }
+            let theirs = d.path().join("scenes/out").join(f);
+            worst = worst.max(same_pixels(&theirs, &d.path().join("stage/out").join(f), 1e-6));
+            std::fs::remove_file(d.path().join("stage/out").join(f)).unwrap();
+            n += 1;
+        }
+        assert!(n >= 1, "{name}: no frames compared");
+        report.push(format!("{name}: {n} EXRs, worst {worst:.1e} of the peak"));
+    }
+    println!("TOML vs its exported stage, every channel: {}", report.join("; "));
+}

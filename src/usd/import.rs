@@ -246,7 +246,9 @@ impl CameraSample {
         if m.iter().flatten().any(|v| !v.is_finite()) {
             bail!("the camera's world matrix is not finite");
         }
-        if m[0][3] != 0.0 || m[1][3] != 0.0 || m[2][3] != 0.0 || m[3][3] != 1.0 {
+        // (A few ulps of slack: pxr's own inverses leave 1.0000000000000002.)
+        let tol = 1e-12;
+        if m[0][3].abs() > tol || m[1][3].abs() > tol || m[2][3].abs() > tol || (m[3][3] - 1.0).abs() > tol {
             bail!(
                 "the camera's world matrix is projective (last column {:?}); expected an affine transform",
                 [m[0][3], m[1][3], m[2][3], m[3][3]]

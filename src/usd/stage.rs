@@ -624,6 +624,18 @@ fn camera_table(
     stage_name: &str,
     cameras: &[sdf::Path],
 ) -> anyhow::Result<(String, String)> {
+    for c in std::iter::once(cam).chain(cameras.iter().filter(|c| c.parent() == cam.parent() && *c != cam)) {
+        if r.token(cam, "stereoRole")?.is_none_or(|x| x == "mono") && c != cam {
+            break;
+        }
+        if let Some(lens) = r.token(c, "amrcast:lens")? {
+            bail!(
+                "{}: \"{lens}\": this camera is a perspective stand-in export-usd writes for a lens UsdGeomCamera \
+                 cannot describe; render the scene file instead",
+                r.at_attr(c, "amrcast:lens")
+            );
+        }
+    }
     let role = r.token(cam, "stereoRole")?.unwrap_or_else(|| "mono".into());
     let key = |s: &str| format!("{}_{}x{}", s.trim_start_matches('/').replace('/', "_"), res[0], res[1]);
     match role.as_str() {
