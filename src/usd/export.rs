@@ -1,23 +1,27 @@
-//! `amrcast export-usd`: a USD stage (usda text) holding the scene's volume
-//! and cameras, for layout and compositing in Blender, usdview, Houdini.
+//! `amrcast export-usd`: a USD stage (usda text) holding the scene's volume,
+//! cameras and render settings, which `amrcast render` renders as the
+//! scene renders and Blender, usdview and Houdini open (docs/usd.md).
 //!
 //! ```text
 //! /World                      (defaultPrim, Xform)
-//!   /Volume                   Volume; xformOp:transform maps the .vdb's world to dataset positions
-//!     /density                OpenVDBAsset filePath = @rel/path.vdb@, fieldName = "density"
-//!     /density_level1         … one per level grid of the scene's field
+//!   /Volume                   Volume; xformOp:transform maps the .vdb's world to dataset positions;
+//!                             amrcast:transfer:* = [transfer]; amrcast:preview (DCC preview JSON)
+//!     /density                OpenVDBAsset filePath = @rel/path.vdb@, fieldName = "density", purpose guide
+//!     /density_level1         … one per level grid the scene uses
 //!   /Cameras
 //!     /main                   Camera; xformOp:transform + lens attributes, time-sampled per frame
-//!     /eyes_left, /eyes_right a StereoPair's eyes, stereoRole = "left" / "right"
+//!     /eyes/eyes_L, eyes_R    a StereoPair's eyes, stereoRole = "left" / "right"
+//! /Render/Settings            RenderSettings (renderSettingsPrimPath); /Render/Products/outputN, /Render/Vars/*
 //! ```
 //!
-//! Stage units are dataset units: `metersPerUnit` is the dataset's length
-//! unit in metres when it is a physical unit (docs/usd.md), time codes are
-//! frames (`timeCodesPerSecond` = the scene's fps). Cameras come from
-//! [`Scene::shot`], so they are exactly what `render` renders. The text is
-//! written here (openusd 0.6 can write, but a fixed text layout is simpler
-//! to review and keeps float formatting exact: every number is Rust's
-//! shortest round-trip representation).
+//! Stage units are dataset units (`metersPerUnit` 1 unless asked; the
+//! perspective lens values are scaled to read as millimetres), time codes
+//! are frames (`timeCodesPerSecond` = the scene's fps). Cameras come from
+//! [`Scene::shot`], so they are exactly what `render` renders; perspective
+//! clipping is narrowed to the domain ([`finite_clipping`]). The text is
+//! written here (a fixed text layout is simple to review and keeps float
+//! formatting exact: every number is Rust's shortest round-trip
+//! representation).
 
 use std::fmt::Write as _;
 use std::path::{Component, Path, PathBuf};
@@ -355,20 +359,53 @@ fn transfer_attributes(out: &mut String, i: &str, t: &crate::transfer::TransferS
 }
 
 /// Samples of the transfer function for a DCC preview material (JSON in
-/// `amrcast:preview`, read by tools/blender/amrcast_volume.py): 32
-/// `(ε_r, ε_g, ε_b, κ)` evenly spaced over the range, and the level grids.
+/// `amrcast:preview`, read by tools/blender/amrcast_usd.py): at most 32
+/// `[s, ε_r, ε_g, ε_b, κ]` (a Blender ColorRamp holds 32 stops) at the
+/// range's ends, each layer's centre ± 0, 1, 2 widths, each point, and
+/// evenly spaced fill; the level grids; and, for DCCs that do not read
+/// UsdRenderSettings, the first product's camera (its prim name) and
+/// resolution.
 pub const PREVIEW_SAMPLES: usize = 32;
 
-fn preview_json(t: &crate::transfer::TransferSpec, grids: &[String]) -> anyhow::Result<String> {
+fn preview_json(t: &crate::transfer::TransferSpec, grids: &[String], product: &Product) -> anyhow::Result<String> {
     let tf = crate::transfer::TransferFunction::from_spec(t)?;
     let [lo, hi] = tf.range();
-    let samples: Vec<[f64; 4]> =
-        (0..PREVIEW_SAMPLES).map(|k| tf.eval_exact(lo + (hi - lo) * k as f64 / (PREVIEW_SAMPLES - 1) as f64)).collect();
+    let mut at: Vec<f64> = vec![lo, hi];
+    for l in &t.layers {
+        at.extend((-2..=2).map(|k| l.center + k as f64 * l.width));
+    }
+    at.extend(t.points.iter().map(|p| p.value));
+    at.retain(|s| (lo..=hi).contains(s));
+    at.sort_by(f64::total_cmp);
+    at.dedup();
+    at.truncate(PREVIEW_SAMPLES);
+    let mut k = 1;
+    while at.len() < PREVIEW_SAMPLES && k < 64 {
+        // Fill the widest gap.
+        let (i, _) =
+            at.windows(2)
+                .enumerate()
+                .map(|(i, w)| (i, w[1] - w[0]))
+                .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+        at.insert(i + 1, 0.5 * (at[i] + at[i + 1]));
+        k += 1;
+    }
+    let samples: Vec<[f64; 5]> = at
+        .iter()
+        .map(|&s| {
+            let [r, g, b, a] = tf.eval_exact(s);
+            [s, r, g, b, a]
+        })
+        .collect();
+    let leaf = product.camera.rsplit('/').next().unwrap_or_default();
     Ok(serde_json::json!({
         "scale": serde_token(&t.scale),
         "range": [lo, hi],
         "samples": samples,
         "grids": grids,
+        "camera": leaf,
+        "stereo": leaf.ends_with("_L"),
+        "resolution": product.resolution,
     })
     .to_string())
 }
@@ -536,7 +573,7 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
     let _ = writeln!(
         s,
         "        custom uniform string amrcast:preview = {}\n",
-        usda_string(&preview_json(&scene.file.transfer, &grids)?)
+        usda_string(&preview_json(&scene.file.transfer, &grids, &products[0])?)
     );
     for g in &grids {
         // purpose "guide": DCCs do not make an object of each field prim.

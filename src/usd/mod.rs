@@ -1,5 +1,6 @@
 //! USD interop (docs/usd.md): cameras from a USD layer ([`import`]) and a
-//! stage with the volume and the scene's cameras ([`export`]).
+//! stage with the volume, cameras and render settings ([`export`]), and a
+//! stage read as the scene ([`stage`]).
 //!
 //! - [`xform`]: the xformOp stack and the local-to-world walk openusd lacks.
 //! - [`import`]: UsdGeomCamera (with its schema defaults) → our lenses.

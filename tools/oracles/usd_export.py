@@ -55,6 +55,9 @@ def main(path):
                     "aperture": [gc.horizontalAperture, gc.verticalAperture],
                     "aperture_offset": [gc.horizontalApertureOffset, gc.verticalApertureOffset],
                     "clipping_range": [num(gc.clippingRange.min), num(gc.clippingRange.max)],
+                    "projection": [
+                        gc.frustum.ComputeProjectionMatrix()[r][c] for r in range(4) for c in range(4)
+                    ] if math.isfinite(gc.clippingRange.max) else None,
                 })
                 t += 1
             lens = prim.GetAttribute("amrcast:lens")
