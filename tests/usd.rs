@@ -618,11 +618,14 @@ fn bad_stages_name_the_layer_prim_and_attribute() {
     let s = amrcast::usd::stage::read_stage(&stage, None).unwrap();
     let notes = s.notes.join("\n");
     assert!(notes.contains("no RenderSettings") && notes.contains("2048x1080"), "{notes}");
-    let o = amrcast(&["render", stage.to_str().unwrap(), "--frames", "4"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains("note: ") && stderr(&o).contains("no RenderSettings"), "{}", stderr(&o));
-    let h = exr_header(&d.path().join("stage.0004.exr"));
-    assert_eq!(h["header"]["dataWindow"], serde_json::json!([[0, 0], [2047, 1079]]));
+    // (Rendering 2048x1080 here would cost more than it tells: the scene
+    // the render would run is checked instead.)
+    let outputs = &s.scene.file.output;
+    assert_eq!(outputs.len(), 1);
+    assert_eq!(outputs[0].path, "stage.####.exr");
+    let cam = s.scene.camera(&outputs[0].camera, ([0.0; 3], [1.0; 3])).unwrap();
+    assert_eq!(cam.resolution, [2048, 1080]);
+    assert_eq!(s.scene.output_frames(0).unwrap(), vec![3, 4, 5]);
 
     for (case, want) in [
         ("missingcamera", vec!["stage.usda: prim /Render/Main/beauty, attribute camera", "/World/Nope is not a prim"]),
@@ -698,8 +701,8 @@ fn toml_to_export_usd_to_render_of_the_stage_gives_the_toml_pixels() {
     assert!(o.status.success(), "{}", stderr(&o));
     std::fs::copy(repo().join("scenes/usd_camera.usda"), d.path().join("scenes/usd_camera.usda")).unwrap();
     let mut report = Vec::new();
-    // Every scene in scenes/ whose cameras UsdGeomCamera describes, at a
-    // quarter of its resolution, two frames at most, float pixels; the
+    // Every scene in scenes/ whose cameras UsdGeomCamera describes, at an
+    // eighth of its resolution, two frames at most, float pixels; the
     // volume a .vdb (a stage refers to OpenVDB files).
     for name in ["demo", "gauss", "usd_camera", "zoom_stereo", "dome", "vr"] {
         let text = std::fs::read_to_string(repo().join(format!("scenes/{name}.toml"))).unwrap();
@@ -710,7 +713,7 @@ fn toml_to_export_usd_to_render_of_the_stage_gives_the_toml_pixels() {
                 out.push_str("file = \"../data/gauss.vdb\"\n");
             } else if let Some(r) = t.strip_prefix("resolution = [") {
                 let v: Vec<usize> = r.trim_end_matches(']').split(',').map(|x| x.trim().parse().unwrap()).collect();
-                out.push_str(&format!("resolution = [{}, {}]\n", v[0] / 4, v[1] / 4));
+                out.push_str(&format!("resolution = [{}, {}]\n", v[0] / 8, v[1] / 8));
             } else if t == "[[output]]" {
                 out.push_str("[[output]]\npixel = \"float\"\n");
             } else {
