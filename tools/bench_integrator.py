@@ -151,7 +151,7 @@ def main(argv):
     ap.add_argument("--bin", default=os.path.join(ROOT, "target", "release", "amrcast"))
     ap.add_argument("--res", type=int, default=512)
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--densities", default="0.5,1,2,4")
+    ap.add_argument("--densities", default="0.5,1,1.5,2,4")
     ap.add_argument("--ref-density", type=float, default=16.0)
     ap.add_argument("--yt-samples", default="2,10")
     ap.add_argument("--yt-ref", type=int, default=64)

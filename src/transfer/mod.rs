@@ -190,6 +190,9 @@ pub struct TransferFunction {
     /// below `j` (see [`TransferFunction::simplify`]).
     knot_above: Box<[u32]>,
     knot_below: Box<[u32]>,
+    /// Cumulative integrals of the table's function at every node, for the
+    /// segment integrator's series (see `segment.rs`).
+    cumulative: Box<[segment::Cumulative]>,
 }
 
 impl std::fmt::Debug for TransferFunction {
@@ -333,6 +336,7 @@ impl TransferFunction {
             inv_step64: (n - 1) as f64 / span,
             knot_above: Box::new([]),
             knot_below: Box::new([]),
+            cumulative: Box::new([]),
         };
         let mut table = Vec::with_capacity(n + 1);
         for i in 0..n {
@@ -348,6 +352,7 @@ impl TransferFunction {
         table.push(table[n - 1]);
         tf.knot_above = knot_index(&knots, n, true);
         tf.knot_below = knot_index(&knots, n, false);
+        tf.cumulative = segment::cumulative_table(&table[..n], span / (n - 1) as f64);
         tf.block_max = table
             .chunks(BLOCK)
             .map(|c| c.iter().fold([0.0f32; 4], |m, v| std::array::from_fn(|k| m[k].max(v[k]))))

@@ -36,6 +36,22 @@
 //! error). A narrow layer that `s` sweeps through inside one segment is
 //! integrated, not point-sampled: no moiré.
 //!
+//! **Thin segments in O(1).** A segment that crosses knots but has optical
+//! depth τ ≤ [`SERIES_TAU`] is not walked piece by piece: with `s` linear in
+//! `u` (λ = Δ / (s_b − s_f)) and `K(s) = ∫κ ds`,
+//!
+//! ```text
+//! C = λ ∫ ε(s) e^(−λ (K(s) − K_f)) ds
+//!   = λ ΔE − λ² (ΔM₁ − K_f ΔE) + λ³/2 (ΔM₂ − 2 K_f ΔM₁ + K_f² ΔE) + O(τ³/6)
+//! ```
+//!
+//! with the cumulative integrals `E = ∫ε ds`, `M₁ = ∫ε K ds`, `M₂ = ∫ε K² ds`
+//! tabulated at the nodes and evaluated exactly inside a table cell (they
+//! are polynomials there), and `τ = λ (K_b − K_f)` exact. The truncation is
+//! below τ³/6 ≤ 1.7e-7 relative; the cancellation in the brackets costs
+//! about `1e-16 (λ K_f)²`, so the series is used only where `|λ K_f| ≤ 1e3`
+//! (error below 1e-10). Without absorption it is exact (`C = λ ΔE`).
+//!
 //! Long runs where the transfer function is zero (outside every Gaussian
 //! layer, outside `[lo, hi]`) are single knot-to-knot pieces skipped
 //! without work, so the cost per segment is one piece plus the pieces of
@@ -50,6 +66,61 @@ use super::TransferFunction;
 pub const PIECE_TAU: f64 = 0.125;
 /// Optical depth beyond which nothing more of a ray is integrated.
 pub const TAU_CUTOFF: f64 = 50.0;
+
+/// Largest optical depth of a segment integrated by the O(1) series.
+pub const SERIES_TAU: f64 = 0.01;
+
+/// Cumulative integrals over `s` from the range's low end to a table node:
+/// `E = ∫ε`, `K = ∫κ`, `M₁ = ∫ε K`, `M₂ = ∫ε K²`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Cumulative {
+    e: [f64; 3],
+    k: f64,
+    m1: [f64; 3],
+    m2: [f64; 3],
+}
+
+/// The cumulative integrals of node `j`'s cell, from node `j` (values
+/// `cj`) to the fraction `f` of the cell, for a function linear on the cell
+/// from `a` to `b` (cell width `h` in `s`).
+#[inline(always)]
+fn cumulative_in_cell(cj: &Cumulative, a: [f64; 4], b: [f64; 4], h: f64, f: f64) -> Cumulative {
+    let (k0, dk) = (a[3], b[3] - a[3]);
+    // K(g) = A + B g + C g² on the cell.
+    let (ka, kb, kc) = (cj.k, h * k0, 0.5 * h * dk);
+    let (f2, f3) = (f * f, f * f * f);
+    let (f4, f5, f6) = (f3 * f, f3 * f2, f3 * f3);
+    let mut out = Cumulative { k: ka + kb * f + kc * f2, ..Default::default() };
+    for c in 0..3 {
+        let (e0, de) = (a[c], b[c] - a[c]);
+        out.e[c] = cj.e[c] + h * (e0 * f + 0.5 * de * f2);
+        // ε K = e0 A + g (e0 B + de A) + g² (e0 C + de B) + g³ de C
+        out.m1[c] = cj.m1[c]
+            + h * (e0 * ka * f + (e0 * kb + de * ka) * f2 / 2.0 + (e0 * kc + de * kb) * f3 / 3.0 + de * kc * f4 / 4.0);
+        // K² = A² + 2AB g + (B² + 2AC) g² + 2BC g³ + C² g⁴
+        let (q0, q1, q2, q3, q4) = (ka * ka, 2.0 * ka * kb, kb * kb + 2.0 * ka * kc, 2.0 * kb * kc, kc * kc);
+        out.m2[c] = cj.m2[c]
+            + h * (e0 * q0 * f
+                + (e0 * q1 + de * q0) * f2 / 2.0
+                + (e0 * q2 + de * q1) * f3 / 3.0
+                + (e0 * q3 + de * q2) * f4 / 4.0
+                + (e0 * q4 + de * q3) * f5 / 5.0
+                + de * q4 * f6 / 6.0);
+    }
+    out
+}
+
+/// The cumulative integrals at every node of a table of node spacing `h`.
+pub(super) fn cumulative_table(table: &[[f32; 4]], h: f64) -> Box<[Cumulative]> {
+    let mut out = Vec::with_capacity(table.len());
+    let mut c = Cumulative::default();
+    out.push(c);
+    for w in table.windows(2) {
+        c = cumulative_in_cell(&c, w[0].map(f64::from), w[1].map(f64::from), h, 1.0);
+        out.push(c);
+    }
+    out.into_boxed_slice()
+}
 
 /// What a ray has gathered so far, front to back.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -146,6 +217,9 @@ impl TransferFunction {
             let (a, b) = (self.node_interp(xf), self.node_interp(xb));
             return self.piece(a, b, dt, light, depth_tau, 0.0);
         }
+        if self.series_segment(xf, xb, dt, light, depth_tau) {
+            return None;
+        }
         let per_x = dt / (xb - xf).abs(); // distance per table unit
         let mut depth = None;
         if xb > xf {
@@ -186,6 +260,44 @@ impl TransferFunction {
             }
         }
         depth
+    }
+
+    /// The cumulative integrals at table coordinate `x ∈ [0, last]`.
+    #[inline(always)]
+    fn cumulative_at(&self, x: f64) -> Cumulative {
+        let j = (x as usize).min(self.last as usize - 1);
+        let (a, b) = (self.node(j), self.node(j + 1));
+        cumulative_in_cell(&self.cumulative[j], a, b, 1.0 / self.inv_step64, x - j as f64)
+    }
+
+    /// Integrates a segment crossing knots by the O(1) series, if it is thin
+    /// enough and crosses no depth threshold; false (nothing done) if not.
+    #[inline]
+    fn series_segment(&self, xf: f64, xb: f64, dt: f64, light: &mut Light, depth_tau: f64) -> bool {
+        let last = self.last as f64;
+        let (cf, cb) = (self.cumulative_at(xf.clamp(0.0, last)), self.cumulative_at(xb.clamp(0.0, last)));
+        // λ = Δ / (s_b − s_f), in s units (x = (s − lo) · inv_step).
+        let lambda = dt * self.inv_step64 / (xb - xf);
+        let tau = lambda * (cb.k - cf.k);
+        if tau.is_nan() || tau > SERIES_TAU || (lambda * cf.k).abs() > 1e3 {
+            return false;
+        }
+        if light.tau < depth_tau && light.tau + tau >= depth_tau {
+            return false; // the piece walk finds where
+        }
+        let (l1, l2) = (lambda * lambda, 0.5 * lambda * lambda * lambda);
+        let kf = cf.k;
+        let trans = light.trans;
+        for c in 0..3 {
+            let de = cb.e[c] - cf.e[c];
+            let dm1 = cb.m1[c] - cf.m1[c];
+            let dm2 = cb.m2[c] - cf.m2[c];
+            let col = lambda * de - l1 * (dm1 - kf * de) + l2 * (dm2 - 2.0 * kf * dm1 + kf * kf * de);
+            light.rgb[c] += trans * col.max(0.0);
+        }
+        light.tau += tau;
+        light.trans *= exp_neg(tau);
+        true
     }
 
     /// The table coordinate of a scaled value, in f64 (NaN stays NaN).
@@ -404,11 +516,44 @@ mod tests {
                 );
             }
             if want.tau < 40.0 {
-                assert!(close(got.tau, want.tau, 1e-7), "case {case}: tau {} vs {}", got.tau, want.tau);
+                // Optical depth to 1e-7 relative, or 1e-12 absolute (transmittance
+                // to 1e-12: the series' cumulative integrals differ in f64).
+                assert!(
+                    (got.tau - want.tau).abs() <= 1e-7 * want.tau + 1e-12,
+                    "case {case}: tau {} vs {}",
+                    got.tau,
+                    want.tau
+                );
                 assert!(close(got.trans, want.trans, 1e-6), "case {case}: T {} vs {}", got.trans, want.trans);
             }
         }
         println!("worst relative colour error over 300 random segments: {worst:.2e}");
+    }
+
+    /// Thin segments sweeping many knots: the O(1) series path.
+    #[test]
+    fn thin_segments_by_the_series_equal_a_brute_force_integration() {
+        let mut r = Rng(11);
+        let mut used = 0;
+        for case in 0..300 {
+            let tf = random_tf(&mut r);
+            let [lo, hi] = tf.range();
+            let span = hi - lo;
+            let sf = (lo - 0.1 * span + 1.2 * span * r.next()) as f32;
+            let sb = (lo - 0.1 * span + 1.2 * span * r.next()) as f32;
+            let dt = 10f64.powf(-6.0 + 3.0 * r.next());
+            let (xf, xb) = (tf.table_x(sf), tf.table_x(sb));
+            let mut probe = Light::default();
+            used += usize::from(xf != xb && tf.series_segment(xf, xb, dt, &mut probe, f64::INFINITY));
+            let mut got = Light::default();
+            tf.integrate_segment(sf, sb, dt, &mut got, f64::INFINITY);
+            let want = brute(&tf, sf, sb, dt);
+            for c in 0..3 {
+                assert!(close(got.rgb[c], want.rgb[c], 1e-6), "case {case}: {got:?} vs {want:?} ({sf} → {sb}, Δ {dt})");
+            }
+            assert!((got.tau - want.tau).abs() <= 1e-7 * want.tau + 1e-12, "case {case}: {got:?} vs {want:?}");
+        }
+        assert!(used > 200, "the series took only {used} of 300 segments");
     }
 
     #[test]
