@@ -152,20 +152,20 @@ impl Volume {
             let mut more = true;
             let n = n as u64;
             let (c, f) = at(0);
-            let mut s_front = vb.sample_cell(c, f);
+            let mut s_front = tf.sample(vb.sample_cell(c, f));
             let mut taken = 1u64;
             let mut i = 0u64; // the front sample's index
             if let Some(j) = self.skip_empty(vb, c, p0, dp, ta, dt, 0, n) {
                 i = j;
                 let (c, f) = at(i);
-                s_front = vb.sample_cell(c, f);
+                s_front = tf.sample(vb.sample_cell(c, f));
                 taken += 1;
             }
             while i < n {
                 let (c, f) = at(i + 1);
-                let s_back = vb.sample_cell(c, f);
+                let s_back = tf.sample(vb.sample_cell(c, f));
                 taken += 1;
-                if let Some(u) = tf.integrate_segment(s_front, s_back, dt, &mut light, depth_tau) {
+                if let Some(u) = tf.integrate_between(&s_front, &s_back, dt, &mut light, depth_tau) {
                     if out.depth_t.is_none() {
                         out.depth_t = Some(ta + i as f64 * dt + u);
                     }
@@ -183,7 +183,7 @@ impl Volume {
                 if let Some(j) = self.skip_empty(vb, c, p0, dp, ta, dt, i, n) {
                     i = j;
                     let (c, f) = at(i);
-                    s_front = vb.sample_cell(c, f);
+                    s_front = tf.sample(vb.sample_cell(c, f));
                     taken += 1;
                 }
             }

@@ -67,6 +67,9 @@ pub const PIECE_TAU: f64 = 0.125;
 /// Optical depth beyond which nothing more of a ray is integrated.
 pub const TAU_CUTOFF: f64 = 50.0;
 
+/// Largest optical depth of a piece integrated by its third-order series
+/// instead of Gauss–Legendre.
+pub const THIN_PIECE_TAU: f64 = 1.0 / 32.0;
 /// Largest optical depth of a segment integrated by the O(1) series.
 pub const SERIES_TAU: f64 = 0.01;
 
@@ -139,6 +142,17 @@ impl Default for Light {
     }
 }
 
+/// A scaled value as the segment integrator uses it (see
+/// [`TransferFunction::sample`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Table coordinate (NaN for a NaN value; outside `[0, last]` outside
+    /// the range).
+    x: f64,
+    /// `(ε_r, ε_g, ε_b, κ)` there.
+    v: [f64; 4],
+}
+
 /// 3-point Gauss–Legendre nodes and weights on [0, 1].
 const GL_X: [f64; 3] = [0.5 - 0.387_298_334_620_741_7, 0.5, 0.5 + 0.387_298_334_620_741_7];
 const GL_W: [f64; 3] = [5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0];
@@ -194,7 +208,30 @@ impl TransferFunction {
     /// `depth_tau`, if it did here. A NaN end makes the segment transparent.
     #[inline]
     pub fn integrate_segment(&self, sf: f32, sb: f32, dt: f64, light: &mut Light, depth_tau: f64) -> Option<f64> {
-        let (xf, xb) = (self.table_x(sf), self.table_x(sb));
+        self.integrate_between(&self.sample(sf), &self.sample(sb), dt, light, depth_tau)
+    }
+
+    /// A scaled value as the segment integrator uses it: its table
+    /// coordinate and the transfer function there (zero outside the range).
+    #[inline(always)]
+    pub fn sample(&self, s: f32) -> Sample {
+        let x = self.table_x(s);
+        let v = if x >= 0.0 && x <= self.last as f64 { self.node_interp(x) } else { [0.0; 4] };
+        Sample { x, v }
+    }
+
+    /// [`integrate_segment`](Self::integrate_segment) between two samples
+    /// (a ray marching through a brick reuses each sample for two segments).
+    #[inline]
+    pub fn integrate_between(
+        &self,
+        front: &Sample,
+        back: &Sample,
+        dt: f64,
+        light: &mut Light,
+        depth_tau: f64,
+    ) -> Option<f64> {
+        let (xf, xb) = (front.x, back.x);
         if xf.is_nan() || xb.is_nan() || dt.is_nan() || dt <= 0.0 {
             return None;
         }
@@ -203,8 +240,7 @@ impl TransferFunction {
             if !(0.0..=last).contains(&xf) {
                 return None;
             }
-            let v = self.node_interp(xf);
-            return self.constant_piece(v, dt, light, depth_tau, 0.0);
+            return self.constant_piece(front.v, dt, light, depth_tau, 0.0);
         }
         // The part of the segment inside the table, in table coordinates.
         let (lo_x, hi_x) = (xf.min(xb), xf.max(xb));
@@ -213,23 +249,23 @@ impl TransferFunction {
         }
         // The common case: both ends inside the range with no knot between
         // them, one linear piece.
-        if lo_x >= 0.0 && hi_x <= last && self.knot_above[(lo_x as usize + 1).min(self.last as usize)] as f64 >= hi_x {
-            let (a, b) = (self.node_interp(xf), self.node_interp(xb));
-            return self.piece(a, b, dt, light, depth_tau, 0.0);
+        if lo_x >= 0.0 && hi_x <= last && self.knot_above[self.cell_of(lo_x) + 1] as f64 >= hi_x {
+            return self.piece(front.v, back.v, dt, light, depth_tau, 0.0);
         }
         if self.series_segment(xf, xb, dt, light, depth_tau) {
             return None;
         }
         let per_x = dt / (xb - xf).abs(); // distance per table unit
+        let at = |x: f64, end: &Sample| if x == end.x { end.v } else { self.node_interp(x) };
         let mut depth = None;
         if xb > xf {
             let (mut cur, end) = (xf.max(0.0), xb.min(last));
             let mut u = (cur - xf) * per_x;
-            let mut a = self.node_interp(cur);
+            let mut a = at(cur, front);
             while cur < end {
-                let j = (cur as usize + 1).min(self.last as usize);
+                let j = (self.cell_of(cur) + 1).min(self.last as usize);
                 let next = (self.knot_above[j] as f64).min(end);
-                let b = if next == end { self.node_interp(next) } else { self.node(next as usize) };
+                let b = if next == end { at(next, back) } else { self.node(next as usize) };
                 let len = (next - cur) * per_x;
                 if let Some(d) = self.piece(a, b, len, light, depth_tau, u) {
                     depth.get_or_insert(d);
@@ -243,11 +279,11 @@ impl TransferFunction {
         } else {
             let (mut cur, end) = (xf.min(last), xb.max(0.0));
             let mut u = (xf - cur) * per_x;
-            let mut a = self.node_interp(cur);
+            let mut a = at(cur, front);
             while cur > end {
                 let j = (cur.ceil() as usize).saturating_sub(1);
                 let next = (self.knot_below[j] as f64).max(end);
-                let b = if next == end { self.node_interp(next) } else { self.node(next as usize) };
+                let b = if next == end { at(next, back) } else { self.node(next as usize) };
                 let len = (cur - next) * per_x;
                 if let Some(d) = self.piece(a, b, len, light, depth_tau, u) {
                     depth.get_or_insert(d);
@@ -262,10 +298,20 @@ impl TransferFunction {
         depth
     }
 
+    /// The table cell (left node) of coordinate `x ∈ [0, last]`.
+    #[inline(always)]
+    fn cell_of(&self, x: f64) -> usize {
+        // SAFETY: callers pass a finite x in [0, last] with last < 2^24, so
+        // the truncation is exact and in range (the checked cast is a
+        // saturating sequence in the inner loop).
+        let j = unsafe { x.to_int_unchecked::<u32>() } as usize;
+        j.min(self.last as usize - 1)
+    }
+
     /// The cumulative integrals at table coordinate `x ∈ [0, last]`.
     #[inline(always)]
     fn cumulative_at(&self, x: f64) -> Cumulative {
-        let j = (x as usize).min(self.last as usize - 1);
+        let j = self.cell_of(x);
         let (a, b) = (self.node(j), self.node(j + 1));
         cumulative_in_cell(&self.cumulative[j], a, b, 1.0 / self.inv_step64, x - j as f64)
     }
@@ -314,7 +360,7 @@ impl TransferFunction {
     /// The table's linear interpolation at coordinate `x ∈ [0, last]`.
     #[inline(always)]
     fn node_interp(&self, x: f64) -> [f64; 4] {
-        let j = (x as usize).min(self.last as usize - 1);
+        let j = self.cell_of(x);
         let f = x - j as f64;
         let (a, b) = (self.table[j], self.table[j + 1]);
         std::array::from_fn(|c| a[c] as f64 + f * (b[c] as f64 - a[c] as f64))
@@ -353,12 +399,25 @@ impl TransferFunction {
         let alpha = len * a[3];
         let beta = 0.5 * len * (b[3] - a[3]);
         let mut c = [0.0; 3];
-        for k in 0..3 {
-            let v = GL_X[k];
-            let t = exp_neg(v * (alpha + beta * v));
-            let w = GL_W[k] * t;
+        if tau <= THIN_PIECE_TAU {
+            // ∫(1−v) e^(−τ(v)) and ∫v e^(−τ(v)) to third order in τ
+            // (truncation τ⁴/24 ≤ 1.6e-8 relative).
+            let (a2, ab, b2) = (alpha * alpha, alpha * beta, beta * beta);
+            let wa = 0.5 - (alpha / 6.0 + beta / 12.0) + 0.5 * (a2 / 12.0 + ab / 10.0 + b2 / 30.0)
+                - (a2 * alpha / 20.0 + a2 * beta / 10.0 + ab * beta / 14.0 + b2 * beta / 56.0) / 6.0;
+            let wb = 0.5 - (alpha / 3.0 + beta / 4.0) + 0.5 * (a2 / 4.0 + 0.4 * ab + b2 / 6.0)
+                - (a2 * alpha / 5.0 + 0.5 * a2 * beta + 3.0 * ab * beta / 7.0 + b2 * beta / 8.0) / 6.0;
             for ch in 0..3 {
-                c[ch] += w * (a[ch] + v * (b[ch] - a[ch]));
+                c[ch] = wa * a[ch] + wb * b[ch];
+            }
+        } else {
+            for k in 0..3 {
+                let v = GL_X[k];
+                let t = exp_neg(v * (alpha + beta * v));
+                let w = GL_W[k] * t;
+                for ch in 0..3 {
+                    c[ch] += w * (a[ch] + v * (b[ch] - a[ch]));
+                }
             }
         }
         let trans = light.trans;
