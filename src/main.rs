@@ -236,7 +236,7 @@ fn export_usd(
     up_axis: UpAxisArg,
     quiet: bool,
 ) -> anyhow::Result<()> {
-    use amrcast::usd::export::{export_usd, ExportOptions, UpAxis};
+    use amrcast::scene::export_usd::{export_usd, ExportOptions, UpAxis};
     let scene = amrcast::scene::Scene::load(path)?;
     let frames = frames.map(|f| amrcast::scene::parse_frames(&f).context("--frames")).transpose()?;
     let up_axis = match up_axis {

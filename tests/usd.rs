@@ -300,7 +300,7 @@ fn close_f32(a: f64, b: f64) -> bool {
 
 #[test]
 fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
-    use amrcast::usd::export::camera_values;
+    use amrcast::scene::export_usd::camera_values;
     let d = tempfile::tempdir().unwrap();
     for sub in ["data", "scenes"] {
         std::fs::create_dir_all(d.path().join(sub)).unwrap();

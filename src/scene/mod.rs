@@ -41,7 +41,9 @@ use crate::camera::{self, Camera, Equirect, Fisheye, Frame, Lens, Perspective, P
 use crate::output::normalize::{Metering, NormMode};
 use crate::render::integrate::{Integrator, DEFAULT_MIN_TRANSMITTANCE, DEFAULT_STEP_DENSITY};
 use crate::transfer::TransferSpec;
-use crate::usd;
+
+pub mod export_usd;
+pub mod usd;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -358,12 +360,12 @@ impl Scene {
         for (name, c) in &f.camera {
             if c.usd.is_some() && (c.kind == "Camera" || c.kind == "StereoPair") {
                 let dir = self.path.parent().unwrap_or(Path::new(""));
-                if let Err(e) = usd::rig::validate(c, &c.kind, dir, f.render.fps) {
+                if let Err(e) = usd::validate(c, &c.kind, dir, f.render.fps) {
                     bail!("{}: [camera.{name}]: {:#}", self.at(&cam_hdr(name), 0, Some(e.key)), e.error);
                 }
                 continue;
             }
-            if let Some((k, _)) = usd::rig::usd_only_keys(c).iter().find(|(_, set)| *set) {
+            if let Some((k, _)) = usd::usd_only_keys(c).iter().find(|(_, set)| *set) {
                 bail!(
                     "{}: [camera.{name}]: {k} applies to cameras from USD (usd = \"LAYER\")",
                     self.at(&cam_hdr(name), 0, Some(k))
@@ -580,7 +582,7 @@ impl Scene {
             return Ok(None);
         }
         let dir = self.path.parent().unwrap_or(Path::new(""));
-        usd::rig::frame_range(c, dir, self.file.render.fps)
+        usd::frame_range(c, dir, self.file.render.fps)
             .with_context(|| format!("{}: [camera.{camera}]", self.path.display()))
     }
 
@@ -592,7 +594,7 @@ impl Scene {
         let fps = self.file.render.fps;
         if c.kind == "StereoPair" && c.usd.is_some() {
             let eyes =
-                usd::rig::pair(c, dir, fps, frame).with_context(|| format!("{p}: [camera.{name}] at frame {frame}"))?;
+                usd::pair(c, dir, fps, frame).with_context(|| format!("{p}: [camera.{name}] at frame {frame}"))?;
             let (parallax, interocular) = usd_parallax(&eyes, domain);
             return Ok(Shot::Stereo {
                 eyes: Box::new(eyes),
@@ -607,7 +609,7 @@ impl Scene {
         if let Some(path) = self.paths.get(&base_name) {
             apply_pose(&mut base, &path.at(frame as f64));
         }
-        let cam = if base.usd.is_some() { usd::rig::mono(&base, dir, fps, frame) } else { build_camera(&base, domain) }
+        let cam = if base.usd.is_some() { usd::mono(&base, dir, fps, frame) } else { build_camera(&base, domain) }
             .with_context(|| format!("{p}: [camera.{base_name}] at frame {frame}"))?;
         let Some(pair) = pair else { return Ok(Shot::Mono(cam)) };
         let centre = [0, 1, 2].map(|a| 0.5 * (domain.0[a] + domain.1[a]));

@@ -1,13 +1,14 @@
-//! USD interop (docs/usd.md): cameras from a USD layer ([`import`]) and a
-//! stage with the volume and the scene's cameras ([`export`]).
+//! USD file interop (docs/usd.md), below the scene layer: it knows USD
+//! layers and our camera types, not scene files.
 //!
 //! - [`xform`]: the xformOp stack and the local-to-world walk openusd lacks.
 //! - [`import`]: UsdGeomCamera (with its schema defaults) → our lenses.
-//! - [`rig`]: camera tables of a scene that name USD prims.
 //! - [`timing`]: scene frames ↔ stage time codes, stage units ↔ dataset units.
+//!
+//! The scene side lives in [`crate::scene`]: camera tables that name USD
+//! prims ([`crate::scene::usd`]) and `export-usd`
+//! ([`crate::scene::export_usd`]).
 
-pub mod export;
 pub mod import;
-pub mod rig;
 pub mod timing;
 pub mod xform;

@@ -24,10 +24,10 @@ use std::path::{Component, Path, PathBuf};
 
 use anyhow::{bail, Context};
 
-use super::timing::meters_per_length_unit;
 use crate::atomic::TempTarget;
 use crate::camera::{self, Camera, Lens};
 use crate::scene::{Scene, Shot};
+use crate::usd::timing::meters_per_length_unit;
 use crate::vdbio;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -25,10 +25,10 @@ use std::path::Path;
 
 use anyhow::{anyhow, bail};
 
-use super::import::UsdFile;
-use super::timing::{units_per_stage_unit, Timing};
 use crate::camera::Camera;
 use crate::scene::CameraSpec;
+use crate::usd::import::UsdFile;
+use crate::usd::timing::{units_per_stage_unit, Timing};
 
 /// A USD problem and the key of the camera table it is about.
 #[derive(Debug)]
