@@ -10,6 +10,7 @@ pub mod app;
 pub mod atomic;
 pub mod camera;
 pub mod dist;
+pub mod geom;
 pub mod output;
 pub mod render;
 pub mod scene;

@@ -3,7 +3,7 @@
 //! bad specs are refused with the key and field named.
 
 use amrcast::camera::path::{CameraPath, Interpolation, KeySpec, OrbitSpec, PathSpec};
-use amrcast::camera::{cross, dot, norm, sub, V3};
+use amrcast::geom::{cross, dot, norm, sub, V3};
 
 const EXAMPLE: &str = r#"
 camera = "main"
@@ -113,7 +113,7 @@ fn keyframes_are_hit_exactly() {
             }
             if let Some(u) = k.up {
                 let got = pose.up.unwrap();
-                assert!(dist(got, amrcast::camera::normalize(u)) < 1e-15, "{interp:?} up at {}", k.frame);
+                assert!(dist(got, amrcast::geom::normalize(u)) < 1e-15, "{interp:?} up at {}", k.frame);
             }
         }
         // Ends hold; channels hold before their own first key.

@@ -6,7 +6,8 @@ mod common;
 
 use amrcast::amr::{synthetic, Hierarchy, IndexBox, Level, Selection};
 use amrcast::camera::{Camera, Frame, Lens, Perspective, Planar};
-use amrcast::render::kdtree::{KdTree, View};
+use amrcast::geom::View;
+use amrcast::render::kdtree::KdTree;
 use amrcast::render::{prepare, render};
 use amrcast::render::{Integrator, Volume};
 use amrcast::transfer::{TransferFunction, TransferSpec};

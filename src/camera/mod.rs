@@ -34,31 +34,7 @@ pub mod stereo;
 
 use anyhow::{bail, ensure};
 
-use crate::render::kdtree::View;
-
-pub type V3 = [f64; 3];
-
-pub fn add(a: V3, b: V3) -> V3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-pub fn sub(a: V3, b: V3) -> V3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-pub fn scale(a: V3, s: f64) -> V3 {
-    a.map(|v| v * s)
-}
-pub fn dot(a: V3, b: V3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-pub fn cross(a: V3, b: V3) -> V3 {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-pub fn norm(a: V3) -> f64 {
-    dot(a, a).sqrt()
-}
-pub fn normalize(a: V3) -> V3 {
-    scale(a, 1.0 / norm(a))
-}
+use crate::geom::{add, cross, dot, norm, normalize, scale, sub, View, V3};
 
 /// An orthonormal camera frame.
 #[derive(Debug, Clone, Copy, PartialEq)]

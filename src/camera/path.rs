@@ -46,7 +46,7 @@
 use anyhow::{bail, ensure};
 use serde::Deserialize;
 
-use super::{add, cross, dot, norm, normalize, scale, sub, V3};
+use crate::geom::{add, cross, dot, norm, normalize, scale, sub, V3};
 
 /// One `[path.NAME]` table.
 #[derive(Debug, Clone, Deserialize)]
@@ -243,22 +243,6 @@ struct Channel<const N: usize> {
     tangents: Vec<[f64; N]>,
 }
 
-fn vsub<const N: usize>(a: [f64; N], b: [f64; N]) -> [f64; N] {
-    std::array::from_fn(|i| a[i] - b[i])
-}
-fn vadd<const N: usize>(a: [f64; N], b: [f64; N]) -> [f64; N] {
-    std::array::from_fn(|i| a[i] + b[i])
-}
-fn vscale<const N: usize>(a: [f64; N], s: f64) -> [f64; N] {
-    a.map(|x| x * s)
-}
-fn vdot<const N: usize>(a: [f64; N], b: [f64; N]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-fn vnorm<const N: usize>(a: [f64; N]) -> f64 {
-    vdot(a, a).sqrt()
-}
-
 impl<const N: usize> Channel<N> {
     /// `pts`: (key index, frame, value in interpolation space, exact value),
     /// frames strictly increasing.
@@ -271,7 +255,7 @@ impl<const N: usize> Channel<N> {
         let n = pts.len();
         // Chord velocities; too-large values could overflow here.
         let chords: Vec<[f64; N]> =
-            (0..n - 1).map(|i| vscale(vsub(values[i + 1], values[i]), 1.0 / (frames[i + 1] - frames[i]))).collect();
+            (0..n - 1).map(|i| scale(sub(values[i + 1], values[i]), 1.0 / (frames[i + 1] - frames[i]))).collect();
         for (i, c) in chords.iter().enumerate() {
             ensure!(
                 c.iter().all(|x| x.is_finite()),
@@ -309,7 +293,7 @@ impl<const N: usize> Channel<N> {
     }
 
     fn linear(&self, i: usize, s: f64) -> [f64; N] {
-        vadd(self.values[i], vscale(vsub(self.values[i + 1], self.values[i]), s))
+        add(self.values[i], scale(sub(self.values[i + 1], self.values[i]), s))
     }
 
     /// Interpolated value in interpolation space at segment `i`, parameter `s`.
@@ -320,11 +304,11 @@ impl<const N: usize> Channel<N> {
         // Cubic Hermite as p0 + sΔ + s(1−s)((1−s)a − s b), with a = h·m0 − Δ
         // and b = h·m1 − Δ: exactly linear when the tangents match the chord.
         let h = self.frames[i + 1] - self.frames[i];
-        let d = vsub(self.values[i + 1], self.values[i]);
-        let a = vsub(vscale(self.tangents[i], h), d);
-        let b = vsub(vscale(self.tangents[i + 1], h), d);
-        let bend = vscale(vsub(vscale(a, 1.0 - s), vscale(b, s)), s * (1.0 - s));
-        vadd(vadd(self.values[i], vscale(d, s)), bend)
+        let d = sub(self.values[i + 1], self.values[i]);
+        let a = sub(scale(self.tangents[i], h), d);
+        let b = sub(scale(self.tangents[i + 1], h), d);
+        let bend = scale(sub(scale(a, 1.0 - s), scale(b, s)), s * (1.0 - s));
+        add(add(self.values[i], scale(d, s)), bend)
     }
 
     fn eval(&self, frame: f64) -> [f64; N] {
@@ -371,28 +355,28 @@ fn hermite_tangents<const N: usize>(frames: &[f64], values: &[[f64; N]], chords:
     }
     let mut m = vec![[0.0; N]; n];
     for i in 1..n - 1 {
-        let (d0, d1) = (vsub(values[i], values[i - 1]), vsub(values[i + 1], values[i]));
-        let (l0, l1) = (vnorm(d0), vnorm(d1));
+        let (d0, d1) = (sub(values[i], values[i - 1]), sub(values[i + 1], values[i]));
+        let (l0, l1) = (norm(d0), norm(d1));
         if l0 == 0.0 || l1 == 0.0 {
             continue; // a hold next to this key: stay still at it
         }
         // Centripetal Catmull–Rom tangent direction: ∝ √(l0·l1)(ê0 + ê1).
-        let b = vadd(vscale(d0, 1.0 / l0), vscale(d1, 1.0 / l1));
-        let lb = vnorm(b);
+        let b = add(scale(d0, 1.0 / l0), scale(d1, 1.0 / l1));
+        let lb = norm(b);
         if lb <= 1e-12 {
             continue; // a reversal
         }
-        let dir = vscale(b, 1.0 / lb);
+        let dir = scale(b, 1.0 / lb);
         let (h0, h1) = (frames[i] - frames[i - 1], frames[i + 1] - frames[i]);
         // Derivative at key i of the parabola through keys i−1, i, i+1.
-        let bessel = vscale(vadd(vscale(chords[i - 1], h1), vscale(chords[i], h0)), 1.0 / (h0 + h1));
-        let cap = 3.0 * vnorm(chords[i - 1]).min(vnorm(chords[i]));
-        let speed = vdot(bessel, dir).clamp(0.0, cap);
-        m[i] = vscale(dir, speed);
+        let bessel = scale(add(scale(chords[i - 1], h1), scale(chords[i], h0)), 1.0 / (h0 + h1));
+        let cap = 3.0 * norm(chords[i - 1]).min(norm(chords[i]));
+        let speed = dot(bessel, dir).clamp(0.0, cap);
+        m[i] = scale(dir, speed);
     }
     // Natural ends: zero second derivative at the first and last key.
-    m[0] = vscale(vsub(vscale(chords[0], 3.0), m[1]), 0.5);
-    m[n - 1] = vscale(vsub(vscale(chords[n - 2], 3.0), m[n - 2]), 0.5);
+    m[0] = scale(sub(scale(chords[0], 3.0), m[1]), 0.5);
+    m[n - 1] = scale(sub(scale(chords[n - 2], 3.0), m[n - 2]), 0.5);
     m
 }
 

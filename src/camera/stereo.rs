@@ -19,7 +19,8 @@
 
 use anyhow::{bail, ensure};
 
-use super::{add, dot, norm, scale, sub, Camera, Frame, Lens, Ods, V3};
+use super::{Camera, Frame, Lens, Ods};
+use crate::geom::{add, dot, norm, scale, sub, V3};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]

@@ -10,7 +10,8 @@ pub mod composite;
 pub mod mpi;
 
 use crate::camera::Camera;
-use crate::render::kdtree::{KdTree, View};
+use crate::geom::View;
+use crate::render::kdtree::KdTree;
 use crate::render::{Integrator, RayResult, Volume};
 use composite::{Method, Schedule};
 

@@ -15,6 +15,7 @@
 //! and is nearest its middle (keeps the tree balanced).
 
 use crate::amr::{Hierarchy, IndexBox};
+use crate::geom::View;
 
 /// Largest brick edge, in cells of the brick's level.
 pub const MAX_BRICK: i64 = 64;
@@ -50,15 +51,6 @@ pub enum Node {
     Leaf(u32),
     /// A region no box covers (only if level 0 does not tile the domain).
     Empty,
-}
-
-/// Where a view looks from, for visibility ordering.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum View {
-    /// A viewpoint (perspective and other central projections).
-    Point([f64; 3]),
-    /// Parallel rays travelling along this direction (planar lens).
-    Direction([f64; 3]),
 }
 
 #[derive(Debug, Clone)]

@@ -93,7 +93,7 @@ fn film(r: &RayResult, cam: &Camera, ray: &Ray, forward: [f64; 3]) -> ([f32; 4],
         // Planar: from the near face of the ray slab; perspective: along
         // the view axis (camera-space Z); all-round lenses: along the ray.
         Lens::Planar(_) => t - ray.t0,
-        Lens::Perspective(_) => t * crate::camera::dot(ray.dir, forward),
+        Lens::Perspective(_) => t * crate::geom::dot(ray.dir, forward),
         _ => t,
     });
     (rgba, (depth.map_or(NO_DEPTH, |d| d as f32), r.tau.min(f32::MAX as f64) as f32))

@@ -5,8 +5,9 @@
 use rayon::prelude::*;
 
 use crate::amr::Hierarchy;
+use crate::geom::View;
 use crate::render::bricks::{BrickSource, BuiltBrick};
-use crate::render::kdtree::{KdTree, View};
+use crate::render::kdtree::KdTree;
 use crate::transfer::TransferFunction;
 
 pub struct Volume {

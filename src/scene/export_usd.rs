@@ -25,7 +25,8 @@ use std::path::{Component, Path, PathBuf};
 use anyhow::{bail, Context};
 
 use crate::atomic::TempTarget;
-use crate::camera::{self, Camera, Lens};
+use crate::camera::{Camera, Lens};
+use crate::geom;
 use crate::scene::{Scene, Shot};
 use crate::usd::timing::meters_per_length_unit;
 use crate::vdbio;
@@ -75,7 +76,7 @@ pub struct UsdCameraValues {
 /// fisheye/equirect: a 90° frustum about the view direction).
 pub fn camera_values(cam: &Camera) -> UsdCameraValues {
     let (mut pos, fr) = cam.pose();
-    let back = camera::scale(fr.forward, -1.0);
+    let back = geom::scale(fr.forward, -1.0);
     let mut v = UsdCameraValues {
         transform: [[0.0; 4]; 4],
         orthographic: false,
@@ -98,7 +99,7 @@ pub fn camera_values(cam: &Camera) -> UsdCameraValues {
             // The camera sits on the near face of the ray slab, as in the
             // EXR worldToCamera; the window is width/height (aperture unit
             // = 1/10 scene unit).
-            pos = camera::sub(p.focus, camera::scale(fr.forward, 0.5 * p.width[2]));
+            pos = geom::sub(p.focus, geom::scale(fr.forward, 0.5 * p.width[2]));
             v.orthographic = true;
             v.aperture = [10.0 * p.width[0], 10.0 * p.width[1]];
             v.clipping_range = [0.0, p.width[2]];

@@ -37,7 +37,8 @@ use serde::Deserialize;
 
 use crate::camera::path::{CameraPath, PathSpec, Pose};
 use crate::camera::stereo::{self, Interocular, Stereo, StereoMode};
-use crate::camera::{self, Camera, Equirect, Fisheye, Frame, Lens, Perspective, Planar};
+use crate::camera::{Camera, Equirect, Fisheye, Frame, Lens, Perspective, Planar};
+use crate::geom;
 use crate::output::normalize::{Metering, NormMode};
 use crate::render::integrate::{Integrator, DEFAULT_MIN_TRANSMITTANCE, DEFAULT_STEP_DENSITY};
 use crate::transfer::TransferSpec;
@@ -677,7 +678,7 @@ fn usd_parallax(eyes: &[Camera; 2], (lo, hi): Bounds) -> (f64, f64) {
             worst = worst.max((l[0] - r[0]).abs() / eyes[0].resolution[0] as f64);
         }
     }
-    let iod = camera::norm(camera::sub(eyes[0].pose().0, eyes[1].pose().0));
+    let iod = geom::norm(geom::sub(eyes[0].pose().0, eyes[1].pose().0));
     (worst, iod)
 }
 
@@ -791,8 +792,8 @@ fn build_camera(c: &CameraSpec, (lo, hi): Bounds) -> anyhow::Result<Camera> {
         (Some(_), Some(_)) => bail!("give either position or normal, not both"),
         (Some(p), None) => {
             let p = finite3(p, "position")?;
-            let d = camera::sub(focus, p);
-            if camera::norm(d) == 0.0 {
+            let d = geom::sub(focus, p);
+            if geom::norm(d) == 0.0 {
                 bail!("position and focus are the same point {p:?}; the view direction is undefined");
             }
             d
@@ -802,7 +803,7 @@ fn build_camera(c: &CameraSpec, (lo, hi): Bounds) -> anyhow::Result<Camera> {
     };
     let frame = Frame::new(forward, up)?;
     let extent = [0, 1, 2].map(|a| hi[a] - lo[a]);
-    let diag = camera::norm(extent);
+    let diag = geom::norm(extent);
     // The perspective-only keys, in lens_keys' order.
     const PERSPECTIVE_ONLY: [&str; 7] = [
         "focal_length",
@@ -855,8 +856,8 @@ fn build_camera(c: &CameraSpec, (lo, hi): Bounds) -> anyhow::Result<Camera> {
                 let tilt = c.tilt.unwrap_or(0.0).to_radians();
                 // Tilt the zenith towards the front of the dome (-up).
                 let (st, ct) = tilt.sin_cos();
-                let fwd = camera::add(camera::scale(frame.forward, ct), camera::scale(frame.up, -st));
-                let up = camera::add(camera::scale(frame.up, ct), camera::scale(frame.forward, st));
+                let fwd = geom::add(geom::scale(frame.forward, ct), geom::scale(frame.up, -st));
+                let up = geom::add(geom::scale(frame.up, ct), geom::scale(frame.forward, st));
                 Lens::Fisheye(Fisheye { position, frame: Frame::new(fwd, up)?, fov: fov.to_radians() })
             }
         }

@@ -19,8 +19,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context};
 use openusd::{sdf, usd};
 
-use super::xform::{self, M4};
-use crate::camera::{self, Frame, Lens, Perspective, Planar};
+use super::xform;
+use crate::camera::{Frame, Lens, Perspective, Planar};
+use crate::geom;
+use crate::geom::M4;
 
 /// UsdGeomCamera's fallback values (`float` attributes, so the apertures
 /// are the `float` nearest the documented decimals, as pxr reads them).
@@ -252,11 +254,11 @@ impl CameraSample {
                 [m[0][3], m[1][3], m[2][3], m[3][3]]
             );
         }
-        let position = camera::scale(row(3), k);
+        let position = geom::scale(row(3), k);
         // Scale in the transform does not change what a camera sees (GfFrustum
         // discards it too); the view is −Z and up is +Y of the camera frame.
-        let frame = Frame::new(camera::scale(row(2), -1.0), row(1)).context("the camera's world matrix")?;
-        if camera::dot(frame.right, row(0)) <= 0.0 {
+        let frame = Frame::new(geom::scale(row(2), -1.0), row(1)).context("the camera's world matrix")?;
+        if geom::dot(frame.right, row(0)) <= 0.0 {
             bail!("the camera's world matrix mirrors (negative determinant); a camera frame must be right-handed");
         }
         let [near, far] = self.clipping_range;
@@ -287,11 +289,11 @@ impl CameraSample {
                 // The window is aperture/10 stage units, centred at offset/10.
                 let [ho, vo] = self.aperture_offset.map(|o| 0.1 * o * k);
                 let mid = 0.5 * (near + far) * k;
-                let focus = camera::add(
+                let focus = geom::add(
                     position,
-                    camera::add(
-                        camera::scale(frame.forward, mid),
-                        camera::add(camera::scale(frame.right, ho), camera::scale(frame.up, vo)),
+                    geom::add(
+                        geom::scale(frame.forward, mid),
+                        geom::add(geom::scale(frame.right, ho), geom::scale(frame.up, vo)),
                     ),
                 );
                 Lens::Planar(Planar { focus, frame, width: [0.1 * ha * k, 0.1 * va * k, (far - near) * k] })

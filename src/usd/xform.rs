@@ -16,49 +16,7 @@
 use anyhow::{anyhow, bail, Context};
 use openusd::{sdf, usd};
 
-pub type M4 = [[f64; 4]; 4];
-
-pub const IDENTITY: M4 = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
-
-pub fn mul(a: &M4, b: &M4) -> M4 {
-    let mut out = [[0.0; 4]; 4];
-    for (r, row) in out.iter_mut().enumerate() {
-        for (c, v) in row.iter_mut().enumerate() {
-            *v = (0..4).map(|k| a[r][k] * b[k][c]).sum();
-        }
-    }
-    out
-}
-
-/// Inverse by Gauss–Jordan elimination with partial pivoting; `None` when
-/// singular.
-pub fn inverse(m: &M4) -> Option<M4> {
-    let mut a = *m;
-    let mut inv = IDENTITY;
-    for col in 0..4 {
-        let pivot = (col..4).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[pivot][col].abs() < 1e-300 {
-            return None;
-        }
-        a.swap(col, pivot);
-        inv.swap(col, pivot);
-        let p = a[col][col];
-        for c in 0..4 {
-            a[col][c] /= p;
-            inv[col][c] /= p;
-        }
-        for r in 0..4 {
-            if r != col {
-                let f = a[r][col];
-                for c in 0..4 {
-                    a[r][c] -= f * a[col][c];
-                    inv[r][c] -= f * inv[col][c];
-                }
-            }
-        }
-    }
-    Some(inv)
-}
+use crate::geom::{inverse, mul, IDENTITY, M4};
 
 fn translation(t: [f64; 3]) -> M4 {
     let mut m = IDENTITY;
