@@ -1,5 +1,6 @@
 //! AMR data: the hierarchy model and the readers that build it.
 
+pub mod cells;
 pub mod gdf;
 pub mod hierarchy;
 pub mod limits;
@@ -7,5 +8,6 @@ pub mod plotfile;
 pub mod stats;
 pub mod synthetic;
 
+pub use cells::{CellSource, HierarchyCells};
 pub use hierarchy::{Field, FieldInfo, Hierarchy, HierarchyError, IndexBox, Level, Selection};
 pub use stats::FieldStats;

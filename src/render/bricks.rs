@@ -17,9 +17,10 @@ use std::sync::Arc;
 use anyhow::Context;
 use rayon::prelude::*;
 
+use crate::amr::{CellSource, HierarchyCells};
 use crate::amr::{Hierarchy, IndexBox, Selection};
 use crate::render::kdtree::{Brick, KdTree};
-use crate::render::reconstruct::{CellSource, HierarchyCells, Reconstructor, VertexBox};
+use crate::render::reconstruct::{Reconstructor, VertexBox};
 use crate::transfer::TransferFunction;
 use crate::vdbio::VdbCells;
 

@@ -32,7 +32,7 @@
 //! function of the brick, so a brick built twice is built bit for bit the
 //! same, and vertices shared by neighbouring bricks agree.
 
-use crate::amr::{Hierarchy, IndexBox};
+use crate::amr::{CellSource, Hierarchy, IndexBox};
 
 /// Vertex values of one brick (or box): `(dims + 1)` per axis, x slowest.
 #[derive(Debug, Clone)]
@@ -205,47 +205,6 @@ impl VertexBox {
     /// Bytes held (what `--memory` counts).
     pub fn bytes(&self) -> usize {
         self.values.len() * std::mem::size_of::<f32>() + std::mem::size_of::<Self>()
-    }
-}
-
-/// Where cell values come from: raw values of a part of one box.
-pub trait CellSource: Sync {
-    /// Fills `out` (x slowest) with the cells `part` of box `b` of level `l`
-    /// (`part` lies inside the box).
-    fn read(&self, l: usize, b: usize, part: &IndexBox, out: &mut [f32]) -> anyhow::Result<()>;
-}
-
-/// A field of an in-memory hierarchy as a cell source.
-pub struct HierarchyCells<'a> {
-    pub h: &'a Hierarchy,
-    pub field: usize,
-}
-
-impl<'a> HierarchyCells<'a> {
-    pub fn new(h: &'a Hierarchy, field: &str) -> anyhow::Result<Self> {
-        let i = h
-            .fields
-            .iter()
-            .position(|f| f.info.name == field)
-            .ok_or_else(|| anyhow::anyhow!("no field \"{field}\" loaded (have: {})", h.field_names().join(", ")))?;
-        Ok(HierarchyCells { h, field: i })
-    }
-}
-
-impl CellSource for HierarchyCells<'_> {
-    fn read(&self, l: usize, b: usize, part: &IndexBox, out: &mut [f32]) -> anyhow::Result<()> {
-        let bx = &self.h.levels[l].boxes[b];
-        let src = &self.h.fields[self.field].levels[l][b];
-        let mut o = 0;
-        for x in part.lo[0]..part.hi()[0] {
-            for y in part.lo[1]..part.hi()[1] {
-                let row = bx.offset([x, y, part.lo[2]]);
-                let n = part.dims[2] as usize;
-                out[o..o + n].copy_from_slice(&src[row..row + n]);
-                o += n;
-            }
-        }
-        Ok(())
     }
 }
 
@@ -473,7 +432,7 @@ impl Reconstructor<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::amr::{synthetic, Selection};
+    use crate::amr::{synthetic, HierarchyCells, Selection};
     use crate::render::kdtree::KdTree;
 
     fn whole_boxes(r: &Reconstructor, h: &Hierarchy) -> Vec<Vec<VertexBox>> {

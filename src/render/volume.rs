@@ -156,7 +156,8 @@ pub fn prepare(h: &Hierarchy, field: &str, tf: TransferFunction) -> anyhow::Resu
 /// As [`prepare`], optionally keeping bricks the transfer function maps to
 /// nothing.
 pub fn prepare_with(h: &Hierarchy, field: &str, tf: TransferFunction, keep_empty: bool) -> anyhow::Result<Volume> {
-    use crate::render::reconstruct::{HierarchyCells, Reconstructor};
+    use crate::amr::HierarchyCells;
+    use crate::render::reconstruct::Reconstructor;
     let mut vol = Volume::empty_shell(h, tf);
     let cells = HierarchyCells::new(h, field)?;
     let tf = &vol.transfer;

@@ -14,8 +14,8 @@ use anyhow::{bail, Context};
 use openvdb_sys::{FloatGrid, VdbFile};
 
 use super::load::{check_voxel_size, read_layout, structure};
+use crate::amr::CellSource;
 use crate::amr::{Hierarchy, IndexBox, Selection};
-use crate::render::reconstruct::CellSource;
 
 /// One field of a `.vdb`, its levels up to the selection's maximum.
 pub struct VdbCells {
