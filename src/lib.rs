@@ -11,6 +11,7 @@ pub mod atomic;
 pub mod camera;
 pub mod dist;
 pub mod geom;
+pub mod monitor;
 pub mod output;
 pub mod render;
 pub mod scene;

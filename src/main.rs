@@ -98,6 +98,7 @@ enum Codec {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    amrcast::app::progress::Terminal::install();
     let result = match cli.command {
         Command::Convert { input, output, fields, max_level, compression, quiet } => {
             convert(&input, &output, Selection { fields, max_level }, compression, quiet)
@@ -245,7 +246,7 @@ fn export_usd(
     };
     let report = export_usd(&scene, output, &ExportOptions { frames, up_axis })?;
     for w in &report.warnings {
-        eprintln!("amrcast: warning: {w}");
+        amrcast::monitor::warn(w);
     }
     if !quiet {
         eprintln!(

@@ -13,9 +13,9 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 
 use crate::amr::Selection;
-use crate::app::progress::Progress;
 use crate::atomic::TempTarget;
 use crate::camera::Camera;
+use crate::monitor::Progress;
 use crate::output::normalize::{
     frame_stats, scale_for, sequence_scales, FrameStats, Metering, NormMode, Sidecar, SidecarFrame, DEFAULT_PERCENTILE,
     DEFAULT_SMOOTHING,
@@ -467,7 +467,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
                         parallax,
                         budget
                     );
-                    eprintln!("amrcast: warning: {w}");
+                    crate::monitor::warn(&w);
                     summary.warnings.push(w);
                 }
                 (eyes.to_vec(), STEREO_VIEWS.to_vec())

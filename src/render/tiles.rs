@@ -4,8 +4,8 @@
 
 use rayon::prelude::*;
 
-use crate::app::progress::Progress;
 use crate::camera::{Camera, Lens, Ray};
+use crate::monitor::Progress;
 use crate::output::{Aov, Image};
 use crate::render::{Integrator, RayResult, Volume};
 
@@ -63,7 +63,7 @@ pub fn render_with(
         .zip(extra.par_chunks_mut(w * ROWS))
         .enumerate()
         .map(|(band, (px, ex))| {
-            if crate::app::interrupt::requested() {
+            if crate::monitor::cancelled() {
                 return 0; // Ctrl-C: the caller discards this frame
             }
             let mut n = 0;

@@ -7,8 +7,8 @@ use openvdb_sys::{write_grids, Compression, FloatGrid, GridClass, MetaMap, VdbFi
 
 use super::layout::{self, grid_name, StoredField, StoredHierarchy, StoredLevel, WorldMap, HIERARCHY_KEY};
 use crate::amr::{FieldStats, Hierarchy};
-use crate::app::progress::Progress;
 use crate::atomic::TempTarget;
+use crate::monitor::Progress;
 
 #[derive(Debug, Clone, Default)]
 pub struct WriteOptions {
