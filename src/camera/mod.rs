@@ -30,6 +30,9 @@
 //! the ray's horizontal direction ([`Ods`]).
 
 pub mod path;
+pub mod spec;
+
+pub use spec::{CameraSpec, LensKind};
 pub mod stereo;
 
 use anyhow::{bail, ensure};
