@@ -194,7 +194,7 @@ fn scene_errors_name_file_line_and_problem() {
             BASE.replace("resolution = [32, 24]", "resolution = [32, 24]\nmode = \"ods\""),
             "mode belongs to a StereoPair",
         ),
-        (BASE.replace("type = \"StereoPair\"", "type = \"Stereo\""), "expected \"Camera\" or \"StereoPair\""),
+        (BASE.replace("type = \"StereoPair\"", "type = \"Stereo\""), "expected `Camera` or `StereoPair`"),
         (BASE.replace("interocular = 0.03", "mode = \"sideways\""), "line 17"),
         (BASE.replace("{ frame = 6, position", "{ frame = 0, position"), "[path.zoom]: keys[1].frame"),
         (BASE.replace("path = \"out/f.####.exr\"", "path = \"out/f.####.exr\"\nframes = \"9-3\""), "not a frame range"),

@@ -32,7 +32,7 @@
 pub mod path;
 pub mod spec;
 
-pub use spec::{CameraSpec, LensKind};
+pub use spec::{CameraKind, CameraSpec, LensKind};
 pub mod stereo;
 
 use anyhow::{bail, ensure};

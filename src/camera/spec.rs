@@ -21,12 +21,30 @@ pub enum LensKind {
     Equirect,
 }
 
+/// What a `[camera.NAME]` table describes (its `type`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum CameraKind {
+    /// One view through a lens.
+    Camera,
+    /// Two eyes made from the `Camera` the table names.
+    StereoPair,
+}
+
+impl std::fmt::Display for CameraKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            CameraKind::Camera => "Camera",
+            CameraKind::StereoPair => "StereoPair",
+        })
+    }
+}
+
 /// One `[camera.NAME]` table.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSpec {
     #[serde(rename = "type")]
-    pub kind: String,
+    pub kind: CameraKind,
     pub lens: Option<LensKind>,
     pub position: Option<[f64; 3]>,
     pub focus: Option<[f64; 3]>,

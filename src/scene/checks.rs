@@ -8,7 +8,7 @@ use anyhow::{bail, Context};
 
 use super::naming::parse_frames;
 use super::{usd, Scene};
-use crate::camera::spec::{check_resolution, lens_keys, stereo_keys};
+use crate::camera::spec::{check_resolution, lens_keys, stereo_keys, CameraKind};
 
 impl Scene {
     pub(super) fn at(&self, header: &str, nth: usize, key: Option<&str>) -> String {
@@ -40,9 +40,9 @@ impl Scene {
         let p = self.path.display();
         let f = &self.file;
         for (name, c) in &f.camera {
-            if c.usd.is_some() && (c.kind == "Camera" || c.kind == "StereoPair") {
+            if c.usd.is_some() {
                 let dir = self.path.parent().unwrap_or(Path::new(""));
-                if let Err(e) = usd::validate(c, &c.kind, dir, f.render.fps) {
+                if let Err(e) = usd::validate(c, dir, f.render.fps) {
                     bail!("{}: [camera.{name}]: {:#}", self.at(&cam_hdr(name), 0, Some(e.key)), e.error);
                 }
                 continue;
@@ -53,8 +53,8 @@ impl Scene {
                     self.at(&cam_hdr(name), 0, Some(k))
                 );
             }
-            match c.kind.as_str() {
-                "Camera" => {
+            match c.kind {
+                CameraKind::Camera => {
                     if let Some((k, _)) = stereo_keys(c).iter().find(|(_, set)| *set) {
                         bail!(
                             "{}: [camera.{name}]: {k} belongs to a StereoPair, not a Camera",
@@ -71,7 +71,7 @@ impl Scene {
                         anyhow::anyhow!("{}: [camera.{name}]: {e}", self.at(&cam_hdr(name), 0, Some("resolution")))
                     })?;
                 }
-                "StereoPair" => {
+                CameraKind::StereoPair => {
                     if let Some((k, _)) = lens_keys(c).iter().find(|(_, set)| *set) {
                         bail!(
                             "{}: [camera.{name}]: {k} belongs to the Camera a StereoPair names, not to the StereoPair",
@@ -90,7 +90,7 @@ impl Scene {
                             self.at(&cam_hdr(name), 0, Some("camera")),
                             names(&f.camera)
                         ),
-                        Some(b) if b.kind != "Camera" => {
+                        Some(b) if b.kind != CameraKind::Camera => {
                             bail!(
                                 "{}: [camera.{name}]: camera = \"{base}\" is a {}; a StereoPair needs a Camera",
                                 self.at(&cam_hdr(name), 0, Some("camera")),
@@ -100,10 +100,6 @@ impl Scene {
                         _ => {}
                     }
                 }
-                other => bail!(
-                    "{}: [camera.{name}]: type = \"{other}\"; expected \"Camera\" or \"StereoPair\"",
-                    self.at(&cam_hdr(name), 0, Some("type"))
-                ),
             }
         }
         for (name, ps) in &f.path {
@@ -119,7 +115,7 @@ impl Scene {
                     self.at(&format!("[path.{name}]"), 0, Some("camera")),
                     ps.camera
                 ),
-                Some(c) if c.kind != "Camera" => bail!(
+                Some(c) if c.kind != CameraKind::Camera => bail!(
                     "{}: [path.{name}]: camera = \"{}\" is a {}; paths move Cameras (a StereoPair follows its camera's path)",
                     self.at(&format!("[path.{name}]"), 0, Some("camera")),
                     ps.camera,
@@ -173,7 +169,7 @@ impl Scene {
                     bail!("{p}: output {}: normalization_smoothing = {sm}; expected frames >= 0", i + 1);
                 }
             }
-            let stereo = f.camera.get(&o.camera).is_some_and(|c| c.kind == "StereoPair");
+            let stereo = f.camera.get(&o.camera).is_some_and(|c| c.kind == CameraKind::StereoPair);
             if o.per_eye && !stereo {
                 bail!("{p}: output {}: per_eye needs a StereoPair camera, and \"{}\" is a Camera", i + 1, o.camera);
             }

@@ -46,7 +46,7 @@ pub mod naming;
 pub mod schema;
 pub mod usd;
 
-pub use crate::camera::spec::{Bounds, CameraSpec, LensKind, BYTES_PER_PIXEL, MAX_PIXELS, MAX_SIDE};
+pub use crate::camera::spec::{Bounds, CameraKind, CameraSpec, LensKind, BYTES_PER_PIXEL, MAX_PIXELS, MAX_SIDE};
 pub use naming::{expand_frame, parse_frames, MAX_FRAMES};
 pub use schema::{AovKind, CompressionKind, OutputSpec, PixelKind, RenderSpec, SceneFile, VolumeSpec};
 
@@ -144,7 +144,7 @@ impl Scene {
     /// The path moving a camera (a StereoPair's: its camera's).
     fn path_for(&self, camera: &str) -> Option<&CameraPath> {
         let c = self.file.camera.get(camera)?;
-        let base = if c.kind == "StereoPair" { c.camera.as_deref()? } else { camera };
+        let base = if c.kind == CameraKind::StereoPair { c.camera.as_deref()? } else { camera };
         self.paths.get(base)
     }
 
@@ -172,7 +172,7 @@ impl Scene {
         let c = self.file.camera.get(name).with_context(|| format!("{p}: no camera \"{name}\""))?;
         let dir = self.path.parent().unwrap_or(Path::new(""));
         let fps = self.file.render.fps;
-        if c.kind == "StereoPair" && c.usd.is_some() {
+        if c.kind == CameraKind::StereoPair && c.usd.is_some() {
             let eyes =
                 usd::pair(c, dir, fps, frame).with_context(|| format!("{p}: [camera.{name}] at frame {frame}"))?;
             let (parallax, interocular) = usd_parallax(&eyes, domain);
@@ -183,8 +183,11 @@ impl Scene {
                 budget: c.parallax_budget.unwrap_or(1.0 / 30.0),
             });
         }
-        let (base_name, pair) =
-            if c.kind == "StereoPair" { (c.camera.clone().unwrap(), Some(c)) } else { (name.to_string(), None) };
+        let (base_name, pair) = if c.kind == CameraKind::StereoPair {
+            (c.camera.clone().unwrap(), Some(c))
+        } else {
+            (name.to_string(), None)
+        };
         let mut base = self.file.camera[&base_name].clone();
         if let Some(path) = self.paths.get(&base_name) {
             apply_pose(&mut base, &path.at(frame as f64));

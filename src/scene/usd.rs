@@ -26,7 +26,7 @@ use std::path::Path;
 use anyhow::{anyhow, bail};
 
 use crate::camera::Camera;
-use crate::scene::CameraSpec;
+use crate::camera::{CameraKind, CameraSpec};
 use crate::usd::import::UsdFile;
 use crate::usd::timing::{units_per_stage_unit, Timing};
 
@@ -134,9 +134,9 @@ fn eye_prims(c: &CameraSpec, file: &UsdFile) -> Result<[String; 2], KeyError> {
     Ok(out.map(Option::unwrap))
 }
 
-/// Checks a USD camera table (`kind` is "Camera" or "StereoPair") and that
+/// Checks a USD camera table (a Camera or a StereoPair) and that
 /// its layer, prims and transforms can be read.
-pub fn validate(c: &CameraSpec, kind: &str, dir: &Path, fps: f64) -> Result<(), KeyError> {
+pub fn validate(c: &CameraSpec, dir: &Path, fps: f64) -> Result<(), KeyError> {
     if let Some(k) = set_keys(c).first() {
         return Err(KeyError {
             key: k,
@@ -170,8 +170,8 @@ pub fn validate(c: &CameraSpec, kind: &str, dir: &Path, fps: f64) -> Result<(), 
         s.lens(k).map_err(|e| KeyError { key, error: e.context(format!("{}: {prim}", file.file.display())) })?;
         Ok(())
     };
-    match kind {
-        "Camera" => {
+    match c.kind {
+        CameraKind::Camera => {
             for k in ["left", "right"] {
                 if usd_only_keys(c).iter().any(|(n, set)| *n == k && *set) {
                     return Err(KeyError { key: k, error: anyhow!("{k} belongs to a StereoPair, not a Camera") });
@@ -185,7 +185,7 @@ pub fn validate(c: &CameraSpec, kind: &str, dir: &Path, fps: f64) -> Result<(), 
             };
             check(prim, "prim")
         }
-        _ => {
+        CameraKind::StereoPair => {
             if c.prim.is_some() {
                 return Err(KeyError {
                     key: "prim",
