@@ -47,6 +47,18 @@ impl TempTarget {
     }
 }
 
+/// Creates directory `dir` and its missing parents; when a component is an
+/// existing file, says which (instead of the system's "File exists").
+pub fn create_dirs(dir: &Path) -> anyhow::Result<()> {
+    if dir.as_os_str().is_empty() || dir.is_dir() {
+        return Ok(());
+    }
+    if let Some(file) = dir.ancestors().find(|a| !a.as_os_str().is_empty() && a.exists() && !a.is_dir()) {
+        anyhow::bail!("cannot create directory {}: {} is a file, not a directory", dir.display(), file.display());
+    }
+    fs::create_dir_all(dir).with_context(|| format!("cannot create directory {}", dir.display()))
+}
+
 impl Drop for TempTarget {
     fn drop(&mut self) {
         if !self.committed {
@@ -58,6 +70,16 @@ impl Drop for TempTarget {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_file_in_the_way_of_a_directory_is_named() {
+        let d = tempfile::tempdir().unwrap();
+        fs::write(d.path().join("afile"), b"x").unwrap();
+        let e = create_dirs(&d.path().join("afile/sub/dir")).unwrap_err().to_string();
+        assert!(e.contains("afile is a file, not a directory") && e.contains("afile/sub/dir"), "{e}");
+        create_dirs(&d.path().join("new/sub")).unwrap();
+        assert!(d.path().join("new/sub").is_dir());
+    }
 
     #[test]
     fn dropped_target_leaves_nothing() {

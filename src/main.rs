@@ -80,7 +80,7 @@ enum Command {
     /// side-by-side, over-under, red-cyan anaglyph or per-eye dome masters,
     /// through the display transform of docs/compositing.md; optionally a
     /// contact sheet of the sequence.
-    Preview(amrcast::output::preview::PreviewArgs),
+    Preview(amrcast::app::preview::PreviewArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -281,8 +281,8 @@ fn render_mpi(
     anyhow::bail!("--mpi-decomposition: this amrcast was built without MPI (build with `--features mpi`, docs/mpi.md)")
 }
 
-fn preview(args: &amrcast::output::preview::PreviewArgs) -> anyhow::Result<()> {
-    let written = amrcast::output::preview::run(args)?;
+fn preview(args: &amrcast::app::preview::PreviewArgs) -> anyhow::Result<()> {
+    let written = amrcast::app::preview::run(args)?;
     if !args.quiet {
         match written.as_slice() {
             [one] => eprintln!("wrote {}", one.display()),

@@ -1,7 +1,10 @@
 //! The application around the render core: sequence planning and writing
 //! (`sequence`), progress bars (`progress`) and Ctrl-C handling
-//! (`interrupt`).
+//! (`interrupt`), the preview command (`preview`) and the command-line
+//! names of library enums (`cli`, the one place clap meets library types).
 
+pub mod cli;
 pub mod interrupt;
+pub mod preview;
 pub mod progress;
 pub mod sequence;

@@ -312,7 +312,7 @@ fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()> {
         }
     }
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        crate::atomic::create_dirs(dir)?;
     }
     let t = TempTarget::new(path)?;
     std::fs::write(t.path(), serde_json::to_string_pretty(&side)? + "\n")
@@ -448,7 +448,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         };
         for p in job.paths.iter().filter(|_| writes) {
             if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+                crate::atomic::create_dirs(dir)?;
             }
             remove_stale_temps(p);
         }

@@ -16,7 +16,7 @@ use crate::render::{Integrator, RayResult, Volume};
 use composite::{Method, Schedule};
 
 /// How the work of a render is shared among ranks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Decomposition {
     /// View-dependent: the view's front-to-back brick order cut into
     /// contiguous chunks of equal estimated cost; rank k gets chunk k

@@ -20,8 +20,10 @@
 //!   across shards.
 //! - `none`: scale 1.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
 
+use anyhow::{ensure, Context};
 use serde::{Deserialize, Serialize};
 
 use super::Image;
@@ -205,9 +207,107 @@ impl Sidecar {
     }
 }
 
+/// The EXR header attribute (`float`, or `double`) holding a frame's
+/// normalisation scale; used when neither `--scale` nor `--normalization`
+/// is given.
+pub const NORMALIZATION_ATTRIBUTE: &str = "amrcast.normalization.scale";
+
+/// The EXR header attribute (`int`) that, when non-zero, says the pixels
+/// already carry the normalisation scale; the preview then applies none.
+pub const NORMALIZATION_APPLIED_ATTRIBUTE: &str = "amrcast.normalization.applied";
+
+/// A normalisation sidecar as a preview reads it: `{"frames": {"<frame
+/// number>": {"scale": S}, …}, "scale": S, "applied": false}`; all keys
+/// optional, other keys (those [`Sidecar`] writes too) ignored. A frame's
+/// scale is its entry's, else the top-level one; `"applied": true` (the
+/// pixels already carry the scales) makes every scale 1.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Normalization {
+    /// The file it was read from (for messages).
+    pub path: PathBuf,
+    /// Scale per frame number.
+    pub frames: HashMap<i64, f32>,
+    /// The fallback scale.
+    pub scale: Option<f32>,
+    /// Whether the pixels already carry the scales.
+    pub applied: bool,
+}
+
+/// The keys of a sidecar a preview reads.
+#[derive(Deserialize)]
+struct SidecarScales {
+    #[serde(default)]
+    frames: BTreeMap<String, FrameScale>,
+    scale: Option<f64>,
+    #[serde(default)]
+    applied: bool,
+}
+
+#[derive(Deserialize)]
+struct FrameScale {
+    scale: f64,
+}
+
+impl Normalization {
+    /// Reads and checks a sidecar file.
+    pub fn load(path: &Path) -> anyhow::Result<Normalization> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        Normalization::parse(&text, path).with_context(|| format!("normalisation file {}", path.display()))
+    }
+
+    /// Parses a sidecar's text (`path` is kept for messages).
+    pub fn parse(text: &str, path: &Path) -> anyhow::Result<Normalization> {
+        let file: SidecarScales = serde_json::from_str(text)?;
+        let checked = |s: f64, what: &str| -> anyhow::Result<f32> {
+            let s = s as f32;
+            ensure!(s.is_finite() && s > 0.0, "{what} is {s}; a scale must be positive and finite");
+            Ok(s)
+        };
+        let scale = file.scale.map(|s| checked(s, "\"scale\"")).transpose()?;
+        let mut frames = HashMap::new();
+        for (k, entry) in &file.frames {
+            let n: i64 = k.trim().parse().with_context(|| format!("\"frames\": key {k:?} is not a frame number"))?;
+            let s = checked(entry.scale, &format!("frame {k} scale"))?;
+            ensure!(frames.insert(n, s).is_none(), "frame {n} is listed twice");
+        }
+        Ok(Normalization { path: path.to_path_buf(), frames, scale, applied: file.applied })
+    }
+
+    /// The scale to apply to frame `n` (1 when already applied).
+    pub fn scale_for(&self, n: i64) -> anyhow::Result<f32> {
+        if self.applied {
+            return Ok(1.0);
+        }
+        self.frames.get(&n).copied().or(self.scale).with_context(|| {
+            format!("normalisation file {} has no entry for frame {n} and no top-level \"scale\"", self.path.display())
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sidecar_scales() {
+        let n =
+            Normalization::parse(r#"{"frames": {"0003": {"scale": 0.5}}, "scale": 2}"#, Path::new("n.json")).unwrap();
+        assert_eq!(n.scale_for(3).unwrap(), 0.5);
+        assert_eq!(n.scale_for(4).unwrap(), 2.0);
+        let n = Normalization::parse(r#"{"frames": {"1": {"scale": 0.5}}}"#, Path::new("n.json")).unwrap();
+        assert!(format!("{:#}", n.scale_for(2).unwrap_err()).contains("no entry for frame 2"));
+        let n = Normalization::parse(r#"{"frames": {"1": {"scale": 0.5}}, "applied": true}"#, Path::new("n")).unwrap();
+        assert_eq!(n.scale_for(1).unwrap(), 1.0);
+        assert!(Normalization::parse(r#"{"scale": -1}"#, Path::new("n.json")).is_err());
+        assert!(Normalization::parse(r#"{"frames": {"x": {"scale": 1}}}"#, Path::new("n.json")).is_err());
+        let e = Normalization::parse(r#"{"frames": {"1": {"scale": "a"}}}"#, Path::new("n.json")).unwrap_err();
+        assert!(e.to_string().contains("line 1 column"), "{e}");
+        // What the renderer writes, read back.
+        let mut side = Sidecar::new(NormMode::Frame, Metering::Highlight, 99.0, 0.0, false);
+        side.frames.insert("7".into(), SidecarFrame { scale: 0.25, reference: 4.0 });
+        let n = Normalization::parse(&serde_json::to_string(&side).unwrap(), Path::new("n.json")).unwrap();
+        assert_eq!(n.scale_for(7).unwrap(), 0.25);
+    }
 
     #[test]
     fn percentiles_and_scales() {

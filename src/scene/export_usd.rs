@@ -309,7 +309,7 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    crate::atomic::create_dirs(&out_dir)?;
     let rel = relative(&vdb, &out_dir)?;
     let rel = rel.to_str().with_context(|| format!("{} is not UTF-8", rel.display()))?.replace('\\', "/");
     if rel.contains('@') {

@@ -1,26 +1,18 @@
 //! File names: frame ranges, the frame-number run (`####`) and the eye
 //! suffix, one rule each for every file amrcast writes or previews.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use super::Scene;
 
 impl Scene {
     /// The file output `i` writes at `frame` (`eye` for per-eye outputs).
     pub fn output_path(&self, i: usize, frame: i64, eye: Option<&str>) -> PathBuf {
-        let mut pattern = self.file.output[i].path.clone();
-        if let Some(eye) = eye {
-            pattern = if pattern.contains("{eye}") {
-                pattern.replace("{eye}", eye)
-            } else {
-                // Before the frame number, else before the extension.
-                let at =
-                    pattern.find('#').map(|i| pattern[..i].trim_end_matches(['.', '_']).len()).unwrap_or_else(|| {
-                        pattern.rfind('.').filter(|&d| !pattern[d..].contains('/')).unwrap_or(pattern.len())
-                    });
-                format!("{}_{eye}{}", &pattern[..at], &pattern[at..])
-            };
-        }
+        let pattern = &self.file.output[i].path;
+        let pattern = match eye {
+            Some(eye) => with_eye(pattern, eye),
+            None => pattern.clone(),
+        };
         self.resolve(&expand_frame(&pattern, frame))
     }
 
@@ -62,4 +54,57 @@ pub fn expand_frame(path: &str, frame: i64) -> String {
     let Some(start) = path.find('#') else { return path.to_string() };
     let len = path[start..].chars().take_while(|&c| c == '#').count();
     format!("{}{:0width$}{}", &path[..start], frame, &path[start + len..], width = len)
+}
+
+/// `pattern` with an eye's name in it: `{eye}` replaced by `eye`, else
+/// `_<eye>` inserted before the file name's frame-number run (and the `.`
+/// or `_` just before it), else before its extension:
+/// `shot.####.exr` → `shot_left.####.exr`, `my.shot.####.exr` →
+/// `my.shot_left.####.exr`, `still.exr` → `still_left.exr`. Renders
+/// (per-eye outputs) and previews (dome masters) name eyes by this rule.
+pub fn with_eye(pattern: &str, eye: &str) -> String {
+    if pattern.contains("{eye}") {
+        return pattern.replace("{eye}", eye);
+    }
+    let name_start = pattern.rfind('/').map_or(0, |i| i + 1);
+    let name = &pattern[name_start..];
+    let at = name_start
+        + match name.find('#') {
+            Some(h) => name[..h].trim_end_matches(['.', '_']).len(),
+            None => name.rfind('.').unwrap_or(name.len()),
+        };
+    format!("{}_{eye}{}", &pattern[..at], &pattern[at..])
+}
+
+/// The frame number in a file's name: the last run of ASCII digits of the
+/// name without its extension (`zoom_stereo.0042.exr` → 42).
+pub fn frame_number(path: &Path) -> Option<i64> {
+    let stem = path.file_stem()?.to_str()?;
+    let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
+    let start = stem[..end].rfind(|c: char| !c.is_ascii_digit()).map_or(0, |i| i + 1);
+    stem[start..end].parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_numbers_come_from_the_last_digits() {
+        assert_eq!(frame_number(Path::new("out/zoom_stereo.0042.exr")), Some(42));
+        assert_eq!(frame_number(Path::new("v2/shot3_0007.exr")), Some(7));
+        assert_eq!(frame_number(Path::new("still.exr")), None);
+    }
+
+    #[test]
+    fn one_eye_rule() {
+        assert_eq!(with_eye("dome/shot.####.png", "left"), "dome/shot_left.####.png");
+        assert_eq!(with_eye("a.b/shot####.tif", "right"), "a.b/shot_right####.tif");
+        assert_eq!(with_eye("d/{eye}/s.####.png", "right"), "d/right/s.####.png");
+        // Both the renderer and the preview used to disagree on this one.
+        assert_eq!(with_eye("my.shot.####.exr", "left"), "my.shot_left.####.exr");
+        assert_eq!(with_eye("out/still.exr", "right"), "out/still_right.exr");
+        assert_eq!(with_eye("a.dir/noext", "left"), "a.dir/noext_left");
+        assert_eq!(expand_frame(&with_eye("s_####.exr", "left"), 7), "s_left_0007.exr");
+    }
 }
