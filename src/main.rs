@@ -268,7 +268,7 @@ fn render_mpi(
     d: amrcast::dist::Decomposition,
     method: amrcast::dist::composite::Method,
 ) -> anyhow::Result<Option<amrcast::app::sequence::Summary>> {
-    amrcast::dist::mpi::render(path, opts, d, method)
+    amrcast::app::mpi::render(path, opts, d, method)
 }
 
 #[cfg(not(feature = "mpi"))]

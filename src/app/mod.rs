@@ -5,6 +5,8 @@
 
 pub mod cli;
 pub mod interrupt;
+#[cfg(feature = "mpi")]
+pub mod mpi;
 pub mod preview;
 pub mod progress;
 pub mod sequence;

@@ -13,7 +13,7 @@
 //! the state before the round (so a rank may send and receive in the same
 //! round, as binary swap does), and no rank takes part in more than one op
 //! as a receiver. [`Schedule::run_local`] executes a schedule on images held
-//! in one process (the unit tests); `dist::mpi` executes the same schedule
+//! in one process (the unit tests); `app::mpi` executes the same schedule
 //! with messages.
 
 use std::ops::Range;

@@ -12,11 +12,11 @@ use ::mpi::traits::*;
 use ::mpi::Threading;
 use anyhow::{bail, Context};
 
-use super::composite::{composite_into, pack, unpack, Method, Schedule, PIXEL_F64S};
-use super::{Decomposition, Subtrees};
 use crate::amr::Selection;
 use crate::app::sequence::{run, run_with, RunOptions, Summary, ViewRenderer};
 use crate::camera::Camera;
+use crate::dist::composite::{composite_into, pack, unpack, Method, Schedule, PIXEL_F64S};
+use crate::dist::{Decomposition, Subtrees};
 use crate::output::Image;
 use crate::render::kdtree::KdTree;
 use crate::render::volume::VolumeOptions;
