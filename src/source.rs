@@ -87,7 +87,7 @@ pub fn fields(input: &str) -> anyhow::Result<Vec<FieldInfo>> {
 /// as bricks are built; other inputs are loaded into memory first.
 pub fn bricks(input: &str, field: &str, sel: &Selection) -> anyhow::Result<crate::render::bricks::BrickSource> {
     match kind_of(input)? {
-        InputKind::Vdb => crate::render::bricks::BrickSource::vdb(Path::new(input), field, sel),
-        _ => crate::render::bricks::BrickSource::in_memory(load(input, sel)?, field),
+        InputKind::Vdb => Ok(crate::render::bricks::BrickSource::vdb(Path::new(input), field, sel)?),
+        _ => Ok(crate::render::bricks::BrickSource::in_memory(load(input, sel)?, field)?),
     }
 }

@@ -8,6 +8,6 @@ pub mod plotfile;
 pub mod stats;
 pub mod synthetic;
 
-pub use cells::{CellSource, HierarchyCells};
+pub use cells::{CellError, CellSource, HierarchyCells, MissingField};
 pub use hierarchy::{Field, FieldInfo, Hierarchy, HierarchyError, IndexBox, Level, Selection};
 pub use stats::FieldStats;

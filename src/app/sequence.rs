@@ -186,7 +186,7 @@ impl ViewRenderer for Serial {
         progress: bool,
     ) -> anyhow::Result<Option<(Image, RenderStats)>> {
         let vol = self.vol.as_ref().expect("the volume is opened before rendering");
-        render_with(vol, cam, it, aovs, progress).map(Some)
+        Ok(render_with(vol, cam, it, aovs, progress).map(Some)?)
     }
 }
 

@@ -1,13 +1,12 @@
 //! Distributed rendering (docs/mpi.md): how the bricks of the kD-tree are
 //! shared among ranks, and in which order their images are composited.
 //!
-//! Everything here but [`mpi`] (behind the `mpi` cargo feature) is plain
-//! Rust, so decompositions and compositing schedules are tested in one
-//! process ([`render_local`]) against the serial render.
+//! Everything here is plain Rust, so decompositions and compositing
+//! schedules are tested in one process ([`render_local`]) against the
+//! serial render; the MPI glue that runs them across processes is
+//! `app::mpi` (behind the `mpi` cargo feature).
 
 pub mod composite;
-#[cfg(feature = "mpi")]
-pub mod mpi;
 
 use crate::camera::Camera;
 use crate::geom::View;
@@ -92,7 +91,7 @@ pub fn render_local(
     let images = parts
         .iter()
         .map(|p| crate::render::trace_part(vol, cam, it, depth_tau, p, false))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .collect::<crate::render::Result<Vec<_>>>()?;
     let pixels = cam.resolution[0] * cam.resolution[1];
     Ok(Schedule::new(method, &order, pixels).run_local(images))
 }

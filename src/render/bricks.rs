@@ -17,6 +17,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use rayon::prelude::*;
 
+use super::error::{Error, Result};
 use crate::amr::{CellSource, HierarchyCells};
 use crate::amr::{Hierarchy, IndexBox, Selection};
 use crate::render::kdtree::{Brick, KdTree};
@@ -58,15 +59,15 @@ pub type BuiltBrick = Option<Arc<VertexBox>>;
 
 impl BrickSource {
     /// A source over an in-memory hierarchy (synthetic, GDF, plotfile).
-    pub fn in_memory(h: Hierarchy, field: &str) -> anyhow::Result<BrickSource> {
+    pub fn in_memory(h: Hierarchy, field: &str) -> Result<BrickSource> {
         HierarchyCells::new(&h, field)?;
         let geometry = Hierarchy { fields: Vec::new(), ..h.clone() };
         Ok(BrickSource { geometry, cells: Cells::Memory { h, field: field.to_string() } })
     }
 
     /// A source reading `field` of a `.vdb` region by region.
-    pub fn vdb(path: &Path, field: &str, sel: &Selection) -> anyhow::Result<BrickSource> {
-        let (geometry, cells) = VdbCells::open(path, field, sel)?;
+    pub fn vdb(path: &Path, field: &str, sel: &Selection) -> Result<BrickSource> {
+        let (geometry, cells) = VdbCells::open(path, field, sel).map_err(Error::read)?;
         Ok(BrickSource { geometry, cells: Cells::Vdb(cells) })
     }
 
@@ -84,10 +85,10 @@ impl BrickSource {
         ids: &[u32],
         tf: &TransferFunction,
         keep_empty: bool,
-    ) -> anyhow::Result<Vec<BuiltBrick>> {
+    ) -> Result<Vec<BuiltBrick>> {
         let to_scaled = |v: f64| tf.to_scaled(v);
         let bricks = tree.bricks();
-        let run = |cells: &dyn CellSource| -> anyhow::Result<Vec<BuiltBrick>> {
+        let run = |cells: &dyn CellSource| -> Result<Vec<BuiltBrick>> {
             let r = Reconstructor { geometry: &self.geometry, cells, to_scaled: &to_scaled };
             ids.par_iter()
                 .map(|&id| {
@@ -102,7 +103,7 @@ impl BrickSource {
                 // Hanging vertices read coarser levels, so open up to the
                 // finest level asked for.
                 let levels = ids.iter().map(|&i| bricks[i as usize].level + 1).max().unwrap_or(0);
-                let grids = v.open_grids(levels).context("building bricks")?;
+                let grids = v.open_grids(levels).context("building bricks").map_err(Error::read)?;
                 run(&grids)
             }
         }

@@ -9,12 +9,14 @@
 //! a camera into a film.
 
 pub mod bricks;
+pub mod error;
 pub mod integrate;
 pub mod kdtree;
 pub mod reconstruct;
 pub mod tiles;
 pub mod volume;
 
+pub use error::{Error, Result};
 pub use integrate::{Integrator, RayResult};
 pub use tiles::{depth_tau, finish, render, render_with, trace, trace_part, AovRequest, RenderStats, NO_DEPTH};
 pub use volume::{prepare, prepare_with, Volume, VolumeOptions};

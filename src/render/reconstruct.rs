@@ -32,6 +32,7 @@
 //! function of the brick, so a brick built twice is built bit for bit the
 //! same, and vertices shared by neighbouring bricks agree.
 
+use super::error::{Error, Result};
 use crate::amr::{CellSource, Hierarchy, IndexBox};
 
 /// Vertex values of one brick (or box): `(dims + 1)` per axis, x slowest.
@@ -238,7 +239,7 @@ const OUTSIDE: u8 = 3;
 impl Reconstructor<'_> {
     /// The vertices of `cells` (a part of box `b` of level `l`), ready to
     /// sample.
-    pub fn brick(&self, l: usize, b: usize, cells: IndexBox) -> anyhow::Result<VertexBox> {
+    pub fn brick(&self, l: usize, b: usize, cells: IndexBox) -> Result<VertexBox> {
         let p = self.patch(l, b, cells.lo, cells.hi())?;
         let vd = cells.dims.map(|d| d + 1);
         let mut values = Vec::with_capacity((vd[0] * vd[1] * vd[2]) as usize);
@@ -266,7 +267,7 @@ impl Reconstructor<'_> {
     /// Vertex values of box `b` of level `l` over the vertices `vlo ..= vhi`
     /// (clipped to the box), computed over a margin of two vertices so the
     /// domain-face extrapolation sees the vertices it reads.
-    fn patch(&self, l: usize, b: usize, vlo: [i64; 3], vhi: [i64; 3]) -> anyhow::Result<Patch> {
+    fn patch(&self, l: usize, b: usize, vlo: [i64; 3], vhi: [i64; 3]) -> Result<Patch> {
         let h = self.geometry;
         let boxes = &h.levels[l].boxes;
         let bx = boxes[b];
@@ -287,7 +288,7 @@ impl Reconstructor<'_> {
                 continue;
             }
             buf.resize(part.cells() as usize, 0f32);
-            self.cells.read(l, i, &part, &mut buf)?;
+            self.cells.read(l, i, &part, &mut buf).map_err(Error::Read)?;
             let mut src = buf.iter();
             for x in part.lo[0]..part.hi()[0] {
                 for y in part.lo[1]..part.hi()[1] {
@@ -379,7 +380,7 @@ impl Reconstructor<'_> {
     /// Hanging vertices of level `l` take the coarser level's reconstruction
     /// at their position: the first coarse box holding the point (upper
     /// faces included), sampled trilinearly in the coarse cell holding it.
-    fn constrain(&self, l: usize, hanging: &[(usize, [i64; 3])], values: &mut [f32]) -> anyhow::Result<()> {
+    fn constrain(&self, l: usize, hanging: &[(usize, [i64; 3])], values: &mut [f32]) -> Result<()> {
         let h = self.geometry;
         let r = h.levels[l].ratio;
         let coarse = &h.levels[l - 1].boxes;

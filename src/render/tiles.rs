@@ -7,7 +7,7 @@ use rayon::prelude::*;
 use crate::camera::{Camera, Lens, Ray};
 use crate::monitor::Progress;
 use crate::output::{Aov, Image};
-use crate::render::{Integrator, RayResult, Volume};
+use crate::render::{Error, Integrator, RayResult, Result, Volume};
 
 /// Statistics of a render.
 #[derive(Debug, Clone, Copy, Default)]
@@ -33,7 +33,7 @@ pub struct AovRequest {
 pub const NO_DEPTH: f32 = 1e10;
 
 /// Renders one view. Pixels are premultiplied RGBA; rows top to bottom.
-pub fn render(vol: &Volume, cam: &Camera, it: &Integrator, progress: bool) -> anyhow::Result<(Image, RenderStats)> {
+pub fn render(vol: &Volume, cam: &Camera, it: &Integrator, progress: bool) -> Result<(Image, RenderStats)> {
     render_with(vol, cam, it, &AovRequest::default(), progress)
 }
 
@@ -44,7 +44,7 @@ pub fn render_with(
     it: &Integrator,
     aovs: &AovRequest,
     progress: bool,
-) -> anyhow::Result<(Image, RenderStats)> {
+) -> Result<(Image, RenderStats)> {
     if !vol.resident {
         let rays = trace(vol, cam, it, depth_tau(aovs), progress)?;
         return Ok(finish(&rays, cam, aovs));
@@ -130,13 +130,7 @@ const ROWS: usize = 8;
 /// Integrates every pixel's ray of `cam` through the bricks `vol` renders:
 /// in one pass when the volume is resident, else in passes over batches
 /// that fit its budget (bit-identical; see `Volume::integrate_pass`).
-pub fn trace(
-    vol: &Volume,
-    cam: &Camera,
-    it: &Integrator,
-    depth_tau: f64,
-    progress: bool,
-) -> anyhow::Result<Vec<RayResult>> {
+pub fn trace(vol: &Volume, cam: &Camera, it: &Integrator, depth_tau: f64, progress: bool) -> Result<Vec<RayResult>> {
     let [w, h] = cam.resolution;
     let mut rays = vec![RayResult::default(); w * h];
     if vol.resident {
@@ -168,7 +162,7 @@ pub fn trace_part(
     depth_tau: f64,
     part: &[u32],
     progress: bool,
-) -> anyhow::Result<Vec<RayResult>> {
+) -> Result<Vec<RayResult>> {
     let [w, h] = cam.resolution;
     let mut rays = vec![RayResult::default(); w * h];
     if !vol.resident {
@@ -203,12 +197,13 @@ pub fn trace_part(
 
 /// Batched passes need one visibility order for all rays: ODS rays start
 /// at different points, so they have none.
-fn ensure_one_order(cam: &Camera) -> anyhow::Result<()> {
+fn ensure_one_order(cam: &Camera) -> Result<()> {
     if cam.ods.is_some() {
-        anyhow::bail!(
+        return Err(Error::Unsupported(
             "an omni-directional stereo (ODS) eye has no single visibility order, so it cannot be rendered in \
              batches: render it without --memory (or with a budget that holds the bricks), or as mono eyes"
-        );
+                .into(),
+        ));
     }
     Ok(())
 }

@@ -4,6 +4,7 @@
 
 use rayon::prelude::*;
 
+use super::error::Result;
 use crate::amr::Hierarchy;
 use crate::geom::View;
 use crate::render::bricks::{BrickSource, BuiltBrick};
@@ -77,7 +78,7 @@ impl Volume {
 
     /// Opens a volume over `source`: resident (every brick built now) unless
     /// a budget smaller than the bricks' estimated size is given.
-    pub fn open(source: BrickSource, tf: TransferFunction, opts: &VolumeOptions) -> anyhow::Result<Volume> {
+    pub fn open(source: BrickSource, tf: TransferFunction, opts: &VolumeOptions) -> Result<Volume> {
         let mut vol = Volume::empty_shell(&source.geometry, tf);
         if let Some(part) = &opts.part {
             vol.active = vec![false; vol.active.len()];
@@ -132,7 +133,7 @@ impl Volume {
     }
 
     /// Builds a batch: brick data indexed by brick (`None` outside it).
-    pub fn load(&self, batch: &[u32]) -> anyhow::Result<Vec<BuiltBrick>> {
+    pub fn load(&self, batch: &[u32]) -> Result<Vec<BuiltBrick>> {
         let source = self.source.as_ref().expect("a non-resident volume has a source");
         let built = source.build(&self.tree, batch, &self.transfer, false)?;
         let mut data = vec![None; self.tree.bricks().len()];
@@ -149,13 +150,13 @@ impl Volume {
 }
 
 /// Builds the resident volume of `field` of an in-memory hierarchy.
-pub fn prepare(h: &Hierarchy, field: &str, tf: TransferFunction) -> anyhow::Result<Volume> {
+pub fn prepare(h: &Hierarchy, field: &str, tf: TransferFunction) -> Result<Volume> {
     prepare_with(h, field, tf, false)
 }
 
 /// As [`prepare`], optionally keeping bricks the transfer function maps to
 /// nothing.
-pub fn prepare_with(h: &Hierarchy, field: &str, tf: TransferFunction, keep_empty: bool) -> anyhow::Result<Volume> {
+pub fn prepare_with(h: &Hierarchy, field: &str, tf: TransferFunction, keep_empty: bool) -> Result<Volume> {
     use crate::amr::HierarchyCells;
     use crate::render::reconstruct::Reconstructor;
     let mut vol = Volume::empty_shell(h, tf);
@@ -171,7 +172,7 @@ pub fn prepare_with(h: &Hierarchy, field: &str, tf: TransferFunction, keep_empty
             let vb = r.brick(b.level, b.box_index, b.cells)?;
             Ok(crate::render::bricks::keep(vb, tf, keep_empty))
         })
-        .collect::<anyhow::Result<_>>()?;
+        .collect::<Result<_>>()?;
     vol.bricks = built;
     Ok(vol)
 }

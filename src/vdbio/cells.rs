@@ -14,7 +14,7 @@ use anyhow::{bail, Context};
 use openvdb_sys::{FloatGrid, VdbFile};
 
 use super::load::{check_voxel_size, read_layout, structure};
-use crate::amr::CellSource;
+use crate::amr::{CellError, CellSource};
 use crate::amr::{Hierarchy, IndexBox, Selection};
 
 /// One field of a `.vdb`, its levels up to the selection's maximum.
@@ -75,11 +75,12 @@ impl VdbCells {
 }
 
 impl CellSource for OpenGrids<'_> {
-    fn read(&self, l: usize, b: usize, part: &IndexBox, out: &mut [f32]) -> anyhow::Result<()> {
+    fn read(&self, l: usize, b: usize, part: &IndexBox, out: &mut [f32]) -> Result<(), CellError> {
         let (name, offset) = &self.cells.grids[l];
         let lo = [0, 1, 2].map(|a| (part.lo[a] - offset[a]) as i32);
         self.grids[l]
             .copy_to_dense(lo, part.dims.map(|d| d as i32), out)
             .with_context(|| format!("{}: grid \"{name}\" box {b}, cells {part}", self.cells.path.display()))
+            .map_err(Into::into)
     }
 }
