@@ -330,8 +330,17 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
 pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> anyhow::Result<Summary> {
     let mut summary = Summary::default();
     let mut jobs = Vec::new();
+    let mut exist = Vec::new();
     for i in 0..scene.file.output.len() {
-        for frame in scene.output_frames(i)? {
+        let frames = scene.output_frames(i)?;
+        if let (Some(&first), Some(&last)) = (frames.first(), frames.last()) {
+            exist.push(if first == last {
+                format!("output {}: frame {first}", i + 1)
+            } else {
+                format!("output {}: frames {first}-{last}", i + 1)
+            });
+        }
+        for frame in frames {
             if opts.frames.is_some_and(|(a, b)| frame < a || frame > b) {
                 continue;
             }
@@ -343,6 +352,10 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
             };
             jobs.push(Job { output: i, frame, paths });
         }
+    }
+    if let (Some((a, b)), true) = (opts.frames, jobs.is_empty()) {
+        let asked = if a == b { format!("frame {a}") } else { format!("frames {a}-{b}") };
+        bail!("{}: --frames asks for {asked}, but the scene has {}", scene.path.display(), exist.join("; "));
     }
     if let Some((i, n)) = opts.shard {
         jobs = jobs.into_iter().enumerate().filter(|(k, _)| k % n == i).map(|(_, j)| j).collect();
@@ -555,4 +568,36 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         );
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_outside_the_scene_are_an_error_saying_what_exists() {
+        let text = r#"
+[volume]
+file = "synthetic:constant:4"
+field = "density"
+[transfer]
+scale = "linear"
+range = [0.0, 2.0]
+points = [{ value = 0.0, emission = [1, 1, 1], absorption = 1.0 }, { value = 2.0, emission = [1, 1, 1], absorption = 1.0 }]
+[camera.main]
+type = "Camera"
+position = [0.5, 0.5, 2.0]
+resolution = [4, 4]
+[[output]]
+camera = "main"
+path = "never/x.####.exr"
+frames = "1-3"
+"#;
+        let scene = Scene::parse(text, Path::new("s.toml")).unwrap();
+        let opts = RunOptions { frames: Some((500, 600)), quiet: true, ..Default::default() };
+        let e = run(&scene, &opts).unwrap_err().to_string();
+        assert!(e.contains("--frames asks for frames 500-600") && e.contains("output 1: frames 1-3"), "{e}");
+        let opts = RunOptions { frames: Some((7, 7)), quiet: true, ..Default::default() };
+        assert!(run(&scene, &opts).unwrap_err().to_string().contains("asks for frame 7"));
+    }
 }

@@ -29,6 +29,7 @@ impl Error {
 
     /// The error left by the last failed shim call on this thread.
     pub(crate) fn last(op: impl Into<String>, code: i32) -> Self {
+        // SAFETY: avdb_last_error returns a non-null, NUL-terminated thread-local buffer that stays valid until the next shim call on this thread; it is copied at once.
         let msg = unsafe { CStr::from_ptr(crate::ffi::avdb_last_error()) };
         let msg = tidy(msg.to_bytes());
         let msg = if msg.is_empty() { "failed".to_string() } else { msg };
@@ -79,7 +80,9 @@ pub(crate) fn take_string(p: *mut std::os::raw::c_char) -> Option<String> {
     if p.is_null() {
         return None;
     }
+    // SAFETY: `p` is non-null (checked above) and a NUL-terminated string the shim allocated for us.
     let s = unsafe { CStr::from_ptr(p) }.to_string_lossy().into_owned();
+    // SAFETY: `p` came from the shim, is freed exactly once, and is not used afterwards.
     unsafe { crate::ffi::avdb_string_free(p) };
     Some(s)
 }

@@ -43,6 +43,7 @@ pub fn write_grids(
     let path = path.as_ref();
     let c = path_str(path)?;
     let ptrs: Vec<*mut ffi::avdb_grid> = grids.iter().map(|g| g.as_ptr()).collect();
+    // SAFETY: `c` is a NUL-terminated path alive for the call; `ptrs` holds `ptrs.len()` live grid handles borrowed from `grids`; `meta` is a live map.
     check(unsafe { ffi::avdb_write(c.as_ptr(), ptrs.as_ptr(), ptrs.len(), meta.as_ptr(), compression.flags()) }, || {
         format!("write {}", path.display())
     })
@@ -54,10 +55,12 @@ pub struct VdbFile {
     path: String,
 }
 
+// SAFETY: the file handle is owned by this value alone and used through `&mut self` or under a lock, never from two threads at once.
 unsafe impl Send for VdbFile {}
 
 impl Drop for VdbFile {
     fn drop(&mut self) {
+        // SAFETY: the handle is owned by this value (non-null since construction) and Drop runs once, so it is freed exactly once.
         unsafe { ffi::avdb_file_close(self.ptr.as_ptr()) }
     }
 }
@@ -70,6 +73,7 @@ impl VdbFile {
         crate::initialize();
         let path = path.as_ref();
         let c = path_str(path)?;
+        // SAFETY: `c` is a NUL-terminated path alive for the call; a null result is turned into an error below.
         let p = unsafe { ffi::avdb_file_open(c.as_ptr(), delayed_load as i32) };
         NonNull::new(p)
             .map(|ptr| VdbFile { ptr, path: path.display().to_string() })
@@ -78,17 +82,21 @@ impl VdbFile {
 
     /// The OpenVDB file-format version string, e.g. "10.0/224".
     pub fn version(&self) -> String {
+        // SAFETY: `self.ptr` is a live file handle owned by this value; any name passed is a NUL-terminated CString alive for the call.
         take_string(unsafe { ffi::avdb_file_version(self.ptr.as_ptr()) }).unwrap_or_default()
     }
 
     pub fn grid_names(&self) -> Vec<String> {
+        // SAFETY: `self.ptr` is a live file handle owned by this value; any name passed is a NUL-terminated CString alive for the call.
         let n = unsafe { ffi::avdb_file_grid_count(self.ptr.as_ptr()) };
+        // SAFETY: `self.ptr` is a live file handle owned by this value; any name passed is a NUL-terminated CString alive for the call.
         (0..n).filter_map(|i| take_string(unsafe { ffi::avdb_file_grid_name(self.ptr.as_ptr(), i) })).collect()
     }
 
     /// The grid's value/tree type, e.g. "Tree_float_5_4_3".
     pub fn grid_type(&self, name: &str) -> Result<String> {
         let c = cstring(name, "grid type")?;
+        // SAFETY: `self.ptr` is a live file handle owned by this value; any name passed is a NUL-terminated CString alive for the call.
         take_string(unsafe { ffi::avdb_file_grid_type(self.ptr.as_ptr(), c.as_ptr()) })
             .ok_or_else(|| Error::last(format!("read type of grid \"{name}\" in {}", self.path), 1))
     }
@@ -96,6 +104,7 @@ impl VdbFile {
     /// A copy of the file-level metadata.
     pub fn metadata(&self) -> Result<MetaMap> {
         MetaMap::from_raw(
+            // SAFETY: `self.ptr` is a live file handle owned by this value; any name passed is a NUL-terminated CString alive for the call.
             unsafe { ffi::avdb_file_metadata(self.ptr.as_ptr()) },
             &format!("read file metadata of {}", self.path),
         )
@@ -105,6 +114,7 @@ impl VdbFile {
     pub fn read_grid_metadata(&self, name: &str) -> Result<FloatGrid> {
         let c = cstring(name, "read grid")?;
         FloatGrid::from_raw(
+            // SAFETY: `self.ptr` is a live file handle owned by this value; any name passed is a NUL-terminated CString alive for the call.
             unsafe { ffi::avdb_file_read_grid_metadata(self.ptr.as_ptr(), c.as_ptr()) },
             &format!("read metadata of grid \"{name}\" in {}", self.path),
         )
@@ -114,6 +124,7 @@ impl VdbFile {
     pub fn read_grid(&mut self, name: &str) -> Result<FloatGrid> {
         let c = cstring(name, "read grid")?;
         FloatGrid::from_raw(
+            // SAFETY: `self.ptr` is a live file handle owned by this value; any name passed is a NUL-terminated CString alive for the call.
             unsafe { ffi::avdb_file_read_grid(self.ptr.as_ptr(), c.as_ptr()) },
             &format!("read grid \"{name}\" in {}", self.path),
         )

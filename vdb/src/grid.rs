@@ -42,11 +42,14 @@ pub struct FloatGrid {
 // OpenVDB grids may move between threads; the `&self` methods only read
 // through const accessors, which OpenVDB documents as thread-safe (delayed
 // leaf loading included, which it guards with its own mutex).
+// SAFETY: the grid handle is owned by this value alone and OpenVDB grids have no thread affinity, so moving it to another thread is sound.
 unsafe impl Send for FloatGrid {}
+// SAFETY: every `&self` method calls a const shim function that only reads the grid (OpenVDB grids are safe to read from several threads; accessors are created per call).
 unsafe impl Sync for FloatGrid {}
 
 impl Drop for FloatGrid {
     fn drop(&mut self) {
+        // SAFETY: the handle is owned by this value (non-null since construction) and Drop runs once, so it is freed exactly once.
         unsafe { ffi::avdb_grid_free(self.ptr.as_ptr()) }
     }
 }
@@ -61,7 +64,11 @@ fn check_box(dims: [i32; 3], len: usize, op: &str) -> Result<()> {
     if dims.iter().any(|&d| d <= 0) {
         return Err(Error::new(op, format!("box dimensions {dims:?} must be positive"), 1));
     }
-    let n = dims.iter().map(|&d| d as usize).product::<usize>();
+    // Checked: a wrapped product (e.g. [2^22, 2^21, 2^21] → 0 on 64 bits)
+    // would pass an empty slice with a huge box to C++.
+    let Some(n) = dims.iter().try_fold(1usize, |n, &d| n.checked_mul(d as usize)) else {
+        return Err(Error::new(op, format!("box dimensions {dims:?} hold more values than memory can address"), 1));
+    };
     if n != len {
         return Err(Error::new(op, format!("buffer holds {len} values but the box {dims:?} has {n}"), 1));
     }
@@ -72,6 +79,7 @@ impl FloatGrid {
     /// A new empty grid whose inactive voxels read as `background`.
     pub fn new(background: f32) -> Result<Self> {
         crate::initialize();
+        // SAFETY: the constructor has no preconditions; a null result is turned into an error by from_raw.
         Self::from_raw(unsafe { ffi::avdb_grid_new(background) }, "create FloatGrid")
     }
 
@@ -84,15 +92,18 @@ impl FloatGrid {
     }
 
     pub fn name(&self) -> String {
+        // SAFETY: `self.raw()` is a live handle owned by this grid (non-null since construction, freed only in Drop).
         take_string(unsafe { ffi::avdb_grid_name(self.raw()) }).unwrap_or_default()
     }
 
     pub fn set_name(&mut self, name: &str) -> Result<()> {
         let c = cstring(name, "set grid name")?;
+        // SAFETY: `self.ptr` is a live handle owned by this grid; the pointer arguments address live data of the sizes the C header documents (NUL-terminated strings, 3-vectors).
         check(unsafe { ffi::avdb_grid_set_name(self.ptr.as_ptr(), c.as_ptr()) }, || "set grid name".into())
     }
 
     pub fn grid_class(&self) -> GridClass {
+        // SAFETY: `self.raw()` is a live handle owned by this grid (non-null since construction, freed only in Drop).
         match unsafe { ffi::avdb_grid_class(self.raw()) } as u32 {
             ffi::AVDB_CLASS_LEVEL_SET => GridClass::LevelSet,
             ffi::AVDB_CLASS_FOG_VOLUME => GridClass::FogVolume,
@@ -108,16 +119,19 @@ impl FloatGrid {
             GridClass::FogVolume => ffi::AVDB_CLASS_FOG_VOLUME,
             GridClass::Staggered => ffi::AVDB_CLASS_STAGGERED,
         };
+        // SAFETY: `self.raw()` is a live handle owned by this grid (non-null since construction, freed only in Drop).
         check(unsafe { ffi::avdb_grid_set_class(self.ptr.as_ptr(), c as i32) }, || "set grid class".into())
     }
 
     pub fn background(&self) -> f32 {
+        // SAFETY: `self.raw()` is a live handle owned by this grid (non-null since construction, freed only in Drop).
         unsafe { ffi::avdb_grid_background(self.raw()) }
     }
 
     /// Sets the linear transform `world = index * scale + translation`
     /// (per axis). OpenVDB refuses scales whose product is below ~3e-15.
     pub fn set_transform(&mut self, scale: [f64; 3], translation: [f64; 3]) -> Result<()> {
+        // SAFETY: `self.ptr` is a live handle owned by this grid; the pointer arguments address live data of the sizes the C header documents (NUL-terminated strings, 3-vectors).
         check(unsafe { ffi::avdb_grid_set_transform(self.ptr.as_ptr(), scale.as_ptr(), translation.as_ptr()) }, || {
             format!("set transform (voxel size {scale:?}, origin {translation:?})")
         })
@@ -129,6 +143,7 @@ impl FloatGrid {
     pub fn transform_matrix(&self) -> Result<([[f64; 4]; 4], bool)> {
         let mut m = [0.0f64; 16];
         let mut lin = 0;
+        // SAFETY: `self.raw()` is a live handle owned by this grid; the out-pointers address local arrays/values of the sizes the C header documents.
         check(unsafe { ffi::avdb_grid_transform_matrix(self.raw(), m.as_mut_ptr(), &mut lin) }, || {
             "read transform".into()
         })?;
@@ -141,6 +156,7 @@ impl FloatGrid {
 
     pub fn voxel_size(&self) -> Result<[f64; 3]> {
         let mut v = [0.0; 3];
+        // SAFETY: `self.raw()` is a live handle owned by this grid; the out-pointers address local arrays/values of the sizes the C header documents.
         check(unsafe { ffi::avdb_grid_voxel_size(self.raw(), v.as_mut_ptr()) }, || "read voxel size".into())?;
         Ok(v)
     }
@@ -148,6 +164,7 @@ impl FloatGrid {
     pub fn index_to_world(&self, points: &[[f64; 3]]) -> Result<Vec<[f64; 3]>> {
         let mut out = vec![[0.0; 3]; points.len()];
         check(
+            // SAFETY: `self.raw()` is a live handle; `points` and `out` both hold `points.len()` triples, the count passed.
             unsafe {
                 ffi::avdb_grid_index_to_world(self.raw(), points.as_ptr().cast(), out.as_mut_ptr().cast(), points.len())
             },
@@ -159,6 +176,7 @@ impl FloatGrid {
     pub fn world_to_index(&self, points: &[[f64; 3]]) -> Result<Vec<[f64; 3]>> {
         let mut out = vec![[0.0; 3]; points.len()];
         check(
+            // SAFETY: `self.raw()` is a live handle; `points` and `out` both hold `points.len()` triples, the count passed.
             unsafe {
                 ffi::avdb_grid_world_to_index(self.raw(), points.as_ptr().cast(), out.as_mut_ptr().cast(), points.len())
             },
@@ -172,6 +190,7 @@ impl FloatGrid {
     pub fn copy_from_dense(&mut self, min: [i32; 3], dims: [i32; 3], data: &[f32]) -> Result<()> {
         check_box(dims, data.len(), "copy from dense")?;
         check(
+            // SAFETY: `self.ptr` is a live owned handle; check_box above proved `data.len()` equals the product of the positive `dims` (without overflow), so the shim reads exactly the buffer.
             unsafe { ffi::avdb_grid_copy_from_dense(self.ptr.as_ptr(), min.as_ptr(), dims.as_ptr(), data.as_ptr()) },
             || format!("copy dense box {min:?}+{dims:?} into grid \"{}\"", self.name()),
         )
@@ -182,6 +201,7 @@ impl FloatGrid {
     pub fn copy_to_dense(&self, min: [i32; 3], dims: [i32; 3], out: &mut [f32]) -> Result<()> {
         check_box(dims, out.len(), "copy to dense")?;
         check(
+            // SAFETY: `self.raw()` is a live handle; check_box above proved `out.len()` equals the product of the positive `dims` (without overflow), so the shim writes exactly the buffer.
             unsafe { ffi::avdb_grid_copy_to_dense(self.raw(), min.as_ptr(), dims.as_ptr(), out.as_mut_ptr()) },
             || format!("copy dense box {min:?}+{dims:?} out of grid \"{}\"", self.name()),
         )
@@ -190,6 +210,7 @@ impl FloatGrid {
     /// The inclusive bounding box of the active voxels, `None` when empty.
     pub fn active_bbox(&self) -> Result<Option<([i32; 3], [i32; 3])>> {
         let (mut lo, mut hi, mut empty) = ([0i32; 3], [0i32; 3], 0);
+        // SAFETY: `self.raw()` is a live handle owned by this grid; the out-pointers address local arrays/values of the sizes the C header documents.
         check(unsafe { ffi::avdb_grid_active_bbox(self.raw(), lo.as_mut_ptr(), hi.as_mut_ptr(), &mut empty) }, || {
             "active bounding box".into()
         })?;
@@ -197,16 +218,19 @@ impl FloatGrid {
     }
 
     pub fn active_voxel_count(&self) -> u64 {
+        // SAFETY: `self.raw()` is a live handle owned by this grid (non-null since construction, freed only in Drop).
         unsafe { ffi::avdb_grid_active_voxel_count(self.raw()) }
     }
 
     pub fn memory_usage(&self) -> u64 {
+        // SAFETY: `self.raw()` is a live handle owned by this grid (non-null since construction, freed only in Drop).
         unsafe { ffi::avdb_grid_memory_usage(self.raw()) }
     }
 
     /// Minimum and maximum over the active values (OpenVDB's `tools::minMax`).
     pub fn min_max(&self) -> Result<(f32, f32)> {
         let (mut lo, mut hi) = (0.0f32, 0.0f32);
+        // SAFETY: `self.raw()` is a live handle owned by this grid; the out-pointers address local arrays/values of the sizes the C header documents.
         check(unsafe { ffi::avdb_grid_eval_min_max(self.raw(), &mut lo, &mut hi) }, || "min/max".into())?;
         Ok((lo, hi))
     }
@@ -214,11 +238,13 @@ impl FloatGrid {
     /// Every leaf node, copied out in one call. Active tiles (regions that
     /// OpenVDB stores as one constant value) are not leaves and not included.
     pub fn leaves(&self) -> Result<Vec<Leaf>> {
+        // SAFETY: `self.raw()` is a live handle owned by this grid (non-null since construction, freed only in Drop).
         let n = unsafe { ffi::avdb_grid_leaf_count(self.raw()) } as usize;
         let mut origins = vec![0i32; 3 * n];
         let mut values = vec![0.0f32; LEAF_VOXELS * n];
         let mut masks = vec![0u64; LEAF_VOXELS / 64 * n];
         check(
+            // SAFETY: `self.raw()` is a live handle; the three buffers were sized above for `n` leaves (3 ints, 512 floats, 8 mask words each), as the shim writes.
             unsafe {
                 ffi::avdb_grid_copy_leaves(
                     self.raw(),
@@ -253,6 +279,7 @@ impl FloatGrid {
     fn sample(&self, points: &[[f64; 3]], space: i32, trilinear: bool) -> Result<Vec<f32>> {
         let mut out = vec![0.0f32; points.len()];
         check(
+            // SAFETY: `self.raw()` is a live handle; `points` holds `points.len()` triples and `out` as many floats, the count passed.
             unsafe {
                 ffi::avdb_grid_sample(
                     self.raw(),
@@ -270,15 +297,36 @@ impl FloatGrid {
 
     /// The grid's metadata (read-only view).
     pub fn metadata(&self) -> MetaMapRef<'_> {
+        // SAFETY: `self` is a live handle; the borrowed map it returns lives as long as the grid, which the returned view borrows.
         MetaMapRef::borrowed(unsafe { ffi::avdb_grid_metadata_const(self.raw()) })
     }
 
     /// The grid's metadata, for adding entries.
     pub fn metadata_mut(&mut self) -> crate::meta::MetaMapMut<'_> {
+        // SAFETY: `self` is a live handle; the borrowed map it returns lives as long as the grid, which the returned view borrows.
         crate::meta::MetaMapMut::borrowed(unsafe { ffi::avdb_grid_metadata(self.ptr.as_ptr()) })
     }
 
     pub(crate) fn as_ptr(&self) -> *mut ffi::avdb_grid {
         self.ptr.as_ptr()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn check_box_refuses_products_that_overflow() {
+        // 2^22 · 2^21 · 2^21 = 2^64: wraps to 0 with unchecked arithmetic.
+        let huge = [1 << 22, 1 << 21, 1 << 21];
+        let e = check_box(huge, 0, "copy").unwrap_err().to_string();
+        assert!(e.contains("more values than memory can address"), "{e}");
+        assert!(check_box([2, 3, 4], 24, "copy").is_ok());
+        assert!(check_box([2, 3, 4], 23, "copy").is_err());
+        assert!(check_box([0, 3, 4], 0, "copy").is_err());
+        // Through the public API: no C++ call with an empty buffer.
+        let g = FloatGrid::new(0.0).unwrap();
+        assert!(g.copy_to_dense([0; 3], huge, &mut []).is_err());
     }
 }

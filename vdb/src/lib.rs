@@ -39,12 +39,14 @@ pub fn initialize() {
     ONCE.call_once(|| {
         // initialize() only registers types; it cannot fail in practice, and
         // if it did every later call would report the problem itself.
+        // SAFETY: avdb_initialize has no preconditions; the Once guard makes it run a single time.
         unsafe { ffi::avdb_initialize() };
     });
 }
 
 /// The linked library's version as (major, minor, patch).
 pub fn library_version() -> (u32, u32, u32) {
+    // SAFETY: avdb_library_version has no preconditions and returns a plain integer.
     let v = unsafe { ffi::avdb_library_version() } as u32;
     (v / 10000, (v / 100) % 100, v % 100)
 }

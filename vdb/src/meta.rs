@@ -90,10 +90,12 @@ pub struct MetaMap {
     ptr: NonNull<ffi::avdb_metamap>,
 }
 
+// SAFETY: the map handle is owned by this value alone; OpenVDB metadata maps have no thread affinity.
 unsafe impl Send for MetaMap {}
 
 impl Drop for MetaMap {
     fn drop(&mut self) {
+        // SAFETY: the handle is owned by this value (non-null since construction) and Drop runs once, so it is freed exactly once.
         unsafe { ffi::avdb_metamap_free(self.ptr.as_ptr()) }
     }
 }
@@ -101,6 +103,7 @@ impl Drop for MetaMap {
 impl MetaMap {
     pub fn new() -> Result<Self> {
         crate::initialize();
+        // SAFETY: the constructor has no preconditions; a null result is turned into an error by from_raw.
         Self::from_raw(unsafe { ffi::avdb_metamap_new() }, "create MetaMap")
     }
 
@@ -142,6 +145,7 @@ impl<'a> MetaMapRef<'a> {
     }
 
     pub fn len(&self) -> usize {
+        // SAFETY: `self.ptr` is a live map handle for the lifetime of this view; indices are below the count the shim reported.
         unsafe { ffi::avdb_meta_count(self.ptr) }
     }
 
@@ -150,6 +154,7 @@ impl<'a> MetaMapRef<'a> {
     }
 
     pub fn keys(&self) -> Vec<String> {
+        // SAFETY: `self.ptr` is a live map handle for the lifetime of this view; indices are below the count the shim reported.
         (0..self.len()).filter_map(|i| take_string(unsafe { ffi::avdb_meta_key(self.ptr, i) })).collect()
     }
 
@@ -159,51 +164,63 @@ impl<'a> MetaMapRef<'a> {
         let k = c.as_ptr();
         let p = self.ptr;
         let op = || format!("read metadata \"{key}\"");
+        // SAFETY: `p` is a live map handle and `k` a NUL-terminated key alive for the call; out-pointers address locals of the type the C header gives.
         let kind = unsafe { ffi::avdb_meta_kind(p, k) } as u32;
         let v = match kind {
             ffi::AVDB_META_NONE => return Ok(None),
             ffi::AVDB_META_STRING => {
                 let (mut s, mut len) = (std::ptr::null_mut(), 0usize);
+                // SAFETY: `p` is a live map handle and `k` a NUL-terminated key alive for the call; out-pointers address locals of the type the C header gives.
                 check(unsafe { ffi::avdb_meta_get_string(p, k, &mut s, &mut len) }, op)?;
+                // SAFETY: avdb_meta_get_string succeeded, so `s` points to `len` initialised bytes that stay valid until freed below.
                 let bytes = unsafe { std::slice::from_raw_parts(s as *const u8, len) }.to_vec();
+                // SAFETY: `s` came from avdb_meta_get_string, was copied above, is freed exactly once and not used afterwards.
                 unsafe { ffi::avdb_string_free(s) };
                 MetaValue::String(String::from_utf8_lossy(&bytes).into_owned())
             }
             ffi::AVDB_META_BOOL => {
                 let mut v = 0;
+                // SAFETY: `p` is a live map handle and `k` a NUL-terminated key alive for the call; out-pointers address locals of the type the C header gives.
                 check(unsafe { ffi::avdb_meta_get_bool(p, k, &mut v) }, op)?;
                 MetaValue::Bool(v != 0)
             }
             ffi::AVDB_META_INT32 => {
                 let mut v = 0;
+                // SAFETY: `p` is a live map handle and `k` a NUL-terminated key alive for the call; out-pointers address locals of the type the C header gives.
                 check(unsafe { ffi::avdb_meta_get_int32(p, k, &mut v) }, op)?;
                 MetaValue::Int32(v)
             }
             ffi::AVDB_META_INT64 => {
                 let mut v = 0;
+                // SAFETY: `p` is a live map handle and `k` a NUL-terminated key alive for the call; out-pointers address locals of the type the C header gives.
                 check(unsafe { ffi::avdb_meta_get_int64(p, k, &mut v) }, op)?;
                 MetaValue::Int64(v)
             }
             ffi::AVDB_META_FLOAT => {
                 let mut v = 0.0;
+                // SAFETY: `p` is a live map handle and `k` a NUL-terminated key alive for the call; out-pointers address locals of the type the C header gives.
                 check(unsafe { ffi::avdb_meta_get_float(p, k, &mut v) }, op)?;
                 MetaValue::Float(v)
             }
             ffi::AVDB_META_DOUBLE => {
                 let mut v = 0.0;
+                // SAFETY: `p` is a live map handle and `k` a NUL-terminated key alive for the call; out-pointers address locals of the type the C header gives.
                 check(unsafe { ffi::avdb_meta_get_double(p, k, &mut v) }, op)?;
                 MetaValue::Double(v)
             }
             ffi::AVDB_META_VEC3I => {
                 let mut v = [0i32; 3];
+                // SAFETY: `p` is a live map handle and `k` a NUL-terminated key alive for the call; out-pointers address locals of the type the C header gives.
                 check(unsafe { ffi::avdb_meta_get_vec3i(p, k, v.as_mut_ptr()) }, op)?;
                 MetaValue::Vec3i(v)
             }
             ffi::AVDB_META_VEC3D => {
                 let mut v = [0f64; 3];
+                // SAFETY: `p` is a live map handle and `k` a NUL-terminated key alive for the call; out-pointers address locals of the type the C header gives.
                 check(unsafe { ffi::avdb_meta_get_vec3d(p, k, v.as_mut_ptr()) }, op)?;
                 MetaValue::Vec3d(v)
             }
+            // SAFETY: `p` is a live map handle and `k` a NUL-terminated key alive for the call; out-pointers address locals of the type the C header gives.
             _ => MetaValue::Other(take_string(unsafe { ffi::avdb_meta_type_name(p, k) }).unwrap_or_default()),
         };
         Ok(Some(v))
@@ -245,6 +262,7 @@ impl<'a> MetaMapMut<'a> {
 fn insert(p: *mut ffi::avdb_metamap, key: &str, value: &MetaValue) -> Result<()> {
     let c = cstring(key, "write metadata")?;
     let k = c.as_ptr();
+    // SAFETY: `p` is a live map handle, `k` a NUL-terminated key alive for the call, and each value pointer addresses data of the length passed (strings with their byte length, vectors of 3).
     let rc = unsafe {
         match value {
             MetaValue::String(s) => ffi::avdb_meta_set_string(p, k, s.as_ptr().cast(), s.len()),
