@@ -6,8 +6,9 @@
 //! - [`timing`]: scene frames ↔ stage time codes, stage units ↔ dataset units.
 //!
 //! The scene side lives in [`crate::scene`]: camera tables that name USD
-//! prims ([`crate::scene::usd`]) and `export-usd`
-//! ([`crate::scene::export_usd`]).
+//! prims ([`crate::scene::usd`]), `export-usd` with the volume, cameras and
+//! render settings ([`crate::scene::export_usd`]), and a stage read as the
+//! scene ([`crate::scene::stage`]).
 
 pub mod import;
 pub mod timing;
