@@ -125,7 +125,7 @@ fn malformed_scenes_are_refused_with_file_line_and_key() {
         (SCENE.replace("camera = \"main\"", "camera = \"side\""), vec!["names camera \"side\"".into()]),
         (
             SCENE.replace("type = \"Camera\"", "type = \"Kamera\""),
-            vec![format!("{p}: line 9, column 8"), "expected \"Camera\" or \"StereoPair\"".into()],
+            vec![format!("{p}: line 9, column 8"), "expected `Camera` or `StereoPair`".into()],
         ),
         // An empty file.
         (String::new(), vec![p.clone(), "missing field `volume`".into()]),

@@ -216,7 +216,10 @@ fn prepass_scales(
         };
         let mut views = Vec::new();
         for c in &cams {
-            views.extend(r.render(&small(c), &it, &AovRequest::default(), false)?.map(|v| v.0));
+            let rendered = r.render(&small(c), &it, &AovRequest::default(), false).with_context(|| {
+                format!("{}: output {} (camera \"{}\"), frame {}", scene.path.display(), i + 1, o.camera, frame)
+            })?;
+            views.extend(rendered.map(|v| v.0));
         }
         let refs: Vec<&Image> = views.iter().collect();
         if refs.len() == cams.len() {
@@ -489,7 +492,16 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         let mut views = Vec::with_capacity(cams.len());
         let (mut samples, mut pixels) = (0, 0);
         for cam in &cams {
-            if let Some((img, st)) = r.render(cam, &it, &aovs, row_bar)? {
+            let rendered = r.render(cam, &it, &aovs, row_bar).with_context(|| {
+                format!(
+                    "{}: output {} (camera \"{}\"), frame {}",
+                    scene.path.display(),
+                    job.output + 1,
+                    o.camera,
+                    job.frame
+                )
+            })?;
+            if let Some((img, st)) = rendered {
                 samples += st.samples;
                 pixels += st.rays;
                 views.push(img);
@@ -599,5 +611,38 @@ frames = "1-3"
         assert!(e.contains("--frames asks for frames 500-600") && e.contains("output 1: frames 1-3"), "{e}");
         let opts = RunOptions { frames: Some((7, 7)), quiet: true, ..Default::default() };
         assert!(run(&scene, &opts).unwrap_err().to_string().contains("asks for frame 7"));
+    }
+
+    #[test]
+    fn ods_under_a_memory_budget_names_the_scene_and_camera() {
+        let text = r#"
+[volume]
+file = "synthetic:constant:4"
+field = "density"
+[transfer]
+scale = "linear"
+range = [0.0, 2.0]
+points = [{ value = 0.0, emission = [1, 1, 1], absorption = 1.0 }, { value = 2.0, emission = [1, 1, 1], absorption = 1.0 }]
+[camera.pano]
+type = "Camera"
+lens = "equirect"
+position = [0.5, 0.5, 0.5]
+focus = [0.5, 0.5, 0.0]
+resolution = [8, 4]
+[camera.eyes]
+type = "StereoPair"
+camera = "pano"
+[[output]]
+camera = "eyes"
+path = "x.exr"
+"#;
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("s.toml");
+        std::fs::write(&path, text).unwrap();
+        let scene = Scene::load(&path).unwrap();
+        let opts = RunOptions { quiet: true, memory: Some(1), ..Default::default() };
+        let e = format!("{:#}", run(&scene, &opts).unwrap_err());
+        assert!(e.contains("s.toml: output 1 (camera \"eyes\"), frame 1") && e.contains("(ODS)"), "{e}");
+        assert!(!d.path().join("x.exr").exists());
     }
 }

@@ -1,6 +1,6 @@
 //! Cameras: a lens turns a pixel into a ray segment.
 //!
-//! Conventions (DESIGN.md): pixel `(x, y)` has `y = 0` at the top; rays go
+//! Conventions: pixel `(x, y)` has `y = 0` at the top; rays go
 //! through pixel centres. A camera frame has `forward` (view direction),
 //! `up` and `right = forward × up`, so a camera looking down −Z with +Y up
 //! has +X to the right of the image (UsdGeomCamera's convention).

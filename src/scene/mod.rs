@@ -94,8 +94,12 @@ impl Scene {
     /// Parses TOML (or JSON when the name ends in `.json`) and checks it.
     pub fn parse(text: &str, path: &Path) -> anyhow::Result<Scene> {
         let file: SceneFile = if path.extension().is_some_and(|e| e == "json") {
-            serde_json::from_str(text)
-                .map_err(|e| anyhow::anyhow!("{}: line {}, column {}: {e}", path.display(), e.line(), e.column()))?
+            serde_json::from_str(text).map_err(|e| {
+                // serde_json ends its message with the position; say it once, first.
+                let msg = e.to_string();
+                let msg = msg.strip_suffix(&format!(" at line {} column {}", e.line(), e.column())).unwrap_or(&msg);
+                anyhow::anyhow!("{}: line {}, column {}: {msg}", path.display(), e.line(), e.column())
+            })?
         } else {
             toml::from_str(text).map_err(|e| {
                 let at = e
@@ -316,6 +320,13 @@ resolution = [4, 4]
 camera = "main"
 path = "x.exr"
 "#;
+
+    #[test]
+    fn json_errors_say_the_position_once() {
+        let e = Scene::parse("{\"volume\": 3}", Path::new("s.json")).unwrap_err().to_string();
+        assert!(e.starts_with("s.json: line 1, column"), "{e}");
+        assert_eq!(e.matches("line 1").count(), 1, "{e}");
+    }
 
     #[test]
     fn good_scene_parses_and_typos_are_located() {
