@@ -585,27 +585,12 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scene::tests::GOOD;
 
     #[test]
     fn frames_outside_the_scene_are_an_error_saying_what_exists() {
-        let text = r#"
-[volume]
-file = "synthetic:constant:4"
-field = "density"
-[transfer]
-scale = "linear"
-range = [0.0, 2.0]
-points = [{ value = 0.0, emission = [1, 1, 1], absorption = 1.0 }, { value = 2.0, emission = [1, 1, 1], absorption = 1.0 }]
-[camera.main]
-type = "Camera"
-position = [0.5, 0.5, 2.0]
-resolution = [4, 4]
-[[output]]
-camera = "main"
-path = "never/x.####.exr"
-frames = "1-3"
-"#;
-        let scene = Scene::parse(text, Path::new("s.toml")).unwrap();
+        let text = GOOD.replace("path = \"x.exr\"", "path = \"never/x.####.exr\"\nframes = \"1-3\"");
+        let scene = Scene::parse(&text, Path::new("s.toml")).unwrap();
         let opts = RunOptions { frames: Some((500, 600)), quiet: true, ..Default::default() };
         let e = run(&scene, &opts).unwrap_err().to_string();
         assert!(e.contains("--frames asks for frames 500-600") && e.contains("output 1: frames 1-3"), "{e}");
@@ -615,27 +600,10 @@ frames = "1-3"
 
     #[test]
     fn ods_under_a_memory_budget_names_the_scene_and_camera() {
-        let text = r#"
-[volume]
-file = "synthetic:constant:4"
-field = "density"
-[transfer]
-scale = "linear"
-range = [0.0, 2.0]
-points = [{ value = 0.0, emission = [1, 1, 1], absorption = 1.0 }, { value = 2.0, emission = [1, 1, 1], absorption = 1.0 }]
-[camera.pano]
-type = "Camera"
-lens = "equirect"
-position = [0.5, 0.5, 0.5]
-focus = [0.5, 0.5, 0.0]
-resolution = [8, 4]
-[camera.eyes]
-type = "StereoPair"
-camera = "pano"
-[[output]]
-camera = "eyes"
-path = "x.exr"
-"#;
+        let text = GOOD.replace("type = \"Camera\"", "type = \"Camera\"\nlens = \"equirect\"").replace(
+            "[[output]]\ncamera = \"main\"",
+            "[camera.eyes]\ntype = \"StereoPair\"\ncamera = \"main\"\n[[output]]\ncamera = \"eyes\"",
+        );
         let d = tempfile::tempdir().unwrap();
         let path = d.path().join("s.toml");
         std::fs::write(&path, text).unwrap();

@@ -300,10 +300,11 @@ fn apply_pose(c: &mut CameraSpec, pose: &Pose) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    const GOOD: &str = r#"
+    /// A small valid scene for unit tests (also used by app::sequence).
+    pub(crate) const GOOD: &str = r#"
 [volume]
 file = "synthetic:constant:4"
 field = "density"
