@@ -9,7 +9,8 @@
 use std::time::Instant;
 
 use amrcast::amr::{synthetic, Selection};
-use amrcast::render::kdtree::{KdTree, View};
+use amrcast::geom::View;
+use amrcast::render::kdtree::KdTree;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);

@@ -84,7 +84,7 @@ enum Command {
     /// side-by-side, over-under, red-cyan anaglyph or per-eye dome masters,
     /// through the display transform of docs/compositing.md; optionally a
     /// contact sheet of the sequence.
-    Preview(amrcast::output::preview::PreviewArgs),
+    Preview(amrcast::app::preview::PreviewArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -102,6 +102,7 @@ enum Codec {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    amrcast::app::progress::Terminal::install();
     let result = match cli.command {
         Command::Convert { input, output, fields, max_level, compression, quiet } => {
             convert(&input, &output, Selection { fields, max_level }, compression, quiet)
@@ -256,7 +257,7 @@ fn export_usd(
     meters_per_unit: Option<f64>,
     quiet: bool,
 ) -> anyhow::Result<()> {
-    use amrcast::usd::export::{export_usd, ExportOptions, UpAxis};
+    use amrcast::scene::export_usd::{export_usd, ExportOptions, UpAxis};
     let scene = amrcast::scene::Scene::load(path)?;
     let frames = frames.map(|f| amrcast::scene::parse_frames(&f).context("--frames")).transpose()?;
     let up_axis = match up_axis {
@@ -265,7 +266,7 @@ fn export_usd(
     };
     let report = export_usd(&scene, output, &ExportOptions { frames, up_axis, meters_per_unit })?;
     for w in &report.warnings {
-        eprintln!("amrcast: warning: {w}");
+        amrcast::monitor::warn(w);
     }
     if !quiet {
         eprintln!(
@@ -287,7 +288,7 @@ fn render_mpi(
     d: amrcast::dist::Decomposition,
     method: amrcast::dist::composite::Method,
 ) -> anyhow::Result<Option<amrcast::app::sequence::Summary>> {
-    amrcast::dist::mpi::render(path, opts, d, method)
+    amrcast::app::mpi::render(path, opts, d, method)
 }
 
 #[cfg(not(feature = "mpi"))]
@@ -300,8 +301,8 @@ fn render_mpi(
     anyhow::bail!("--mpi-decomposition: this amrcast was built without MPI (build with `--features mpi`, docs/mpi.md)")
 }
 
-fn preview(args: &amrcast::output::preview::PreviewArgs) -> anyhow::Result<()> {
-    let written = amrcast::output::preview::run(args)?;
+fn preview(args: &amrcast::app::preview::PreviewArgs) -> anyhow::Result<()> {
+    let written = amrcast::app::preview::run(args)?;
     if !args.quiet {
         match written.as_slice() {
             [one] => eprintln!("wrote {}", one.display()),

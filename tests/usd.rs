@@ -300,7 +300,7 @@ fn close_f32(a: f64, b: f64) -> bool {
 
 #[test]
 fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
-    use amrcast::usd::export::camera_values;
+    use amrcast::scene::export_usd::camera_values;
     let d = tempfile::tempdir().unwrap();
     for sub in ["data", "scenes"] {
         std::fs::create_dir_all(d.path().join(sub)).unwrap();
@@ -615,7 +615,7 @@ fn bad_stages_name_the_layer_prim_and_attribute() {
     let d = tempfile::tempdir().unwrap();
     pxr_stage(d.path(), "nosettings");
     let stage = d.path().join("stage.usda");
-    let s = amrcast::usd::stage::read_stage(&stage, None).unwrap();
+    let s = amrcast::scene::stage::read_stage(&stage, None).unwrap();
     let notes = s.notes.join("\n");
     assert!(notes.contains("no RenderSettings") && notes.contains("2048x1080"), "{notes}");
     // (Rendering 2048x1080 here would cost more than it tells: the scene

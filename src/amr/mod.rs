@@ -1,5 +1,6 @@
 //! AMR data: the hierarchy model and the readers that build it.
 
+pub mod cells;
 pub mod cluster;
 pub mod gdf;
 pub mod hierarchy;
@@ -9,5 +10,6 @@ pub mod stats;
 pub mod synthetic;
 pub mod turbulence;
 
+pub use cells::{CellError, CellSource, HierarchyCells, MissingField};
 pub use hierarchy::{Field, FieldInfo, Hierarchy, HierarchyError, IndexBox, Level, Selection};
 pub use stats::FieldStats;

@@ -13,9 +13,9 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 
 use crate::amr::Selection;
-use crate::app::progress::Progress;
 use crate::atomic::TempTarget;
 use crate::camera::Camera;
+use crate::monitor::Progress;
 use crate::output::normalize::{
     frame_stats, scale_for, sequence_scales, FrameStats, Metering, NormMode, Sidecar, SidecarFrame, DEFAULT_PERCENTILE,
     DEFAULT_SMOOTHING,
@@ -186,7 +186,7 @@ impl ViewRenderer for Serial {
         progress: bool,
     ) -> anyhow::Result<Option<(Image, RenderStats)>> {
         let vol = self.vol.as_ref().expect("the volume is opened before rendering");
-        render_with(vol, cam, it, aovs, progress).map(Some)
+        Ok(render_with(vol, cam, it, aovs, progress).map(Some)?)
     }
 }
 
@@ -216,7 +216,10 @@ fn prepass_scales(
         };
         let mut views = Vec::new();
         for c in &cams {
-            views.extend(r.render(&small(c), &it, &AovRequest::default(), false)?.map(|v| v.0));
+            let rendered = r.render(&small(c), &it, &AovRequest::default(), false).with_context(|| {
+                format!("{}: output {} (camera \"{}\"), frame {}", scene.path.display(), i + 1, o.camera, frame)
+            })?;
+            views.extend(rendered.map(|v| v.0));
         }
         let refs: Vec<&Image> = views.iter().collect();
         if refs.len() == cams.len() {
@@ -312,7 +315,7 @@ fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()> {
         }
     }
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        crate::atomic::create_dirs(dir)?;
     }
     let t = TempTarget::new(path)?;
     std::fs::write(t.path(), serde_json::to_string_pretty(&side)? + "\n")
@@ -330,8 +333,17 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
 pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> anyhow::Result<Summary> {
     let mut summary = Summary::default();
     let mut jobs = Vec::new();
+    let mut exist = Vec::new();
     for i in 0..scene.file.output.len() {
-        for frame in scene.output_frames(i)? {
+        let frames = scene.output_frames(i)?;
+        if let (Some(&first), Some(&last)) = (frames.first(), frames.last()) {
+            exist.push(if first == last {
+                format!("output {}: frame {first}", i + 1)
+            } else {
+                format!("output {}: frames {first}-{last}", i + 1)
+            });
+        }
+        for frame in frames {
             if opts.frames.is_some_and(|(a, b)| frame < a || frame > b) {
                 continue;
             }
@@ -343,6 +355,10 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
             };
             jobs.push(Job { output: i, frame, paths });
         }
+    }
+    if let (Some((a, b)), true) = (opts.frames, jobs.is_empty()) {
+        let asked = if a == b { format!("frame {a}") } else { format!("frames {a}-{b}") };
+        bail!("{}: --frames asks for {asked}, but the scene has {}", scene.path.display(), exist.join("; "));
     }
     if let Some((i, n)) = opts.shard {
         jobs = jobs.into_iter().enumerate().filter(|(k, _)| k % n == i).map(|(_, j)| j).collect();
@@ -448,7 +464,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         };
         for p in job.paths.iter().filter(|_| writes) {
             if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+                crate::atomic::create_dirs(dir)?;
             }
             remove_stale_temps(p);
         }
@@ -467,7 +483,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
                         parallax,
                         budget
                     );
-                    eprintln!("amrcast: warning: {w}");
+                    crate::monitor::warn(&w);
                     summary.warnings.push(w);
                 }
                 (eyes.to_vec(), STEREO_VIEWS.to_vec())
@@ -476,7 +492,16 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         let mut views = Vec::with_capacity(cams.len());
         let (mut samples, mut pixels) = (0, 0);
         for cam in &cams {
-            if let Some((img, st)) = r.render(cam, &it, &aovs, row_bar)? {
+            let rendered = r.render(cam, &it, &aovs, row_bar).with_context(|| {
+                format!(
+                    "{}: output {} (camera \"{}\"), frame {}",
+                    scene.path.display(),
+                    job.output + 1,
+                    o.camera,
+                    job.frame
+                )
+            })?;
+            if let Some((img, st)) = rendered {
                 samples += st.samples;
                 pixels += st.rays;
                 views.push(img);
@@ -555,4 +580,37 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         );
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::tests::GOOD;
+
+    #[test]
+    fn frames_outside_the_scene_are_an_error_saying_what_exists() {
+        let text = GOOD.replace("path = \"x.exr\"", "path = \"never/x.####.exr\"\nframes = \"1-3\"");
+        let scene = Scene::parse(&text, Path::new("s.toml")).unwrap();
+        let opts = RunOptions { frames: Some((500, 600)), quiet: true, ..Default::default() };
+        let e = run(&scene, &opts).unwrap_err().to_string();
+        assert!(e.contains("--frames asks for frames 500-600") && e.contains("output 1: frames 1-3"), "{e}");
+        let opts = RunOptions { frames: Some((7, 7)), quiet: true, ..Default::default() };
+        assert!(run(&scene, &opts).unwrap_err().to_string().contains("asks for frame 7"));
+    }
+
+    #[test]
+    fn ods_under_a_memory_budget_names_the_scene_and_camera() {
+        let text = GOOD.replace("type = \"Camera\"", "type = \"Camera\"\nlens = \"equirect\"").replace(
+            "[[output]]\ncamera = \"main\"",
+            "[camera.eyes]\ntype = \"StereoPair\"\ncamera = \"main\"\n[[output]]\ncamera = \"eyes\"",
+        );
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("s.toml");
+        std::fs::write(&path, text).unwrap();
+        let scene = Scene::load(&path).unwrap();
+        let opts = RunOptions { quiet: true, memory: Some(1), ..Default::default() };
+        let e = format!("{:#}", run(&scene, &opts).unwrap_err());
+        assert!(e.contains("s.toml: output 1 (camera \"eyes\"), frame 1") && e.contains("(ODS)"), "{e}");
+        assert!(!d.path().join("x.exr").exists());
+    }
 }

@@ -1,6 +1,6 @@
 //! Cameras: a lens turns a pixel into a ray segment.
 //!
-//! Conventions (DESIGN.md): pixel `(x, y)` has `y = 0` at the top; rays go
+//! Conventions: pixel `(x, y)` has `y = 0` at the top; rays go
 //! through pixel centres. A camera frame has `forward` (view direction),
 //! `up` and `right = forward × up`, so a camera looking down −Z with +Y up
 //! has +X to the right of the image (UsdGeomCamera's convention).
@@ -30,35 +30,14 @@
 //! the ray's horizontal direction ([`Ods`]).
 
 pub mod path;
+pub mod spec;
+
+pub use spec::{CameraKind, CameraSpec, LensKind};
 pub mod stereo;
 
 use anyhow::{bail, ensure};
 
-use crate::render::kdtree::View;
-
-pub type V3 = [f64; 3];
-
-pub fn add(a: V3, b: V3) -> V3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-pub fn sub(a: V3, b: V3) -> V3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-pub fn scale(a: V3, s: f64) -> V3 {
-    a.map(|v| v * s)
-}
-pub fn dot(a: V3, b: V3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-pub fn cross(a: V3, b: V3) -> V3 {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-pub fn norm(a: V3) -> f64 {
-    dot(a, a).sqrt()
-}
-pub fn normalize(a: V3) -> V3 {
-    scale(a, 1.0 / norm(a))
-}
+use crate::geom::{add, cross, dot, norm, normalize, scale, sub, View, V3};
 
 /// An orthonormal camera frame.
 #[derive(Debug, Clone, Copy, PartialEq)]

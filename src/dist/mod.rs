@@ -1,21 +1,21 @@
 //! Distributed rendering (docs/mpi.md): how the bricks of the kD-tree are
 //! shared among ranks, and in which order their images are composited.
 //!
-//! Everything here but [`mpi`] (behind the `mpi` cargo feature) is plain
-//! Rust, so decompositions and compositing schedules are tested in one
-//! process ([`render_local`]) against the serial render.
+//! Everything here is plain Rust, so decompositions and compositing
+//! schedules are tested in one process ([`render_local`]) against the
+//! serial render; the MPI glue that runs them across processes is
+//! `app::mpi` (behind the `mpi` cargo feature).
 
 pub mod composite;
-#[cfg(feature = "mpi")]
-pub mod mpi;
 
 use crate::camera::Camera;
-use crate::render::kdtree::{KdTree, View};
+use crate::geom::View;
+use crate::render::kdtree::KdTree;
 use crate::render::{Integrator, RayResult, Volume};
 use composite::{Method, Schedule};
 
 /// How the work of a render is shared among ranks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Decomposition {
     /// View-dependent: the view's front-to-back brick order cut into
     /// contiguous chunks of equal estimated cost; rank k gets chunk k
@@ -91,7 +91,7 @@ pub fn render_local(
     let images = parts
         .iter()
         .map(|p| crate::render::trace_part(vol, cam, it, depth_tau, p, false))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .collect::<crate::render::Result<Vec<_>>>()?;
     let pixels = cam.resolution[0] * cam.resolution[1];
     Ok(Schedule::new(method, &order, pixels).run_local(images))
 }

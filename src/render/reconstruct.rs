@@ -32,7 +32,8 @@
 //! function of the brick, so a brick built twice is built bit for bit the
 //! same, and vertices shared by neighbouring bricks agree.
 
-use crate::amr::{Hierarchy, IndexBox};
+use super::error::{Error, Result};
+use crate::amr::{CellSource, Hierarchy, IndexBox};
 
 /// Vertex values of one brick (or box): `(dims + 1)` per axis, x slowest.
 #[derive(Debug, Clone)]
@@ -208,47 +209,6 @@ impl VertexBox {
     }
 }
 
-/// Where cell values come from: raw values of a part of one box.
-pub trait CellSource: Sync {
-    /// Fills `out` (x slowest) with the cells `part` of box `b` of level `l`
-    /// (`part` lies inside the box).
-    fn read(&self, l: usize, b: usize, part: &IndexBox, out: &mut [f32]) -> anyhow::Result<()>;
-}
-
-/// A field of an in-memory hierarchy as a cell source.
-pub struct HierarchyCells<'a> {
-    pub h: &'a Hierarchy,
-    pub field: usize,
-}
-
-impl<'a> HierarchyCells<'a> {
-    pub fn new(h: &'a Hierarchy, field: &str) -> anyhow::Result<Self> {
-        let i = h
-            .fields
-            .iter()
-            .position(|f| f.info.name == field)
-            .ok_or_else(|| anyhow::anyhow!("no field \"{field}\" loaded (have: {})", h.field_names().join(", ")))?;
-        Ok(HierarchyCells { h, field: i })
-    }
-}
-
-impl CellSource for HierarchyCells<'_> {
-    fn read(&self, l: usize, b: usize, part: &IndexBox, out: &mut [f32]) -> anyhow::Result<()> {
-        let bx = &self.h.levels[l].boxes[b];
-        let src = &self.h.fields[self.field].levels[l][b];
-        let mut o = 0;
-        for x in part.lo[0]..part.hi()[0] {
-            for y in part.lo[1]..part.hi()[1] {
-                let row = bx.offset([x, y, part.lo[2]]);
-                let n = part.dims[2] as usize;
-                out[o..o + n].copy_from_slice(&src[row..row + n]);
-                o += n;
-            }
-        }
-        Ok(())
-    }
-}
-
 /// Builds vertex values of bricks: the hierarchy's geometry (its field data
 /// is not used; it may have none), a cell source, and the map from values
 /// to the transfer function's scale (log10 or linear).
@@ -279,7 +239,7 @@ const OUTSIDE: u8 = 3;
 impl Reconstructor<'_> {
     /// The vertices of `cells` (a part of box `b` of level `l`), ready to
     /// sample.
-    pub fn brick(&self, l: usize, b: usize, cells: IndexBox) -> anyhow::Result<VertexBox> {
+    pub fn brick(&self, l: usize, b: usize, cells: IndexBox) -> Result<VertexBox> {
         let p = self.patch(l, b, cells.lo, cells.hi())?;
         let vd = cells.dims.map(|d| d + 1);
         let mut values = Vec::with_capacity((vd[0] * vd[1] * vd[2]) as usize);
@@ -307,7 +267,7 @@ impl Reconstructor<'_> {
     /// Vertex values of box `b` of level `l` over the vertices `vlo ..= vhi`
     /// (clipped to the box), computed over a margin of two vertices so the
     /// domain-face extrapolation sees the vertices it reads.
-    fn patch(&self, l: usize, b: usize, vlo: [i64; 3], vhi: [i64; 3]) -> anyhow::Result<Patch> {
+    fn patch(&self, l: usize, b: usize, vlo: [i64; 3], vhi: [i64; 3]) -> Result<Patch> {
         let h = self.geometry;
         let boxes = &h.levels[l].boxes;
         let bx = boxes[b];
@@ -328,7 +288,7 @@ impl Reconstructor<'_> {
                 continue;
             }
             buf.resize(part.cells() as usize, 0f32);
-            self.cells.read(l, i, &part, &mut buf)?;
+            self.cells.read(l, i, &part, &mut buf).map_err(Error::Read)?;
             let mut src = buf.iter();
             for x in part.lo[0]..part.hi()[0] {
                 for y in part.lo[1]..part.hi()[1] {
@@ -420,7 +380,7 @@ impl Reconstructor<'_> {
     /// Hanging vertices of level `l` take the coarser level's reconstruction
     /// at their position: the first coarse box holding the point (upper
     /// faces included), sampled trilinearly in the coarse cell holding it.
-    fn constrain(&self, l: usize, hanging: &[(usize, [i64; 3])], values: &mut [f32]) -> anyhow::Result<()> {
+    fn constrain(&self, l: usize, hanging: &[(usize, [i64; 3])], values: &mut [f32]) -> Result<()> {
         let h = self.geometry;
         let r = h.levels[l].ratio;
         let coarse = &h.levels[l - 1].boxes;
@@ -473,7 +433,7 @@ impl Reconstructor<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::amr::{synthetic, Selection};
+    use crate::amr::{synthetic, HierarchyCells, Selection};
     use crate::render::kdtree::KdTree;
 
     fn whole_boxes(r: &Reconstructor, h: &Hierarchy) -> Vec<Vec<VertexBox>> {

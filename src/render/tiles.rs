@@ -4,10 +4,10 @@
 
 use rayon::prelude::*;
 
-use crate::app::progress::Progress;
 use crate::camera::{Camera, Lens, Ray};
+use crate::monitor::Progress;
 use crate::output::{Aov, Image};
-use crate::render::{Integrator, RayResult, Volume};
+use crate::render::{Error, Integrator, RayResult, Result, Volume};
 
 /// Statistics of a render.
 #[derive(Debug, Clone, Copy, Default)]
@@ -33,7 +33,7 @@ pub struct AovRequest {
 pub const NO_DEPTH: f32 = 1e10;
 
 /// Renders one view. Pixels are premultiplied RGBA; rows top to bottom.
-pub fn render(vol: &Volume, cam: &Camera, it: &Integrator, progress: bool) -> anyhow::Result<(Image, RenderStats)> {
+pub fn render(vol: &Volume, cam: &Camera, it: &Integrator, progress: bool) -> Result<(Image, RenderStats)> {
     render_with(vol, cam, it, &AovRequest::default(), progress)
 }
 
@@ -44,7 +44,7 @@ pub fn render_with(
     it: &Integrator,
     aovs: &AovRequest,
     progress: bool,
-) -> anyhow::Result<(Image, RenderStats)> {
+) -> Result<(Image, RenderStats)> {
     if !vol.resident {
         let rays = trace(vol, cam, it, depth_tau(aovs), progress)?;
         return Ok(finish(&rays, cam, aovs));
@@ -63,7 +63,7 @@ pub fn render_with(
         .zip(extra.par_chunks_mut(w * ROWS))
         .enumerate()
         .map(|(band, (px, ex))| {
-            if crate::app::interrupt::requested() {
+            if crate::monitor::cancelled() {
                 return 0; // Ctrl-C: the caller discards this frame
             }
             let mut n = 0;
@@ -96,7 +96,7 @@ fn film(r: &RayResult, cam: &Camera, ray: &Ray, forward: [f64; 3]) -> ([f32; 4],
         // Planar: from the near face of the ray slab; perspective: along
         // the view axis (camera-space Z); all-round lenses: along the ray.
         Lens::Planar(_) => t - ray.t0,
-        Lens::Perspective(_) => t * crate::camera::dot(ray.dir, forward),
+        Lens::Perspective(_) => t * crate::geom::dot(ray.dir, forward),
         _ => t,
     });
     (rgba, (depth.map_or(NO_DEPTH, |d| d as f32), r.tau.min(f32::MAX as f64) as f32))
@@ -133,13 +133,7 @@ const ROWS: usize = 8;
 /// Integrates every pixel's ray of `cam` through the bricks `vol` renders:
 /// in one pass when the volume is resident, else in passes over batches
 /// that fit its budget (bit-identical; see `Volume::integrate_pass`).
-pub fn trace(
-    vol: &Volume,
-    cam: &Camera,
-    it: &Integrator,
-    depth_tau: f64,
-    progress: bool,
-) -> anyhow::Result<Vec<RayResult>> {
+pub fn trace(vol: &Volume, cam: &Camera, it: &Integrator, depth_tau: f64, progress: bool) -> Result<Vec<RayResult>> {
     let [w, h] = cam.resolution;
     let mut rays = vec![RayResult::default(); w * h];
     if vol.resident {
@@ -171,7 +165,7 @@ pub fn trace_part(
     depth_tau: f64,
     part: &[u32],
     progress: bool,
-) -> anyhow::Result<Vec<RayResult>> {
+) -> Result<Vec<RayResult>> {
     let [w, h] = cam.resolution;
     let mut rays = vec![RayResult::default(); w * h];
     if !vol.resident {
@@ -206,12 +200,13 @@ pub fn trace_part(
 
 /// Batched passes need one visibility order for all rays: ODS rays start
 /// at different points, so they have none.
-fn ensure_one_order(cam: &Camera) -> anyhow::Result<()> {
+fn ensure_one_order(cam: &Camera) -> Result<()> {
     if cam.ods.is_some() {
-        anyhow::bail!(
+        return Err(Error::Unsupported(
             "an omni-directional stereo (ODS) eye has no single visibility order, so it cannot be rendered in \
              batches: render it without --memory (or with a budget that holds the bricks), or as mono eyes"
-        );
+                .into(),
+        ));
     }
     Ok(())
 }

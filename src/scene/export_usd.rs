@@ -28,10 +28,11 @@ use std::path::{Component, Path, PathBuf};
 
 use anyhow::{bail, Context};
 
-use super::timing::meters_per_length_unit;
 use crate::atomic::TempTarget;
-use crate::camera::{self, Camera, Lens};
+use crate::camera::{Camera, Lens};
+use crate::geom;
 use crate::scene::{Scene, Shot};
+use crate::usd::timing::meters_per_length_unit;
 use crate::vdbio;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -87,7 +88,7 @@ pub struct UsdCameraValues {
 /// millimetre-like values read as millimetres in a DCC.
 pub fn camera_values(cam: &Camera, lens_scale: f64) -> UsdCameraValues {
     let (mut pos, fr) = cam.pose();
-    let back = camera::scale(fr.forward, -1.0);
+    let back = geom::scale(fr.forward, -1.0);
     let mut v = UsdCameraValues {
         transform: [[0.0; 4]; 4],
         orthographic: false,
@@ -110,7 +111,7 @@ pub fn camera_values(cam: &Camera, lens_scale: f64) -> UsdCameraValues {
             // The camera sits on the near face of the ray slab, as in the
             // EXR worldToCamera; the window is width/height (aperture unit
             // = 1/10 scene unit).
-            pos = camera::sub(p.focus, camera::scale(fr.forward, 0.5 * p.width[2]));
+            pos = geom::sub(p.focus, geom::scale(fr.forward, 0.5 * p.width[2]));
             v.orthographic = true;
             v.aperture = [10.0 * p.width[0], 10.0 * p.width[1]];
             v.clipping_range = [0.0, p.width[2]];
@@ -230,7 +231,7 @@ pub fn finite_clipping(values: &[UsdCameraValues], (lo, hi): ([f64; 3], [f64; 3]
             zmax = zmax.max(z);
         }
     }
-    let diag = camera::norm(camera::sub(hi, lo));
+    let diag = geom::norm(geom::sub(hi, lo));
     let near = if zmin > 0.0 { lens[0].max(0.5 * zmin) } else { lens[0] };
     let far = lens[1].min(if zmax > 0.0 { 1.01 * zmax } else { diag });
     if far > near && far.is_finite() {
@@ -534,7 +535,7 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    crate::atomic::create_dirs(&out_dir)?;
     let rel = relative(&vdb, &out_dir)?;
     let rel = rel.to_str().with_context(|| format!("{} is not UTF-8", rel.display()))?.replace('\\', "/");
     if rel.contains('@') {

@@ -4,7 +4,7 @@
 //! The stage is read into the same [`Scene`] a TOML file gives: this module
 //! writes the TOML the stage means and parses it, so every check and every
 //! default of a scene file applies, and cameras are read by the same code
-//! as `[camera.*]` tables with `usd = …` ([`super::rig`]).
+//! as `[camera.*]` tables with `usd = …` ([`super::usd`]).
 //!
 //! - UsdRenderSettings (the stage's `renderSettingsPrimPath`, or the one
 //!   given): resolution, pixelAspectRatio, aspectRatioConformPolicy,
@@ -28,8 +28,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context};
 use openusd::{sdf, usd};
 
-use super::import::UsdFile;
 use crate::scene::Scene;
+use crate::usd::import::UsdFile;
 
 /// USD's fallback resolution of UsdRenderSettingsBase.
 pub const DEFAULT_RESOLUTION: [usize; 2] = [2048, 1080];
@@ -151,7 +151,7 @@ impl Reader<'_> {
             }
         }
         if let Some(v) = self.value(prim, "pixelAspectRatio")? {
-            let par = super::xform::scalar(&v).unwrap_or(f64::NAN);
+            let par = crate::usd::xform::scalar(&v).unwrap_or(f64::NAN);
             if par != 1.0 && policy.as_deref() != Some("adjustPixelAspectRatio") {
                 bail!(
                     "{}: {par}; amrcast renders square pixels unless aspectRatioConformPolicy = \
@@ -772,7 +772,7 @@ fn read_volume(r: &Reader, vol: &sdf::Path, dir: &Path, time: f64) -> anyhow::Re
             &[],
         )?;
         if let Some(v) = r.value(target, "fieldIndex")? {
-            if super::xform::scalar(&v) != Some(0.0) {
+            if crate::usd::xform::scalar(&v) != Some(0.0) {
                 bail!("{}: {v:?}; amrcast picks grids by fieldName", r.at_attr(target, "fieldIndex"));
             }
         }
@@ -859,8 +859,8 @@ fn read_volume(r: &Reader, vol: &sdf::Path, dir: &Path, time: f64) -> anyhow::Re
         );
     }
     // The Volume's transform must be the .vdb's world → dataset map.
-    let m = super::xform::local_to_world(r.stage(), vol, time).with_context(|| r.at(vol))?;
-    let want = super::export::vdb_to_dataset(&stored.world);
+    let m = crate::usd::xform::local_to_world(r.stage(), vol, time).with_context(|| r.at(vol))?;
+    let want = super::export_usd::vdb_to_dataset(&stored.world);
     let scale = want.iter().flatten().fold(1.0f64, |a, &b| a.max(b.abs()));
     let off =
         (0..4).flat_map(|i| (0..4).map(move |j| (i, j))).map(|(i, j)| (m[i][j] - want[i][j]).abs()).fold(0.0, f64::max);

@@ -1,0 +1,110 @@
+//! File names: frame ranges, the frame-number run (`####`) and the eye
+//! suffix, one rule each for every file amrcast writes or previews.
+
+use std::path::{Path, PathBuf};
+
+use super::Scene;
+
+impl Scene {
+    /// The file output `i` writes at `frame` (`eye` for per-eye outputs).
+    pub fn output_path(&self, i: usize, frame: i64, eye: Option<&str>) -> PathBuf {
+        let pattern = &self.file.output[i].path;
+        let pattern = match eye {
+            Some(eye) => with_eye(pattern, eye),
+            None => pattern.clone(),
+        };
+        self.resolve(&expand_frame(&pattern, frame))
+    }
+
+    /// The sidecar of output `i`: its path without the frame number and
+    /// extension, plus `.normalization.json`.
+    pub fn sidecar_path(&self, i: usize) -> PathBuf {
+        let pattern = self.file.output[i].path.replace("{eye}", "");
+        let stem = match pattern.find('#') {
+            Some(h) => pattern[..h].trim_end_matches(['.', '_', '-']).to_string(),
+            None => pattern.rsplit_once('.').map_or(pattern.clone(), |(a, _)| a.to_string()),
+        };
+        self.resolve(&format!("{stem}.normalization.json"))
+    }
+}
+
+/// Most frames one output may span (a range one longer than this is refused).
+pub const MAX_FRAMES: i64 = 10_000_000;
+
+/// `"A-B"` or `"N"` → inclusive range.
+pub fn parse_frames(s: &str) -> anyhow::Result<(i64, i64)> {
+    let bad = || anyhow::anyhow!("\"{s}\" is not a frame range; expected \"A-B\" or \"N\" with A <= B");
+    let (a, b) = match s.trim().split_once('-') {
+        Some((a, b)) if !a.trim().is_empty() => {
+            (a.trim().parse().map_err(|_| bad())?, b.trim().parse().map_err(|_| bad())?)
+        }
+        _ => {
+            let n: i64 = s.trim().parse().map_err(|_| bad())?;
+            (n, n)
+        }
+    };
+    if a > b || b.checked_sub(a).is_none_or(|n| n > MAX_FRAMES) {
+        return Err(bad());
+    }
+    Ok((a, b))
+}
+
+/// Replaces the first run of `#` with the zero-padded frame number.
+pub fn expand_frame(path: &str, frame: i64) -> String {
+    let Some(start) = path.find('#') else { return path.to_string() };
+    let len = path[start..].chars().take_while(|&c| c == '#').count();
+    format!("{}{:0width$}{}", &path[..start], frame, &path[start + len..], width = len)
+}
+
+/// `pattern` with an eye's name in it: `{eye}` replaced by `eye`, else
+/// `_<eye>` inserted before the file name's frame-number run (and the `.`
+/// or `_` just before it), else before its extension:
+/// `shot.####.exr` → `shot_left.####.exr`, `my.shot.####.exr` →
+/// `my.shot_left.####.exr`, `still.exr` → `still_left.exr`. Renders
+/// (per-eye outputs) and previews (dome masters) name eyes by this rule.
+pub fn with_eye(pattern: &str, eye: &str) -> String {
+    if pattern.contains("{eye}") {
+        return pattern.replace("{eye}", eye);
+    }
+    let name_start = pattern.rfind('/').map_or(0, |i| i + 1);
+    let name = &pattern[name_start..];
+    let at = name_start
+        + match name.find('#') {
+            Some(h) => name[..h].trim_end_matches(['.', '_']).len(),
+            None => name.rfind('.').unwrap_or(name.len()),
+        };
+    format!("{}_{eye}{}", &pattern[..at], &pattern[at..])
+}
+
+/// The frame number in a file's name: the last run of ASCII digits of the
+/// name without its extension (`zoom_stereo.0042.exr` → 42).
+pub fn frame_number(path: &Path) -> Option<i64> {
+    let stem = path.file_stem()?.to_str()?;
+    let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
+    let start = stem[..end].rfind(|c: char| !c.is_ascii_digit()).map_or(0, |i| i + 1);
+    stem[start..end].parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_numbers_come_from_the_last_digits() {
+        assert_eq!(frame_number(Path::new("out/zoom_stereo.0042.exr")), Some(42));
+        assert_eq!(frame_number(Path::new("v2/shot3_0007.exr")), Some(7));
+        assert_eq!(frame_number(Path::new("still.exr")), None);
+    }
+
+    #[test]
+    fn one_eye_rule() {
+        assert_eq!(with_eye("dome/shot.####.png", "left"), "dome/shot_left.####.png");
+        assert_eq!(with_eye("a.b/shot####.tif", "right"), "a.b/shot_right####.tif");
+        assert_eq!(with_eye("d/{eye}/s.####.png", "right"), "d/right/s.####.png");
+        // Both the renderer and the preview used to disagree on this one.
+        assert_eq!(with_eye("my.shot.####.exr", "left"), "my.shot_left.####.exr");
+        assert_eq!(with_eye("out/still.exr", "right"), "out/still_right.exr");
+        assert_eq!(with_eye("a.dir/noext", "left"), "a.dir/noext_left");
+        assert_eq!(expand_frame(&with_eye("s_####.exr", "left"), 7), "s_left_0007.exr");
+    }
+}
