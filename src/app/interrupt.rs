@@ -17,12 +17,18 @@ pub const EXIT_CODE: u8 = 130;
 
 static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
 
+static INSTALLED: OnceLock<()> = OnceLock::new();
+
+fn flag() -> &'static Arc<AtomicBool> {
+    FLAG.get_or_init(|| Arc::new(AtomicBool::new(false)))
+}
+
 /// Installs the SIGINT handler (once; later calls do nothing).
 pub fn install() -> anyhow::Result<()> {
-    if FLAG.get().is_some() {
+    if INSTALLED.get().is_some() {
         return Ok(());
     }
-    let flag = Arc::new(AtomicBool::new(false));
+    let flag = flag();
     use signal_hook::consts::SIGINT;
     // The conditional shutdown must be registered first: it sees the flag
     // still false on the first Ctrl-C and true on the second.
@@ -30,13 +36,26 @@ pub fn install() -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("cannot install the SIGINT handler: {e}"))?;
     signal_hook::flag::register(SIGINT, flag.clone())
         .map_err(|e| anyhow::anyhow!("cannot install the SIGINT handler: {e}"))?;
-    let _ = FLAG.set(flag);
+    let _ = INSTALLED.set(());
     Ok(())
 }
 
-/// Whether SIGINT arrived since [`install`] (false when not installed).
+/// Whether SIGINT arrived since [`install`], or [`request`] was called.
 pub fn requested() -> bool {
     FLAG.get().is_some_and(|f| f.load(Ordering::Relaxed))
+}
+
+/// Asks the render in progress to stop, as Ctrl-C does, for hosts that
+/// handle the signal themselves (the Python package checks Python's signal
+/// handlers while a render runs on another thread and calls this).
+pub fn request() {
+    flag().store(true, Ordering::Relaxed);
+}
+
+/// Withdraws a stop request, so that a host process that lives on (a
+/// Python session) can render again.
+pub fn clear() {
+    flag().store(false, Ordering::Relaxed);
 }
 
 /// The error a run stopped by SIGINT ends with.

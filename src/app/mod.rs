@@ -2,6 +2,7 @@
 //! (`sequence`), progress bars (`progress`) and Ctrl-C handling
 //! (`interrupt`).
 
+pub mod frame;
 pub mod interrupt;
 pub mod progress;
 pub mod sequence;

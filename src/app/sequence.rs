@@ -17,16 +17,15 @@ use crate::app::progress::Progress;
 use crate::atomic::TempTarget;
 use crate::camera::Camera;
 use crate::output::normalize::{
-    frame_stats, scale_for, sequence_scales, FrameStats, Metering, NormMode, Sidecar, SidecarFrame, DEFAULT_PERCENTILE,
+    frame_stats, sequence_scales, FrameStats, Metering, NormMode, Sidecar, SidecarFrame, DEFAULT_PERCENTILE,
     DEFAULT_SMOOTHING,
 };
 use crate::output::{write_exr, write_exr_stereo, AttrValue, Compression, ExrOptions, Image, PixelType, STEREO_VIEWS};
 use crate::render::integrate::Integrator;
-use crate::render::integrate::DEFAULT_DEPTH_OPACITY;
 use crate::render::volume::VolumeOptions;
 use crate::render::Volume;
 use crate::render::{render_with, AovRequest, RenderStats};
-use crate::scene::{AovKind, Bounds, CompressionKind, OutputSpec, PixelKind, Scene, Shot};
+use crate::scene::{Bounds, CompressionKind, OutputSpec, PixelKind, Scene, Shot};
 use crate::source;
 use crate::transfer::TransferFunction;
 
@@ -193,7 +192,7 @@ impl ViewRenderer for Serial {
 /// The normalisation scales of output `i` for all its frames, from a
 /// low-resolution pre-pass (about 64 pixels on the long side); `None` on a
 /// rank that does not write.
-fn prepass_scales(
+pub(crate) fn prepass_scales(
     scene: &Scene,
     i: usize,
     r: &mut dyn ViewRenderer,
@@ -440,12 +439,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
             },
             ..Default::default()
         };
-        let aovs = AovRequest {
-            depth: o.aovs.contains(&AovKind::Depth),
-            optical_depth: o.aovs.contains(&AovKind::OpticalDepth),
-            transmittance: o.aovs.contains(&AovKind::Transmittance),
-            depth_opacity: o.depth_opacity.unwrap_or(DEFAULT_DEPTH_OPACITY),
-        };
+        let aovs = crate::app::frame::aov_request(o);
         for p in job.paths.iter().filter(|_| writes) {
             if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -493,21 +487,8 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         }
         let render_secs = t1.elapsed().as_secs_f64();
         let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
-        let stats = frame_stats(&views.iter().collect::<Vec<_>>(), q, o.normalization_metering);
-        let scale = match o.normalization {
-            NormMode::None => 1.0,
-            NormMode::Frame => scale_for(stats.reference),
-            NormMode::Sequence => scales[&job.output][&job.frame].0,
-        };
-        if o.apply_normalization && scale != 1.0 {
-            for v in &mut views {
-                for p in &mut v.rgba {
-                    for c in &mut p[..3] {
-                        *c = (*c as f64 * scale) as f32;
-                    }
-                }
-            }
-        }
+        let sequence = scales.get(&job.output).and_then(|s| s.get(&job.frame)).map(|s| s.0);
+        let (stats, scale) = crate::app::frame::normalise(o, &mut views, sequence);
         let named: Vec<(&str, &Camera)> = labels.iter().copied().zip(cams.iter()).collect();
         exr.attributes = attributes(scene, o, job.frame, &named, &stats, scale, &hash);
         match (views.len(), o.per_eye) {

@@ -1,0 +1,268 @@
+"""amrcast from Python: any yt grid dataset in, renders out as numpy arrays or files.
+
+    import yt, amrcast
+    ds = yt.load("DD0046/DD0046")
+    h = amrcast.from_yt(ds, fields=["density"], max_level=4)
+    h.write_vdb("sim.vdb")                       # the file `amrcast convert` writes
+    scene = amrcast.Scene("shot.toml")           # or a dict with the TOML schema
+    frame = scene.render(volume=h)               # numpy float32, row 0 at the top
+
+The package is a thin layer over the Rust library (the `amrcast` CLI's code):
+see docs/python.md for the array conventions, Jupyter display and the way
+from a notebook to a cluster run.
+"""
+
+import json
+import os
+
+import numpy as np
+
+from ._native import AmrcastError, Hierarchy, HierarchyBuilder, input_fields
+from ._native import Scene as _NativeScene
+from ._native import display
+
+__all__ = ["AmrcastError", "Frame", "Hierarchy", "Scene", "display", "from_yt", "load"]
+
+#: yt's grid frontends, named in refusals.
+GRID_FRONTENDS = (
+    "Enzo, Enzo-E, FLASH, Athena, Athena++, AMReX/BoxLib (incl. Castro, MAESTRO, Nyx, WarpX), "
+    "Chombo, GDF, and stream grids (yt.load_uniform_grid, yt.load_amr_grids)"
+)
+
+
+def load(input, fields=None, max_level=None):
+    """Reads `input` with amrcast's native readers (what `amrcast convert` reads):
+    a GDF file, an AMReX plotfile directory, a .vdb written by amrcast, or
+    "synthetic:NAME[:BASE]". Returns a Hierarchy."""
+    return Hierarchy.load(os.fspath(input), fields=fields, max_level=max_level)
+
+
+def _refuse_non_grid(ds):
+    """Raises TypeError/ValueError unless `ds` is a yt dataset with a grid index."""
+    try:
+        from yt.data_objects.static_output import Dataset
+    except ImportError as e:  # pragma: no cover - yt is the point of from_yt
+        raise ImportError("amrcast.from_yt needs yt (pip install yt)") from e
+    if not isinstance(ds, Dataset):
+        what = f"{type(ds).__module__}.{type(ds).__name__}"
+        hint = ""
+        if hasattr(ds, "ds") and isinstance(getattr(ds, "ds", None), Dataset):
+            hint = (
+                " (a yt data object: pass its dataset, obj.ds, and choose what to read "
+                "with fields= and max_level=)"
+            )
+        raise TypeError(
+            f"amrcast.from_yt: expected a yt dataset (what yt.load returns), got {what}{hint}; "
+            f"supported: yt's grid frontends: {GRID_FRONTENDS}"
+        )
+    from yt.geometry.grid_geometry_handler import GridIndex
+
+    index = ds.index
+    if not isinstance(index, GridIndex):
+        kind = type(index).__name__
+        if "Particle" in kind:
+            what = "a particle dataset"
+        elif "Oct" in kind:
+            what = "an octree dataset"
+        else:
+            what = f"a dataset with a {kind}"
+        raise ValueError(
+            f"amrcast.from_yt: {ds} is {what} (yt frontend {ds.dataset_type!r}, index {kind}), "
+            f"not a grid hierarchy. Supported: yt's grid frontends: {GRID_FRONTENDS}. "
+            "To render particles or octree data, deposit or sample them on a grid first "
+            "(ds.arbitrary_grid or ds.covering_grid, then yt.load_uniform_grid)"
+        )
+    if ds.geometry != "cartesian":
+        raise ValueError(
+            f"amrcast.from_yt: {ds} has {ds.geometry} geometry; amrcast renders Cartesian grids only"
+        )
+
+
+def _pick_fields(ds, fields):
+    """The (yt field, name) pairs to read: on-disk mesh fields by default."""
+    ptypes = set(getattr(ds, "particle_types", ())) | {"all", "io", "nbody"}
+    on_disk = [f for f in ds.field_list if f[0] not in ptypes]
+    if fields is None:
+        return [(f, f[1]) for f in on_disk]
+    if isinstance(fields, (str, tuple)):
+        fields = [fields]
+    picked = []
+    for want in fields:
+        if isinstance(want, tuple):
+            if want not in ds.field_list and want not in ds.derived_field_list:
+                raise ValueError(
+                    f"amrcast.from_yt: {ds} has no field {want!r} (available on disk: "
+                    f"{', '.join(map(repr, on_disk)) or 'none'})"
+                )
+            picked.append((want, want[1]))
+            continue
+        match = [f for f in on_disk if f[1] == want]
+        if not match and ("gas", want) in ds.derived_field_list:
+            match = [("gas", want)]
+        if not match:
+            names = sorted({f[1] for f in on_disk})
+            raise ValueError(
+                f"amrcast.from_yt: {ds} has no field \"{want}\" (available: {', '.join(names) or 'none'})"
+            )
+        picked.append((match[0], want))
+    return picked
+
+
+def _length_unit(ds):
+    try:
+        q = ds.length_unit
+        value, units = float(q.d), str(q.units)
+    except Exception:
+        return "code_length"
+    return units if value == 1.0 else f"{value!r}*{units}"
+
+
+def from_yt(ds, fields=None, max_level=None):
+    """Builds a Hierarchy from a yt grid dataset (`ds.index.grids`).
+
+    fields: names ("density") or yt field tuples (("gas", "density")); default
+    every on-disk mesh field. max_level: the finest level to read (default all).
+    Only the asked fields and levels are read; each grid's data is released
+    from yt's cache once copied (float64 -> float32, rounded to nearest).
+    Refuses particle-only and octree datasets and non-datasets with a message
+    saying what is supported.
+    """
+    _refuse_non_grid(ds)
+    picked = _pick_fields(ds, fields)
+    if not picked:
+        raise ValueError(f"amrcast.from_yt: {ds} has no mesh fields to read")
+    grids = [g for g in ds.index.grids if max_level is None or g.Level <= max_level]
+    if not grids:
+        raise ValueError(f"amrcast.from_yt: {ds} has no grids up to level {max_level}")
+    nlev = max(int(g.Level) for g in grids) + 1
+    left = np.asarray(ds.domain_left_edge.to("code_length").d, dtype=np.float64)
+    right = np.asarray(ds.domain_right_edge.to("code_length").d, dtype=np.float64)
+    dims0 = [int(v) for v in ds.domain_dimensions]
+    # Each level's index-space size from its cell size, so per-level ratios
+    # (AMReX) come out right; level 0 is the domain's.
+    level_dims = [None] * nlev
+    level_dims[0] = dims0
+    for g in grids:
+        lv = int(g.Level)
+        if level_dims[lv] is None:
+            dds = np.asarray(g.dds.to("code_length").d, dtype=np.float64)
+            level_dims[lv] = [int(round(v)) for v in (right - left) / dds]
+    ratios = [1]
+    for lv in range(1, nlev):
+        if level_dims[lv] is None:
+            raise ValueError(f"amrcast.from_yt: {ds} has no grid on level {lv} but has finer ones")
+        r = {level_dims[lv][a] // level_dims[lv - 1][a] for a in range(3) if dims0[a] > 1}
+        exact = all(level_dims[lv][a] % level_dims[lv - 1][a] == 0 for a in range(3))
+        if len(r) != 1 or not exact:
+            raise ValueError(
+                f"amrcast.from_yt: {ds} level {lv} refines level {lv - 1} by "
+                f"{level_dims[lv]} / {level_dims[lv - 1]} cells; amrcast needs one integer ratio on every axis"
+            )
+        ratios.append(r.pop())
+    units = []
+    for f, _ in picked:
+        try:
+            units.append(str(ds.field_info[f].units))
+        except Exception:
+            units.append("")
+    b = HierarchyBuilder(
+        [float(v) for v in left],
+        [float(v) for v in right],
+        dims0,
+        ratios,
+        [(name, u) for (_, name), u in zip(picked, units)],
+        _length_unit(ds),
+        f"yt:{ds.dataset_type}",
+    )
+    for g in sorted(grids, key=lambda g: int(g.Level)):  # stable: yt's order within a level
+        lo = [int(v) for v in g.get_global_startindex()]
+        dims = [int(v) for v in g.ActiveDimensions]
+        arrays = [np.asarray(g[f]) for f, _ in picked]
+        b.add(int(g.Level), lo, dims, arrays)
+        del arrays
+        g.clear_data()
+    return b.finish()
+
+
+class Frame:
+    """One rendered frame: per view ("mono", or "left" and "right"), a dict with
+    "rgba" (height, width, 4) and one (height, width) array per AOV ("depth",
+    "optical_depth", "transmittance"); float32, row 0 at the top, RGB
+    premultiplied by alpha, scene-linear, exactly the pixels of the EXR the
+    CLI writes for this frame (before half-float rounding for pixel = "half")."""
+
+    def __init__(self, d):
+        self.views = d["views"]
+        #: The normalisation scale the EXR header records (None for sequence
+        #: normalisation not applied: it needs the whole sequence).
+        self.scale = d["scale"]
+        self.stats = d["stats"]
+        self.frame = d["frame"]
+
+    @property
+    def stereo(self):
+        return "left" in self.views
+
+    @property
+    def rgba(self):
+        """RGBA of the only view (mono) or the left eye (stereo)."""
+        return next(iter(self.views.values()))["rgba"]
+
+    def __getitem__(self, view):
+        return self.views[view]
+
+    def display(self, view=None, exposure=0.0):
+        """uint8 (height, width, 3) sRGB of a view through the preview display
+        transform (times the recorded normalisation scale, if any): for
+        matplotlib's imshow."""
+        rgba = self.rgba if view is None else self.views[view]["rgba"]
+        return display(rgba, 1.0 if self.scale is None else self.scale, exposure)
+
+    def __repr__(self):
+        h, w, _ = self.rgba.shape
+        return f"<amrcast.Frame {self.frame}: {', '.join(self.views)} {w}x{h}>"
+
+
+class Scene:
+    """A scene with the schema of `amrcast render` (docs/scenes.md), from a
+    TOML or JSON file or from a dict of the same shape (relative paths in a
+    dict resolve from base_dir, default the working directory). Validation
+    and messages are the CLI's; errors raise AmrcastError."""
+
+    def __init__(self, source, base_dir=None):
+        if isinstance(source, dict):
+            text = json.dumps(source, indent=1, default=os.fspath)
+            path = os.path.join(os.fspath(base_dir), "<scene dict>.json") if base_dir else "<scene dict>.json"
+            self._s = _NativeScene.parse(text, path)
+        elif isinstance(source, _NativeScene):
+            self._s = source
+        else:
+            self._s = _NativeScene.load(os.fspath(source))
+
+    @property
+    def path(self):
+        return self._s.path
+
+    @property
+    def outputs(self):
+        """The camera of each [[output]], in order."""
+        return self._s.outputs
+
+    def frames(self, output=0):
+        return self._s.frames(output)
+
+    def render(self, output=0, frame=None, volume=None):
+        """Renders one frame of output `output` (default its first frame) into
+        a Frame; volume (a Hierarchy, e.g. from from_yt) replaces the scene's
+        [volume] file. The GIL is released; Ctrl-C raises KeyboardInterrupt."""
+        return Frame(self._s.render_frame(output, frame, volume))
+
+    def render_sequence(self, frames=None, shard=None, force=False, memory=None, quiet=True, volume=None):
+        """Writes every output's frames as `amrcast render` does (same files,
+        resume, sidecars). frames: "A-B" or "N"; shard: (i, n); memory: "512M".
+        Returns (rendered paths, skipped paths). Ctrl-C raises KeyboardInterrupt
+        after the frame in progress is discarded (complete frames are kept)."""
+        return self._s.render_sequence(frames, shard, force, memory, quiet, volume)
+
+    def __repr__(self):
+        return f"<amrcast.Scene {self.path}>"

@@ -1,0 +1,496 @@
+//! `amrcast._native`: the Rust side of the Python package, a thin layer over
+//! the amrcast library. Hierarchies (read natively or built box by box from
+//! numpy arrays), `.vdb` writing, scenes, one frame into numpy arrays and
+//! sequences into the CLI's files. The yt side (`from_yt`) is Python, in
+//! `amrcast/__init__.py`; docs/python.md is the user's reference.
+
+use std::path::PathBuf;
+use std::sync::mpsc;
+use std::time::Duration;
+
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyException, PyKeyboardInterrupt, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use amrcast::amr::{Field, FieldInfo, Hierarchy, IndexBox, Level, Selection};
+use amrcast::app::frame::{render_frame, Frame, InMemory};
+use amrcast::app::interrupt;
+use amrcast::app::sequence::{parse_bytes, run_with, RunOptions, Serial, ViewRenderer};
+use amrcast::output::Image;
+use amrcast::scene::{parse_frames, Scene};
+use amrcast::vdbio::{self, WriteOptions};
+
+create_exception!(amrcast, AmrcastError, PyException, "An error of the amrcast library; the message is the CLI's.");
+
+/// The CLI's message (`{:#}`: the whole context chain) as an AmrcastError.
+fn err(e: anyhow::Error) -> PyErr {
+    AmrcastError::new_err(format!("{e:#}"))
+}
+
+/// Runs `f` on another thread with the GIL released, checking Python's
+/// signal handlers every 50 ms: on Ctrl-C the library's stop flag is set,
+/// the render stops at its next row band (or between frames), the partial
+/// frame is dropped and KeyboardInterrupt is raised.
+fn interruptible<T: Send>(py: Python<'_>, f: impl FnOnce() -> anyhow::Result<T> + Send) -> PyResult<T> {
+    interrupt::clear();
+    std::thread::scope(|s| {
+        let (tx, mut rx) = mpsc::channel();
+        let worker = s.spawn(move || {
+            let _ = tx.send(f());
+        });
+        loop {
+            // (The receiver moves in and out: it is Send, not Sync.)
+            let got;
+            (rx, got) = py.detach(move || {
+                let got = rx.recv_timeout(Duration::from_millis(50));
+                (rx, got)
+            });
+            match got {
+                Ok(r) => {
+                    let _ = worker.join();
+                    return r.map_err(err);
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    let _ = worker.join();
+                    return Err(AmrcastError::new_err("the render thread panicked"));
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+            }
+            if let Err(e) = py.check_signals() {
+                interrupt::request();
+                let r = py.detach(move || rx.recv());
+                let _ = worker.join();
+                interrupt::clear();
+                if !e.is_instance_of::<PyKeyboardInterrupt>(py) {
+                    return Err(e);
+                }
+                // The library's message (frames completed, how to resume).
+                let msg = match r {
+                    Ok(Err(lib)) => format!("{lib:#}"),
+                    _ => "interrupted".to_string(),
+                };
+                return Err(PyKeyboardInterrupt::new_err(msg));
+            }
+        }
+    })
+}
+
+/// An AMR hierarchy: a domain, levels of boxes and float32 fields per box.
+#[pyclass(name = "Hierarchy", module = "amrcast", frozen)]
+struct PyHierarchy {
+    h: Hierarchy,
+}
+
+fn selection(fields: Option<Vec<String>>, max_level: Option<usize>) -> Selection {
+    Selection { fields, max_level }
+}
+
+#[pymethods]
+impl PyHierarchy {
+    /// Reads `input` with amrcast's own readers (what `amrcast convert`
+    /// reads): a GDF file, an AMReX plotfile directory, a `.vdb` written
+    /// by amrcast, or `synthetic:NAME[:BASE]`.
+    #[staticmethod]
+    #[pyo3(signature = (input, fields=None, max_level=None))]
+    fn load(py: Python<'_>, input: PathBuf, fields: Option<Vec<String>>, max_level: Option<usize>) -> PyResult<Self> {
+        let input = input.to_string_lossy().into_owned();
+        let sel = selection(fields, max_level);
+        let h = py.detach(|| amrcast::source::load(&input, &sel)).map_err(err)?;
+        Ok(PyHierarchy { h })
+    }
+
+    #[getter]
+    fn domain_left(&self) -> [f64; 3] {
+        self.h.domain_left
+    }
+    #[getter]
+    fn domain_right(&self) -> [f64; 3] {
+        self.h.domain_right
+    }
+    /// Level-0 cells along x, y, z.
+    #[getter]
+    fn domain_dims(&self) -> [i64; 3] {
+        self.h.domain_dims
+    }
+    #[getter]
+    fn length_unit(&self) -> &str {
+        &self.h.length_unit
+    }
+    /// Where the data came from ("gdf", "amrex", "yt:Enzo", …).
+    #[getter]
+    fn source(&self) -> &str {
+        &self.h.source
+    }
+    /// Field names, in order.
+    #[getter]
+    fn fields(&self) -> Vec<&str> {
+        self.h.field_names()
+    }
+    /// Units of each field (as the source gave them; "" when unknown).
+    #[getter]
+    fn units<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for f in &self.h.fields {
+            d.set_item(&f.info.name, &f.info.units)?;
+        }
+        Ok(d)
+    }
+    /// Refinement ratio of each level to the next coarser (1 for level 0).
+    #[getter]
+    fn ratios(&self) -> Vec<i64> {
+        self.h.levels.iter().map(|l| l.ratio).collect()
+    }
+    /// Per level, the boxes as `(lo, dims)` in that level's index space.
+    #[getter]
+    fn boxes(&self) -> Vec<Vec<([i64; 3], [i64; 3])>> {
+        self.h.levels.iter().map(|l| l.boxes.iter().map(|b| (b.lo, b.dims)).collect()).collect()
+    }
+    #[getter]
+    fn total_cells(&self) -> u64 {
+        self.h.total_cells()
+    }
+
+    /// The values of `field` in box `index` of `level`: float32, shape
+    /// `dims`, indexed `[x, y, z]` (C order, z fastest).
+    fn values<'py>(
+        &self,
+        py: Python<'py>,
+        field: &str,
+        level: usize,
+        index: usize,
+    ) -> PyResult<Bound<'py, numpy::PyArray3<f32>>> {
+        let f = self.h.field(field).ok_or_else(|| {
+            PyValueError::new_err(format!("no field \"{field}\" (available: {})", self.h.field_names().join(", ")))
+        })?;
+        let b = self
+            .h
+            .levels
+            .get(level)
+            .and_then(|l| l.boxes.get(index))
+            .ok_or_else(|| PyValueError::new_err(format!("no box {index} on level {level}")))?;
+        let d = b.dims.map(|v| v as usize);
+        PyArray1::from_slice(py, &f.levels[level][index]).reshape(d)
+    }
+
+    /// Writes the hierarchy as `amrcast convert` does: one FloatGrid per
+    /// (field, level) plus the hierarchy metadata, atomically.
+    #[pyo3(signature = (path, compression="blosc"))]
+    fn write_vdb(&self, py: Python<'_>, path: PathBuf, compression: &str) -> PyResult<()> {
+        let compression = match compression {
+            "blosc" => openvdb_sys::Compression::Blosc,
+            "zip" => openvdb_sys::Compression::Zip,
+            "none" => openvdb_sys::Compression::None,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "compression = \"{other}\"; expected \"blosc\", \"zip\" or \"none\""
+                )))
+            }
+        };
+        let opts = WriteOptions { compression, progress: false };
+        py.detach(|| vdbio::write_vdb(&self.h, &path, &opts)).map(|_| ()).map_err(err)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "<amrcast.Hierarchy from {}: {} levels, {} cells, fields {}>",
+            self.h.source,
+            self.h.levels.len(),
+            self.h.total_cells(),
+            self.h.field_names().join(", ")
+        )
+    }
+}
+
+/// Builds a hierarchy box by box (what `from_yt` uses): the domain, ratios
+/// and fields first, then `add` per box, then `finish` (which validates).
+#[pyclass(module = "amrcast")]
+struct HierarchyBuilder {
+    h: Option<Hierarchy>,
+}
+
+#[pymethods]
+impl HierarchyBuilder {
+    #[new]
+    fn new(
+        domain_left: [f64; 3],
+        domain_right: [f64; 3],
+        domain_dims: [i64; 3],
+        ratios: Vec<i64>,
+        fields: Vec<(String, String)>,
+        length_unit: String,
+        source: String,
+    ) -> Self {
+        let levels = ratios.iter().map(|&ratio| Level { ratio, boxes: Vec::new() }).collect();
+        let fields = fields
+            .into_iter()
+            .map(|(name, units)| Field { info: FieldInfo { name, units }, levels: vec![Vec::new(); ratios.len()] })
+            .collect();
+        let h = Hierarchy { domain_left, domain_right, domain_dims, length_unit, levels, fields, source };
+        HierarchyBuilder { h: Some(h) }
+    }
+
+    /// Adds box `lo .. lo + dims` to `level` with one array per field (in
+    /// the builder's field order), each of shape `dims` indexed `[x, y, z]`,
+    /// float64 or float32 in any memory layout: values are rounded to
+    /// float32 straight from the array (no float64 copy is made).
+    fn add(&mut self, level: usize, lo: [i64; 3], dims: [i64; 3], arrays: Vec<Bound<'_, PyAny>>) -> PyResult<()> {
+        let h = self.h.as_mut().ok_or_else(|| PyValueError::new_err("the builder has finished"))?;
+        let n = h.levels.len();
+        if level >= n {
+            return Err(PyValueError::new_err(format!("level {level}: the builder has levels 0..{}", n - 1)));
+        }
+        if arrays.len() != h.fields.len() {
+            return Err(PyValueError::new_err(format!(
+                "{} arrays for {} fields ({})",
+                arrays.len(),
+                h.fields.len(),
+                h.field_names().join(", ")
+            )));
+        }
+        let index = h.levels[level].boxes.len();
+        let mut values = Vec::with_capacity(arrays.len());
+        for (f, a) in h.fields.iter().zip(&arrays) {
+            let v = to_f32(a, dims).map_err(|m| {
+                PyValueError::new_err(format!("field \"{}\" level {level} box {index} at {lo:?}: {m}", f.info.name))
+            })?;
+            values.push(v);
+        }
+        h.levels[level].boxes.push(IndexBox::new(lo, dims));
+        for (f, v) in h.fields.iter_mut().zip(values) {
+            f.levels[level].push(v);
+        }
+        Ok(())
+    }
+
+    /// The hierarchy, checked (boxes inside the domain, no overlaps, nested
+    /// levels, one value per cell).
+    fn finish(&mut self) -> PyResult<PyHierarchy> {
+        let h = self.h.take().ok_or_else(|| PyValueError::new_err("the builder has finished"))?;
+        h.validate().map_err(|e| AmrcastError::new_err(format!("{}: {e}", h.source)))?;
+        Ok(PyHierarchy { h })
+    }
+}
+
+/// Float32 values of a float64 or float32 array of shape `dims`, in C order.
+fn to_f32(a: &Bound<'_, PyAny>, dims: [i64; 3]) -> Result<Vec<f32>, String> {
+    let want: Vec<usize> = dims.iter().map(|&d| d.max(0) as usize).collect();
+    let check = |shape: &[usize]| {
+        if shape != want.as_slice() {
+            Err(format!("array of shape {shape:?}, expected {want:?} (the box's dimensions, [x, y, z])"))
+        } else {
+            Ok(())
+        }
+    };
+    if let Ok(arr) = a.extract::<PyReadonlyArrayDyn<'_, f64>>() {
+        check(arr.shape())?;
+        return Ok(match arr.as_slice() {
+            Ok(s) => s.iter().map(|&v| v as f32).collect(),
+            Err(_) => arr.as_array().iter().map(|&v| v as f32).collect(),
+        });
+    }
+    if let Ok(arr) = a.extract::<PyReadonlyArrayDyn<'_, f32>>() {
+        check(arr.shape())?;
+        return Ok(arr.as_array().iter().copied().collect());
+    }
+    Err(format!(
+        "expected a float64 or float32 numpy array, got {}",
+        a.get_type().name().map_or("?".into(), |n| n.to_string())
+    ))
+}
+
+/// A scene (the TOML/JSON schema of `amrcast render`).
+#[pyclass(name = "Scene", module = "amrcast", frozen)]
+struct PyScene {
+    scene: Scene,
+}
+
+/// One view of a frame as a dict: "rgba" (height, width, 4) and one
+/// (height, width) array per AOV layer, all float32, row 0 at the top.
+fn view_dict<'py>(py: Python<'py>, img: &Image) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let flat: Vec<f32> = img.rgba.iter().flatten().copied().collect();
+    d.set_item("rgba", PyArray1::from_vec(py, flat).reshape([img.height, img.width, 4])?)?;
+    for a in &img.aovs {
+        d.set_item(&a.layer, PyArray1::from_slice(py, &a.values).reshape([img.height, img.width])?)?;
+    }
+    Ok(d)
+}
+
+fn frame_dict<'py>(py: Python<'py>, f: &Frame, frame: i64) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let views = PyDict::new(py);
+    for (label, img) in &f.views {
+        views.set_item(if label.is_empty() { "mono" } else { label.as_str() }, view_dict(py, img)?)?;
+    }
+    d.set_item("views", views)?;
+    d.set_item("scale", f.scale)?;
+    d.set_item("frame", frame)?;
+    let s = &f.stats;
+    let stats = PyDict::new(py);
+    for (k, v) in [
+        ("luminance_max", s.luminance_max),
+        ("luminance_mean", s.luminance_mean),
+        ("luminance_p50", s.luminance_p50),
+        ("luminance_p99", s.luminance_p99),
+        ("luminance_p999", s.luminance_p999),
+        ("alpha_p50", s.alpha_p50),
+        ("alpha_p99", s.alpha_p99),
+        ("reference", s.reference),
+    ] {
+        stats.set_item(k, v)?;
+    }
+    d.set_item("stats", stats)?;
+    Ok(d)
+}
+
+#[pymethods]
+impl PyScene {
+    /// Reads a scene file (TOML, or JSON when the name ends in .json), with
+    /// the CLI's checks and messages.
+    #[staticmethod]
+    fn load(path: PathBuf) -> PyResult<Self> {
+        Ok(PyScene { scene: Scene::load(&path).map_err(err)? })
+    }
+
+    /// Parses scene text as if read from `path` (which names it in
+    /// messages, decides TOML or JSON by its extension, and anchors the
+    /// scene's relative paths).
+    #[staticmethod]
+    fn parse(text: &str, path: PathBuf) -> PyResult<Self> {
+        Ok(PyScene { scene: Scene::parse(text, &path).map_err(err)? })
+    }
+
+    #[getter]
+    fn path(&self) -> PathBuf {
+        self.scene.path.clone()
+    }
+
+    /// The camera each output renders, in order.
+    #[getter]
+    fn outputs(&self) -> Vec<String> {
+        self.scene.file.output.iter().map(|o| o.camera.clone()).collect()
+    }
+
+    /// The frames of output `output`.
+    #[pyo3(signature = (output=0))]
+    fn frames(&self, output: usize) -> PyResult<Vec<i64>> {
+        if output >= self.scene.file.output.len() {
+            return Err(PyValueError::new_err(format!("no output {output}")));
+        }
+        self.scene.output_frames(output).map_err(err)
+    }
+
+    /// Renders one frame of one output into numpy arrays (see
+    /// `amrcast.Frame`); `volume` (a Hierarchy) replaces the scene's
+    /// `[volume] file`.
+    #[pyo3(signature = (output=0, frame=None, volume=None))]
+    fn render_frame<'py>(
+        &self,
+        py: Python<'py>,
+        output: usize,
+        frame: Option<i64>,
+        volume: Option<Bound<'py, PyHierarchy>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let h = volume.as_ref().map(|v| v.get());
+        let scene = &self.scene;
+        let frame = match frame {
+            Some(f) => f,
+            None => *self.frames(output)?.first().unwrap_or(&1),
+        };
+        let f = interruptible(py, || {
+            let mut r = renderer(h.map(|p| &p.h));
+            render_frame(scene, output, Some(frame), r.as_mut())
+        })?;
+        frame_dict(py, &f, frame)
+    }
+
+    /// Renders the scene's outputs to their files as `amrcast render` does
+    /// (resume, shards, sidecars); returns the paths (rendered, skipped).
+    #[pyo3(signature = (frames=None, shard=None, force=false, memory=None, quiet=true, volume=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn render_sequence<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Option<String>,
+        shard: Option<(usize, usize)>,
+        force: bool,
+        memory: Option<String>,
+        quiet: bool,
+        volume: Option<Bound<'py, PyHierarchy>>,
+    ) -> PyResult<(Vec<PathBuf>, Vec<PathBuf>)> {
+        let frames = frames.map(|f| parse_frames(&f)).transpose().map_err(err)?;
+        if let Some((i, n)) = shard {
+            if n == 0 || i >= n {
+                return Err(PyValueError::new_err(format!("shard = ({i}, {n}); expected (I, N) with 0 <= I < N")));
+            }
+        }
+        let memory = memory.map(|m| parse_bytes(&m)).transpose().map_err(err)?;
+        let opts = RunOptions { frames, shard, force, quiet, memory };
+        let h = volume.as_ref().map(|v| v.get());
+        let scene = &self.scene;
+        let s = interruptible(py, || {
+            let mut r = renderer(h.map(|p| &p.h));
+            run_with(scene, &opts, r.as_mut())
+        })?;
+        Ok((s.rendered, s.skipped))
+    }
+
+    fn __repr__(&self) -> String {
+        format!("<amrcast.Scene {}>", self.scene.path.display())
+    }
+}
+
+fn renderer(h: Option<&Hierarchy>) -> Box<dyn ViewRenderer + '_> {
+    match h {
+        Some(h) => Box::new(InMemory::new(h)),
+        None => Box::<Serial>::default(),
+    }
+}
+
+/// The names of every field `input` offers (without reading the data where
+/// the format allows), as `(name, units)`.
+#[pyfunction]
+fn input_fields(input: PathBuf) -> PyResult<Vec<(String, String)>> {
+    let fields = amrcast::source::fields(&input.to_string_lossy()).map_err(err)?;
+    Ok(fields.into_iter().map(|f| (f.name, f.units)).collect())
+}
+
+/// The display transform of `amrcast preview` (docs/compositing.md): RGB
+/// over black times `scale * 2**exposure`, sRGB-encoded, clamped and
+/// quantised to 8 bits; `rgba` is (height, width, 4) float32, premultiplied.
+#[pyfunction]
+#[pyo3(signature = (rgba, scale=1.0, exposure=0.0))]
+fn display<'py>(
+    py: Python<'py>,
+    rgba: PyReadonlyArrayDyn<'py, f32>,
+    scale: f32,
+    exposure: f32,
+) -> PyResult<Bound<'py, numpy::PyArray3<u8>>> {
+    use amrcast::output::display::{encode, exposure_scale, quantize_u8};
+    let shape = rgba.shape().to_vec();
+    if shape.len() != 3 || shape[2] != 4 {
+        return Err(PyValueError::new_err(format!("rgba of shape {shape:?}; expected (height, width, 4)")));
+    }
+    let s = exposure_scale(scale, exposure);
+    let a = rgba.as_array();
+    let out: Vec<u8> = a
+        .outer_iter()
+        .flat_map(|row| {
+            row.outer_iter().flat_map(|p| (0..3).map(move |c| quantize_u8(encode(p[c] * s)))).collect::<Vec<_>>()
+        })
+        .collect();
+    PyArray1::from_vec(py, out).reshape([shape[0], shape[1], 3])
+}
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyHierarchy>()?;
+    m.add_class::<HierarchyBuilder>()?;
+    m.add_class::<PyScene>()?;
+    m.add_function(wrap_pyfunction!(input_fields, m)?)?;
+    m.add_function(wrap_pyfunction!(display, m)?)?;
+    m.add("AmrcastError", m.py().get_type::<AmrcastError>())?;
+    Ok(())
+}
