@@ -285,9 +285,10 @@ fn to_f32(a: &Bound<'_, PyAny>, dims: [i64; 3]) -> Result<Vec<f32>, String> {
     };
     if let Ok(arr) = a.extract::<PyReadonlyArrayDyn<'_, f64>>() {
         check(arr.shape())?;
-        return Ok(match arr.as_slice() {
-            Ok(s) => s.iter().map(|&v| v as f32).collect(),
-            Err(_) => arr.as_array().iter().map(|&v| v as f32).collect(),
+        // as_slice also accepts Fortran order, whose memory order is not [x, y, z].
+        return Ok(match arr.as_slice().ok().filter(|_| arr.is_c_contiguous()) {
+            Some(s) => s.iter().map(|&v| v as f32).collect(),
+            None => arr.as_array().iter().map(|&v| v as f32).collect(),
         });
     }
     if let Ok(arr) = a.extract::<PyReadonlyArrayDyn<'_, f32>>() {
@@ -484,6 +485,13 @@ fn display<'py>(
     PyArray1::from_vec(py, out).reshape([shape[0], shape[1], 3])
 }
 
+/// Test helper: writes `h` as an AMReX plotfile with the library's writer
+/// (the Python tests read it back through yt and natively).
+#[pyfunction]
+fn _write_plotfile(h: &Bound<'_, PyHierarchy>, dir: PathBuf) -> PyResult<()> {
+    amrcast::amr::plotfile::write_plotfile(&h.get().h, &dir).map_err(err)
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyHierarchy>()?;
@@ -491,6 +499,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyScene>()?;
     m.add_function(wrap_pyfunction!(input_fields, m)?)?;
     m.add_function(wrap_pyfunction!(display, m)?)?;
+    m.add_function(wrap_pyfunction!(_write_plotfile, m)?)?;
     m.add("AmrcastError", m.py().get_type::<AmrcastError>())?;
     Ok(())
 }

@@ -1,0 +1,142 @@
+"""amrcast.from_yt against amrcast's native readers and the data yt was given."""
+
+import numpy as np
+import pytest
+import yt
+from yt.utilities.grid_data_format.writer import write_to_gdf
+
+import amrcast
+from conftest import assert_same_hierarchy, inspect_vdb, run_cli
+
+yt.set_log_level(40)
+
+
+def test_load_amr_grids_matches_the_input_arrays(stream_ds):
+    import make_gdf
+
+    h = amrcast.from_yt(stream_ds)
+    assert h.ratios == [1, 2, 2]
+    assert h.domain_dims == list(make_gdf.DOMAIN_DIMS)
+    np.testing.assert_array_equal(h.domain_left, make_gdf.DOMAIN_LEFT)
+    assert sorted(h.fields) == ["density", "temperature"]
+    want = {(lv, tuple(lo), tuple(d)) for lv, lo, d in make_gdf.PATCHES}
+    got = {(lv, tuple(lo), tuple(d)) for lv, boxes in enumerate(h.boxes) for lo, d in boxes}
+    assert got == want
+    # Values: yt's arrays rounded to float32, and nothing else.
+    by_lo = {(int(g.Level), tuple(int(v) for v in g.get_global_startindex())): g for g in stream_ds.index.grids}
+    for lv, boxes in enumerate(h.boxes):
+        for i, (lo, d) in enumerate(boxes):
+            g = by_lo[(lv, tuple(lo))]
+            ref = np.asarray(g[("stream", "density")], dtype=np.float64).astype(np.float32)
+            assert np.array_equal(h.values("density", lv, i), ref)
+
+
+def test_gdf_through_yt_equals_the_native_reader(stream_ds, tmp_path):
+    gdf = tmp_path / "amr.gdf"
+    write_to_gdf(stream_ds, str(gdf), overwrite=True)
+    native = amrcast.load(gdf)
+    via_yt = amrcast.from_yt(yt.load(str(gdf)))
+    assert_same_hierarchy(via_yt, native)
+    assert via_yt.units["density"] == native.units["density"]
+    # And the stream dataset itself gives the same as its GDF.
+    assert_same_hierarchy(amrcast.from_yt(stream_ds), native)
+
+
+def test_ratio_4_and_max_level_and_fields(tmp_path):
+    rng = np.random.default_rng(4)
+    grids = [
+        dict(left_edge=[0.0] * 3, right_edge=[1.0] * 3, level=0, dimensions=[6, 6, 6]),
+        # ratio 4: level-1 index space is 24^3; an odd-sized patch at offset (4, 8, 12) on the upper z face
+        dict(left_edge=[4 / 24, 8 / 24, 12 / 24], right_edge=[13 / 24, 13 / 24, 1.0], level=1, dimensions=[9, 5, 12]),
+        dict(left_edge=[0.0, 0.0, 0.0], right_edge=[8 / 24, 4 / 24, 4 / 24], level=1, dimensions=[8, 4, 4]),
+    ]
+    for g in grids:
+        g["density"] = rng.uniform(0.1, 10.0, size=g["dimensions"])
+        g["pressure"] = rng.uniform(0.1, 10.0, size=g["dimensions"])
+    ds = yt.load_amr_grids(grids, [6, 6, 6], refine_by=4)
+    h = amrcast.from_yt(ds, fields=["density"])
+    assert h.ratios == [1, 4] and h.fields == ["density"]
+    assert sorted(map(tuple, (lo for lo, _ in h.boxes[1]))) == [(0, 0, 0), (4, 8, 12)]
+    gdf = tmp_path / "r4.gdf"
+    write_to_gdf(ds, str(gdf), overwrite=True)
+    assert_same_hierarchy(h, amrcast.load(gdf, fields=["density"]))
+    h0 = amrcast.from_yt(ds, fields=("stream", "pressure"), max_level=0)
+    assert h0.ratios == [1] and h0.fields == ["pressure"] and h0.total_cells == 216
+
+
+def test_fake_amr_ds_equals_its_gdf(tmp_path):
+    from yt.testing import fake_amr_ds
+
+    ds = fake_amr_ds(fields=["Density"], units=["g/cm**3"])
+    h = amrcast.from_yt(ds)
+    assert len(h.ratios) > 1
+    gdf = tmp_path / "fake.gdf"
+    write_to_gdf(ds, str(gdf), overwrite=True)
+    assert_same_hierarchy(h, amrcast.load(gdf))
+
+
+def test_plotfile_through_yt_equals_the_native_reader(tmp_path):
+    # A plotfile from the library's writer (AMReX's WriteMultiLevelPlotfile
+    # layout); yt reads it with its own boxlib frontend.
+    src = amrcast.load("synthetic:gauss:16")
+    plt = tmp_path / "plt00000"
+    amrcast._native._write_plotfile(src, str(plt))
+    native = amrcast.load(plt)
+    via_yt = amrcast.from_yt(yt.load(str(plt)))
+    assert_same_hierarchy(via_yt, native)
+    assert via_yt.ratios == [1, 2, 2]
+
+
+def test_vdb_from_python_equals_convert(stream_ds, tmp_path):
+    gdf = tmp_path / "amr.gdf"
+    write_to_gdf(stream_ds, str(gdf), overwrite=True)
+    py_vdb, cli_vdb = tmp_path / "py.vdb", tmp_path / "cli.vdb"
+    amrcast.from_yt(yt.load(str(gdf))).write_vdb(py_vdb)
+    run_cli("convert", gdf, "-o", cli_vdb, "--quiet")
+    a, b = inspect_vdb(py_vdb), inspect_vdb(cli_vdb)
+    assert [g["name"] for g in a["grids"]] == [g["name"] for g in b["grids"]]
+    assert len(a["grids"]) == 2 * 3
+    for ga, gb in zip(a["grids"], b["grids"]):
+        # Grid for grid: transform, extent, metadata, every box's values.
+        assert ga == gb, ga["name"]
+    ma, mb = dict(a["file_metadata"]), dict(b["file_metadata"])
+    import json
+
+    ra, rb = json.loads(ma.pop("amrcast_hierarchy")), json.loads(mb.pop("amrcast_hierarchy"))
+    assert ra.pop("source") == "yt:grid_data_format" and rb.pop("source") == "gdf"
+    assert ra == rb
+    assert ma.pop("amr_source") == "yt:grid_data_format" and mb.pop("amr_source") == "gdf"
+    assert ma == mb
+
+
+def test_refusals():
+    from yt.testing import fake_amr_ds, fake_octree_ds, fake_particle_ds
+
+    with pytest.raises(ValueError, match=r"particle dataset.*Supported: yt's grid frontends: Enzo"):
+        amrcast.from_yt(fake_particle_ds())
+    with pytest.raises(ValueError, match=r"octree dataset.*Supported: yt's grid frontends"):
+        amrcast.from_yt(fake_octree_ds())
+    ds = fake_amr_ds(fields=["Density", "Temperature"], units=["g/cm**3", "K"])
+    with pytest.raises(ValueError, match=r'no field "pressure" \(available: Density, Temperature\)'):
+        amrcast.from_yt(ds, fields=["pressure"])
+    with pytest.raises(TypeError, match=r"expected a yt dataset.*got numpy.ndarray"):
+        amrcast.from_yt(np.zeros((4, 4, 4)))
+    with pytest.raises(TypeError, match=r"a yt data object: pass its dataset, obj.ds"):
+        amrcast.from_yt(ds.all_data())
+
+
+def test_bad_arrays_and_bad_hierarchies_are_refused():
+    b = amrcast.HierarchyBuilder([0.0] * 3, [1.0] * 3, [4, 4, 4], [1, 2], [("a", "")], "code_length", "test")
+    with pytest.raises(ValueError, match=r"field \"a\" level 0 box 0 at \[0, 0, 0\]: array of shape \[4, 4, 3\]"):
+        b.add(0, [0, 0, 0], [4, 4, 4], [np.zeros((4, 4, 3))])
+    b.add(0, [0, 0, 0], [4, 4, 4], [np.zeros((4, 4, 4))])
+    b.add(1, [6, 6, 6], [4, 4, 4], [np.zeros((4, 4, 4), dtype=np.float32)])  # sticks out of the domain
+    with pytest.raises(amrcast.AmrcastError, match=r"level 1 box 0 \[6\.\.9, 6\.\.9, 6\.\.9\] lies outside"):
+        b.finish()
+
+
+def test_non_contiguous_arrays_keep_their_logical_order():
+    a = np.arange(2 * 3 * 4, dtype=np.float64).reshape(4, 3, 2).transpose(2, 1, 0)  # F-ordered view
+    b = amrcast.HierarchyBuilder([0.0] * 3, [1.0] * 3, [2, 3, 4], [1], [("a", "")], "code_length", "test")
+    b.add(0, [0, 0, 0], [2, 3, 4], [a])
+    assert np.array_equal(b.finish().values("a", 0, 0), a.astype(np.float32))
