@@ -1,0 +1,235 @@
+"""Scenes from Python against the CLI's EXR files, pixel for pixel."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import OpenEXR
+import pytest
+
+import amrcast
+from conftest import ROOT, run_cli
+
+SCENE = """
+[volume]
+file = "gauss.vdb"
+field = "density"
+
+[transfer]
+scale = "log"
+range = [-3.0, 3.0]
+layers = [
+  { center = -1.0, width = 0.3, colormap = "inferno", emission = 2.0, absorption = 0.5 },
+  { center = 1.0, width = 0.3, colormap = "inferno", emission = 20.0, absorption = 4.0 },
+]
+
+[camera.main]
+type = "Camera"
+lens = "planar"
+position = [0.5, 0.5, 2.0]
+focus = [0.5, 0.5, 0.5]
+up = [0.0, 1.0, 0.0]
+width = [1.0, 1.0, 2.0]
+resolution = [40, 30]
+
+[camera.persp]
+type = "Camera"
+lens = "perspective"
+position = [1.6, 1.2, 2.2]
+focus = [0.5, 0.5, 0.5]
+fov = 35.0
+resolution = [36, 24]
+
+[camera.eyes]
+type = "StereoPair"
+camera = "persp"
+interocular = 0.02
+
+[[output]]
+camera = "main"
+path = "out/main.exr"
+pixel = "float"
+aovs = ["depth", "optical_depth", "transmittance"]
+normalization = "frame"
+apply_normalization = true
+
+[[output]]
+camera = "eyes"
+path = "out/eyes.exr"
+pixel = "float"
+aovs = ["depth"]
+normalization = "none"
+"""
+
+
+@pytest.fixture(scope="module")
+def shot(tmp_path_factory):
+    """A scene dir with gauss.vdb (amrcast convert) and the CLI's frames."""
+    d = tmp_path_factory.mktemp("shot")
+    run_cli("convert", "synthetic:gauss:16", "-o", d / "gauss.vdb", "--quiet")
+    (d / "scene.toml").write_text(SCENE)
+    run_cli("render", d / "scene.toml", "--quiet")
+    return d
+
+
+def exr_channels(path):
+    f = OpenEXR.File(str(path), separate_channels=True)
+    return {n: np.asarray(c.pixels) for n, c in f.parts[0].channels.items()}, f.header()
+
+
+def bits(a):
+    return np.ascontiguousarray(a, dtype=np.float32).view(np.uint32)
+
+
+def assert_view_equals_exr(view, ch, prefix="", aov_view=""):
+    rgba = view["rgba"]
+    assert rgba.dtype == np.float32 and rgba.shape[2] == 4
+    for c, name in enumerate("RGBA"):
+        assert np.array_equal(bits(rgba[:, :, c]), bits(ch[prefix + name])), prefix + name
+    for layer, chan in [("depth", "Z"), ("optical_depth", "Y"), ("transmittance", "Y")]:
+        if layer in view:
+            key = f"{layer}.{aov_view}{chan}"
+            assert view[layer].shape == rgba.shape[:2]
+            assert np.array_equal(bits(view[layer]), bits(ch[key])), key
+
+
+def test_mono_frame_and_aovs_equal_the_cli_exr(shot):
+    scene = amrcast.Scene(shot / "scene.toml")
+    assert scene.outputs == ["main", "eyes"]
+    f = scene.render(0)
+    assert not f.stereo and list(f.views) == ["mono"]
+    assert f.rgba.shape == (30, 40, 4)
+    assert set(f["mono"]) == {"rgba", "depth", "optical_depth", "transmittance"}
+    ch, header = exr_channels(shot / "out" / "main.exr")
+    assert_view_equals_exr(f["mono"], ch)
+    # Frame normalisation applied, and the scale recorded as the CLI does.
+    assert f.scale == pytest.approx(float(np.ravel(header["amrcast.normalization.scale"])[0]), rel=0, abs=0)
+    assert f.scale != 1.0
+    # Not a blank image: the test would pass on two empty frames otherwise.
+    assert f.rgba[..., 3].max() > 0.1
+    # Row 0 is the top: the planar camera has +y up, and the Gaussian is centred,
+    # so compare with the EXR's first scan line explicitly.
+    assert np.array_equal(bits(f.rgba[0, :, 3]), bits(ch["A"][0]))
+
+
+def test_stereo_returns_both_eyes_equal_to_the_cli(shot):
+    f = amrcast.Scene(shot / "scene.toml").render(1)
+    assert f.stereo and list(f.views) == ["left", "right"]
+    ch, header = exr_channels(shot / "out" / "eyes.exr")
+    assert_view_equals_exr(f["left"], ch, "", "left.")
+    assert_view_equals_exr(f["right"], ch, "right.", "right.")
+    assert not np.array_equal(f["left"]["rgba"], f["right"]["rgba"])
+
+
+def test_in_memory_volume_and_dict_scene_render_the_same(shot):
+    import tomllib
+
+    ref = amrcast.Scene(shot / "scene.toml").render(0)
+    spec = tomllib.loads(SCENE)
+    # From a dict: relative paths from base_dir.
+    d = amrcast.Scene(spec, base_dir=shot).render(0)
+    assert np.array_equal(bits(d.rgba), bits(ref.rgba))
+    # An in-memory hierarchy instead of [volume] file (here: never read).
+    spec["volume"]["file"] = "does-not-exist.vdb"
+    h = amrcast.load(shot / "gauss.vdb")
+    m = amrcast.Scene(spec).render(0, volume=h)
+    assert np.array_equal(bits(m.rgba), bits(ref.rgba))
+    assert np.array_equal(bits(m["mono"]["depth"]), bits(ref["mono"]["depth"]))
+
+
+def test_sequence_writes_the_cli_files(shot, tmp_path):
+    shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
+    (tmp_path / "scene.toml").write_text(SCENE)
+    rendered, skipped = amrcast.Scene(tmp_path / "scene.toml").render_sequence()
+    assert sorted(os.path.basename(p) for p in rendered) == ["eyes.exr", "main.exr"] and skipped == []
+    for name in ["main.exr", "eyes.exr"]:
+        a, ha = exr_channels(tmp_path / "out" / name)
+        b, hb = exr_channels(shot / "out" / name)
+        assert sorted(a) == sorted(b)
+        for k in a:
+            assert np.array_equal(bits(a[k]), bits(b[k])), (name, k)
+        assert str(ha) == str(hb)
+    side = "main.normalization.json"
+    assert (tmp_path / "out" / side).read_text() == (shot / "out" / side).read_text()
+    # Resume: complete frames are skipped, as the CLI does.
+    rendered, skipped = amrcast.Scene(tmp_path / "scene.toml").render_sequence()
+    assert rendered == [] and len(skipped) == 2
+
+
+def test_errors_carry_the_cli_messages(shot, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SCENE.replace("focus = [0.5, 0.5, 0.5]\nup", "focsu = [0.5, 0.5, 0.5]\nup", 1))
+    r = subprocess.run([str(ROOT / "target" / "debug" / "amrcast"), "render", str(bad)], capture_output=True, text=True)
+    assert r.returncode != 0
+    with pytest.raises(amrcast.AmrcastError) as e:
+        amrcast.Scene(bad)
+    assert r.stderr.strip() == f"amrcast: error: {e.value}"
+    assert "line 18, column 1" in str(e.value) and "focsu" in str(e.value)
+    # Dicts get the same checks.
+    import tomllib
+
+    spec = tomllib.loads(SCENE)
+    spec["output"][0]["camera"] = "nope"
+    with pytest.raises(amrcast.AmrcastError, match=r'output 1 names camera "nope", but the scene defines only: eyes, main, persp'):
+        amrcast.Scene(spec)
+    # A field the in-memory volume lacks.
+    with pytest.raises(amrcast.AmrcastError, match=r'field = "density": the hierarchy has no such field \(available: a\)'):
+        b = amrcast.HierarchyBuilder([0.0] * 3, [1.0] * 3, [2, 2, 2], [1], [("a", "")], "code_length", "t")
+        b.add(0, [0, 0, 0], [2, 2, 2], [np.ones((2, 2, 2))])
+        amrcast.Scene(shot / "scene.toml").render(0, volume=b.finish())
+
+
+def test_display_is_the_preview_transform():
+    rgba = np.zeros((1, 3, 4), dtype=np.float32)
+    rgba[0, :, :3] = [[0.0, 0.0, 0.0], [0.0031308, 0.5, 1.0], [2.0, 0.18, 1e-4]]
+    out = amrcast.display(rgba)
+    assert out.dtype == np.uint8 and out.shape == (1, 3, 3)
+    # sRGB OETF: 0.5 -> 0.7354 -> 188; 0.18 -> 0.4614 -> 118; 1e-4 -> 0.001292 -> 0
+    assert out[0].tolist() == [[0, 0, 0], [10, 188, 255], [255, 118, 0]]
+    assert amrcast.display(rgba, exposure=1.0)[0, 1, 1] == 255  # 0.5 * 2 = 1
+
+
+def test_ctrl_c_raises_keyboard_interrupt_and_keeps_complete_frames(shot, tmp_path):
+    # A long sequence: frames 1-400 of a camera at 256^2 px.
+    shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
+    long = SCENE.split("[[output]]")[0].replace("resolution = [40, 30]", "resolution = [256, 256]")
+    long += '[[output]]\ncamera = "main"\npath = "seq/f.####.exr"\nframes = "1-400"\nnormalization = "none"\n'
+    (tmp_path / "long.toml").write_text(long)
+    script = textwrap.dedent(
+        f"""
+        import sys, time, amrcast
+        s = amrcast.Scene({str(tmp_path / "long.toml")!r})
+        print("start", flush=True)
+        t = time.time()
+        try:
+            s.render_sequence()
+            print("finished")
+        except KeyboardInterrupt as e:
+            print("interrupted after", round(time.time() - t, 2), "|", e, flush=True)
+        """
+    )
+    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "start"
+    seq = tmp_path / "seq"
+    deadline = time.time() + 120
+    while not (seq.exists() and any(n.endswith(".exr") for n in os.listdir(seq))):
+        assert time.time() < deadline and p.poll() is None, "no frame written"
+        time.sleep(0.05)
+    t0 = time.time()
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    stopped = time.time() - t0
+    assert "interrupted after" in out, (out, err)
+    assert "frames completed" in out and "Resume with" in out
+    assert p.returncode == 0 and stopped < 10
+    frames = sorted(n for n in os.listdir(seq))
+    assert 1 <= len(frames) < 400
+    # Complete frames only: every file a readable EXR under its frame name, no temporaries.
+    for n in frames:
+        assert n.startswith("f.") and n.endswith(".exr"), n
+        exr_channels(seq / n)
