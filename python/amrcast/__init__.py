@@ -196,7 +196,8 @@ class Frame:
         #: The normalisation scale the EXR header records (None for sequence
         #: normalisation not applied: it needs the whole sequence).
         self.scale = d["scale"]
-        self.stats = d["stats"]
+        #: The frame statistics the EXR header records (amrcast.stats.*).
+        self.stats = json.loads(d["stats"])
         self.frame = d["frame"]
 
     @property

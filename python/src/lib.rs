@@ -5,7 +5,7 @@
 //! `amrcast/__init__.py`; docs/python.md is the user's reference.
 
 use std::path::PathBuf;
-use std::sync::mpsc;
+use std::sync::{mpsc, Arc};
 use std::time::Duration;
 
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
@@ -15,9 +15,9 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use amrcast::amr::{Field, FieldInfo, Hierarchy, IndexBox, Level, Selection};
-use amrcast::app::frame::{render_frame, Frame, InMemory};
+use amrcast::app::frame::{render_frame, Frame};
 use amrcast::app::interrupt;
-use amrcast::app::sequence::{parse_bytes, run_with, RunOptions, Serial, ViewRenderer};
+use amrcast::app::sequence::{parse_bytes, run_with, RunOptions, Serial};
 use amrcast::output::Image;
 use amrcast::scene::{parse_frames, Scene};
 use amrcast::vdbio::{self, WriteOptions};
@@ -37,9 +37,14 @@ fn interruptible<T: Send>(py: Python<'_>, f: impl FnOnce() -> anyhow::Result<T> 
     interrupt::clear();
     std::thread::scope(|s| {
         let (tx, mut rx) = mpsc::channel();
-        let worker = s.spawn(move || {
-            let _ = tx.send(f());
-        });
+        // The CLI's main-thread stack size, for the render's serial parts.
+        let worker = std::thread::Builder::new()
+            .name("amrcast-render".into())
+            .stack_size(8 << 20)
+            .spawn_scoped(s, move || {
+                let _ = tx.send(f());
+            })
+            .map_err(|e| AmrcastError::new_err(format!("cannot start the render thread: {e}")))?;
         loop {
             // (The receiver moves in and out: it is Send, not Sync.)
             let got;
@@ -80,7 +85,7 @@ fn interruptible<T: Send>(py: Python<'_>, f: impl FnOnce() -> anyhow::Result<T> 
 /// An AMR hierarchy: a domain, levels of boxes and float32 fields per box.
 #[pyclass(name = "Hierarchy", module = "amrcast", frozen)]
 struct PyHierarchy {
-    h: Hierarchy,
+    h: Arc<Hierarchy>,
 }
 
 fn selection(fields: Option<Vec<String>>, max_level: Option<usize>) -> Selection {
@@ -98,7 +103,7 @@ impl PyHierarchy {
         let input = input.to_string_lossy().into_owned();
         let sel = selection(fields, max_level);
         let h = py.detach(|| amrcast::source::load(&input, &sel)).map_err(err)?;
-        Ok(PyHierarchy { h })
+        Ok(PyHierarchy { h: Arc::new(h) })
     }
 
     #[getter]
@@ -269,7 +274,7 @@ impl HierarchyBuilder {
     fn finish(&mut self) -> PyResult<PyHierarchy> {
         let h = self.h.take().ok_or_else(|| PyValueError::new_err("the builder has finished"))?;
         h.validate().map_err(|e| AmrcastError::new_err(format!("{}: {e}", h.source)))?;
-        Ok(PyHierarchy { h })
+        Ok(PyHierarchy { h: Arc::new(h) })
     }
 }
 
@@ -328,20 +333,8 @@ fn frame_dict<'py>(py: Python<'py>, f: &Frame, frame: i64) -> PyResult<Bound<'py
     d.set_item("views", views)?;
     d.set_item("scale", f.scale)?;
     d.set_item("frame", frame)?;
-    let s = &f.stats;
-    let stats = PyDict::new(py);
-    for (k, v) in [
-        ("luminance_max", s.luminance_max),
-        ("luminance_mean", s.luminance_mean),
-        ("luminance_p50", s.luminance_p50),
-        ("luminance_p99", s.luminance_p99),
-        ("luminance_p999", s.luminance_p999),
-        ("alpha_p50", s.alpha_p50),
-        ("alpha_p99", s.alpha_p99),
-        ("reference", s.reference),
-    ] {
-        stats.set_item(k, v)?;
-    }
+    // FrameStats' fields by name, as JSON (amrcast/__init__.py parses it).
+    let stats = serde_json::to_string(&f.stats).map_err(|e| AmrcastError::new_err(e.to_string()))?;
     d.set_item("stats", stats)?;
     Ok(d)
 }
@@ -402,7 +395,7 @@ impl PyScene {
         };
         let f = interruptible(py, || {
             let mut r = renderer(h.map(|p| &p.h));
-            render_frame(scene, output, Some(frame), r.as_mut())
+            render_frame(scene, output, Some(frame), &mut r)
         })?;
         frame_dict(py, &f, frame)
     }
@@ -433,7 +426,7 @@ impl PyScene {
         let scene = &self.scene;
         let s = interruptible(py, || {
             let mut r = renderer(h.map(|p| &p.h));
-            run_with(scene, &opts, r.as_mut())
+            run_with(scene, &opts, &mut r)
         })?;
         Ok((s.rendered, s.skipped))
     }
@@ -443,11 +436,8 @@ impl PyScene {
     }
 }
 
-fn renderer(h: Option<&Hierarchy>) -> Box<dyn ViewRenderer + '_> {
-    match h {
-        Some(h) => Box::new(InMemory::new(h)),
-        None => Box::<Serial>::default(),
-    }
+fn renderer(h: Option<&Arc<Hierarchy>>) -> Serial {
+    h.map_or_else(Serial::default, |h| Serial::in_memory(h.clone()))
 }
 
 /// The names of every field `input` offers (without reading the data where

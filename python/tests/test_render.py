@@ -1,5 +1,6 @@
 """Scenes from Python against the CLI's EXR files, pixel for pixel."""
 
+import json
 import os
 import shutil
 import signal
@@ -15,56 +16,39 @@ import pytest
 import amrcast
 from conftest import ROOT, run_cli
 
-SCENE = """
-[volume]
-file = "gauss.vdb"
-field = "density"
 
-[transfer]
-scale = "log"
-range = [-3.0, 3.0]
-layers = [
-  { center = -1.0, width = 0.3, colormap = "inferno", emission = 2.0, absorption = 0.5 },
-  { center = 1.0, width = 0.3, colormap = "inferno", emission = 20.0, absorption = 4.0 },
-]
+def layer(center, emission, absorption):
+    return dict(center=center, width=0.3, colormap="inferno", emission=emission, absorption=absorption)
 
-[camera.main]
-type = "Camera"
-lens = "planar"
-position = [0.5, 0.5, 2.0]
-focus = [0.5, 0.5, 0.5]
-up = [0.0, 1.0, 0.0]
-width = [1.0, 1.0, 2.0]
-resolution = [40, 30]
 
-[camera.persp]
-type = "Camera"
-lens = "perspective"
-position = [1.6, 1.2, 2.2]
-focus = [0.5, 0.5, 0.5]
-fov = 35.0
-resolution = [36, 24]
+# The test scene (written as JSON, which the CLI reads too): a planar camera
+# with every AOV and frame normalisation applied, and a perspective stereo pair.
+SPEC = {
+    "volume": {"file": "gauss.vdb", "field": "density"},
+    "transfer": {"scale": "log", "range": [-3.0, 3.0], "layers": [layer(-1.0, 2.0, 0.5), layer(1.0, 20.0, 4.0)]},
+    "camera": {
+        "main": dict(type="Camera", lens="planar", position=[0.5, 0.5, 2.0], focus=[0.5] * 3, width=[1.0, 1.0, 2.0], resolution=[40, 30]),
+        "persp": dict(type="Camera", lens="perspective", position=[1.6, 1.2, 2.2], focus=[0.5] * 3, fov=35.0, resolution=[36, 24]),
+        "eyes": dict(type="StereoPair", camera="persp", interocular=0.02),
+    },
+    "output": [
+        dict(camera="main", path="out/main.exr", pixel="float", aovs=["depth", "optical_depth", "transmittance"],
+             normalization="frame", apply_normalization=True),
+        dict(camera="eyes", path="out/eyes.exr", pixel="float", aovs=["depth"], normalization="none"),
+    ],
+}
 
-[camera.eyes]
-type = "StereoPair"
-camera = "persp"
-interocular = 0.02
 
-[[output]]
-camera = "main"
-path = "out/main.exr"
-pixel = "float"
-aovs = ["depth", "optical_depth", "transmittance"]
-normalization = "frame"
-apply_normalization = true
+def spec(**change):
+    s = json.loads(json.dumps(SPEC))
+    for k, v in change.items():
+        s[k] = v
+    return s
 
-[[output]]
-camera = "eyes"
-path = "out/eyes.exr"
-pixel = "float"
-aovs = ["depth"]
-normalization = "none"
-"""
+
+def write_scene(d, s=SPEC, name="scene.json"):
+    (d / name).write_text(json.dumps(s, indent=1))
+    return d / name
 
 
 @pytest.fixture(scope="module")
@@ -72,8 +56,7 @@ def shot(tmp_path_factory):
     """A scene dir with gauss.vdb (amrcast convert) and the CLI's frames."""
     d = tmp_path_factory.mktemp("shot")
     run_cli("convert", "synthetic:gauss:16", "-o", d / "gauss.vdb", "--quiet")
-    (d / "scene.toml").write_text(SCENE)
-    run_cli("render", d / "scene.toml", "--quiet")
+    run_cli("render", write_scene(d), "--quiet")
     return d
 
 
@@ -99,7 +82,7 @@ def assert_view_equals_exr(view, ch, prefix="", aov_view=""):
 
 
 def test_mono_frame_and_aovs_equal_the_cli_exr(shot):
-    scene = amrcast.Scene(shot / "scene.toml")
+    scene = amrcast.Scene(shot / "scene.json")
     assert scene.outputs == ["main", "eyes"]
     f = scene.render(0)
     assert not f.stereo and list(f.views) == ["mono"]
@@ -118,7 +101,7 @@ def test_mono_frame_and_aovs_equal_the_cli_exr(shot):
 
 
 def test_stereo_returns_both_eyes_equal_to_the_cli(shot):
-    f = amrcast.Scene(shot / "scene.toml").render(1)
+    f = amrcast.Scene(shot / "scene.json").render(1)
     assert f.stereo and list(f.views) == ["left", "right"]
     ch, header = exr_channels(shot / "out" / "eyes.exr")
     assert_view_equals_exr(f["left"], ch, "", "left.")
@@ -127,25 +110,22 @@ def test_stereo_returns_both_eyes_equal_to_the_cli(shot):
 
 
 def test_in_memory_volume_and_dict_scene_render_the_same(shot):
-    import tomllib
-
-    ref = amrcast.Scene(shot / "scene.toml").render(0)
-    spec = tomllib.loads(SCENE)
+    ref = amrcast.Scene(shot / "scene.json").render(0)
+    s = spec()
     # From a dict: relative paths from base_dir.
-    d = amrcast.Scene(spec, base_dir=shot).render(0)
+    d = amrcast.Scene(s, base_dir=shot).render(0)
     assert np.array_equal(bits(d.rgba), bits(ref.rgba))
     # An in-memory hierarchy instead of [volume] file (here: never read).
-    spec["volume"]["file"] = "does-not-exist.vdb"
+    s["volume"]["file"] = "does-not-exist.vdb"
     h = amrcast.load(shot / "gauss.vdb")
-    m = amrcast.Scene(spec).render(0, volume=h)
+    m = amrcast.Scene(s).render(0, volume=h)
     assert np.array_equal(bits(m.rgba), bits(ref.rgba))
     assert np.array_equal(bits(m["mono"]["depth"]), bits(ref["mono"]["depth"]))
 
 
 def test_sequence_writes_the_cli_files(shot, tmp_path):
     shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
-    (tmp_path / "scene.toml").write_text(SCENE)
-    rendered, skipped = amrcast.Scene(tmp_path / "scene.toml").render_sequence()
+    rendered, skipped = amrcast.Scene(write_scene(tmp_path)).render_sequence()
     assert sorted(os.path.basename(p) for p in rendered) == ["eyes.exr", "main.exr"] and skipped == []
     for name in ["main.exr", "eyes.exr"]:
         a, ha = exr_channels(tmp_path / "out" / name)
@@ -157,31 +137,30 @@ def test_sequence_writes_the_cli_files(shot, tmp_path):
     side = "main.normalization.json"
     assert (tmp_path / "out" / side).read_text() == (shot / "out" / side).read_text()
     # Resume: complete frames are skipped, as the CLI does.
-    rendered, skipped = amrcast.Scene(tmp_path / "scene.toml").render_sequence()
+    rendered, skipped = amrcast.Scene(tmp_path / "scene.json").render_sequence()
     assert rendered == [] and len(skipped) == 2
 
 
 def test_errors_carry_the_cli_messages(shot, tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text(SCENE.replace("focus = [0.5, 0.5, 0.5]\nup", "focsu = [0.5, 0.5, 0.5]\nup", 1))
+    bad.write_text('[volume]\nfile = "gauss.vdb"\nfield = "density"\n[transfer]\nscale = "log"\nrange = [0.0, 1.0]\n'
+                   '[camera.main]\ntype = "Camera"\nfocsu = [0.5, 0.5, 0.5]\n')
     r = subprocess.run([str(ROOT / "target" / "debug" / "amrcast"), "render", str(bad)], capture_output=True, text=True)
     assert r.returncode != 0
     with pytest.raises(amrcast.AmrcastError) as e:
         amrcast.Scene(bad)
     assert r.stderr.strip() == f"amrcast: error: {e.value}"
-    assert "line 18, column 1" in str(e.value) and "focsu" in str(e.value)
+    assert "line 9, column 1" in str(e.value) and "focsu" in str(e.value)
     # Dicts get the same checks.
-    import tomllib
-
-    spec = tomllib.loads(SCENE)
-    spec["output"][0]["camera"] = "nope"
+    s = spec()
+    s["output"][0]["camera"] = "nope"
     with pytest.raises(amrcast.AmrcastError, match=r'output 1 names camera "nope", but the scene defines only: eyes, main, persp'):
-        amrcast.Scene(spec)
+        amrcast.Scene(s)
     # A field the in-memory volume lacks.
+    b = amrcast.HierarchyBuilder([0.0] * 3, [1.0] * 3, [2, 2, 2], [1], [("a", "")], "code_length", "t")
+    b.add(0, [0, 0, 0], [2, 2, 2], [np.ones((2, 2, 2))])
     with pytest.raises(amrcast.AmrcastError, match=r'field = "density": the hierarchy has no such field \(available: a\)'):
-        b = amrcast.HierarchyBuilder([0.0] * 3, [1.0] * 3, [2, 2, 2], [1], [("a", "")], "code_length", "t")
-        b.add(0, [0, 0, 0], [2, 2, 2], [np.ones((2, 2, 2))])
-        amrcast.Scene(shot / "scene.toml").render(0, volume=b.finish())
+        amrcast.Scene(shot / "scene.json").render(0, volume=b.finish())
 
 
 def test_display_is_the_preview_transform():
@@ -197,13 +176,13 @@ def test_display_is_the_preview_transform():
 def test_ctrl_c_raises_keyboard_interrupt_and_keeps_complete_frames(shot, tmp_path):
     # A long sequence: frames 1-400 of a camera at 256^2 px.
     shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
-    long = SCENE.split("[[output]]")[0].replace("resolution = [40, 30]", "resolution = [256, 256]")
-    long += '[[output]]\ncamera = "main"\npath = "seq/f.####.exr"\nframes = "1-400"\nnormalization = "none"\n'
-    (tmp_path / "long.toml").write_text(long)
+    s = spec(output=[dict(camera="main", path="seq/f.####.exr", frames="1-400", normalization="none")])
+    s["camera"]["main"]["resolution"] = [256, 256]
+    write_scene(tmp_path, s, "long.json")
     script = textwrap.dedent(
         f"""
         import sys, time, amrcast
-        s = amrcast.Scene({str(tmp_path / "long.toml")!r})
+        s = amrcast.Scene({str(tmp_path / "long.json")!r})
         print("start", flush=True)
         t = time.time()
         try:

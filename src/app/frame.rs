@@ -1,7 +1,8 @@
 //! One frame of one scene output rendered into images in memory, the same
 //! pixels `amrcast render` writes to that frame's EXR (the Python package and
-//! any library caller start here), and a [`ViewRenderer`] over a hierarchy
-//! already in memory instead of the scene's `[volume] file`.
+//! any library caller start here), and the volume of a scene opened from a
+//! hierarchy already in memory instead of its `[volume] file`
+//! ([`crate::app::sequence::Serial::in_memory`]).
 
 use anyhow::{bail, Context};
 
@@ -13,7 +14,7 @@ use crate::output::{Image, STEREO_VIEWS};
 use crate::render::bricks::BrickSource;
 use crate::render::integrate::{Integrator, DEFAULT_DEPTH_OPACITY};
 use crate::render::volume::VolumeOptions;
-use crate::render::{render_with, AovRequest, RenderStats, Volume};
+use crate::render::{AovRequest, RenderStats, Volume};
 use crate::scene::{AovKind, Bounds, OutputSpec, Scene, Shot};
 use crate::transfer::TransferFunction;
 
@@ -127,60 +128,31 @@ fn render_view(
     Ok(out)
 }
 
-/// A [`ViewRenderer`] over a hierarchy in memory: the scene's `[volume]
-/// field` and `max_level` select from it, its `file` is not read.
-pub struct InMemory<'a> {
-    pub hierarchy: &'a Hierarchy,
-    vol: Option<Volume>,
-}
-
-impl<'a> InMemory<'a> {
-    pub fn new(hierarchy: &'a Hierarchy) -> Self {
-        InMemory { hierarchy, vol: None }
+/// Opens the volume of `scene` from `h` instead of its `[volume] file`: the
+/// scene's `field` and `max_level` select (only that field is copied).
+pub fn open_in_memory(scene: &Scene, h: &Hierarchy, opts: &VolumeOptions) -> anyhow::Result<(Volume, Bounds)> {
+    let (p, v) = (scene.path.display(), &scene.file.volume);
+    let tf = TransferFunction::from_spec(&scene.file.transfer).with_context(|| format!("{p}: [transfer]"))?;
+    let Some(field) = h.field(&v.field) else {
+        bail!(
+            "{p}: [volume] field = \"{}\": the hierarchy has no such field (available: {})",
+            v.field,
+            h.field_names().join(", ")
+        );
+    };
+    let mut one = Hierarchy {
+        domain_left: h.domain_left,
+        domain_right: h.domain_right,
+        domain_dims: h.domain_dims,
+        length_unit: h.length_unit.clone(),
+        levels: h.levels.clone(),
+        fields: vec![field.clone()],
+        source: h.source.clone(),
+    };
+    if let Some(l) = v.max_level {
+        one.truncate_levels(l);
     }
-}
-
-impl ViewRenderer for InMemory<'_> {
-    fn open(&mut self, scene: &Scene, memory: Option<usize>) -> anyhow::Result<Bounds> {
-        let h = self.hierarchy;
-        let (p, v) = (scene.path.display(), &scene.file.volume);
-        {
-            let tf = TransferFunction::from_spec(&scene.file.transfer).with_context(|| format!("{p}: [transfer]"))?;
-            let Some(field) = h.field(&v.field) else {
-                bail!(
-                    "{p}: [volume] field = \"{}\": the hierarchy has no such field (available: {})",
-                    v.field,
-                    h.field_names().join(", ")
-                );
-            };
-            // Only the scene's field is copied (the source owns its data).
-            let mut one = Hierarchy {
-                domain_left: h.domain_left,
-                domain_right: h.domain_right,
-                domain_dims: h.domain_dims,
-                length_unit: h.length_unit.clone(),
-                levels: h.levels.clone(),
-                fields: vec![field.clone()],
-                source: h.source.clone(),
-            };
-            if let Some(l) = v.max_level {
-                one.truncate_levels(l);
-            }
-            let src = BrickSource::in_memory(one, &v.field).with_context(|| format!("{p}: [volume]"))?;
-            let opts = VolumeOptions { budget: memory, ..Default::default() };
-            self.vol = Some(Volume::open(src, tf, &opts).with_context(|| format!("{p}: [volume]"))?);
-        }
-        Ok((h.domain_left, h.domain_right))
-    }
-
-    fn render(
-        &mut self,
-        cam: &Camera,
-        it: &Integrator,
-        aovs: &AovRequest,
-        progress: bool,
-    ) -> anyhow::Result<Option<(Image, RenderStats)>> {
-        let vol = self.vol.as_ref().expect("the volume is opened before rendering");
-        render_with(vol, cam, it, aovs, progress).map(Some)
-    }
+    let src = BrickSource::in_memory(one, &v.field).with_context(|| format!("{p}: [volume]"))?;
+    let vol = Volume::open(src, tf, opts).with_context(|| format!("{p}: [volume]"))?;
+    Ok((vol, (h.domain_left, h.domain_right)))
 }

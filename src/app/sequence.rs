@@ -164,15 +164,29 @@ pub trait ViewRenderer {
     }
 }
 
-/// The renderer of a single process: the whole volume, opened as `--memory` allows.
+/// The renderer of a single process: the whole volume, opened as `--memory`
+/// allows, from the scene's `[volume] file` or from a hierarchy in memory.
 #[derive(Default)]
 pub struct Serial {
     vol: Option<Volume>,
+    hierarchy: Option<std::sync::Arc<crate::amr::Hierarchy>>,
+}
+
+impl Serial {
+    /// A renderer that opens scenes' volumes from `h` (their `[volume]
+    /// field` and `max_level` select; `file` is not read).
+    pub fn in_memory(h: std::sync::Arc<crate::amr::Hierarchy>) -> Self {
+        Serial { vol: None, hierarchy: Some(h) }
+    }
 }
 
 impl ViewRenderer for Serial {
     fn open(&mut self, scene: &Scene, memory: Option<usize>) -> anyhow::Result<Bounds> {
-        let (vol, domain) = load_volume(scene, &VolumeOptions { budget: memory, ..Default::default() })?;
+        let opts = VolumeOptions { budget: memory, ..Default::default() };
+        let (vol, domain) = match &self.hierarchy {
+            Some(h) => crate::app::frame::open_in_memory(scene, h, &opts)?,
+            None => load_volume(scene, &opts)?,
+        };
         self.vol = Some(vol);
         Ok(domain)
     }
