@@ -13,7 +13,8 @@ from disk, as any frontend would), and measures, each in a fresh process:
   from_yt       the same reads through amrcast.from_yt (then write_vdb)
   gdf + convert yt's write_to_gdf of the loaded dataset, then `amrcast convert`
 
-Peak RSS is VmHWM of the process (the driver's child for convert). Prints
+Peak RSS is VmHWM of the process (after from_yt, and at the end, after
+write_vdb; for convert, of the driver's only child). Prints
 one JSON object. Needs the release wheel (pip install ./python) and the
 release CLI (cargo build --release) for figures worth quoting.
 """
@@ -30,10 +31,12 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def make(path, n):
+    """Writes the benchmark hierarchy to `path` (GDF); returns its cell count."""
     import numpy as np
     import yt
     from yt.utilities.grid_data_format.writer import write_to_gdf
 
+    yt.set_log_level(40)
     rng = np.random.default_rng(7)
     grids = []
     h = n // 2
@@ -49,7 +52,7 @@ def make(path, n):
             grids.append(dict(left_edge=le, right_edge=re, level=level, dimensions=[h] * 3, density=(d, "g/cm**3")))
     ds = yt.load_amr_grids(grids, [n] * 3, refine_by=2, length_unit="kpc", periodicity=(False,) * 3)
     write_to_gdf(ds, path, overwrite=True)
-    return sum(int(np.prod(g["dimensions"])) for g in grids)
+    return 16 * h**3
 
 
 CHILD = r"""
@@ -77,6 +80,7 @@ elif mode == "from_yt":
     h = amrcast.from_yt(ds, fields=["density"])
     r["from_yt_s"] = time.perf_counter() - t
     r["cells"] = h.total_cells
+    r["peak_rss_after_from_yt"] = rss("VmHWM:")
     t = time.perf_counter()
     h.write_vdb(out)
     r["write_vdb_s"] = time.perf_counter() - t
@@ -106,9 +110,10 @@ def main():
     ap.add_argument("--amrcast", default=os.path.join(ROOT, "target", "release", "amrcast"))
     a = ap.parse_args()
     d = a.dir or tempfile.mkdtemp(prefix="bench_python.")
+    os.makedirs(d, exist_ok=True)
     gdf = os.path.join(d, "bench.gdf")
     t = time.perf_counter()
-    cells = make(gdf, a.base)
+    cells = make(gdf, a.base) if not os.path.exists(gdf) else 2 * a.base**3
     out = {"cells": cells, "field_bytes_f64": 8 * cells, "field_bytes_f32": 4 * cells, "make_s": time.perf_counter() - t}
     out["yt"] = child("yt", gdf, "")
     out["from_yt"] = child("from_yt", gdf, os.path.join(d, "py.vdb"))
@@ -123,7 +128,8 @@ def main():
     kib = subprocess.run([sys.executable, "-c", probe, *cmd], check=True, capture_output=True, text=True).stdout
     out["convert"] = {"s": time.perf_counter() - t, "peak_rss": int(kib.split()[-1]) * 1024}
     y, f = out["yt"], out["from_yt"]
-    out["from_yt_extra_peak_over_yt"] = f["peak_rss"] - y["peak_rss"]
+    out["from_yt_extra_peak_over_yt"] = f["peak_rss_after_from_yt"] - y["peak_rss"]
+    out["from_yt_and_write_vdb_extra_peak_over_yt"] = f["peak_rss"] - y["peak_rss"]
     out["extra_over_field_f64"] = out["from_yt_extra_peak_over_yt"] / out["field_bytes_f64"]
     out["extra_over_field_f32"] = out["from_yt_extra_peak_over_yt"] / out["field_bytes_f32"]
     out["from_yt_plus_write_vdb_s"] = f["from_yt_s"] + f["write_vdb_s"]
