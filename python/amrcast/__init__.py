@@ -226,7 +226,7 @@ class Frame:
 
 class Scene:
     """A scene with the schema of `amrcast render` (docs/scenes.md), from a
-    TOML or JSON file or from a dict of the same shape (relative paths in a
+    TOML or JSON file, a USD stage (docs/usd.md) or from a dict of the TOML shape (relative paths in a
     dict resolve from base_dir, default the working directory). Validation
     and messages are the CLI's; errors raise AmrcastError."""
 
