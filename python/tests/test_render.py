@@ -181,7 +181,10 @@ def test_ctrl_c_raises_keyboard_interrupt_and_keeps_complete_frames(shot, tmp_pa
     write_scene(tmp_path, s, "long.json")
     script = textwrap.dedent(
         f"""
-        import sys, time, amrcast
+        import signal, sys, time, amrcast
+        # Python installs its KeyboardInterrupt handler only when SIGINT is
+        # not ignored at start-up; a child inherits an ignored SIGINT.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         s = amrcast.Scene({str(tmp_path / "long.json")!r})
         print("start", flush=True)
         t = time.time()
