@@ -4,6 +4,7 @@
 //! names of library enums (`cli`, the one place clap meets library types).
 
 pub mod cli;
+pub mod frame;
 pub mod interrupt;
 #[cfg(feature = "mpi")]
 pub mod mpi;
