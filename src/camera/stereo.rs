@@ -1,10 +1,10 @@
 //! Stereo pairs: two eye cameras made from one camera.
 //!
-//! - **Toe-in** (the seed's method): each eye moves by half the interocular
+//! - **Toe-in** (yt's stereo method): each eye moves by half the interocular
 //!   distance along the camera's right vector and is re-aimed at the original
 //!   focus. Works for every lens; it shows keystone (vertical) parallax
 //!   towards the corners.
-//! - **Off-axis** (the correct method the seed wanted): the eyes move the
+//! - **Off-axis** (the correct method): the eyes move the
 //!   same way but keep the camera's view direction; their frusta are sheared
 //!   (aperture offsets `∓ e·fl/Z0`) so that the plane at the zero-parallax
 //!   distance `Z0` lands on the same pixels in both eyes. No vertical

@@ -1,4 +1,4 @@
-//! Brightness normalisation (the seed's missing piece): per-frame statistics
+//! Brightness normalisation (what yt's stereo movies lacked): per-frame statistics
 //! and a scale per frame that keeps a movie from jumping in brightness.
 //!
 //! Pixels stay scene-linear; the scale is metadata (EXR header and a JSON

@@ -1,5 +1,5 @@
 //! kD-tree decomposition of an AMR hierarchy into single-resolution bricks
-//! (the seed's second post, after yt's AMRKDTree).
+//! (after yt's AMRKDTree).
 //!
 //! Dividing nodes split space by an axis-aligned plane; leaves are bricks,
 //! each covered by exactly one AMR box of the finest level present in it.
