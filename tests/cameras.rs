@@ -212,6 +212,11 @@ fn scene_errors_name_file_line_and_problem() {
             .unwrap();
     let e = format!("{:#}", s.shot("eyes", 6, ([0.0; 3], [1.0; 3])).unwrap_err());
     assert!(e.contains("[camera.main] at frame 6") && e.contains("same point"), "{e}");
+    // A dome master is square: a 32 x 24 fisheye would come out as an ellipse.
+    let s =
+        Scene::parse(&BASE.replace("lens = \"perspective\"", "lens = \"fisheye\""), Path::new("shot.toml")).unwrap();
+    let e = format!("{:#}", s.shot("main", 1, ([0.0; 3], [1.0; 3])).unwrap_err());
+    assert!(e.contains("resolution = [32, 24]; a fisheye dome master is square"), "{e}");
 }
 
 fn write_scene(dir: &Path, frames: usize, res: usize) -> std::path::PathBuf {

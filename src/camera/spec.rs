@@ -232,6 +232,12 @@ impl Camera {
                 if lens_kind == LensKind::Equirect {
                     Lens::Equirect(Equirect { position, frame })
                 } else {
+                    if w != h {
+                        bail!(
+                            "resolution = [{w}, {h}]; a fisheye dome master is square (the dome's circle is inscribed \
+                             in the frame): give equal width and height"
+                        );
+                    }
                     let fov = c.fov.unwrap_or(180.0);
                     if !(fov > 0.0 && fov <= 360.0) {
                         bail!("fov = {fov}; expected degrees in (0, 360] for a fisheye lens");
