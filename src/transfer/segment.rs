@@ -258,42 +258,27 @@ impl TransferFunction {
         let per_x = dt / (xb - xf).abs(); // distance per table unit
         let at = |x: f64, end: &Sample| if x == end.x { end.v } else { self.node_interp(x) };
         let mut depth = None;
-        if xb > xf {
-            let (mut cur, end) = (xf.max(0.0), xb.min(last));
-            let mut u = (cur - xf) * per_x;
-            let mut a = at(cur, front);
-            while cur < end {
-                let j = (self.cell_of(cur) + 1).min(self.last as usize);
-                let next = (self.knot_above[j] as f64).min(end);
-                let b = if next == end { at(next, back) } else { self.node(next as usize) };
-                let len = (next - cur) * per_x;
-                if let Some(d) = self.piece(a, b, len, light, depth_tau, u) {
-                    depth.get_or_insert(d);
-                }
-                if light.tau > TAU_CUTOFF {
-                    break;
-                }
-                u += len;
-                (cur, a) = (next, b);
+        // Walk knot to knot in the ray's direction through the table.
+        let up = xb > xf;
+        let (mut cur, end) = if up { (xf.max(0.0), xb.min(last)) } else { (xf.min(last), xb.max(0.0)) };
+        let mut u = (cur - xf).abs() * per_x;
+        let mut a = at(cur, front);
+        while if up { cur < end } else { cur > end } {
+            let next = if up {
+                (self.knot_above[(self.cell_of(cur) + 1).min(self.last as usize)] as f64).min(end)
+            } else {
+                (self.knot_below[(cur.ceil() as usize).saturating_sub(1)] as f64).max(end)
+            };
+            let b = if next == end { at(next, back) } else { self.node(next as usize) };
+            let len = (next - cur).abs() * per_x;
+            if let Some(d) = self.piece(a, b, len, light, depth_tau, u) {
+                depth.get_or_insert(d);
             }
-        } else {
-            let (mut cur, end) = (xf.min(last), xb.max(0.0));
-            let mut u = (xf - cur) * per_x;
-            let mut a = at(cur, front);
-            while cur > end {
-                let j = (cur.ceil() as usize).saturating_sub(1);
-                let next = (self.knot_below[j] as f64).max(end);
-                let b = if next == end { at(next, back) } else { self.node(next as usize) };
-                let len = (cur - next) * per_x;
-                if let Some(d) = self.piece(a, b, len, light, depth_tau, u) {
-                    depth.get_or_insert(d);
-                }
-                if light.tau > TAU_CUTOFF {
-                    break;
-                }
-                u += len;
-                (cur, a) = (next, b);
+            if light.tau > TAU_CUTOFF {
+                break;
             }
+            u += len;
+            (cur, a) = (next, b);
         }
         depth
     }
