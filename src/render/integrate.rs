@@ -58,7 +58,7 @@ pub struct RayResult {
     /// Total optical depth along the ray (until termination).
     pub tau: f64,
     /// Ray parameter `t` where the optical depth first reached the depth
-    /// threshold (exact for the piecewise-constant absorption), if it did.
+    /// threshold (exact for the integrator's model: linear field per segment), if it did.
     pub depth_t: Option<f64>,
     /// Samples taken.
     pub samples: u64,
