@@ -72,7 +72,7 @@ pub const CLUSTER: ClusterParams = ClusterParams { efficiency: 0.7, min_width: 2
 
 /// SplitMix64 (Steele, Lea & Flood 2014): tiny, and ours, so the field never
 /// depends on a crate's version.
-struct SplitMix64(u64);
+pub(crate) struct SplitMix64(pub(crate) u64);
 
 impl SplitMix64 {
     fn next_u64(&mut self) -> u64 {
@@ -84,7 +84,7 @@ impl SplitMix64 {
     }
 
     /// Uniform in [0, 1) with 53 random bits.
-    fn unit(&mut self) -> f64 {
+    pub(crate) fn unit(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 }

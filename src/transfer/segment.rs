@@ -438,51 +438,42 @@ mod tests {
     use super::*;
     use crate::transfer::{LayerSpec, Mode, PointSpec, Scale, TransferSpec};
 
-    /// A deterministic generator (SplitMix64) for the random cases.
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    // The project's deterministic generator for the random cases.
+    use crate::amr::turbulence::SplitMix64 as Rng;
 
     fn random_tf(r: &mut Rng) -> TransferFunction {
-        let lo = -3.0 + 2.0 * r.next();
-        let hi = lo + 0.5 + 4.0 * r.next();
+        let lo = -3.0 + 2.0 * r.unit();
+        let hi = lo + 0.5 + 4.0 * r.unit();
         let span = hi - lo;
         let mut spec = TransferSpec {
             scale: Scale::Linear,
             range: [lo, hi],
-            mode: if r.next() < 0.15 { Mode::EmissionOnly } else { Mode::EmissionAbsorption },
+            mode: if r.unit() < 0.15 { Mode::EmissionOnly } else { Mode::EmissionAbsorption },
             layers: vec![],
             colormap: None,
             points: vec![],
-            table_size: Some(64 + (r.next() * 2000.0) as usize),
+            table_size: Some(64 + (r.unit() * 2000.0) as usize),
         };
-        for _ in 0..(r.next() * 4.0) as usize {
+        for _ in 0..(r.unit() * 4.0) as usize {
             spec.layers.push(LayerSpec {
-                center: lo + span * r.next(),
-                width: span * (0.001 + 0.1 * r.next()),
-                color: Some([r.next(), r.next(), r.next()]),
+                center: lo + span * r.unit(),
+                width: span * (0.001 + 0.1 * r.unit()),
+                color: Some([r.unit(), r.unit(), r.unit()]),
                 colormap: None,
-                emission: 10.0 * r.next(),
-                absorption: if r.next() < 0.2 { 0.0 } else { 10f64.powf(4.0 * r.next() - 2.0) },
+                emission: 10.0 * r.unit(),
+                absorption: if r.unit() < 0.2 { 0.0 } else { 10f64.powf(4.0 * r.unit() - 2.0) },
             });
         }
-        if r.next() < 0.5 || spec.layers.is_empty() {
-            let n = 2 + (r.next() * 6.0) as usize;
-            let mut v = lo - 0.2 * span * r.next();
+        if r.unit() < 0.5 || spec.layers.is_empty() {
+            let n = 2 + (r.unit() * 6.0) as usize;
+            let mut v = lo - 0.2 * span * r.unit();
             for _ in 0..n {
                 spec.points.push(PointSpec {
                     value: v,
-                    emission: [r.next(), r.next(), 3.0 * r.next()],
-                    absorption: if r.next() < 0.3 { 0.0 } else { 5.0 * r.next() },
+                    emission: [r.unit(), r.unit(), 3.0 * r.unit()],
+                    absorption: if r.unit() < 0.3 { 0.0 } else { 5.0 * r.unit() },
                 });
-                v += span * (0.05 + 0.4 * r.next());
+                v += span * (0.05 + 0.4 * r.unit());
             }
         }
         TransferFunction::from_spec(&spec).unwrap()
@@ -536,14 +527,14 @@ mod tests {
             let tf = random_tf(&mut r);
             let [lo, hi] = tf.range();
             let span = hi - lo;
-            let pick = |r: &mut Rng| (lo - 0.3 * span + 1.6 * span * r.next()) as f32;
+            let pick = |r: &mut Rng| (lo - 0.3 * span + 1.6 * span * r.unit()) as f32;
             let sf = pick(&mut r);
             let sb = match case % 5 {
                 0 => sf,                                           // equal ends
-                1 => sf + (1e-4 * span * (r.next() - 0.5)) as f32, // nearly equal
+                1 => sf + (1e-4 * span * (r.unit() - 0.5)) as f32, // nearly equal
                 _ => pick(&mut r),
             };
-            let dt = 10f64.powf(5.0 * r.next() - 3.0);
+            let dt = 10f64.powf(5.0 * r.unit() - 3.0);
             let mut got = Light::default();
             tf.integrate_segment(sf, sb, dt, &mut got, f64::INFINITY);
             let want = brute(&tf, sf, sb, dt);
@@ -583,9 +574,9 @@ mod tests {
             let tf = random_tf(&mut r);
             let [lo, hi] = tf.range();
             let span = hi - lo;
-            let sf = (lo - 0.1 * span + 1.2 * span * r.next()) as f32;
-            let sb = (lo - 0.1 * span + 1.2 * span * r.next()) as f32;
-            let dt = 10f64.powf(-6.0 + 3.0 * r.next());
+            let sf = (lo - 0.1 * span + 1.2 * span * r.unit()) as f32;
+            let sb = (lo - 0.1 * span + 1.2 * span * r.unit()) as f32;
+            let dt = 10f64.powf(-6.0 + 3.0 * r.unit());
             let (xf, xb) = (tf.table_x(sf), tf.table_x(sb));
             let mut probe = Light::default();
             used += usize::from(xf != xb && tf.series_segment(xf, xb, dt, &mut probe, f64::INFINITY));
