@@ -81,7 +81,9 @@ fn bright_point_lands_where_the_usd_pinhole_puts_it() {
         }),
         [240, 160],
     );
-    let (img, _) = render(&vol, &cam, &Integrator { step_density: 8.0, min_transmittance: 0.0 }, false).unwrap();
+    let (img, _) =
+        render(&vol, &cam, &Integrator { step_density: 8.0, min_transmittance: 0.0, ..Default::default() }, false)
+            .unwrap();
     // The UsdGeomCamera projection, written out independently of the lens code:
     // camera looks down -Z, +Y up; window at distance 1 is
     // x in [(-hAp/2 + hOff)/fl, (hAp/2 + hOff)/fl].
@@ -123,7 +125,9 @@ fn fisheye_is_equidistant_from_the_centre() {
         }),
         [200, 200],
     );
-    let (img, _) = render(&vol, &dome, &Integrator { step_density: 8.0, min_transmittance: 0.0 }, false).unwrap();
+    let (img, _) =
+        render(&vol, &dome, &Integrator { step_density: 8.0, min_transmittance: 0.0, ..Default::default() }, false)
+            .unwrap();
     let c = centroid(&img);
     // right = forward × up = z × y = -x, so +x is to the left; 180° spans
     // the circle's diameter of 200 px, so 60° lies 66.7 px from the centre.

@@ -175,8 +175,14 @@ fn depth_aov_is_where_opacity_reaches_the_threshold() {
         [4, 4],
     );
     let req = AovRequest { depth: true, optical_depth: true, transmittance: false, depth_opacity: 0.5 };
-    let (img, _) =
-        render_with(&vol, &cam, &Integrator { step_density: 2.0, min_transmittance: 0.0 }, &req, false).unwrap();
+    let (img, _) = render_with(
+        &vol,
+        &cam,
+        &Integrator { step_density: 2.0, min_transmittance: 0.0, ..Default::default() },
+        &req,
+        false,
+    )
+    .unwrap();
     let want = 0.7 + 2f64.ln() / 3.0;
     for v in &img.aov("depth").unwrap().values {
         assert!((*v as f64 - want).abs() < 1e-6, "depth {v} vs {want}");

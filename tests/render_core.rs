@@ -26,7 +26,7 @@ fn constant_tf(eps: f64, kappa: f64) -> TransferFunction {
 }
 
 fn exact(it: f64) -> Integrator {
-    Integrator { step_density: it, min_transmittance: 0.0 }
+    Integrator { step_density: it, min_transmittance: 0.0, ..Default::default() }
 }
 
 fn planar(focus: [f64; 3], forward: [f64; 3], up: [f64; 3], width: [f64; 3], res: [usize; 2]) -> Camera {

@@ -72,11 +72,15 @@ fn parses_the_documented_example() {
     assert_eq!(tf.scale(), Scale::Log10);
     assert_eq!(tf.range(), [-3.0, 3.0]);
     assert!(!tf.emission_only());
-    // Sized to the narrowest layer (width 0.05 of a range of 6), with a colormap beside it.
-    assert_eq!(tf.table_size(), (NODES_PER_WIDTH * 6.0 / 0.05).ceil() as usize + 1);
+    // Sized to the narrowest layer (width 0.05 of a range of 6), with a colormap beside it:
+    // rounded up so that the nodes fall on the colormap's 256 entries.
+    let want = (NODES_PER_WIDTH * 6.0 / 0.05).ceil() as usize + 1;
+    assert_eq!(tf.table_size(), (want - 1).div_ceil(255) * 255 + 1);
     assert_eq!(tf.table_size(), default_table_size(&spec));
     let mut plain = spec.clone();
     plain.layers.clear();
+    assert_eq!(default_table_size(&plain), (DEFAULT_TABLE_SIZE - 1).div_ceil(255) * 255 + 1);
+    plain.colormap = None;
     assert_eq!(default_table_size(&plain), DEFAULT_TABLE_SIZE);
     // Round trip through TOML serialisation.
     let text = toml::to_string(&spec).unwrap();
@@ -523,4 +527,23 @@ pub fn lookup_probe(tf: &TransferFunction, s: f32) -> [f32; 4] {
 fn lookup_probe_links() {
     let tf = build(EXAMPLE).unwrap();
     assert_eq!(lookup_probe(&tf, 100.0), [0.0; 4]);
+}
+
+#[test]
+fn default_colormap_table_is_the_colormap_exactly() {
+    // Nodes on the entries: between two entries the table's interpolation is the colormap's,
+    // so a lookup anywhere equals the colormap (to f32 rounding), not only at the nodes.
+    let tf = build("[transfer]\nscale = \"linear\"\nrange = [-3.5, 3.5]\ncolormap = { name = \"inferno\", emission = 2.0, absorption = 0.5 }")
+        .unwrap();
+    assert_eq!((tf.table_size() - 1) % 255, 0, "{}", tf.table_size());
+    let mut worst = 0f64;
+    for i in 0..=10_000 {
+        let t = i as f64 / 10_000.0;
+        let got = tf.lookup((-3.5 + 7.0 * t) as f32);
+        let want = amrcast::transfer::sample_colormap(&colormaps::INFERNO, t);
+        for c in 0..3 {
+            worst = worst.max((got[c] as f64 - 2.0 * want[c]).abs());
+        }
+    }
+    assert!(worst < 2e-6, "table differs from the colormap by {worst}");
 }

@@ -105,7 +105,7 @@ fn renders_converge_with_step_density() {
     .unwrap();
     let vol = prepare(&h, "density", TransferFunction::from_spec(&spec).unwrap()).unwrap();
     let cam = planar(32, [0.6, -0.35, -0.72], [0.0, 1.0, 0.0], 1.6);
-    let it = |d: f64| Integrator { step_density: d, min_transmittance: 0.0 };
+    let it = |d: f64| Integrator { step_density: d, min_transmittance: 0.0, ..Default::default() };
     let (reference, _) = render(&vol, &cam, &it(64.0), false).unwrap();
     let err = |d: f64| {
         let (img, _) = render(&vol, &cam, &it(d), false).unwrap();

@@ -22,10 +22,11 @@
 //! 1e-4); what it leaves out is at most that fraction of what lies behind.
 
 use super::bricks::BuiltBrick;
+use super::reconstruct::VertexBox;
 use super::volume::Volume;
 use crate::camera::Ray;
-use crate::transfer::segment::constant_segment;
-use crate::transfer::Light;
+use crate::transfer::segment::{constant_segment, Sample};
+use crate::transfer::{Light, TransferFunction};
 
 /// Integration settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,6 +35,28 @@ pub struct Integrator {
     pub step_density: f64,
     /// Stop a ray once its transmittance falls below this.
     pub min_transmittance: f64,
+    /// Which implementation of the inner loop marches the rays.
+    pub kernel: Kernel,
+}
+
+/// The inner loop's implementation. Both integrate the same model; they
+/// agree to the tolerance stated in docs/rendering.md (the packet kernel
+/// computes the common segments in f32 lanes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Kernel {
+    /// Eight segments at a time in AVX2 lanes where the CPU has AVX2 and
+    /// FMA (see `packet.rs`), else the scalar reference.
+    #[default]
+    Packets,
+    /// The scalar reference, segment by segment in f64.
+    Scalar,
+}
+
+impl Kernel {
+    /// Whether this run uses the packet kernel.
+    pub fn packets(self) -> bool {
+        self == Kernel::Packets && super::packet::available()
+    }
 }
 
 /// Opacity at which the depth AOV records a ray's distance (default 0.5).
@@ -46,7 +69,11 @@ pub const DEFAULT_MIN_TRANSMITTANCE: f64 = 1e-4;
 
 impl Default for Integrator {
     fn default() -> Self {
-        Integrator { step_density: DEFAULT_STEP_DENSITY, min_transmittance: DEFAULT_MIN_TRANSMITTANCE }
+        Integrator {
+            step_density: DEFAULT_STEP_DENSITY,
+            min_transmittance: DEFAULT_MIN_TRANSMITTANCE,
+            kernel: Kernel::default(),
+        }
     }
 }
 
@@ -125,6 +152,7 @@ impl Volume {
         let Some((t0, t1)) = self.clip(ray) else { return };
         let bricks = self.tree.bricks();
         let tf = &self.transfer;
+        let packets = it.kernel.packets();
         self.tree.traverse(ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
             let len = tb - ta;
             // No data: empty space (the transfer function is exactly zero
@@ -136,88 +164,133 @@ impl Volume {
             let brick = &bricks[b as usize];
             let h = self.cell_size[brick.level];
             let n = (len * it.step_density / h).ceil().max(1.0);
-            let dt = len / n;
-            // Positions in cells from the brick's corner, p(t) = p0 + t·dp,
-            // so a sample costs three multiply-adds to place.
-            let p0 = [0, 1, 2].map(|a| (ray.origin[a] - vb.left_edge[a]) * vb.inv_cell[a]);
-            let dp = [0, 1, 2].map(|a| ray.dir[a] * vb.inv_cell[a]);
-            let at = |i: u64| {
-                let t = ta + i as f64 * dt;
-                vb.locate([p0[0] + t * dp[0], p0[1] + t * dp[1], p0[2] + t * dp[2]])
-            };
+            let run = BrickRun::new(vb, ray, ta, len / n, n as u64);
             // The ray's state in locals for the brick (registers, not memory).
             // Transmittance as a running product, re-derived from τ at every
             // brick so rounding cannot drift.
-            let mut light = Light { rgb: out.rgb, tau: out.tau, trans: (-out.tau).exp() };
-            let mut more = true;
-            let n = n as u64;
-            let (c, f) = at(0);
-            let mut s_front = tf.sample(vb.sample_cell(c, f));
-            let mut taken = 1u64;
-            let mut i = 0u64; // the front sample's index
-            if let Some(j) = self.skip_empty(vb, c, p0, dp, ta, dt, 0, n) {
-                i = j;
-                let (c, f) = at(i);
-                s_front = tf.sample(vb.sample_cell(c, f));
-                taken += 1;
-            }
-            while i < n {
-                let (c, f) = at(i + 1);
-                let s_back = tf.sample(vb.sample_cell(c, f));
-                taken += 1;
-                if let Some(u) = tf.integrate_between(&s_front, &s_back, dt, &mut light, depth_tau) {
-                    if out.depth_t.is_none() {
-                        out.depth_t = Some(ta + i as f64 * dt + u);
-                    }
-                }
-                i += 1;
-                s_front = s_back;
-                if light.tau > stop_tau {
-                    more = false;
-                    break;
-                }
-                // Segments wholly inside an empty block add exactly nothing
-                // (both ends' values lie in the block's range, where the
-                // transfer function is zero): go on from the last sample
-                // before the block's exit.
-                if let Some(j) = self.skip_empty(vb, c, p0, dp, ta, dt, i, n) {
-                    i = j;
-                    let (c, f) = at(i);
-                    s_front = tf.sample(vb.sample_cell(c, f));
-                    taken += 1;
-                }
-            }
-            let (rgb, tau) = (light.rgb, light.tau);
-            out.rgb = rgb;
-            out.tau = tau;
-            out.samples += taken;
+            let mut m = March {
+                light: Light { rgb: out.rgb, tau: out.tau, trans: (-out.tau).exp() },
+                depth_t: out.depth_t,
+                taken: 0,
+                stop_tau,
+                depth_tau,
+            };
+            let more = if packets { super::packet::march(&run, tf, &mut m) } else { march_scalar(&run, tf, &mut m) };
+            out.rgb = m.light.rgb;
+            out.tau = m.light.tau;
+            out.depth_t = m.depth_t;
+            out.samples += m.taken;
             more
         });
     }
+}
 
-    /// If sample `i` (in cell `c`) lies in an empty block of `vb`, the index
-    /// of the last sample before the block's exit when that is beyond `i`
-    /// (rounded down a little, so no sample outside the block is passed).
-    #[allow(clippy::too_many_arguments)]
+/// One brick's part of a ray: `n` segments of length `dt` from `ta`, with
+/// positions in cells from the brick's corner, `p(t) = p0 + t·dp`, so a
+/// sample costs three multiply-adds to place.
+pub(super) struct BrickRun<'a> {
+    pub vb: &'a VertexBox,
+    pub p0: [f64; 3],
+    pub dp: [f64; 3],
+    pub ta: f64,
+    pub dt: f64,
+    pub n: u64,
+}
+
+impl<'a> BrickRun<'a> {
+    fn new(vb: &'a VertexBox, ray: &Ray, ta: f64, dt: f64, n: u64) -> Self {
+        let p0 = [0, 1, 2].map(|a| (ray.origin[a] - vb.left_edge[a]) * vb.inv_cell[a]);
+        let dp = [0, 1, 2].map(|a| ray.dir[a] * vb.inv_cell[a]);
+        BrickRun { vb, p0, dp, ta, dt, n }
+    }
+
+    /// The cell holding sample `i` and the fractions inside it.
+    #[inline(always)]
+    pub fn locate(&self, i: u64) -> ([i64; 3], [f32; 3]) {
+        let t = self.ta + i as f64 * self.dt;
+        let (p0, dp) = (self.p0, self.dp);
+        self.vb.locate([p0[0] + t * dp[0], p0[1] + t * dp[1], p0[2] + t * dp[2]])
+    }
+
+    /// The field at sample `i`.
+    #[inline(always)]
+    pub fn value(&self, i: u64) -> f32 {
+        let (c, f) = self.locate(i);
+        self.vb.sample_cell(c, f)
+    }
+
+    /// If sample `i` (in cell `c`) lies in an empty block, the index of the
+    /// last sample before the block's exit when that is beyond `i` (rounded
+    /// down a little, so no sample outside the block is passed).
     #[inline]
-    fn skip_empty(
-        &self,
-        vb: &super::reconstruct::VertexBox,
-        c: [i64; 3],
-        p0: [f64; 3],
-        dp: [f64; 3],
-        ta: f64,
-        dt: f64,
-        i: u64,
-        n: u64,
-    ) -> Option<u64> {
-        let blocks = vb.empty_blocks.as_ref()?;
-        if i >= n || !blocks.is_empty(c) {
+    pub fn skip_empty(&self, c: [i64; 3], i: u64) -> Option<u64> {
+        let blocks = self.vb.empty_blocks.as_ref()?;
+        if i >= self.n || !blocks.is_empty(c) {
             return None;
         }
-        let last = ((vb.block_exit(c, p0, dp) - ta) / dt - 1e-6).floor();
-        (last > i as f64).then(|| (last as u64).min(n))
+        let last = ((self.vb.block_exit(c, self.p0, self.dp) - self.ta) / self.dt - 1e-6).floor();
+        (last > i as f64).then(|| (last as u64).min(self.n))
     }
+}
+
+/// A ray's state while it crosses one brick.
+pub(super) struct March {
+    pub light: Light,
+    /// Where the optical depth reached `depth_tau`, once it has.
+    pub depth_t: Option<f64>,
+    /// Samples taken in this brick.
+    pub taken: u64,
+    pub stop_tau: f64,
+    pub depth_tau: f64,
+}
+
+impl March {
+    /// Integrates segment `i` of `run` (values `sf` → `sb`) by the scalar
+    /// segment integrator; false once the ray is opaque enough to stop.
+    #[inline(always)]
+    pub fn segment(&mut self, run: &BrickRun, tf: &TransferFunction, i: u64, sf: &Sample, sb: &Sample) -> bool {
+        if let Some(u) = tf.integrate_between(sf, sb, run.dt, &mut self.light, self.depth_tau) {
+            if self.depth_t.is_none() {
+                self.depth_t = Some(run.ta + i as f64 * run.dt + u);
+            }
+        }
+        self.light.tau <= self.stop_tau
+    }
+}
+
+/// The reference march: segment by segment through the brick, each by the
+/// scalar segment integrator. False once the ray stops.
+pub(super) fn march_scalar(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
+    let n = run.n;
+    let (c, f) = run.locate(0);
+    let mut s_front = tf.sample(run.vb.sample_cell(c, f));
+    m.taken += 1;
+    let mut i = 0u64; // the front sample's index
+    if let Some(j) = run.skip_empty(c, 0) {
+        i = j;
+        s_front = tf.sample(run.value(i));
+        m.taken += 1;
+    }
+    while i < n {
+        let (c, f) = run.locate(i + 1);
+        let s_back = tf.sample(run.vb.sample_cell(c, f));
+        m.taken += 1;
+        if !m.segment(run, tf, i, &s_front, &s_back) {
+            return false;
+        }
+        i += 1;
+        s_front = s_back;
+        // Segments wholly inside an empty block add exactly nothing
+        // (both ends' values lie in the block's range, where the
+        // transfer function is zero): go on from the last sample
+        // before the block's exit.
+        if let Some(j) = run.skip_empty(c, i) {
+            i = j;
+            s_front = tf.sample(run.value(i));
+            m.taken += 1;
+        }
+    }
+    true
 }
 
 #[cfg(test)]

@@ -12,11 +12,12 @@ pub mod bricks;
 pub mod error;
 pub mod integrate;
 pub mod kdtree;
+mod packet;
 pub mod reconstruct;
 pub mod tiles;
 pub mod volume;
 
 pub use error::{Error, Result};
-pub use integrate::{Integrator, RayResult};
+pub use integrate::{Integrator, Kernel, RayResult};
 pub use tiles::{depth_tau, finish, render, render_with, trace, trace_part, AovRequest, RenderStats, NO_DEPTH};
 pub use volume::{prepare, prepare_with, Volume, VolumeOptions};

@@ -38,7 +38,7 @@ use crate::camera::path::{CameraPath, Pose};
 use crate::camera::stereo::{self, Interocular, Stereo, StereoMode};
 use crate::camera::{Camera, Lens};
 use crate::geom;
-use crate::render::integrate::Integrator;
+use crate::render::integrate::{Integrator, Kernel};
 
 pub mod checks;
 pub mod export_usd;
@@ -246,6 +246,10 @@ impl Scene {
         Integrator {
             step_density: self.file.render.step_density,
             min_transmittance: self.file.render.min_transmittance,
+            kernel: match self.file.render.kernel {
+                schema::KernelSpec::Packets => Kernel::Packets,
+                schema::KernelSpec::Scalar => Kernel::Scalar,
+            },
         }
     }
 

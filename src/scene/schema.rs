@@ -32,6 +32,18 @@ pub struct RenderSpec {
     /// Frames per second: maps frames to USD time codes (default 24).
     #[serde(default = "default_fps")]
     pub fps: f64,
+    /// The inner loop: `"packets"` (default; AVX2 lanes where the CPU has
+    /// them) or `"scalar"` (the f64 reference).
+    #[serde(default)]
+    pub kernel: KernelSpec,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum KernelSpec {
+    #[default]
+    Packets,
+    Scalar,
 }
 
 fn default_fps() -> f64 {
@@ -51,6 +63,7 @@ impl Default for RenderSpec {
             step_density: DEFAULT_STEP_DENSITY,
             min_transmittance: DEFAULT_MIN_TRANSMITTANCE,
             fps: default_fps(),
+            kernel: KernelSpec::default(),
         }
     }
 }

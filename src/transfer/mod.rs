@@ -52,6 +52,8 @@
 //! empty-space skipping.
 
 pub mod colormaps;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod packet;
 pub mod segment;
 pub mod spec;
 
@@ -514,6 +516,22 @@ impl TransferFunction {
 /// sweeps through, so a table no finer than the layers need keeps wide layers cheap and
 /// narrow ones exact.
 pub fn default_table_size(spec: &TransferSpec) -> usize {
+    let n = default_table_size_unaligned(spec);
+    if spec.colormap.is_some() {
+        // Nodes on the colormap's entries (n − 1 a multiple of 255): the
+        // table then is the colormap exactly, with one knot per entry, not
+        // a pair of knots around every entry that falls between two nodes
+        // (a segment across such a pair is two knots for the integrator).
+        (n - 1).div_ceil(COLORMAP_STEPS) * COLORMAP_STEPS + 1
+    } else {
+        n
+    }
+}
+
+/// Intervals between a colormap's 256 entries.
+const COLORMAP_STEPS: usize = 255;
+
+fn default_table_size_unaligned(spec: &TransferSpec) -> usize {
     let [lo, hi] = spec.range;
     let narrowest = spec.layers.iter().map(|l| l.width).fold(f64::INFINITY, f64::min);
     if !(narrowest.is_finite() && narrowest > 0.0 && hi > lo) {

@@ -99,16 +99,19 @@ fn cumulative_in_cell(cj: &Cumulative, a: [f64; 4], b: [f64; 4], h: f64, f: f64)
         out.e[c] = cj.e[c] + h * (e0 * f + 0.5 * de * f2);
         // ε K = e0 A + g (e0 B + de A) + g² (e0 C + de B) + g³ de C
         out.m1[c] = cj.m1[c]
-            + h * (e0 * ka * f + (e0 * kb + de * ka) * f2 / 2.0 + (e0 * kc + de * kb) * f3 / 3.0 + de * kc * f4 / 4.0);
+            + h * (e0 * ka * f
+                + (e0 * kb + de * ka) * f2 * 0.5
+                + (e0 * kc + de * kb) * f3 * (1.0 / 3.0)
+                + de * kc * f4 * 0.25);
         // K² = A² + 2AB g + (B² + 2AC) g² + 2BC g³ + C² g⁴
         let (q0, q1, q2, q3, q4) = (ka * ka, 2.0 * ka * kb, kb * kb + 2.0 * ka * kc, 2.0 * kb * kc, kc * kc);
         out.m2[c] = cj.m2[c]
             + h * (e0 * q0 * f
-                + (e0 * q1 + de * q0) * f2 / 2.0
-                + (e0 * q2 + de * q1) * f3 / 3.0
-                + (e0 * q3 + de * q2) * f4 / 4.0
-                + (e0 * q4 + de * q3) * f5 / 5.0
-                + de * q4 * f6 / 6.0);
+                + (e0 * q1 + de * q0) * f2 * 0.5
+                + (e0 * q2 + de * q1) * f3 * (1.0 / 3.0)
+                + (e0 * q3 + de * q2) * f4 * 0.25
+                + (e0 * q4 + de * q3) * f5 * 0.2
+                + de * q4 * f6 * (1.0 / 6.0));
     }
     out
 }
@@ -164,7 +167,8 @@ pub fn exp_neg(x: f64) -> f64 {
     if x < 0.125 {
         1.0 - x
             * (1.0
-                - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0 - x * (1.0 / 720.0 - x / 5040.0))))))
+                - x * (0.5
+                    - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0 - x * (1.0 / 720.0 - x * (1.0 / 5040.0)))))))
     } else {
         (-x).exp()
     }
@@ -178,8 +182,9 @@ pub fn exp_neg(x: f64) -> f64 {
 pub fn constant_segment(kappa: f64, delta: f64) -> (f64, f64) {
     let x = kappa * delta;
     if x < 0.0625 {
-        let p =
-            1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0 - x * (1.0 / 720.0 - x / 5040.0)))));
+        let p = 1.0
+            - x * (0.5
+                - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0 - x * (1.0 / 720.0 - x * (1.0 / 5040.0))))));
         (delta * p, 1.0 - x * p)
     } else {
         let att = (-x).exp();
@@ -353,7 +358,7 @@ impl TransferFunction {
 
     /// A piece of length `len` starting `u` into the segment, with linear
     /// ε, κ from `a` to `b`.
-    #[inline]
+    #[inline(always)]
     fn piece(&self, a: [f64; 4], b: [f64; 4], len: f64, light: &mut Light, depth_tau: f64, u: f64) -> Option<f64> {
         if a == b {
             if a == [0.0; 4] {
@@ -371,15 +376,7 @@ impl TransferFunction {
         }
         let tau = 0.5 * len * (a[3] + b[3]);
         if tau > PIECE_TAU && len > 0.0 {
-            // Halve: front half first; the back half only if light gets there.
-            let m: [f64; 4] = std::array::from_fn(|c| 0.5 * (a[c] + b[c]));
-            let h = 0.5 * len;
-            let front = self.piece(a, m, h, light, depth_tau, u);
-            if light.tau > TAU_CUTOFF {
-                return front;
-            }
-            let back = self.piece(m, b, h, light, depth_tau, u + h);
-            return front.or(back);
+            return self.halved_piece(a, b, len, light, depth_tau, u);
         }
         let alpha = len * a[3];
         let beta = 0.5 * len * (b[3] - a[3]);
@@ -388,10 +385,18 @@ impl TransferFunction {
             // ∫(1−v) e^(−τ(v)) and ∫v e^(−τ(v)) to third order in τ
             // (truncation τ⁴/24 ≤ 1.6e-8 relative).
             let (a2, ab, b2) = (alpha * alpha, alpha * beta, beta * beta);
-            let wa = 0.5 - (alpha / 6.0 + beta / 12.0) + 0.5 * (a2 / 12.0 + ab / 10.0 + b2 / 30.0)
-                - (a2 * alpha / 20.0 + a2 * beta / 10.0 + ab * beta / 14.0 + b2 * beta / 56.0) / 6.0;
-            let wb = 0.5 - (alpha / 3.0 + beta / 4.0) + 0.5 * (a2 / 4.0 + 0.4 * ab + b2 / 6.0)
-                - (a2 * alpha / 5.0 + 0.5 * a2 * beta + 3.0 * ab * beta / 7.0 + b2 * beta / 8.0) / 6.0;
+            // Divisors are written as products with folded reciprocals: a
+            // division costs 10–20 cycles in this inner loop.
+            let wa = 0.5 - (alpha * (1.0 / 6.0) + beta * (1.0 / 12.0))
+                + 0.5 * (a2 * (1.0 / 12.0) + ab * (1.0 / 10.0) + b2 * (1.0 / 30.0))
+                - (a2 * alpha * (1.0 / 20.0)
+                    + a2 * beta * (1.0 / 10.0)
+                    + ab * beta * (1.0 / 14.0)
+                    + b2 * beta * (1.0 / 56.0))
+                    * (1.0 / 6.0);
+            let wb = 0.5 - (alpha * (1.0 / 3.0) + beta * 0.25) + 0.5 * (a2 * 0.25 + 0.4 * ab + b2 * (1.0 / 6.0))
+                - (a2 * alpha * (1.0 / 5.0) + 0.5 * a2 * beta + 3.0 * ab * beta * (1.0 / 7.0) + b2 * beta * 0.125)
+                    * (1.0 / 6.0);
             for ch in 0..3 {
                 c[ch] = wa * a[ch] + wb * b[ch];
             }
@@ -414,6 +419,29 @@ impl TransferFunction {
         light.tau += tau;
         light.trans *= exp_neg(tau);
         depth
+    }
+
+    /// A piece too thick for one rule, halved: front half first; the back
+    /// half only if light gets there. (Out of line, so that [`Self::piece`]
+    /// is not recursive and inlines into the ray loop.)
+    #[inline(never)]
+    fn halved_piece(
+        &self,
+        a: [f64; 4],
+        b: [f64; 4],
+        len: f64,
+        light: &mut Light,
+        depth_tau: f64,
+        u: f64,
+    ) -> Option<f64> {
+        let m: [f64; 4] = std::array::from_fn(|c| 0.5 * (a[c] + b[c]));
+        let h = 0.5 * len;
+        let front = self.piece(a, m, h, light, depth_tau, u);
+        if light.tau > TAU_CUTOFF {
+            return front;
+        }
+        let back = self.piece(m, b, h, light, depth_tau, u + h);
+        front.or(back)
     }
 
     /// A piece of constant ε, κ: the closed form.

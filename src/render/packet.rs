@@ -1,0 +1,171 @@
+//! The packet kernel: a ray's segments through a brick, eight at a time in
+//! AVX2 lanes.
+//!
+//! The lanes run *along* the ray, not across rays: eight consecutive
+//! samples of the trilinear field are placed, gathered and interpolated
+//! together, and the eight segments between them are pre-integrated
+//! together (`transfer/packet.rs`). Lanes along one ray are always coherent
+//! (same brick, same step, same direction), whatever the lens, so fisheye,
+//! equirectangular and ODS rays use the kernel as well as planar ones, and
+//! no lane idles at a brick edge where neighbouring rays would diverge.
+//!
+//! The segments are then composited front to back in f64, in order, one
+//! lane at a time — a lane the packet could not integrate (a knot between
+//! its ends, a thick piece, an end outside the range), or the one where the
+//! depth threshold is crossed, goes through the scalar segment integrator
+//! right there — so early termination, the depth AOV and empty-block
+//! skipping behave exactly as in the scalar reference (`integrate.rs`).
+//! Positions and table coordinates are computed in f64 like the reference;
+//! what differs is the f32 rounding of the common segments' light.
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+use super::integrate::{march_scalar, BrickRun, March};
+use crate::transfer::packet::transpose8;
+use crate::transfer::{Light, TransferFunction};
+
+/// Whether this CPU runs the packet kernel (x86-64 with AVX2 and FMA).
+pub fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// Marches `run` with the packet kernel if the CPU has it, else the scalar
+/// reference. False once the ray stops.
+#[inline]
+pub(super) fn march(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if available() {
+        // SAFETY: the CPU has AVX2 and FMA.
+        return unsafe { march_avx2(run, tf, m) };
+    }
+    march_scalar(run, tf, m)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
+    let n = run.n;
+    let mut i = 0u64; // the front sample's index
+    let (c, f) = run.locate(0);
+    let mut s_front = run.vb.sample_cell(c, f);
+    m.taken += 1;
+    if let Some(j) = run.skip_empty(c, 0) {
+        i = j;
+        s_front = run.value(i);
+        m.taken += 1;
+    }
+    let mut prev = tf.lanes(_mm256_set1_ps(s_front));
+    while i < n {
+        let lanes = (n - i).min(8) as usize;
+        let back = tf.lanes(values8(run, i + 1));
+        m.taken += lanes as u64;
+        let front = back.fronts(&prev);
+        let seg = tf.segments8(&front, &back, run.dt);
+        let (sf, sb) = (front.values(), back.values());
+        // The ray's state in registers while the lanes are composited.
+        let (mut rgb, mut tau, mut trans) = (m.light.rgb, m.light.tau, m.light.trans);
+        for k in 0..lanes {
+            let dtau = seg.tau[k] as f64;
+            let crosses_depth = tau < m.depth_tau && tau + dtau >= m.depth_tau;
+            if seg.scalar & (1 << k) != 0 || crosses_depth {
+                m.light = Light { rgb, tau, trans };
+                let more = m.segment(run, tf, i + k as u64, &tf.sample(sf[k]), &tf.sample(sb[k]));
+                (rgb, tau, trans) = (m.light.rgb, m.light.tau, m.light.trans);
+                if !more {
+                    return false;
+                }
+                continue;
+            }
+            for (c, lane) in rgb.iter_mut().zip(&seg.rgb) {
+                *c += trans * lane[k] as f64;
+            }
+            tau += dtau;
+            trans *= seg.att[k] as f64;
+            if tau > m.stop_tau {
+                m.light = Light { rgb, tau, trans };
+                return false;
+            }
+        }
+        m.light = Light { rgb, tau, trans };
+        i += lanes as u64;
+        prev = back;
+        if lanes < 8 {
+            break;
+        }
+        // Empty blocks, as in the reference (checked per packet).
+        if run.vb.empty_blocks.is_some() {
+            let (c, _) = run.locate(i);
+            if let Some(j) = run.skip_empty(c, i) {
+                i = j;
+                prev = tf.lanes(_mm256_set1_ps(run.value(i)));
+                m.taken += 1;
+            }
+        }
+    }
+    true
+}
+
+/// The field at samples `first .. first + 8` (indices past `run.n` read
+/// sample `n`), as `BrickRun::value` computes them: positions in f64,
+/// cell and fractions as `VertexBox::locate`, trilinear in f32.
+#[target_feature(enable = "avx2,fma")]
+fn values8(run: &BrickRun, first: u64) -> __m256 {
+    let vb = run.vb;
+    let dims = vb.cells.dims;
+    let (sx, sy) = ((dims[1] as i32 + 1) * (dims[2] as i32 + 1), dims[2] as i32 + 1);
+    let nf = _mm256_set1_pd(run.n as f64);
+    let (mut cell, mut frac) = ([[_mm_setzero_si128(); 2]; 3], [[_mm_setzero_ps(); 2]; 3]);
+    for h in 0..2 {
+        let k0 = (first + 4 * h as u64) as f64;
+        let idx = _mm256_min_pd(_mm256_add_pd(_mm256_set1_pd(k0), _mm256_setr_pd(0.0, 1.0, 2.0, 3.0)), nf);
+        let t = _mm256_add_pd(_mm256_set1_pd(run.ta), _mm256_mul_pd(idx, _mm256_set1_pd(run.dt)));
+        for a in 0..3 {
+            let p = _mm256_add_pd(_mm256_set1_pd(run.p0[a]), _mm256_mul_pd(t, _mm256_set1_pd(run.dp[a])));
+            // As `cell_of`: clamp onto the brick (max first maps NaN to 0).
+            let x = _mm256_min_pd(_mm256_max_pd(p, _mm256_setzero_pd()), _mm256_set1_pd(dims[a] as f64));
+            let c = _mm_min_epi32(_mm256_cvttpd_epi32(x), _mm_set1_epi32(dims[a] as i32 - 1));
+            cell[a][h] = c;
+            frac[a][h] = _mm256_cvtpd_ps(_mm256_sub_pd(x, _mm256_cvtepi32_pd(c)));
+        }
+    }
+    let c: [__m256i; 3] = std::array::from_fn(|a| _mm256_set_m128i(cell[a][1], cell[a][0]));
+    let f: [__m256; 3] = std::array::from_fn(|a| _mm256_set_m128(frac[a][1], frac[a][0]));
+    let base = _mm256_add_epi32(
+        _mm256_add_epi32(
+            _mm256_mullo_epi32(c[0], _mm256_set1_epi32(sx)),
+            _mm256_mullo_epi32(c[1], _mm256_set1_epi32(sy)),
+        ),
+        c[2],
+    );
+    let mut bases = [0i32; 8];
+    // SAFETY: an 8-int array.
+    unsafe { _mm256_storeu_si256(bases.as_mut_ptr() as *mut __m256i, base) };
+    let values = &vb.values;
+    // Each lane's cell corners as four pairs along z, one row per lane,
+    // then transposed to one vector per corner (gathers are slower).
+    debug_assert!(bases.iter().all(|&b| b >= 0 && (b + sx + sy + 2) as usize <= values.len()));
+    let pair = |o: usize| -> i64 {
+        // SAFETY: every cell index is clamped to [0, dims − 1] per axis, so
+        // the pairs at base, base + sy, base + sx and base + sx + sy end at
+        // most at the last vertex (the bounds check costs a tenth of the
+        // kernel's time); two f32 are read as one unaligned u64.
+        unsafe { std::ptr::read_unaligned(values.as_ptr().add(o) as *const i64) }
+    };
+    let (sxu, syu) = (sx as usize, sy as usize);
+    let rows = std::array::from_fn(|k| {
+        let b = bases[k] as usize;
+        let lo = _mm_set_epi64x(pair(b + syu), pair(b));
+        let hi = _mm_set_epi64x(pair(b + sxu + syu), pair(b + sxu));
+        _mm256_castsi256_ps(_mm256_set_m128i(hi, lo))
+    });
+    let corner = transpose8(rows);
+    let one = _mm256_set1_ps(1.0);
+    let lerp = |a: __m256, b: __m256, t: __m256| _mm256_fmadd_ps(b, t, _mm256_mul_ps(a, _mm256_sub_ps(one, t)));
+    let a = lerp(lerp(corner[0], corner[1], f[2]), lerp(corner[2], corner[3], f[2]), f[1]);
+    let b = lerp(lerp(corner[4], corner[5], f[2]), lerp(corner[6], corner[7], f[2]), f[1]);
+    lerp(a, b, f[0])
+}

@@ -1,0 +1,330 @@
+//! Eight segments at once: the common case of the segment integrator in
+//! f32 AVX2 lanes.
+//!
+//! Along a ray through a brick, most segments are the segment integrator's
+//! fast case (see `segment.rs`): both ends inside the range, no knot of the
+//! table between them, and a thin piece (optical depth τ ≤ 1/32), whose
+//! light is the third-order series `L (w_a ε_a + w_b ε_b)`. Here eight such
+//! segments are computed side by side, each with its optical depth and
+//! attenuation `e^(−τ)`; a lane is marked for the scalar integrator when
+//! its segment is anything else (a knot between its ends, a thicker piece,
+//! an end outside the range) and left empty when the segment is transparent
+//! (a NaN end, both ends on the same side outside the range). The table
+//! coordinates are computed in f64, as the scalar integrator does, so both
+//! classify every segment the same way; the rest is f32, whose rounding
+//! (about 1e-7 relative per segment) is far below the image's own.
+
+use std::arch::x86_64::*;
+
+use super::TransferFunction;
+
+/// What eight consecutive segments contribute, lane by lane. Lanes in
+/// `scalar` or transparent hold `0, 0, 1`.
+pub struct Segments8 {
+    pub rgb: [[f32; 8]; 3],
+    pub tau: [f32; 8],
+    pub att: [f32; 8],
+    /// Bit `k`: lane `k` needs the scalar integrator.
+    pub scalar: u32,
+}
+
+/// The transfer function at eight scaled values (one per lane).
+#[derive(Clone, Copy)]
+pub(crate) struct Lanes {
+    s: __m256,
+    /// Table cell (left node, clamped onto the table) and fraction in it.
+    j: __m256i,
+    f: __m256,
+    /// Bits: inside `[0, last]`; NaN; below 0; above `last`.
+    inside: u32,
+    nan: u32,
+    below: u32,
+    above: u32,
+    /// `(ε_r, ε_g, ε_b, κ)` (meaningful where inside).
+    v: [__m256; 4],
+}
+
+impl Lanes {
+    /// The scaled values.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(crate) fn values(&self) -> [f32; 8] {
+        let mut out = [0f32; 8];
+        // SAFETY: an 8-float array.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), self.s) };
+        out
+    }
+
+    /// The lanes of `[prev[7], self[0], …, self[6]]`: the fronts of the
+    /// segments whose backs are `self`, `prev` holding the sample before.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(crate) fn fronts(&self, prev: &Lanes) -> Lanes {
+        let rot = _mm256_setr_epi32(7, 0, 1, 2, 3, 4, 5, 6);
+        let ps = |a: __m256, b: __m256| {
+            _mm256_blend_ps::<1>(_mm256_permutevar8x32_ps(a, rot), _mm256_permutevar8x32_ps(b, rot))
+        };
+        let epi = |a: __m256i, b: __m256i| {
+            _mm256_blend_epi32::<1>(_mm256_permutevar8x32_epi32(a, rot), _mm256_permutevar8x32_epi32(b, rot))
+        };
+        let bits = |a: u32, b: u32| ((a << 1) | (b >> 7)) & 0xff;
+        Lanes {
+            s: ps(self.s, prev.s),
+            j: epi(self.j, prev.j),
+            f: ps(self.f, prev.f),
+            inside: bits(self.inside, prev.inside),
+            nan: bits(self.nan, prev.nan),
+            below: bits(self.below, prev.below),
+            above: bits(self.above, prev.above),
+            v: std::array::from_fn(|c| ps(self.v[c], prev.v[c])),
+        }
+    }
+}
+
+/// Transposes an 8 × 8 matrix of floats given as rows.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) fn transpose8(r: [__m256; 8]) -> [__m256; 8] {
+    let t: [__m256; 8] = std::array::from_fn(|i| {
+        let (a, b) = (r[i & !1], r[i | 1]);
+        if i % 2 == 0 {
+            _mm256_unpacklo_ps(a, b)
+        } else {
+            _mm256_unpackhi_ps(a, b)
+        }
+    });
+    // t[0] = unpacklo(r0, r1), t[1] = unpackhi(r0, r1), t[2] = unpacklo(r2, r3), …
+    let u = [
+        _mm256_shuffle_ps::<0x44>(t[0], t[2]),
+        _mm256_shuffle_ps::<0xEE>(t[0], t[2]),
+        _mm256_shuffle_ps::<0x44>(t[1], t[3]),
+        _mm256_shuffle_ps::<0xEE>(t[1], t[3]),
+        _mm256_shuffle_ps::<0x44>(t[4], t[6]),
+        _mm256_shuffle_ps::<0xEE>(t[4], t[6]),
+        _mm256_shuffle_ps::<0x44>(t[5], t[7]),
+        _mm256_shuffle_ps::<0xEE>(t[5], t[7]),
+    ];
+    [
+        _mm256_permute2f128_ps::<0x20>(u[0], u[4]),
+        _mm256_permute2f128_ps::<0x20>(u[1], u[5]),
+        _mm256_permute2f128_ps::<0x20>(u[2], u[6]),
+        _mm256_permute2f128_ps::<0x20>(u[3], u[7]),
+        _mm256_permute2f128_ps::<0x31>(u[0], u[4]),
+        _mm256_permute2f128_ps::<0x31>(u[1], u[5]),
+        _mm256_permute2f128_ps::<0x31>(u[2], u[6]),
+        _mm256_permute2f128_ps::<0x31>(u[3], u[7]),
+    ]
+}
+
+impl TransferFunction {
+    /// The transfer function at the eight scaled values of `s`.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(crate) fn lanes(&self, s: __m256) -> Lanes {
+        let (lo, inv, last) = (_mm256_set1_pd(self.lo), _mm256_set1_pd(self.inv_step64), self.last as f64);
+        let halves = [_mm256_cvtps_pd(_mm256_castps256_ps128(s)), _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s))];
+        let (mut j4, mut f4) = ([_mm_setzero_si128(); 2], [_mm_setzero_ps(); 2]);
+        let (mut inside, mut nan, mut below, mut above) = (0u32, 0u32, 0u32, 0u32);
+        let last_v = _mm256_set1_pd(last);
+        for (h, &sh) in halves.iter().enumerate() {
+            // As `table_x`: (s − lo) · inv_step in f64.
+            let x = _mm256_mul_pd(_mm256_sub_pd(sh, lo), inv);
+            let zero = _mm256_setzero_pd();
+            let bits = |m: __m256d| (_mm256_movemask_pd(m) as u32) << (4 * h);
+            inside |= bits(_mm256_and_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(x, zero), _mm256_cmp_pd::<_CMP_LE_OQ>(x, last_v)));
+            nan |= bits(_mm256_cmp_pd::<_CMP_UNORD_Q>(x, x));
+            below |= bits(_mm256_cmp_pd::<_CMP_LT_OQ>(x, zero));
+            above |= bits(_mm256_cmp_pd::<_CMP_GT_OQ>(x, last_v));
+            // As `cell_of` (max first maps NaN to 0).
+            let xc = _mm256_min_pd(_mm256_max_pd(x, zero), last_v);
+            let j = _mm_min_epi32(_mm256_cvttpd_epi32(xc), _mm_set1_epi32(self.last as i32 - 1));
+            j4[h] = j;
+            f4[h] = _mm256_cvtpd_ps(_mm256_sub_pd(xc, _mm256_cvtepi32_pd(j)));
+        }
+        let j = _mm256_set_m128i(j4[1], j4[0]);
+        let f = _mm256_set_m128(f4[1], f4[0]);
+        let cols = self.node_pairs(j);
+        let v = std::array::from_fn(|c| _mm256_fmadd_ps(f, _mm256_sub_ps(cols[c + 4], cols[c]), cols[c]));
+        Lanes { s, j, f, inside, nan, below, above, v }
+    }
+
+    /// The segments of length `dt` from `a[k]` to `b[k]`, `k < 8`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(crate) fn segments8(&self, a: &Lanes, b: &Lanes, dt: f64) -> Segments8 {
+        let (front, back) = (a.s, b.s);
+        let transparent = a.nan | b.nan | (a.below & b.below) | (a.above & b.above);
+        // No knot strictly between the ends: the first knot above the lower
+        // end's cell is at or beyond the upper end (as `integrate_between`).
+        let up = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(back, front));
+        let j_lo = _mm256_blendv_epi8(b.j, a.j, up);
+        let j_hi = _mm256_blendv_epi8(a.j, b.j, up);
+        let f_hi = _mm256_blendv_ps(a.f, b.f, _mm256_castsi256_ps(up));
+        // The first knot above the lower end's cell (j_lo + 1 ≤ last, and
+        // knot_above has last + 1 entries).
+        let knot1 = self.knots_above(j_lo, 1);
+        let one_piece = beyond(knot1, j_hi, f_hi);
+        let len = _mm256_set1_ps(dt as f32);
+        let one = thin_piece(len, &a.v, &b.v);
+        let mut out = one;
+        let mut fast = one_piece & one.thin;
+
+        // A segment across exactly one knot K is two linear pieces, from
+        // the front to K and from K to the back (either direction).
+        let two_piece = !one_piece & a.inside & b.inside & !transparent & 0xff;
+        if two_piece != 0 {
+            // K < upper end ≤ last, so K + 1 ≤ last.
+            let knot2 = self.knots_above(knot1, 1);
+            let two = two_piece & beyond(knot2, j_hi, f_hi);
+            if two != 0 {
+                // Where K lies along the segment: (K − x_f) / (x_b − x_f),
+                // from integer cell differences (exact) and fractions.
+                let rel = |j: __m256i, f: __m256| {
+                    _mm256_add_ps(_mm256_cvtepi32_ps(_mm256_sub_epi32(j, a.j)), _mm256_sub_ps(f, a.f))
+                };
+                let u = _mm256_div_ps(rel(knot1, _mm256_setzero_ps()), rel(b.j, b.f));
+                let len1 = _mm256_mul_ps(len, u);
+                let len2 = _mm256_sub_ps(len, len1);
+                let at_knot = self.nodes(knot1);
+                let p1 = thin_piece(len1, &a.v, &at_knot);
+                let p2 = thin_piece(len2, &at_knot, &b.v);
+                let joined = Piece {
+                    light: std::array::from_fn(|c| _mm256_fmadd_ps(p1.att, p2.light[c], p1.light[c])),
+                    tau: _mm256_add_ps(p1.tau, p2.tau),
+                    att: _mm256_mul_ps(p1.att, p2.att),
+                    thin: p1.thin & p2.thin,
+                };
+                let sel = lane_mask(two);
+                out = Piece {
+                    light: std::array::from_fn(|c| _mm256_blendv_ps(out.light[c], joined.light[c], sel)),
+                    tau: _mm256_blendv_ps(out.tau, joined.tau, sel),
+                    att: _mm256_blendv_ps(out.att, joined.att, sel),
+                    thin: 0,
+                };
+                fast = (fast & !two) | (two & joined.thin);
+            }
+        }
+        let fast = fast & a.inside & b.inside & !transparent & 0xff;
+        let scalar = !fast & !transparent & 0xff;
+        let keep = lane_mask(fast);
+        let mut res = Segments8 { rgb: [[0.0; 8]; 3], tau: [0.0; 8], att: [1.0; 8], scalar };
+        // SAFETY: 8-float arrays.
+        unsafe {
+            for ch in 0..3 {
+                _mm256_storeu_ps(res.rgb[ch].as_mut_ptr(), _mm256_and_ps(out.light[ch], keep));
+            }
+            _mm256_storeu_ps(res.tau.as_mut_ptr(), _mm256_and_ps(out.tau, keep));
+            _mm256_storeu_ps(res.att.as_mut_ptr(), _mm256_blendv_ps(_mm256_set1_ps(1.0), out.att, keep));
+        }
+        res
+    }
+
+    /// `knot_above[j + d]` per lane.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn knots_above(&self, j: __m256i, d: i32) -> __m256i {
+        let mut idx = [0i32; 8];
+        // SAFETY: an 8-int array.
+        unsafe { _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, j) };
+        debug_assert!(idx.iter().all(|&j| j >= 0 && ((j + d) as usize) < self.knot_above.len()));
+        // SAFETY: callers pass j + d ≤ last (see `segments8`), and
+        // knot_above has last + 1 entries.
+        let k = |l: usize| unsafe { *self.knot_above.get_unchecked((idx[l] + d) as usize) } as i32;
+        _mm256_setr_epi32(k(0), k(1), k(2), k(3), k(4), k(5), k(6), k(7))
+    }
+
+    /// The table's nodes `j` (`j ≤ last`), as four channel vectors.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn nodes(&self, j: __m256i) -> [__m256; 4] {
+        let cols = self.node_pairs(j);
+        [cols[0], cols[1], cols[2], cols[3]]
+    }
+
+    /// Nodes `j` and `j + 1` (`j ≤ last`) as eight channel vectors: node
+    /// `j`'s four channels, then node `j + 1`'s. Two nodes are 8
+    /// consecutive floats: one load per lane, then a transpose (gathers
+    /// are slower on many CPUs).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn node_pairs(&self, j: __m256i) -> [__m256; 8] {
+        let mut jj = [0i32; 8];
+        // SAFETY: an 8-int array.
+        unsafe { _mm256_storeu_si256(jj.as_mut_ptr() as *mut __m256i, j) };
+        debug_assert!(jj.iter().all(|&j| j >= 0 && (j as usize) + 2 <= self.table.len()));
+        let table = self.table.as_ptr() as *const f32;
+        // SAFETY: callers pass j ≤ last and the table holds last + 2 nodes,
+        // so the 8 floats of nodes j and j + 1 are in it.
+        let rows = std::array::from_fn(|k| unsafe { _mm256_loadu_ps(table.add(4 * jj[k] as usize)) });
+        transpose8(rows)
+    }
+}
+
+/// Bits of the lanes whose `knot` is at or beyond the upper end `(j_hi,
+/// f_hi)` (as `integrate_between`'s test, in integers).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn beyond(knot: __m256i, j_hi: __m256i, f_hi: __m256) -> u32 {
+    let at_node = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_EQ_OQ>(f_hi, _mm256_setzero_ps()));
+    let m = _mm256_or_si256(_mm256_cmpgt_epi32(knot, j_hi), _mm256_and_si256(_mm256_cmpeq_epi32(knot, j_hi), at_node));
+    _mm256_movemask_ps(_mm256_castsi256_ps(m)) as u32
+}
+
+/// One linear piece's light, optical depth and attenuation, per lane, and
+/// the bits of the lanes thin enough for the series.
+#[derive(Clone, Copy)]
+struct Piece {
+    light: [__m256; 3],
+    tau: __m256,
+    att: __m256,
+    thin: u32,
+}
+
+/// Pieces of lengths `len` with ε, κ linear from `a` to `b`: the third-
+/// order series of `TransferFunction::piece` (valid where τ ≤ 1/32).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn thin_piece(len: __m256, a: &[__m256; 4], b: &[__m256; 4]) -> Piece {
+    let c = |x: f32| _mm256_set1_ps(x);
+    let half = c(0.5);
+    let (ka, kb) = (a[3], b[3]);
+    let tau = _mm256_mul_ps(_mm256_mul_ps(half, len), _mm256_add_ps(ka, kb));
+    let thin = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(tau, c(super::segment::THIN_PIECE_TAU as f32))) as u32;
+    let alpha = _mm256_mul_ps(len, ka);
+    let beta = _mm256_mul_ps(_mm256_mul_ps(half, len), _mm256_sub_ps(kb, ka));
+    let (a2, ab, b2) = (_mm256_mul_ps(alpha, alpha), _mm256_mul_ps(alpha, beta), _mm256_mul_ps(beta, beta));
+    let (a3, a2b, ab2, b3) =
+        (_mm256_mul_ps(a2, alpha), _mm256_mul_ps(a2, beta), _mm256_mul_ps(ab, beta), _mm256_mul_ps(b2, beta));
+    let poly = |w1: [f32; 2], w2: [f32; 3], w3: [f32; 4]| {
+        let first = _mm256_fmadd_ps(alpha, c(w1[0]), _mm256_mul_ps(beta, c(w1[1])));
+        let second = _mm256_fmadd_ps(a2, c(w2[0]), _mm256_fmadd_ps(ab, c(w2[1]), _mm256_mul_ps(b2, c(w2[2]))));
+        let third = _mm256_fmadd_ps(
+            a3,
+            c(w3[0]),
+            _mm256_fmadd_ps(a2b, c(w3[1]), _mm256_fmadd_ps(ab2, c(w3[2]), _mm256_mul_ps(b3, c(w3[3])))),
+        );
+        _mm256_sub_ps(_mm256_sub_ps(_mm256_add_ps(half, second), first), third)
+    };
+    // The weights of ε_a and ε_b: ∫(1−v) e^(−τ(v)) and ∫v e^(−τ(v)).
+    let wa = poly(
+        [1.0 / 6.0, 1.0 / 12.0],
+        [0.5 / 12.0, 0.5 / 10.0, 0.5 / 30.0],
+        [1.0 / 120.0, 1.0 / 60.0, 1.0 / 84.0, 1.0 / 336.0],
+    );
+    let wb = poly([1.0 / 3.0, 0.25], [0.125, 0.2, 1.0 / 12.0], [1.0 / 30.0, 1.0 / 12.0, 1.0 / 14.0, 1.0 / 48.0]);
+    // e^(−τ) to fifth order (truncation τ⁶/720 < 2e-12 for τ ≤ 1/32).
+    let mut att = c(1.0 / 120.0);
+    for k in [1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        att = _mm256_fnmadd_ps(tau, att, c(k));
+    }
+    let light = std::array::from_fn(|ch| _mm256_mul_ps(len, _mm256_fmadd_ps(wa, a[ch], _mm256_mul_ps(wb, b[ch]))));
+    Piece { light, tau, att, thin }
+}
+
+/// A lane mask (all ones where bit `k` of `bits` is set).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn lane_mask(bits: u32) -> __m256 {
+    let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    let m = _mm256_and_si256(_mm256_set1_epi32(bits as i32), lane_bits);
+    _mm256_castsi256_ps(_mm256_cmpeq_epi32(m, lane_bits))
+}

@@ -1,0 +1,159 @@
+//! The packet kernel (AVX2 lanes along a ray, `render/packet.rs`) against
+//! the scalar reference: every scene of scenes/ and the hard cases agree to
+//! the stated tolerance (docs/rendering.md): per pixel and channel, within
+//! 1e-5 of the image's peak, and 1e-5 relative L1 over the image; depth
+//! and optical depth likewise.
+
+mod common;
+
+use amrcast::amr::{synthetic, Hierarchy, Selection};
+use amrcast::camera::{Camera, Frame, Lens, Planar};
+use amrcast::output::image::Image;
+use amrcast::render::{prepare, render, render_with, AovRequest, Integrator, Kernel};
+use amrcast::scene::{Scene, Shot};
+use amrcast::source;
+use amrcast::transfer::{TransferFunction, TransferSpec};
+use amrcast::vdbio::{write_vdb, WriteOptions};
+
+/// Per-pixel tolerance relative to the peak, and relative L1.
+const TOL_MAX: f64 = 1e-5;
+const TOL_L1: f64 = 1e-5;
+
+fn tf(toml_text: &str) -> TransferFunction {
+    let spec: TransferSpec = toml::from_str(toml_text).unwrap();
+    TransferFunction::from_spec(&spec).unwrap()
+}
+
+fn kernels(it: Integrator) -> [Integrator; 2] {
+    [Integrator { kernel: Kernel::Packets, ..it }, Integrator { kernel: Kernel::Scalar, ..it }]
+}
+
+/// Relative L1 and largest difference relative to the peak, over RGBA.
+fn compare(a: &Image, b: &Image) -> (f64, f64) {
+    let (mut d1, mut n1, mut dmax, mut peak) = (0f64, 0f64, 0f64, 0f64);
+    for (p, q) in a.rgba.iter().flatten().zip(b.rgba.iter().flatten()) {
+        let d = (*p as f64 - *q as f64).abs();
+        d1 += d;
+        n1 += (*q as f64).abs();
+        dmax = dmax.max(d);
+        peak = peak.max((*q as f64).abs());
+    }
+    (if n1 > 0.0 { d1 / n1 } else { d1 }, if peak > 0.0 { dmax / peak } else { dmax })
+}
+
+fn assert_agree(what: &str, a: &Image, b: &Image) {
+    let (l1, max) = compare(a, b);
+    assert!(l1 <= TOL_L1 && max <= TOL_MAX, "{what}: packets vs scalar: rel L1 {l1:.2e}, max {max:.2e} of the peak");
+}
+
+#[test]
+fn this_machine_runs_the_packet_kernel() {
+    // The comparisons below would compare the scalar path with itself on a
+    // CPU without AVX2 and FMA: say so instead of passing quietly.
+    if cfg!(target_arch = "x86_64") {
+        assert!(Kernel::Packets.packets(), "this x86-64 CPU lacks AVX2/FMA: the packet kernel is not exercised");
+    }
+}
+
+#[test]
+fn every_example_scene_agrees_with_the_scalar_reference() {
+    let tmp = tempfile::tempdir().unwrap();
+    let demo_vdb = tmp.path().join("gauss.vdb");
+    write_vdb(&synthetic::generate("gauss:64", &Selection::all()).unwrap(), &demo_vdb, &WriteOptions::default())
+        .unwrap();
+    let mut n = 0;
+    for e in std::fs::read_dir(common::repo().join("scenes")).unwrap() {
+        let path = e.unwrap().path();
+        if path.extension().is_none_or(|x| x != "toml") {
+            continue;
+        }
+        let mut scene = Scene::load(&path).unwrap_or_else(|e| panic!("{e:#}"));
+        if scene.file.volume.file.contains("demo-out/gauss.vdb") {
+            scene.file.volume.file = demo_vdb.to_string_lossy().into_owned();
+        }
+        for c in scene.file.camera.values_mut() {
+            if let Some(r) = &mut c.resolution {
+                *r = [(r[0] / 8).max(8), (r[1] / 8).max(8)];
+            }
+        }
+        let f = &scene.file;
+        let tf = TransferFunction::from_spec(&f.transfer).unwrap();
+        let input = scene.resolve(&f.volume.file);
+        let sel = Selection { fields: Some(vec![f.volume.field.clone()]), max_level: f.volume.max_level };
+        let h = source::load(&input.to_string_lossy(), &sel).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+        let vol = prepare(&h, &f.volume.field, tf).unwrap();
+        let o = &f.output[0];
+        let frame = scene.output_frames(0).unwrap()[0];
+        let cams = match scene.shot(&o.camera, frame, (h.domain_left, h.domain_right)).unwrap() {
+            Shot::Mono(c) => vec![c],
+            Shot::Stereo { eyes, .. } => eyes.to_vec(),
+        };
+        let req = AovRequest { depth: true, optical_depth: true, transmittance: false, depth_opacity: 0.5 };
+        for cam in cams {
+            let [p, s] = kernels(scene.integrator());
+            let (a, b) = (render_with(&vol, &cam, &p, &req, false).unwrap().0, render_with(&vol, &cam, &s, &req, false).unwrap().0);
+            assert_agree(&path.display().to_string(), &a, &b);
+            for (x, y) in a.aovs.iter().zip(&b.aovs) {
+                let worst = x.values.iter().zip(&y.values).map(|(u, v)| (u - v).abs() as f64 / v.abs().max(1.0) as f64);
+                let worst = worst.fold(0.0, f64::max);
+                assert!(worst < 1e-4, "{}: AOV {}: differs by {worst:.2e}", path.display(), x.layer);
+            }
+        }
+        n += 1;
+    }
+    assert!(n >= 5, "found only {n} scenes");
+}
+
+fn oblique(res: usize) -> Camera {
+    let frame = Frame::new([0.6, -0.35, -0.72], [0.0, 1.0, 0.0]).unwrap();
+    Camera::new(Lens::Planar(Planar { focus: [0.5; 3], frame, width: [1.8, 1.8, 2.0] }), [res, res])
+}
+
+fn check(what: &str, h: &Hierarchy, t: &str, it: Integrator) {
+    let vol = prepare(h, "density", tf(t)).unwrap();
+    let cam = oblique(48);
+    let [p, s] = kernels(it);
+    let (a, b) = (render(&vol, &cam, &p, false).unwrap().0, render(&vol, &cam, &s, false).unwrap().0);
+    assert!(a.rgba.iter().flatten().all(|v| v.is_finite()), "{what}: non-finite pixel");
+    assert_agree(what, &a, &b);
+}
+
+#[test]
+fn the_hard_cases_agree_with_the_scalar_reference() {
+    let h = synthetic::generate("gauss:32", &Selection::all()).unwrap();
+    let exact = Integrator { min_transmittance: 0.0, ..Default::default() };
+    let layers = |w: f64, a: f64| {
+        format!(
+            "scale = \"log\"\nrange = [-3.5, 3.5]\nlayers = [\
+             {{ center = -2.0, width = {w}, color = [1, 0.5, 0.2], emission = 100.0, absorption = {a} }}, \
+             {{ center = -0.5, width = {w}, color = [0.2, 1, 0.5], emission = 400.0, absorption = {a} }}, \
+             {{ center = 1.0, width = {w}, color = [0.5, 0.2, 1], emission = 800.0, absorption = {a} }}, \
+             {{ center = 2.5, width = {w}, color = [1, 1, 1], emission = 1600.0, absorption = {a} }}]"
+        )
+    };
+    check("narrow layers", &h, &layers(0.007, 50.0), exact);
+    check("wide layers", &h, &layers(0.15, 2.0), exact);
+    check("opaque layers (huge κΔ)", &h, &layers(0.15, 1e5), Integrator::default());
+    let cmap = "scale = \"log\"\nrange = [-3.5, 3.5]\ncolormap = { name = \"inferno\", emission = 1.0, absorption = 0.5 }";
+    check("dense colormap", &h, cmap, exact);
+    check("dense colormap, early termination", &h, &cmap.replace("0.5 }", "400.0 }"), Integrator::default());
+    check(
+        "range inside the data (ends outside)",
+        &h,
+        "scale = \"log\"\nrange = [-1.0, 1.0]\ncolormap = { name = \"viridis\", emission = 1.0, absorption = 2.0 }",
+        exact,
+    );
+    check(
+        "emission-only projection",
+        &h,
+        "scale = \"linear\"\nrange = [0.0, 1e4]\nmode = \"emission-only\"\n\
+         points = [{ value = 0.0, emission = [0, 0, 0], absorption = 0.0 }, { value = 1e4, emission = [1e4, 1e4, 1e4], absorption = 0.0 }]",
+        exact,
+    );
+    // NaN, infinities, zeros, negatives and subnormals in the data.
+    let mut bad = h.clone();
+    for (i, x) in bad.fields[0].levels[1][0].iter_mut().enumerate() {
+        *x = [f32::NAN, f32::INFINITY, 0.0, -1.0, 1e-42, *x, *x][i % 7];
+    }
+    check("NaN and subnormal data", &bad, cmap, exact);
+}
