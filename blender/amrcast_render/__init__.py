@@ -143,7 +143,9 @@ def _volume_object(scene, depsgraph):
     s = scene.amrcast
     if s.volume is not None:
         return s.volume
-    vols = [o for o in scene.objects if o.type == "VOLUME" and not o.hide_render]
+    # The volume objects this render shows (not hidden, not in an excluded
+    # collection), as their originals.
+    vols = [o.original for o in depsgraph.objects if o.type == "VOLUME"]
     if not vols:
         raise SetupError("no volume object: add one (Add > Volume > Import OpenVDB) whose file is an `amrcast convert` "
                          ".vdb, or pick it in Render Properties > amrcast")
@@ -244,10 +246,13 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
         if spherical:
             if len(views) != 2 or set(views) != {"left", "right"}:
                 raise SetupError("spherical stereo needs Stereo 3D views left and right")
-            m = np.array(self.camera_model_matrix(cam_eval, use_spherical_stereo=True))
-            t, depth = camera_table(cam, m, w_map, k, size, aspect, self.camera_shift_x(cam_eval, use_spherical_stereo=True))
+            # With spherical stereo Blender's eye matrix is the camera's own
+            # (the engine offsets each ray): take it in double precision.
+            t, depth = camera_table(cam, np.array(cam_eval.matrix_world), w_map, k, size, aspect, cam["shift_x"])
             doc["camera"]["center"] = t
-            doc["camera"]["eyes"] = ods_pair("center", cam_eval.data.stereo, k)
+            st = cam_eval.data.stereo
+            doc["camera"]["eyes"] = ods_pair(
+                "center", {"interocular_distance": st.interocular_distance, "use_pole_merge": st.use_pole_merge}, k)
             f = os.path.join(workdir, "eyes.exr")
             doc["output"].append(dict(camera="eyes", path=f, **out))
             plan = [("left", f, "", depth, "left"), ("right", f, "right.", depth, "right")]

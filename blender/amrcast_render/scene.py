@@ -104,7 +104,9 @@ class Transfer:
             if self.verbatim is not None and lo <= line <= hi and line > self.header_lines:
                 return f"transfer function in {self.where}, line {line - self.header_lines}, column {m.group(2)}"
             return f"the scene written for amrcast, line {line}, column {m.group(2)}"
-        return re.sub(re.escape(scene_path) + r": line (\d+), column (\d+)", repl, message)
+        message = re.sub(re.escape(scene_path) + r": line (\d+), column (\d+)", repl, message)
+        message = message.replace(f"{scene_path}: [transfer]: ", f"transfer function in {self.where}: ")
+        return message.replace(scene_path, "the scene written for amrcast")
 
 
 def parse_transfer(text, where):

@@ -168,6 +168,43 @@ def render(case, write=True):
     return {"return": sorted(ret) if ret else None, "error": err, "seconds": time.monotonic() - t0}
 
 
+def cycles_material():
+    """Emission-only volume: strength = 0.05 x density (Cycles reads the
+    coarse level's grid), the equivalent of the case's transfer function."""
+    vd = next(o for o in bpy.context.scene.objects if o.type == "VOLUME").data
+    mat = bpy.data.materials.new("emission")
+    mat.use_nodes = True
+    nt = mat.node_tree
+    for n in list(nt.nodes):
+        nt.nodes.remove(n)
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    em = nt.nodes.new("ShaderNodeEmission")
+    attr = nt.nodes.new("ShaderNodeAttribute")
+    attr.attribute_name = "density"
+    mul = nt.nodes.new("ShaderNodeMath")
+    mul.operation = "MULTIPLY"
+    mul.inputs[1].default_value = 0.05
+    nt.links.new(attr.outputs["Fac"], mul.inputs[0])
+    nt.links.new(mul.outputs[0], em.inputs["Strength"])
+    nt.links.new(em.outputs[0], out.inputs["Volume"])
+    vd.materials.append(mat)
+
+
+def render_cycles(case):
+    sc = bpy.context.scene
+    cycles_material()
+    sc.render.engine = "CYCLES"
+    sc.cycles.samples = 16
+    sc.cycles.device = "CPU"
+    path = sc.render.filepath
+    sc.render.filepath = path + "_cycles"
+    t0 = time.monotonic()
+    bpy.ops.render.render(write_still=True)
+    sc.render.filepath = path
+    sc.render.engine = "AMRCAST"
+    return time.monotonic() - t0
+
+
 results = {"blender": bpy.app.version_string, "cases": {}}
 for case in spec["cases"]:
     blend = os.path.join(WORK, case["name"] + ".blend")
@@ -213,6 +250,8 @@ for case in spec["cases"]:
         bpy.context.scene.render.filepath = os.path.join(WORK, "blender", "after_cancel")
         res["after"] = render(case)
     else:
+        if case.get("cycles"):
+            res["cycles_seconds"] = render_cycles(case)
         res["render"] = render(case)
     results["cases"][case["name"]] = res
 print(json.dumps(results))

@@ -76,6 +76,10 @@ TRANSFER_FILE = os.path.join(TMP, "transfer.toml")
 with open(TRANSFER_FILE, "w") as f:
     f.write('[transfer]\nscale = "log"\nrange = [-2.0, 3.0]\ncolormap = { name = "inferno", emission = 6.0, absorption = 3.0 }\n')
 TEXT = {"source": "TEXT", "text": TRANSFER_TEXT}
+# Cycles' emission strength 0.05 x density, per unit length.
+EMISSION = {"source": "TEXT", "text": 'scale = "linear"\nrange = [0.0, 1000.0]\nmode = "emission-only"\n'
+            'points = [{ value = 0.0, emission = [0.0, 0.0, 0.0], absorption = 0.0 }, '
+            '{ value = 1000.0, emission = [50.0, 50.0, 50.0], absorption = 0.0 }]\n'}
 FILE = {"source": "FILE", "file": TRANSFER_FILE}
 
 
@@ -96,6 +100,16 @@ cases = [
     {"name": "fisheye", "camera": {"type": "PANO", "panorama_type": "FISHEYE_EQUIDISTANT",
                                    "fisheye_fov": math.radians(200.0), "clip_start": 0.01, "clip_end": 100.0},
      "poses": {"1": pose([0.45, 0.55, 0.2], focus=(0.49, 0.52, 0.5))}, "resolution": [40, 40, 100]},
+    {"name": "equirect", "camera": {"type": "PANO", "panorama_type": "EQUIRECTANGULAR", "clip_start": 0.01,
+                                    "clip_end": 100.0},
+     "poses": {"1": pose([0.45, 0.55, 0.2], focus=(0.49, 0.52, 0.5))}, "resolution": [64, 32, 100]},
+    # Spherical stereo: amrcast's omni-directional stereo (docs/blender.md says
+    # where it differs from Cycles'); here the scene's equivalent.
+    {"name": "stereo_spherical", "camera": {"type": "PANO", "panorama_type": "EQUIRECTANGULAR", "clip_start": 0.01,
+                                            "clip_end": 100.0},
+     "stereo": {"use_spherical_stereo": True, "convergence_mode": "PARALLEL", "interocular_distance": 0.06,
+                "use_pole_merge": False},
+     "poses": {"1": pose([0.45, 0.55, 0.2], focus=(0.49, 0.52, 0.5))}, "resolution": [64, 32, 100]},
     {"name": "stereo_offaxis", "camera": dict(PERSP, lens=40.0, shift_x=0.0, shift_y=0.0),
      "stereo": {"convergence_mode": "OFFAXIS", "interocular_distance": 0.12, "convergence_distance": 2.5,
                 "pivot": "LEFT"},
@@ -116,6 +130,15 @@ cases = [
      "resolution": [40, 30, 100], "transfer": TEXT},
     {"name": "cancel", "camera": PERSP, "poses": {"1": pose([1.6, 1.1, 2.4])}, "resolution": [1600, 1200, 100],
      "transfer": TEXT, "cancel_after": 1.0},
+    # Orientation of the panoramas against Cycles: an emission-only volume,
+    # the same in both, off the view's centre in both directions.
+    {"name": "cycles_fisheye", "cycles": True,
+     "camera": {"type": "PANO", "panorama_type": "FISHEYE_EQUIDISTANT", "fisheye_fov": math.radians(180.0)},
+     "poses": {"1": pose([0.5, 0.5, -0.3], focus=(1.0, 0.1, 0.6))}, "resolution": [48, 48, 100],
+     "transfer": EMISSION},
+    {"name": "cycles_equirect", "cycles": True, "camera": {"type": "PANO", "panorama_type": "EQUIRECTANGULAR"},
+     "poses": {"1": pose([0.5, 0.5, -0.3], focus=(1.0, 0.1, 0.6))}, "resolution": [96, 48, 100],
+     "transfer": EMISSION},
     # Bad set-ups.
     {"name": "bad_no_volume", "volume": False, "camera": PERSP, "poses": {"1": pose([1.6, 1.1, 2.4])},
      "resolution": [8, 8, 100]},
@@ -125,6 +148,8 @@ cases = [
      "poses": {"1": pose([1.6, 1.1, 2.4])}, "resolution": [8, 8, 100]},
     {"name": "bad_transfer_syntax", "camera": PERSP, "poses": {"1": pose([1.6, 1.1, 2.4])},
      "resolution": [8, 8, 100], "transfer": {"source": "TEXT", "text": 'scale = "log"\nrange = [-3.0, 3.0\n'}},
+    {"name": "bad_transfer_key", "camera": PERSP, "poses": {"1": pose([1.6, 1.1, 2.4])}, "resolution": [8, 8, 100],
+     "transfer": {"source": "TEXT", "text": 'scale = "log"\nrange = [-3.0, 3.0]\ncolour = [1.0, 0.0, 0.0]\n'}},
     {"name": "bad_transfer_value", "camera": PERSP, "poses": {"1": pose([1.6, 1.1, 2.4])},
      "resolution": [8, 8, 100],
      "transfer": {"source": "TEXT", "text": 'scale = "log"\nrange = [-3.0, 3.0]\nlayers = [{ center = 0.5, width = -1.0, '
@@ -135,7 +160,8 @@ BAD = {
     "bad_foreign_vdb": "is not a .vdb written by `amrcast convert`",
     "bad_camera": "panoramic camera type MIRRORBALL is not supported",
     "bad_transfer_syntax": "transfer function in text block 'transfer.toml'",
-    "bad_transfer_value": "width",
+    "bad_transfer_key": "transfer function in text block 'transfer.toml', line 3, column 1",
+    "bad_transfer_value": "transfer function in text block 'transfer.toml': transfer.layers[0].width must be",
 }
 spec = {"amrcast": AMRCAST, "vdb": os.path.join(TMP, "g.vdb"), "volume_transform": VOLUME,
         "dataset_to_object": D.tolist(), "cases": cases}
@@ -260,6 +286,18 @@ def expected(case):
         cam = dict(base, lens="fisheye", fov=math.degrees(c["fisheye_fov"]))
         scene_file(name, tf, {"main": cam}, [("main", f"{TMP}/expected/{name}.exr", "1")])
         return {"": (f"expected/{name}.exr", "", (0.0, k))}
+    if name == "equirect":
+        cam = dict(base, lens="equirect")
+        scene_file(name, tf, {"main": cam}, [("main", f"{TMP}/expected/{name}.exr", "1")])
+        return {"": (f"expected/{name}.exr", "", (0.0, k))}
+    if name == "stereo_spherical":
+        st = {k_: f32(v) for k_, v in case["stereo"].items()}
+        pair = {"type": "StereoPair", "camera": "main", "mode": "ods",
+                "interocular": {"absolute": st["interocular_distance"] / k}, "pole_attenuation": 0.0}
+        scene_file(name, tf, {"main": dict(base, lens="equirect"), "eyes": pair},
+                   [("eyes", f"{TMP}/expected/{name}.exr", "1")])
+        f = f"expected/{name}.exr"
+        return {"left": (f, "", (0.0, k)), "right": (f, "right.", (0.0, k))}
     if name == "stereo_parallel":
         # No amrcast StereoPair is parallel: one camera per eye by Blender's
         # rule (pivot RIGHT: the right eye is the camera, the left one is the
@@ -384,11 +422,34 @@ def ndc_check(name):
     check(worst <= 1e-5, f"{name}: amrcast worldToNDC vs Blender calc_matrix_camera, max NDC diff {worst:.1e}")
 
 
+def centroid(path):
+    get = blender_view(channels(path), "")
+    lum = get("Combined", "R") + get("Combined", "G") + get("Combined", "B")
+    ys, xs = np.mgrid[0 : lum.shape[0], 0 : lum.shape[1]]
+    return np.array([(lum * (xs + 0.5)).sum(), (lum * (ys + 0.5)).sum()]) / lum.sum(), lum.shape
+
+
+def cycles_check(case):
+    """The brightness centroid of the engine's panorama against Cycles' of
+    the same .blend: a mirrored or turned mapping would move it by many
+    pixels (the centroid is placed well off the centre in x and y)."""
+    name, r = case["name"], R[case["name"]]
+    check(r["render"]["error"] is None, f"{name}: rendered ({r['render']['seconds']:.1f} s, Cycles {r['cycles_seconds']:.1f} s)")
+    (ours, shape), (theirs, _) = centroid(f"blender/{name}.exr"), centroid(f"blender/{name}_cycles.exr")
+    off = np.abs(theirs - np.array(shape[::-1]) / 2)
+    d = float(np.hypot(*(ours - theirs)))
+    check(d <= 1.0 and off.min() >= 4, f"{name}: brightness centroid {ours.round(2)} vs Cycles {theirs.round(2)}: "
+          f"{d:.2f} px apart (<= 1), {off.round(1)} px off the centre (>= 4)")
+
+
 # ------------------------------------------------------------------ checks
 
 for case in cases:
     name = case["name"]
     if name.startswith("bad") or name == "cancel":
+        continue
+    if case.get("cycles"):
+        cycles_check(case)
         continue
     r = R[name]["render"]
     check(r["error"] is None, f"{name}: rendered ({r['seconds']:.1f} s){'' if r['error'] is None else ': ' + r['error']}")
@@ -400,6 +461,11 @@ for case in cases:
             compare(name + " frame " + view, f"blender/{name}_{int(view):04d}.exr", "", exp_file, prefix, dm)
         else:
             compare(name, f"blender/{name}.exr", view, exp_file, prefix, dm)
+    if name == "persp":
+        names = sorted(n for n in channels(f"blender/{name}.exr"))
+        want = sorted([f"ViewLayer.Combined.{c}" for c in "RGBA"]
+                      + ["ViewLayer.Depth.Z", "ViewLayer.optical_depth.Y", "ViewLayer.transmittance.Y"])
+        check(names == want, f"{name}: the passes Blender writes are {names}")
     if name in ("persp", "persp_vertical", "ortho"):
         ndc_check(name)
 
