@@ -197,8 +197,9 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
             traceback.print_exc()
             self.report({"ERROR"}, f"amrcast: internal error {type(e).__name__}: {e} (traceback in the console)")
 
-    # Split out so that tests can look at the scene without rendering.
     def build_scene(self, depsgraph, views, workdir):
+        """This frame's amrcast scene (a dict for to_toml) and how to read
+        each of Blender's views back from the EXRs it writes into workdir."""
         scene = depsgraph.scene
         settings = scene.amrcast
         ctx = bpy.context
@@ -251,6 +252,9 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
             t, depth = camera_table(cam, np.array(cam_eval.matrix_world), w_map, k, size, aspect, cam["shift_x"])
             doc["camera"]["center"] = t
             st = cam_eval.data.stereo
+            if st.convergence_mode != "PARALLEL" or st.use_pole_merge:
+                self.report({"WARNING"}, "amrcast: spherical stereo renders as amrcast's ODS, without convergence and "
+                            "with cos(latitude) pole merging; Cycles' differs (docs/blender.md, A stereo shot)")
             doc["camera"]["eyes"] = ods_pair(
                 "center", {"interocular_distance": st.interocular_distance, "use_pole_merge": st.use_pole_merge}, k)
             f = os.path.join(workdir, "eyes.exr")
@@ -325,7 +329,6 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
         # The result's views are Blender's: one unnamed view without
         # multiview, left and right for Stereo 3D.
         result = self.begin_result(0, 0, w, h, layer=vl.name)
-        done = False
         # Not in bpy.app.tempdir, which Blender removes on exit: kept files stay.
         workdir = tempfile.mkdtemp(prefix="amrcast-")
         try:
@@ -336,8 +339,10 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
             print(f"amrcast: frame {scene.frame_current}: {scene_path}")
             if self._run(cli, scene_path, [p[1] for p in plan], transfer):
                 self._fill(result, vl, plan)
-                done = True
         finally:
+            # Also after an error or Esc: an empty result leaves Blender
+            # usable (end_result(cancel=True) made bpy 5.0.1 crash when the
+            # still was then written).
             self.end_result(result)
             if not (prefs and prefs.keep_files):
                 shutil.rmtree(workdir, ignore_errors=True)
