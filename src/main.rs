@@ -102,7 +102,10 @@ enum Codec {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    amrcast::app::progress::Terminal::install();
+    match &cli.command {
+        Command::Render(RenderArgs { progress_lines: true, .. }) => amrcast::app::progress::Lines::install(),
+        _ => amrcast::app::progress::Terminal::install(),
+    }
     let result = match cli.command {
         Command::Convert { input, output, fields, max_level, compression, quiet } => {
             convert(&input, &output, Selection { fields, max_level }, compression, quiet)
@@ -185,6 +188,12 @@ struct RenderArgs {
     /// No progress bar and no summary.
     #[arg(short, long)]
     quiet: bool,
+    /// Progress as lines on stderr, terminal or not: `amrcast: progress
+    /// WHAT POS/TOTAL` per percent and `amrcast: progress WHAT done` (for
+    /// programs that run amrcast, such as the Blender engine). Not with
+    /// --quiet.
+    #[arg(long, conflicts_with = "quiet")]
+    progress_lines: bool,
     /// A USD stage: the RenderSettings prim to render (default: the
     /// stage's renderSettingsPrimPath; docs/usd.md).
     #[arg(long, value_name = "PRIM")]
@@ -217,6 +226,7 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
         force,
         memory,
         quiet,
+        progress_lines: _, // installed as the monitor in main
         render_settings,
         mpi_decomposition,
         mpi_composite,

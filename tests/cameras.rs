@@ -342,3 +342,55 @@ fn too_much_parallax_is_warned_about() {
     let o = amrcast(&["render", scene.to_str().unwrap(), "--force", "--frames", "1"]);
     assert!(o.status.success() && !stderr(&o).contains("parallax"), "{}", stderr(&o));
 }
+
+#[test]
+fn progress_lines_report_each_eye_from_zero_to_done() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("p.toml");
+    std::fs::write(
+        &scene,
+        r#"
+[volume]
+file = "synthetic:gauss:8"
+field = "density"
+[transfer]
+scale = "log"
+range = [-3.0, 3.0]
+colormap = { name = "viridis", emission = 1.0, absorption = 1.0 }
+[camera.main]
+type = "Camera"
+lens = "perspective"
+position = [0.5, 0.5, 2.5]
+resolution = [40, 300]
+[camera.eyes]
+type = "StereoPair"
+camera = "main"
+[[output]]
+camera = "eyes"
+path = "out/e.exr"
+normalization = "none"
+"#,
+    )
+    .unwrap();
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--progress-lines"]);
+    let e = stderr(&o);
+    assert!(o.status.success(), "{e}");
+    let lines: Vec<&str> = e.lines().filter_map(|l| l.strip_prefix("amrcast: progress rendering ")).collect();
+    assert_eq!(lines.iter().filter(|l| **l == "done").count(), 2, "one bar per eye:\n{e}");
+    for bar in lines.split(|l| *l == "done").take(2) {
+        let steps: Vec<(u64, u64)> = bar
+            .iter()
+            .map(|l| {
+                let (a, b) = l.split_once('/').unwrap_or_else(|| panic!("{l:?} is not POS/TOTAL"));
+                (a.parse().unwrap(), b.parse().unwrap())
+            })
+            .collect();
+        let total = steps[0].1;
+        assert!(steps[0].0 == 0 && total > 1, "a bar starts at 0 of its row bands: {steps:?}");
+        assert!(steps.iter().all(|s| s.1 == total && s.0 <= total), "{steps:?}");
+        assert_eq!(steps.iter().map(|s| s.0).max(), Some(total), "and reaches all of them: {steps:?}");
+        assert!(steps.len() <= 102, "at most one line a percent: {} lines", steps.len());
+    }
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--progress-lines", "--quiet"]);
+    assert!(!o.status.success() && stderr(&o).contains("--quiet"), "{}", stderr(&o));
+}
