@@ -21,6 +21,7 @@ import numpy as np
 
 from . import exr
 from .scene import (
+    Progress,
     SetupError,
     Transfer,
     camera_table,
@@ -43,6 +44,12 @@ def _break_requested(engine):
     function to press Esc headless: bpy resolves engine.test_break to the C
     method before any Python override.)"""
     return engine.test_break()
+
+
+def _report_progress(engine, fraction):
+    """Blender's progress bar (a hook for the same reason as above: tests
+    watch the values, which update_progress does not show headless)."""
+    engine.update_progress(fraction)
 
 
 def _prefs(context):
@@ -337,7 +344,7 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
             with open(scene_path, "w", encoding="utf-8") as f:
                 f.write(to_toml(doc, transfer))
             print(f"amrcast: frame {scene.frame_current}: {scene_path}")
-            if self._run(cli, scene_path, [p[1] for p in plan], transfer):
+            if self._run(cli, scene_path, len(plan), transfer):
                 self._fill(result, vl, plan)
         finally:
             # Also after an error or Esc: an empty result leaves Blender
@@ -347,12 +354,13 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
             if not (prefs and prefs.keep_files):
                 shutil.rmtree(workdir, ignore_errors=True)
 
-    def _run(self, cli, scene_path, files, transfer):
+    def _run(self, cli, scene_path, views, transfer):
         """Runs the CLI, polling test_break; False when cancelled."""
         log = open(os.path.join(os.path.dirname(scene_path), "amrcast.log"), "w+", encoding="utf-8")
-        proc = subprocess.Popen([cli, "render", scene_path, "--quiet", "--force"], stdout=log, stderr=log,
+        proc = subprocess.Popen([cli, "render", scene_path, "--progress-lines", "--force"], stdout=log, stderr=log,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
-        todo = list(dict.fromkeys(files))
+        progress = Progress(views)
+        seen = 0
         try:
             while proc.poll() is None:
                 if _break_requested(self):
@@ -361,9 +369,15 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
                     proc.wait()
                     self.update_stats("", "amrcast: cancelled")
                     return False
-                done = sum(os.path.exists(f) for f in todo)
-                self.update_progress(done / len(todo))
-                self.update_stats("", f"amrcast: rendering ({done}/{len(todo)} views)")
+                with open(log.name, "rb") as f:
+                    f.seek(seen)
+                    new = f.read()
+                # Whole lines only; a partial one is read again next time.
+                new = new[: new.rfind(b"\n") + 1]
+                seen += len(new)
+                if progress.feed(new.decode("utf-8", errors="replace")):
+                    _report_progress(self, progress.fraction)
+                    self.update_stats("", f"amrcast: {progress.status}")
                 time.sleep(POLL_SECONDS)
         finally:
             if proc.poll() is None:
@@ -373,13 +387,17 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
             text = log.read()
             log.close()
         if proc.returncode != 0:
+            if "--progress-lines" in text and "unexpected argument" in text:
+                raise SetupError(f"{cli} is older than this add-on (it has no render --progress-lines); "
+                                 "use the amrcast of the same version")
             lines = [transfer.explain(ln.strip().removeprefix("amrcast: error: "), scene_path)
-                     for ln in text.strip().splitlines() if ln.strip()]
+                     for ln in text.strip().splitlines() if ln.strip() and not ln.startswith("amrcast: progress ")]
             raise SetupError(" | ".join(lines[-6:]) if lines else f"amrcast render failed (exit {proc.returncode})")
         for ln in text.splitlines():
-            if "warning" in ln:
+            if ln.startswith("amrcast: warning"):
                 self.report({"WARNING"}, ln.strip())
-        self.update_progress(1.0)
+        if progress.fraction < 1.0:
+            _report_progress(self, 1.0)
         return True
 
     def _fill(self, result, vl, plan):

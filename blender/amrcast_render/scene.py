@@ -359,3 +359,43 @@ def stereo_pair(cam, stereo, cam_world, w_map, k, size, aspect):
         return t, {"type": "StereoPair", "camera": "centre", "mode": "toe-in",
                    "interocular": {"absolute": iod}}, depth
     return None
+
+
+_PROGRESS = re.compile(r"^amrcast: progress (.+) (?:(\d+)/(\d+)|(done))$")
+
+
+class Progress:
+    """A frame's progress from `amrcast render --progress-lines`: one
+    "rendering" bar of row bands per view when the scene has one output (a
+    StereoPair renders both eyes, one after the other), a "frames" bar over
+    the outputs when it has several (one camera per eye)."""
+
+    def __init__(self, views):
+        self.views, self.bars_done, self.current, self.frames = views, 0, 0.0, 0.0
+        self.status = "starting"
+
+    @property
+    def fraction(self):
+        rows = (self.bars_done + self.current) / self.views
+        return min(1.0, max(rows, self.frames))
+
+    def feed(self, text):
+        """Takes whole lines of the CLI's stderr; True if anything moved."""
+        moved = False
+        for line in text.splitlines():
+            m = _PROGRESS.match(line.strip())
+            if not m:
+                continue
+            what, pos, total, done = m.groups()
+            moved = True
+            if what == "frames":
+                if not done:
+                    self.frames = int(pos) / max(1, int(total))
+                continue
+            if done:
+                self.bars_done, self.current = self.bars_done + 1, 0.0
+            else:
+                self.current = max(self.current, int(pos) / max(1, int(total)))
+            view = min(self.bars_done + 1, self.views)
+            self.status = f"{what} (view {view} of {self.views})" if self.views > 1 else what
+        return moved

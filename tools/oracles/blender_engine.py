@@ -205,6 +205,19 @@ def render_cycles(case):
     return time.monotonic() - t0
 
 
+# Blender's progress bar, as the engine sets it (update_progress shows
+# nothing headless).
+progress = []
+real_report = addon._report_progress
+
+
+def report_progress(engine, fraction):
+    progress.append(fraction)
+    real_report(engine, fraction)
+
+
+addon._report_progress = report_progress
+
 results = {"blender": bpy.app.version_string, "cases": {}}
 for case in spec["cases"]:
     blend = os.path.join(WORK, case["name"] + ".blend")
@@ -212,6 +225,7 @@ for case in spec["cases"]:
     # The render runs from the saved file: the settings live in the .blend.
     bpy.ops.wm.open_mainfile(filepath=blend)
     res = {"evaluated": evaluated(case)}
+    progress.clear()
     if case.get("cancel_after") is not None:
         # Esc in the UI sets the flag test_break() reads; headless bpy has no
         # UI, so the test replaces test_break with a clock.
@@ -244,7 +258,9 @@ for case in spec["cases"]:
             "cli_started": bool(pids),
             "cli_alive": [os.path.exists(f"/proc/{p.pid}") for p in pids],
             "cli_returncode": [p.returncode for p in pids],
+            "progress": list(progress),
         }
+        progress.clear()
         # Blender is still usable: the same file renders at a small size.
         bpy.context.scene.render.resolution_percentage = 10
         bpy.context.scene.render.filepath = os.path.join(WORK, "blender", "after_cancel")
@@ -253,5 +269,6 @@ for case in spec["cases"]:
         if case.get("cycles"):
             res["cycles_seconds"] = render_cycles(case)
         res["render"] = render(case)
+    res["progress"] = list(progress)
     results["cases"][case["name"]] = res
 print(json.dumps(results))

@@ -451,6 +451,15 @@ for case in cases:
     if case.get("cycles"):
         cycles_check(case)
         continue
+    # Per frame: non-decreasing up to 1.
+    pr, frames, seg, good = R[name]["progress"], len(case["poses"]) if name != "anim" else 3, [], True
+    for v in pr:
+        seg.append(v)
+        if v == 1.0:
+            good &= seg == sorted(seg)
+            seg = []
+    check(good and not seg and pr.count(1.0) == frames,
+          f"{name}: progress rises to 1 in each of its {frames} frame(s) ({len(pr)} updates)")
     r = R[name]["render"]
     check(r["error"] is None, f"{name}: rendered ({r['seconds']:.1f} s){'' if r['error'] is None else ': ' + r['error']}")
     if r["error"] is not None:
@@ -476,6 +485,9 @@ check(cc["cli_started"] and not any(cc["cli_alive"]) and cc["cli_returncode"] ==
 check(cc["stopped_after_break"] is not None and cc["stopped_after_break"] < 1.0,
       f"cancel: render returned {cc['stopped_after_break']:.3f} s after test_break turned true (< 1 s)")
 check(c["render"]["seconds"] >= 1.0, f"cancel: the render had run {c['render']['seconds']:.2f} s (>= the 1 s before the break)")
+pr = cc["progress"]
+check(sum(0 < v < 1 for v in pr) >= 2 and all(0 <= v < 1 for v in pr) and pr == sorted(pr),
+      f"cancel: Blender's progress bar moved within the frame before Esc: {[round(v, 2) for v in pr[:12]]}")
 check(c["after"]["error"] is None and os.path.exists("blender/after_cancel.exr"),
       f"cancel: the next render works ({c['after']['seconds']:.1f} s)")
 
