@@ -91,7 +91,10 @@ fn every_example_scene_agrees_with_the_scalar_reference() {
         let req = AovRequest { depth: true, optical_depth: true, transmittance: false, depth_opacity: 0.5 };
         for cam in cams {
             let [p, s] = kernels(scene.integrator());
-            let (a, b) = (render_with(&vol, &cam, &p, &req, false).unwrap().0, render_with(&vol, &cam, &s, &req, false).unwrap().0);
+            let (a, b) = (
+                render_with(&vol, &cam, &p, &req, false).unwrap().0,
+                render_with(&vol, &cam, &s, &req, false).unwrap().0,
+            );
             assert_agree(&path.display().to_string(), &a, &b);
             for (x, y) in a.aovs.iter().zip(&b.aovs) {
                 let worst = x.values.iter().zip(&y.values).map(|(u, v)| (u - v).abs() as f64 / v.abs().max(1.0) as f64);
@@ -134,7 +137,8 @@ fn the_hard_cases_agree_with_the_scalar_reference() {
     check("narrow layers", &h, &layers(0.007, 50.0), exact);
     check("wide layers", &h, &layers(0.15, 2.0), exact);
     check("opaque layers (huge κΔ)", &h, &layers(0.15, 1e5), Integrator::default());
-    let cmap = "scale = \"log\"\nrange = [-3.5, 3.5]\ncolormap = { name = \"inferno\", emission = 1.0, absorption = 0.5 }";
+    let cmap =
+        "scale = \"log\"\nrange = [-3.5, 3.5]\ncolormap = { name = \"inferno\", emission = 1.0, absorption = 0.5 }";
     check("dense colormap", &h, cmap, exact);
     check("dense colormap, early termination", &h, &cmap.replace("0.5 }", "400.0 }"), Integrator::default());
     check(

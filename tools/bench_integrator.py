@@ -4,7 +4,7 @@ classes users render, on two hierarchies, in one run (docs/performance.md, "Inte
 
 Usage:
     python3 tools/bench_integrator.py OUT_DIR [--bin target/release/amrcast] [--res 512]
-        [--runs 3] [--densities 0.5,1,2,4] [--ref-density 16] [--yt-samples 2,10]
+        [--runs 3] [--densities 0.5,1,2,4] [--ref-density 16] [--default-density 2] [--yt-samples 2,10]
         [--yt-ref 64] [--threads 2] [--no-yt] [--plot docs/images/integrator.png]
 
 Datasets (tools/yt_render.py make): the 3-level Gaussian GDF (synthetic:gauss:64's layout,
@@ -88,14 +88,14 @@ def transfer_toml(spec):
     return out
 
 
-def scene(path, gdf, exr, res, density, view, tf):
+def scene(path, gdf, exr, res, density, view, tf, kernel="packets"):
     n = view["normal"]
     with open(path, "w") as fh:
         fh.write(f'[volume]\nfile = "{gdf}"\nfield = "density"\n{tf}'
                  f'[camera.main]\ntype = "Camera"\nlens = "planar"\nfocus = [0.5, 0.5, 0.5]\n'
                  f'normal = [{n[0]}, {n[1]}, {n[2]}]\nup = [0.0, 1.0, 0.0]\n'
                  f'width = [{view["width"]}, {view["width"]}, 2.0]\nresolution = [{res}, {res}]\n'
-                 f'[render]\nstep_density = {density}\n'
+                 f'[render]\nstep_density = {density}\nkernel = "{kernel}"\n'
                  f'[[output]]\ncamera = "main"\npath = "{exr}"\npixel = "float"\n')
 
 
@@ -153,6 +153,7 @@ def main(argv):
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--densities", default="0.5,1,1.5,2,4")
     ap.add_argument("--ref-density", type=float, default=16.0)
+    ap.add_argument("--default-density", type=float, default=2.0)
     ap.add_argument("--yt-samples", default="2,10")
     ap.add_argument("--yt-ref", type=int, default=64)
     ap.add_argument("--threads", type=int, default=2)
@@ -198,6 +199,16 @@ def main(argv):
                 case["amrcast"].append(t)
                 print(f"bench_integrator: {dname} {cname} d={dens}: {t['s']:.3f} s, L1 {t['l1']:.2e}, "
                       f"max {t['max']:.2e}", file=sys.stderr)
+            # The scalar reference kernel at the default density, timed in the same run.
+            exr = os.path.join(out, f"{dname}_{cname}_scalar.exr")
+            sp = os.path.join(out, f"{dname}_{cname}_scalar.toml")
+            scene(sp, d["gdf"], exr, res, args.default_density, view, tf, kernel="scalar")
+            t = amrcast(args, sp, args.runs)
+            t.update(errors(exr, ref_exr))
+            t["density"] = args.default_density
+            t["ns_per_sample"] = t["s"] * args.threads / t["samples"] * 1e9
+            t["samples_per_ray"] = t["samples"] / (res * res)
+            case["scalar"] = t
             if not args.no_yt:
                 cam = ["--normal", *map(str, view["normal"]), "--width", str(view["width"] * (res - 1) / res),
                        "--depth", "2", "--res", str(res)]
@@ -247,9 +258,24 @@ def tables(results, datasets, res, args):
                   f'{a["max"]:.2e} | {a["samples_per_ray"]:.1f} | {a["ns_per_sample"]:.1f} |')
         for y in c["yt"]:
             print(f'| {label} | {c["class"]} | yt | {y["method"]} | {y["s"]:.3f} | {y["l1"]:.2e} | {y["max"]:.2e} | | |')
+        a = c["scalar"]
+        print(f'| {label} | {c["class"]} | amrcast scalar kernel | density {a["density"]:g} | {a["s"]:.3f} | '
+              f'{a["l1"]:.2e} | {a["max"]:.2e} | {a["samples_per_ray"]:.1f} | {a["ns_per_sample"]:.1f} |')
         r = c["ref"]
         print(f'| {label} | {c["class"]} | amrcast ref | density {r["density"]:g} | {r["s"]:.3f} | '
               f'({r["l1_self"]:.1e}) | ({r["max_self"]:.1e}) | | |')
+    print(f"\nAt the defaults (amrcast step density {args.default_density:g}, packet kernel; yt num_samples 10 or "
+          "off_axis_projection), same run:\n")
+    print("| dataset | class | amrcast (s) | rel L1 | max / peak | ns/sample/thread | samples/ray | "
+          "scalar kernel (s) | packets speed-up | yt (s) | yt / amrcast |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for c in results:
+        a = next(x for x in c["amrcast"] if x["density"] == args.default_density)
+        s = c["scalar"]
+        y = next((x for x in c["yt"] if x.get("num_samples") == 10 or x["method"] == "off_axis_projection"), None)
+        ys = f'{y["s"]:.3f} | {y["s"] / a["s"]:.1f}×' if y else "| "
+        print(f'| {c["dataset"]} | {c["class"]} | {a["s"]:.3f} | {a["l1"]:.2e} | {a["max"]:.2e} | '
+              f'{a["ns_per_sample"]:.1f} | {a["samples_per_ray"]:.1f} | {s["s"]:.3f} | {s["s"] / a["s"]:.2f}× | {ys} |')
 
 
 def plot(results, datasets, res, args):

@@ -172,8 +172,9 @@ impl TransferFunction {
         // the front to K and from K to the back (either direction).
         let two_piece = !one_piece & a.inside & b.inside & !transparent & 0xff;
         if two_piece != 0 {
-            // K < upper end ≤ last, so K + 1 ≤ last.
-            let knot2 = self.knots_above(knot1, 1);
+            // For the lanes that matter K < upper end ≤ last, so K + 1 ≤
+            // last; the others (K = last) are clamped to stay in the table.
+            let knot2 = self.knots_above(_mm256_min_epi32(knot1, _mm256_set1_epi32(self.last as i32 - 1)), 1);
             let two = two_piece & beyond(knot2, j_hi, f_hi);
             if two != 0 {
                 // Where K lies along the segment: (K − x_f) / (x_b − x_f),
