@@ -10,10 +10,8 @@ use amrcast::amr::{synthetic, Hierarchy, Selection};
 use amrcast::camera::{Camera, Frame, Lens, Planar};
 use amrcast::output::image::Image;
 use amrcast::render::{prepare, render, render_with, AovRequest, Integrator, Kernel};
-use amrcast::scene::{Scene, Shot};
-use amrcast::source;
+use amrcast::scene::Shot;
 use amrcast::transfer::{TransferFunction, TransferSpec};
-use amrcast::vdbio::{write_vdb, WriteOptions};
 
 /// Per-pixel tolerance relative to the peak, and relative L1.
 const TOL_MAX: f64 = 1e-5;
@@ -58,30 +56,10 @@ fn this_machine_runs_the_packet_kernel() {
 #[test]
 fn every_example_scene_agrees_with_the_scalar_reference() {
     let tmp = tempfile::tempdir().unwrap();
-    let demo_vdb = tmp.path().join("gauss.vdb");
-    write_vdb(&synthetic::generate("gauss:64", &Selection::all()).unwrap(), &demo_vdb, &WriteOptions::default())
-        .unwrap();
-    let mut n = 0;
-    for e in std::fs::read_dir(common::repo().join("scenes")).unwrap() {
-        let path = e.unwrap().path();
-        if path.extension().is_none_or(|x| x != "toml") {
-            continue;
-        }
-        let mut scene = Scene::load(&path).unwrap_or_else(|e| panic!("{e:#}"));
-        if scene.file.volume.file.contains("demo-out/gauss.vdb") {
-            scene.file.volume.file = demo_vdb.to_string_lossy().into_owned();
-        }
-        for c in scene.file.camera.values_mut() {
-            if let Some(r) = &mut c.resolution {
-                *r = [(r[0] / 8).max(8), (r[1] / 8).max(8)];
-            }
-        }
+    let examples = common::example_scenes::load_all(tmp.path(), 8);
+    for ex in &examples {
+        let (path, scene, h, vol) = (&ex.path, &ex.scene, &ex.hierarchy, &ex.volume);
         let f = &scene.file;
-        let tf = TransferFunction::from_spec(&f.transfer).unwrap();
-        let input = scene.resolve(&f.volume.file);
-        let sel = Selection { fields: Some(vec![f.volume.field.clone()]), max_level: f.volume.max_level };
-        let h = source::load(&input.to_string_lossy(), &sel).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
-        let vol = prepare(&h, &f.volume.field, tf).unwrap();
         let o = &f.output[0];
         let frame = scene.output_frames(0).unwrap()[0];
         let cams = match scene.shot(&o.camera, frame, (h.domain_left, h.domain_right)).unwrap() {
@@ -92,8 +70,8 @@ fn every_example_scene_agrees_with_the_scalar_reference() {
         for cam in cams {
             let [p, s] = kernels(scene.integrator());
             let (a, b) = (
-                render_with(&vol, &cam, &p, &req, false).unwrap().0,
-                render_with(&vol, &cam, &s, &req, false).unwrap().0,
+                render_with(vol, &cam, &p, &req, false).unwrap().0,
+                render_with(vol, &cam, &s, &req, false).unwrap().0,
             );
             assert_agree(&path.display().to_string(), &a, &b);
             for (x, y) in a.aovs.iter().zip(&b.aovs) {
@@ -102,9 +80,8 @@ fn every_example_scene_agrees_with_the_scalar_reference() {
                 assert!(worst < 1e-4, "{}: AOV {}: differs by {worst:.2e}", path.display(), x.layer);
             }
         }
-        n += 1;
     }
-    assert!(n >= 5, "found only {n} scenes");
+    assert!(examples.len() >= 5, "found only {} scenes", examples.len());
 }
 
 fn oblique(res: usize) -> Camera {

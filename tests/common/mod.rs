@@ -1,6 +1,7 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+pub mod example_scenes;
 pub mod yt_gdf;
 
 use std::path::{Path, PathBuf};
