@@ -153,58 +153,70 @@ impl TransferFunction {
     pub(crate) fn segments8(&self, a: &Lanes, b: &Lanes, dt: f64) -> Segments8 {
         let (front, back) = (a.s, b.s);
         let transparent = a.nan | b.nan | (a.below & b.below) | (a.above & b.above);
-        // No knot strictly between the ends: the first knot above the lower
-        // end's cell is at or beyond the upper end (as `integrate_between`).
+        let walk = a.inside & b.inside & !transparent & 0xff;
         let up = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(back, front));
-        let j_lo = _mm256_blendv_epi8(b.j, a.j, up);
-        let j_hi = _mm256_blendv_epi8(a.j, b.j, up);
-        let f_hi = _mm256_blendv_ps(a.f, b.f, _mm256_castsi256_ps(up));
-        // The first knot above the lower end's cell (j_lo + 1 ≤ last, and
-        // knot_above has last + 1 entries).
-        let knot1 = self.knots_above(j_lo, 1);
-        let one_piece = beyond(knot1, j_hi, f_hi);
+        let up_bits = _mm256_movemask_ps(_mm256_castsi256_ps(up)) as u32;
+        let (last, zero, one) = (self.last as i32, _mm256_setzero_ps(), _mm256_set1_ps(1.0));
+        let clamp = |j: __m256i| _mm256_max_epi32(_mm256_min_epi32(j, _mm256_set1_epi32(last)), _mm256_setzero_si256());
+        // The first knot strictly beyond the front in the ray's direction
+        // through the table (as `integrate_between`'s walk): upwards
+        // knot_above[j_f + 1]; downwards knot_below[j_f − 1] when the front
+        // sits on node j_f, else knot_below[j_f].
+        let on_node = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_EQ_OQ>(a.f, zero));
+        let below_at = _mm256_add_epi32(a.j, _mm256_and_si256(on_node, _mm256_set1_epi32(-1)));
+        let mut knot = _mm256_blendv_epi8(
+            self.knots(&self.knot_below, clamp(below_at), 0),
+            self.knots(&self.knot_above, a.j, 1),
+            up,
+        );
+        // Where a table coordinate lies along the segment, (x − x_f) / (x_b −
+        // x_f), from integer cell differences (exact) and fractions.
+        let rel =
+            |j: __m256i, f: __m256| _mm256_add_ps(_mm256_cvtepi32_ps(_mm256_sub_epi32(j, a.j)), _mm256_sub_ps(f, a.f));
+        let span = rel(b.j, b.f);
         let len = _mm256_set1_ps(dt as f32);
-        let one = thin_piece(len, &a.v, &b.v);
-        let mut out = one;
-        let mut fast = one_piece & one.thin;
-
-        // A segment across exactly one knot K is two linear pieces, from
-        // the front to K and from K to the back (either direction).
-        let two_piece = !one_piece & a.inside & b.inside & !transparent & 0xff;
-        if two_piece != 0 {
-            // For the lanes that matter K < upper end ≤ last, so K + 1 ≤
-            // last; the others (K = last) are clamped to stay in the table.
-            let knot2 = self.knots_above(_mm256_min_epi32(knot1, _mm256_set1_epi32(self.last as i32 - 1)), 1);
-            let two = two_piece & beyond(knot2, j_hi, f_hi);
-            if two != 0 {
-                // Where K lies along the segment: (K − x_f) / (x_b − x_f),
-                // from integer cell differences (exact) and fractions.
-                let rel = |j: __m256i, f: __m256| {
-                    _mm256_add_ps(_mm256_cvtepi32_ps(_mm256_sub_epi32(j, a.j)), _mm256_sub_ps(f, a.f))
-                };
-                let u = _mm256_div_ps(rel(knot1, _mm256_setzero_ps()), rel(b.j, b.f));
-                let len1 = _mm256_mul_ps(len, u);
-                let len2 = _mm256_sub_ps(len, len1);
-                let at_knot = self.nodes(knot1);
-                let p1 = thin_piece(len1, &a.v, &at_knot);
-                let p2 = thin_piece(len2, &at_knot, &b.v);
-                let joined = Piece {
-                    light: std::array::from_fn(|c| _mm256_fmadd_ps(p1.att, p2.light[c], p1.light[c])),
-                    tau: _mm256_add_ps(p1.tau, p2.tau),
-                    att: _mm256_mul_ps(p1.att, p2.att),
-                    thin: p1.thin & p2.thin,
-                };
-                let sel = lane_mask(two);
-                out = Piece {
-                    light: std::array::from_fn(|c| _mm256_blendv_ps(out.light[c], joined.light[c], sel)),
-                    tau: _mm256_blendv_ps(out.tau, joined.tau, sel),
-                    att: _mm256_blendv_ps(out.att, joined.att, sel),
-                    thin: 0,
-                };
-                fast = (fast & !two) | (two & joined.thin);
+        // Piece by piece, knot to knot, at most MAX_PIECES: lanes that reach
+        // the back early go on with empty pieces (which add exactly nothing).
+        let (mut from_u, mut from_v) = (zero, a.v);
+        let mut out = Piece { light: [zero; 3], tau: zero, att: one, thin: 0xff };
+        let mut open = walk;
+        for _ in 0..MAX_PIECES {
+            // Is the knot strictly between here and the back?
+            let ahead_up = !beyond(knot, b.j, b.f);
+            let ahead_down = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(knot, b.j))) as u32
+                & !(_mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(b.f, one)) as u32);
+            let between = open & ((up_bits & ahead_up) | (!up_bits & ahead_down)) & 0xff;
+            let sel = lane_mask(between);
+            let (to_u, to_v) = if between == 0 {
+                (one, b.v)
+            } else {
+                let at_knot = self.nodes(clamp(knot));
+                let u = _mm256_div_ps(rel(knot, zero), span);
+                (_mm256_blendv_ps(one, u, sel), std::array::from_fn(|c| _mm256_blendv_ps(b.v[c], at_knot[c], sel)))
+            };
+            let p = thin_piece(_mm256_mul_ps(len, _mm256_sub_ps(to_u, from_u)), &from_v, &to_v);
+            out = Piece {
+                light: std::array::from_fn(|c| _mm256_fmadd_ps(out.att, p.light[c], out.light[c])),
+                tau: _mm256_add_ps(out.tau, p.tau),
+                att: _mm256_mul_ps(out.att, p.att),
+                thin: out.thin & (p.thin | !open),
+            };
+            open = between;
+            if open == 0 {
+                break;
             }
+            (from_u, from_v) = (to_u, to_v);
+            // The next knot: knot_above[K + 1] upwards, knot_below[K − 1]
+            // downwards (clamped for the lanes that are done).
+            knot = _mm256_blendv_epi8(
+                self.knots(&self.knot_below, clamp(_mm256_sub_epi32(knot, _mm256_set1_epi32(1))), 0),
+                self.knots(&self.knot_above, _mm256_min_epi32(knot, _mm256_set1_epi32(last - 1)), 1),
+                up,
+            );
         }
-        let fast = fast & a.inside & b.inside & !transparent & 0xff;
+        // Lanes still between knots after MAX_PIECES go to the scalar walk.
+        let fast = walk & !open & out.thin;
+        let fast = fast & 0xff;
         let scalar = !fast & !transparent & 0xff;
         let keep = lane_mask(fast);
         let mut res = Segments8 { rgb: [[0.0; 8]; 3], tau: [0.0; 8], att: [1.0; 8], scalar };
@@ -219,17 +231,17 @@ impl TransferFunction {
         res
     }
 
-    /// `knot_above[j + d]` per lane.
+    /// `index[j + d]` per lane, for `index` one of the knot indexes.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    fn knots_above(&self, j: __m256i, d: i32) -> __m256i {
+    fn knots(&self, index: &[u32], j: __m256i, d: i32) -> __m256i {
         let mut idx = [0i32; 8];
         // SAFETY: an 8-int array.
         unsafe { _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, j) };
-        debug_assert!(idx.iter().all(|&j| j >= 0 && ((j + d) as usize) < self.knot_above.len()));
-        // SAFETY: callers pass j + d ≤ last (see `segments8`), and
-        // knot_above has last + 1 entries.
-        let k = |l: usize| unsafe { *self.knot_above.get_unchecked((idx[l] + d) as usize) } as i32;
+        debug_assert!(idx.iter().all(|&j| j + d >= 0 && ((j + d) as usize) < index.len()));
+        // SAFETY: callers pass 0 ≤ j + d ≤ last (clamped in `segments8`),
+        // and the knot indexes have last + 1 entries.
+        let k = |l: usize| unsafe { *index.get_unchecked((idx[l] + d) as usize) } as i32;
         _mm256_setr_epi32(k(0), k(1), k(2), k(3), k(4), k(5), k(6), k(7))
     }
 
@@ -259,6 +271,9 @@ impl TransferFunction {
         transpose8(rows)
     }
 }
+
+/// Most pieces (knot to knot) of one segment integrated in the lanes.
+const MAX_PIECES: usize = 8;
 
 /// Bits of the lanes whose `knot` is at or beyond the upper end `(j_hi,
 /// f_hi)` (as `integrate_between`'s test, in integers).
