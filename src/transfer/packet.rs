@@ -1,18 +1,21 @@
-//! Eight segments at once: the common case of the segment integrator in
-//! f32 AVX2 lanes.
+//! Eight segments at once: the segment integrator's common cases in f32
+//! AVX2 lanes.
 //!
-//! Along a ray through a brick, most segments are the segment integrator's
-//! fast case (see `segment.rs`): both ends inside the range, no knot of the
-//! table between them, and a thin piece (optical depth τ ≤ 1/32), whose
-//! light is the third-order series `L (w_a ε_a + w_b ε_b)`. Here eight such
-//! segments are computed side by side, each with its optical depth and
-//! attenuation `e^(−τ)`; a lane is marked for the scalar integrator when
-//! its segment is anything else (a knot between its ends, a thicker piece,
-//! an end outside the range) and left empty when the segment is transparent
-//! (a NaN end, both ends on the same side outside the range). The table
-//! coordinates are computed in f64, as the scalar integrator does, so both
-//! classify every segment the same way; the rest is f32, whose rounding
-//! (about 1e-7 relative per segment) is far below the image's own.
+//! Along a ray through a brick most segments have both ends inside the
+//! range and thin pieces (optical depth τ ≤ 1/32), whose light is the
+//! third-order series `L (w_a ε_a + w_b ε_b)` of `segment.rs`. Here eight
+//! segments are computed side by side: each is walked knot to knot through
+//! the table in its own direction, as the scalar walk does, up to
+//! [`MAX_PIECES`] pieces (lanes that reach their back early go on with
+//! empty pieces, which add exactly nothing), giving its light, optical
+//! depth and attenuation `e^(−τ)`. A lane is marked for the scalar
+//! integrator when its segment is anything else (more knots, a thicker
+//! piece, an end outside the range) and left empty when the segment is
+//! transparent (a NaN end, both ends on the same side outside the range).
+//! The table coordinates are computed in f64, as the scalar integrator
+//! does, so both classify every segment the same way; the rest is f32,
+//! whose rounding (about 1e-7 relative per segment) is far below the
+//! image's own.
 
 use std::arch::x86_64::*;
 
