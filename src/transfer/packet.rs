@@ -219,7 +219,6 @@ impl TransferFunction {
         }
         // Lanes still between knots after MAX_PIECES go to the scalar walk.
         let fast = walk & !open & out.thin;
-        let fast = fast & 0xff;
         let scalar = !fast & !transparent & 0xff;
         let keep = lane_mask(fast);
         let mut res = Segments8 { rgb: [[0.0; 8]; 3], tau: [0.0; 8], att: [1.0; 8], scalar };
