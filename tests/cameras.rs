@@ -11,7 +11,7 @@ use amrcast::amr::{synthetic, Hierarchy, IndexBox, Level, Selection};
 use amrcast::camera::{Camera, Fisheye, Frame, Lens, Perspective};
 use amrcast::render::integrate::Integrator;
 use amrcast::render::{prepare, render};
-use amrcast::scene::Scene;
+use amrcast::scene::{Scene, Shot};
 use amrcast::transfer::{TransferFunction, TransferSpec};
 use common::*;
 
@@ -397,4 +397,48 @@ normalization = "none"
     }
     let o = amrcast(&["render", scene.to_str().unwrap(), "--progress-lines", "--quiet"]);
     assert!(!o.status.success() && stderr(&o).contains("--quiet"), "{}", stderr(&o));
+}
+
+/// A StereoPair on a planar camera works at its defaults (the eyes stand at
+/// the scene's camera position, or at the slab's near face without one), and
+/// off-axis on planar names the lens, not a zero-parallax distance.
+#[test]
+fn stereo_pair_on_a_planar_camera_at_its_defaults() {
+    let text = |camera_at: &str, mode: &str| {
+        format!(
+            "[volume]\nfile = \"synthetic:gauss:8\"\nfield = \"density\"\n\
+             [transfer]\nscale = \"log\"\nrange = [-3.0, 3.0]\ncolormap = {{ name = \"inferno\", emission = 1.0, absorption = 1.0 }}\n\
+             [camera.main]\ntype = \"Camera\"\nlens = \"planar\"\nfocus = [0.5, 0.5, 0.5]\n{camera_at}\n\
+             width = [1.0, 1.0, 2.0]\nresolution = [16, 16]\n\
+             [camera.eyes]\ntype = \"StereoPair\"\ncamera = \"main\"\n{mode}\n\
+             [[output]]\ncamera = \"eyes\"\npath = \"out/eyes.exr\"\n"
+        )
+    };
+    let domain = ([0.0; 3], [1.0; 3]);
+    for (camera_at, dist) in [("position = [0.5, 0.5, 2.0]", 1.5), ("normal = [0.0, 0.0, -1.0]", 1.0)] {
+        let scene = Scene::parse(&text(camera_at, ""), Path::new("shot.toml")).unwrap();
+        let Shot::Stereo { eyes, interocular, .. } = scene.shot("eyes", 1, domain).unwrap() else {
+            panic!("not stereo")
+        };
+        // Toe-in: each eye looks at the focus from `dist` behind it, half the
+        // interocular to the side.
+        for (eye, sign) in eyes.iter().zip([-1.0, 1.0]) {
+            let Lens::Planar(p) = &eye.lens else { panic!("planar eyes expected") };
+            let f = p.frame.forward;
+            let side = sign * 0.5 * interocular;
+            let want = [-side, 0.0, -dist];
+            let n = (want[0] * want[0] + want[2] * want[2]).sqrt();
+            for a in 0..3 {
+                assert!((f[a] - want[a] / n).abs() < 1e-12, "{camera_at}: forward {f:?}, want {want:?}/{n}");
+            }
+        }
+    }
+    let err = format!(
+        "{:#}",
+        Scene::parse(&text("position = [0.5, 0.5, 2.0]", "mode = \"off-axis\""), Path::new("shot.toml"))
+            .and_then(|s| s.shot("eyes", 1, domain).map(|_| ()))
+            .unwrap_err()
+    );
+    assert!(err.contains("off-axis stereo needs lens = \"perspective\""), "{err}");
+    assert!(!err.contains("zero-parallax"), "{err}");
 }

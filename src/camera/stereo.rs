@@ -102,6 +102,12 @@ pub fn eyes(cam: &Camera, focus: V3, s: &Stereo) -> anyhow::Result<([Camera; 2],
             }
         }
         StereoMode::OffAxis => {
+            // The lens first: on another lens the zero-parallax distance is
+            // not what is wrong.
+            ensure!(
+                matches!(cam.lens, Lens::Perspective(_)),
+                "off-axis stereo needs lens = \"perspective\" (use toe-in for planar, ods for fisheye/equirect)"
+            );
             let z0 = s.zero_parallax.unwrap_or(focus_dist);
             ensure!(z0 > 0.0 && z0.is_finite(), "zero-parallax distance {z0} must be positive");
             for (eye, sign) in out.iter_mut().zip([-1.0, 1.0]) {

@@ -216,10 +216,18 @@ impl Scene {
             Lens::Perspective(_) => StereoMode::OffAxis,
             Lens::Fisheye(_) | Lens::Equirect(_) => StereoMode::Ods,
         });
+        // A planar camera has no position of its own: its eyes stand where
+        // the scene puts the camera (`position`), else at the near face of
+        // its ray slab, as docs/scenes.md says.
+        let zero_parallax = pair.zero_parallax.or(match (&cam.lens, base.position) {
+            (Lens::Planar(_), Some(at)) => Some(geom::norm(geom::sub(focus, at))),
+            (Lens::Planar(pl), None) => Some(0.5 * pl.width[2]),
+            _ => None,
+        });
         let s = Stereo {
             mode,
             interocular: pair.interocular.unwrap_or(Interocular::Relative(0.03)),
-            zero_parallax: pair.zero_parallax,
+            zero_parallax,
             pole_attenuation: pair.pole_attenuation.unwrap_or(1.0),
         };
         let (eyes, iod) =
