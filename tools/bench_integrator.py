@@ -187,28 +187,25 @@ def main(argv):
             amrcast(args, sp, 1)
             e = errors(half_exr, ref_exr)
             case["ref"] = {"density": args.ref_density, "s": ref["s"], "l1_self": e["l1"] / 3, "max_self": e["max"] / 3}
-            for dens in densities:
-                exr = os.path.join(out, f"{dname}_{cname}_d{dens}.exr")
-                sp = os.path.join(out, f"{dname}_{cname}_d{dens}.toml")
-                scene(sp, d["gdf"], exr, res, dens, view, tf)
+            def timed(tag, dens, kernel="packets"):
+                """amrcast at one setting: median time, errors against the reference, per-sample cost."""
+                exr = os.path.join(out, f"{dname}_{cname}_{tag}.exr")
+                sp = os.path.join(out, f"{dname}_{cname}_{tag}.toml")
+                scene(sp, d["gdf"], exr, res, dens, view, tf, kernel=kernel)
                 t = amrcast(args, sp, args.runs)
                 t.update(errors(exr, ref_exr))
                 t["density"] = dens
                 t["ns_per_sample"] = t["s"] * args.threads / t["samples"] * 1e9
                 t["samples_per_ray"] = t["samples"] / (res * res)
+                return t
+
+            for dens in densities:
+                t = timed(f"d{dens}", dens)
                 case["amrcast"].append(t)
                 print(f"bench_integrator: {dname} {cname} d={dens}: {t['s']:.3f} s, L1 {t['l1']:.2e}, "
                       f"max {t['max']:.2e}", file=sys.stderr)
             # The scalar reference kernel at the default density, timed in the same run.
-            exr = os.path.join(out, f"{dname}_{cname}_scalar.exr")
-            sp = os.path.join(out, f"{dname}_{cname}_scalar.toml")
-            scene(sp, d["gdf"], exr, res, args.default_density, view, tf, kernel="scalar")
-            t = amrcast(args, sp, args.runs)
-            t.update(errors(exr, ref_exr))
-            t["density"] = args.default_density
-            t["ns_per_sample"] = t["s"] * args.threads / t["samples"] * 1e9
-            t["samples_per_ray"] = t["samples"] / (res * res)
-            case["scalar"] = t
+            case["scalar"] = timed("scalar", args.default_density, kernel="scalar")
             if not args.no_yt:
                 cam = ["--normal", *map(str, view["normal"]), "--width", str(view["width"] * (res - 1) / res),
                        "--depth", "2", "--res", str(res)]
