@@ -113,6 +113,104 @@ fn image_does_not_depend_on_depth_or_step_only_converges() {
     assert!((1.7..2.6).contains(&mean), "expected second order, got {orders:?}");
 }
 
+/// The sample lattice is anchored in the scene, so the image is a continuous
+/// function of the camera. Camera moves of 1e-7 from 300 places in a 1e-2
+/// range cross, for some rays, the places where a brick's segment count
+/// `ceil(length / step)` changes: with the counts per brick, a pixel jumped
+/// there by up to 1e-3; with the lattice, every change stays within what the
+/// image's slope (≈ 300 per unit here) and f32 rounding allow. Both kernels,
+/// both lens families.
+#[test]
+fn image_is_continuous_in_the_camera() {
+    let h = synthetic::generate("gauss:16", &Selection::all()).unwrap();
+    // A narrow layer: the error pattern of the linear model is strongest.
+    let narrow = "scale = \"log\"\nrange = [-4.0, 4.0]\nlayers = [{ center = 0.5, width = 0.05, color = [1.0, 0.8, 0.5], emission = 40.0, absorption = 20.0 }]";
+    let vol = prepare(&h, "density", tf(narrow)).unwrap();
+    let planar_at =
+        |dx: f64| planar([0.5 + dx, 0.47, 0.52], [0.31, 0.22, -1.0], [0.0, 1.0, 0.0], [1.0, 1.0, 3.0], [24, 24]);
+    let perspective_at = |dx: f64| {
+        Camera::new(
+            Lens::Perspective(Perspective {
+                position: [0.62 + dx, 0.41, 2.3],
+                frame: Frame::new([-0.05, 0.04, -1.0], [0.0, 1.0, 0.0]).unwrap(),
+                focal_length: 35.0,
+                aperture: [24.0, 24.0],
+                aperture_offset: [0.0, 0.0],
+                clipping_range: [0.0, f64::INFINITY],
+            }),
+            [24, 24],
+        )
+    };
+    let (places, move_by) = (300, 1e-7);
+    for kernel in [amrcast::render::Kernel::Scalar, amrcast::render::Kernel::Packets] {
+        let it = Integrator { kernel, ..Default::default() };
+        for (lens, cam) in [("planar", &planar_at as &dyn Fn(f64) -> Camera), ("perspective", &perspective_at)] {
+            let mut worst = 0f32;
+            let mut peak = 0f32;
+            for j in 0..places {
+                let x = 1e-2 * j as f64 / places as f64;
+                let (a, _) = render(&vol, &cam(x), &it, false).unwrap();
+                let (b, _) = render(&vol, &cam(x + move_by), &it, false).unwrap();
+                for (p, q) in a.rgba.iter().zip(&b.rgba) {
+                    peak = peak.max(p[3]);
+                    worst = worst.max((0..4).map(|c| (p[c] - q[c]).abs()).fold(0.0, f32::max));
+                }
+            }
+            println!("{kernel:?} {lens}: largest change for a camera move of {move_by:e}: {worst:.2e} (peak alpha {peak:.2})");
+            assert!(peak > 0.1, "{lens}: the layer is visible (peak alpha {peak})");
+            assert!(
+                worst < 2e-4 * peak,
+                "{kernel:?} {lens}: a pixel jumped by {worst:e} for a camera move of {move_by:e}"
+            );
+        }
+    }
+}
+
+/// Narrow layers (widths 1/1000 of the range) on turbulent data, where the
+/// field curves within a cell and the linear model between samples misjudges
+/// each layer's brightness at first order: with refinement (docs/rendering.md)
+/// the default one segment per cell is within 1 % (relative L1) and 2 % of
+/// the peak of a converged render, and the converged render is itself
+/// settled (step densities 16 and 32 agree). Both kernels.
+#[test]
+fn narrow_layers_on_turbulence_are_right_at_one_sample_per_cell() {
+    let h = synthetic::generate("turbulence:16", &Selection::all()).unwrap();
+    let layers: Vec<String> = [0.2, 0.6, 1.0, 1.4]
+        .iter()
+        .map(|c| {
+            format!("{{ center = {c}, width = 0.0035, colormap = \"magma\", emission = 30.0, absorption = 10.0 }}")
+        })
+        .collect();
+    let vol =
+        prepare(&h, "density", tf(&format!("scale = \"log\"\nrange = [-1.5, 2.0]\nlayers = [{}]", layers.join(", "))))
+            .unwrap();
+    let cam = planar([0.5; 3], [0.6, -0.35, -0.72], [0.0, 1.0, 0.0], [1.8, 1.8, 2.0], [48, 48]);
+    let at = |density: f64, kernel| {
+        render(&vol, &cam, &Integrator { step_density: density, kernel, ..Default::default() }, false).unwrap().0
+    };
+    let compare = |a: &amrcast::output::Image, b: &amrcast::output::Image| {
+        let (mut diff, mut sum, mut worst, mut peak) = (0f64, 0f64, 0f64, 0f64);
+        for (p, q) in a.rgba.iter().zip(&b.rgba) {
+            for c in 0..3 {
+                diff += (p[c] - q[c]).abs() as f64;
+                sum += q[c].abs() as f64;
+                worst = worst.max((p[c] - q[c]).abs() as f64);
+                peak = peak.max(q[c].abs() as f64);
+            }
+        }
+        (diff / sum, worst / peak)
+    };
+    let reference = at(32.0, amrcast::render::Kernel::Scalar);
+    let settled = compare(&at(16.0, amrcast::render::Kernel::Scalar), &reference);
+    println!("step density 16 against 32: rel L1 {:.2e}, max {:.2e} of the peak", settled.0, settled.1);
+    assert!(settled.0 < 2e-4 && settled.1 < 1e-3, "the reference is not converged: {settled:?}");
+    for kernel in [amrcast::render::Kernel::Scalar, amrcast::render::Kernel::Packets] {
+        let (l1, max) = compare(&at(Integrator::default().step_density, kernel), &reference);
+        println!("{kernel:?} at the default step density: rel L1 {l1:.2e}, max {max:.2e} of the peak");
+        assert!(l1 <= 1e-2 && max <= 2e-2, "{kernel:?}: rel L1 {l1:e}, max {max:e} of the peak");
+    }
+}
+
 #[test]
 fn linear_field_projection_is_the_exact_line_integral() {
     let h = synthetic::generate("linear:8", &Selection::all()).unwrap();

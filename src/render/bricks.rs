@@ -35,6 +35,9 @@ enum Cells {
 /// all its values (all NaN maps to nothing too) and `keep_empty` is off.
 /// Otherwise its empty blocks are marked, unless `keep_empty`.
 pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> BuiltBrick {
+    // Refinement is part of the integrator's model: marked whatever
+    // `keep_empty` says, so every way of building bricks renders alike.
+    vb.mark_sharp_blocks(|a, b| tf.sharp_between(a, b));
     if keep_empty {
         return Some(Arc::new(vb));
     }

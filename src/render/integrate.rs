@@ -1,10 +1,18 @@
 //! Emission–absorption integration along one ray (Max 1995), front to back
 //! through the kD-tree's bricks.
 //!
-//! Each brick's part of the ray is cut into `n = ceil(length · density / h)`
-//! equal segments (`h` = the brick's smallest cell edge, `density` =
-//! segments per local cell). The field is sampled at the `n + 1` segment
-//! ends; along a segment the scaled value is taken to vary linearly between
+//! Each brick's part of the ray is cut at the points of a lattice of step
+//! `h / density` along the ray (`h` = the brick's smallest cell edge,
+//! `density` = segments per local cell), anchored in the scene: lattice
+//! point `k` lies at `t_ref + k·step`, where `t_ref` is the foot of the
+//! domain's centre on the ray. The brick's segments are the lattice
+//! intervals, the first and last cut short by the brick's faces. Because
+//! the lattice is fixed in the scene, not in the brick's entry point or
+//! length, every sample moves continuously with the camera: an animation
+//! does not flicker as rays cross from one segment count to the next (with
+//! `n = ceil(length / step)` equal segments, a 1e-9 camera move could
+//! change a pixel by 1e-3), and at one density the levels' lattices nest.
+//! The field is sampled at the segment ends; along a segment the scaled value is taken to vary linearly between
 //! its two samples, and the segment is integrated exactly for that model
 //! and the piecewise-linear transfer function (pre-integration, see
 //! `transfer/segment.rs` and docs/rendering.md): a narrow transfer-function
@@ -14,15 +22,15 @@
 //!
 //! Transmittance is kept as the accumulated optical depth τ (T = e^(−τ)),
 //! which cannot underflow to a wrong value, and re-derived from it at every
-//! brick. Because segments follow brick boundaries and lengths, not the
-//! image plane, the image does not depend on the image-plane depth, and it
-//! converges as `density` grows.
+//! brick. Because the lattice follows the scene and the brick boundaries,
+//! not the image plane, the image does not depend on the image-plane depth,
+//! and it converges as `density` grows.
 //!
 //! Early termination: the ray stops once T < `min_transmittance` (default
 //! 1e-4); what it leaves out is at most that fraction of what lies behind.
 
 use super::bricks::BuiltBrick;
-use super::reconstruct::VertexBox;
+use super::reconstruct::{VertexBox, BLOCK};
 use super::volume::Volume;
 use crate::camera::Ray;
 use crate::transfer::segment::{constant_segment, Sample};
@@ -62,9 +70,10 @@ impl Kernel {
 /// Opacity at which the depth AOV records a ray's distance (default 0.5).
 pub const DEFAULT_DEPTH_OPACITY: f64 = 0.5;
 
-/// The default step density, chosen from the error study in
-/// docs/performance.md.
-pub const DEFAULT_STEP_DENSITY: f64 = 2.0;
+/// The default step density: one segment per cell, with refinement of
+/// curved segments near sharp transfer-function features (the error
+/// study in docs/performance.md).
+pub const DEFAULT_STEP_DENSITY: f64 = 1.0;
 pub const DEFAULT_MIN_TRANSMITTANCE: f64 = 1e-4;
 
 impl Default for Integrator {
@@ -153,18 +162,17 @@ impl Volume {
         let bricks = self.tree.bricks();
         let tf = &self.transfer;
         let packets = it.kernel.packets();
+        let lattice = Lattice::new(ray, &self.domain_left, &self.domain_right);
         self.tree.traverse(ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
-            let len = tb - ta;
             // No data: empty space (the transfer function is exactly zero
             // over the brick's values), or not this pass's brick.
             let Some(vb) = data[b as usize].as_deref() else { return true };
-            if len <= 0.0 {
+            if tb <= ta {
                 return true;
             }
             let brick = &bricks[b as usize];
-            let h = self.cell_size[brick.level];
-            let n = (len * it.step_density / h).ceil().max(1.0);
-            let run = BrickRun::new(vb, ray, ta, len / n, n as u64);
+            let step = lattice.step(self.cell_size[brick.level] / it.step_density);
+            let run = BrickRun::new(vb, ray, ta, tb, lattice.base(ta, step), step);
             // The ray's state in locals for the brick (registers, not memory).
             // Transmittance as a running product, re-derived from τ at every
             // brick so rounding cannot drift.
@@ -185,31 +193,102 @@ impl Volume {
     }
 }
 
-/// One brick's part of a ray: `n` segments of length `dt` from `ta`, with
-/// positions in cells from the brick's corner, `p(t) = p0 + t·dp`, so a
-/// sample costs three multiply-adds to place.
+/// The scene-anchored sample lattice of one ray (see the module notes).
+struct Lattice {
+    /// Ray parameter of the domain centre's foot on the ray.
+    t_ref: f64,
+    /// 1 / |dir|: world lengths to ray parameters.
+    inv_speed: f64,
+}
+
+impl Lattice {
+    fn new(ray: &Ray, lo: &[f64; 3], hi: &[f64; 3]) -> Self {
+        let d = ray.dir;
+        let speed2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+        let centre = [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]) - ray.origin[a]);
+        let t_ref = (centre[0] * d[0] + centre[1] * d[1] + centre[2] * d[2]) / speed2;
+        Lattice { t_ref, inv_speed: speed2.sqrt().recip() }
+    }
+
+    /// The lattice step in ray parameter for a world-length step.
+    fn step(&self, world: f64) -> f64 {
+        world * self.inv_speed
+    }
+
+    /// The last lattice point at or before `ta`.
+    fn base(&self, ta: f64, step: f64) -> f64 {
+        self.t_ref + ((ta - self.t_ref) / step).floor() * step
+    }
+}
+
+/// One brick's part `[ta, tb]` of a ray, cut by the lattice `base + k·step`
+/// into `n` segments: sample `i` lies at `t(i) = clamp(base + i·step, ta,
+/// tb)`, so sample 0 is the entry, sample `n` the exit, and only the first
+/// and last segments are shorter than `step`. Positions are in cells from
+/// the brick's corner, `p(t) = p0 + t·dp`, so a sample costs three
+/// multiply-adds to place.
 pub(super) struct BrickRun<'a> {
     pub vb: &'a VertexBox,
     pub p0: [f64; 3],
     pub dp: [f64; 3],
     pub ta: f64,
-    pub dt: f64,
+    pub tb: f64,
+    pub base: f64,
+    pub step: f64,
     pub n: u64,
 }
 
 impl<'a> BrickRun<'a> {
-    fn new(vb: &'a VertexBox, ray: &Ray, ta: f64, dt: f64, n: u64) -> Self {
+    fn new(vb: &'a VertexBox, ray: &Ray, ta: f64, tb: f64, base: f64, step: f64) -> Self {
         let p0 = [0, 1, 2].map(|a| (ray.origin[a] - vb.left_edge[a]) * vb.inv_cell[a]);
         let dp = [0, 1, 2].map(|a| ray.dir[a] * vb.inv_cell[a]);
-        BrickRun { vb, p0, dp, ta, dt, n }
+        let n = ((tb - base) / step).ceil().max(1.0) as u64;
+        BrickRun { vb, p0, dp, ta, tb, base, step, n }
+    }
+
+    /// The ray parameter of sample `i`.
+    #[inline(always)]
+    pub fn t(&self, i: u64) -> f64 {
+        (self.base + i as f64 * self.step).max(self.ta).min(self.tb)
+    }
+
+    /// The field at a third and two thirds along segment `i`.
+    pub fn thirds(&self, i: u64) -> [f32; 2] {
+        let (a, b) = (self.t(i), self.t(i + 1));
+        [1.0 / 3.0, 2.0 / 3.0].map(|u| self.value_at(a + u * (b - a)))
+    }
+
+    /// The length (in ray parameter) of segment `i`, from sample `i` to `i + 1`.
+    #[inline(always)]
+    pub fn length(&self, i: u64) -> f64 {
+        self.t(i + 1) - self.t(i)
     }
 
     /// The cell holding sample `i` and the fractions inside it.
     #[inline(always)]
     pub fn locate(&self, i: u64) -> ([i64; 3], [f32; 3]) {
-        let t = self.ta + i as f64 * self.dt;
+        let t = self.t(i);
         let (p0, dp) = (self.p0, self.dp);
         self.vb.locate([p0[0] + t * dp[0], p0[1] + t * dp[1], p0[2] + t * dp[2]])
+    }
+
+    /// The field at ray parameter `t` (within the brick's part).
+    pub fn value_at(&self, t: f64) -> f32 {
+        let (p0, dp) = (self.p0, self.dp);
+        let (c, f) = self.vb.locate([p0[0] + t * dp[0], p0[1] + t * dp[1], p0[2] + t * dp[2]]);
+        self.vb.sample_cell(c, f)
+    }
+
+    /// Whether segment `i` starts in a sharp block (its segments are
+    /// refined, `March::refined`). A segment of at most `BLOCK` cells stays
+    /// within the block's neighbourhood, whose values the flag covers;
+    /// longer ones (step densities below 1/`BLOCK`) are refined wherever
+    /// the brick has a sharp block.
+    #[inline]
+    pub fn refines(&self, i: u64) -> bool {
+        let Some(blocks) = &self.vb.sharp_blocks else { return false };
+        let cells = self.step * self.dp.iter().fold(0.0f64, |m, d| m.max(d.abs()));
+        cells > BLOCK as f64 || blocks.has(self.locate(i).0)
     }
 
     /// The field at sample `i`.
@@ -225,10 +304,10 @@ impl<'a> BrickRun<'a> {
     #[inline]
     pub fn skip_empty(&self, c: [i64; 3], i: u64) -> Option<u64> {
         let blocks = self.vb.empty_blocks.as_ref()?;
-        if i >= self.n || !blocks.is_empty(c) {
+        if i >= self.n || !blocks.has(c) {
             return None;
         }
-        let last = ((self.vb.block_exit(c, self.p0, self.dp) - self.ta) / self.dt - 1e-6).floor();
+        let last = ((self.vb.block_exit(c, self.p0, self.dp) - self.base) / self.step - 1e-6).floor();
         (last > i as f64).then(|| (last as u64).min(self.n))
     }
 }
@@ -246,15 +325,69 @@ pub(super) struct March {
 
 impl March {
     /// Integrates segment `i` of `run` (values `sf` → `sb`) by the scalar
-    /// segment integrator; false once the ray is opaque enough to stop.
+    /// segment integrator, refined where it starts in a sharp block and is
+    /// curved enough to need it (see [`TransferFunction::subdivisions`]);
+    /// false once the ray is opaque enough to stop.
     #[inline(always)]
     pub fn segment(&mut self, run: &BrickRun, tf: &TransferFunction, i: u64, sf: &Sample, sb: &Sample) -> bool {
-        if let Some(u) = tf.integrate_between(sf, sb, run.dt, &mut self.light, self.depth_tau) {
+        let (t, len) = (run.t(i), run.length(i));
+        let pieces = if run.refines(i) {
+            self.taken += 2;
+            tf.subdivisions(sf, run.thirds(i), sb)
+        } else {
+            1.0
+        };
+        if pieces > 1.0 {
+            self.refined(run, tf, t, len, sf, sb, pieces);
+        } else if let Some(u) = tf.integrate_between(sf, sb, len, &mut self.light, self.depth_tau) {
             if self.depth_t.is_none() {
-                self.depth_t = Some(run.ta + i as f64 * run.dt + u);
+                self.depth_t = Some(t + u);
             }
         }
         self.light.tau <= self.stop_tau
+    }
+
+    /// A curved segment near a sharp feature, integrated in `m` equal
+    /// pieces of the trilinear field: the two whole counts around `m`,
+    /// blended, so the light is continuous in the camera.
+    #[inline(never)]
+    #[allow(clippy::too_many_arguments)]
+    fn refined(&mut self, run: &BrickRun, tf: &TransferFunction, t: f64, len: f64, sf: &Sample, sb: &Sample, m: f64) {
+        let depth_tau = self.depth_tau;
+        let pieces = |count: u64, light: &mut Light, taken: &mut u64| -> Option<f64> {
+            if count <= 1 {
+                return tf.integrate_between(sf, sb, len, light, depth_tau);
+            }
+            let step = len / count as f64;
+            let mut depth = None;
+            let mut front = *sf;
+            for k in 0..count {
+                let back = if k + 1 == count { *sb } else { tf.sample(run.value_at(t + (k + 1) as f64 * step)) };
+                *taken += (k + 1 < count) as u64;
+                if let Some(u) = tf.integrate_between(&front, &back, step, light, depth_tau) {
+                    depth.get_or_insert(k as f64 * step + u);
+                }
+                front = back;
+            }
+            depth
+        };
+        let lower = m.floor();
+        let weight = m - lower;
+        let mut a = self.light;
+        let depth_a = pieces(lower as u64, &mut a, &mut self.taken);
+        let (light, depth) = if weight > 0.0 {
+            let mut b = self.light;
+            let depth_b = pieces(lower as u64 + 1, &mut b, &mut self.taken);
+            let mix = |x: f64, y: f64| x + weight * (y - x);
+            let rgb = std::array::from_fn(|c| mix(a.rgb[c], b.rgb[c]));
+            (Light { rgb, tau: mix(a.tau, b.tau), trans: mix(a.trans, b.trans) }, depth_a.or(depth_b))
+        } else {
+            (a, depth_a)
+        };
+        self.light = light;
+        if let Some(u) = depth {
+            self.depth_t.get_or_insert(t + u);
+        }
     }
 }
 

@@ -22,7 +22,7 @@
 use std::arch::x86_64::*;
 
 use super::integrate::{march_scalar, BrickRun, March};
-use crate::transfer::packet::transpose8;
+use crate::transfer::packet::{transpose8, Lanes};
 use crate::transfer::{Light, TransferFunction};
 
 /// Whether this CPU runs the packet kernel (x86-64 with AVX2 and FMA).
@@ -59,19 +59,23 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         m.taken += 1;
     }
     let mut prev = tf.lanes(_mm256_set1_ps(s_front));
+    let sharp = run.vb.sharp_blocks.is_some();
     while i < n {
         let lanes = (n - i).min(8) as usize;
         let back = tf.lanes(values8(run, i + 1));
         m.taken += lanes as u64;
         let front = back.fronts(&prev);
-        let seg = tf.segments8(&front, &back, run.dt);
+        let seg = tf.segments8(&front, &back, lengths8(run, i));
         let (sf, sb) = (front.values(), back.values());
+        // Segments curved enough that refinement might cut them go to the
+        // scalar integrator, which decides (`March::segment`).
+        let curved = if sharp { curved8(run, tf, i, &front, &back) } else { 0 };
         // The ray's state in registers while the lanes are composited.
         let (mut rgb, mut tau, mut trans) = (m.light.rgb, m.light.tau, m.light.trans);
         for k in 0..lanes {
             let dtau = seg.tau[k] as f64;
             let crosses_depth = tau < m.depth_tau && tau + dtau >= m.depth_tau;
-            if seg.scalar & (1 << k) != 0 || crosses_depth {
+            if (seg.scalar | curved) & (1 << k) != 0 || crosses_depth {
                 m.light = Light { rgb, tau, trans };
                 let more = m.segment(run, tf, i + k as u64, &tf.sample(sf[k]), &tf.sample(sb[k]));
                 (rgb, tau, trans) = (m.light.rgb, m.light.tau, m.light.trans);
@@ -109,20 +113,55 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     true
 }
 
+/// The ray parameters of samples `first .. first + 4`, as `BrickRun::t`
+/// (indices past `run.n` give the exit).
+#[target_feature(enable = "avx2,fma")]
+fn times4(run: &BrickRun, first: u64) -> __m256d {
+    let k = _mm256_add_pd(_mm256_set1_pd(first as f64), _mm256_setr_pd(0.0, 1.0, 2.0, 3.0));
+    // Multiply, then add (no FMA): the same rounding as the scalar `t`.
+    let t = _mm256_add_pd(_mm256_set1_pd(run.base), _mm256_mul_pd(k, _mm256_set1_pd(run.step)));
+    _mm256_min_pd(_mm256_max_pd(t, _mm256_set1_pd(run.ta)), _mm256_set1_pd(run.tb))
+}
+
+/// The lengths of segments `first .. first + 8`, as `BrickRun::length`
+/// (zero past the exit), in f32 lanes.
+#[target_feature(enable = "avx2,fma")]
+fn lengths8(run: &BrickRun, first: u64) -> __m256 {
+    let half = |k: u64| _mm256_cvtpd_ps(_mm256_sub_pd(times4(run, first + k + 1), times4(run, first + k)));
+    _mm256_set_m128(half(4), half(0))
+}
+
+/// The lanes (bits) of segments `first .. first + 8` curved enough that
+/// refinement might cut them (`TransferFunction::curved8`), from the field
+/// at a third and two thirds along each.
+#[target_feature(enable = "avx2,fma")]
+fn curved8(run: &BrickRun, tf: &TransferFunction, first: u64, front: &Lanes, back: &Lanes) -> u32 {
+    // As `BrickRun::thirds`.
+    let at = |k: u64, u: f64| {
+        let (a, b) = (times4(run, first + k), times4(run, first + k + 1));
+        _mm256_add_pd(a, _mm256_mul_pd(_mm256_set1_pd(u), _mm256_sub_pd(b, a)))
+    };
+    let third = |u: f64| values_at8(run, [at(0, u), at(4, u)]);
+    tf.curved8(front.scaled(), [third(1.0 / 3.0), third(2.0 / 3.0)], back.scaled())
+}
+
 /// The field at samples `first .. first + 8` (indices past `run.n` read
 /// sample `n`), as `BrickRun::value` computes them: positions in f64,
 /// cell and fractions as `VertexBox::locate`, trilinear in f32.
 #[target_feature(enable = "avx2,fma")]
 fn values8(run: &BrickRun, first: u64) -> __m256 {
+    values_at8(run, [times4(run, first), times4(run, first + 4)])
+}
+
+/// The field at the ray parameters of `t` (two halves of four), as
+/// `BrickRun::value_at` computes it.
+#[target_feature(enable = "avx2,fma")]
+fn values_at8(run: &BrickRun, times: [__m256d; 2]) -> __m256 {
     let vb = run.vb;
     let dims = vb.cells.dims;
     let (sx, sy) = ((dims[1] as i32 + 1) * (dims[2] as i32 + 1), dims[2] as i32 + 1);
-    let nf = _mm256_set1_pd(run.n as f64);
     let (mut cell, mut frac) = ([[_mm_setzero_si128(); 2]; 3], [[_mm_setzero_ps(); 2]; 3]);
-    for h in 0..2 {
-        let k0 = (first + 4 * h as u64) as f64;
-        let idx = _mm256_min_pd(_mm256_add_pd(_mm256_set1_pd(k0), _mm256_setr_pd(0.0, 1.0, 2.0, 3.0)), nf);
-        let t = _mm256_add_pd(_mm256_set1_pd(run.ta), _mm256_mul_pd(idx, _mm256_set1_pd(run.dt)));
+    for (h, &t) in times.iter().enumerate() {
         for a in 0..3 {
             let p = _mm256_add_pd(_mm256_set1_pd(run.p0[a]), _mm256_mul_pd(t, _mm256_set1_pd(run.dp[a])));
             // As `cell_of`: clamp onto the brick (max first maps NaN to 0).

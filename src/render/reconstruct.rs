@@ -47,28 +47,32 @@ pub struct VertexBox {
     pub range: [f32; 2],
     /// Blocks of cells the transfer function maps to nothing, if marked
     /// (see [`VertexBox::mark_empty_blocks`]).
-    pub empty_blocks: Option<EmptyBlocks>,
+    pub empty_blocks: Option<BlockFlags>,
+    /// Blocks whose segments the integrator refines, if any (see
+    /// [`VertexBox::mark_sharp_blocks`]).
+    pub sharp_blocks: Option<BlockFlags>,
 }
 
 /// Edge of an empty-space block, in cells.
 pub const BLOCK: i64 = 8;
 
-/// Which `BLOCK³`-cell blocks of a brick hold only values the transfer
-/// function maps to zero: samples in them add exactly nothing, so a ray
-/// steps over them.
+/// A flag per `BLOCK³`-cell block of a brick: the empty blocks (only
+/// values the transfer function maps to zero: samples in them add exactly
+/// nothing, so a ray steps over them), or the sharp ones (values near a
+/// narrow transfer-function feature: segments there are refined).
 #[derive(Debug, Clone)]
-pub struct EmptyBlocks {
+pub struct BlockFlags {
     /// Blocks per axis.
     pub n: [usize; 3],
-    pub empty: Vec<bool>,
+    pub flags: Vec<bool>,
 }
 
-impl EmptyBlocks {
-    /// Whether the block holding cell `c` (brick-local) is empty.
+impl BlockFlags {
+    /// Whether the block holding cell `c` (brick-local) is flagged.
     #[inline(always)]
-    pub fn is_empty(&self, c: [i64; 3]) -> bool {
+    pub fn has(&self, c: [i64; 3]) -> bool {
         let b = c.map(|v| (v / BLOCK) as usize);
-        self.empty[(b[0] * self.n[1] + b[1]) * self.n[2] + b[2]]
+        self.flags[(b[0] * self.n[1] + b[1]) * self.n[2] + b[2]]
     }
 }
 
@@ -141,22 +145,36 @@ impl VertexBox {
     /// interpolates them) all lie where `is_zero(lo, hi)` says the transfer
     /// function is zero. Leaves `empty_blocks` unset when none is empty.
     pub fn mark_empty_blocks(&mut self, is_zero: impl Fn(f32, f32) -> bool) {
+        self.empty_blocks = self.flag_blocks(0, |[a, b]| a > b || is_zero(a, b));
+    }
+
+    /// Marks the blocks where `sharp(lo, hi)` says the transfer function
+    /// has a sharp feature within the vertex values of the block *and its
+    /// neighbours*: a segment no longer than `BLOCK` cells that starts in a
+    /// block stays inside them, so the flag of its front sample's block
+    /// bounds every value along it. Leaves `sharp_blocks` unset when none is.
+    pub fn mark_sharp_blocks(&mut self, sharp: impl Fn(f32, f32) -> bool) {
+        self.sharp_blocks = self.flag_blocks(BLOCK, |[a, b]| a <= b && sharp(a, b));
+    }
+
+    /// The blocks whose vertex range, over the block grown by `grow` cells
+    /// each way, satisfies `flag`; `None` when none does.
+    fn flag_blocks(&self, grow: i64, flag: impl Fn([f32; 2]) -> bool) -> Option<BlockFlags> {
         let n = self.cells.dims.map(|d| ((d + BLOCK - 1) / BLOCK) as usize);
-        let mut empty = Vec::with_capacity(n[0] * n[1] * n[2]);
+        let mut flags = Vec::with_capacity(n[0] * n[1] * n[2]);
         for bx in 0..n[0] as i64 {
             for by in 0..n[1] as i64 {
                 for bz in 0..n[2] as i64 {
-                    let lo = [bx, by, bz].map(|v| v * BLOCK);
-                    let dims = [0, 1, 2].map(|a| BLOCK.min(self.cells.dims[a] - lo[a]));
+                    let lo = [bx, by, bz].map(|v| v * BLOCK - grow);
+                    let lo = [0, 1, 2].map(|a| lo[a].max(0));
+                    let hi = [bx, by, bz].map(|v| (v + 1) * BLOCK + grow);
+                    let dims = [0, 1, 2].map(|a| hi[a].min(self.cells.dims[a]) - lo[a]);
                     let cells = IndexBox::new([0, 1, 2].map(|a| self.cells.lo[a] + lo[a]), dims);
-                    let [a, b] = self.range_of(&cells);
-                    empty.push(a > b || is_zero(a, b));
+                    flags.push(flag(self.range_of(&cells)));
                 }
             }
         }
-        if empty.iter().any(|&e| e) {
-            self.empty_blocks = Some(EmptyBlocks { n, empty });
-        }
+        flags.iter().any(|&e| e).then_some(BlockFlags { n, flags })
     }
 
     /// The ray parameter where `p0 + t·dp` (local positions) leaves the
@@ -261,6 +279,7 @@ impl Reconstructor<'_> {
             values,
             range,
             empty_blocks: None,
+            sharp_blocks: None,
         })
     }
 

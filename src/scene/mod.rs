@@ -19,7 +19,7 @@
 //! width = [1.0, 1.0, 1.0]
 //! resolution = [512, 512]
 //! [render]
-//! step_density = 2.0
+//! step_density = 1.0
 //! [[output]]
 //! camera = "main"
 //! path = "out/main.exr"

@@ -55,6 +55,7 @@ pub mod colormaps;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod packet;
 pub mod segment;
+mod sharpness;
 pub mod spec;
 
 use anyhow::{bail, ensure};
@@ -195,6 +196,8 @@ pub struct TransferFunction {
     /// Cumulative integrals of the table's function at every node, for the
     /// segment integrator's series (see `segment.rs`).
     cumulative: Box<[segment::Cumulative]>,
+    /// Feature widths per cell, for the refinement of curved segments.
+    sharpness: sharpness::Sharpness,
 }
 
 impl std::fmt::Debug for TransferFunction {
@@ -339,6 +342,7 @@ impl TransferFunction {
             knot_above: Box::new([]),
             knot_below: Box::new([]),
             cumulative: Box::new([]),
+            sharpness: Default::default(),
         };
         let mut table = Vec::with_capacity(n + 1);
         for i in 0..n {
@@ -355,6 +359,7 @@ impl TransferFunction {
         tf.knot_above = knot_index(&knots, n, true);
         tf.knot_below = knot_index(&knots, n, false);
         tf.cumulative = segment::cumulative_table(&table[..n], span / (n - 1) as f64);
+        tf.sharpness = sharpness::Sharpness::new(&table[..n]);
         tf.block_max = table
             .chunks(BLOCK)
             .map(|c| c.iter().fold([0.0f32; 4], |m, v| std::array::from_fn(|k| m[k].max(v[k]))))

@@ -19,6 +19,7 @@
 
 use std::arch::x86_64::*;
 
+use super::segment::REFINE_TOLERANCE;
 use super::TransferFunction;
 
 /// What eight consecutive segments contribute, lane by lane. Lanes in
@@ -48,6 +49,12 @@ pub(crate) struct Lanes {
 }
 
 impl Lanes {
+    /// The scaled values.
+    #[inline(always)]
+    pub(crate) fn scaled(&self) -> __m256 {
+        self.s
+    }
+
     /// The scaled values.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
@@ -151,9 +158,36 @@ impl TransferFunction {
         Lanes { s, j, f, inside, nan, below, above, v }
     }
 
-    /// The segments of length `dt` from `a[k]` to `b[k]`, `k < 8`.
+    /// The lanes (bits) whose segment from `front` to `back`, with the
+    /// values `thirds` at a third and two thirds of it, passes the quick
+    /// test of `refine_floor`: `4 d ≥ floor.max(Δ · REFINE_TOLERANCE)` in
+    /// table units, `d` the largest deviation from the chord there, `Δ` the
+    /// span (NaN lanes pass: the scalar integrator sorts them out). The
+    /// test is a little generous, for the f32 rounding here; lanes that fail
+    /// it need no refinement.
+    #[inline]
     #[target_feature(enable = "avx2,fma")]
-    pub(crate) fn segments8(&self, a: &Lanes, b: &Lanes, dt: f64) -> Segments8 {
+    pub(crate) fn curved8(&self, front: __m256, thirds: [__m256; 2], back: __m256) -> u32 {
+        let x = |s: __m256| _mm256_mul_ps(_mm256_sub_ps(s, _mm256_set1_ps(self.lo32)), _mm256_set1_ps(self.inv_step));
+        let (xf, xb) = (x(front), x(back));
+        let abs = |v: __m256| _mm256_andnot_ps(_mm256_set1_ps(-0.0), v);
+        let third = _mm256_set1_ps(1.0 / 3.0);
+        let chord = |a: __m256, b: __m256| _mm256_mul_ps(_mm256_add_ps(_mm256_add_ps(a, a), b), third);
+        let dev = _mm256_max_ps(
+            abs(_mm256_sub_ps(x(thirds[0]), chord(xf, xb))),
+            abs(_mm256_sub_ps(x(thirds[1]), chord(xb, xf))),
+        );
+        let limit = _mm256_max_ps(
+            _mm256_set1_ps(self.refine_floor() as f32),
+            _mm256_mul_ps(abs(_mm256_sub_ps(xb, xf)), _mm256_set1_ps(REFINE_TOLERANCE as f32)),
+        );
+        let quiet = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_mul_ps(_mm256_set1_ps(4.0 * 1.01), dev), limit);
+        !(_mm256_movemask_ps(quiet) as u32) & 0xff
+    }
+
+    /// The segments of lengths `len[k]` from `a[k]` to `b[k]`, `k < 8`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(crate) fn segments8(&self, a: &Lanes, b: &Lanes, len: __m256) -> Segments8 {
         let (front, back) = (a.s, b.s);
         let transparent = a.nan | b.nan | (a.below & b.below) | (a.above & b.above);
         let walk = a.inside & b.inside & !transparent & 0xff;
@@ -177,7 +211,6 @@ impl TransferFunction {
         let rel =
             |j: __m256i, f: __m256| _mm256_add_ps(_mm256_cvtepi32_ps(_mm256_sub_epi32(j, a.j)), _mm256_sub_ps(f, a.f));
         let span = rel(b.j, b.f);
-        let len = _mm256_set1_ps(dt as f32);
         // Piece by piece, knot to knot, at most MAX_PIECES: lanes that reach
         // the back early go on with empty pieces (which add exactly nothing).
         let (mut from_u, mut from_v) = (zero, a.v);

@@ -72,6 +72,11 @@ pub const TAU_CUTOFF: f64 = 50.0;
 pub const THIN_PIECE_TAU: f64 = 1.0 / 32.0;
 /// Largest optical depth of a segment integrated by the O(1) series.
 pub const SERIES_TAU: f64 = 0.01;
+/// The relative error of a curved segment's light that refinement aims at
+/// ([`TransferFunction::subdivisions`]).
+pub const REFINE_TOLERANCE: f64 = 2e-3;
+/// The most pieces refinement cuts a segment into.
+pub const MAX_SUBDIVISIONS: f64 = 16.0;
 
 /// Cumulative integrals over `s` from the range's low end to a table node:
 /// `E = ∫ε`, `K = ∫κ`, `M₁ = ∫ε K`, `M₂ = ∫ε K²`.
@@ -223,6 +228,47 @@ impl TransferFunction {
         let x = self.table_x(s);
         let v = if x >= 0.0 && x <= self.last as f64 { self.node_interp(x) } else { [0.0; 4] };
         Sample { x, v }
+    }
+
+    /// Whether a sharp feature (`sharpness.rs`) lies between scaled values
+    /// `lo` and `hi`: for a brick's value range, whether its segments are
+    /// worth measuring for curvature ([`subdivisions`](Self::subdivisions)).
+    /// The trilinear field never leaves its vertices' range, so a brick
+    /// whose range holds no sharp cell needs none.
+    pub fn sharp_between(&self, lo: f32, hi: f32) -> bool {
+        self.sharpness.any() && self.sharpness.touches(self.table_x(lo), self.table_x(hi))
+    }
+
+    /// How many equal pieces a segment needs for the linear model of its
+    /// value to hold to [`REFINE_TOLERANCE`], from its ends and the scaled
+    /// values at a third and two thirds of its length: the curve's largest
+    /// deviation `d` from the chord there (a cubic in one cell), against
+    /// the narrowest feature width `w` it comes near and its own span `Δ`,
+    /// estimates the relative error of the light from it as `4 d / max(w,
+    /// Δ)` (the slope error at a thin layer's crossing when `Δ > w`, the
+    /// value error over the feature when `Δ < w`); cutting in `m` divides
+    /// `d` by `m²`. A real number in `[1, MAX_SUBDIVISIONS]`: the
+    /// integrator blends the two nearest whole counts, so the light stays
+    /// continuous in the segment's ends.
+    pub fn subdivisions(&self, front: &Sample, thirds: [f32; 2], back: &Sample) -> f64 {
+        let (xf, xb) = (front.x, back.x);
+        let x = thirds.map(|s| self.table_x(s));
+        if !(xf.is_finite() && xb.is_finite() && x.iter().all(|v| v.is_finite())) {
+            return 1.0;
+        }
+        let dev = (x[0] - (2.0 * xf + xb) / 3.0).abs().max((x[1] - (xf + 2.0 * xb) / 3.0).abs());
+        let lo = xf.min(xb).min(x[0]).min(x[1]);
+        let hi = xf.max(xb).max(x[0]).max(x[1]);
+        let w = self.sharpness.width_on(lo - dev, hi + dev);
+        let rel = 4.0 * dev / w.max((xb - xf).abs());
+        (rel / REFINE_TOLERANCE).sqrt().clamp(1.0, MAX_SUBDIVISIONS)
+    }
+
+    /// The narrowest feature width in table units times
+    /// [`REFINE_TOLERANCE`]: a segment with `4 d < that.max(Δ ·
+    /// REFINE_TOLERANCE)` (table units) needs one piece.
+    pub(crate) fn refine_floor(&self) -> f64 {
+        self.sharpness.narrowest * REFINE_TOLERANCE
     }
 
     /// [`integrate_segment`](Self::integrate_segment) between two samples
