@@ -665,94 +665,305 @@ fn bad_stages_name_the_layer_prim_and_attribute() {
     println!("truncated usdc: {}", stderr(&o).trim());
 }
 
-/// Every channel of two EXRs (read by OpenEXR) agrees to `tol` × the
-/// larger of 1 and the channel's peak; returns the worst relative gap.
+/// Every view and channel of two EXRs agrees to `tol` × the larger of 1
+/// and the channel's peak; returns the worst relative gap.
 fn same_pixels(a: &Path, b: &Path, tol: f64) -> f64 {
-    let read = |p: &Path| -> Value {
-        serde_json::from_str(&oracle("python3", "read_exr.py", &[p.to_str().unwrap()])).unwrap()
-    };
-    let (x, y) = (read(a), read(b));
-    let (cx, cy) = (x["parts"][0]["channels"].as_array().unwrap(), y["parts"][0]["channels"].as_array().unwrap());
-    let names = |c: &[Value]| c.iter().map(|c| c["name"].as_str().unwrap().to_string()).collect::<Vec<_>>();
-    assert_eq!(names(cx), names(cy), "{} vs {}", a.display(), b.display());
+    use amrcast::output::exr::read_exr_views;
+    let (x, y) = (read_exr_views(a).unwrap(), read_exr_views(b).unwrap());
+    let views = |v: &[(String, amrcast::Image)]| v.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
+    assert_eq!(views(&x), views(&y), "views of {} and {}", a.display(), b.display());
     let mut worst: f64 = 0.0;
-    for (p, q) in cx.iter().zip(cy) {
-        let (u, v) = (nums(&p["values"]), nums(&q["values"]));
-        let peak = u.iter().filter(|x| x.is_finite()).fold(1.0f64, |m, x| m.max(x.abs()));
-        let gap = u
-            .iter()
-            .zip(&v)
-            .map(|(s, t)| if s == t || (s.is_nan() && t.is_nan()) { 0.0 } else { (s - t).abs() })
-            .fold(0.0, f64::max);
-        worst = worst.max(gap / peak);
-        assert!(gap <= tol * peak, "{} channel {}: {gap} (peak {peak})", a.display(), p["name"]);
+    for ((view, p), (_, q)) in x.iter().zip(&y) {
+        assert_eq!((p.width, p.height), (q.width, q.height), "{} view {view:?}", b.display());
+        let names =
+            |i: &amrcast::Image| i.aovs.iter().map(|a| format!("{}.{}", a.layer, a.channel)).collect::<Vec<_>>();
+        assert_eq!(names(p), names(q), "{} view {view:?}: AOVs", b.display());
+        let mut planes: Vec<(String, Vec<f32>, Vec<f32>)> = (0..4)
+            .map(|c| {
+                let ch = |i: &amrcast::Image| i.rgba.iter().map(|px| px[c]).collect::<Vec<f32>>();
+                ("RGBA"[c..c + 1].to_string(), ch(p), ch(q))
+            })
+            .collect();
+        for (u, v) in p.aovs.iter().zip(&q.aovs) {
+            planes.push((format!("{}.{}", u.layer, u.channel), u.values.clone(), v.values.clone()));
+        }
+        for (name, u, v) in planes {
+            let peak = u.iter().filter(|x| x.is_finite()).fold(1.0f64, |m, &x| m.max(x.abs() as f64));
+            let gap = u
+                .iter()
+                .zip(&v)
+                .map(|(&s, &t)| if s == t || (s.is_nan() && t.is_nan()) { 0.0 } else { (s as f64 - t as f64).abs() })
+                .fold(0.0, f64::max);
+            worst = worst.max(gap / peak);
+            assert!(gap <= tol * peak, "{} view {view:?} channel {name}: {gap} (peak {peak})", b.display());
+        }
     }
     worst
 }
 
+/// Renders every view with one prepared volume (building a volume is what
+/// costs in the turbulence scenes; a scene and its stage share the
+/// inputs of one, which the round trip checks).
+struct Prepared<'a> {
+    vol: &'a amrcast::Volume,
+    domain: amrcast::scene::Bounds,
+    /// Render perspective lenses as a stage holds them: focal length,
+    /// apertures and offsets × 1/100 (export-usd's lens scale at
+    /// metersPerUnit 1) as `float`, UsdGeomCamera's type.
+    as_float: bool,
+}
+
+impl amrcast::app::sequence::ViewRenderer for Prepared<'_> {
+    fn open(&mut self, _: &Scene, _: Option<usize>) -> anyhow::Result<amrcast::scene::Bounds> {
+        Ok(self.domain)
+    }
+
+    fn render(
+        &mut self,
+        cam: &Camera,
+        it: &amrcast::Integrator,
+        aovs: &amrcast::AovRequest,
+        progress: bool,
+    ) -> anyhow::Result<Option<(amrcast::Image, amrcast::RenderStats)>> {
+        let mut cam = cam.clone();
+        if let (Lens::Perspective(p), true) = (&mut cam.lens, self.as_float) {
+            fn f(x: f64) -> f64 {
+                (x * 0.01) as f32 as f64
+            }
+            p.focal_length = f(p.focal_length);
+            p.aperture = p.aperture.map(f);
+            p.aperture_offset = p.aperture_offset.map(f);
+        }
+        Ok(Some(amrcast::render_with(self.vol, &cam, it, aovs, progress)?))
+    }
+}
+
 #[test]
 fn toml_to_export_usd_to_render_of_the_stage_gives_the_toml_pixels() {
-    let d = tempfile::tempdir().unwrap();
-    for sub in ["data", "scenes", "stage"] {
-        std::fs::create_dir_all(d.path().join(sub)).unwrap();
-    }
-    let vdb = d.path().join("data/gauss.vdb");
-    let o = amrcast(&["convert", "synthetic:gauss:32", "-o", vdb.to_str().unwrap(), "-q"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    std::fs::copy(repo().join("scenes/usd_camera.usda"), d.path().join("scenes/usd_camera.usda")).unwrap();
+    use amrcast::app::sequence::{run_with, RunOptions};
+    use amrcast::scene::export_usd::{export_usd, ExportOptions};
+    use amrcast::scene::PixelKind;
+    use amrcast::vdbio::{write_vdb, WriteOptions};
+    let tmp = tempfile::tempdir().unwrap();
+    // Every scene in scenes/ (the shared loader: an eighth of the
+    // resolution), its first two frames, float pixels, the volume a .vdb
+    // of the scene's data (a stage refers to OpenVDB files). The TOML and
+    // the scene amrcast reads from its exported stage are rendered as
+    // `amrcast render` renders them (run_with: outputs, frames, products,
+    // EXR files).
+    let examples = common::example_scenes::load_all(tmp.path(), 8);
+    let layouts: Vec<PathBuf> = std::fs::read_dir(repo().join("scenes"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| amrcast::scene::stage::is_stage(p))
+        .collect();
+    let quiet = RunOptions { quiet: true, ..Default::default() };
     let mut report = Vec::new();
-    // Every scene in scenes/ whose cameras UsdGeomCamera describes, at an
-    // eighth of its resolution, two frames at most, float pixels; the
-    // volume a .vdb (a stage refers to OpenVDB files).
-    for name in ["demo", "gauss", "usd_camera", "zoom_stereo", "dome", "vr"] {
-        let text = std::fs::read_to_string(repo().join(format!("scenes/{name}.toml"))).unwrap();
-        let mut out = String::new();
-        for line in text.lines() {
-            let t = line.trim_start();
-            if t.starts_with("file = ") {
-                out.push_str("file = \"../data/gauss.vdb\"\n");
-            } else if let Some(r) = t.strip_prefix("resolution = [") {
-                let v: Vec<usize> = r.trim_end_matches(']').split(',').map(|x| x.trim().parse().unwrap()).collect();
-                out.push_str(&format!("resolution = [{}, {}]\n", v[0] / 8, v[1] / 8));
-            } else if t == "[[output]]" {
-                out.push_str("[[output]]\npixel = \"float\"\n");
-            } else {
-                out.push_str(&line.replace("../demo-out/", "out/"));
-                out.push('\n');
+    for ex in &examples {
+        let name = ex.path.file_stem().unwrap().to_str().unwrap();
+        let dir = tmp.path().join(name);
+        let (scene_dir, float_dir, stage_dir) = (dir.join("scene"), dir.join("float"), dir.join("stage"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let vdb = dir.join("data.vdb");
+        write_vdb(&ex.hierarchy, &vdb, &WriteOptions::default()).unwrap();
+        for d in [&scene_dir, &float_dir] {
+            std::fs::create_dir_all(d).unwrap();
+            for l in &layouts {
+                std::fs::copy(l, d.join(l.file_name().unwrap())).unwrap();
             }
         }
-        let toml = d.path().join(format!("scenes/{name}.toml"));
-        std::fs::write(&toml, out).unwrap();
-        let stage = d.path().join(format!("stage/{name}.usda"));
-        let o =
-            amrcast(&["export-usd", toml.to_str().unwrap(), "-o", stage.to_str().unwrap(), "--frames", "1-2", "-q"]);
-        assert!(o.status.success(), "{name}: {}", stderr(&o));
-        let o = amrcast(&["render", stage.to_str().unwrap(), "-q"]);
-        if name == "dome" || name == "vr" {
-            // Fisheye and equirect lenses have no UsdGeomCamera projection:
-            // the stage carries stand-ins, which render refuses.
-            assert!(!o.status.success(), "{name}");
-            assert!(stderr(&o).contains("attribute amrcast:lens") && stderr(&o).contains("stand-in"), "{}", stderr(&o));
-            continue;
+        let mut scene = ex.scene.clone();
+        let frames: Vec<Vec<i64>> = (0..scene.file.output.len()).map(|i| scene.output_frames(i).unwrap()).collect();
+        scene.path = scene_dir.join(ex.path.file_name().unwrap());
+        scene.file.volume.file = vdb.to_str().unwrap().to_string();
+        for (o, f) in scene.file.output.iter_mut().zip(&frames) {
+            o.path = format!("out/{}", Path::new(&o.path).file_name().unwrap().to_str().unwrap());
+            o.pixel = PixelKind::Float;
+            o.frames = Some(format!("{}-{}", f[0], f[f.len().min(2) - 1]));
         }
-        assert!(o.status.success(), "{name}: {}", stderr(&o));
-        let o = amrcast(&["render", toml.to_str().unwrap(), "--frames", "1-2", "-q"]);
-        assert!(o.status.success(), "{name}: {}", stderr(&o));
-        let mut n = 0;
-        let mut worst: f64 = 0.0;
-        for e in std::fs::read_dir(d.path().join("stage/out")).unwrap() {
-            let f = e.unwrap().file_name();
-            let f = f.to_str().unwrap();
-            if !f.ends_with(".exr") {
-                continue;
-            }
-            let theirs = d.path().join("scenes/out").join(f);
-            worst = worst.max(same_pixels(&theirs, &d.path().join("stage/out").join(f), 1e-6));
-            std::fs::remove_file(d.path().join("stage/out").join(f)).unwrap();
-            n += 1;
+        let stage = stage_dir.join(format!("{name}.usda"));
+        export_usd(&scene, &stage, &ExportOptions::default()).unwrap_or_else(|e| panic!("{name}: {e:#}"));
+        let from_stage =
+            amrcast::scene::stage::read_stage(&stage, None).unwrap_or_else(|e| panic!("{name}: {e:#}")).scene;
+        // What makes the volume is the same: the .vdb, the field and its
+        // levels, the transfer function (exactly), the integrator.
+        let (a, b) = (&scene.file, &from_stage.file);
+        assert_eq!(Path::new(&b.volume.file).canonicalize().unwrap(), vdb.canonicalize().unwrap(), "{name}");
+        assert_eq!(a.volume.field, b.volume.field, "{name}");
+        let levels = ex.hierarchy.levels.len() - 1;
+        assert_eq!(a.volume.max_level.unwrap_or(levels).min(levels), b.volume.max_level.unwrap(), "{name}");
+        assert_eq!(a.transfer, b.transfer, "{name}: [transfer]");
+        assert_eq!(scene.integrator(), from_stage.integrator(), "{name}: [render]");
+        let domain = (ex.hierarchy.domain_left, ex.hierarchy.domain_right);
+        let mut as_float = scene.clone();
+        as_float.path = float_dir.join(ex.path.file_name().unwrap());
+        for (s, f) in [(&scene, false), (&as_float, true), (&from_stage, false)] {
+            run_with(s, &quiet, &mut Prepared { vol: &ex.volume, domain, as_float: f })
+                .unwrap_or_else(|e| panic!("{}: {e:#}", s.path.display()));
         }
-        assert!(n >= 1, "{name}: no frames compared");
-        report.push(format!("{name}: {n} EXRs, worst {worst:.1e} of the peak"));
+        let list = |d: &Path| {
+            let mut v: Vec<String> = std::fs::read_dir(d.join("out"))
+                .unwrap()
+                .map(|e| e.unwrap().file_name().into_string().unwrap())
+                .filter(|n| n.ends_with(".exr"))
+                .collect();
+            v.sort();
+            v
+        };
+        let exrs = list(&scene_dir);
+        assert_eq!(exrs, list(&stage_dir), "{name}: the stage's products are the scene's outputs");
+        let want: usize = frames.iter().map(|f| f.len().min(2)).sum();
+        assert_eq!(exrs.len(), want, "{name}: {exrs:?}");
+        let (mut worst, mut worst_float): (f64, f64) = (0.0, 0.0);
+        for f in &exrs {
+            let theirs = stage_dir.join("out").join(f);
+            // What the stage loses is the float precision of UsdGeomCamera's
+            // lens attributes (1e-7): with the lens rounded so, the TOML
+            // gives the stage's pixels to 1e-6 of the peak; as it is, to
+            // 1e-6 where the data is smooth and 4e-6 in the turbulence's
+            // fine structure (docs/usd.md).
+            worst_float = worst_float.max(same_pixels(&float_dir.join("out").join(f), &theirs, 1e-6));
+            worst = worst.max(same_pixels(&scene_dir.join("out").join(f), &theirs, 1e-5));
+        }
+        assert!(name.starts_with("turbulence") || worst <= 1e-6, "{name}: {worst:e}");
+        report.push(format!(
+            "{name}: {} EXRs, worst {worst:.1e} of the peak ({worst_float:.1e} with the TOML's lens as float)",
+            exrs.len()
+        ));
+    }
+    // The panoramas are among them (fisheye with ODS, equirect with ODS).
+    for n in ["dome", "vr", "turbulence_dome"] {
+        assert!(report.iter().any(|r| r.starts_with(&format!("{n}:"))), "{n} not in {report:?}");
     }
     println!("TOML vs its exported stage, every channel: {}", report.join("; "));
+}
+
+const PANORAMA_SCENE: &str = r#"
+[volume]
+file = "g.vdb"
+field = "density"
+[transfer]
+scale = "log"
+range = [-3.0, 3.0]
+layers = [{ center = 1.0, width = 0.3, color = [1, 0.6, 0.2], emission = 20.0, absorption = 4.0 }]
+[camera.dome]
+type = "Camera"
+lens = "fisheye"
+fov = 200.0
+tilt = 15.0
+position = [0.53, 0.47, 1.2]
+focus = [0.53, 0.47, 0.51]
+resolution = [16, 16]
+[camera.pano]
+type = "Camera"
+lens = "equirect"
+position = [0.5, 0.5, 0.9]
+focus = [0.53, 0.47, 0.51]
+resolution = [24, 12]
+[camera.vr]
+type = "StereoPair"
+camera = "pano"
+interocular = { absolute = 0.02 }
+pole_attenuation = 0.5
+[[output]]
+camera = "dome"
+path = "out/dome.exr"
+[[output]]
+camera = "vr"
+path = "out/vr.exr"
+"#;
+
+#[test]
+fn panorama_camera_attributes_are_checked_naming_the_layer_prim_and_attribute() {
+    use amrcast::scene::stage::read_stage;
+    let d = tempfile::tempdir().unwrap();
+    let o = amrcast(&["convert", "synthetic:gauss:8", "-o", d.path().join("g.vdb").to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let scene = d.path().join("p.toml");
+    std::fs::write(&scene, PANORAMA_SCENE).unwrap();
+    let stage = d.path().join("s.usda");
+    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("camera \"vr\": an equirect lens has no UsdGeomCamera projection"), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&stage).unwrap();
+    // As written: the lenses and the ODS eyes, read back as the scene's.
+    for want in [
+        "custom uniform token amrcast:lens = \"fisheye\"",
+        "custom double amrcast:fov = 200.0",
+        "custom uniform token amrcast:lens = \"equirect\"",
+        "custom double amrcast:interocular = 0.02",
+        "custom double amrcast:pole_attenuation = 0.5",
+    ] {
+        assert!(text.contains(want), "{want} not in\n{text}");
+    }
+    let s = read_stage(&stage, None).unwrap();
+    let toml = Scene::load(&scene).unwrap();
+    let domain = ([0.0; 3], [1.0; 3]);
+    let (Shot::Stereo { eyes: a, .. }, Shot::Stereo { eyes: b, interocular, .. }) =
+        (toml.shot("vr", 1, domain).unwrap(), s.scene.shot(&s.scene.file.output[1].camera, 1, domain).unwrap())
+    else {
+        panic!("a stereo pair expected")
+    };
+    assert_eq!(interocular, 0.02);
+    for (x, y) in a.iter().zip(b.iter()) {
+        let (o, q) = (x.ods.unwrap(), y.ods.unwrap());
+        assert_eq!((o.eye_offset, o.pole_power), (q.eye_offset, q.pole_power));
+        assert!(max_diff(&o.pole, &q.pole) < 1e-15, "{o:?} vs {q:?}");
+        assert!(matches!(y.lens, Lens::Equirect(_)), "{:?}", y.lens);
+        for (u, v) in [(0.1, 0.2), (-0.4, -0.3), (0.45, 0.0)] {
+            let (p, q) = (x.ray_at(u, v).unwrap(), y.ray_at(u, v).unwrap());
+            assert!(max_diff(&p.origin, &q.origin) < 1e-15 && max_diff(&p.dir, &q.dir) < 1e-15, "{p:?} vs {q:?}");
+        }
+    }
+    let (Shot::Mono(x), Shot::Mono(y)) =
+        (toml.shot("dome", 1, domain).unwrap(), s.scene.shot(&s.scene.file.output[0].camera, 1, domain).unwrap())
+    else {
+        panic!("a mono camera expected")
+    };
+    let (Lens::Fisheye(p), Lens::Fisheye(q)) = (&x.lens, &y.lens) else { panic!("{:?}", y.lens) };
+    assert!((p.fov - q.fov).abs() < 1e-15 && max_diff(&p.frame.forward, &q.frame.forward) < 1e-15, "{p:?} vs {q:?}");
+
+    // Each bad attribute names the layer, the prim and the attribute (an
+    // unknown one also on a camera no product renders: /World/Cameras/pano).
+    let eye = "s.usda: prim /World/Cameras/vr/vr_L, attribute";
+    for (from, to, want) in [
+        (
+            "amrcast:fov",
+            "amrcast:fovv",
+            "s.usda: prim /World/Cameras/dome, attribute amrcast:fovv: unknown amrcast attribute",
+        ),
+        (
+            "amrcast:lens = \"fisheye\"",
+            "amrcast:lens = \"cylinder\"",
+            "s.usda: prim /World/Cameras/dome, attribute amrcast:lens",
+        ),
+        (
+            "amrcast:fov = 200.0",
+            "amrcast:fov = 400.0",
+            "attribute amrcast:fov: Double(400.0); expected degrees in (0, 360]",
+        ),
+        (
+            "uniform token stereoRole = \"left\"",
+            "uniform token stereoRole = \"mono\"",
+            "attribute amrcast:interocular: an ODS eye needs stereoRole",
+        ),
+        (
+            "amrcast:lens = \"equirect\"",
+            "amrcast:lenz = \"equirect\"",
+            "s.usda: prim /World/Cameras/pano, attribute amrcast:lenz: unknown amrcast attribute",
+        ),
+        (
+            "            uniform int2 resolution = (16, 16)",
+            "            uniform int2 resolution = (16, 12)",
+            "a fisheye dome master (amrcast:lens = \"fisheye\") is square",
+        ),
+    ] {
+        assert!(text.contains(from), "{from}");
+        std::fs::write(&stage, text.replacen(from, to, 1)).unwrap();
+        let e = format!("{:#}", read_stage(&stage, None).err().unwrap_or_else(|| panic!("{to}: no error")));
+        assert!(e.contains(want), "{to}: {want:?} not in {e}");
+        if want.starts_with("attribute amrcast:interocular") {
+            assert!(e.contains(eye), "{e}");
+        }
+    }
 }

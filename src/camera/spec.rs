@@ -93,6 +93,10 @@ pub struct CameraSpec {
     /// USD: the frame at which the stage's startTimeCode plays (default:
     /// time code = frame · timeCodesPerSecond / fps).
     pub usd_start_frame: Option<f64>,
+    /// USD: how the layer's apertures are fitted to the resolution
+    /// (UsdRender's aspectRatioConformPolicy tokens; default
+    /// "adjustPixelAspectRatio": as authored, the pixels take their shape).
+    pub aspect_ratio_conform_policy: Option<crate::usd::import::ConformPolicy>,
 }
 
 /// Names of the keys only a StereoPair may set, and whether `c` sets them.

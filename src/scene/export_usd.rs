@@ -57,7 +57,8 @@ pub struct ExportReport {
     pub cameras: Vec<String>,
     pub fields: Vec<String>,
     pub frames: (i64, i64),
-    /// Lenses USD cannot describe, exported approximately.
+    /// Lenses UsdGeomCamera cannot describe (written as `amrcast:lens`, with
+    /// a perspective stand-in for DCCs).
     pub warnings: Vec<String>,
 }
 
@@ -75,12 +76,22 @@ pub struct UsdCameraValues {
     pub amrcast_lens: Option<&'static str>,
     /// Fisheye: field of view across the circle, degrees.
     pub amrcast_fov: Option<f64>,
-    /// ODS eyes: the signed half interocular offset.
-    pub ods_eye_offset: Option<f64>,
+    /// ODS eyes: the distance between the eyes (the side is the eye's
+    /// stereoRole) and the pole attenuation.
+    pub interocular: Option<f64>,
+    pub pole_attenuation: Option<f64>,
 }
 
-/// The UsdGeomCamera that shows what `cam` renders (approximately for
-/// fisheye/equirect: a 90° frustum about the view direction).
+/// The stand-in frustum of a fisheye or equirect camera for DCCs that do
+/// not read `amrcast:lens`: this many degrees across (a fisheye narrower
+/// than this: its own field of view) about the view direction.
+pub const STAND_IN_FOV: f64 = 90.0;
+
+/// The UsdGeomCamera that shows what `cam` renders: exactly for perspective
+/// and planar lenses; for fisheye and equirect the `amrcast:` attributes
+/// say the lens and the UsdGeomCamera lens is a stand-in for DCCs (a
+/// perspective frustum of [`STAND_IN_FOV`] about the view direction, with
+/// the image's aspect ratio).
 ///
 /// `lens_scale` multiplies the perspective focal length and apertures (a
 /// ratio, so the frustum does not change): USD lens attributes are in
@@ -98,7 +109,15 @@ pub fn camera_values(cam: &Camera, lens_scale: f64) -> UsdCameraValues {
         clipping_range: [0.0, f64::INFINITY],
         amrcast_lens: None,
         amrcast_fov: None,
-        ods_eye_offset: cam.ods.map(|o| o.eye_offset),
+        // The left eye's offset is −interocular/2, the right's +interocular/2
+        // (doubling is exact, so the offset reads back bit for bit).
+        interocular: cam.ods.map(|o| 2.0 * o.eye_offset.abs()),
+        pole_attenuation: cam.ods.map(|o| o.pole_power),
+    };
+    let [w, h] = cam.resolution;
+    let stand_in = |v: &mut UsdCameraValues, degrees: f64| {
+        v.aperture = [20.955, 20.955 * h as f64 / w as f64];
+        v.focal_length = 0.5 * v.aperture[0] / (0.5 * degrees.to_radians()).tan();
     };
     match &cam.lens {
         Lens::Perspective(p) => {
@@ -119,11 +138,11 @@ pub fn camera_values(cam: &Camera, lens_scale: f64) -> UsdCameraValues {
         Lens::Fisheye(f) => {
             v.amrcast_lens = Some("fisheye");
             v.amrcast_fov = Some(f.fov.to_degrees());
-            v.focal_length = 0.5 * v.aperture[0];
+            stand_in(&mut v, f.fov.to_degrees().min(STAND_IN_FOV));
         }
         Lens::Equirect(_) => {
             v.amrcast_lens = Some("equirect");
-            v.focal_length = 0.5 * v.aperture[0];
+            stand_in(&mut v, STAND_IN_FOV);
         }
     }
     if !v.orthographic {
@@ -282,13 +301,14 @@ fn camera_prim(
     if v0.amrcast_fov.is_some() {
         attribute(out, &ii, "custom double amrcast:fov", frames, &col(&|v| num(v.amrcast_fov.unwrap_or(0.0))));
     }
-    if v0.ods_eye_offset.is_some() {
+    if v0.interocular.is_some() {
+        attribute(out, &ii, "custom double amrcast:interocular", frames, &col(&|v| num(v.interocular.unwrap_or(0.0))));
         attribute(
             out,
             &ii,
-            "custom double amrcast:odsEyeOffset",
+            "custom double amrcast:pole_attenuation",
             frames,
-            &col(&|v| num(v.ods_eye_offset.unwrap_or(0.0))),
+            &col(&|v| num(v.pole_attenuation.unwrap_or(1.0))),
         );
     }
     attribute(out, &ii, "matrix4d xformOp:transform", frames, &col(&|v| matrix(&v.transform)));
@@ -485,7 +505,9 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
                 }
             }
         }
-        let approx = |v: &[UsdCameraValues]| v.first().and_then(|v| v.amrcast_lens);
+        let approx = |v: &[UsdCameraValues]| {
+            v.first().and_then(|v| v.amrcast_lens).map(|l| if l == "equirect" { "an equirect" } else { "a fisheye" })
+        };
         let finite = |v: &mut Vec<UsdCameraValues>| {
             if !v[0].orthographic {
                 let clip = finite_clipping(v, domain);
@@ -497,14 +519,14 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
         let n = prim_name(name);
         if !mono.is_empty() {
             if let Some(l) = approx(&mono) {
-                warnings.push(format!("camera \"{name}\": a {l} lens has no UsdGeomCamera projection; exported as a 90° perspective frustum about its view direction with amrcast:lens = \"{l}\""));
+                warnings.push(format!("camera \"{name}\": {l} lens has no UsdGeomCamera projection; written as amrcast:lens, which amrcast renders; other renderers and DCCs see a perspective stand-in about its view direction"));
             }
             finite(&mut mono);
             camera_prims.insert(name, format!("/World/Cameras/{n}"));
             cameras.push((n, None, mono));
         } else {
             if let Some(l) = approx(&eyes[0]) {
-                warnings.push(format!("camera \"{name}\": a {l} lens has no UsdGeomCamera projection; its eyes are exported as 90° perspective frusta with amrcast:lens = \"{l}\""));
+                warnings.push(format!("camera \"{name}\": {l} lens has no UsdGeomCamera projection; its eyes are written with amrcast:lens, which amrcast renders; other renderers and DCCs see perspective stand-ins about the view direction"));
             }
             let [mut l, mut r] = eyes;
             finite(&mut l);

@@ -275,6 +275,20 @@ impl Scene {
 /// corners and centre between two eyes authored in USD, and the distance
 /// between the eyes.
 fn usd_parallax(eyes: &[Camera; 2], (lo, hi): Bounds) -> (f64, f64) {
+    if let (Some(l), Some(r)) = (eyes[0].ods, eyes[1].ods) {
+        // ODS eyes share a position; their rays start apart. The estimate a
+        // StereoPair in a scene file makes, with the domain's centre as the
+        // focus.
+        let iod = (r.eye_offset - l.eye_offset).abs();
+        let s = Stereo {
+            mode: StereoMode::Ods,
+            interocular: Interocular::Absolute { absolute: iod },
+            zero_parallax: None,
+            pole_attenuation: l.pole_power,
+        };
+        let centre = [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]));
+        return (stereo::max_parallax(&eyes[0], centre, &s, iod, (lo, hi)), iod);
+    }
     let mut worst: f64 = 0.0;
     for i in 0..9 {
         let p = if i == 8 {

@@ -29,7 +29,7 @@ use anyhow::{anyhow, bail, Context};
 use openusd::{sdf, usd};
 
 use crate::scene::Scene;
-use crate::usd::import::UsdFile;
+use crate::usd::import::{ConformPolicy, UsdFile, AMRCAST_CAMERA_ATTRIBUTES};
 
 /// USD's fallback resolution of UsdRenderSettingsBase.
 pub const DEFAULT_RESOLUTION: [usize; 2] = [2048, 1080];
@@ -132,17 +132,20 @@ impl Reader<'_> {
         })
     }
 
-    /// Checks the render attributes amrcast cannot honour.
-    fn check_render_base(&self, prim: &sdf::Path) -> anyhow::Result<Option<String>> {
-        let policy = self.token(prim, "aspectRatioConformPolicy")?;
-        if let Some(p) = &policy {
-            if !matches!(p.as_str(), "expandAperture" | "adjustPixelAspectRatio") {
+    /// The conform policy and pixel aspect ratio a settings or product
+    /// prim authors (each with where it is authored), and the attributes
+    /// amrcast cannot honour checked.
+    fn render_base(&self, prim: &sdf::Path) -> anyhow::Result<RenderBase> {
+        let mut base = RenderBase::default();
+        if let Some(p) = self.token(prim, "aspectRatioConformPolicy")? {
+            let at = self.at_attr(prim, "aspectRatioConformPolicy");
+            let Some(policy) = ConformPolicy::from_token(&p) else {
                 bail!(
-                    "{}: \"{p}\" is not supported; expected \"adjustPixelAspectRatio\" (amrcast's pixels follow the \
-                     apertures) or \"expandAperture\" with apertures of the image's aspect ratio",
-                    self.at_attr(prim, "aspectRatioConformPolicy")
+                    "{at}: \"{p}\"; expected expandAperture, cropAperture, adjustApertureWidth, \
+                     adjustApertureHeight or adjustPixelAspectRatio"
                 );
-            }
+            };
+            base.policy = Some((policy, at));
         }
         if let Some(v) = self.value(prim, "dataWindowNDC")? {
             let full = matches!(&v, sdf::Value::Vec4f(w) if (w.x, w.y, w.z, w.w) == (0.0, 0.0, 1.0, 1.0));
@@ -151,16 +154,13 @@ impl Reader<'_> {
             }
         }
         if let Some(v) = self.value(prim, "pixelAspectRatio")? {
-            let par = crate::usd::xform::scalar(&v).unwrap_or(f64::NAN);
-            if par != 1.0 && policy.as_deref() != Some("adjustPixelAspectRatio") {
-                bail!(
-                    "{}: {par}; amrcast renders square pixels unless aspectRatioConformPolicy = \
-                     \"adjustPixelAspectRatio\" (then the apertures set the pixel shape)",
-                    self.at_attr(prim, "pixelAspectRatio")
-                );
+            let at = self.at_attr(prim, "pixelAspectRatio");
+            match crate::usd::xform::scalar(&v) {
+                Some(par) if par.is_finite() && par > 0.0 => base.pixel_aspect = Some((par, at)),
+                _ => bail!("{at}: {v:?}; expected a positive float"),
             }
         }
-        Ok(policy)
+        Ok(base)
     }
 
     /// Refuses authored properties outside `known` (names in other
@@ -363,10 +363,22 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
     };
 
     let cameras = of_type("Camera");
+    // The amrcast namespace is amrcast's on every Camera, rendered or not.
+    for c in &cameras {
+        for name in r.properties(c)? {
+            if name.starts_with("amrcast:") && !AMRCAST_CAMERA_ATTRIBUTES.contains(&name.as_str()) {
+                bail!(
+                    "{}: unknown amrcast attribute on a Camera (expected one of: {})",
+                    r.at_attr(c, &name),
+                    AMRCAST_CAMERA_ATTRIBUTES.join(", ")
+                );
+            }
+        }
+    }
     let mut render = format!("[render]\nfps = {}\n", Toml::Float(info.time_codes_per_second));
     let mut settings_res = None;
     let mut settings_cam = None;
-    let mut settings_policy = None;
+    let mut settings_base = RenderBase::default();
     let mut product_paths = Vec::new();
     if let Some(sp) = &settings_path {
         let known: Vec<&str> = RENDER_BASE
@@ -375,7 +387,7 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
             .copied()
             .collect();
         r.check_properties(sp, &known, &["step_density", "min_transmittance"])?;
-        settings_policy = r.check_render_base(sp)?;
+        settings_base = r.render_base(sp)?;
         settings_res = r.resolution(sp)?;
         settings_cam = r.targets(sp, "camera")?.into_iter().next();
         for k in ["step_density", "min_transmittance"] {
@@ -412,7 +424,7 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
     }
     for product in &products {
         let mut out = String::from("[[output]]\n");
-        let (name, cam, res, policy) = match product {
+        let (name, cam, res, base) = match product {
             Some(pp) => {
                 match r.type_name(pp)? {
                     Some(t) if t == "RenderProduct" => {}
@@ -425,7 +437,11 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
                 let known: Vec<&str> =
                     RENDER_BASE.iter().chain(&["productType", "productName", "orderedVars"]).copied().collect();
                 r.check_properties(pp, &known, &OUTPUT_KEYS)?;
-                let policy = r.check_render_base(pp)?.or(settings_policy.clone());
+                let own = r.render_base(pp)?;
+                let base = RenderBase {
+                    policy: own.policy.or(settings_base.policy.clone()),
+                    pixel_aspect: own.pixel_aspect.or(settings_base.pixel_aspect.clone()),
+                };
                 if let Some(t) = r.token(pp, "productType")? {
                     if t != "raster" {
                         bail!("{}: \"{t}\"; amrcast writes raster products", r.at_attr(pp, "productType"));
@@ -446,12 +462,21 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
                         let _ = writeln!(out, "{k} = {v}");
                     }
                 }
-                (name, cam, res, policy)
+                (name, cam, res, base)
             }
             None => {
-                (default_product_name(path, first, last), settings_cam.clone(), settings_res, settings_policy.clone())
+                (default_product_name(path, first, last), settings_cam.clone(), settings_res, settings_base.clone())
             }
         };
+        let policy = base.policy.as_ref().map_or(ConformPolicy::ExpandAperture, |p| p.0);
+        if let Some((par, at)) = &base.pixel_aspect {
+            if *par != 1.0 && policy != ConformPolicy::AdjustPixelAspectRatio {
+                bail!(
+                    "{at}: {par}; amrcast writes square pixels: pixelAspectRatio must be 1 unless \
+                     aspectRatioConformPolicy = \"adjustPixelAspectRatio\" (then the apertures set the pixel shape)"
+                );
+            }
+        }
         let where_ = match product {
             Some(pp) => r.at_attr(pp, "camera"),
             None => match &settings_path {
@@ -494,8 +519,7 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
             ));
             DEFAULT_RESOLUTION
         });
-        let (key, table) = camera_table(&r, &cam, res, stage_name, &cameras)?;
-        check_aspect(&file, &cam, res, policy.as_deref(), first as f64, &where_)?;
+        let (key, table) = camera_table(&r, &cam, res, policy, first as f64, stage_name, &cameras, &where_)?;
         camera_tables.entry(key.clone()).or_insert(table);
         let _ = writeln!(out, "camera = {}\npath = {}", quote(&key), quote(&name));
         if !out.contains("\nframes = ") {
@@ -523,6 +547,14 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
         format!("{}: the scene the stage describes is not valid (as TOML:\n{toml})", path.display())
     })?;
     Ok(StageScene { scene, notes, toml })
+}
+
+/// What a RenderSettings or RenderProduct prim says of the image's shape,
+/// with where it says it.
+#[derive(Debug, Clone, Default)]
+struct RenderBase {
+    policy: Option<(ConformPolicy, String)>,
+    pixel_aspect: Option<(f64, String)>,
 }
 
 /// UsdRenderSettingsBase's attributes (RenderSettings and RenderProduct).
@@ -616,40 +648,54 @@ fn read_vars(r: &Reader, product: &sdf::Path, out: &mut String) -> anyhow::Resul
 }
 
 /// The `[camera.*]` table for a product camera: a Camera, or the stereo
-/// pair its stereoRole makes it part of.
+/// pair its stereoRole makes it part of; its apertures fitted by `policy`.
+#[allow(clippy::too_many_arguments)]
 fn camera_table(
     r: &Reader,
     cam: &sdf::Path,
     res: [usize; 2],
+    policy: ConformPolicy,
+    time: f64,
     stage_name: &str,
     cameras: &[sdf::Path],
+    where_: &str,
 ) -> anyhow::Result<(String, String)> {
-    for c in std::iter::once(cam).chain(cameras.iter().filter(|c| c.parent() == cam.parent() && *c != cam)) {
-        if r.token(cam, "stereoRole")?.is_none_or(|x| x == "mono") && c != cam {
-            break;
-        }
-        if let Some(lens) = r.token(c, "amrcast:lens")? {
-            bail!(
-                "{}: \"{lens}\": this camera is a perspective stand-in export-usd writes for a lens UsdGeomCamera \
-                 cannot describe; render the scene file instead",
-                r.at_attr(c, "amrcast:lens")
-            );
-        }
-    }
+    // Each camera is read here first, so that its errors name the product
+    // (the scene below would read it again, behind the TOML it makes).
+    let check =
+        |c: &sdf::Path| -> anyhow::Result<()> {
+            r.file.camera(c.as_str())?.sample(time)?.camera(1.0, res, policy).with_context(|| {
+                format!("{where_}: camera {} at {}x{} (time code {time})", c.as_str(), res[0], res[1])
+            })?;
+            Ok(())
+        };
     let role = r.token(cam, "stereoRole")?.unwrap_or_else(|| "mono".into());
-    let key = |s: &str| format!("{}_{}x{}", s.trim_start_matches('/').replace('/', "_"), res[0], res[1]);
+    let fit = match policy {
+        ConformPolicy::AdjustPixelAspectRatio => String::new(),
+        p => format!("aspect_ratio_conform_policy = \"{}\"\n", p.token()),
+    };
+    let key = |s: &str| {
+        let k = format!("{}_{}x{}", s.trim_start_matches('/').replace('/', "_"), res[0], res[1]);
+        match policy {
+            ConformPolicy::AdjustPixelAspectRatio => k,
+            p => format!("{k}_{}", p.token()),
+        }
+    };
     match role.as_str() {
-        "mono" => Ok((
-            key(cam.as_str()),
-            format!(
-                "[camera.{}]\ntype = \"Camera\"\nusd = {}\nprim = {}\nresolution = [{}, {}]\n",
-                quote(&key(cam.as_str())),
-                quote(stage_name),
-                quote(cam.as_str()),
-                res[0],
-                res[1]
-            ),
-        )),
+        "mono" => {
+            check(cam)?;
+            Ok((
+                key(cam.as_str()),
+                format!(
+                    "[camera.{}]\ntype = \"Camera\"\nusd = {}\nprim = {}\nresolution = [{}, {}]\n{fit}",
+                    quote(&key(cam.as_str())),
+                    quote(stage_name),
+                    quote(cam.as_str()),
+                    res[0],
+                    res[1]
+                ),
+            ))
+        }
         "left" | "right" => {
             let other = if role == "left" { "right" } else { "left" };
             let parent = cam.parent();
@@ -673,11 +719,13 @@ fn camera_table(
                 ),
             };
             let (l, rr) = if role == "left" { (cam.clone(), partner) } else { (partner, cam.clone()) };
+            check(&l)?;
+            check(&rr)?;
             let k = key(&format!("{}_stereo", l.as_str()));
             Ok((
                 k.clone(),
                 format!(
-                    "[camera.{}]\ntype = \"StereoPair\"\nusd = {}\nleft = {}\nright = {}\nresolution = [{}, {}]\n",
+                    "[camera.{}]\ntype = \"StereoPair\"\nusd = {}\nleft = {}\nright = {}\nresolution = [{}, {}]\n{fit}",
                     quote(&k),
                     quote(stage_name),
                     quote(l.as_str()),
@@ -689,40 +737,6 @@ fn camera_table(
         }
         other => bail!("{}: \"{other}\"; expected mono, left or right", r.at_attr(cam, "stereoRole")),
     }
-}
-
-/// USD's default conform policy (expandAperture) changes the frustum when
-/// the apertures' aspect is not the image's; amrcast does not, so the two
-/// must agree unless the policy is adjustPixelAspectRatio.
-fn check_aspect(
-    file: &UsdFile,
-    cam: &sdf::Path,
-    res: [usize; 2],
-    policy: Option<&str>,
-    time: f64,
-    where_: &str,
-) -> anyhow::Result<()> {
-    if policy == Some("adjustPixelAspectRatio") {
-        return Ok(());
-    }
-    let c = file.camera(cam.as_str())?;
-    let s = c.sample(time)?;
-    let ap = s.aperture[0] / s.aperture[1];
-    let im = res[0] as f64 / res[1] as f64;
-    if ((ap - im) / im).abs() > 1e-6 {
-        bail!(
-            "{where_}: camera {} has apertures {} x {} (aspect {ap:.6}) but the image is {}x{} (aspect {im:.6}); \
-             USD's default aspectRatioConformPolicy (expandAperture) would widen the frustum, which amrcast does \
-             not do: give the camera apertures of the image's aspect, or set aspectRatioConformPolicy = \
-             \"adjustPixelAspectRatio\"",
-            cam.as_str(),
-            s.aperture[0],
-            s.aperture[1],
-            res[0],
-            res[1]
-        );
-    }
-    Ok(())
 }
 
 /// The Volume's fields → `[volume]` (file, field, max_level), checked

@@ -6,6 +6,7 @@
 //! usd = "layout.usda"          # relative to the scene file; usda or usdc
 //! prim = "/World/Cam"
 //! resolution = [1920, 1080]
+//! # aspect_ratio_conform_policy = "expandAperture"   # UsdRender's; default "adjustPixelAspectRatio"
 //! # meters_per_unit = 0.01     # one dataset unit in metres (default: stage unit = dataset unit)
 //! # usd_start_frame = 1        # the frame at which startTimeCode plays (default: t = frame·tcps/fps)
 //!
@@ -42,9 +43,10 @@ fn at(key: &'static str) -> impl FnOnce(anyhow::Error) -> KeyError {
 }
 
 /// Keys of a camera table only USD tables may set.
-pub fn usd_only_keys(c: &CameraSpec) -> [(&'static str, bool); 5] {
+pub fn usd_only_keys(c: &CameraSpec) -> [(&'static str, bool); 6] {
     [
         ("prim", c.prim.is_some()),
+        ("aspect_ratio_conform_policy", c.aspect_ratio_conform_policy.is_some()),
         ("left", c.left.is_some()),
         ("right", c.right.is_some()),
         ("meters_per_unit", c.meters_per_unit.is_some()),
@@ -164,10 +166,13 @@ pub fn validate(c: &CameraSpec, dir: &Path, fps: f64) -> Result<(), KeyError> {
     let info = file.info().map_err(at("usd"))?;
     let t = timing(c, fps).time_code(&info, 1.0);
     let k = units_per_stage_unit(&info, c.meters_per_unit);
+    let res = c.resolution.unwrap_or([1, 1]);
+    let policy = c.aspect_ratio_conform_policy.unwrap_or_default();
     let check = |prim: &str, key: &'static str| -> Result<(), KeyError> {
         let cam = file.camera(prim).map_err(at(key))?;
         let s = cam.sample(t).map_err(at(key))?;
-        s.lens(k).map_err(|e| KeyError { key, error: e.context(format!("{}: {prim}", file.file.display())) })?;
+        s.camera(k, res, policy)
+            .map_err(|e| KeyError { key, error: e.context(format!("{}: {prim}", file.file.display())) })?;
         Ok(())
     };
     match c.kind {
@@ -203,9 +208,8 @@ fn eval(c: &CameraSpec, file: &UsdFile, prim: &str, fps: f64, frame: i64) -> any
     let info = file.info()?;
     let t = timing(c, fps).time_code(&info, frame as f64);
     let k = units_per_stage_unit(&info, c.meters_per_unit);
-    let lens = file.camera(prim)?.sample(t)?.lens(k)?;
     let Some(res) = c.resolution else { bail!("missing resolution") };
-    Ok(Camera::new(lens, res))
+    file.camera(prim)?.sample(t)?.camera(k, res, c.aspect_ratio_conform_policy.unwrap_or_default())
 }
 
 /// A USD Camera table's camera at `frame`.

@@ -13,6 +13,15 @@
 //!
 //! Units: positions, clipping distances and orthographic widths are
 //! multiplied by `k`, the dataset units per stage unit (docs/usd.md).
+//!
+//! amrcast's lenses that UsdGeomCamera has no projection for are namespaced
+//! attributes of the Camera (docs/usd.md, "Fisheye and equirect"):
+//! `amrcast:lens` = `"fisheye"` | `"equirect"` (then the UsdGeomCamera lens
+//! attributes are a stand-in for DCCs and are not read), `amrcast:fov`
+//! (fisheye, degrees across the circle, default 180), and for the eyes of
+//! an omni-directional stereo pair `amrcast:interocular` (stage units; the
+//! eye's side is its `stereoRole`) and `amrcast:pole_attenuation`
+//! (default 1). Any other `amrcast:` attribute on a Camera is an error.
 
 use std::path::{Path, PathBuf};
 
@@ -20,7 +29,7 @@ use anyhow::{anyhow, bail, Context};
 use openusd::{sdf, usd};
 
 use super::xform;
-use crate::camera::{Frame, Lens, Perspective, Planar};
+use crate::camera::{Camera, Equirect, Fisheye, Frame, Lens, Ods, Perspective, Planar};
 use crate::geom;
 use crate::geom::M4;
 
@@ -40,6 +49,94 @@ pub enum Projection {
     Orthographic,
 }
 
+/// `amrcast:*` attributes a Camera may carry.
+pub const AMRCAST_CAMERA_ATTRIBUTES: [&str; 4] =
+    ["amrcast:lens", "amrcast:fov", "amrcast:interocular", "amrcast:pole_attenuation"];
+
+/// A lens UsdGeomCamera has no projection for (`amrcast:lens`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AmrcastLens {
+    /// Field of view across the dome's circle, degrees (`amrcast:fov`).
+    Fisheye {
+        fov: f64,
+    },
+    Equirect,
+}
+
+/// An omni-directional stereo eye (`amrcast:interocular` on a Camera whose
+/// stereoRole is left or right).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OdsEye {
+    /// The eyes' distance, stage units.
+    pub interocular: f64,
+    /// −1 for the left eye, +1 for the right.
+    pub side: f64,
+    pub pole_attenuation: f64,
+}
+
+/// How the apertures are fitted to the image's aspect ratio
+/// (UsdRenderSettingsBase `aspectRatioConformPolicy`; amrcast renders
+/// square pixels, so the image aspect is width / height).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
+pub enum ConformPolicy {
+    #[serde(rename = "expandAperture")]
+    ExpandAperture,
+    #[serde(rename = "cropAperture")]
+    CropAperture,
+    #[serde(rename = "adjustApertureWidth")]
+    AdjustApertureWidth,
+    #[serde(rename = "adjustApertureHeight")]
+    AdjustApertureHeight,
+    /// The apertures as authored: the pixels take their shape from them.
+    #[default]
+    #[serde(rename = "adjustPixelAspectRatio")]
+    AdjustPixelAspectRatio,
+}
+
+impl ConformPolicy {
+    pub fn token(self) -> &'static str {
+        match self {
+            ConformPolicy::ExpandAperture => "expandAperture",
+            ConformPolicy::CropAperture => "cropAperture",
+            ConformPolicy::AdjustApertureWidth => "adjustApertureWidth",
+            ConformPolicy::AdjustApertureHeight => "adjustApertureHeight",
+            ConformPolicy::AdjustPixelAspectRatio => "adjustPixelAspectRatio",
+        }
+    }
+
+    pub fn from_token(t: &str) -> Option<ConformPolicy> {
+        [
+            ConformPolicy::ExpandAperture,
+            ConformPolicy::CropAperture,
+            ConformPolicy::AdjustApertureWidth,
+            ConformPolicy::AdjustApertureHeight,
+            ConformPolicy::AdjustPixelAspectRatio,
+        ]
+        .into_iter()
+        .find(|p| p.token() == t)
+    }
+
+    /// The apertures `[h, v]` fitted to an image of aspect `image`
+    /// (width / height), as UsdRenderComputeSpec does: expandAperture
+    /// widens the narrower side, cropAperture narrows the wider one, the
+    /// adjust policies change the one they name. The offsets stay.
+    pub fn apply(self, [h, v]: [f64; 2], image: f64) -> [f64; 2] {
+        let aperture = h / v;
+        let height = match self {
+            ConformPolicy::AdjustPixelAspectRatio => return [h, v],
+            ConformPolicy::AdjustApertureHeight => true,
+            ConformPolicy::AdjustApertureWidth => false,
+            ConformPolicy::ExpandAperture => aperture > image,
+            ConformPolicy::CropAperture => aperture <= image,
+        };
+        if height {
+            [h, h / image]
+        } else {
+            [v * image, v]
+        }
+    }
+}
+
 /// A UsdGeomCamera evaluated at one time code, in stage units.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraSample {
@@ -50,6 +147,9 @@ pub struct CameraSample {
     pub aperture: [f64; 2],
     pub aperture_offset: [f64; 2],
     pub clipping_range: [f64; 2],
+    /// `amrcast:lens` (then the values above are a DCC's stand-in).
+    pub amrcast: Option<AmrcastLens>,
+    pub ods: Option<OdsEye>,
 }
 
 /// Stage metadata the mapping needs.
@@ -207,6 +307,110 @@ impl UsdCamera<'_> {
         Ok(self.token("stereoRole")?.unwrap_or_else(|| "mono".into()))
     }
 
+    /// `LAYER: prim P, attribute NAME`, the layer being the one that
+    /// authors the attribute's strongest opinion.
+    pub fn at_attr(&self, name: &str) -> String {
+        let layer = self
+            .path
+            .append_property(name)
+            .ok()
+            .and_then(|p| self.file.stage.attribute(p).property_stack().ok())
+            .and_then(|s| s.into_iter().next().map(|(l, _)| l))
+            .unwrap_or_else(|| self.file.file.display().to_string());
+        format!("{layer}: prim {}, attribute {name}", self.path())
+    }
+
+    /// An `amrcast:` number at `time`, checked by `ok`.
+    fn amrcast_number(
+        &self,
+        name: &str,
+        time: f64,
+        ok: fn(f64) -> bool,
+        expected: &str,
+    ) -> anyhow::Result<Option<f64>> {
+        match self.value(name, Some(time))? {
+            None => Ok(None),
+            Some(v) => match xform::scalar(&v) {
+                Some(x) if x.is_finite() && ok(x) => Ok(Some(x)),
+                _ => bail!("{}: {v:?}; expected {expected}", self.at_attr(name)),
+            },
+        }
+    }
+
+    /// The `amrcast:` attributes (docs/usd.md): the lens UsdGeomCamera
+    /// cannot describe and the ODS eye, checked; an unknown one is an error.
+    fn amrcast(&self, time: f64) -> anyhow::Result<(Option<AmrcastLens>, Option<OdsEye>)> {
+        let handle = self.file.stage.prim(self.path.clone());
+        let names: Vec<String> = handle.property_names()?.into_iter().map(|t| t.as_str().to_string()).collect();
+        for n in names.iter().filter(|n| n.starts_with("amrcast:")) {
+            if !AMRCAST_CAMERA_ATTRIBUTES.contains(&n.as_str()) {
+                bail!(
+                    "{}: unknown amrcast attribute on a Camera (expected one of: {})",
+                    self.at_attr(n),
+                    AMRCAST_CAMERA_ATTRIBUTES.join(", ")
+                );
+            }
+        }
+        let has = |n: &str| names.iter().any(|x| x == n);
+        let lens = match self.value("amrcast:lens", None)? {
+            None => None,
+            Some(sdf::Value::Token(t)) if t.as_str() == "fisheye" => Some("fisheye"),
+            Some(sdf::Value::Token(t)) if t.as_str() == "equirect" => Some("equirect"),
+            Some(v) => bail!(
+                "{}: {v:?}; expected the token \"fisheye\" or \"equirect\" (perspective and orthographic lenses \
+                 are UsdGeomCamera's projection)",
+                self.at_attr("amrcast:lens")
+            ),
+        };
+        let lens = match lens {
+            None => {
+                if let Some(n) =
+                    ["amrcast:fov", "amrcast:interocular", "amrcast:pole_attenuation"].into_iter().find(|n| has(n))
+                {
+                    bail!(
+                        "{}: applies to amrcast:lens = \"fisheye\" or \"equirect\", and this camera has no amrcast:lens",
+                        self.at_attr(n)
+                    );
+                }
+                return Ok((None, None));
+            }
+            Some("fisheye") => {
+                let fov = self
+                    .amrcast_number("amrcast:fov", time, |x| x > 0.0 && x <= 360.0, "degrees in (0, 360]")?
+                    .unwrap_or(180.0);
+                AmrcastLens::Fisheye { fov }
+            }
+            Some(_) => {
+                if has("amrcast:fov") {
+                    bail!("{}: applies to amrcast:lens = \"fisheye\", not \"equirect\"", self.at_attr("amrcast:fov"));
+                }
+                AmrcastLens::Equirect
+            }
+        };
+        let interocular =
+            self.amrcast_number("amrcast:interocular", time, |x| x >= 0.0, "a distance >= 0 (stage units)")?;
+        let Some(interocular) = interocular else {
+            if has("amrcast:pole_attenuation") {
+                bail!(
+                    "{}: applies to the eyes of an ODS pair (amrcast:interocular), and this camera has none",
+                    self.at_attr("amrcast:pole_attenuation")
+                );
+            }
+            return Ok((Some(lens), None));
+        };
+        let side = match self.stereo_role()?.as_str() {
+            "left" => -1.0,
+            "right" => 1.0,
+            other => bail!(
+                "{}: an ODS eye needs stereoRole = \"left\" or \"right\" (the side it is offset to), not \"{other}\"",
+                self.at_attr("amrcast:interocular")
+            ),
+        };
+        let pole_attenuation =
+            self.amrcast_number("amrcast:pole_attenuation", time, |x| x >= 0.0, "a number >= 0")?.unwrap_or(1.0);
+        Ok((Some(lens), Some(OdsEye { interocular, side, pole_attenuation })))
+    }
+
     /// The camera at time code `time`.
     pub fn sample(&self, time: f64) -> anyhow::Result<CameraSample> {
         let f = self.file.file.display();
@@ -223,6 +427,7 @@ impl UsdCamera<'_> {
             Some(v) => bail!("{f}: {p}.clippingRange = {v:?}; expected float2 (near, far)"),
         };
         let to_world = xform::local_to_world(&self.file.stage, &self.path, time).with_context(|| format!("{f}"))?;
+        let (amrcast, ods) = self.amrcast(time)?;
         Ok(CameraSample {
             to_world,
             projection,
@@ -236,11 +441,47 @@ impl UsdCamera<'_> {
                 self.number("verticalApertureOffset", time, 0.0)?,
             ],
             clipping_range,
+            amrcast,
+            ods,
         })
     }
 }
 
 impl CameraSample {
+    /// The camera at `resolution`, its apertures fitted by `policy`, `k`
+    /// dataset units per stage unit.
+    pub fn camera(&self, k: f64, resolution: [usize; 2], policy: ConformPolicy) -> anyhow::Result<Camera> {
+        let [w, h] = resolution;
+        let mut s = self.clone();
+        if s.amrcast.is_none() {
+            for (what, v) in [("horizontalAperture", s.aperture[0]), ("verticalAperture", s.aperture[1])] {
+                if v.is_nan() || v <= 0.0 {
+                    bail!("{what} = {v}; expected a positive number");
+                }
+            }
+            s.aperture = policy.apply(s.aperture, w as f64 / h as f64);
+        }
+        if matches!(s.amrcast, Some(AmrcastLens::Fisheye { .. })) && w != h {
+            bail!(
+                "resolution = [{w}, {h}]; a fisheye dome master (amrcast:lens = \"fisheye\") is square (the dome's \
+                 circle is inscribed in the frame): give equal width and height"
+            );
+        }
+        let lens = s.lens(k)?;
+        let ods = s.ods.map(|e| Ods {
+            eye_offset: e.side * 0.5 * e.interocular * k,
+            // The axis the eyes turn about, as for a StereoPair in a scene
+            // file: an equirect's up, a dome's zenith.
+            pole: match &lens {
+                Lens::Fisheye(f) => f.frame.forward,
+                Lens::Equirect(e) => e.frame.up,
+                _ => unreachable!("an ODS eye has an amrcast lens"),
+            },
+            pole_power: e.pole_attenuation,
+        });
+        Ok(Camera { lens, resolution, ods })
+    }
+
     /// Our lens for this camera, `k` dataset units per stage unit.
     pub fn lens(&self, k: f64) -> anyhow::Result<Lens> {
         let m = &self.to_world;
@@ -262,6 +503,14 @@ impl CameraSample {
         let frame = Frame::new(geom::scale(row(2), -1.0), row(1)).context("the camera's world matrix")?;
         if geom::dot(frame.right, row(0)) <= 0.0 {
             bail!("the camera's world matrix mirrors (negative determinant); a camera frame must be right-handed");
+        }
+        match self.amrcast {
+            // The UsdGeomCamera lens attributes are the DCC's stand-in.
+            Some(AmrcastLens::Fisheye { fov }) => {
+                return Ok(Lens::Fisheye(Fisheye { position, frame, fov: fov.to_radians() }));
+            }
+            Some(AmrcastLens::Equirect) => return Ok(Lens::Equirect(Equirect { position, frame })),
+            None => {}
         }
         let [near, far] = self.clipping_range;
         if !(near >= 0.0 && far > near) {
