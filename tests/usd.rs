@@ -967,3 +967,63 @@ fn panorama_camera_attributes_are_checked_naming_the_layer_prim_and_attribute() 
         }
     }
 }
+
+#[test]
+fn pxr_authored_stage_conforms_the_apertures_to_the_image_as_usd_render_does() {
+    let d = tempfile::tempdir().unwrap();
+    let want = pxr_stage(d.path(), "conform");
+    let stage = d.path().join("stage.usda");
+    let o = amrcast(&["render", stage.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = amrcast::scene::stage::read_stage(&stage, None).unwrap();
+    let domain = ([0.0; 3], [1.0; 3]);
+    let mut worst: f64 = 0.0;
+    for (i, out) in s.scene.file.output.iter().enumerate() {
+        let name = out.path.trim_start_matches("out/").trim_end_matches(".exr");
+        let w = &want[name];
+        let Shot::Mono(cam) = s.scene.shot(&out.camera, 4, domain).unwrap() else { panic!("{name}") };
+        // The apertures amrcast renders are the ones UsdRender conforms to.
+        let (aperture, offset) = match &cam.lens {
+            Lens::Perspective(p) => (p.aperture, p.aperture_offset),
+            // The planar window is a tenth of the apertures.
+            Lens::Planar(p) => ([10.0 * p.width[0], 10.0 * p.width[1]], [0.0, 0.0]),
+            other => panic!("{name}: {other:?}"),
+        };
+        let expect = nums(&w["aperture"]);
+        assert!(max_diff(&aperture, &expect) < 1e-12, "{name} ({}): {aperture:?} vs pxr {expect:?}", w["policy"]);
+        if matches!(cam.lens, Lens::Perspective(_)) {
+            assert_eq!(offset, [2.0, -1.0], "{name}: the offsets stay");
+        }
+        // The image: its size, and the frustum as the EXR records it
+        // (worldToNDC, float) against pxr's GfFrustum of the conformed camera.
+        let file = d.path().join(&out.path);
+        let meta = exr::meta::MetaData::read_from_file(&file, false).unwrap();
+        let h = &meta.headers[0];
+        assert_eq!([h.layer_size.0, h.layer_size.1], cam.resolution, "{name}");
+        let ndc = h.own_attributes.world_to_normalized_device.unwrap_or_else(|| panic!("{name}: no worldToNDC"));
+        let expect = m44(&w["world_to_ndc"]);
+        for (a, b) in ndc.iter().zip(&expect) {
+            let e = (*a as f64 - b).abs() / b.abs().max(1.0);
+            worst = worst.max(e);
+            assert!(e < 1e-6, "{name} ({}): worldToNDC {ndc:?} vs pxr {expect:?}", w["policy"]);
+        }
+        assert_eq!(i < 7, matches!(cam.lens, Lens::Perspective(_)), "{name}");
+    }
+    assert_eq!(s.scene.file.output.len(), want.as_object().unwrap().len());
+    // expandAperture shows more than the apertures frame: the wide image's
+    // frustum is wider than the as-authored one's.
+    let sx = |n: &str| m44(&want[n]["world_to_ndc"]).iter().map(|v| v * v).sum::<f64>();
+    assert!(sx("wide") < sx("asAuthored"), "expandAperture widened nothing");
+    println!("conformed frusta (9 products, 5 policies) vs pxr's GfFrustum: worldToNDC to {worst:.1e}");
+
+    // Non-square pixels: only where the apertures set them.
+    let text = std::fs::read_to_string(&stage).unwrap();
+    let from = "\n        rel products = [";
+    assert_eq!(text.matches(from).count(), 1, "{text}");
+    std::fs::write(&stage, text.replace(from, &format!("\n        uniform float pixelAspectRatio = 2{from}"))).unwrap();
+    let e = format!("{:#}", amrcast::scene::stage::read_stage(&stage, None).err().expect("pixelAspectRatio 2"));
+    assert!(
+        e.contains("stage.usda: prim /Render/Settings, attribute pixelAspectRatio: 2; amrcast writes square"),
+        "{e}"
+    );
+}

@@ -7,6 +7,18 @@ for `amrcast render STAGE` (tests/usd.rs).
       every Camera prim, pxr's world-to-camera matrix (row vectors, the
       inverse of GfCamera's transform) at each time code of the stage.
       CASE: full | nosettings | missingcamera | missinggrid | unknowninput | usdc
+            | conform | panorama
+
+  conform: one frame (time code 4); products whose resolutions differ from
+      their cameras' 4:3 apertures under each aspectRatioConformPolicy.
+      Prints, per product, the apertures UsdRender conforms the camera's
+      to (the rule of UsdRenderComputeSpec, written out below from the
+      UsdRender documentation) and pxr's world-to-NDC matrix of that
+      camera (GfCamera with those apertures: the inverse transform times
+      GfFrustum's projection, row vectors).
+  panorama: an animated fisheye dome (amrcast:lens, amrcast:fov) and an
+      equirect ODS pair (amrcast:interocular); prints the cameras' world
+      matrices (GfCamera's transform, row vectors) at time codes 3-5.
 """
 import json
 import sys
@@ -70,6 +82,126 @@ def var(stage, name, source, ty):
     return v.GetPath()
 
 
+def conformed(policy, aperture, res):
+    """UsdRender's aspectRatioConformPolicy for square pixels: the
+    apertures (h, v) fitted to the image aspect res[0] / res[1]."""
+    h, v = aperture
+    image = res[0] / res[1]
+    if policy == "adjustPixelAspectRatio":
+        return h, v
+    if policy == "adjustApertureHeight":
+        height = True
+    elif policy == "adjustApertureWidth":
+        height = False
+    elif policy == "expandAperture":  # expose more: widen the narrower side
+        height = h / v > image
+    elif policy == "cropAperture":  # crop: narrow the wider side
+        height = h / v <= image
+    else:
+        raise ValueError(policy)
+    return (h, h / image) if height else (v * image, v)
+
+
+def author_conform(stage, d):
+    """Products of one 4:3 perspective camera (with aperture offsets) and
+    one 4:3 orthographic camera at other aspect ratios."""
+    stage.SetStartTimeCode(4)
+    stage.SetEndTimeCode(4)
+    persp = camera(stage, "/World/C", (1.4, 0.9, 2.2), res=(4, 3))
+    persp.CreateHorizontalApertureOffsetAttr(2.0)
+    persp.CreateVerticalApertureOffsetAttr(-1.0)
+    ortho = camera(stage, "/World/O", (0.53, 0.47, 2.0), res=(4, 3))
+    ortho.CreateProjectionAttr("orthographic")
+    ortho.CreateHorizontalApertureAttr(12.0)
+    ortho.CreateVerticalApertureAttr(9.0)
+    settings = UsdRender.Settings.Define(stage, "/Render/Settings")
+    settings.CreateResolutionAttr(Gf.Vec2i(24, 12))
+    settings.CreateCameraRel().SetTargets(["/World/C"])
+    # (name, camera, resolution, policy authored on the product; None: the
+    # settings leave it unauthored, so USD's fallback expandAperture)
+    cases = [
+        ("wide", "/World/C", (24, 12), None),
+        ("tall", "/World/C", (12, 16), None),
+        ("crop", "/World/C", (24, 12), "cropAperture"),
+        ("cropTall", "/World/C", (12, 16), "cropAperture"),
+        ("width", "/World/C", (12, 12), "adjustApertureWidth"),
+        ("height", "/World/C", (12, 12), "adjustApertureHeight"),
+        ("asAuthored", "/World/C", (24, 12), "adjustPixelAspectRatio"),
+        ("ortho", "/World/O", (24, 12), None),
+        ("orthoTall", "/World/O", (12, 16), None),
+    ]
+    products, out = [], {}
+    for name, cam, res, policy in cases:
+        p = UsdRender.Product.Define(stage, f"/Render/Products/{name}")
+        p.CreateProductNameAttr(f"out/{name}.exr")
+        p.CreateCameraRel().SetTargets([cam])
+        p.CreateResolutionAttr(Gf.Vec2i(*res))
+        if policy:
+            p.CreateAspectRatioConformPolicyAttr(policy)
+        products.append(p.GetPath())
+        effective = policy or UsdRender.Settings(settings).GetAspectRatioConformPolicyAttr().Get()
+        gc = UsdGeom.Camera(stage.GetPrimAtPath(cam)).GetCamera(Usd.TimeCode(4))
+        h, v = conformed(effective, (gc.horizontalAperture, gc.verticalAperture), res)
+        gc.horizontalAperture, gc.verticalAperture = h, v
+        ndc = gc.transform.GetInverse() * gc.frustum.ComputeProjectionMatrix()
+        out[name] = {"policy": effective, "aperture": [h, v], "world_to_ndc": [list(r) for r in ndc]}
+    settings.CreateProductsRel().SetTargets(products)
+    stage.SetMetadata("renderSettingsPrimPath", "/Render/Settings")
+    stage.GetRootLayer().Save()
+    print(json.dumps(out))
+
+
+def amrcast_attr(cam, name, ty, value, uniform=False):
+    attr = cam.GetPrim().CreateAttribute(
+        name, ty, custom=True, variability=Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying
+    )
+    if isinstance(value, dict):
+        for t, v in value.items():
+            attr.Set(v, t)
+    else:
+        attr.Set(value)
+
+
+def author_panorama(stage, d):
+    """A fisheye dome turning between time codes 3 and 5 and a still
+    equirect ODS pair, each its own product."""
+    dome = camera(stage, "/World/Dome", None, res=(1, 1), times={
+        3: ((0.53, 0.47, 1.3), (0, 50, 0)),  # the blob 50° off the zenith, to the left
+        5: ((0.6, 0.5, 1.25), (-35, 20, 0)),
+    })
+    amrcast_attr(dome, "amrcast:lens", Sdf.ValueTypeNames.Token, "fisheye", uniform=True)
+    amrcast_attr(dome, "amrcast:fov", Sdf.ValueTypeNames.Double, 200.0)
+    UsdGeom.Xform.Define(stage, "/World/Pano")
+    for eye in ("L", "R"):
+        pano = camera(stage, f"/World/Pano/{eye}", (0.5, 0.6, 0.95), role="left" if eye == "L" else "right", res=(2, 1))
+        amrcast_attr(pano, "amrcast:lens", Sdf.ValueTypeNames.Token, "equirect", uniform=True)
+        amrcast_attr(pano, "amrcast:interocular", Sdf.ValueTypeNames.Double, 0.03)
+        amrcast_attr(pano, "amrcast:pole_attenuation", Sdf.ValueTypeNames.Double, 0.5)
+    color = var(stage, "color", "color", "color4f")
+    settings = UsdRender.Settings.Define(stage, "/Render/Settings")
+    settings.CreateResolutionAttr(Gf.Vec2i(40, 40))
+    settings.CreateCameraRel().SetTargets(["/World/Dome"])
+    p1 = UsdRender.Product.Define(stage, "/Render/Products/dome")
+    p1.CreateProductNameAttr("out/dome.$F4.exr")
+    p1.CreateOrderedVarsRel().SetTargets([color])
+    p2 = UsdRender.Product.Define(stage, "/Render/Products/pano")
+    p2.CreateProductNameAttr("out/pano.####.exr")
+    p2.CreateCameraRel().SetTargets(["/World/Pano/R"])
+    p2.CreateResolutionAttr(Gf.Vec2i(32, 16))
+    p2.CreateOrderedVarsRel().SetTargets([color])
+    settings.CreateProductsRel().SetTargets([p1.GetPath(), p2.GetPath()])
+    stage.SetMetadata("renderSettingsPrimPath", "/Render/Settings")
+    stage.GetRootLayer().Save()
+    out = {}
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Camera):
+            cam = UsdGeom.Camera(prim)
+            out[str(prim.GetPath())] = {
+                str(t): [list(r) for r in cam.GetCamera(Usd.TimeCode(t)).transform] for t in (3, 4, 5)
+            }
+    print(json.dumps(out))
+
+
 def author(d, case):
     ext = "usdc" if case == "usdc" else "usda"
     stage = Usd.Stage.CreateNew(f"{d}/stage.{ext}")
@@ -82,6 +214,10 @@ def author(d, case):
     grids = ("density", "density_level7") if case == "missinggrid" else ("density", "density_level1", "density_level2")
     extra = {"amrcast:transfer:bogus": (Sdf.ValueTypeNames.Double, 1.0)} if case == "unknowninput" else None
     volume(stage, grids, extra)
+    if case == "conform":
+        return author_conform(stage, d)
+    if case == "panorama":
+        return author_panorama(stage, d)
     # A: animated (time codes 3 and 5); B: still; a stereo rig.
     res_a = (2048, 1080) if case == "nosettings" else (48, 32)
     camera(stage, "/World/A", None, times={3: ((0.5, 0.6, 2.5), (-3, 0, 0)), 5: ((1.5, 0.8, 2.0), (-8, 30, 0))}, res=res_a)
