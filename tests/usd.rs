@@ -1027,3 +1027,111 @@ fn pxr_authored_stage_conforms_the_apertures_to_the_image_as_usd_render_does() {
         "{e}"
     );
 }
+
+#[test]
+fn pxr_authored_stage_with_a_fisheye_dome_and_an_ods_panorama_renders_as_asked() {
+    use amrcast::output::exr::read_exr_views;
+    let d = tempfile::tempdir().unwrap();
+    let want = pxr_stage(d.path(), "panorama");
+    let stage = d.path().join("stage.usda");
+    let o = amrcast(&["render", stage.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // The frames of the stage's time range, as the products name them.
+    let mut names: Vec<String> = std::fs::read_dir(d.path().join("out"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.ends_with(".exr"))
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        ["dome.0003.exr", "dome.0004.exr", "dome.0005.exr", "pano.0003.exr", "pano.0004.exr", "pano.0005.exr"]
+    );
+
+    // The scene a scene file would give for the panorama: an equirect
+    // camera where pxr puts the eyes, and its ODS StereoPair.
+    let s = amrcast::scene::stage::read_stage(&stage, None).unwrap();
+    let common = &s.toml[..s.toml.find("[camera.").unwrap()];
+    let equivalent = format!(
+        "{common}[camera.pano]\ntype = \"Camera\"\nlens = \"equirect\"\nposition = [0.5, 0.6, 0.95]\nfocus = [{}, {}, {}]\n\
+         resolution = [32, 16]\n[camera.vr]\ntype = \"StereoPair\"\ncamera = \"pano\"\nmode = \"ods\"\n\
+         interocular = {{ absolute = 0.03 }}\npole_attenuation = 0.5\n[[output]]\ncamera = \"vr\"\npath = \"x.exr\"\n",
+        BLOB[0], BLOB[1], BLOB[2]
+    );
+    let equivalent = Scene::parse(&equivalent, &d.path().join("equivalent.toml")).unwrap();
+    let (vol, domain) =
+        amrcast::app::sequence::load_volume(&equivalent, &amrcast::render::VolumeOptions::default()).unwrap();
+    let Shot::Stereo { eyes, .. } = equivalent.shot("vr", 1, domain).unwrap() else { panic!() };
+    let (mut worst_px, mut worst_pano, mut worst_m): (f64, f64, f64) = (0.0, 0.0, 0.0);
+    for t in 3..=5 {
+        // The dome: 40x40 (the settings' resolution), its circle lit,
+        // nothing outside it, the blob where an equidistant 200° fisheye
+        // through pxr's camera puts it.
+        let views = read_exr_views(&d.path().join(format!("out/dome.{t:04}.exr"))).unwrap();
+        let [(_, img)] = views.as_slice() else { panic!("one view expected") };
+        assert_eq!((img.width, img.height), (40, 40));
+        let mut lit = 0;
+        for y in 0..40 {
+            for x in 0..40 {
+                let (u, v) = ((x as f64 + 0.5) / 40.0 - 0.5, 0.5 - (y as f64 + 0.5) / 40.0);
+                let a = img.pixel(x, y)[3];
+                if (u * u + v * v).sqrt() > 0.5 {
+                    assert_eq!(a, 0.0, "time code {t}: pixel ({x}, {y}) outside the dome's circle");
+                } else if a > 0.0 {
+                    lit += 1;
+                }
+            }
+        }
+        assert!(lit > 5, "time code {t}: {lit} lit pixels");
+        let m = m44(&want["/World/Dome"][t.to_string()]);
+        let row = |r: usize| [m[4 * r], m[4 * r + 1], m[4 * r + 2]];
+        let to = [0, 1, 2].map(|a| BLOB[a] - row(3)[a]);
+        let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        let (x, y, z) = (dot(to, row(0)), dot(to, row(1)), -dot(to, row(2)));
+        let theta = (x * x + y * y).sqrt().atan2(z);
+        let r = theta / 100f64.to_radians();
+        let phi = y.atan2(x);
+        let expect = [(0.5 + 0.5 * r * phi.cos()) * 40.0, (0.5 - 0.5 * r * phi.sin()) * 40.0];
+        let path = d.path().join(format!("out/dome.{t:04}.exr"));
+        let (_, centroid) = brightest(&path);
+        println!(
+            "dome at time code {t}: the blob {:.0}° off the zenith; pxr + equidistant mapping put it at \
+             [{:.2}, {:.2}], its core centroid [{:.2}, {:.2}]",
+            theta.to_degrees(),
+            expect[0],
+            expect[1],
+            centroid[0],
+            centroid[1]
+        );
+        worst_px = worst_px.max(max_diff(&expect, &centroid));
+        // amrcast's camera is pxr's (position, view direction = −Z, up = +Y).
+        let Shot::Mono(cam) = s.scene.shot(&s.scene.file.output[0].camera, t, domain).unwrap() else { panic!() };
+        let (pos, fr) = cam.pose();
+        worst_m = worst_m
+            .max(max_diff(&pos, &row(3)))
+            .max(max_diff(&fr.forward, &row(2).map(|v| -v)))
+            .max(max_diff(&fr.up, &row(1)));
+        assert!(matches!(cam.lens, Lens::Fisheye(ref f) if (f.fov - 200f64.to_radians()).abs() < 1e-15));
+
+        // The panorama: a multi-view EXR at the product's 32x16 whose eyes
+        // are the scene file's ODS pair (pixels to float precision).
+        let views = read_exr_views(&d.path().join(format!("out/pano.{t:04}.exr"))).unwrap();
+        assert_eq!(views.iter().map(|v| v.0.as_str()).collect::<Vec<_>>(), ["left", "right"]);
+        for ((_, img), eye) in views.iter().zip(eyes.iter()) {
+            assert_eq!((img.width, img.height), (32, 16));
+            let (ours, _) = amrcast::render(&vol, eye, &equivalent.integrator(), false).unwrap();
+            let peak = ours.rgba.iter().flatten().fold(1.0f32, |m, v| m.max(v.abs()));
+            let gap = ours.rgba.iter().flatten().zip(img.rgba.iter().flatten()).map(|(a, b)| (a - b).abs());
+            worst_pano = worst_pano.max((gap.fold(0.0f32, f32::max) / peak) as f64);
+        }
+        let differ = views[0].1.rgba.iter().zip(&views[1].1.rgba).filter(|(a, b)| a != b).count();
+        assert!(differ > 0, "time code {t}: the eyes are the same");
+    }
+    println!(
+        "fisheye: blob centroid within {worst_px:.2} px of pxr's projection, camera frame {worst_m:.1e}; \
+         ODS panorama vs the scene file's: {worst_pano:.1e} of the peak"
+    );
+    assert!(worst_px < 1.0, "{worst_px}");
+    assert!(worst_m < 1e-12, "{worst_m}");
+    assert!(worst_pano < 1e-5, "{worst_pano}");
+}

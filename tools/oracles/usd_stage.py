@@ -167,7 +167,7 @@ def author_panorama(stage, d):
     equirect ODS pair, each its own product."""
     dome = camera(stage, "/World/Dome", None, res=(1, 1), times={
         3: ((0.53, 0.47, 1.3), (0, 50, 0)),  # the blob 50° off the zenith, to the left
-        5: ((0.6, 0.5, 1.25), (-35, 20, 0)),
+        5: ((0.6, 0.5, 1.25), (-10, 88, 0)),  # ... and far off it
     })
     amrcast_attr(dome, "amrcast:lens", Sdf.ValueTypeNames.Token, "fisheye", uniform=True)
     amrcast_attr(dome, "amrcast:fov", Sdf.ValueTypeNames.Double, 200.0)
