@@ -1,5 +1,7 @@
 //! USD interop against pxr (PyPI usd-core): cameras imported from a layer
-//! pxr authored, and stages written by `export-usd` read back by pxr.
+//! pxr authored, stages written by `export-usd` read back by pxr, stages
+//! pxr authored rendered as the scene, and every scene in scenes/ through
+//! export-usd and back.
 
 mod common;
 
