@@ -4,12 +4,14 @@ classes users render, on two hierarchies, in one run (docs/performance.md, "Inte
 
 Usage:
     python3 tools/bench_integrator.py OUT_DIR [--bin target/release/amrcast] [--res 512]
-        [--runs 3] [--densities 0.5,1,2,4] [--ref-density 16] [--default-density 2] [--yt-samples 2,10]
-        [--yt-ref 64] [--threads 2] [--no-yt] [--plot docs/images/integrator.png]
+        [--runs 3] [--densities 0.5,1,2,4] [--ref-density 16] [--default-density 1] [--yt-samples 2,10]
+        [--yt-ref 64] [--threads 2] [--no-yt] [--turbulence] [--before BIN [--before-density 2]]
+        [--plot docs/images/integrator.png]
 
 Datasets (tools/yt_render.py make): the 3-level Gaussian GDF (synthetic:gauss:64's layout,
 1.02 M cells, 4 grids) and the same cells cut into grids of at most 8 cells per axis
-(--chop 8: 2 000+ grids). Both renderers read the same GDF files.
+(--chop 8: 2 000+ grids). Both renderers read the same GDF files. With --turbulence, also
+synthetic:turbulence (log-normal, structure down to the cell; amrcast only).
 
 Classes (range [-3.5, 3.5] of log10 density; the data spans -3 .. 3):
     narrow      4 Gaussian layers of width 0.007 (1/1000 of the range): isosurface-like shells
@@ -102,11 +104,12 @@ def scene(path, gdf, exr, res, density, view, tf, kernel="packets"):
 WROTE = re.compile(r"([0-9.]+) s, ([0-9.]+) M samples/s, ([0-9.]+) s/Mpixel")
 
 
-def amrcast(args, scene_path, runs):
+def amrcast(args, scene_path, runs, binary=None):
     times, msps = [], []
     for _ in range(runs):
         env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads))
-        p = subprocess.run([args.bin, "render", "--force", scene_path], env=env, capture_output=True, text=True)
+        p = subprocess.run([binary or args.bin, "render", "--force", scene_path], env=env, capture_output=True,
+                           text=True)
         if p.returncode != 0:
             sys.exit(f"amrcast failed on {scene_path}:\n{p.stderr}")
         m = WROTE.search(p.stderr + p.stdout)
@@ -153,11 +156,15 @@ def main(argv):
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--densities", default="0.5,1,1.5,2,4")
     ap.add_argument("--ref-density", type=float, default=16.0)
-    ap.add_argument("--default-density", type=float, default=2.0)
+    ap.add_argument("--default-density", type=float, default=1.0)
     ap.add_argument("--yt-samples", default="2,10")
     ap.add_argument("--yt-ref", type=int, default=64)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-yt", action="store_true")
+    ap.add_argument("--before", help="an earlier amrcast binary, timed at --before-density in the same run")
+    ap.add_argument("--before-density", type=float, default=2.0)
+    ap.add_argument("--turbulence", action="store_true",
+                    help="also synthetic:turbulence (structured data; amrcast only)")
     ap.add_argument("--plot", default=os.path.join(ROOT, "docs", "images", "integrator.png"))
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
@@ -170,6 +177,15 @@ def main(argv):
         info = yt_runs(args, ["make", gdf] + extra)[0]
         datasets[name] = {"gdf": gdf, "cells": info["cells"], "grids": info["grids"]}
         print(f"bench_integrator: {name}: {info['cells']} cells in {info['grids']} grids", file=sys.stderr)
+    if args.turbulence:
+        # Structured data (filaments, clumps: the field curves within cells), amrcast only:
+        # the bench has no GDF of it for yt.
+        spec = "synthetic:turbulence"
+        text = subprocess.run([args.bin, "info", spec], capture_output=True, text=True, check=True).stdout
+        cells = int(re.search(r"cells: ([0-9]+)", text).group(1))
+        grids = sum(int(g) for g in re.findall(r"([0-9]+) boxes", text))
+        datasets["turbulence"] = {"gdf": spec, "cells": cells, "grids": grids, "no_yt": True}
+        print(f"bench_integrator: turbulence: {cells} cells in {grids} grids", file=sys.stderr)
     results = []
     for dname, d in datasets.items():
         for cname, spec in CLASSES.items():
@@ -187,12 +203,12 @@ def main(argv):
             amrcast(args, sp, 1)
             e = errors(half_exr, ref_exr)
             case["ref"] = {"density": args.ref_density, "s": ref["s"], "l1_self": e["l1"] / 3, "max_self": e["max"] / 3}
-            def timed(tag, dens, kernel="packets"):
+            def timed(tag, dens, kernel="packets", binary=None):
                 """amrcast at one setting: median time, errors against the reference, per-sample cost."""
                 exr = os.path.join(out, f"{dname}_{cname}_{tag}.exr")
                 sp = os.path.join(out, f"{dname}_{cname}_{tag}.toml")
                 scene(sp, d["gdf"], exr, res, dens, view, tf, kernel=kernel)
-                t = amrcast(args, sp, args.runs)
+                t = amrcast(args, sp, args.runs, binary)
                 t.update(errors(exr, ref_exr))
                 t["density"] = dens
                 t["ns_per_sample"] = t["s"] * args.threads / t["samples"] * 1e9
@@ -206,7 +222,10 @@ def main(argv):
                       f"max {t['max']:.2e}", file=sys.stderr)
             # The scalar reference kernel at the default density, timed in the same run.
             case["scalar"] = timed("scalar", args.default_density, kernel="scalar")
-            if not args.no_yt:
+            if args.before:
+                # An earlier build at its own default, against this build's reference.
+                case["before"] = timed("before", args.before_density, binary=args.before)
+            if not (args.no_yt or d.get("no_yt")):
                 cam = ["--normal", *map(str, view["normal"]), "--width", str(view["width"] * (res - 1) / res),
                        "--depth", "2", "--res", str(res)]
                 prefix = os.path.join(out, f"yt_{dname}_{cname}")
@@ -239,6 +258,7 @@ def main(argv):
             json.dump({"res": res, "threads": args.threads, "datasets": datasets, "results": results},
                       open(os.path.join(out, "results.json"), "w"), indent=1)
     tables(results, datasets, res, args)
+    before_after(results, args)
     plot(results, datasets, res, args)
 
 
@@ -273,6 +293,20 @@ def tables(results, datasets, res, args):
         ys = f'{y["s"]:.3f} | {y["s"] / a["s"]:.1f}×' if y else "| "
         print(f'| {c["dataset"]} | {c["class"]} | {a["s"]:.3f} | {a["l1"]:.2e} | {a["max"]:.2e} | '
               f'{a["ns_per_sample"]:.1f} | {a["samples_per_ray"]:.1f} | {s["s"]:.3f} | {s["s"] / a["s"]:.2f}× | {ys} |')
+
+
+def before_after(results, args):
+    if not args.before:
+        return
+    print(f"\nBefore ({args.before}, step density {args.before_density:g}) and after (this build, step density "
+          f"{args.default_density:g}), each at its default, same run, errors against this build's reference:\n")
+    print("| dataset | class | before (s) | rel L1 | max / peak | after (s) | rel L1 | max / peak | time after / before |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for c in results:
+        b = c["before"]
+        a = next(x for x in c["amrcast"] if x["density"] == args.default_density)
+        print(f'| {c["dataset"]} | {c["class"]} | {b["s"]:.3f} | {b["l1"]:.2e} | {b["max"]:.2e} | {a["s"]:.3f} | '
+              f'{a["l1"]:.2e} | {a["max"]:.2e} | {a["s"] / b["s"]:.2f} |')
 
 
 def plot(results, datasets, res, args):

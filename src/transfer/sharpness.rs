@@ -112,8 +112,10 @@ mod tests {
             .collect();
         let s = Sharpness::new(&gauss);
         assert!(s.any());
-        // Width ≥ 1.65 σ: the steepest relative slope of a Gaussian is e^(−1/2) / σ.
-        assert!((s.narrowest - 5.0 / (-0.5f64).exp()).abs() < 0.1, "{}", s.narrowest);
+        // Width ≥ 1.65 σ: the steepest relative slope of a Gaussian is e^(−1/2) / σ
+        // (a cell's chord, 1/5 σ long, is a little less steep).
+        let w = 5.0 / (-0.5f64).exp();
+        assert!(s.narrowest >= w && s.narrowest < 1.02 * w, "{}", s.narrowest);
         assert!(s.touches(490.0, 492.0) && !s.touches(0.0, 400.0) && !s.touches(600.0, 1000.0));
         assert!(s.width_on(480.0, 520.0) < 9.0 && s.width_on(0.0, 100.0) > 1e3);
         // A ramp over the whole range: width = the range.
