@@ -117,7 +117,9 @@ mod tests {
         let w = 5.0 / (-0.5f64).exp();
         assert!(s.narrowest >= w && s.narrowest < 1.02 * w, "{}", s.narrowest);
         assert!(s.touches(490.0, 492.0) && !s.touches(0.0, 400.0) && !s.touches(600.0, 1000.0));
-        assert!(s.width_on(480.0, 520.0) < 9.0 && s.width_on(0.0, 100.0) > 1e3);
+        assert!(s.width_on(480.0, 520.0) < 9.0 && s.width_on(0.0, 50.0) > 1e3);
+        // Long spans are not scanned: the narrowest anywhere.
+        assert_eq!(s.width_on(0.0, 100.0), s.narrowest);
         // A ramp over the whole range: width = the range.
         let ramp: Vec<[f32; 4]> = (0..n).map(|i| [i as f32, 0.0, 0.0, 0.0]).collect();
         let r = Sharpness::new(&ramp);
