@@ -11,8 +11,10 @@
 //!
 //! The segments are then composited front to back in f64, in order, one
 //! lane at a time — a lane the packet could not integrate (a knot between
-//! its ends, a thick piece, an end outside the range), or the one where the
-//! depth threshold is crossed, goes through the scalar segment integrator
+//! its ends, a thick piece, an end outside the range), the one where the
+//! depth threshold is crossed, or a segment curved enough near a sharp
+//! transfer-function feature that refinement might cut it (`curved8`),
+//! goes through the scalar segment integrator
 //! right there — so early termination, the depth AOV and empty-block
 //! skipping behave exactly as in the scalar reference (`integrate.rs`).
 //! Positions and table coordinates are computed in f64 like the reference;
