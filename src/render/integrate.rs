@@ -347,46 +347,33 @@ impl March {
         self.light.tau <= self.stop_tau
     }
 
-    /// A curved segment near a sharp feature, integrated in `m` equal
-    /// pieces of the trilinear field: the two whole counts around `m`,
-    /// blended, so the light is continuous in the camera.
+    /// A curved segment near a sharp feature, integrated in pieces of the
+    /// trilinear field `len / m` long from the front, the last one the
+    /// remainder: as `m` passes a whole number the remainder shrinks to
+    /// nothing before a piece is added, so the light is continuous in `m`,
+    /// hence in the camera, at `ceil(m)` pieces.
     #[inline(never)]
     #[allow(clippy::too_many_arguments)]
     fn refined(&mut self, run: &BrickRun, tf: &TransferFunction, t: f64, len: f64, sf: &Sample, sb: &Sample, m: f64) {
-        let depth_tau = self.depth_tau;
-        let pieces = |count: u64, light: &mut Light, taken: &mut u64| -> Option<f64> {
-            if count <= 1 {
-                return tf.integrate_between(sf, sb, len, light, depth_tau);
+        let step = len / m;
+        let cuts = m.ceil() as u64 - 1; // interior sample points
+        let mut front = *sf;
+        let mut u = 0.0;
+        for k in 1..=cuts + 1 {
+            let (back, next) = if k <= cuts {
+                let next = (k as f64 * step).min(len);
+                self.taken += 1;
+                (tf.sample(run.value_at(t + next)), next)
+            } else {
+                (*sb, len)
+            };
+            if let Some(d) = tf.integrate_between(&front, &back, next - u, &mut self.light, self.depth_tau) {
+                self.depth_t.get_or_insert(t + u + d);
             }
-            let step = len / count as f64;
-            let mut depth = None;
-            let mut front = *sf;
-            for k in 0..count {
-                let back = if k + 1 == count { *sb } else { tf.sample(run.value_at(t + (k + 1) as f64 * step)) };
-                *taken += (k + 1 < count) as u64;
-                if let Some(u) = tf.integrate_between(&front, &back, step, light, depth_tau) {
-                    depth.get_or_insert(k as f64 * step + u);
-                }
-                front = back;
+            if self.light.tau > self.stop_tau {
+                return;
             }
-            depth
-        };
-        let lower = m.floor();
-        let weight = m - lower;
-        let mut a = self.light;
-        let depth_a = pieces(lower as u64, &mut a, &mut self.taken);
-        let (light, depth) = if weight > 0.0 {
-            let mut b = self.light;
-            let depth_b = pieces(lower as u64 + 1, &mut b, &mut self.taken);
-            let mix = |x: f64, y: f64| x + weight * (y - x);
-            let rgb = std::array::from_fn(|c| mix(a.rgb[c], b.rgb[c]));
-            (Light { rgb, tau: mix(a.tau, b.tau), trans: mix(a.trans, b.trans) }, depth_a.or(depth_b))
-        } else {
-            (a, depth_a)
-        };
-        self.light = light;
-        if let Some(u) = depth {
-            self.depth_t.get_or_insert(t + u);
+            (front, u) = (back, next);
         }
     }
 }

@@ -248,8 +248,8 @@ impl TransferFunction {
     /// Δ)` (the slope error at a thin layer's crossing when `Δ > w`, the
     /// value error over the feature when `Δ < w`); cutting in `m` divides
     /// `d` by `m²`. A real number in `[1, MAX_SUBDIVISIONS]`: the
-    /// integrator blends the two nearest whole counts, so the light stays
-    /// continuous in the segment's ends.
+    /// integrator cuts pieces `1/m` of the segment long and a remainder, so
+    /// the light stays continuous in the segment's ends.
     pub fn subdivisions(&self, front: &Sample, thirds: [f32; 2], back: &Sample) -> f64 {
         let (xf, xb) = (front.x, back.x);
         let x = thirds.map(|s| self.table_x(s));
