@@ -13,12 +13,31 @@
 //! one box of the finest level intersecting it contains it; otherwise it is
 //! split along the face of one of those boxes that lies inside the region
 //! and is nearest its middle (keeps the tree balanced).
+//!
+//! Storage: only the dividing nodes are stored (16 bytes each, depth
+//! first), each naming its children as another split or a brick, so the
+//! per-ray traversal and the per-view ordering read one small array and
+//! never load a leaf node. Bricks are numbered depth first too, so every
+//! subtree's bricks are a contiguous range of brick indices. Node ids, as
+//! the decompositions use them, number every node (splits and leaves)
+//! depth first, left before right: a split's left child's id is its own
+//! plus one, its right child's is kept beside it.
+//!
+//! The build is O(n log n) in the boxes (each node costs time linear in the
+//! boxes meeting it, with no allocation per node); the ordering of a view
+//! is O(bricks) copying plus a walk over the subtrees that the viewpoint's
+//! three axis planes cut (see [`KdTree::order`]).
 
 use crate::amr::{Hierarchy, IndexBox};
 use crate::geom::View;
 
 /// Largest brick edge, in cells of the brick's level.
 pub const MAX_BRICK: i64 = 64;
+
+/// Subtrees of at most this many bricks that a viewpoint's axis planes
+/// cut are walked split by split in `order`: cheaper than keeping the
+/// books of their octant ranges (8 to 32 measured the same).
+const WALK_BELOW: u32 = 16;
 
 /// A leaf: a box-aligned block of cells of one level.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,6 +58,7 @@ pub struct Brick {
     pub cost: f64,
 }
 
+/// A node, by node id (see [`KdTree::node`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Node {
     /// Split at `position` along `axis`; `left` holds the lower side.
@@ -53,88 +73,236 @@ pub enum Node {
     Empty,
 }
 
-#[derive(Debug, Clone)]
-pub struct KdTree {
-    nodes: Vec<Node>,
-    bricks: Vec<Brick>,
-    /// Region of each node, in dataset positions (for traversal and tests).
-    bounds: Vec<([f64; 3], [f64; 3])>,
+/// A child as stored: another split (index into `splits`), a brick, or
+/// nothing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Child {
+    Split(u32),
+    Leaf(u32),
+    Empty,
 }
 
-/// A box on some level, in the finest level's index space.
+/// A dividing node as stored, in 16 bytes: the children as [`Child`]ren
+/// packed into `left` and `right` (kind in the top two bits, index below),
+/// the axis in the next two bits of `left`.
+#[derive(Debug, Clone, Copy)]
+struct Split {
+    position: f64,
+    left: u32,
+    right: u32,
+}
+
+/// Splits and bricks an index can name: below the kind and axis bits
+/// (2^28 bricks would take 45 GB of `Brick`s, beyond any machine this runs on).
+const INDEX_BITS: u32 = 28;
+const INDEX_MASK: u32 = (1 << INDEX_BITS) - 1;
+const SPLIT: u32 = 0;
+const LEAF: u32 = 1;
+const EMPTY: u32 = 2;
+
+impl Child {
+    fn pack(self) -> u32 {
+        let (kind, index) = match self {
+            Child::Split(i) => (SPLIT, i),
+            Child::Leaf(b) => (LEAF, b),
+            Child::Empty => (EMPTY, 0),
+        };
+        kind << 30 | index
+    }
+
+    #[inline(always)]
+    fn unpack(v: u32) -> Child {
+        let index = v & INDEX_MASK;
+        match v >> 30 {
+            SPLIT => Child::Split(index),
+            LEAF => Child::Leaf(index),
+            _ => Child::Empty,
+        }
+    }
+}
+
+impl Split {
+    #[inline(always)]
+    fn left(&self) -> Child {
+        Child::unpack(self.left)
+    }
+
+    #[inline(always)]
+    fn right(&self) -> Child {
+        Child::unpack(self.right)
+    }
+
+    #[inline(always)]
+    fn axis(&self) -> usize {
+        (self.left >> INDEX_BITS & 3) as usize
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct KdTree {
+    /// Dividing nodes, depth first (a split's left child, if a split, is
+    /// the next one).
+    splits: Vec<Split>,
+    /// Node id of each split's right child (its left child's is its own
+    /// plus one); for the decompositions, not the traversals.
+    right_ids: Vec<u32>,
+    /// Bricks under each split's left child.
+    left_bricks: Vec<u32>,
+    /// The brick order of octants 1 to 6, `bricks.len()` each (see
+    /// `order`); `None` if split positions were not strictly increasing
+    /// (then every order walks the tree).
+    octants: Option<Vec<u32>>,
+    bricks: Vec<Brick>,
+    root: Child,
+    /// Number of nodes (splits and leaves).
+    node_count: u32,
+    /// Splits on the longest path from the root to a leaf.
+    depth: usize,
+    /// The domain's corners in dataset positions (the root's region; the
+    /// others are found by descending, see `node_bounds`).
+    domain: ([f64; 3], [f64; 3]),
+}
+
+/// A box on some level, in the finest level's index space (as corners: the
+/// split tests compare a face with one coordinate).
 #[derive(Clone, Copy)]
 struct Candidate {
-    level: usize,
-    index: usize,
-    global: IndexBox,
+    lo: [i64; 3],
+    hi: [i64; 3],
+    level: u32,
+    index: u32,
+}
+
+impl Candidate {
+    fn contains(&self, r: &IndexBox) -> bool {
+        let rh = r.hi();
+        (0..3).all(|a| r.lo[a] >= self.lo[a] && rh[a] <= self.hi[a])
+    }
+}
+
+/// Construction state. `cands` is one stack of candidate lists: a node's
+/// candidates are `cands[start..]`, its children's lists are pushed above
+/// them and popped when the child is done, so the build allocates nothing
+/// per node.
+struct Builder<'a> {
+    h: &'a Hierarchy,
+    finest: usize,
+    /// The finest level's domain in cells.
+    n: [i64; 3],
+    splits: Vec<Split>,
+    right_ids: Vec<u32>,
+    left_bricks: Vec<u32>,
+    bricks: Vec<Brick>,
+    /// Node ids handed out so far.
+    ids: u32,
+    /// Depth of the node being grown, and the largest so far.
+    depth: usize,
+    max_depth: usize,
+    cands: Vec<Candidate>,
 }
 
 impl KdTree {
-    /// Builds the tree over all levels of `h`.
+    /// Builds the tree over all levels of `h` (a valid hierarchy: boxes of
+    /// one level do not overlap, see `Hierarchy::validate`).
     pub fn build(h: &Hierarchy) -> KdTree {
         let finest = h.levels.len() - 1;
-        let mut cands = Vec::new();
+        let total: usize = h.levels.iter().map(|l| l.boxes.len()).sum();
+        // Level by level, so every candidate list (a filtered copy of this
+        // one) is sorted by level and its finest boxes are its last ones.
+        let mut cands = Vec::with_capacity(4 * total);
         for (l, level) in h.levels.iter().enumerate() {
             let r = h.refinement(finest) / h.refinement(l);
             for (i, b) in level.boxes.iter().enumerate() {
-                cands.push(Candidate { level: l, index: i, global: b.refine(r) });
+                let g = b.refine(r);
+                cands.push(Candidate { lo: g.lo, hi: g.hi(), level: l as u32, index: i as u32 });
             }
         }
-        let mut t = KdTree { nodes: Vec::new(), bricks: Vec::new(), bounds: Vec::new() };
-        let ctx = Ctx { h, finest };
-        t.grow(&ctx, h.level_domain(finest), cands);
+        let domain = h.level_domain(finest);
+        let mut b = Builder {
+            h,
+            finest,
+            n: domain.dims,
+            splits: Vec::new(),
+            right_ids: Vec::new(),
+            left_bricks: Vec::new(),
+            bricks: Vec::new(),
+            ids: 0,
+            depth: 0,
+            max_depth: 0,
+            cands,
+        };
+        let root = b.grow(domain, 0);
+        let corners = (b.position(domain.lo), b.position(domain.hi()));
+        // The octant orders need every split inside a region to lie strictly
+        // inside its extent in positions too: adjacent lattice planes must
+        // map to distinct, increasing positions. Rounding moves a position
+        // by a few units in the last place of the domain's corners, so a
+        // wide margin over that decides it.
+        let spacing_ok = (0..3).all(|a| {
+            let (l, r) = (h.domain_left[a], h.domain_right[a]);
+            (r - l) / domain.dims[a] as f64 > (l.abs() + r.abs()) * f64::EPSILON * 256.0
+        });
+        let mut t = KdTree {
+            splits: b.splits,
+            right_ids: b.right_ids,
+            left_bricks: b.left_bricks,
+            octants: None,
+            bricks: b.bricks,
+            root,
+            node_count: b.ids,
+            depth: b.max_depth,
+            domain: corners,
+        };
+        if spacing_ok {
+            t.octants = Some(t.octant_orders());
+        }
         t
     }
+}
 
-    fn grow(&mut self, ctx: &Ctx, region: IndexBox, cands: Vec<Candidate>) -> u32 {
-        let id = self.nodes.len() as u32;
-        self.nodes.push(Node::Empty);
-        self.bounds.push((ctx.position(region.lo), ctx.position(region.hi())));
-        let Some(top) = cands.iter().map(|c| c.level).max() else {
-            return id;
+impl Builder<'_> {
+    /// Dataset position of a finest-level index-space lattice coordinate.
+    fn coordinate(&self, a: usize, g: i64) -> f64 {
+        let f = g as f64 / self.n[a] as f64;
+        // Interpolate between the edges so that the domain faces are
+        // reproduced exactly.
+        self.h.domain_left[a] * (1.0 - f) + self.h.domain_right[a] * f
+    }
+
+    fn position(&self, g: [i64; 3]) -> [f64; 3] {
+        [0, 1, 2].map(|a| self.coordinate(a, g[a]))
+    }
+
+    /// A new node id.
+    fn id(&mut self) -> u32 {
+        self.max_depth = self.max_depth.max(self.depth);
+        let id = self.ids;
+        self.ids = id.checked_add(1).expect("kD-tree: more than 2^32 nodes");
+        id
+    }
+
+    /// Grows the subtree of `region`, whose candidates (the boxes meeting
+    /// it, sorted by level) are `cands[start..]`.
+    fn grow(&mut self, region: IndexBox, start: usize) -> Child {
+        let cands = &self.cands[start..];
+        let Some(top) = cands.last().map(|c| c.level) else {
+            self.id();
+            return Child::Empty;
         };
-        let finest: Vec<&Candidate> = cands.iter().filter(|c| c.level == top).collect();
-        if let Some(c) = finest.iter().find(|c| c.global.contains_box(&region)) {
-            let r = ctx.h.refinement(ctx.finest) / ctx.h.refinement(top);
-            // A large single-resolution region is cut into bricks of at most
-            // MAX_BRICK cells of its level per axis (at multiples of 8 cells,
-            // the empty-space block): bounded memory while a brick is built,
-            // fine-grained batches under --memory and MPI parts, and bricks
-            // that fit in cache.
-            let longest = (0..3).max_by_key(|&a| region.dims[a]).expect("three axes");
-            if region.dims[longest] > MAX_BRICK * r {
-                let hi = region.hi()[longest];
-                let step = 8 * r;
-                let mid = (region.lo[longest] + hi) / 2;
-                let at = (mid + step / 2).div_euclid(step) * step;
-                if at > region.lo[longest] && at < hi {
-                    return self.split(ctx, id, region, cands, longest, at);
-                }
-            }
-            let lo = region.lo.map(|v| v.div_euclid(r));
-            let hi = region.hi().map(|v| (v + r - 1).div_euclid(r));
-            let cells = IndexBox::new(lo, [0, 1, 2].map(|a| hi[a] - lo[a]));
-            let brick = Brick {
-                level: top,
-                box_index: c.index,
-                left_edge: ctx.position(region.lo),
-                right_edge: ctx.position(region.hi()),
-                cost: region.cells() as f64 / (r * r * r) as f64,
-                cells,
-                region,
-            };
-            self.nodes[id as usize] = Node::Leaf(self.bricks.len() as u32);
-            self.bricks.push(brick);
-            return id;
+        let first = cands.iter().rposition(|c| c.level != top).map_or(0, |i| i + 1);
+        let finest = &cands[first..];
+        if let Some(c) = finest.iter().find(|c| c.contains(&region)) {
+            let index = c.index as usize;
+            return self.cover(region, top as usize, index);
         }
         // A face of a finest-level box strictly inside the region, nearest
-        // the region's middle relative to its extent along that axis.
+        // the region's middle relative to its extent along that axis (the
+        // first such face, boxes in order, on ties).
         let hi = region.hi();
         let mut best: Option<(f64, usize, i64)> = None;
-        for c in &finest {
-            let ch = c.global.hi();
-            for a in 0..3 {
-                for f in [c.global.lo[a], ch[a]] {
+        for c in finest {
+            for (a, (&lo, &up)) in c.lo.iter().zip(&c.hi).enumerate() {
+                for f in [lo, up] {
                     if f > region.lo[a] && f < hi[a] {
                         let mid = 0.5 * (region.lo[a] + hi[a]) as f64;
                         let score = (f as f64 - mid).abs() / region.dims[a] as f64;
@@ -146,46 +314,239 @@ impl KdTree {
             }
         }
         let (_, axis, at) = best.expect("a box that meets but does not contain a region has a face inside it");
-        self.split(ctx, id, region, cands, axis, at)
+        let (lo_box, hi_box) = halves(region, axis, at);
+        // A half that a finest box contains has that box as its finest
+        // (the box meets it, and no other box of its level does where it
+        // lies): it is covered at once, without its candidates.
+        let covering = |half: &IndexBox| finest.iter().find(|c| c.contains(half)).map(|c| c.index as usize);
+        let (left_box, right_box) = (covering(&lo_box), covering(&hi_box));
+        let level = top as usize;
+        let s = self.open_split();
+        // Every candidate meets the region, so along the other axes it
+        // meets both halves: one comparison decides each side.
+        let end = self.cands.len();
+        let left = match left_box {
+            Some(index) => self.cover(lo_box, level, index),
+            None => {
+                for i in start..end {
+                    let c = self.cands[i];
+                    if c.lo[axis] < at {
+                        self.cands.push(c);
+                    }
+                }
+                let left = self.grow(lo_box, end);
+                self.cands.truncate(end);
+                left
+            }
+        };
+        self.start_right(s);
+        let right = match right_box {
+            Some(index) => self.cover(hi_box, level, index),
+            None => {
+                for i in start..end {
+                    let c = self.cands[i];
+                    if c.hi[axis] > at {
+                        self.cands.push(c);
+                    }
+                }
+                let right = self.grow(hi_box, end);
+                self.cands.truncate(end);
+                right
+            }
+        };
+        self.close_split(s, axis, at, left, right)
     }
 
-    /// Makes node `id` a split of `region` at `at` along `axis`.
-    fn split(&mut self, ctx: &Ctx, id: u32, region: IndexBox, cands: Vec<Candidate>, axis: usize, at: i64) -> u32 {
-        let hi = region.hi();
-        let mut lo_box = region;
-        lo_box.dims[axis] = at - region.lo[axis];
-        let mut hi_box = region;
-        hi_box.lo[axis] = at;
-        hi_box.dims[axis] = hi[axis] - at;
-        let (lc, hc): (Vec<_>, Vec<_>) = (
-            cands.iter().filter(|c| !c.global.intersect(&lo_box).is_empty()).copied().collect(),
-            cands.iter().filter(|c| !c.global.intersect(&hi_box).is_empty()).copied().collect(),
-        );
-        drop(cands);
-        let left = self.grow(ctx, lo_box, lc);
-        let right = self.grow(ctx, hi_box, hc);
-        let mut p = [0i64; 3];
-        p[axis] = at;
-        let position = ctx.position(p)[axis];
-        self.nodes[id as usize] = Node::Split { axis, position, left, right };
-        id
+    /// Reserves the next split (depth first: before its children).
+    fn open_split(&mut self) -> usize {
+        self.id();
+        let s = self.splits.len();
+        assert!(s <= INDEX_MASK as usize, "kD-tree: more than 2^{INDEX_BITS} splits");
+        self.splits.push(Split { position: 0.0, left: 0, right: 0 });
+        self.right_ids.push(0);
+        // The first brick of its subtree, until `start_right`.
+        self.left_bricks.push(self.bricks.len() as u32);
+        self.depth += 1;
+        s
     }
 
+    /// Notes, between split `s`'s children, its right child's id and the
+    /// bricks made since it was opened (its left subtree's).
+    fn start_right(&mut self, s: usize) {
+        self.right_ids[s] = self.ids;
+        self.left_bricks[s] = self.bricks.len() as u32 - self.left_bricks[s];
+    }
+
+    /// Completes split `s` at `at` along `axis` once its children are grown.
+    fn close_split(&mut self, s: usize, axis: usize, at: i64, left: Child, right: Child) -> Child {
+        self.depth -= 1;
+        let position = self.coordinate(axis, at);
+        self.splits[s] = Split { position, left: left.pack() | (axis as u32) << INDEX_BITS, right: right.pack() };
+        Child::Split(s as u32)
+    }
+
+    /// The subtree of `region`, which box `index` of level `level` (the
+    /// finest there) contains: one brick, or, if the region is large, a
+    /// subtree of bricks.
+    ///
+    /// A large single-resolution region is cut into bricks of at most
+    /// MAX_BRICK cells of its level per axis (at multiples of 8 cells, the
+    /// empty-space block): bounded memory while a brick is built,
+    /// fine-grained batches under --memory and MPI parts, and bricks that
+    /// fit in cache. Inside it, the same box is the finest and contains
+    /// every piece (no other box of its level overlaps it), so the pieces
+    /// need no candidates.
+    fn cover(&mut self, region: IndexBox, level: usize, index: usize) -> Child {
+        let r = self.h.refinement(self.finest) / self.h.refinement(level);
+        let longest = (0..3).max_by_key(|&a| region.dims[a]).expect("three axes");
+        if region.dims[longest] > MAX_BRICK * r {
+            let hi = region.hi()[longest];
+            let step = 8 * r;
+            let mid = (region.lo[longest] + hi) / 2;
+            let at = (mid + step / 2).div_euclid(step) * step;
+            if at > region.lo[longest] && at < hi {
+                let (lo_box, hi_box) = halves(region, longest, at);
+                let s = self.open_split();
+                let left = self.cover(lo_box, level, index);
+                self.start_right(s);
+                let right = self.cover(hi_box, level, index);
+                return self.close_split(s, longest, at, left, right);
+            }
+        }
+        self.id();
+        let lo = region.lo.map(|v| v.div_euclid(r));
+        let hi = region.hi().map(|v| (v + r - 1).div_euclid(r));
+        let cells = IndexBox::new(lo, [0, 1, 2].map(|a| hi[a] - lo[a]));
+        let brick = Brick {
+            level,
+            box_index: index,
+            left_edge: self.position(region.lo),
+            right_edge: self.position(region.hi()),
+            cost: region.cells() as f64 / (r * r * r) as f64,
+            cells,
+            region,
+        };
+        let b = self.bricks.len() as u32;
+        assert!(b <= INDEX_MASK, "kD-tree: more than 2^{INDEX_BITS} bricks");
+        self.bricks.push(brick);
+        Child::Leaf(b)
+    }
+}
+
+/// The output of an order: every brick once, so a buffer of the bricks'
+/// count written front to back (no capacity checks in the walks).
+struct Out {
+    buf: Vec<u32>,
+    len: usize,
+}
+
+impl Out {
+    fn new(n: usize) -> Out {
+        Out { buf: vec![0; n], len: 0 }
+    }
+
+    #[inline(always)]
+    fn push(&mut self, b: u32) {
+        self.buf[self.len] = b;
+        self.len += 1;
+    }
+
+    fn extend(&mut self, bricks: impl ExactSizeIterator<Item = u32>) {
+        let k = bricks.len();
+        for (o, b) in self.buf[self.len..self.len + k].iter_mut().zip(bricks) {
+            *o = b;
+        }
+        self.len += k;
+    }
+
+    fn extend_from_slice(&mut self, bricks: &[u32]) {
+        self.buf[self.len..self.len + bricks.len()].copy_from_slice(bricks);
+        self.len += bricks.len();
+    }
+
+    fn finish(mut self) -> Vec<u32> {
+        assert_eq!(self.len, self.buf.len(), "an order holds every brick once");
+        self.buf.truncate(self.len);
+        self.buf
+    }
+}
+
+/// `region` cut at `at` along `axis`: the lower and the upper part.
+fn halves(region: IndexBox, axis: usize, at: i64) -> (IndexBox, IndexBox) {
+    let hi = region.hi();
+    let mut lo_box = region;
+    lo_box.dims[axis] = at - region.lo[axis];
+    let mut hi_box = region;
+    hi_box.lo[axis] = at;
+    hi_box.dims[axis] = hi[axis] - at;
+    (lo_box, hi_box)
+}
+
+impl KdTree {
     pub fn bricks(&self) -> &[Brick] {
         &self.bricks
     }
 
-    pub fn nodes(&self) -> &[Node] {
-        &self.nodes
+    /// Number of nodes (dividing nodes and leaves); ids are `0..node_count()`.
+    pub fn node_count(&self) -> u32 {
+        self.node_count
     }
 
     pub fn root(&self) -> u32 {
         0
     }
 
-    /// The region a node covers, in dataset positions.
+    /// The children of the node with id `id` stored as `child`, with their ids.
+    fn children(&self, id: u32, child: Child) -> Option<((u32, Child), (u32, Child))> {
+        match child {
+            Child::Split(s) => {
+                let n = &self.splits[s as usize];
+                Some(((id + 1, n.left()), (self.right_ids[s as usize], n.right())))
+            }
+            _ => None,
+        }
+    }
+
+    /// Descends from the root to node `id`, calling `step(split, went_left)`
+    /// at every split on the way; returns how the node is stored.
+    fn find(&self, id: u32, mut step: impl FnMut(&Split, bool)) -> Child {
+        assert!(id < self.node_count, "node {id} is not in the kD-tree ({} nodes)", self.node_count);
+        let (mut at, mut child) = (self.root(), self.root);
+        while at != id {
+            let Child::Split(s) = child else { unreachable!("ids below node_count are in the tree") };
+            let (n, right_id) = (&self.splits[s as usize], self.right_ids[s as usize]);
+            // Ids are depth first: the left subtree's come before the right child's.
+            let left = id < right_id;
+            step(n, left);
+            (at, child) = if left { (at + 1, n.left()) } else { (right_id, n.right()) };
+        }
+        child
+    }
+
+    /// The node with id `id`.
+    pub fn node(&self, id: u32) -> Node {
+        match self.find(id, |_, _| {}) {
+            Child::Split(s) => {
+                let n = &self.splits[s as usize];
+                Node::Split { axis: n.axis(), position: n.position, left: id + 1, right: self.right_ids[s as usize] }
+            }
+            Child::Leaf(b) => Node::Leaf(b),
+            Child::Empty => Node::Empty,
+        }
+    }
+
+    /// The region a node covers, in dataset positions (found by descending
+    /// from the root, which keeps two corners per node out of the tree).
     pub fn node_bounds(&self, node: u32) -> ([f64; 3], [f64; 3]) {
-        self.bounds[node as usize]
+        let (mut lo, mut hi) = self.domain;
+        self.find(node, |n, left| {
+            if left {
+                hi[n.axis()] = n.position;
+            } else {
+                lo[n.axis()] = n.position;
+            }
+        });
+        (lo, hi)
     }
 
     /// Whether `first` should be visited before `second` (children of a
@@ -199,29 +560,229 @@ impl KdTree {
 
     /// Brick indices in visibility order: front to back (nearest first)
     /// or back to front.
+    ///
+    /// A subtree that the view sees from one side along every axis (a
+    /// direction, or a viewpoint outside its extent on all three axes) is
+    /// ordered the same way at every split along an axis, so its bricks
+    /// come in the order of its octant (which side of each axis the view
+    /// is on): a contiguous range of that octant's order, computed at
+    /// build. Only the subtrees whose extent holds a coordinate of the
+    /// viewpoint (those the three axis planes through it cut) are walked.
     pub fn order(&self, view: View, front_to_back: bool) -> Vec<u32> {
-        let mut out = Vec::with_capacity(self.bricks.len());
-        self.visit_nodes(self.root(), view, &mut |n| {
-            if let Node::Leaf(b) = self.nodes[n as usize] {
-                out.push(b);
+        let mut out = Out::new(self.bricks.len());
+        let mut stack = vec![0u32; self.depth + 1];
+        match view {
+            View::Direction(d) => {
+                let octant = (0..3).fold(0, |o, a| if d[a] >= 0.0 { o } else { o | 1 << a });
+                match self.octants {
+                    Some(_) => self.octant_range(&mut out, octant, 0, 0, self.bricks.len() as u32),
+                    None => self.walk(&mut out, self.root, &mut stack, |s| octant >> s.axis() & 1 == 0),
+                }
             }
-            true
-        });
+            View::Point(p) if self.octants.is_some() => self.order_from(&mut out, &mut stack, p),
+            View::Point(p) => self.walk(&mut out, self.root, &mut stack, |s| p[s.axis()] < s.position),
+        }
+        let mut out = out.finish();
         if !front_to_back {
             out.reverse();
         }
         out
     }
 
-    /// Visits nodes front to back; `f` returns false to not descend.
-    fn visit_nodes(&self, node: u32, view: View, f: &mut impl FnMut(u32) -> bool) {
-        if !f(node) {
-            return;
+    /// The order of [`KdTree::order`] by walking every split (what the
+    /// octant orders shortcut), for tests.
+    #[cfg(test)]
+    fn order_by_walk(&self, view: View, front_to_back: bool) -> Vec<u32> {
+        let mut out = Out::new(self.bricks.len());
+        let mut stack = vec![0u32; self.depth + 1];
+        self.walk(&mut out, self.root, &mut stack, |s| Self::left_first(view, s.axis(), s.position));
+        let mut out = out.finish();
+        if !front_to_back {
+            out.reverse();
         }
-        if let Node::Split { axis, position, left, right } = self.nodes[node as usize] {
-            let (a, b) = if Self::left_first(view, axis, position) { (left, right) } else { (right, left) };
-            self.visit_nodes(a, view, f);
-            self.visit_nodes(b, view, f);
+        out
+    }
+
+    /// Appends the `count` bricks of a subtree in the order of `octant`
+    /// (bit `a` set: right child first along axis `a`), given its first
+    /// brick depth first (`first`, its place in octant 0's order) and its
+    /// place `start` in the octant's order. Needs the octant orders.
+    fn octant_range(&self, out: &mut Out, octant: usize, first: u32, start: u32, count: u32) {
+        match octant {
+            // Left first everywhere: bricks are numbered in this order.
+            0 => out.extend(first..first + count),
+            // Right first everywhere: the reverse.
+            7 => out.extend((first..first + count).rev()),
+            o => {
+                let t = self.octants.as_deref().expect("octant orders");
+                let at = (o - 1) * self.bricks.len() + start as usize;
+                out.extend_from_slice(&t[at..at + count as usize]);
+            }
+        }
+    }
+
+    /// Appends the bricks front to back from viewpoint `p`, walking only
+    /// the splits that the viewpoint's axis planes cut (and small subtrees).
+    fn order_from(&self, out: &mut Out, walk_stack: &mut [u32], p: [f64; 3]) {
+        // A subtree: the axes along which the viewpoint is inside its
+        // extent (`open`, a bit each), the sides it is on along the others
+        // (`octant`), its brick count and its place in each octant's order.
+        #[derive(Clone, Copy)]
+        struct Part {
+            child: Child,
+            open: u8,
+            octant: u8,
+            count: u32,
+            start: [u32; 8],
+        }
+        let (lo, hi) = self.domain;
+        let mut part = Part { child: self.root, open: 0, octant: 0, count: self.bricks.len() as u32, start: [0; 8] };
+        for a in 0..3 {
+            if p[a] >= hi[a] {
+                part.octant |= 1 << a;
+            } else if p[a] <= lo[a] {
+                // Left first along `a` everywhere: octant bit clear.
+            } else {
+                // Inside the extent (or NaN: decided split by split).
+                part.open |= 1 << a;
+            }
+        }
+        let mut stack: Vec<Part> = Vec::with_capacity(self.depth + 1);
+        loop {
+            match part.child {
+                _ if part.open == 0 => {
+                    let o = part.octant as usize;
+                    self.octant_range(out, o, part.start[0], part.start[o], part.count)
+                }
+                // Few bricks: walking them is cheaper than the books.
+                c if part.count <= WALK_BELOW => self.walk(out, c, walk_stack, |s| p[s.axis()] < s.position),
+                Child::Leaf(b) => out.push(b),
+                Child::Empty => {}
+                Child::Split(s) => {
+                    let n = &self.splits[s as usize];
+                    let (axis, q) = (n.axis(), n.position);
+                    let bit = 1u8 << axis;
+                    let left_count = self.left_bricks[s as usize];
+                    let right_count = part.count - left_count;
+                    let (mut l, mut r) = (part.start, part.start);
+                    for o in 0..8 {
+                        if o as u8 & bit == 0 {
+                            r[o] += left_count;
+                        } else {
+                            l[o] += right_count;
+                        }
+                    }
+                    let mut left = Part { child: n.left(), count: left_count, start: l, ..part };
+                    let mut right = Part { child: n.right(), count: right_count, start: r, ..part };
+                    // On each side of the plane, the viewpoint is no longer
+                    // inside the extent along this axis once it is not
+                    // strictly inside that side: every split in a side lies
+                    // strictly inside it (positions strictly increase with
+                    // the lattice plane, checked at build).
+                    if part.open & bit != 0 {
+                        if p[axis] >= q {
+                            left.open &= !bit;
+                            left.octant |= bit;
+                        }
+                        if p[axis] <= q {
+                            right.open &= !bit;
+                            right.octant &= !bit;
+                        }
+                    }
+                    let (near, far) = if p[axis] < q { (left, right) } else { (right, left) };
+                    stack.push(far);
+                    part = near;
+                    continue;
+                }
+            }
+            match stack.pop() {
+                Some(next) => part = next,
+                None => return,
+            }
+        }
+    }
+
+    /// Appends the bricks of subtree `from` front to back, `left_first`
+    /// deciding each split: depth first over the splits alone, the far
+    /// children waiting on `stack` (at least the tree's depth long).
+    #[inline]
+    fn walk(&self, out: &mut Out, from: Child, stack: &mut [u32], left_first: impl Fn(&Split) -> bool) {
+        let mut sp = 0;
+        let mut c = from.pack();
+        loop {
+            let kind = c >> 30;
+            if kind == SPLIT {
+                let n = &self.splits[(c & INDEX_MASK) as usize];
+                // Packed children as stored (the kind and index bits ignore
+                // the axis bits of `left`).
+                let (near, far) = if left_first(n) { (n.left, n.right) } else { (n.right, n.left) };
+                stack[sp] = far;
+                sp += 1;
+                c = near;
+                continue;
+            }
+            if kind == LEAF {
+                out.push(c & INDEX_MASK);
+            }
+            if sp == 0 {
+                return;
+            }
+            sp -= 1;
+            c = stack[sp];
+        }
+    }
+
+    /// The orders of octants 1 to 6 (0 and 7 are the depth-first brick
+    /// order and its reverse), in one pass over the tree: every subtree is
+    /// a contiguous range of each octant's order, its children's ranges
+    /// follow from its own and the left child's brick count.
+    fn octant_orders(&self) -> Vec<u32> {
+        let n = self.bricks.len();
+        let mut t = vec![0u32; 6 * n];
+        let mut stack = vec![(self.root, n as u32, [0u32; 8])];
+        while let Some((child, count, start)) = stack.pop() {
+            match child {
+                Child::Leaf(b) => {
+                    for o in 1..7 {
+                        t[(o - 1) * n + start[o] as usize] = b;
+                    }
+                }
+                Child::Empty => {}
+                Child::Split(s) => {
+                    let node = &self.splits[s as usize];
+                    let bit = 1 << node.axis();
+                    let left_count = self.left_bricks[s as usize];
+                    let right_count = count - left_count;
+                    let (mut l, mut r) = (start, start);
+                    for o in 0..8 {
+                        if o & bit == 0 {
+                            r[o] += left_count;
+                        } else {
+                            l[o] += right_count;
+                        }
+                    }
+                    stack.push((node.right(), right_count, r));
+                    stack.push((node.left(), left_count, l));
+                }
+            }
+        }
+        t
+    }
+
+    /// Visits nodes (by id) front to back; `f` returns false to not descend.
+    fn visit_nodes(&self, node: u32, view: View, f: &mut impl FnMut(u32) -> bool) {
+        let mut stack = vec![(node, self.find(node, |_, _| {}))];
+        while let Some((id, child)) = stack.pop() {
+            if !f(id) {
+                continue;
+            }
+            if let Some((l, r)) = self.children(id, child) {
+                let Child::Split(s) = child else { unreachable!() };
+                let n = &self.splits[s as usize];
+                let (a, b) = if Self::left_first(view, n.axis(), n.position) { (l, r) } else { (r, l) };
+                stack.push(b);
+                stack.push(a);
+            }
         }
     }
 
@@ -248,19 +809,19 @@ impl KdTree {
     /// tree breadth first until there are `n` of them (fewer if the tree
     /// has fewer leaves). Returns subtree root nodes in breadth-first order.
     pub fn breadth_first_subtrees(&self, n: usize) -> Vec<u32> {
-        let mut frontier = std::collections::VecDeque::from([self.root()]);
+        let mut frontier = std::collections::VecDeque::from([(self.root(), self.root)]);
         let mut done = Vec::new(); // leaves that cannot be split further
         while frontier.len() + done.len() < n {
-            let Some(node) = frontier.pop_front() else { break };
-            match self.nodes[node as usize] {
-                Node::Split { left, right, .. } => {
-                    frontier.push_back(left);
-                    frontier.push_back(right);
+            let Some((id, child)) = frontier.pop_front() else { break };
+            match self.children(id, child) {
+                Some((l, r)) => {
+                    frontier.push_back(l);
+                    frontier.push_back(r);
                 }
-                _ => done.push(node),
+                None => done.push(id),
             }
         }
-        let mut all: Vec<u32> = done.into_iter().chain(frontier).collect();
+        let mut all: Vec<u32> = done.into_iter().chain(frontier.into_iter().map(|(id, _)| id)).collect();
         all.sort_unstable();
         all
     }
@@ -283,12 +844,19 @@ impl KdTree {
     /// The bricks under a node.
     pub fn bricks_under(&self, node: u32) -> Vec<u32> {
         let mut out = Vec::new();
-        self.visit_nodes(node, View::Direction([1.0, 1.0, 1.0]), &mut |n| {
-            if let Node::Leaf(b) = self.nodes[n as usize] {
-                out.push(b);
+        let start = self.find(node, |_, _| {});
+        let mut stack = vec![start];
+        while let Some(c) = stack.pop() {
+            match c {
+                Child::Split(s) => {
+                    let n = &self.splits[s as usize];
+                    stack.push(n.right());
+                    stack.push(n.left());
+                }
+                Child::Leaf(b) => out.push(b),
+                Child::Empty => {}
             }
-            true
-        });
+        }
         out
     }
 
@@ -305,22 +873,25 @@ impl KdTree {
     ) {
         let inv = dir.map(|d| 1.0 / d);
         // Explicit stack: (node, t_enter, t_exit).
-        let mut stack: Vec<(u32, f64, f64)> = Vec::with_capacity(64);
-        stack.push((self.root(), t0, t1));
+        let mut stack: Vec<(Child, f64, f64)> = Vec::with_capacity(64);
+        stack.push((self.root, t0, t1));
         while let Some((node, ta, tb)) = stack.pop() {
             if ta > tb {
                 continue;
             }
-            match self.nodes[node as usize] {
-                Node::Empty => {}
-                Node::Leaf(b) => {
+            match node {
+                Child::Empty => {}
+                Child::Leaf(b) => {
                     if !f(b, ta, tb) {
                         return;
                     }
                 }
-                Node::Split { axis, position, left, right } => {
+                Child::Split(s) => {
+                    let n = &self.splits[s as usize];
+                    let axis = n.axis();
+                    let (left, right) = (n.left(), n.right());
                     let (o, d) = (origin[axis], dir[axis]);
-                    let ts = (position - o) * inv[axis];
+                    let ts = (n.position - o) * inv[axis];
                     if ts > ta && ts < tb {
                         let (near, far) = if d > 0.0 { (left, right) } else { (right, left) };
                         // Pop order is near first.
@@ -330,7 +901,7 @@ impl KdTree {
                         // The segment stays on one side; a ray lying in the
                         // plane goes to the upper side, as cells are half-open.
                         let m = o + 0.5 * (ta + tb) * d;
-                        stack.push((if m < position { left } else { right }, ta, tb));
+                        stack.push((if m < n.position { left } else { right }, ta, tb));
                     }
                 }
             }
@@ -338,28 +909,10 @@ impl KdTree {
     }
 }
 
-struct Ctx<'a> {
-    h: &'a Hierarchy,
-    finest: usize,
-}
-
-impl Ctx<'_> {
-    /// Dataset position of a finest-level index-space lattice point.
-    fn position(&self, g: [i64; 3]) -> [f64; 3] {
-        let n = self.h.level_domain(self.finest).dims;
-        [0, 1, 2].map(|a| {
-            let f = g[a] as f64 / n[a] as f64;
-            // Interpolate between the edges so that the domain faces are
-            // reproduced exactly.
-            self.h.domain_left[a] * (1.0 - f) + self.h.domain_right[a] * f
-        })
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::amr::{synthetic, Selection};
+    use crate::amr::{synthetic, Level, Selection};
 
     #[test]
     fn gauss_tree_has_single_resolution_leaves() {
@@ -369,5 +922,98 @@ mod tests {
             t.bricks().iter().map(|b| (0..3).map(|a| b.right_edge[a] - b.left_edge[a]).product::<f64>()).sum();
         assert!((vol - 1.0).abs() < 1e-12, "leaves tile the unit cube: {vol}");
         assert!(t.bricks().iter().any(|b| b.level == 2));
+    }
+
+    /// Level 0 leaves holes (empty nodes), on an offset, non-cubic domain.
+    fn holes(domain_left: [f64; 3], domain_right: [f64; 3]) -> Hierarchy {
+        let b = |lo: [i64; 3], dims: [i64; 3]| IndexBox::new(lo, dims);
+        Hierarchy {
+            domain_left,
+            domain_right,
+            domain_dims: [8, 8, 8],
+            length_unit: "code_length".into(),
+            levels: vec![
+                Level { ratio: 1, boxes: vec![b([0; 3], [4, 8, 8]), b([4, 0, 0], [4; 3]), b([4; 3], [4; 3])] },
+                Level { ratio: 2, boxes: vec![b([2; 3], [4; 3]), b([9; 3], [4, 5, 6])] },
+                Level { ratio: 2, boxes: vec![b([20; 3], [6, 4, 2])] },
+            ],
+            fields: Vec::new(),
+            source: "test".into(),
+        }
+    }
+
+    /// Viewpoints and directions that exercise the octant shortcut: inside
+    /// and outside the domain, on its faces, on split planes, and
+    /// directions with zero, negative-zero and NaN components.
+    fn views(t: &KdTree, lo: [f64; 3], hi: [f64; 3]) -> Vec<View> {
+        let mut seed = 99u64;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let at = |u: f64, a: usize| lo[a] + u * (hi[a] - lo[a]);
+        let mut out = Vec::new();
+        for _ in 0..24 {
+            let (u, v, w) = (rnd() * 1.6 - 0.3, rnd() * 1.6 - 0.3, rnd() * 1.6 - 0.3);
+            out.push(View::Point([at(u, 0), at(v, 1), at(w, 2)]));
+            out.push(View::Direction([u - 0.5, v - 0.5, w - 0.5]));
+        }
+        out.push(View::Point(lo));
+        out.push(View::Point(hi));
+        out.push(View::Point([hi[0], lo[1], at(0.5, 2)]));
+        out.push(View::Point([f64::NAN, at(0.5, 1), at(0.5, 2)]));
+        out.push(View::Direction([0.0, -0.0, 1.0]));
+        out.push(View::Direction([-1.0, f64::NAN, 0.0]));
+        // On split planes, alone and with the other coordinates on faces.
+        let n = t.node_count();
+        for id in [0, 1, 2, 3, 5, 8, 13, 21, 34, n / 3, n / 2, n.saturating_sub(2)] {
+            if let Node::Split { axis, position, .. } = t.node(id.min(n - 1)) {
+                let mut p = [at(rnd(), 0), at(rnd(), 1), at(rnd(), 2)];
+                p[axis] = position;
+                out.push(View::Point(p));
+                let mut q = [lo[0], hi[1], lo[2]];
+                q[axis] = position;
+                out.push(View::Point(q));
+            }
+        }
+        out
+    }
+
+    /// `order` (octant ranges) gives exactly the order of walking every
+    /// split, both ways, and node ids, bounds and bricks agree.
+    fn check_orders(h: &Hierarchy, expect_octants: bool) {
+        let t = KdTree::build(h);
+        assert_eq!(t.octants.is_some(), expect_octants);
+        let vs = views(&t, h.domain_left, h.domain_right);
+        for v in &vs {
+            for ftb in [true, false] {
+                assert_eq!(t.order(*v, ftb), t.order_by_walk(*v, ftb), "{v:?}, front to back {ftb}");
+            }
+        }
+        // Every brick's node, found by id, has the brick's corners as bounds.
+        let mut seen = vec![false; t.bricks().len()];
+        for id in 0..t.node_count() {
+            if let Node::Leaf(b) = t.node(id) {
+                let br = &t.bricks()[b as usize];
+                assert_eq!(t.node_bounds(id), (br.left_edge, br.right_edge), "node {id}");
+                assert_eq!(t.bricks_under(id), vec![b]);
+                seen[b as usize] = true;
+            }
+        }
+        assert!(seen.iter().all(|&s| s), "every brick is a leaf node");
+        assert_eq!(t.bricks_under(t.root()), (0..t.bricks().len() as u32).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn octant_orders_match_the_walk() {
+        check_orders(&synthetic::generate("turbulence:16", &Selection::all()).unwrap(), true);
+        check_orders(&synthetic::generate("deep:8", &Selection { fields: None, max_level: Some(12) }).unwrap(), true);
+        check_orders(&synthetic::generate("constant:4", &Selection::all()).unwrap(), true);
+        let h = holes([-2.0, 0.0, 10.0], [3.0, 1.0, 13.5]);
+        let t = KdTree::build(&h);
+        assert!((0..t.node_count()).any(|id| t.node(id) == Node::Empty), "level 0 leaves holes");
+        check_orders(&h, true);
+        // Lattice planes too close for distinct positions: every order walks.
+        check_orders(&holes([1e15, 0.0, 0.0], [1e15 + 1.0, 1.0, 1.0]), false);
     }
 }
