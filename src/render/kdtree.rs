@@ -207,7 +207,7 @@ impl KdTree {
     pub fn build(h: &Hierarchy) -> KdTree {
         let finest = h.levels.len() - 1;
         let total: usize = h.levels.iter().map(|l| l.boxes.len()).sum();
-        // Level by level, so every candidate list (a filtered copy of this
+        // Level by level, so every candidate list (a filtered part of this
         // one) is sorted by level and its finest boxes are its last ones.
         let mut cands = Vec::with_capacity(4 * total);
         for (l, level) in h.levels.iter().enumerate() {
@@ -231,7 +231,7 @@ impl KdTree {
             max_depth: 0,
             cands,
         };
-        let root = b.grow(domain, 0);
+        let root = b.grow(domain, 0, None);
         let corners = (b.position(domain.lo), b.position(domain.hi()));
         // The octant orders need every split inside a region to lie strictly
         // inside its extent in positions too: adjacent lattice planes must
@@ -242,6 +242,11 @@ impl KdTree {
             let (l, r) = (h.domain_left[a], h.domain_right[a]);
             (r - l) / domain.dims[a] as f64 > (l.abs() + r.abs()) * f64::EPSILON * 256.0
         });
+        // Growth leaves up to half of each array unused; the tree lives long.
+        b.splits.shrink_to_fit();
+        b.right_ids.shrink_to_fit();
+        b.left_bricks.shrink_to_fit();
+        b.bricks.shrink_to_fit();
         let mut t = KdTree {
             splits: b.splits,
             right_ids: b.right_ids,
@@ -281,20 +286,34 @@ impl Builder<'_> {
         id
     }
 
-    /// Grows the subtree of `region`, whose candidates (the boxes meeting
-    /// it, sorted by level) are `cands[start..]`.
-    fn grow(&mut self, region: IndexBox, start: usize) -> Child {
+    /// Grows the subtree of `region`. The boxes meeting it are `fixed`,
+    /// the finest box known to contain it (and so every region inside it),
+    /// and, of finer levels, `cands[start..]` (sorted by level): boxes of
+    /// `fixed`'s level or coarser can never be the finest anywhere inside,
+    /// so they are not carried.
+    fn grow(&mut self, region: IndexBox, start: usize, fixed: Option<(u32, u32)>) -> Child {
+        let carried = &self.cands[start..];
+        // The finest carried box that contains the region is the only box
+        // of its level meeting it (boxes of a level do not overlap): the
+        // boxes after it are finer, the ones before it can go.
+        let (fixed, start) = match carried.iter().rposition(|c| c.contains(&region)) {
+            Some(i) => (Some((carried[i].level, carried[i].index)), start + i + 1),
+            None => (fixed, start),
+        };
         let cands = &self.cands[start..];
         let Some(top) = cands.last().map(|c| c.level) else {
-            self.id();
-            return Child::Empty;
+            // Nothing finer than `fixed` meets the region: a leaf of it.
+            return match fixed {
+                Some((level, index)) => self.cover(region, level as usize, index as usize),
+                None => {
+                    self.id();
+                    Child::Empty
+                }
+            };
         };
+        // The finest boxes meeting the region, none of which contains it.
         let first = cands.iter().rposition(|c| c.level != top).map_or(0, |i| i + 1);
         let finest = &cands[first..];
-        if let Some(c) = finest.iter().find(|c| c.contains(&region)) {
-            let index = c.index as usize;
-            return self.cover(region, top as usize, index);
-        }
         // A face of a finest-level box strictly inside the region, nearest
         // the region's middle relative to its extent along that axis (the
         // first such face, boxes in order, on ties).
@@ -334,7 +353,7 @@ impl Builder<'_> {
                         self.cands.push(c);
                     }
                 }
-                let left = self.grow(lo_box, end);
+                let left = self.grow(lo_box, end, fixed);
                 self.cands.truncate(end);
                 left
             }
@@ -349,7 +368,7 @@ impl Builder<'_> {
                         self.cands.push(c);
                     }
                 }
-                let right = self.grow(hi_box, end);
+                let right = self.grow(hi_box, end, fixed);
                 self.cands.truncate(end);
                 right
             }
@@ -485,6 +504,15 @@ fn halves(region: IndexBox, axis: usize, at: i64) -> (IndexBox, IndexBox) {
 impl KdTree {
     pub fn bricks(&self) -> &[Brick] {
         &self.bricks
+    }
+
+    /// Bytes the tree holds on the heap (bricks, splits, octant orders).
+    pub fn bytes(&self) -> usize {
+        use std::mem::size_of;
+        self.bricks.capacity() * size_of::<Brick>()
+            + self.splits.capacity() * size_of::<Split>()
+            + (self.right_ids.capacity() + self.left_bricks.capacity()) * size_of::<u32>()
+            + self.octants.as_ref().map_or(0, |t| t.capacity() * size_of::<u32>())
     }
 
     /// Number of nodes (dividing nodes and leaves); ids are `0..node_count()`.
