@@ -138,3 +138,67 @@ fn the_hard_cases_agree_with_the_scalar_reference() {
     }
     check("NaN and subnormal data", &bad, cmap, exact);
 }
+
+/// Axis-aligned emission-only projections take whole bricks in closed form
+/// in the packet kernel (`render/column.rs`); the scalar kernel marches
+/// them. Along every axis and both ways, with the slab ending inside the
+/// volume, with a knot inside the data's range (some bricks marched, some
+/// not), on NaN data and in log scale, the two agree.
+#[test]
+fn axis_aligned_projections_in_closed_form_agree_with_the_march() {
+    let h = synthetic::generate("gauss:32", &Selection::all()).unwrap();
+    let linear = "scale = \"linear\"\nrange = [0.0, 1e4]\nmode = \"emission-only\"\n\
+         points = [{ value = 0.0, emission = [0, 0, 0], absorption = 0.0 }, { value = 1e4, emission = [1e4, 5e3, 1e3], absorption = 0.0 }]";
+    let bent = "scale = \"linear\"\nrange = [0.0, 1e4]\nmode = \"emission-only\"\n\
+         points = [{ value = 0.0, emission = [0, 0, 0], absorption = 0.0 }, { value = 0.05, emission = [1, 1, 1], absorption = 0.0 }, \
+         { value = 1e4, emission = [1e4, 5e3, 1e3], absorption = 0.0 }]";
+    let log = "scale = \"log\"\nrange = [-3.5, 3.5]\nmode = \"emission-only\"\n\
+         points = [{ value = -3.5, emission = [0, 0, 0], absorption = 0.0 }, { value = 3.5, emission = [7, 7, 7], absorption = 0.0 }]";
+    let mut nan = h.clone();
+    for (i, x) in nan.fields[0].levels[1][0].iter_mut().enumerate() {
+        if i % 97 == 0 {
+            *x = f32::NAN;
+        }
+    }
+    let face = |forward: [f64; 3], up: [f64; 3], depth: f64| {
+        let frame = Frame::new(forward, up).unwrap();
+        Camera::new(Lens::Planar(Planar { focus: [0.5; 3], frame, width: [1.2, 1.2, depth] }), [40, 40])
+    };
+    let views = [
+        ([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]),
+        ([0.0, 0.0, 1.0], [0.0, 1.0, 0.0]),
+        ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+        ([-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
+        ([0.0, 1.0, 0.0], [1.0, 0.0, 0.0]),
+        ([0.0, -1.0, 0.0], [0.0, 0.0, 1.0]),
+    ];
+    // At step density 4 the march takes about a hundred samples per ray;
+    // the closed form one per brick (bricks whose extrapolated values at
+    // the domain's faces dip below the range, where the emission bends to
+    // zero, are marched).
+    let it = Integrator { step_density: 4.0, ..Default::default() };
+    for (what, data, t) in
+        [("linear", &h, linear), ("knot inside", &h, bent), ("NaN data", &nan, linear), ("log", &h, log)]
+    {
+        let vol = prepare(data, "density", tf(t)).unwrap();
+        for (forward, up) in views {
+            // A slab through the whole volume, and one ending inside it.
+            for depth in [2.0, 0.37] {
+                let cam = face(forward, up, depth);
+                let [p, s] = kernels(it);
+                let ((a, sa), (b, sb)) =
+                    (render(&vol, &cam, &p, false).unwrap(), render(&vol, &cam, &s, false).unwrap());
+                assert_agree(&format!("{what}, view {forward:?}, slab {depth}"), &a, &b);
+                // The closed form ran: far fewer field evaluations.
+                if what == "linear" && depth == 2.0 {
+                    assert!(
+                        sa.samples * 5 < sb.samples,
+                        "{what} {forward:?}: {} vs {} samples",
+                        sa.samples,
+                        sb.samples
+                    );
+                }
+            }
+        }
+    }
+}

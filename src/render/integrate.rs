@@ -163,6 +163,10 @@ impl Volume {
         let tf = &self.transfer;
         let packets = it.kernel.packets();
         let lattice = Lattice::new(ray, &self.domain_left, &self.domain_right);
+        // Axis-aligned emission-only rays take whole bricks in closed form
+        // where the emission is linear over them (`column.rs`); the scalar
+        // kernel stays the march the packets are tested against.
+        let axis = if it.kernel == Kernel::Packets && tf.emission_only() { super::column::axis_of(ray) } else { None };
         self.tree.traverse(ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
             // No data: empty space (the transfer function is exactly zero
             // over the brick's values), or not this pass's brick.
@@ -171,6 +175,13 @@ impl Volume {
                 return true;
             }
             let brick = &bricks[b as usize];
+            if let Some(rgb) = axis.and_then(|a| {
+                super::column::brick_light(vb, [brick.left_edge[a], brick.right_edge[a]], tf, ray, a, ta, tb)
+            }) {
+                (0..3).for_each(|c| out.rgb[c] += rgb[c]);
+                out.samples += 1;
+                return true;
+            }
             let step = lattice.step(self.cell_size[brick.level] / it.step_density);
             let run = BrickRun::new(vb, ray, ta, tb, lattice.base(ta, step), step);
             // The ray's state in locals for the brick (registers, not memory).

@@ -28,6 +28,8 @@
 //! is O(bricks) copying plus a walk over the subtrees that the viewpoint's
 //! three axis planes cut (see [`KdTree::order`]).
 
+use std::mem::MaybeUninit;
+
 use crate::amr::{Hierarchy, IndexBox};
 use crate::geom::View;
 
@@ -899,11 +901,38 @@ impl KdTree {
         t1: f64,
         f: &mut impl FnMut(u32, f64, f64) -> bool,
     ) {
+        // Explicit stack of (node, t_enter, t_exit). A split pops one entry
+        // and pushes at most two, so it never holds more than depth + 1:
+        // on the call stack (uninitialised, no per-ray allocation) unless
+        // the tree is unusually deep.
+        type Entry = (Child, f64, f64);
+        const INLINE: usize = 64;
+        if self.depth + 2 <= INLINE {
+            let mut stack = [MaybeUninit::<Entry>::uninit(); INLINE];
+            self.walk_ray(&mut stack, origin, dir, t0, t1, f);
+        } else {
+            let mut stack = vec![MaybeUninit::<Entry>::uninit(); self.depth + 2];
+            self.walk_ray(&mut stack, origin, dir, t0, t1, f);
+        }
+    }
+
+    fn walk_ray(
+        &self,
+        stack: &mut [MaybeUninit<(Child, f64, f64)>],
+        origin: [f64; 3],
+        dir: [f64; 3],
+        t0: f64,
+        t1: f64,
+        f: &mut impl FnMut(u32, f64, f64) -> bool,
+    ) {
         let inv = dir.map(|d| 1.0 / d);
-        // Explicit stack: (node, t_enter, t_exit).
-        let mut stack: Vec<(Child, f64, f64)> = Vec::with_capacity(64);
-        stack.push((self.root, t0, t1));
-        while let Some((node, ta, tb)) = stack.pop() {
+        stack[0] = MaybeUninit::new((self.root, t0, t1));
+        let mut top = 1;
+        while top > 0 {
+            top -= 1;
+            // SAFETY: entries below `top` were all written by the pushes
+            // (`stack[top] = …; top += 1`) before they are read.
+            let (node, ta, tb) = unsafe { stack[top].assume_init() };
             if ta > tb {
                 continue;
             }
@@ -923,13 +952,15 @@ impl KdTree {
                     if ts > ta && ts < tb {
                         let (near, far) = if d > 0.0 { (left, right) } else { (right, left) };
                         // Pop order is near first.
-                        stack.push((far, ts, tb));
-                        stack.push((near, ta, ts));
+                        stack[top] = MaybeUninit::new((far, ts, tb));
+                        stack[top + 1] = MaybeUninit::new((near, ta, ts));
+                        top += 2;
                     } else {
                         // The segment stays on one side; a ray lying in the
                         // plane goes to the upper side, as cells are half-open.
                         let m = o + 0.5 * (ta + tb) * d;
-                        stack.push((if m < n.position { left } else { right }, ta, tb));
+                        stack[top] = MaybeUninit::new((if m < n.position { left } else { right }, ta, tb));
+                        top += 1;
                     }
                 }
             }

@@ -5,10 +5,12 @@
 //! [`reconstruct`] computes a brick's seam-free vertex values; [`bricks`]
 //! decides which bricks are built and kept; [`volume`] ties tree, transfer
 //! function and brick data together; [`integrate`] marches one ray through
-//! the bricks (emission–absorption); [`tiles`] is the loop over the pixels of
+//! the bricks (emission–absorption), `column` integrates whole bricks in
+//! closed form for axis-aligned emission-only projections; [`tiles`] is the loop over the pixels of
 //! a camera into a film.
 
 pub mod bricks;
+mod column;
 pub mod error;
 pub mod integrate;
 pub mod kdtree;

@@ -51,6 +51,9 @@ pub struct VertexBox {
     /// Blocks whose segments the integrator refines, if any (see
     /// [`VertexBox::mark_sharp_blocks`]).
     pub sharp_blocks: Option<BlockFlags>,
+    /// Column integrals for axis-aligned projections, built on first use
+    /// (`column.rs`).
+    pub columns: super::column::Columns,
 }
 
 /// Edge of an empty-space block, in cells.
@@ -280,6 +283,7 @@ impl Reconstructor<'_> {
             range,
             empty_blocks: None,
             sharp_blocks: None,
+            columns: Default::default(),
         })
     }
 

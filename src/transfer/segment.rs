@@ -133,6 +133,14 @@ pub(super) fn cumulative_table(table: &[[f32; 4]], h: f64) -> Box<[Cumulative]> 
     out.into_boxed_slice()
 }
 
+/// An emission linear in the scaled value, `ε_c(s) = a_c + b_c·s`
+/// ([`TransferFunction::linear_emission_on`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinearEmission {
+    pub a: [f64; 3],
+    pub b: [f64; 3],
+}
+
 /// What a ray has gathered so far, front to back.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Light {
@@ -228,6 +236,47 @@ impl TransferFunction {
         let x = self.table_x(s);
         let v = if x >= 0.0 && x <= self.last as f64 { self.node_interp(x) } else { [0.0; 4] };
         Sample { x, v }
+    }
+
+    /// The emission as `ε_c(s) = a_c + b_c·s` per channel when it is one
+    /// linear piece of the table over scaled values `lo ..= hi` (both inside
+    /// the range, no knot strictly between them) in emission-only mode;
+    /// `None` otherwise. With it, the light of a stretch of ray is
+    /// `a·L + b·∫s dt` whatever the field does along it: what the
+    /// closed-form projection of a brick needs (`render/column.rs`).
+    pub fn linear_emission_on(&self, lo: f32, hi: f32) -> Option<LinearEmission> {
+        let (xl, xh) = (self.table_x(lo), self.table_x(hi));
+        let last = self.last as f64;
+        // Also false for NaN.
+        if !(self.emission_only && xl >= 0.0 && xh <= last && xl <= xh) {
+            return None;
+        }
+        let j = self.knot_below[self.cell_of(xl)] as usize;
+        let k = self.knot_above[self.cell_of(xl) + 1];
+        (k as f64 >= xh).then(|| self.linear_pieces[j])
+    }
+
+    /// Per knot `j`, the emission's coefficients on the piece from `j` to
+    /// the next knot (emission-only functions; empty otherwise).
+    pub(super) fn linear_pieces(&self) -> Box<[LinearEmission]> {
+        let n = self.last as usize + 1;
+        if !self.emission_only {
+            return Box::new([]);
+        }
+        (0..n)
+            .map(|j| {
+                // ε = e_j + (e_k − e_j)·(x − j)/(k − j), x = (s − lo)·inv_step.
+                let k = (self.knot_above[(j + 1).min(n - 1)] as usize).max(j + 1).min(n - 1);
+                if k == j {
+                    return LinearEmission { a: [0.0; 3], b: [0.0; 3] };
+                }
+                let (ej, ek) = (self.node(j), self.node(k));
+                let per_s = self.inv_step64 / (k - j) as f64;
+                let b: [f64; 3] = std::array::from_fn(|c| (ek[c] - ej[c]) * per_s);
+                let a = std::array::from_fn(|c| ej[c] - b[c] * (self.lo + j as f64 / self.inv_step64));
+                LinearEmission { a, b }
+            })
+            .collect()
     }
 
     /// Whether a sharp feature (`sharpness.rs`) lies between scaled values
@@ -663,6 +712,43 @@ mod tests {
             assert!((got.tau - want.tau).abs() <= 1e-7 * want.tau + 1e-12, "case {case}: {got:?} vs {want:?}");
         }
         assert!(used > 200, "the series took only {used} of 300 segments");
+    }
+
+    #[test]
+    fn linear_emission_is_found_on_one_piece_only() {
+        let spec = |mode| TransferSpec {
+            scale: Scale::Linear,
+            range: [-1.0, 3.0],
+            mode,
+            layers: vec![],
+            colormap: None,
+            points: vec![
+                PointSpec { value: -1.0, emission: [0.0, 1.0, 2.0], absorption: 0.0 },
+                PointSpec { value: 1.0, emission: [4.0, 1.0, 0.0], absorption: 0.0 },
+                PointSpec { value: 3.0, emission: [4.0, 3.0, 0.0], absorption: 0.0 },
+            ],
+            table_size: None,
+        };
+        let tf = TransferFunction::from_spec(&spec(Mode::EmissionOnly)).unwrap();
+        let on = |lo: f32, hi: f32| tf.linear_emission_on(lo, hi);
+        // ε = (2 + 2s, 1, 1 − s) below the knot at s = 1, (4, s, 0) above.
+        let below = on(-0.9, 0.8).unwrap();
+        let above = on(1.2, 3.0).unwrap();
+        for s in [-0.9, 0.0, 0.8] {
+            let want = [2.0 + 2.0 * s, 1.0, 1.0 - s];
+            (0..3).for_each(|c| assert!(close(below.a[c] + below.b[c] * s, want[c], 1e-6), "{below:?} at {s}"));
+        }
+        for s in [1.2, 2.0, 3.0] {
+            let want = [4.0, s, 0.0];
+            (0..3).for_each(|c| assert!(close(above.a[c] + above.b[c] * s, want[c], 1e-6), "{above:?} at {s}"));
+        }
+        // Across the knot, outside the range, NaN, or with absorption: none.
+        assert_eq!(on(0.5, 1.5), None);
+        assert_eq!(on(-1.5, 0.0), None);
+        assert_eq!(on(2.0, 3.5), None);
+        assert_eq!(on(f32::NAN, 0.0), None);
+        let absorbing = TransferFunction::from_spec(&spec(Mode::EmissionAbsorption)).unwrap();
+        assert_eq!(absorbing.linear_emission_on(-0.9, 0.8), None);
     }
 
     #[test]

@@ -1,0 +1,152 @@
+//! Whole bricks in closed form for axis-aligned emission-only projections.
+//!
+//! Along a ray parallel to axis `a`, the trilinear field is linear in `t`
+//! between the vertex planes, so its integral through a whole brick is the
+//! trapezoid sum of the vertex column under the ray. The trilinear
+//! interpolant is bilinear across the other two axes with the vertex values
+//! as coefficients, and summing is linear, so the integral at any point of
+//! the brick's face is the bilinear interpolation of the trapezoid sums of
+//! the vertex columns: one table of `(n_u + 1)(n_v + 1)` sums per brick and
+//! axis, built on first use. When the emission is linear in the scaled
+//! value over the brick's values (emission-only mode, no transfer-function
+//! knot inside the brick's range), the brick's light is `a·L + b·∫s dt`:
+//! exact for the renderer's model with four table reads, however many
+//! cells deep the brick is. This is the integral a projection needs, and it
+//! is what the segment march converges to (it is exact there too, up to
+//! rounding, when its samples fall on the vertex planes).
+//!
+//! The table holds each column's integral over the brick's own extent,
+//! which may end inside its box's first or last cell (the field is linear
+//! inside a cell along the ray, so those pieces come in closed form too).
+//! Bricks the ray enters or leaves inside (a planar camera's slab
+//! ends there), bricks with NaN vertices and bricks whose values straddle a
+//! knot are marched as usual.
+
+use std::sync::OnceLock;
+
+use super::reconstruct::VertexBox;
+use crate::camera::Ray;
+use crate::transfer::TransferFunction;
+
+/// Per axis, the integrals (in dataset lengths) of a brick's vertex columns along
+/// it over the brick, `None` if a vertex is NaN: built on first use.
+#[derive(Debug, Clone, Default)]
+pub struct Columns([OnceLock<Option<Box<[f64]>>>; 3]);
+
+/// The axis a ray runs along, if its direction has exactly one nonzero
+/// component.
+pub fn axis_of(ray: &Ray) -> Option<usize> {
+    match ray.dir.map(|d| d != 0.0) {
+        [true, false, false] => Some(0),
+        [false, true, false] => Some(1),
+        [false, false, true] => Some(2),
+        _ => None,
+    }
+}
+
+/// The two axes across axis `a`, in increasing order.
+fn across(a: usize) -> (usize, usize) {
+    match a {
+        0 => (1, 2),
+        1 => (0, 2),
+        _ => (0, 1),
+    }
+}
+
+impl VertexBox {
+    /// Per vertex column along axis `a`, the integral (in dataset lengths) of the
+    /// field over the brick's extent `[lo, hi]` along it, indexed
+    /// `iu · (n_v + 1) + iv`; `None` if a vertex is NaN.
+    fn column_integrals(&self, a: usize, lo: f64, hi: f64) -> Option<&[f64]> {
+        self.columns.0[a].get_or_init(|| column_integrals(self, a, lo, hi)).as_deref()
+    }
+}
+
+/// The integrals of the vertex columns along axis `a` over the brick's
+/// extent `[lo, hi]` (dataset positions): the trapezoid sums of the whole
+/// columns, less the parts of the first and last cells outside the
+/// extent. A kD brick may end inside its box's first or last cell (a finer
+/// patch's face off this level's lattice); the field is linear along the
+/// axis inside a cell, `∫₀ʰ v₀ + z(v₁ − v₀) dz = h·v₀ + h²/2·(v₁ − v₀)`.
+fn column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64) -> Option<Box<[f64]>> {
+    let vd = vb.cells.dims.map(|d| d as usize + 1);
+    let stride = [vd[1] * vd[2], vd[2], 1];
+    let n = vd[a] - 1;
+    let head = ((lo - vb.left_edge[a]) * vb.inv_cell[a]).clamp(0.0, 1.0);
+    let tail = (n as f64 - (hi - vb.left_edge[a]) * vb.inv_cell[a]).clamp(0.0, 1.0);
+    let cut = |h: f64, end: f64, next: f64| h * end + 0.5 * h * h * (next - end);
+    let (u, v) = across(a);
+    let mut out = Vec::with_capacity(vd[u] * vd[v]);
+    for iu in 0..vd[u] {
+        for iv in 0..vd[v] {
+            let base = iu * stride[u] + iv * stride[v];
+            let at = |k: usize| vb.values[base + k * stride[a]] as f64;
+            let whole = 0.5 * (at(0) + at(n)) + (1..n).map(at).sum::<f64>();
+            // In dataset lengths: a ray along the axis divides by |dir|.
+            out.push((whole - cut(head, at(0), at(1)) - cut(tail, at(n), at(n - 1))) / vb.inv_cell[a]);
+        }
+    }
+    out.iter().all(|s| !s.is_nan()).then(|| out.into_boxed_slice())
+}
+
+/// The light `[r, g, b]` a ray along axis `a` gathers crossing the brick
+/// whose data is `vb` and whose extent along the axis is `[lo, hi]` over
+/// `[ta, tb]`, in closed form, or `None` where the brick must be marched
+/// instead (see the module notes). Emission-only: the transmittance stays
+/// 1, so the light simply adds.
+#[allow(clippy::too_many_arguments)]
+pub fn brick_light(
+    vb: &VertexBox,
+    [lo, hi]: [f64; 2],
+    tf: &TransferFunction,
+    ray: &Ray,
+    a: usize,
+    ta: f64,
+    tb: f64,
+) -> Option<[f64; 3]> {
+    // The brick's faces across the ray, in ray parameter: the traversal's
+    // interval matches them up to rounding unless the ray starts or ends
+    // inside the brick.
+    let per_length = 1.0 / ray.dir[a];
+    let (fa, fb) = ((lo - ray.origin[a]) * per_length, (hi - ray.origin[a]) * per_length);
+    let (enter, exit) = (fa.min(fb), fa.max(fb));
+    let slack = 1e-9 * (exit - enter);
+    if ta > enter + slack || tb < exit - slack {
+        return None;
+    }
+    let emission = tf.linear_emission_on(vb.range[0], vb.range[1])?;
+    let columns = vb.column_integrals(a, lo, hi)?;
+    let (u, v) = across(a);
+    let local = |ax: usize| (ray.origin[ax] - vb.left_edge[ax]) * vb.inv_cell[ax];
+    let (cu, fu) = cell(local(u), vb.cells.dims[u]);
+    let (cv, fv) = cell(local(v), vb.cells.dims[v]);
+    let nv = vb.cells.dims[v] as usize + 1;
+    let c = |i: usize, j: usize| columns[i * nv + j];
+    let cells = (c(cu, cv) * (1.0 - fv) + c(cu, cv + 1) * fv) * (1.0 - fu)
+        + (c(cu + 1, cv) * (1.0 - fv) + c(cu + 1, cv + 1) * fv) * fu;
+    let (length, integral) = (exit - enter, cells * per_length.abs());
+    Some(std::array::from_fn(|k| emission.a[k] * length + emission.b[k] * integral))
+}
+
+/// The cell of a local coordinate (clamped onto `0 ..= dims`) and the
+/// fraction inside it.
+fn cell(x: f64, dims: i64) -> (usize, f64) {
+    // `max` maps NaN to 0; the cast truncates a non-negative x (floor).
+    let x = x.max(0.0).min(dims as f64);
+    let i = (x as i64).min(dims - 1);
+    (i as usize, x - i as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_rays_along_one_axis_have_one() {
+        let ray = |dir| Ray { origin: [0.0; 3], dir, t0: 0.0, t1: 1.0 };
+        assert_eq!(axis_of(&ray([0.0, 0.0, -1.0])), Some(2));
+        assert_eq!(axis_of(&ray([0.0, 2.0, 0.0])), Some(1));
+        assert_eq!(axis_of(&ray([1e-300, 0.0, 1.0])), None);
+        assert_eq!(axis_of(&ray([0.0, 0.0, 0.0])), None);
+    }
+}
