@@ -341,13 +341,28 @@ impl March {
     /// false once the ray is opaque enough to stop.
     #[inline(always)]
     pub fn segment(&mut self, run: &BrickRun, tf: &TransferFunction, i: u64, sf: &Sample, sb: &Sample) -> bool {
-        let (t, len) = (run.t(i), run.length(i));
         let pieces = if run.refines(i) {
             self.taken += 2;
             tf.subdivisions(sf, run.thirds(i), sb)
         } else {
             1.0
         };
+        self.integrate(run, tf, i, sf, sb, pieces)
+    }
+
+    /// Integrates segment `i` in `pieces` (`segment`'s refinement, decided
+    /// by the caller); false once the ray is opaque enough to stop.
+    #[inline(always)]
+    pub fn integrate(
+        &mut self,
+        run: &BrickRun,
+        tf: &TransferFunction,
+        i: u64,
+        sf: &Sample,
+        sb: &Sample,
+        pieces: f64,
+    ) -> bool {
+        let (t, len) = (run.t(i), run.length(i));
         if pieces > 1.0 {
             self.refined(run, tf, t, len, sf, sb, pieces);
         } else if let Some(u) = tf.integrate_between(sf, sb, len, &mut self.light, self.depth_tau) {

@@ -12,9 +12,10 @@
 //! The segments are then composited front to back in f64, in order, one
 //! lane at a time — a lane the packet could not integrate (a knot between
 //! its ends, a thick piece, an end outside the range), the one where the
-//! depth threshold is crossed, or a segment curved enough near a sharp
-//! transfer-function feature that refinement might cut it (`curved8`),
-//! goes through the scalar segment integrator
+//! depth threshold is crossed, or a segment near a sharp transfer-function
+//! feature that refinement cuts (`curved8` flags the lanes worth asking,
+//! `TransferFunction::subdivisions` decides from the thirds the lanes
+//! measured), goes through the scalar segment integrator
 //! right there — so early termination, the depth AOV and empty-block
 //! skipping behave exactly as in the scalar reference (`integrate.rs`).
 //! Positions and table coordinates are computed in f64 like the reference;
@@ -69,17 +70,30 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         let front = back.fronts(&prev);
         let seg = tf.segments8(&front, &back, lengths8(run, i));
         let (sf, sb) = (front.values(), back.values());
-        // Segments curved enough that refinement might cut them go to the
-        // scalar integrator, which decides (`March::segment`).
-        let curved = if sharp { curved8(run, tf, i, &front, &back) } else { 0 };
+        // Segments curved enough that refinement might cut them: the
+        // refinement is decided here from the thirds the lanes measured,
+        // as the scalar kernel decides it (`March::segment`); the ones it
+        // cuts go to the scalar integrator's pieces.
+        let (curved, thirds) = if sharp {
+            m.taken += 2 * lanes as u64;
+            curved8(run, tf, i, &front, &back)
+        } else {
+            (0, [[0.0; 8]; 2])
+        };
         // The ray's state in registers while the lanes are composited.
         let (mut rgb, mut tau, mut trans) = (m.light.rgb, m.light.tau, m.light.trans);
         for k in 0..lanes {
             let dtau = seg.tau[k] as f64;
             let crosses_depth = tau < m.depth_tau && tau + dtau >= m.depth_tau;
-            if (seg.scalar | curved) & (1 << k) != 0 || crosses_depth {
+            let mut pieces = 1.0;
+            if curved & (1 << k) != 0 && run.refines(i + k as u64) {
+                let (a, b) = (tf.sample(sf[k]), tf.sample(sb[k]));
+                pieces = tf.subdivisions(&a, [thirds[0][k], thirds[1][k]], &b);
+            }
+            if seg.scalar & (1 << k) != 0 || crosses_depth || pieces > 1.0 {
                 m.light = Light { rgb, tau, trans };
-                let more = m.segment(run, tf, i + k as u64, &tf.sample(sf[k]), &tf.sample(sb[k]));
+                let (a, b) = (tf.sample(sf[k]), tf.sample(sb[k]));
+                let more = m.integrate(run, tf, i + k as u64, &a, &b, pieces);
                 (rgb, tau, trans) = (m.light.rgb, m.light.tau, m.light.trans);
                 if !more {
                     return false;
@@ -134,17 +148,23 @@ fn lengths8(run: &BrickRun, first: u64) -> __m256 {
 }
 
 /// The lanes (bits) of segments `first .. first + 8` curved enough that
-/// refinement might cut them (`TransferFunction::curved8`), from the field
-/// at a third and two thirds along each.
+/// refinement might cut them (`TransferFunction::curved8`), and the field
+/// at a third and two thirds along each (as `BrickRun::thirds`, so the
+/// refinement decided from them is the scalar kernel's).
 #[target_feature(enable = "avx2,fma")]
-fn curved8(run: &BrickRun, tf: &TransferFunction, first: u64, front: &Lanes, back: &Lanes) -> u32 {
-    // As `BrickRun::thirds`.
+fn curved8(run: &BrickRun, tf: &TransferFunction, first: u64, front: &Lanes, back: &Lanes) -> (u32, [[f32; 8]; 2]) {
     let at = |k: u64, u: f64| {
         let (a, b) = (times4(run, first + k), times4(run, first + k + 1));
         _mm256_add_pd(a, _mm256_mul_pd(_mm256_set1_pd(u), _mm256_sub_pd(b, a)))
     };
     let third = |u: f64| values_at8(run, [at(0, u), at(4, u)]);
-    tf.curved8(front.scaled(), [third(1.0 / 3.0), third(2.0 / 3.0)], back.scaled())
+    let thirds = [third(1.0 / 3.0), third(2.0 / 3.0)];
+    let mut out = [[0f32; 8]; 2];
+    for (o, v) in out.iter_mut().zip(thirds) {
+        // SAFETY: an 8-float array.
+        unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
+    }
+    (tf.curved8(front.scaled(), thirds, back.scaled()), out)
 }
 
 /// The field at samples `first .. first + 8` (indices past `run.n` read

@@ -308,9 +308,12 @@ impl TransferFunction {
         let dev = (x[0] - (2.0 * xf + xb) / 3.0).abs().max((x[1] - (xf + 2.0 * xb) / 3.0).abs());
         let lo = xf.min(xb).min(x[0]).min(x[1]);
         let hi = xf.max(xb).max(x[0]).max(x[1]);
-        let w = self.sharpness.width_on(lo - dev, hi + dev);
-        let rel = 4.0 * dev / w.max((xb - xf).abs());
-        (rel / REFINE_TOLERANCE).sqrt().clamp(1.0, MAX_SUBDIVISIONS)
+        let scale = self.sharpness.width_on(lo - dev, hi + dev).max((xb - xf).abs()) * REFINE_TOLERANCE;
+        // Most segments asked need no cut: decided without a division.
+        if 4.0 * dev <= scale {
+            return 1.0;
+        }
+        (4.0 * dev / scale).sqrt().min(MAX_SUBDIVISIONS)
     }
 
     /// The narrowest feature width in table units times
