@@ -47,6 +47,61 @@ impl TempTarget {
     }
 }
 
+/// Runs `f` holding an exclusive lock tied to `target` (an advisory
+/// `flock` on `.<name>.lock` beside it), so that read-modify-write updates of
+/// one file by several processes (job-array shards, MPI ranks writing their
+/// own frames, threads) happen one after another instead of losing each
+/// other's changes. The lock file is removed when done; a waiter that then
+/// finds it gone or replaced takes the new one, so two holders never overlap.
+/// Cross-host exclusion needs a file system whose `flock` is shared (local
+/// disks, NFS; Lustre mounted with `-o flock`).
+pub fn with_lock<T>(target: &Path, f: impl FnOnce() -> anyhow::Result<T>) -> anyhow::Result<T> {
+    use std::os::unix::fs::MetadataExt;
+    let name =
+        target.file_name().with_context(|| format!("{}: path has no file name", target.display()))?.to_string_lossy();
+    let lock = target.with_file_name(format!(".{name}.lock"));
+    loop {
+        let file = fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&lock)
+            .with_context(|| format!("cannot write {} (the lock of {})", lock.display(), target.display()))?;
+        if let Err(e) = file.lock() {
+            // ENOLCK, ENOSYS, EOPNOTSUPP: a file system without `flock`
+            // (Lustre mounted without `-o flock`). Losing an entry to a
+            // simultaneous writer is better than failing the run: go on
+            // unlocked, and say so once.
+            if matches!(e.raw_os_error(), Some(37 | 38 | 95)) {
+                static WARNED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+                if !WARNED.swap(true, std::sync::atomic::Ordering::Relaxed) {
+                    crate::monitor::warn(&format!(
+                        "cannot lock {} ({e}): {} is updated without a lock, so writers at the same moment \
+                         (shards, MPI ranks) may lose each other's entries",
+                        lock.display(),
+                        target.display()
+                    ));
+                }
+                drop(file);
+                let _ = fs::remove_file(&lock);
+                return f();
+            }
+            return Err(e).with_context(|| format!("cannot lock {} (to update {})", lock.display(), target.display()));
+        }
+        // The holder before us may have removed the file we opened: only the
+        // lock on the file the name still points to counts.
+        let held = file.metadata().ok();
+        let named = fs::metadata(&lock).ok();
+        if let (Some(a), Some(b)) = (held, named) {
+            if a.dev() == b.dev() && a.ino() == b.ino() {
+                let result = f();
+                let _ = fs::remove_file(&lock);
+                return result; // dropping `file` releases the lock
+            }
+        }
+    }
+}
+
 /// Creates directory `dir` and its missing parents; when a component is an
 /// existing file, says which (instead of the system's "File exists").
 pub fn create_dirs(dir: &Path) -> anyhow::Result<()> {
@@ -95,6 +150,33 @@ mod tests {
         tt.commit().unwrap();
         assert_eq!(fs::read(&t).unwrap(), b"whole");
         assert_eq!(fs::read_dir(d.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn locked_updates_from_many_threads_lose_nothing() {
+        // Read-modify-write of one file from 8 threads: without the lock,
+        // updates read the same old content and overwrite each other.
+        let d = tempfile::tempdir().unwrap();
+        let target = d.path().join("count");
+        fs::write(&target, "0").unwrap();
+        std::thread::scope(|s| {
+            for _ in 0..8 {
+                s.spawn(|| {
+                    for _ in 0..50 {
+                        with_lock(&target, || {
+                            let n: u64 = fs::read_to_string(&target)?.parse()?;
+                            std::thread::yield_now();
+                            fs::write(&target, (n + 1).to_string())?;
+                            Ok(())
+                        })
+                        .unwrap();
+                    }
+                });
+            }
+        });
+        assert_eq!(fs::read_to_string(&target).unwrap(), "400");
+        let names: Vec<_> = fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, ["count"], "the lock file is removed");
     }
 
     #[test]

@@ -314,6 +314,33 @@ fn shards_and_frame_ranges_split_the_work() {
     assert_eq!(names, ["A", "B", "G", "R", "right.A", "right.B", "right.G", "right.R"]);
 }
 
+/// One stereo frame of a sequence-normalised shot first renders the whole
+/// shot small (seconds on a long one): the run says so on stderr before it
+/// starts, and the summary gives its time; quiet runs and other
+/// normalisations say nothing of it.
+#[test]
+fn the_normalisation_prepass_is_announced() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = write_scene(d.path(), 6, 16);
+    let s = scene.to_str().unwrap();
+    let o = amrcast(&["render", s, "--frames", "2"]);
+    let e = stderr(&o);
+    assert!(o.status.success(), "{e}");
+    let lines: Vec<&str> = e.lines().collect();
+    assert!(
+        lines[0]
+            .starts_with("output 1 (camera \"eyes\"): normalization = \"sequence\": a pre-pass renders all 6 frames")
+            && lines[0].contains("at 16x16 pixels, both eyes,"),
+        "the first line announces the pre-pass:\n{e}"
+    );
+    assert!(lines[1].starts_with("wrote ") && lines[1].contains("normalisation pre-pass "), "{e}");
+    let o = amrcast(&["render", s, "--frames", "3", "--quiet"]);
+    assert!(o.status.success() && stderr(&o).is_empty(), "{}", stderr(&o));
+    std::fs::write(&scene, std::fs::read_to_string(&scene).unwrap() + "normalization = \"frame\"\n").unwrap();
+    let o = amrcast(&["render", s, "--frames", "4"]);
+    assert!(o.status.success() && !stderr(&o).contains("pre-pass"), "{}", stderr(&o));
+}
+
 #[test]
 fn stereo_eyes_differ_and_follow_the_path() {
     let d = tempfile::tempdir().unwrap();

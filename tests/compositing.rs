@@ -95,6 +95,52 @@ fn sequence_normalisation_holds_a_zoom_steady() {
     assert!(step(&raw) > step(&norm), "normalisation must help");
 }
 
+/// Job-array shards started together, each writing `normalization =
+/// "frame"` entries into the one sidecar as its frames finish: the sidecar
+/// ends with every frame, equal to the frame headers (the shards take turns
+/// under the sidecar's lock instead of overwriting each other's entries),
+/// and no lock or temporary file is left.
+#[test]
+fn simultaneous_shards_fill_one_frame_sidecar() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("zoom.toml");
+    let text = ZOOM
+        .replace("resolution = [40, 40]", "resolution = [8, 8]")
+        .replace("normalization = \"sequence\"", "normalization = \"frame\"");
+    std::fs::write(&scene, text).unwrap();
+    let n = 6;
+    let children: Vec<_> = (0..n)
+        .map(|i| {
+            Command::new(env!("CARGO_BIN_EXE_amrcast"))
+                .args(["render", scene.to_str().unwrap(), "--quiet", "--shard", &format!("{i}/{n}")])
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for c in children {
+        let o = c.wait_with_output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let side: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.path().join("out/z.normalization.json")).unwrap()).unwrap();
+    let frames = side["frames"].as_object().unwrap();
+    let mut keys: Vec<i64> = frames.keys().map(|k| k.parse().unwrap()).collect();
+    keys.sort();
+    assert_eq!(keys, (1..=30).collect::<Vec<_>>(), "every shard's frames are in the sidecar");
+    for f in 1..=30 {
+        let scale = header_double(&d.path().join(format!("out/z.{f:04}.exr")), "amrcast.normalization.scale");
+        assert_eq!(frames[&f.to_string()]["scale"].as_f64().unwrap(), scale, "frame {f}");
+    }
+    let mut names: Vec<String> = std::fs::read_dir(d.path().join("out"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    names.sort();
+    assert_eq!(names, Vec::<String>::new(), "no lock or temporary file left");
+}
+
 #[test]
 fn headers_and_aovs_as_exrheader_and_openexr_see_them() {
     let d = tempfile::tempdir().unwrap();

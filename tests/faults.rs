@@ -616,13 +616,14 @@ impl Drop for Tmpfs {
     }
 }
 
+// Sequence normalisation (the default): a pre-pass and a sidecar, which
+// must not outlive the frame that failed.
 const BIG_FRAME: &str = r#"
 [[output]]
 camera = "main"
 path = "out/big.exr"
 pixel = "float"
 compression = "none"
-normalization = "none"
 "#;
 
 #[test]
@@ -638,7 +639,14 @@ fn full_disk_fails_cleanly_without_leftovers() {
     let e = fails_with(&o, &["out/big.exr", "No space left on device"]);
     println!("render on a full tmpfs: {}", e.trim());
     assert_eq!(no_leftovers(&out), Vec::<String>::new());
-    assert_eq!(files(&out), Vec::<String>::new(), "no partial frame");
+    assert_eq!(files(&out), Vec::<String>::new(), "no partial frame, no sidecar of a frame that is not there");
+    // Frame normalisation: the same.
+    let (_, o) = render_text(
+        d.path(),
+        &text.replace("compression = \"none\"", "compression = \"none\"\nnormalization = \"frame\""),
+    );
+    fails_with(&o, &["out/big.exr", "No space left on device"]);
+    assert_eq!(files(&out), Vec::<String>::new(), "frame mode: no frame, no sidecar");
     // convert onto the full disk.
     let target = out.join("g.vdb");
     let o = amrcast(&["convert", "synthetic:gauss:16", "-o", s(&target), "--quiet", "--compression", "none"]);
@@ -669,8 +677,11 @@ fn read_only_output_directory_fails_cleanly() {
     let d = tempfile::tempdir().unwrap();
     let out = d.path().join("out");
     let _m = Tmpfs::mount(&out, "1m", true);
+    // The frame is named, not the normalisation sidecar (sequence
+    // normalisation by default; the sidecar follows the frame).
     let (_, o) = render_text(d.path(), SCENE);
-    let e = fails_with(&o, &["out/f.", "Read-only file system"]);
+    let e = fails_with(&o, &["cannot write", "out/f.0001.exr", "Read-only file system"]);
+    assert!(!e.contains("normalization.json"), "{e}");
     println!("render into a read-only tmpfs: {}", e.trim());
     assert_eq!(files(&out), Vec::<String>::new());
     let o = amrcast(&["convert", "synthetic:gauss:8", "-o", s(&out.join("g.vdb")), "--quiet"]);
@@ -780,10 +791,11 @@ fn sigint_inside_a_frame_discards_it() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Wait until the sidecar of the normalisation pre-pass is written: the
-    // volume is loaded and the frame itself is being rendered.
+    // Wait until the output directory is made, just before the frame: the
+    // volume is loaded, the normalisation pre-pass done and the frame itself
+    // is being rendered.
     let t0 = Instant::now();
-    while !out.join("f.normalization.json").exists() {
+    while !out.exists() {
         assert!(t0.elapsed() < Duration::from_secs(120), "the pre-pass never finished");
         if let Some(st) = child.try_wait().unwrap() {
             panic!("amrcast ended before the signal: {st}");
@@ -799,6 +811,7 @@ fn sigint_inside_a_frame_discards_it() {
     assert_eq!(o.status.code(), Some(130), "{e}");
     assert!(e.contains("interrupted: 0 of 1 frames completed; the frame in progress was discarded"), "{e}");
     assert_eq!(out_frames(&out), Vec::<String>::new(), "no frame written");
+    assert!(!out.join("f.normalization.json").exists(), "no sidecar for a frame not written");
     assert_eq!(no_leftovers(&out), Vec::<String>::new(), "no temporary files");
     println!("SIGINT inside a 1400x1400 frame: stopped {stop_secs:.2} s after the signal");
     assert!(stop_secs < 30.0, "took {stop_secs:.1} s to stop");
@@ -816,8 +829,9 @@ fn second_sigint_ends_at_once() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    // The output directory appears after the handler is installed (with the
-    // pre-pass sidecar), so the first SIGINT is not the default action.
+    // The output directory appears after the handler is installed (after
+    // the pre-pass, before the frame), so the first SIGINT is not the
+    // default action.
     let t0 = Instant::now();
     while !d.path().join("out").exists() {
         assert!(t0.elapsed() < Duration::from_secs(120), "the run never started");

@@ -203,6 +203,35 @@ impl ViewRenderer for Serial {
     }
 }
 
+/// The pre-pass camera of `c`: about 64 pixels on the long side.
+fn prepass_camera(c: &Camera) -> Camera {
+    let mut c = c.clone();
+    let k = (c.resolution[0].max(c.resolution[1]) as f64 / 64.0).max(1.0);
+    c.resolution = c.resolution.map(|v| ((v as f64 / k).round() as usize).max(1));
+    c
+}
+
+/// The line that announces output `i`'s pre-pass: what it renders and how
+/// to do without it.
+fn prepass_note(scene: &Scene, i: usize, domain: Bounds) -> anyhow::Result<String> {
+    let o = &scene.file.output[i];
+    let frames = scene.output_frames(i)?;
+    let (cam, views) = match scene.shot(&o.camera, frames[0], domain)? {
+        Shot::Mono(c) => (c, 1),
+        Shot::Stereo { eyes, .. } => (eyes[0].clone(), 2),
+    };
+    let [w, h] = prepass_camera(&cam).resolution;
+    let n = frames.len();
+    Ok(format!(
+        "output {} (camera \"{}\"): normalization = \"sequence\": a pre-pass renders all {n} frame{} of the output \
+         at {w}x{h} pixels{} first (normalization = \"frame\" or \"none\" has none)",
+        i + 1,
+        o.camera,
+        if n == 1 { "" } else { "s" },
+        if views == 2 { ", both eyes," } else { "" },
+    ))
+}
+
 /// The normalisation scales of output `i` for all its frames, from a
 /// low-resolution pre-pass (about 64 pixels on the long side); `None` on a
 /// rank that does not write.
@@ -217,19 +246,13 @@ pub(crate) fn prepass_scales(
     let it = scene.integrator();
     let mut levels = Vec::new();
     for frame in scene.output_frames(i)? {
-        let small = |c: &Camera| {
-            let mut c = c.clone();
-            let k = (c.resolution[0].max(c.resolution[1]) as f64 / 64.0).max(1.0);
-            c.resolution = c.resolution.map(|v| ((v as f64 / k).round() as usize).max(1));
-            c
-        };
         let cams = match scene.shot(&o.camera, frame, domain)? {
             Shot::Mono(c) => vec![c],
             Shot::Stereo { eyes, .. } => eyes.to_vec(),
         };
         let mut views = Vec::new();
         for c in &cams {
-            let rendered = r.render(&small(c), &it, &AovRequest::default(), false).with_context(|| {
+            let rendered = r.render(&prepass_camera(c), &it, &AovRequest::default(), false).with_context(|| {
                 format!("{}: output {} (camera \"{}\"), frame {}", scene.path.display(), i + 1, o.camera, frame)
             })?;
             views.extend(rendered.map(|v| v.0));
@@ -311,29 +334,55 @@ fn attributes(
     a
 }
 
-/// Writes the sidecar atomically, merging frames already recorded (so that
-/// `frame`-mode shards add to each other's entries).
-fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()> {
-    if let Ok(text) = std::fs::read_to_string(path) {
-        if let Ok(old) = serde_json::from_str::<Sidecar>(&text) {
-            if old.mode == side.mode
-                && old.metering == side.metering
-                && old.percentile == side.percentile
-                && old.applied == side.applied
-            {
-                for (k, v) in old.frames {
-                    side.frames.entry(k).or_insert(v);
-                }
-            }
-        }
-    }
+/// Adds `side`'s frames to the sidecar at `path` (entries already there for
+/// the same mode, metering, percentile and `applied` are kept, so that
+/// shards and MPI ranks add to each other's), under the sidecar's lock
+/// ([`crate::atomic::with_lock`]: simultaneous writers take turns instead of
+/// overwriting each other's entries) and by temporary file and rename (a
+/// reader never sees half a file). Called only after a frame is in place,
+/// so a run that writes no frame leaves no sidecar.
+pub(crate) fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         crate::atomic::create_dirs(dir)?;
     }
-    let t = TempTarget::new(path)?;
-    std::fs::write(t.path(), serde_json::to_string_pretty(&side)? + "\n")
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    t.commit()
+    crate::atomic::with_lock(path, || {
+        // Sidecar temporaries are only written under the lock: any there now
+        // are a killed writer's.
+        remove_stale_temps(path);
+        if let Ok(text) = std::fs::read_to_string(path) {
+            if let Ok(old) = serde_json::from_str::<Sidecar>(&text) {
+                if old.mode == side.mode
+                    && old.metering == side.metering
+                    && old.percentile == side.percentile
+                    && old.applied == side.applied
+                {
+                    for (k, v) in old.frames {
+                        side.frames.entry(k).or_insert(v);
+                    }
+                }
+            }
+        }
+        let t = TempTarget::new(path)?;
+        std::fs::write(t.path(), serde_json::to_string_pretty(&side)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        t.commit()
+    })
+}
+
+/// The sidecar of an output's sequence normalisation: every frame's scale
+/// from the pre-pass.
+fn sequence_sidecar(o: &OutputSpec, sc: &BTreeMap<i64, (f64, f64)>) -> Sidecar {
+    let mut side = Sidecar::new(
+        NormMode::Sequence,
+        o.normalization_metering,
+        o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE),
+        o.normalization_smoothing.unwrap_or(DEFAULT_SMOOTHING),
+        o.apply_normalization,
+    );
+    for (f, (scale, reference)) in sc {
+        side.frames.insert(f.to_string(), SidecarFrame { scale: *scale, reference: *reference });
+    }
+    side
 }
 
 /// Renders the scene's outputs as `opts` asks.
@@ -421,9 +470,16 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
     let hash = scene_hash(scene);
     // Sequence normalisation: one pre-pass per output that has work.
     let mut scales: BTreeMap<usize, BTreeMap<i64, (f64, f64)>> = BTreeMap::new();
+    let mut prepass_secs = 0.0;
     for job in &todo {
         let o = &scene.file.output[job.output];
         if o.normalization == NormMode::Sequence && !scales.contains_key(&job.output) {
+            if !opts.quiet && r.writes() {
+                // Seconds of low-resolution renders before the first frame
+                // starts: say what they are.
+                eprintln!("{}", prepass_note(scene, job.output, domain)?);
+            }
+            let t = Instant::now();
             let Some(sc) = prepass_scales(scene, job.output, r, domain)? else {
                 scales.insert(job.output, BTreeMap::new());
                 continue;
@@ -431,24 +487,17 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
             if crate::app::interrupt::requested() {
                 return Err(stop(0)); // the pre-pass was cut short: record nothing
             }
-            let mut side = Sidecar::new(
-                NormMode::Sequence,
-                o.normalization_metering,
-                o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE),
-                o.normalization_smoothing.unwrap_or(DEFAULT_SMOOTHING),
-                o.apply_normalization,
-            );
-            for (f, (scale, reference)) in &sc {
-                side.frames.insert(f.to_string(), SidecarFrame { scale: *scale, reference: *reference });
-            }
-            write_sidecar(&scene.sidecar_path(job.output), side)?;
+            // The sidecar is written with the output's first frame (below):
+            // a run that fails before it leaves none.
             scales.insert(job.output, sc);
+            prepass_secs += t.elapsed().as_secs_f64();
         }
     }
     let writes = r.writes();
     let many = todo.len() > 1;
     let bar = Progress::new(!opts.quiet && many, todo.len() as u64, "frames");
     let mut warned = vec![false; scene.file.output.len()];
+    let mut sidecar_written = vec![false; scene.file.output.len()];
     for (done, job) in todo.iter().enumerate() {
         if crate::app::interrupt::requested() {
             bar.finish();
@@ -542,17 +591,28 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
                 }
             }
         }
-        if o.normalization == NormMode::Frame {
-            let mut side = Sidecar::new(NormMode::Frame, o.normalization_metering, q, 0.0, o.apply_normalization);
-            side.frames.insert(job.frame.to_string(), SidecarFrame { scale, reference: stats.reference });
-            write_sidecar(&scene.sidecar_path(job.output), side)?;
+        // The frame is in place: now its sidecar entry (frame mode), or the
+        // pre-pass's entries once per output (sequence mode).
+        match o.normalization {
+            NormMode::Frame => {
+                let mut side = Sidecar::new(NormMode::Frame, o.normalization_metering, q, 0.0, o.apply_normalization);
+                side.frames.insert(job.frame.to_string(), SidecarFrame { scale, reference: stats.reference });
+                write_sidecar(&scene.sidecar_path(job.output), side)?;
+            }
+            NormMode::Sequence if !sidecar_written[job.output] => {
+                if let Some(sc) = scales.get(&job.output).filter(|sc| !sc.is_empty()) {
+                    write_sidecar(&scene.sidecar_path(job.output), sequence_sidecar(o, sc))?;
+                }
+                sidecar_written[job.output] = true;
+            }
+            _ => {}
         }
         let secs = t1.elapsed().as_secs_f64();
         bar.inc();
         if !opts.quiet && !many {
             eprintln!(
                 "wrote {} (camera \"{}\", frame {}): {:.3} s, {:.1} M samples/s, {:.4} s/Mpixel; load {:.2} s; \
-                 write {:.3} s",
+                 {}write {:.3} s",
                 job.paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
                 o.camera,
                 job.frame,
@@ -560,6 +620,11 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
                 samples as f64 / render_secs / 1e6,
                 render_secs / (pixels as f64 / 1e6),
                 load_secs,
+                if prepass_secs > 0.0 {
+                    format!("normalisation pre-pass {prepass_secs:.2} s; ")
+                } else {
+                    String::new()
+                },
                 secs - render_secs
             );
         }
