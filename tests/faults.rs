@@ -681,7 +681,7 @@ fn read_only_output_directory_fails_cleanly() {
     // normalisation by default; the sidecar follows the frame).
     let (_, o) = render_text(d.path(), SCENE);
     let e = fails_with(&o, &["cannot write", "out/f.0001.exr", "Read-only file system"]);
-    assert!(!e.contains("normalization.json"), "{e}");
+    assert!(!e.contains("normalization.json") && e.matches("cannot write").count() == 1, "{e}");
     println!("render into a read-only tmpfs: {}", e.trim());
     assert_eq!(files(&out), Vec::<String>::new());
     let o = amrcast(&["convert", "synthetic:gauss:8", "-o", s(&out.join("g.vdb")), "--quiet"]);

@@ -251,7 +251,8 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
     // display window = data window = (0,0)..(w-1,h-1); pixel aspect 1
     let exr_image = ::exr::image::Image::from_layer(layer);
 
-    let target = TempTarget::new(path)?;
+    // The callers say "cannot write PATH"; the reason alone from here.
+    let target = TempTarget::new(path).map_err(|e| anyhow::anyhow!("{}", e.root_cause()))?;
     exr_image.write().to_file(target.path()).map_err(|e| anyhow::anyhow!("EXR encoder: {e}"))?;
     target.commit()
 }
