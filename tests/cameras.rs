@@ -334,6 +334,16 @@ fn the_normalisation_prepass_is_announced() {
         "the first line announces the pre-pass:\n{e}"
     );
     assert!(lines[1].starts_with("wrote ") && lines[1].contains("normalisation pre-pass "), "{e}");
+    // A one-frame output's pre-pass is its one frame; several frames: the
+    // summary gives the pre-pass's share.
+    let o = amrcast(&["render", s, "--frames", "1-2", "--force"]);
+    assert!(
+        stderr(&o).contains("pre-pass renders all 6 frames")
+            && stderr(&o).contains("s, normalisation pre-pass ")
+            && stderr(&o).contains(" s of it (0 already complete, skipped)"),
+        "{}",
+        stderr(&o)
+    );
     let o = amrcast(&["render", s, "--frames", "3", "--quiet"]);
     assert!(o.status.success() && stderr(&o).is_empty(), "{}", stderr(&o));
     std::fs::write(&scene, std::fs::read_to_string(&scene).unwrap() + "normalization = \"frame\"\n").unwrap();

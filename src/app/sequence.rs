@@ -223,11 +223,11 @@ fn prepass_note(scene: &Scene, i: usize, domain: Bounds) -> anyhow::Result<Strin
     let [w, h] = prepass_camera(&cam).resolution;
     let n = frames.len();
     Ok(format!(
-        "output {} (camera \"{}\"): normalization = \"sequence\": a pre-pass renders all {n} frame{} of the output \
-         at {w}x{h} pixels{} first (normalization = \"frame\" or \"none\" has none)",
+        "output {} (camera \"{}\"): normalization = \"sequence\": a pre-pass renders {} at {w}x{h} pixels{} first \
+         (normalization = \"frame\" or \"none\" has none)",
         i + 1,
         o.camera,
-        if n == 1 { "" } else { "s" },
+        if n == 1 { "its one frame".to_string() } else { format!("all {n} frames of the output") },
         if views == 2 { ", both eyes," } else { "" },
     ))
 }
@@ -633,9 +633,14 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
     bar.finish();
     if !opts.quiet && many {
         eprintln!(
-            "rendered {} frames in {:.1} s ({} already complete, skipped)",
+            "rendered {} frames in {:.1} s{} ({} already complete, skipped)",
             summary.rendered.len(),
             t0.elapsed().as_secs_f64(),
+            if prepass_secs > 0.0 {
+                format!(", normalisation pre-pass {prepass_secs:.1} s of it")
+            } else {
+                String::new()
+            },
             summary.skipped.len()
         );
     }
