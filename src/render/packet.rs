@@ -90,16 +90,7 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
                 let (a, b) = (tf.sample(sf[k]), tf.sample(sb[k]));
                 pieces = tf.subdivisions(&a, [thirds[0][k], thirds[1][k]], &b);
             }
-            if pieces > 1.0 {
-                m.light = Light { rgb, tau, trans };
-                let more = refined8(run, tf, m, i + k as u64, sf[k], sb[k], pieces);
-                (rgb, tau, trans) = (m.light.rgb, m.light.tau, m.light.trans);
-                if !more {
-                    return false;
-                }
-                continue;
-            }
-            if seg.scalar & (1 << k) != 0 || crosses_depth {
+            if seg.scalar & (1 << k) != 0 || crosses_depth || pieces > 1.0 {
                 m.light = Light { rgb, tau, trans };
                 let (a, b) = (tf.sample(sf[k]), tf.sample(sb[k]));
                 let more = m.integrate(run, tf, i + k as u64, &a, &b, pieces);
@@ -134,73 +125,6 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
                 m.taken += 1;
             }
         }
-    }
-    true
-}
-
-/// Segment `i` of `run` (scaled values `sf` → `sb`) cut into `pieces` as
-/// `March::refined` cuts it — pieces `len / pieces` long from the front,
-/// the last one the remainder, the cut points at the same ray parameters
-/// — and the pieces integrated eight at a time in the lanes (those the
-/// lanes cannot take, and the one where the depth threshold is crossed,
-/// by the scalar integrator). False once the ray stops.
-#[target_feature(enable = "avx2,fma")]
-fn refined8(run: &BrickRun, tf: &TransferFunction, m: &mut March, i: u64, sf: f32, sb: f32, pieces: f64) -> bool {
-    let (t, len) = (run.t(i), run.length(i));
-    let step = len / pieces;
-    let cuts = pieces.ceil() as u64 - 1; // interior cut points
-    m.taken += cuts;
-    // Piece k (1-based) ends `end(k)` into the segment.
-    let end = |k: u64| if k <= cuts { (k as f64 * step).min(len) } else { len };
-    let mut prev = tf.lanes(_mm256_set1_ps(sf));
-    let mut first = 1u64;
-    while first <= cuts + 1 {
-        let count = (cuts + 2 - first).min(8) as usize;
-        let ends: [f64; 8] = std::array::from_fn(|j| end(first + j as u64));
-        let starts: [f64; 8] =
-            std::array::from_fn(|j| if first + j as u64 == 1 { 0.0 } else { end(first + j as u64 - 1) });
-        let e = &ends;
-        let at = |h: usize| {
-            let o = 4 * h;
-            _mm256_add_pd(_mm256_set1_pd(t), _mm256_setr_pd(e[o], e[o + 1], e[o + 2], e[o + 3]))
-        };
-        let mut values = [0f32; 8];
-        // SAFETY: an 8-float array.
-        unsafe { _mm256_storeu_ps(values.as_mut_ptr(), values_at8(run, [at(0), at(1)])) };
-        // The last piece ends on the segment's back sample, as in `refined`.
-        for (j, v) in values.iter_mut().enumerate() {
-            if first + j as u64 > cuts {
-                *v = sb;
-            }
-        }
-        let v8 = |v: &[f32; 8]| _mm256_setr_ps(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]);
-        let back = tf.lanes(v8(&values));
-        let front = back.fronts(&prev);
-        let lengths: [f32; 8] = std::array::from_fn(|j| if j < count { (ends[j] - starts[j]) as f32 } else { 0.0 });
-        let seg = tf.segments8(&front, &back, v8(&lengths));
-        let fronts = front.values();
-        for j in 0..count {
-            let dtau = seg.tau[j] as f64;
-            let l = &mut m.light;
-            let crosses_depth = l.tau < m.depth_tau && l.tau + dtau >= m.depth_tau;
-            if seg.scalar & (1 << j) != 0 || crosses_depth {
-                let (a, b) = (tf.sample(fronts[j]), tf.sample(values[j]));
-                if let Some(d) = tf.integrate_between(&a, &b, ends[j] - starts[j], l, m.depth_tau) {
-                    m.depth_t.get_or_insert(t + starts[j] + d);
-                }
-            } else {
-                for (c, lane) in l.rgb.iter_mut().zip(&seg.rgb) {
-                    *c += l.trans * lane[j] as f64;
-                }
-                l.tau += dtau;
-                l.trans *= seg.att[j] as f64;
-            }
-            if m.light.tau > m.stop_tau {
-                return false;
-            }
-        }
-        prev = back;
-        first += 8;
     }
     true
 }
