@@ -8,8 +8,10 @@
 //! the brick's face is the bilinear interpolation of the trapezoid sums of
 //! the vertex columns: one table of `(n_u + 1)(n_v + 1)` sums per brick and
 //! axis, built on first use. When the emission is linear in the scaled
-//! value over the brick's values (emission-only mode, no transfer-function
-//! knot inside the brick's range), the brick's light is `a·L + b·∫s dt`:
+//! value over the values the ray meets (emission-only mode, the four
+//! columns' vertices all inside one linear piece of the transfer function,
+//! the piece that holds the brick's values within the range), the brick's
+//! light is `a·L + b·∫s dt`:
 //! exact for the renderer's model with four table reads, however many
 //! cells deep the brick is. This is the integral a projection needs, and it
 //! is what the segment march converges to (it is exact there too, up to
@@ -19,19 +21,30 @@
 //! which may end inside its box's first or last cell (the field is linear
 //! inside a cell along the ray, so those pieces come in closed form too).
 //! Bricks the ray enters or leaves inside (a planar camera's slab
-//! ends there), bricks with NaN vertices and bricks whose values straddle a
-//! knot are marched as usual.
+//! ends there) and bricks whose values within the range straddle a knot
+//! are marched as usual, and so is a ray near a column with a vertex
+//! outside the piece (NaN, or below the range where the emission bends to
+//! zero: the extrapolated vertices on a domain face can dip there).
 
 use std::sync::OnceLock;
 
 use super::reconstruct::VertexBox;
 use crate::camera::Ray;
-use crate::transfer::TransferFunction;
+use crate::transfer::{EmissionPiece, TransferFunction};
 
-/// Per axis, the integrals (in dataset lengths) of a brick's vertex columns along
-/// it over the brick, `None` if a vertex is NaN: built on first use.
+/// Per axis, the integrals (in dataset lengths) of a brick's vertex
+/// columns along it over the brick, built on first use for one piece of
+/// the emission.
 #[derive(Debug, Clone, Default)]
-pub struct Columns([OnceLock<Option<Box<[f64]>>>; 3]);
+pub struct Columns([OnceLock<ColumnTable>; 3]);
+
+#[derive(Debug, Clone)]
+struct ColumnTable {
+    /// The knots of the emission piece the table was built for.
+    knots: [u32; 2],
+    /// NaN for a column with a vertex outside the piece (or NaN).
+    integrals: Box<[f64]>,
+}
 
 /// The axis a ray runs along, if its direction has exactly one nonzero
 /// component.
@@ -54,11 +67,13 @@ fn across(a: usize) -> (usize, usize) {
 }
 
 impl VertexBox {
-    /// Per vertex column along axis `a`, the integral (in dataset lengths) of the
-    /// field over the brick's extent `[lo, hi]` along it, indexed
-    /// `iu · (n_v + 1) + iv`; `None` if a vertex is NaN.
-    fn column_integrals(&self, a: usize, lo: f64, hi: f64) -> Option<&[f64]> {
-        self.columns.0[a].get_or_init(|| column_integrals(self, a, lo, hi)).as_deref()
+    /// Per vertex column along axis `a`, the integral (in dataset lengths)
+    /// of the field over the brick's extent `[lo, hi]` along it, indexed
+    /// `iu · (n_v + 1) + iv`, NaN where a vertex of the column lies outside
+    /// `piece`; `None` if the table was built for another piece.
+    fn column_integrals(&self, a: usize, lo: f64, hi: f64, piece: &EmissionPiece) -> Option<&[f64]> {
+        let t = self.columns.0[a].get_or_init(|| column_integrals(self, a, lo, hi, piece));
+        (t.knots == piece.knots).then_some(&t.integrals[..])
     }
 }
 
@@ -68,7 +83,8 @@ impl VertexBox {
 /// extent. A kD brick may end inside its box's first or last cell (a finer
 /// patch's face off this level's lattice); the field is linear along the
 /// axis inside a cell, `∫₀ʰ v₀ + z(v₁ − v₀) dz = h·v₀ + h²/2·(v₁ − v₀)`.
-fn column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64) -> Option<Box<[f64]>> {
+/// A column with a vertex outside `piece` gets NaN: rays near it march.
+fn column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64, piece: &EmissionPiece) -> ColumnTable {
     let vd = vb.cells.dims.map(|d| d as usize + 1);
     let stride = [vd[1] * vd[2], vd[2], 1];
     let n = vd[a] - 1;
@@ -80,13 +96,18 @@ fn column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64) -> Option<Box<[f
     for iu in 0..vd[u] {
         for iv in 0..vd[v] {
             let base = iu * stride[u] + iv * stride[v];
-            let at = |k: usize| vb.values[base + k * stride[a]] as f64;
+            let at = |k: usize| vb.values[base + k * stride[a]];
+            if !(0..=n).all(|k| piece.holds(at(k))) {
+                out.push(f64::NAN);
+                continue;
+            }
+            let at = |k: usize| at(k) as f64;
             let whole = 0.5 * (at(0) + at(n)) + (1..n).map(at).sum::<f64>();
             // In dataset lengths: a ray along the axis divides by |dir|.
             out.push((whole - cut(head, at(0), at(1)) - cut(tail, at(n), at(n - 1))) / vb.inv_cell[a]);
         }
     }
-    out.iter().all(|s| !s.is_nan()).then(|| out.into_boxed_slice())
+    ColumnTable { knots: piece.knots, integrals: out.into_boxed_slice() }
 }
 
 /// The light `[r, g, b]` a ray along axis `a` gathers crossing the brick
@@ -114,8 +135,8 @@ pub fn brick_light(
     if ta > enter + slack || tb < exit - slack {
         return None;
     }
-    let emission = tf.linear_emission_on(vb.range[0], vb.range[1])?;
-    let columns = vb.column_integrals(a, lo, hi)?;
+    let piece = tf.linear_piece_on(vb.range[0], vb.range[1])?;
+    let columns = vb.column_integrals(a, lo, hi, &piece)?;
     let (u, v) = across(a);
     let local = |ax: usize| (ray.origin[ax] - vb.left_edge[ax]) * vb.inv_cell[ax];
     let (cu, fu) = cell(local(u), vb.cells.dims[u]);
@@ -124,8 +145,11 @@ pub fn brick_light(
     let c = |i: usize, j: usize| columns[i * nv + j];
     let cells = (c(cu, cv) * (1.0 - fv) + c(cu, cv + 1) * fv) * (1.0 - fu)
         + (c(cu + 1, cv) * (1.0 - fv) + c(cu + 1, cv + 1) * fv) * fu;
-    let (length, integral) = (exit - enter, cells * per_length.abs());
-    Some(std::array::from_fn(|k| emission.a[k] * length + emission.b[k] * integral))
+    if cells.is_nan() {
+        return None; // a column of the four leaves the piece
+    }
+    let (length, integral, e) = (exit - enter, cells * per_length.abs(), piece.emission);
+    Some(std::array::from_fn(|k| e.a[k] * length + e.b[k] * integral))
 }
 
 /// The cell of a local coordinate (clamped onto `0 ..= dims`) and the

@@ -60,7 +60,7 @@ pub mod spec;
 
 use anyhow::{bail, ensure};
 
-pub use segment::{Light, LinearEmission};
+pub use segment::{EmissionPiece, Light, LinearEmission};
 pub use spec::{ColormapSpec, LayerSpec, Mode, PointSpec, Scale, TransferSpec};
 
 /// A Gaussian layer is zero beyond `sqrt(2 · 18) = 6` widths from its centre, where it
@@ -198,9 +198,9 @@ pub struct TransferFunction {
     cumulative: Box<[segment::Cumulative]>,
     /// Feature widths per cell, for the refinement of curved segments.
     sharpness: sharpness::Sharpness,
-    /// Emission-only: the emission's coefficients per knot piece
-    /// ([`TransferFunction::linear_emission_on`]).
-    linear_pieces: Box<[segment::LinearEmission]>,
+    /// Emission-only: the runs of collinear knot pieces per knot
+    /// ([`TransferFunction::linear_piece_on`]).
+    linear_runs: Box<[segment::EmissionRun]>,
 }
 
 impl std::fmt::Debug for TransferFunction {
@@ -346,7 +346,7 @@ impl TransferFunction {
             knot_below: Box::new([]),
             cumulative: Box::new([]),
             sharpness: Default::default(),
-            linear_pieces: Box::new([]),
+            linear_runs: Box::new([]),
         };
         let mut table = Vec::with_capacity(n + 1);
         for i in 0..n {
@@ -369,7 +369,7 @@ impl TransferFunction {
             .map(|c| c.iter().fold([0.0f32; 4], |m, v| std::array::from_fn(|k| m[k].max(v[k]))))
             .collect();
         tf.table = table.into_boxed_slice();
-        tf.linear_pieces = tf.linear_pieces();
+        tf.linear_runs = tf.linear_runs();
         Ok(tf)
     }
 

@@ -133,12 +133,39 @@ pub(super) fn cumulative_table(table: &[[f32; 4]], h: f64) -> Box<[Cumulative]> 
     out.into_boxed_slice()
 }
 
-/// An emission linear in the scaled value, `ε_c(s) = a_c + b_c·s`
-/// ([`TransferFunction::linear_emission_on`]).
+/// An emission linear in the scaled value, `ε_c(s) = a_c + b_c·s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinearEmission {
     pub a: [f64; 3],
     pub b: [f64; 3],
+}
+
+/// A run of collinear knot pieces of an emission-only table.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct EmissionRun {
+    knots: [u32; 2],
+    emission: LinearEmission,
+}
+
+/// One linear piece of an emission-only transfer function, between two
+/// knots ([`TransferFunction::linear_piece_on`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EmissionPiece {
+    pub emission: LinearEmission,
+    /// The knots (table nodes) that bound it.
+    pub knots: [u32; 2],
+    lo: f64,
+    inv_step: f64,
+}
+
+impl EmissionPiece {
+    /// Whether scaled value `s` lies in the piece (false for NaN), by the
+    /// table coordinate the segment integrator uses.
+    #[inline]
+    pub fn holds(&self, s: f32) -> bool {
+        let x = (s as f64 - self.lo) * self.inv_step;
+        x >= self.knots[0] as f64 && x <= self.knots[1] as f64
+    }
 }
 
 /// What a ray has gathered so far, front to back.
@@ -238,45 +265,78 @@ impl TransferFunction {
         Sample { x, v }
     }
 
-    /// The emission as `ε_c(s) = a_c + b_c·s` per channel when it is one
-    /// linear piece of the table over scaled values `lo ..= hi` (both inside
-    /// the range, no knot strictly between them) in emission-only mode;
-    /// `None` otherwise. With it, the light of a stretch of ray is
-    /// `a·L + b·∫s dt` whatever the field does along it: what the
-    /// closed-form projection of a brick needs (`render/column.rs`).
-    pub fn linear_emission_on(&self, lo: f32, hi: f32) -> Option<LinearEmission> {
-        let (xl, xh) = (self.table_x(lo), self.table_x(hi));
+    /// The linear piece of the emission that holds scaled values `lo ..=
+    /// hi`, clipped to the range (emission-only mode): `ε_c(s) = a_c +
+    /// b_c·s` between two knots. `None` when a knot lies strictly inside the
+    /// clipped values, none of them is in the range, or in
+    /// emission-absorption mode. Values of a ray that all lie in the piece
+    /// ([`EmissionPiece::holds`]) give the light `a·L + b·∫s dt` whatever
+    /// the field does along it: what the closed-form projection of a brick
+    /// needs (`render/column.rs`).
+    pub fn linear_piece_on(&self, lo: f32, hi: f32) -> Option<EmissionPiece> {
         let last = self.last as f64;
-        // Also false for NaN.
-        if !(self.emission_only && xl >= 0.0 && xh <= last && xl <= xh) {
+        if lo.is_nan() || hi.is_nan() {
             return None;
         }
-        let j = self.knot_below[self.cell_of(xl)] as usize;
-        let k = self.knot_above[self.cell_of(xl) + 1];
-        (k as f64 >= xh).then(|| self.linear_pieces[j])
+        let (xl, xh) = (self.table_x(lo).max(0.0), self.table_x(hi).min(last));
+        if !(self.emission_only && xl <= xh) {
+            return None;
+        }
+        let run = self.linear_runs[self.knot_below[self.cell_of(xl)] as usize];
+        (run.knots[1] as f64 >= xh).then_some(EmissionPiece {
+            emission: run.emission,
+            knots: run.knots,
+            lo: self.lo,
+            inv_step: self.inv_step64,
+        })
     }
 
-    /// Per knot `j`, the emission's coefficients on the piece from `j` to
-    /// the next knot (emission-only functions; empty otherwise).
-    pub(super) fn linear_pieces(&self) -> Box<[LinearEmission]> {
+    /// Per knot `j`, the longest run of collinear knot pieces it starts or
+    /// lies in, with its emission's coefficients (emission-only functions;
+    /// empty otherwise). Collinear: every knot of the run within the
+    /// table's knot tolerance of the line through the run's ends — a ramp
+    /// from zero has a knot one node after its zero end (`simplify` keeps
+    /// zero runs exactly zero) but is one line.
+    pub(super) fn linear_runs(&self) -> Box<[EmissionRun]> {
         let n = self.last as usize + 1;
         if !self.emission_only {
             return Box::new([]);
         }
-        (0..n)
-            .map(|j| {
-                // ε = e_j + (e_k − e_j)·(x − j)/(k − j), x = (s − lo)·inv_step.
-                let k = (self.knot_above[(j + 1).min(n - 1)] as usize).max(j + 1).min(n - 1);
-                if k == j {
-                    return LinearEmission { a: [0.0; 3], b: [0.0; 3] };
+        let knots: Vec<usize> = (0..n).filter(|&j| self.knot_above[j] as usize == j).collect();
+        let max: [f64; 3] = std::array::from_fn(|c| self.table[..n].iter().fold(0.0f64, |m, v| m.max(v[c] as f64)));
+        let tol: [f64; 3] = max.map(|m| m * super::KNOT_TOLERANCE);
+        let line = |r: usize, k: usize| {
+            // ε = e_r + (e_k − e_r)·(x − r)/(k − r), x = (s − lo)·inv_step.
+            let (er, ek) = (self.node(r), self.node(k));
+            let per_s = self.inv_step64 / (k - r) as f64;
+            let b: [f64; 3] = std::array::from_fn(|c| (ek[c] - er[c]) * per_s);
+            let a = std::array::from_fn(|c| er[c] - b[c] * (self.lo + r as f64 / self.inv_step64));
+            LinearEmission { a, b }
+        };
+        let on_line = |e: &LinearEmission, m: usize| {
+            let s = self.lo + m as f64 / self.inv_step64;
+            let v = self.node(m);
+            (0..3).all(|c| (e.a[c] + e.b[c] * s - v[c]).abs() <= tol[c])
+        };
+        let mut out = vec![EmissionRun { knots: [0, 0], emission: LinearEmission { a: [0.0; 3], b: [0.0; 3] } }; n];
+        let mut i = 0; // index into knots of the run's start
+        while i + 1 < knots.len() {
+            let r = knots[i];
+            let mut end = i + 1;
+            while end + 1 < knots.len() {
+                let e = line(r, knots[end + 1]);
+                if !knots[i + 1..=end].iter().all(|&m| on_line(&e, m)) {
+                    break;
                 }
-                let (ej, ek) = (self.node(j), self.node(k));
-                let per_s = self.inv_step64 / (k - j) as f64;
-                let b: [f64; 3] = std::array::from_fn(|c| (ek[c] - ej[c]) * per_s);
-                let a = std::array::from_fn(|c| ej[c] - b[c] * (self.lo + j as f64 / self.inv_step64));
-                LinearEmission { a, b }
-            })
-            .collect()
+                end += 1;
+            }
+            let run = EmissionRun { knots: [r as u32, knots[end] as u32], emission: line(r, knots[end]) };
+            for &m in &knots[i..end] {
+                out[m] = run;
+            }
+            i = end;
+        }
+        out.into_boxed_slice()
     }
 
     /// Whether a sharp feature (`sharpness.rs`) lies between scaled values
@@ -733,25 +793,29 @@ mod tests {
             table_size: None,
         };
         let tf = TransferFunction::from_spec(&spec(Mode::EmissionOnly)).unwrap();
-        let on = |lo: f32, hi: f32| tf.linear_emission_on(lo, hi);
+        let on = |lo: f32, hi: f32| tf.linear_piece_on(lo, hi);
         // ε = (2 + 2s, 1, 1 − s) below the knot at s = 1, (4, s, 0) above.
         let below = on(-0.9, 0.8).unwrap();
         let above = on(1.2, 3.0).unwrap();
         for s in [-0.9, 0.0, 0.8] {
-            let want = [2.0 + 2.0 * s, 1.0, 1.0 - s];
-            (0..3).for_each(|c| assert!(close(below.a[c] + below.b[c] * s, want[c], 1e-6), "{below:?} at {s}"));
+            let (e, want) = (below.emission, [2.0 + 2.0 * s, 1.0, 1.0 - s]);
+            (0..3).for_each(|c| assert!(close(e.a[c] + e.b[c] * s, want[c], 1e-6), "{e:?} at {s}"));
         }
         for s in [1.2, 2.0, 3.0] {
-            let want = [4.0, s, 0.0];
-            (0..3).for_each(|c| assert!(close(above.a[c] + above.b[c] * s, want[c], 1e-6), "{above:?} at {s}"));
+            let (e, want) = (above.emission, [4.0, s, 0.0]);
+            (0..3).for_each(|c| assert!(close(e.a[c] + e.b[c] * s, want[c], 1e-6), "{e:?} at {s}"));
         }
-        // Across the knot, outside the range, NaN, or with absorption: none.
+        // Values are clipped to the range; the piece holds only its own.
+        assert_eq!(on(-1.5, 0.0), Some(below));
+        assert_eq!(on(2.0, 3.5), Some(above));
+        assert!(below.holds(-1.0) && below.holds(0.99) && !below.holds(-1.01) && !below.holds(1.01));
+        assert!(!below.holds(f32::NAN));
+        // Across the knot, wholly outside the range, NaN, or with absorption: none.
         assert_eq!(on(0.5, 1.5), None);
-        assert_eq!(on(-1.5, 0.0), None);
-        assert_eq!(on(2.0, 3.5), None);
+        assert_eq!(on(-3.0, -2.0), None);
         assert_eq!(on(f32::NAN, 0.0), None);
         let absorbing = TransferFunction::from_spec(&spec(Mode::EmissionAbsorption)).unwrap();
-        assert_eq!(absorbing.linear_emission_on(-0.9, 0.8), None);
+        assert_eq!(absorbing.linear_piece_on(-0.9, 0.8), None);
     }
 
     #[test]
