@@ -92,7 +92,7 @@ impl BrickSource {
         let to_scaled = |v: f64| tf.to_scaled(v);
         let bricks = tree.bricks();
         let run = |cells: &dyn CellSource| -> Result<Vec<BuiltBrick>> {
-            let r = Reconstructor { geometry: &self.geometry, cells, to_scaled: &to_scaled };
+            let r = Reconstructor::new(&self.geometry, cells, &to_scaled);
             ids.par_iter()
                 .map(|&id| {
                     let b = &bricks[id as usize];

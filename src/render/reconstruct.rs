@@ -33,6 +33,9 @@
 //! same, and vertices shared by neighbouring bricks agree.
 
 use super::error::{Error, Result};
+use std::sync::OnceLock;
+
+use crate::amr::turbulence::BoxIndex;
 use crate::amr::{CellSource, Hierarchy, IndexBox};
 
 /// Vertex values of one brick (or box): `(dims + 1)` per axis, x slowest.
@@ -237,6 +240,11 @@ pub struct Reconstructor<'a> {
     pub geometry: &'a Hierarchy,
     pub cells: &'a dyn CellSource,
     pub to_scaled: &'a (dyn Fn(f64) -> f64 + Sync),
+    /// Per level, a bucket index of its boxes (built on first use): a
+    /// brick's cells and hanging vertices look up the boxes around them
+    /// instead of scanning every box of the level, which made building all
+    /// bricks quadratic in the number of boxes.
+    pub index: OnceLock<Vec<BoxIndex>>,
 }
 
 /// Vertex values over an inclusive vertex range `lo ..= lo + dims - 1` of
@@ -258,6 +266,20 @@ const UNCOVERED: u8 = 2;
 const OUTSIDE: u8 = 3;
 
 impl Reconstructor<'_> {
+    /// A reconstructor of `geometry`'s boxes from `cells`, values mapped by
+    /// `to_scaled`.
+    pub fn new<'a>(
+        geometry: &'a Hierarchy,
+        cells: &'a dyn CellSource,
+        to_scaled: &'a (dyn Fn(f64) -> f64 + Sync),
+    ) -> Reconstructor<'a> {
+        Reconstructor { geometry, cells, to_scaled, index: OnceLock::new() }
+    }
+
+    fn level_index(&self, l: usize) -> &BoxIndex {
+        &self.index.get_or_init(|| self.geometry.levels.iter().map(|lv| BoxIndex::new(lv.boxes.clone())).collect())[l]
+    }
+
     /// The vertices of `cells` (a part of box `b` of level `l`), ready to
     /// sample.
     pub fn brick(&self, l: usize, b: usize, cells: IndexBox) -> Result<VertexBox> {
@@ -305,8 +327,9 @@ impl Reconstructor<'_> {
         let mut val = vec![f64::NAN; n];
         let mut status = vec![UNCOVERED; n];
         let mut buf = Vec::new();
-        for (i, ob) in boxes.iter().enumerate() {
-            let part = ob.intersect(&grown);
+        // The boxes meeting `grown`, in index order (as a scan would find them).
+        for i in self.level_index(l).query(&grown) {
+            let part = boxes[i].intersect(&grown);
             if part.is_empty() {
                 continue;
             }
@@ -418,8 +441,11 @@ impl Reconstructor<'_> {
         let mut groups: Vec<Group> = Vec::new();
         for &(at, v) in hanging {
             let q = v.map(|c| c as f64 / r as f64);
-            let found = coarse.iter().position(|cb| {
-                let hi = cb.hi();
+            // The first coarse box whose closed region holds q: only boxes
+            // meeting the cells around q can (ascending, as a scan).
+            let around = IndexBox::new(q.map(|c| c.floor() as i64 - 1), [3; 3]);
+            let found = self.level_index(l - 1).query(&around).into_iter().find(|&n| {
+                let (cb, hi) = (coarse[n], coarse[n].hi());
                 (0..3).all(|a| q[a] >= cb.lo[a] as f64 && q[a] <= hi[a] as f64)
             });
             let Some(cb) = found else {
@@ -469,7 +495,7 @@ mod tests {
     fn linear_field_is_reproduced_exactly_everywhere() {
         let h = synthetic::generate("linear:8", &Selection::all()).unwrap();
         let cells = HierarchyCells::new(&h, "density").unwrap();
-        let r = Reconstructor { geometry: &h, cells: &cells, to_scaled: &|v| v };
+        let r = Reconstructor::new(&h, &cells, &|v| v);
         for (l, level) in whole_boxes(&r, &h).iter().enumerate() {
             for vb in level {
                 for &p in &[[0.0; 3], [0.5, 0.25, 0.75], [1.0, 1.0, 1.0], [0.999, 0.001, 0.5]] {
@@ -490,7 +516,7 @@ mod tests {
         for spec in ["gauss4:24", "deep:6", "linear:8"] {
             let h = synthetic::generate(spec, &Selection::all()).unwrap();
             let cells = HierarchyCells::new(&h, "density").unwrap();
-            let r = Reconstructor { geometry: &h, cells: &cells, to_scaled: &|v| v.max(1e-30).log10() };
+            let r = Reconstructor::new(&h, &cells, &|v| v.max(1e-30).log10());
             let whole = whole_boxes(&r, &h);
             let tree = KdTree::build(&h);
             for br in tree.bricks() {

@@ -163,7 +163,7 @@ pub fn prepare_with(h: &Hierarchy, field: &str, tf: TransferFunction, keep_empty
     let cells = HierarchyCells::new(h, field)?;
     let tf = &vol.transfer;
     let to_scaled = |v: f64| tf.to_scaled(v);
-    let r = Reconstructor { geometry: h, cells: &cells, to_scaled: &to_scaled };
+    let r = Reconstructor::new(h, &cells, &to_scaled);
     let built: Vec<BuiltBrick> = vol
         .tree
         .bricks()
