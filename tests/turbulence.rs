@@ -6,8 +6,8 @@
 
 mod common;
 
-use amrcast::amr::turbulence::{self, BoxIndex, Turbulence};
-use amrcast::amr::{synthetic, Hierarchy, IndexBox, Selection};
+use amrcast::amr::turbulence::{self, Turbulence};
+use amrcast::amr::{synthetic, BoxIndex, Hierarchy, IndexBox, Selection};
 use amrcast::camera::{Camera, Frame, Lens, Planar};
 use amrcast::render::{prepare, render, Integrator};
 use amrcast::transfer::{TransferFunction, TransferSpec};

@@ -37,7 +37,6 @@
 //! Values are computed per box in parallel (rayon); each cell's value depends
 //! only on its level and index, never on how boxes are scheduled.
 
-use std::collections::HashMap;
 use std::f64::consts::{LN_2, TAU};
 
 use anyhow::bail;
@@ -45,7 +44,7 @@ use rayon::prelude::*;
 
 use super::cluster::{cluster, ClusterParams, Flags};
 use super::limits;
-use super::{Field, FieldInfo, Hierarchy, IndexBox, Level};
+use super::{BoxIndex, Field, FieldInfo, Hierarchy, IndexBox, Level};
 
 /// Level-0 cells per axis when the name gives none.
 pub const DEFAULT_N: i64 = 32;
@@ -278,52 +277,6 @@ fn dilate(v: &mut [bool], dims: [i64; 3], w: i64) {
             let base = o - c * strides[a];
             *out = (lo..=hi).any(|cc| src[base + cc * strides[a]]);
         }
-    }
-}
-
-/// A bucket index of one level's boxes, for neighbour queries.
-pub struct BoxIndex {
-    pub boxes: Vec<IndexBox>,
-    size: i64,
-    buckets: HashMap<[i64; 3], Vec<usize>>,
-}
-
-impl BoxIndex {
-    pub fn new(boxes: Vec<IndexBox>) -> BoxIndex {
-        let size = boxes.iter().flat_map(|b| b.dims).max().unwrap_or(1).max(1);
-        let mut buckets: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
-        for (n, b) in boxes.iter().enumerate() {
-            let hi = b.hi();
-            let (lo, hi) = (b.lo.map(|v| v.div_euclid(size)), [0, 1, 2].map(|a| (hi[a] - 1).div_euclid(size)));
-            for i in lo[0]..=hi[0] {
-                for j in lo[1]..=hi[1] {
-                    for k in lo[2]..=hi[2] {
-                        buckets.entry([i, j, k]).or_default().push(n);
-                    }
-                }
-            }
-        }
-        BoxIndex { boxes, size, buckets }
-    }
-
-    /// Indices of the boxes meeting `q`, ascending.
-    pub fn query(&self, q: &IndexBox) -> Vec<usize> {
-        let s = self.size;
-        let hi = q.hi();
-        let (lo, hi) = (q.lo.map(|v| v.div_euclid(s)), [0, 1, 2].map(|a| (hi[a] - 1).div_euclid(s)));
-        let mut out = Vec::new();
-        for i in lo[0]..=hi[0] {
-            for j in lo[1]..=hi[1] {
-                for k in lo[2]..=hi[2] {
-                    if let Some(v) = self.buckets.get(&[i, j, k]) {
-                        out.extend(v.iter().copied().filter(|&n| !self.boxes[n].intersect(q).is_empty()));
-                    }
-                }
-            }
-        }
-        out.sort_unstable();
-        out.dedup();
-        out
     }
 }
 

@@ -35,8 +35,7 @@
 use super::error::{Error, Result};
 use std::sync::OnceLock;
 
-use crate::amr::turbulence::BoxIndex;
-use crate::amr::{CellSource, Hierarchy, IndexBox};
+use crate::amr::{BoxIndex, CellSource, Hierarchy, IndexBox};
 
 /// Vertex values of one brick (or box): `(dims + 1)` per axis, x slowest.
 #[derive(Debug, Clone)]
