@@ -85,14 +85,16 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         for k in 0..lanes {
             let dtau = seg.tau[k] as f64;
             let crosses_depth = tau < m.depth_tau && tau + dtau >= m.depth_tau;
-            let mut pieces = 1.0;
+            let ends = || (tf.sample(sf[k]), tf.sample(sb[k]));
+            let (mut pieces, mut sampled) = (1.0, None);
             if curved & (1 << k) != 0 && run.refines(i + k as u64) {
-                let (a, b) = (tf.sample(sf[k]), tf.sample(sb[k]));
+                let (a, b) = ends();
                 pieces = tf.subdivisions(&a, [thirds[0][k], thirds[1][k]], &b);
+                sampled = Some((a, b));
             }
             if seg.scalar & (1 << k) != 0 || crosses_depth || pieces > 1.0 {
                 m.light = Light { rgb, tau, trans };
-                let (a, b) = (tf.sample(sf[k]), tf.sample(sb[k]));
+                let (a, b) = sampled.unwrap_or_else(ends);
                 let more = m.integrate(run, tf, i + k as u64, &a, &b, pieces);
                 (rgb, tau, trans) = (m.light.rgb, m.light.tau, m.light.trans);
                 if !more {
