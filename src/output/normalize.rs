@@ -80,15 +80,21 @@ pub struct FrameStats {
     pub reference: f64,
 }
 
-/// The `q`-th percentile (0..100) of sorted values, by linear interpolation.
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
+/// The `q`-th percentile (0..100) of `values` (in `f64::total_cmp`
+/// order), by linear interpolation between the two order statistics around
+/// it, as of the sorted values. Found by selection, O(n): an 8K stereo
+/// frame has 134 M values, which a sort takes seconds over. Reorders
+/// `values`.
+fn percentile(values: &mut [f64], q: f64) -> f64 {
+    if values.is_empty() {
         return 0.0;
     }
-    let x = q / 100.0 * (sorted.len() - 1) as f64;
+    let x = q / 100.0 * (values.len() - 1) as f64;
     let i = x.floor() as usize;
-    let j = (i + 1).min(sorted.len() - 1);
-    sorted[i] + (sorted[j] - sorted[i]) * (x - i as f64)
+    let (_, &mut lo, above) = values.select_nth_unstable_by(i, f64::total_cmp);
+    // The next order statistic is the least of those above the i-th.
+    let hi = above.iter().copied().min_by(f64::total_cmp).unwrap_or(lo);
+    lo + (hi - lo) * (x - i as f64)
 }
 
 /// Statistics of the views of one frame; `reference` by `metering` (at `q`
@@ -102,19 +108,17 @@ pub fn frame_stats(views: &[&Image], q: f64, metering: Metering) -> FrameStats {
     }
     let n = lum.len().max(1) as f64;
     let mean = lum.iter().sum::<f64>() / n;
-    lum.sort_by(f64::total_cmp);
-    alpha.sort_by(f64::total_cmp);
-    let lit: Vec<f64> = lum.iter().copied().filter(|&l| l > 0.0).collect();
+    let mut lit: Vec<f64> = lum.iter().copied().filter(|&l| l > 0.0).collect();
     FrameStats {
-        luminance_max: lum.last().copied().unwrap_or(0.0),
+        luminance_max: lum.iter().copied().max_by(f64::total_cmp).unwrap_or(0.0),
         luminance_mean: mean,
-        luminance_p50: percentile(&lum, 50.0),
-        luminance_p99: percentile(&lum, 99.0),
-        luminance_p999: percentile(&lum, 99.9),
-        alpha_p50: percentile(&alpha, 50.0),
-        alpha_p99: percentile(&alpha, 99.0),
+        luminance_p50: percentile(&mut lum, 50.0),
+        luminance_p99: percentile(&mut lum, 99.0),
+        luminance_p999: percentile(&mut lum, 99.9),
+        alpha_p50: percentile(&mut alpha, 50.0),
+        alpha_p99: percentile(&mut alpha, 99.0),
         reference: match metering {
-            Metering::Highlight => percentile(&lit, q),
+            Metering::Highlight => percentile(&mut lit, q),
             Metering::Average => mean,
         },
     }
@@ -323,6 +327,33 @@ mod tests {
         assert!(s.reference > 0.5);
         assert_eq!(scale_for(0.0), 1.0);
         assert_eq!(scale_for(4.0), 0.25);
+    }
+
+    #[test]
+    fn percentiles_by_selection_are_those_of_the_sorted_values() {
+        let sorted_percentile = |v: &[f64], q: f64| {
+            let mut s = v.to_vec();
+            s.sort_by(f64::total_cmp);
+            let x = q / 100.0 * (s.len() - 1) as f64;
+            let i = x.floor() as usize;
+            let j = (i + 1).min(s.len() - 1);
+            s[i] + (s[j] - s[i]) * (x - i as f64)
+        };
+        // Pseudo-random values with many repeats (a render's dark pixels).
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 33) as f64 / (1u64 << 31) as f64
+        };
+        for n in [1usize, 2, 3, 10, 999, 4096] {
+            let v: Vec<f64> =
+                (0..n).map(|_| if next() < 0.3 { 0.0 } else { (next() * 8.0).floor() / 4.0 + next() }).collect();
+            for q in [0.0, 1.0, 50.0, 99.0, 99.5, 99.9, 100.0] {
+                let mut w = v.clone();
+                assert_eq!(percentile(&mut w, q), sorted_percentile(&v, q), "n = {n}, q = {q}");
+            }
+        }
+        assert_eq!(percentile(&mut [], 50.0), 0.0);
     }
 
     #[test]
