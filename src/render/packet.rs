@@ -9,15 +9,18 @@
 //! equirectangular and ODS rays use the kernel as well as planar ones, and
 //! no lane idles at a brick edge where neighbouring rays would diverge.
 //!
-//! The segments are then composited front to back in f64, in order, one
-//! lane at a time — a lane the packet could not integrate (a knot between
-//! its ends, a thick piece, an end outside the range), the one where the
+//! A packet whose eight segments are all plain, that neither crosses the
+//! depth threshold nor stops the ray, is composited in the lanes
+//! (`composite8`: a running product of the attenuations, then sums). Any
+//! other packet is composited front to back in f64, in order, one lane at
+//! a time — a lane the packet could not integrate (a knot between its
+//! ends, a thick piece, an end outside the range), the one where the
 //! depth threshold is crossed, or a segment near a sharp transfer-function
 //! feature that refinement cuts (`curved8` flags the lanes worth asking,
 //! `TransferFunction::subdivisions` decides from the thirds the lanes
-//! measured), goes through the scalar segment integrator
-//! right there — so early termination, the depth AOV and empty-block
-//! skipping behave exactly as in the scalar reference (`integrate.rs`).
+//! measured), goes through the scalar segment integrator right there — so
+//! early termination, the depth AOV and empty-block skipping behave
+//! exactly as in the scalar reference (`integrate.rs`).
 //! Positions and table coordinates are computed in f64 like the reference;
 //! what differs is the f32 rounding of the common segments' light.
 
@@ -25,7 +28,7 @@
 use std::arch::x86_64::*;
 
 use super::integrate::{march_scalar, BrickRun, March};
-use crate::transfer::packet::{transpose8, Lanes};
+use crate::transfer::packet::{transpose8, Lanes, Segments8};
 use crate::transfer::{Light, TransferFunction};
 
 /// Whether this CPU runs the packet kernel (x86-64 with AVX2 and FMA).
@@ -69,7 +72,6 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         m.taken += lanes as u64;
         let front = back.fronts(&prev);
         let seg = tf.segments8(&front, &back, lengths8(run, i));
-        let (sf, sb) = (front.values(), back.values());
         // Segments curved enough that refinement might cut them: the
         // refinement is decided here from the thirds the lanes measured,
         // as the scalar kernel decides it (`March::segment`); the ones it
@@ -82,6 +84,30 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         };
         // The ray's state in registers while the lanes are composited.
         let (mut rgb, mut tau, mut trans) = (m.light.rgb, m.light.tau, m.light.trans);
+        let live = (1u32 << lanes) - 1;
+        if (seg.scalar | curved) & live == 0 {
+            // Every lane plain: composited together, unless the packet
+            // crosses the depth threshold or stops the ray (then lane by
+            // lane, to find the lane where it happens).
+            let (light, dtau, att) = composite8(&seg);
+            let after = tau + dtau;
+            if !(tau < m.depth_tau && after >= m.depth_tau) && after <= m.stop_tau {
+                for (c, l) in rgb.iter_mut().zip(light) {
+                    *c += trans * l;
+                }
+                (tau, trans) = (after, trans * att);
+                m.light = Light { rgb, tau, trans };
+                i += lanes as u64;
+                prev = back;
+                if lanes < 8 {
+                    break;
+                }
+                skip_empty_blocks(run, tf, &mut i, &mut prev, m);
+                continue;
+            }
+        }
+        let (sf, sb) = (front.values(), back.values());
+        let (scalar, seg) = (seg.scalar, seg.stored());
         for k in 0..lanes {
             let dtau = seg.tau[k] as f64;
             let crosses_depth = tau < m.depth_tau && tau + dtau >= m.depth_tau;
@@ -92,7 +118,7 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
                 pieces = tf.subdivisions(&a, [thirds[0][k], thirds[1][k]], &b);
                 sampled = Some((a, b));
             }
-            if seg.scalar & (1 << k) != 0 || crosses_depth || pieces > 1.0 {
+            if scalar & (1 << k) != 0 || crosses_depth || pieces > 1.0 {
                 m.light = Light { rgb, tau, trans };
                 let (a, b) = sampled.unwrap_or_else(ends);
                 let more = m.integrate(run, tf, i + k as u64, &a, &b, pieces);
@@ -118,17 +144,65 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         if lanes < 8 {
             break;
         }
-        // Empty blocks, as in the reference (checked per packet).
-        if run.vb.empty_blocks.is_some() {
-            let (c, _) = run.locate(i);
-            if let Some(j) = run.skip_empty(c, i) {
-                i = j;
-                prev = tf.lanes(_mm256_set1_ps(run.value(i)));
-                m.taken += 1;
-            }
-        }
+        skip_empty_blocks(run, tf, &mut i, &mut prev, m);
     }
     true
+}
+
+/// Empty blocks, as in the reference (checked per packet): moves the front
+/// sample `i` past them.
+#[inline(always)]
+fn skip_empty_blocks(run: &BrickRun, tf: &TransferFunction, i: &mut u64, prev: &mut Lanes, m: &mut March) {
+    if run.vb.empty_blocks.is_some() {
+        let (c, _) = run.locate(*i);
+        if let Some(j) = run.skip_empty(c, *i) {
+            *i = j;
+            // SAFETY: the packet kernel runs only where AVX2 is available.
+            *prev = unsafe { tf.lanes(_mm256_set1_ps(run.value(j))) };
+            m.taken += 1;
+        }
+    }
+}
+
+/// Eight plain segments composited front to back: their light as seen from
+/// the front of the first (each lane's light attenuated by the lanes before
+/// it), their optical depth and their attenuation. The attenuations' running
+/// product is a scan in f32 (three steps), the sums a horizontal add; the
+/// light then differs from compositing lane by lane in f64 by f32 rounding
+/// (about 1e-7 relative), as the lanes' own light does.
+#[target_feature(enable = "avx2,fma")]
+fn composite8(seg: &Segments8) -> ([f64; 3], f64, f64) {
+    let one = _mm256_set1_ps(1.0);
+    // Lanes shifted up by `k`, ones shifted in: `idx` picks, `fill` blends.
+    let shift = |v: __m256, idx: __m256i, fill: i32| {
+        let moved = _mm256_permutevar8x32_ps(v, idx);
+        _mm256_blendv_ps(
+            moved,
+            one,
+            _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(fill), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7))),
+        )
+    };
+    let by1 = _mm256_setr_epi32(0, 0, 1, 2, 3, 4, 5, 6);
+    let by2 = _mm256_setr_epi32(0, 0, 0, 1, 2, 3, 4, 5);
+    let by4 = _mm256_setr_epi32(0, 0, 0, 0, 0, 1, 2, 3);
+    // Inclusive running product of the attenuations, then shifted by one:
+    // lane k holds the product of lanes 0 .. k − 1.
+    let mut p = seg.att;
+    p = _mm256_mul_ps(p, shift(p, by1, 1));
+    p = _mm256_mul_ps(p, shift(p, by2, 2));
+    p = _mm256_mul_ps(p, shift(p, by4, 4));
+    let before = shift(p, by1, 1);
+    let [r, g, b] = seg.rgb.map(|l| _mm256_mul_ps(before, l));
+    // [Σr, Σg, Σb, Στ] by pairwise horizontal adds.
+    let rg = _mm256_hadd_ps(r, g);
+    let bt = _mm256_hadd_ps(b, seg.tau);
+    let q = _mm256_hadd_ps(rg, bt);
+    let sums = _mm_add_ps(_mm256_castps256_ps128(q), _mm256_extractf128_ps::<1>(q));
+    let mut out = [0f32; 4];
+    // SAFETY: a 4-float array.
+    unsafe { _mm_storeu_ps(out.as_mut_ptr(), sums) };
+    let total = _mm256_permutevar8x32_ps(p, _mm256_set1_epi32(7));
+    ([out[0] as f64, out[1] as f64, out[2] as f64], out[3] as f64, _mm256_cvtss_f32(total) as f64)
 }
 
 /// The ray parameters of samples `first .. first + 4`, as `BrickRun::t`

@@ -22,14 +22,40 @@ use std::arch::x86_64::*;
 use super::segment::REFINE_TOLERANCE;
 use super::TransferFunction;
 
-/// What eight consecutive segments contribute, lane by lane. Lanes in
-/// `scalar` or transparent hold `0, 0, 1`.
+/// What eight consecutive segments contribute, lane by lane, in registers.
+/// Lanes in `scalar` or transparent hold `0, 0, 1`.
+#[derive(Clone, Copy)]
 pub struct Segments8 {
+    pub rgb: [__m256; 3],
+    pub tau: __m256,
+    pub att: __m256,
+    /// Bit `k`: lane `k` needs the scalar integrator.
+    pub scalar: u32,
+}
+
+/// [`Segments8`] stored, for compositing lane by lane.
+pub struct SegmentLanes {
     pub rgb: [[f32; 8]; 3],
     pub tau: [f32; 8],
     pub att: [f32; 8],
-    /// Bit `k`: lane `k` needs the scalar integrator.
-    pub scalar: u32,
+}
+
+impl Segments8 {
+    /// The lanes as arrays.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub fn stored(&self) -> SegmentLanes {
+        let mut out = SegmentLanes { rgb: [[0.0; 8]; 3], tau: [0.0; 8], att: [1.0; 8] };
+        // SAFETY: 8-float arrays.
+        unsafe {
+            for (o, v) in out.rgb.iter_mut().zip(&self.rgb) {
+                _mm256_storeu_ps(o.as_mut_ptr(), *v);
+            }
+            _mm256_storeu_ps(out.tau.as_mut_ptr(), self.tau);
+            _mm256_storeu_ps(out.att.as_mut_ptr(), self.att);
+        }
+        out
+    }
 }
 
 /// The transfer function at eight scaled values (one per lane).
@@ -254,16 +280,12 @@ impl TransferFunction {
         let fast = walk & !open & out.thin;
         let scalar = !fast & !transparent & 0xff;
         let keep = lane_mask(fast);
-        let mut res = Segments8 { rgb: [[0.0; 8]; 3], tau: [0.0; 8], att: [1.0; 8], scalar };
-        // SAFETY: 8-float arrays.
-        unsafe {
-            for ch in 0..3 {
-                _mm256_storeu_ps(res.rgb[ch].as_mut_ptr(), _mm256_and_ps(out.light[ch], keep));
-            }
-            _mm256_storeu_ps(res.tau.as_mut_ptr(), _mm256_and_ps(out.tau, keep));
-            _mm256_storeu_ps(res.att.as_mut_ptr(), _mm256_blendv_ps(_mm256_set1_ps(1.0), out.att, keep));
+        Segments8 {
+            rgb: out.light.map(|l| _mm256_and_ps(l, keep)),
+            tau: _mm256_and_ps(out.tau, keep),
+            att: _mm256_blendv_ps(one, out.att, keep),
+            scalar,
         }
-        res
     }
 
     /// `index[j + d]` per lane, for `index` one of the knot indexes.
