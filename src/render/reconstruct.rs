@@ -163,23 +163,55 @@ impl VertexBox {
     }
 
     /// The blocks whose vertex range, over the block grown by `grow` cells
-    /// each way, satisfies `flag`; `None` when none does.
+    /// each way (0, or `BLOCK`: the block and its neighbours), satisfies
+    /// `flag`; `None` when none does.
     fn flag_blocks(&self, grow: i64, flag: impl Fn([f32; 2]) -> bool) -> Option<BlockFlags> {
+        let (n, ranges) = self.block_ranges();
+        let flags: Vec<bool> = if grow == 0 {
+            ranges.iter().map(|&r| flag(r)).collect()
+        } else {
+            // A block grown by BLOCK cells each way holds exactly the
+            // vertices of its neighbours (clipped at the brick's faces, as
+            // the blocks are), so its range is the union of theirs: 27
+            // reads per block instead of a scan of 27 blocks' vertices.
+            assert_eq!(grow, BLOCK, "blocks grow by none or one block");
+            let around = |b: usize, n: usize| b.saturating_sub(1)..(b + 2).min(n);
+            let mut flags = Vec::with_capacity(ranges.len());
+            for bx in 0..n[0] {
+                for by in 0..n[1] {
+                    for bz in 0..n[2] {
+                        let mut r = [f32::INFINITY, f32::NEG_INFINITY];
+                        for x in around(bx, n[0]) {
+                            for y in around(by, n[1]) {
+                                for q in &ranges[(x * n[1] + y) * n[2]..][around(bz, n[2])] {
+                                    r = [r[0].min(q[0]), r[1].max(q[1])];
+                                }
+                            }
+                        }
+                        flags.push(flag(r));
+                    }
+                }
+            }
+            flags
+        };
+        flags.iter().any(|&e| e).then_some(BlockFlags { n, flags })
+    }
+
+    /// Blocks per axis, and each block's vertex range (`range_of` its
+    /// cells), x slowest.
+    fn block_ranges(&self) -> ([usize; 3], Vec<[f32; 2]>) {
         let n = self.cells.dims.map(|d| ((d + BLOCK - 1) / BLOCK) as usize);
-        let mut flags = Vec::with_capacity(n[0] * n[1] * n[2]);
+        let mut ranges = Vec::with_capacity(n[0] * n[1] * n[2]);
         for bx in 0..n[0] as i64 {
             for by in 0..n[1] as i64 {
                 for bz in 0..n[2] as i64 {
-                    let lo = [bx, by, bz].map(|v| v * BLOCK - grow);
-                    let lo = [0, 1, 2].map(|a| lo[a].max(0));
-                    let hi = [bx, by, bz].map(|v| (v + 1) * BLOCK + grow);
-                    let dims = [0, 1, 2].map(|a| hi[a].min(self.cells.dims[a]) - lo[a]);
-                    let cells = IndexBox::new([0, 1, 2].map(|a| self.cells.lo[a] + lo[a]), dims);
-                    flags.push(flag(self.range_of(&cells)));
+                    let lo = [bx, by, bz].map(|v| v * BLOCK);
+                    let dims = [0, 1, 2].map(|a| (lo[a] + BLOCK).min(self.cells.dims[a]) - lo[a]);
+                    ranges.push(self.range_of(&IndexBox::new([0, 1, 2].map(|a| self.cells.lo[a] + lo[a]), dims)));
                 }
             }
         }
-        flags.iter().any(|&e| e).then_some(BlockFlags { n, flags })
+        (n, ranges)
     }
 
     /// The ray parameter where `p0 + t·dp` (local positions) leaves the
@@ -210,10 +242,9 @@ impl VertexBox {
         let hi = [0, 1, 2].map(|a| ((cells.hi()[a] - self.cells.lo[a]) as usize).min(self.cells.dims[a] as usize));
         for i in lo[0]..=hi[0] {
             for j in lo[1]..=hi[1] {
-                for v in &self.values[i * sx + j * sy + lo[2]..=i * sx + j * sy + hi[2]] {
-                    if !v.is_nan() {
-                        r = [r[0].min(*v), r[1].max(*v)];
-                    }
+                // `min` and `max` pass over NaN (they return the other value).
+                for &v in &self.values[i * sx + j * sy + lo[2]..=i * sx + j * sy + hi[2]] {
+                    r = [r[0].min(v), r[1].max(v)];
                 }
             }
         }
@@ -488,6 +519,59 @@ mod tests {
         (0..h.levels.len())
             .map(|l| (0..h.levels[l].boxes.len()).map(|b| r.brick(l, b, h.levels[l].boxes[b]).unwrap()).collect())
             .collect()
+    }
+
+    /// The sharp blocks (each block's range grown by a block each way,
+    /// from the blocks' own ranges) are those of a scan over each grown
+    /// box's vertices, on a brick with partial blocks and NaN vertices.
+    #[test]
+    fn grown_block_ranges_are_those_of_the_grown_boxes() {
+        let dims = [19i64, 8, 27];
+        let count = ((dims[0] + 1) * (dims[1] + 1) * (dims[2] + 1)) as usize;
+        let mut state = 7u64;
+        // A ramp along x plus noise, so grown ranges differ block to block.
+        let per_x = ((dims[1] + 1) * (dims[2] + 1)) as usize;
+        let values: Vec<f32> = (0..count)
+            .map(|k| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                let u = (state >> 40) as f32 / (1u64 << 24) as f32;
+                if u < 0.05 {
+                    f32::NAN
+                } else {
+                    0.02 * (k / per_x) as f32 + 0.1 * u
+                }
+            })
+            .collect();
+        let mut vb = VertexBox {
+            cells: IndexBox::new([3, -2, 5], dims),
+            left_edge: [0.0; 3],
+            inv_cell: [1.0; 3],
+            values,
+            range: [0.0, 1.0],
+            empty_blocks: None,
+            sharp_blocks: None,
+            columns: Default::default(),
+        };
+        for width in [0.35, 0.45] {
+            vb.mark_sharp_blocks(|lo, hi| hi - lo > width);
+            let got = vb.sharp_blocks.as_ref().map(|f| f.flags.clone());
+            let n = dims.map(|d| ((d + BLOCK - 1) / BLOCK) as usize);
+            let mut want = Vec::new();
+            for bx in 0..n[0] as i64 {
+                for by in 0..n[1] as i64 {
+                    for bz in 0..n[2] as i64 {
+                        let lo = [bx, by, bz].map(|v| (v * BLOCK - BLOCK).max(0));
+                        let hi = [bx, by, bz].map(|v| (v + 2) * BLOCK);
+                        let d = [0, 1, 2].map(|a| hi[a].min(dims[a]) - lo[a]);
+                        let [a, b] = vb.range_of(&IndexBox::new([0, 1, 2].map(|k| vb.cells.lo[k] + lo[k]), d));
+                        want.push(a <= b && b - a > width);
+                    }
+                }
+            }
+            let want = want.iter().any(|&f| f).then_some(want);
+            assert!(want.as_ref().is_some_and(|w| w.iter().any(|&f| !f)), "a test with some blocks of each kind");
+            assert_eq!(got, want, "width {width}");
+        }
     }
 
     #[test]
