@@ -55,23 +55,19 @@ pub mod amr;
 #[allow(missing_docs)]
 pub mod app;
 pub mod atomic;
-#[allow(missing_docs)]
 pub mod camera;
 #[allow(missing_docs)]
 pub mod dist;
 pub mod geom;
 pub mod monitor;
-#[allow(missing_docs)]
 pub mod output;
 #[allow(missing_docs)]
 pub mod render;
-#[allow(missing_docs)]
 pub mod scene;
 #[allow(missing_docs)]
 pub mod source;
 #[allow(missing_docs)]
 pub mod transfer;
-#[allow(missing_docs)]
 pub mod usd;
 #[allow(missing_docs)]
 pub mod vdbio;

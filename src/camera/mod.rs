@@ -42,13 +42,21 @@ use crate::geom::{add, cross, dot, norm, normalize, scale, sub, View, V3};
 /// An orthonormal camera frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Frame {
+    /// The view direction (unit length).
     pub forward: V3,
+    /// The image's up direction: the given up made orthogonal to `forward`
+    /// (unit length).
     pub up: V3,
+    /// `forward × up` (unit length): the image's +x.
     pub right: V3,
 }
 
 impl Frame {
     /// From a view direction and an approximate up vector (made orthogonal).
+    /// Neither needs unit length.
+    ///
+    /// # Errors
+    /// Either vector zero or not finite, or `up` parallel to `forward`.
     pub fn new(forward: V3, up: V3) -> anyhow::Result<Frame> {
         ensure!(
             forward.iter().all(|v| v.is_finite()) && norm(forward) > 0.0,
@@ -68,32 +76,56 @@ impl Frame {
 /// A ray `origin + t * dir` over `t ∈ [t0, t1]`, `dir` of unit length.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ray {
+    /// Where `t = 0` is, in dataset units.
     pub origin: V3,
+    /// The direction, unit length, so `t` is a distance in dataset units.
     pub dir: V3,
+    /// Start of the segment (may be negative: a planar ray starts behind
+    /// its image plane).
     pub t0: f64,
+    /// End of the segment; `f64::INFINITY` when only the domain bounds it.
     pub t1: f64,
 }
 
+/// yt's plane-parallel lens: every ray has the view direction
+/// `frame.forward` and starts on the image plane through `focus`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Planar {
+    /// The image plane's centre (dataset units); rays run `width[2] / 2`
+    /// either side of it.
     pub focus: V3,
+    /// View direction, image up and image right.
     pub frame: Frame,
-    /// Image-plane width, height and depth.
+    /// Image-plane width and height and the rays' length (depth), dataset
+    /// units.
     pub width: V3,
 }
 
+/// A pinhole camera after UsdGeomCamera (see the module docs for the
+/// window it spans).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Perspective {
+    /// The pinhole, dataset units.
     pub position: V3,
+    /// View direction (the camera's −Z), up (+Y) and right (+X).
     pub frame: Frame,
+    /// Focal length, in the apertures' unit (only the ratios matter).
     pub focal_length: f64,
+    /// Horizontal and vertical aperture (the film's size), in the focal
+    /// length's unit.
     pub aperture: [f64; 2],
+    /// Horizontal and vertical shift of the film, in the focal length's
+    /// unit (off-axis stereo shears the frusta with it).
     pub aperture_offset: [f64; 2],
+    /// `[near, far]` distances along the view axis (not along the ray),
+    /// dataset units; `far` may be infinite.
     pub clipping_range: [f64; 2],
 }
 
+/// The equidistant dome-master lens (see the module docs).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fisheye {
+    /// The eye point, dataset units.
     pub position: V3,
     /// `forward` is the dome's zenith (the image centre), `up` the top edge.
     pub frame: Frame,
@@ -101,9 +133,13 @@ pub struct Fisheye {
     pub fov: f64,
 }
 
+/// The equirectangular (latitude–longitude) lens: 360° across, 180° up.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Equirect {
+    /// The eye point, dataset units.
     pub position: V3,
+    /// `forward` at the image centre, `up` towards the top edge (the
+    /// north pole).
     pub frame: Frame,
 }
 
@@ -118,6 +154,9 @@ pub struct Ods {
     pub eye_offset: f64,
     /// The axis about which the eyes turn (equirect: up; dome: the zenith).
     pub pole: V3,
+    /// The exponent of the attenuation `|h|^pole_power` (`|h|` is the cosine
+    /// of the latitude): 0 keeps the full baseline everywhere, 1 falls off
+    /// as cos(latitude).
     pub pole_power: f64,
 }
 
@@ -136,18 +175,25 @@ impl Ods {
     }
 }
 
+/// How a camera turns a pixel into a ray: one of the four projections.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Lens {
+    /// Parallel rays (yt's plane-parallel lens).
     Planar(Planar),
+    /// A pinhole (UsdGeomCamera).
     Perspective(Perspective),
+    /// A dome master.
     Fisheye(Fisheye),
+    /// A latitude–longitude panorama.
     Equirect(Equirect),
 }
 
 /// A lens and a resolution: what renders one view.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Camera {
+    /// The projection and where it sits.
     pub lens: Lens,
+    /// `[width, height]` in pixels.
     pub resolution: [usize; 2],
     /// Set on the eyes of an omni-directional stereo pair.
     pub ods: Option<Ods>,

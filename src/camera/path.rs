@@ -54,10 +54,13 @@ use crate::geom::{add, cross, dot, norm, normalize, scale, sub, V3};
 pub struct PathSpec {
     /// The camera (or stereo pair) the path moves.
     pub camera: String,
+    /// Keyframes, in any order (sorted by frame when the path is built).
     #[serde(default)]
     pub keys: Vec<KeySpec>,
+    /// How channels move between keys (default smooth).
     #[serde(default)]
     pub interpolation: Interpolation,
+    /// A circle the position follows instead of position keys.
     pub orbit: Option<OrbitSpec>,
 }
 
@@ -65,9 +68,13 @@ pub struct PathSpec {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct KeySpec {
+    /// The frame at which the key's values hold exactly (may be fractional).
     pub frame: f64,
+    /// Camera position, dataset units.
     pub position: Option<[f64; 3]>,
+    /// The point looked at, dataset units.
     pub focus: Option<[f64; 3]>,
+    /// Up direction (any length; normalised).
     pub up: Option<[f64; 3]>,
     /// Planar image-plane width, height and depth.
     pub width: Option<[f64; 3]>,
@@ -75,10 +82,13 @@ pub struct KeySpec {
     pub fov: Option<f64>,
 }
 
+/// A path's `interpolation` key (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Interpolation {
+    /// `"linear"`: piecewise linear in frame.
     Linear,
+    /// `"smooth"` (default): a C¹ cubic Hermite spline through the keys.
     #[default]
     Smooth,
 }
@@ -89,6 +99,8 @@ pub enum Interpolation {
 pub struct OrbitSpec {
     /// A point on the axis; also the focus throughout.
     pub center: [f64; 3],
+    /// The rotation axis (any length; normalised); also the camera's up
+    /// unless keys set `up`.
     pub axis: [f64; 3],
     /// The camera position at `frames[0]`.
     pub start: [f64; 3],
@@ -107,11 +119,15 @@ fn default_degrees() -> f64 {
 /// no key sets it (then the camera's static value applies).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {
+    /// Camera position, dataset units.
     pub position: Option<V3>,
+    /// The point looked at, dataset units.
     pub focus: Option<V3>,
     /// Unit length.
     pub up: Option<V3>,
+    /// Planar image-plane width, height and depth, dataset units.
     pub width: Option<V3>,
+    /// Field of view, degrees (perspective: horizontal).
     pub fov: Option<f64>,
 }
 

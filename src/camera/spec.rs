@@ -11,13 +11,19 @@ use crate::geom;
 /// A domain box: (left, right) corners.
 pub type Bounds = ([f64; 3], [f64; 3]);
 
+/// A camera table's `lens` key: which [`Lens`] [`Camera::from_spec`]
+/// builds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum LensKind {
+    /// `"planar"` (the default): [`Planar`].
     #[default]
     Planar,
+    /// `"perspective"`: [`Perspective`].
     Perspective,
+    /// `"fisheye"`: [`Fisheye`], a dome master.
     Fisheye,
+    /// `"equirect"`: [`Equirect`].
     Equirect,
 }
 
@@ -39,30 +45,50 @@ impl std::fmt::Display for CameraKind {
     }
 }
 
-/// One `[camera.NAME]` table.
+/// One `[camera.NAME]` table, as written (keys and defaults:
+/// docs/scenes.md, "Cameras"). Positions and lengths are in dataset units.
+/// Which keys apply to which `type` and `lens` is checked by the scene
+/// ([`crate::scene::Scene::load`]) and by [`Camera::from_spec`].
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSpec {
+    /// `type = "Camera"` or `"StereoPair"`.
     #[serde(rename = "type")]
     pub kind: CameraKind,
+    /// Camera: the projection (default planar).
     pub lens: Option<LensKind>,
+    /// Camera: where the camera is; it looks at `focus`. Required by every
+    /// lens but planar, which may give `normal` instead.
     pub position: Option<[f64; 3]>,
+    /// Camera: the point looked at (planar: the image plane's centre);
+    /// default the domain's centre.
     pub focus: Option<[f64; 3]>,
     /// View direction (from the camera into the scene), instead of `position`.
     pub normal: Option<[f64; 3]>,
+    /// Camera: the image's up direction (default +Y), made orthogonal to
+    /// the view; must not be parallel to it.
     pub up: Option<[f64; 3]>,
     /// Planar: image-plane width, height and depth.
     pub width: Option<[f64; 3]>,
+    /// `[width, height]` in pixels (1..=[`MAX_SIDE`] each, at most
+    /// [`MAX_PIXELS`]); required for a Camera; a fisheye's is square.
     pub resolution: Option<[usize; 2]>,
-    /// Perspective (UsdGeomCamera; focal length and apertures in one unit).
+    /// Perspective (UsdGeomCamera; focal length and apertures in one unit):
+    /// focal length, default 50.
     pub focal_length: Option<f64>,
+    /// Perspective: film width, default 20.955 (USD's default).
     pub horizontal_aperture: Option<f64>,
+    /// Perspective: film height, default `horizontal_aperture · height /
+    /// width` (square pixels).
     pub vertical_aperture: Option<f64>,
+    /// Perspective: horizontal film shift, default 0.
     pub horizontal_aperture_offset: Option<f64>,
+    /// Perspective: vertical film shift, default 0.
     pub vertical_aperture_offset: Option<f64>,
     /// Perspective: horizontal field of view in degrees (sets the focal
     /// length). Fisheye: the field of view across the circle (default 180).
     pub fov: Option<f64>,
+    /// Perspective: `[near, far]` along the view axis (default `[0, ∞)`).
     pub clipping_range: Option<[f64; 2]>,
     /// Fisheye: degrees the dome's zenith is tilted towards its front.
     pub tilt: Option<f64>,
@@ -84,8 +110,12 @@ pub struct CameraSpec {
     /// this camera (Camera: `prim`; StereoPair: `left`/`right` or by
     /// stereoRole).
     pub usd: Option<String>,
+    /// USD Camera: the camera prim's path in `usd`, e.g. `"/World/Cam"`.
     pub prim: Option<String>,
+    /// USD StereoPair: the left eye's prim (default: the Camera whose
+    /// stereoRole is "left").
     pub left: Option<String>,
+    /// USD StereoPair: the right eye's prim (default: stereoRole "right").
     pub right: Option<String>,
     /// USD: the length of one dataset unit in metres; converts the stage's
     /// metersPerUnit (default: a stage unit is a dataset unit).
@@ -165,8 +195,15 @@ fn finite3(v: [f64; 3], what: &str) -> anyhow::Result<[f64; 3]> {
 
 impl Camera {
     /// The camera a `[camera.NAME]` table of `type = "Camera"` describes
-    /// (not one from USD); `domain` supplies the defaults (focus at its
-    /// centre, a planar width that spans it).
+    /// (not one from USD); the domain bounds supply the defaults (focus at
+    /// its centre, a planar width that spans it).
+    ///
+    /// # Errors
+    /// A missing or out-of-range `resolution`, a missing `position` (or
+    /// `normal` for planar), non-finite vectors, `up` parallel to the view,
+    /// keys of another lens, a non-square fisheye, `fov`, apertures or
+    /// clipping range out of range. Messages name the key, not the table:
+    /// callers add the table name.
     pub fn from_spec(c: &CameraSpec, (lo, hi): Bounds) -> anyhow::Result<Camera> {
         let Some([w, h]) = c.resolution else { bail!("missing resolution = [width, height]") };
         check_resolution([w, h])?;

@@ -22,11 +22,17 @@ use anyhow::{bail, ensure};
 use super::{Camera, Frame, Lens, Ods};
 use crate::geom::{add, dot, norm, scale, sub, V3};
 
+/// A StereoPair's `mode` key: how the two eyes are made (module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum StereoMode {
+    /// `"toe-in"`: shifted eyes re-aimed at the focus (any lens).
     ToeIn,
+    /// `"off-axis"`: shifted eyes, parallel views, sheared frusta
+    /// (perspective only).
     OffAxis,
+    /// `"ods"`: omni-directional stereo, per-ray eye offsets (fisheye and
+    /// equirect).
     Ods,
 }
 
@@ -34,13 +40,21 @@ pub enum StereoMode {
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
 #[serde(untagged)]
 pub enum Interocular {
+    /// A fraction of the image-plane width at the focus (module docs).
     Relative(f64),
-    Absolute { absolute: f64 },
+    /// A distance in dataset units.
+    Absolute {
+        /// The eye separation, dataset units.
+        absolute: f64,
+    },
 }
 
+/// A StereoPair's settings, defaults applied: what [`eyes`] needs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Stereo {
+    /// How the eyes are made.
     pub mode: StereoMode,
+    /// Eye separation.
     pub interocular: Interocular,
     /// Distance of the zero-parallax plane (default: the focus distance).
     pub zero_parallax: Option<f64>,
@@ -48,7 +62,14 @@ pub struct Stereo {
     pub pole_attenuation: f64,
 }
 
-/// The eye cameras `[left, right]`, and the interocular distance used.
+/// The eye cameras `[left, right]` of `cam` looking at `focus`, and the
+/// interocular distance used (dataset units).
+///
+/// # Errors
+/// A mode the lens cannot take (off-axis needs perspective, ODS fisheye or
+/// equirect), a relative interocular with the focus behind a perspective
+/// camera, a negative or non-finite interocular, zero-parallax distance or
+/// pole attenuation, toe-in eyes with no point in front to aim at.
 pub fn eyes(cam: &Camera, focus: V3, s: &Stereo) -> anyhow::Result<([Camera; 2], f64)> {
     let (pos, fr) = cam.pose();
     let to_focus = sub(focus, pos);

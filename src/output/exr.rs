@@ -106,7 +106,9 @@ pub enum AttrValue {
 /// How to write a file.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ExrOptions {
+    /// Storage of the RGBA channels (AOVs are always 32-bit float).
     pub pixel: PixelType,
+    /// Compression of every channel.
     pub compression: Compression,
     /// Extra header attributes, written in addition to the standard ones.
     pub attributes: Vec<(String, AttrValue)>,

@@ -11,10 +11,14 @@ use anyhow::{bail, ensure};
 /// of the image, plus optional named AOV planes.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Image {
+    /// Columns, pixels.
     pub width: usize,
+    /// Rows, pixels.
     pub height: usize,
     /// `width * height` pixels, `rgba[y * width + x]`, RGB premultiplied by A.
     pub rgba: Vec<[f32; 4]>,
+    /// Extra planes (depth, optical depth, transmittance, …), written after
+    /// RGBA in this order; empty for a plain render.
     pub aovs: Vec<Aov>,
 }
 

@@ -28,16 +28,25 @@ use serde::{Deserialize, Serialize};
 
 use super::Image;
 
+/// An output's `normalization` key: where the scale of a frame comes from
+/// (module docs). Scenes default to `Sequence`; the type's `Default` is
+/// `None`, the no-op.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum NormMode {
+    /// `"none"`: scale 1.
     #[default]
     None,
+    /// `"frame"`: `1 / reference` of each frame on its own.
     Frame,
+    /// `"sequence"`: a low-resolution pre-pass over the output's frames,
+    /// log levels smoothed over time.
     Sequence,
 }
 
 impl NormMode {
+    /// The scene-file spelling (`"none"`, `"frame"`, `"sequence"`), as
+    /// written to the EXR header's `amrcast.normalization.mode`.
     pub fn name(self) -> &'static str {
         match self {
             NormMode::None => "none",
@@ -47,16 +56,23 @@ impl NormMode {
     }
 }
 
+/// Default percentile (of lit pixels' luminance) of highlight metering.
 pub const DEFAULT_PERCENTILE: f64 = 99.5;
 
 /// What the reference level measures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Metering {
+    /// `"highlight"` (default): a high percentile of the lit pixels'
+    /// luminance.
     #[default]
     Highlight,
+    /// `"average"`: the mean luminance of the whole frame, unlit pixels
+    /// included.
     Average,
 }
+
+/// Default σ, in frames, of the sequence mode's temporal Gaussian.
 pub const DEFAULT_SMOOTHING: f64 = 8.0;
 
 /// Rec. 709 luminance of scene-linear RGB.
@@ -65,15 +81,24 @@ pub fn luminance(p: &[f32; 4]) -> f64 {
     0.2126 * p[0] as f64 + 0.7152 * p[1] as f64 + 0.0722 * p[2] as f64
 }
 
-/// Statistics of one frame (over all its views).
+/// Statistics of one frame (over all its views, every pixel unless said),
+/// in the image's scene-linear units; written to the EXR header as
+/// `amrcast.stats.*`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 pub struct FrameStats {
+    /// Largest luminance.
     pub luminance_max: f64,
+    /// Mean luminance.
     pub luminance_mean: f64,
+    /// Median luminance.
     pub luminance_p50: f64,
+    /// 99th percentile of the luminance.
     pub luminance_p99: f64,
+    /// 99.9th percentile of the luminance.
     pub luminance_p999: f64,
+    /// Median alpha (coverage).
     pub alpha_p50: f64,
+    /// 99th percentile of alpha.
     pub alpha_p99: f64,
     /// The reference level: the chosen percentile of the lit pixels'
     /// luminance (highlight metering) or the mean luminance (average).
@@ -164,11 +189,17 @@ pub fn sequence_scales(levels: &[(i64, f64)], sigma: f64) -> Vec<f64> {
 /// The JSON sidecar written beside a sequence (`<shot>.normalization.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Sidecar {
+    /// Always `"amrcast-normalization"`: what the file is.
     pub format: String,
+    /// The layout's version (1).
     pub version: u32,
+    /// The output's normalisation mode.
     pub mode: NormMode,
+    /// What the reference levels measure.
     pub metering: Metering,
+    /// The highlight metering's percentile.
     pub percentile: f64,
+    /// The sequence mode's σ, frames.
     pub smoothing_frames: f64,
     /// Whether the scales were already applied to the pixels.
     pub applied: bool,
@@ -179,19 +210,23 @@ pub struct Sidecar {
     pub frames: BTreeMap<String, SidecarFrame>,
 }
 
+/// One frame's entry in a [`Sidecar`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SidecarFrame {
+    /// The factor RGB is multiplied by.
     pub scale: f64,
+    /// The reference level the scale came from (scene-linear luminance).
     pub reference: f64,
 }
 
-pub const HOW_TO_APPLY: &str =
-    "Pixels are scene-linear and unscaled (unless applied = true). Multiply RGB (not alpha) \
+/// The sidecar's `how_to_apply` text.
+const HOW_TO_APPLY: &str = "Pixels are scene-linear and unscaled (unless applied = true). Multiply RGB (not alpha) \
     by frames[N].scale: Nuke: a Multiply node (channels rgb) with value = scale, or read the EXR header attribute \
     amrcast.normalization.scale in an expression; Blender compositor: a Mix (Multiply) or RGB Curves node, or \
     set the value per frame with a driver.";
 
 impl Sidecar {
+    /// A sidecar with these settings and no frames yet.
     pub fn new(mode: NormMode, metering: Metering, percentile: f64, smoothing: f64, applied: bool) -> Sidecar {
         Sidecar {
             format: "amrcast-normalization".into(),

@@ -102,8 +102,12 @@ pub enum Bits {
 /// OETF), row-major, row 0 = top.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Picture {
+    /// Columns, pixels.
     pub width: usize,
+    /// Rows, pixels.
     pub height: usize,
+    /// `width * height` colours, `rgb[y * width + x]`, 0..1 for displayable
+    /// values (larger ones clip when encoded).
     pub rgb: Vec<[f32; 3]>,
 }
 

@@ -35,27 +35,37 @@ use crate::scene::{Scene, Shot};
 use crate::usd::timing::meters_per_length_unit;
 use crate::vdbio;
 
+/// The stage's `upAxis` metadata. Only a label for DCCs: positions are
+/// written as they are, whichever axis is named.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum UpAxis {
+    /// `upAxis = "Y"` (default, USD's fallback).
     #[default]
     Y,
+    /// `upAxis = "Z"`.
     Z,
 }
 
+/// What [`export_usd`] writes beyond the scene itself.
 #[derive(Debug, Clone, Default)]
 pub struct ExportOptions {
     /// Frames to write (default: every output's frames).
     pub frames: Option<(i64, i64)>,
+    /// The stage's upAxis label.
     pub up_axis: UpAxis,
     /// The stage's metersPerUnit (default 1: one dataset unit shows as one
     /// metre in a DCC).
     pub meters_per_unit: Option<f64>,
 }
 
+/// What [`export_usd`] wrote, for the command's summary.
 #[derive(Debug, Clone)]
 pub struct ExportReport {
+    /// Camera prim paths, e.g. `/World/Cameras/main`, `/World/Cameras/eyes/eyes_L`.
     pub cameras: Vec<String>,
+    /// The `.vdb` grids the volume refers to (one OpenVDBAsset each).
     pub fields: Vec<String>,
+    /// First and last frame (time code) written.
     pub frames: (i64, i64),
     /// Lenses UsdGeomCamera cannot describe (written as `amrcast:lens`, with
     /// a perspective stand-in for DCCs).
@@ -67,10 +77,22 @@ pub struct ExportReport {
 pub struct UsdCameraValues {
     /// Local-to-world, row vectors (USD's layout).
     pub transform: [[f64; 4]; 4],
+    /// `projection = "orthographic"` (a planar camera) rather than
+    /// perspective.
     pub orthographic: bool,
+    /// `focalLength`, in the apertures' unit, times [`camera_values`]'
+    /// `lens_scale` (perspective and stand-ins).
     pub focal_length: f64,
+    /// `horizontalAperture`, `verticalAperture` (orthographic: the image
+    /// plane's size in tenths of a stage unit, USD's convention; otherwise
+    /// times `lens_scale`).
     pub aperture: [f64; 2],
+    /// `horizontalApertureOffset`, `verticalApertureOffset` (times
+    /// `lens_scale` unless orthographic).
     pub aperture_offset: [f64; 2],
+    /// `clippingRange` `[near, far]` along the view axis, as the camera has
+    /// it (`far` may be infinite; the writer narrows it to the domain with
+    /// [`finite_clipping`]).
     pub clipping_range: [f64; 2],
     /// `fisheye` / `equirect` for lenses UsdGeomCamera has no projection for.
     pub amrcast_lens: Option<&'static str>,
@@ -79,6 +101,7 @@ pub struct UsdCameraValues {
     /// ODS eyes: the distance between the eyes (the side is the eye's
     /// stereoRole) and the pole attenuation.
     pub interocular: Option<f64>,
+    /// ODS eyes: the exponent of the baseline's cos(latitude) falloff.
     pub pole_attenuation: Option<f64>,
 }
 

@@ -12,7 +12,7 @@
 //! layers = [{ center = 1.0, width = 0.1, color = [1, 0.6, 0.2], emission = 5, absorption = 1 }]
 //! [camera.main]
 //! type = "Camera"
-//! lens = "planar"          # or "perspective"
+//! lens = "planar"          # or "perspective", "fisheye", "equirect"
 //! position = [0.5, 0.5, 2.0]
 //! focus = [0.5, 0.5, 0.5]
 //! up = [0.0, 1.0, 0.0]
@@ -54,13 +54,20 @@ pub use schema::{AovKind, CompressionKind, OutputSpec, PixelKind, RenderSpec, Sc
 /// What an output renders at one frame.
 #[derive(Debug, Clone)]
 pub enum Shot {
+    /// One view.
     Mono(Camera),
     /// Left and right eyes, with the interocular distance used and the
     /// estimated largest parallax (fraction of the image width) and budget.
     Stereo {
+        /// `[left, right]`.
         eyes: Box<[Camera; 2]>,
+        /// The eye separation used, dataset units.
         interocular: f64,
+        /// Estimated largest on-screen parallax, a fraction of the image
+        /// width ([`crate::camera::stereo::max_parallax`]).
         parallax: f64,
+        /// The pair's `parallax_budget` (default 1/30): `render` warns when
+        /// `parallax` exceeds it.
         budget: f64,
     },
 }
@@ -68,7 +75,10 @@ pub enum Shot {
 /// A parsed scene and where it came from.
 #[derive(Debug, Clone)]
 pub struct Scene {
+    /// The scene file (or USD stage) it was read from; relative paths in it
+    /// resolve against its directory ([`Scene::resolve`]).
     pub path: PathBuf,
+    /// The tables as written, checked.
     pub file: SceneFile,
     /// Compiled `[path.*]`, keyed by the camera they move.
     paths: BTreeMap<String, CameraPath>,
@@ -77,6 +87,12 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// Reads a scene: TOML, JSON (`.json`) or a USD stage
+    /// (`.usda`/`.usdc`/`.usd`, as [`Scene::from_usd_stage`] with the
+    /// stage's default render settings).
+    ///
+    /// # Errors
+    /// An unreadable file, and everything [`Scene::parse`] refuses.
     pub fn load(path: &Path) -> anyhow::Result<Scene> {
         if stage::is_stage(path) {
             return Scene::from_usd_stage(path, None);
@@ -92,6 +108,13 @@ impl Scene {
     }
 
     /// Parses TOML (or JSON when the name ends in `.json`) and checks it.
+    ///
+    /// # Errors
+    /// Syntax, unknown keys and wrong types (with the file, line and
+    /// column), then the semantic checks of docs/scenes.md (a missing
+    /// camera, keys of the wrong kind of camera, a bad frame range or path
+    /// template), pointing at the offending key, and invalid `[path]`
+    /// tables.
     pub fn parse(text: &str, path: &Path) -> anyhow::Result<Scene> {
         let file: SceneFile = if path.extension().is_some_and(|e| e == "json") {
             serde_json::from_str(text).map_err(|e| {
@@ -250,6 +273,8 @@ impl Scene {
         dir.join(rel)
     }
 
+    /// The `[render]` table's step density, early termination and kernel
+    /// as the renderer's settings.
     pub fn integrator(&self) -> Integrator {
         Integrator {
             step_density: self.file.render.step_density,

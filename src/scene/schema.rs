@@ -12,21 +12,30 @@ use crate::output::normalize::{Metering, NormMode};
 use crate::render::integrate::{DEFAULT_MIN_TRANSMITTANCE, DEFAULT_STEP_DENSITY};
 use crate::transfer::TransferSpec;
 
+/// The `[volume]` table: what to render.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VolumeSpec {
-    /// A `.vdb` from `amrcast convert`, or any input `convert` reads.
+    /// A `.vdb` from `amrcast convert`, or any input `convert` reads
+    /// (GDF, plotfile directory, `synthetic:NAME[:BASE]`); relative to the
+    /// scene file.
     pub file: String,
+    /// The field the transfer function maps, e.g. `"density"`.
     pub field: String,
     /// Finest level to load (model only what the scene needs).
     pub max_level: Option<usize>,
 }
 
+/// The `[render]` table: integrator settings and the frame rate.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RenderSpec {
+    /// Ray segments per cell of the level a ray crosses (default 1): the
+    /// speed-versus-error knob (docs/scenes.md, "Render settings").
     #[serde(default = "default_density")]
     pub step_density: f64,
+    /// A ray stops once less than this fraction of light gets through
+    /// (default 1e-4).
     #[serde(default = "default_min_t")]
     pub min_transmittance: f64,
     /// Frames per second: maps frames to USD time codes (default 24).
@@ -38,11 +47,14 @@ pub struct RenderSpec {
     pub kernel: KernelSpec,
 }
 
+/// The `[render]` table's `kernel` key.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum KernelSpec {
+    /// `"packets"`: eight samples at a time (AVX2 where available).
     #[default]
     Packets,
+    /// `"scalar"`: the f64 reference loop.
     Scalar,
 }
 
@@ -68,25 +80,32 @@ impl Default for RenderSpec {
     }
 }
 
+/// An output's `pixel` key: how RGBA is stored in the EXR.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum PixelKind {
+    /// `"half"` (default): 16-bit floats, values clamped to ±65504.
     #[default]
     Half,
+    /// `"float"`: 32-bit floats.
     Float,
 }
 
+/// One `[[output]]` table: a camera, the files it writes and how.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OutputSpec {
+    /// The `[camera.NAME]` (a Camera or a StereoPair) to render.
     pub camera: String,
     /// File name; `#` runs are replaced by the zero-padded frame number,
     /// `{eye}` by `left`/`right` when `per_eye` is set.
     pub path: String,
     /// `"A-B"` or `"N"`; default: the camera path's key range, else `"1"`.
     pub frames: Option<String>,
+    /// RGBA storage (default half).
     #[serde(default)]
     pub pixel: PixelKind,
+    /// EXR compression (default zip).
     #[serde(default)]
     pub compression: CompressionKind,
     /// Extra planes: "depth", "optical_depth", "transmittance".
@@ -116,35 +135,59 @@ fn default_norm() -> NormMode {
     NormMode::Sequence
 }
 
+/// An output's `compression` key (the EXR compression,
+/// [`crate::output::Compression`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum CompressionKind {
+    /// `"zip"` (default): lossless zlib.
     #[default]
     Zip,
+    /// `"piz"`: lossless wavelet.
     Piz,
+    /// `"dwaa"`: lossy DCT on RGB (alpha and AOVs stay lossless).
     Dwaa,
+    /// `"none"`: uncompressed.
     None,
 }
 
+/// One entry of an output's `aovs` list: an extra plane beside RGBA
+/// (docs/exr-output.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AovKind {
+    /// `"depth"` (`depth.Z`): the distance, dataset units, at which the
+    /// ray's opacity reaches `depth_opacity` (perspective: camera-space Z;
+    /// planar: from the slab's near face; fisheye, equirect: along the
+    /// ray); 1e10 where it never does.
     Depth,
+    /// `"optical_depth"` (`optical_depth.Y`): τ, the integrated absorption
+    /// along the ray, up to early termination.
     OpticalDepth,
+    /// `"transmittance"` (`transmittance.Y`): e^(−τ), how much of what
+    /// lies behind shows through (1 − alpha).
     Transmittance,
 }
 
+/// A whole scene file, as written (docs/scenes.md).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SceneFile {
+    /// `[volume]`: the data.
     pub volume: VolumeSpec,
+    /// `[transfer]`: field value → colour, emission and absorption
+    /// (docs/transfer.md).
     pub transfer: TransferSpec,
+    /// `[camera.NAME]` tables by name.
     #[serde(default)]
     pub camera: BTreeMap<String, CameraSpec>,
+    /// `[render]` (all defaults when absent).
     #[serde(default)]
     pub render: RenderSpec,
+    /// `[path.NAME]` tables by name (the camera each moves is inside).
     #[serde(default)]
     pub path: BTreeMap<String, PathSpec>,
+    /// `[[output]]` tables, rendered in order.
     #[serde(default)]
     pub output: Vec<OutputSpec>,
 }

@@ -36,6 +36,7 @@ pub const DEFAULT_RESOLUTION: [usize; 2] = [2048, 1080];
 
 /// A stage read as a scene, and what the reader assumed.
 pub struct StageScene {
+    /// The stage as a scene ([`Scene::path`] is the stage's file).
     pub scene: Scene,
     /// Defaults taken (no RenderSettings, no products, …), to tell the user.
     pub notes: Vec<String>,

@@ -33,9 +33,11 @@ use crate::usd::timing::{units_per_stage_unit, Timing};
 
 /// A USD problem and the key of the camera table it is about.
 #[derive(Debug)]
-pub struct KeyError {
-    pub key: &'static str,
-    pub error: anyhow::Error,
+pub(crate) struct KeyError {
+    /// The camera-table key the error points at (its line and column).
+    pub(crate) key: &'static str,
+    /// What is wrong.
+    pub(crate) error: anyhow::Error,
 }
 
 fn at(key: &'static str) -> impl FnOnce(anyhow::Error) -> KeyError {
@@ -138,7 +140,7 @@ fn eye_prims(c: &CameraSpec, file: &UsdFile) -> Result<[String; 2], KeyError> {
 
 /// Checks a USD camera table (a Camera or a StereoPair) and that
 /// its layer, prims and transforms can be read.
-pub fn validate(c: &CameraSpec, dir: &Path, fps: f64) -> Result<(), KeyError> {
+pub(crate) fn validate(c: &CameraSpec, dir: &Path, fps: f64) -> Result<(), KeyError> {
     if let Some(k) = set_keys(c).first() {
         return Err(KeyError {
             key: k,

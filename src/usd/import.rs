@@ -35,27 +35,27 @@ use crate::geom::M4;
 
 /// UsdGeomCamera's fallback values (`float` attributes, so the apertures
 /// are the `float` nearest the documented decimals, as pxr reads them).
-pub const FOCAL_LENGTH: f64 = 50.0;
-pub const HORIZONTAL_APERTURE: f64 = 20.955f32 as f64;
-pub const VERTICAL_APERTURE: f64 = 15.2908f32 as f64;
-pub const CLIPPING_RANGE: [f64; 2] = [1.0, 1e6];
+pub(crate) const FOCAL_LENGTH: f64 = 50.0;
+pub(crate) const HORIZONTAL_APERTURE: f64 = 20.955f32 as f64;
+pub(crate) const VERTICAL_APERTURE: f64 = 15.2908f32 as f64;
+pub(crate) const CLIPPING_RANGE: [f64; 2] = [1.0, 1e6];
 /// Stage fallbacks: UsdGeom's metersPerUnit (centimetres) and USD's time
 /// codes per second.
-pub const STAGE_METERS_PER_UNIT: f64 = 0.01;
+pub(crate) const STAGE_METERS_PER_UNIT: f64 = 0.01;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Projection {
+pub(crate) enum Projection {
     Perspective,
     Orthographic,
 }
 
 /// `amrcast:*` attributes a Camera may carry.
-pub const AMRCAST_CAMERA_ATTRIBUTES: [&str; 4] =
+pub(crate) const AMRCAST_CAMERA_ATTRIBUTES: [&str; 4] =
     ["amrcast:lens", "amrcast:fov", "amrcast:interocular", "amrcast:pole_attenuation"];
 
 /// A lens UsdGeomCamera has no projection for (`amrcast:lens`).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum AmrcastLens {
+pub(crate) enum AmrcastLens {
     /// Field of view across the dome's circle, degrees (`amrcast:fov`).
     Fisheye {
         fov: f64,
@@ -66,7 +66,7 @@ pub enum AmrcastLens {
 /// An omni-directional stereo eye (`amrcast:interocular` on a Camera whose
 /// stereoRole is left or right).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct OdsEye {
+pub(crate) struct OdsEye {
     /// The eyes' distance, stage units.
     pub interocular: f64,
     /// −1 for the left eye, +1 for the right.
@@ -79,12 +79,18 @@ pub struct OdsEye {
 /// square pixels, so the image aspect is width / height).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
 pub enum ConformPolicy {
+    /// Widen the aperture that is too narrow for the image, so the
+    /// authored window fits inside the frame.
     #[serde(rename = "expandAperture")]
     ExpandAperture,
+    /// Narrow the aperture that is too wide, so the frame fits inside the
+    /// authored window.
     #[serde(rename = "cropAperture")]
     CropAperture,
+    /// Change the horizontal aperture to match the image's aspect.
     #[serde(rename = "adjustApertureWidth")]
     AdjustApertureWidth,
+    /// Change the vertical aperture to match the image's aspect.
     #[serde(rename = "adjustApertureHeight")]
     AdjustApertureHeight,
     /// The apertures as authored: the pixels take their shape from them.
@@ -94,6 +100,8 @@ pub enum ConformPolicy {
 }
 
 impl ConformPolicy {
+    /// The UsdRender token, e.g. `"expandAperture"` (also the scene key's
+    /// spelling).
     pub fn token(self) -> &'static str {
         match self {
             ConformPolicy::ExpandAperture => "expandAperture",
@@ -104,6 +112,8 @@ impl ConformPolicy {
         }
     }
 
+    /// The policy a token names; `None` for anything else (case matters,
+    /// as in USD).
     pub fn from_token(t: &str) -> Option<ConformPolicy> {
         [
             ConformPolicy::ExpandAperture,
@@ -139,7 +149,7 @@ impl ConformPolicy {
 
 /// A UsdGeomCamera evaluated at one time code, in stage units.
 #[derive(Debug, Clone, PartialEq)]
-pub struct CameraSample {
+pub(crate) struct CameraSample {
     /// Local-to-world (row vectors, translation in the last row).
     pub to_world: M4,
     pub projection: Projection,
@@ -154,7 +164,7 @@ pub struct CameraSample {
 
 /// Stage metadata the mapping needs.
 #[derive(Debug, Clone, PartialEq)]
-pub struct StageInfo {
+pub(crate) struct StageInfo {
     pub meters_per_unit: f64,
     pub up_axis: String,
     pub time_codes_per_second: f64,
@@ -165,7 +175,7 @@ pub struct StageInfo {
 
 /// An opened stage (openusd stages are not `Send`: open one where it is
 /// used).
-pub struct UsdFile {
+pub(crate) struct UsdFile {
     pub file: PathBuf,
     pub(crate) stage: usd::Stage,
 }
@@ -266,7 +276,7 @@ impl UsdFile {
     }
 }
 
-pub struct UsdCamera<'a> {
+pub(crate) struct UsdCamera<'a> {
     file: &'a UsdFile,
     path: sdf::Path,
 }
