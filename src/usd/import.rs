@@ -4,7 +4,7 @@
 //! UsdGeomCamera's documented default here (focalLength 50,
 //! horizontalAperture 20.955, verticalAperture 15.2908, offsets 0,
 //! clippingRange (1, 1e6), projection perspective). The transform is the
-//! prim's local-to-world matrix ([`super::xform`]); the camera looks down its
+//! prim's local-to-world matrix (`usd::xform`); the camera looks down its
 //! −Z with +Y up, which is also our perspective convention, so a
 //! perspective camera maps one to one. An orthographic camera becomes our
 //! planar lens: its window is `aperture / 10` scene units wide (USD's
