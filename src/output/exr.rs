@@ -365,6 +365,19 @@ pub fn read_exr_views(path: &Path) -> anyhow::Result<Vec<(String, Image)>> {
     read_every_view(path).with_context(|| format!("cannot read {}", path.display()))
 }
 
+/// The EXR decoder's error for `path` as a message: a file that cannot be
+/// opened says so plainly (and a `*` in the name hints at a shell pattern
+/// that matched nothing), anything else is a broken or foreign file.
+pub(crate) fn decoder_error(path: &Path, e: ::exr::error::Error) -> anyhow::Error {
+    match e {
+        ::exr::error::Error::Io(io) if !path.exists() && path.to_string_lossy().contains('*') => {
+            anyhow::anyhow!("{io} (a shell pattern that matched no file?)")
+        }
+        ::exr::error::Error::Io(io) => io.into(),
+        e => anyhow::anyhow!("not a readable OpenEXR file: {e}"),
+    }
+}
+
 fn read_every_view(path: &Path) -> anyhow::Result<Vec<(String, Image)>> {
     let file = ::exr::prelude::read()
         .no_deep_data()
@@ -373,7 +386,7 @@ fn read_every_view(path: &Path) -> anyhow::Result<Vec<(String, Image)>> {
         .all_layers()
         .all_attributes()
         .from_file(path)
-        .map_err(|e| anyhow::anyhow!("EXR decoder: {e}"))?;
+        .map_err(|e| decoder_error(path, e))?;
     let layers = &file.layer_data;
     ensure!(!layers.is_empty(), "file has no image part");
     let lossy = |t: &Text| String::from_utf8_lossy(t.as_slice()).into_owned();
@@ -449,6 +462,23 @@ fn view_of_layer(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn unreadable_inputs_say_why_without_decoder_jargon() {
+        let d = tempfile::tempdir().unwrap();
+        // A glob the shell left as it was (no file matched): `preview frames/*.exr`.
+        let e = format!("{:#}", read_exr_views(&d.path().join("frames/*.exr")).unwrap_err());
+        assert!(e.contains("frames/*.exr: No such file") && e.contains("shell pattern"), "{e}");
+        assert!(!e.contains("decoder"), "{e}");
+        let e = format!("{:#}", read_exr_views(&d.path().join("gone.exr")).unwrap_err());
+        assert!(e.contains("gone.exr: No such file") && !e.contains("shell pattern"), "{e}");
+        let text = d.path().join("notes.exr");
+        std::fs::write(&text, "not an image").unwrap();
+        let e = format!("{:#}", read_exr_views(&text).unwrap_err());
+        assert!(e.contains("notes.exr: not a readable OpenEXR file"), "{e}");
+        let e = format!("{:#}", super::super::preview::header_scale(&text).unwrap_err());
+        assert!(e.contains("cannot read") && e.contains("notes.exr: not a readable OpenEXR file"), "{e}");
+    }
 
     #[test]
     fn half_clamps_instead_of_overflowing() {

@@ -139,7 +139,7 @@ pub fn check_finite(im: &Image) -> anyhow::Result<()> {
 /// [`NORMALIZATION_APPLIED_ATTRIBUTE`] is non-zero (already applied).
 pub fn header_scale(path: &Path) -> anyhow::Result<f32> {
     let meta = ::exr::meta::MetaData::read_from_file(path, false)
-        .map_err(|e| anyhow::anyhow!("cannot read {}: EXR decoder: {e}", path.display()))?;
+        .map_err(|e| super::exr::decoder_error(path, e).context(format!("cannot read {}", path.display())))?;
     let find = |name: &str| {
         let key = Text::from(name);
         meta.headers
