@@ -102,8 +102,12 @@ pub enum Bits {
 /// OETF), row-major, row 0 = top.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Picture {
+    /// Columns, pixels.
     pub width: usize,
+    /// Rows, pixels.
     pub height: usize,
+    /// `width * height` colours, `rgb[y * width + x]`, 0..1 for displayable
+    /// values (larger ones clip when encoded).
     pub rgb: Vec<[f32; 3]>,
 }
 
@@ -135,7 +139,7 @@ pub fn check_finite(im: &Image) -> anyhow::Result<()> {
 /// [`NORMALIZATION_APPLIED_ATTRIBUTE`] is non-zero (already applied).
 pub fn header_scale(path: &Path) -> anyhow::Result<f32> {
     let meta = ::exr::meta::MetaData::read_from_file(path, false)
-        .map_err(|e| anyhow::anyhow!("cannot read {}: EXR decoder: {e}", path.display()))?;
+        .map_err(|e| super::exr::decoder_error(path, e).context(format!("cannot read {}", path.display())))?;
     let find = |name: &str| {
         let key = Text::from(name);
         meta.headers
