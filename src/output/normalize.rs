@@ -105,21 +105,30 @@ pub struct FrameStats {
     pub reference: f64,
 }
 
-/// The `q`-th percentile (0..100) of `values` (in `f64::total_cmp`
-/// order), by linear interpolation between the two order statistics around
-/// it, as of the sorted values. Found by selection, O(n): an 8K stereo
-/// frame has 134 M values, which a sort takes seconds over. Reorders
-/// `values`.
-fn percentile(values: &mut [f64], q: f64) -> f64 {
+/// The `qs`-th percentiles (0..100, ascending) of `values` (in
+/// `f64::total_cmp` order), each by linear interpolation between the two
+/// order statistics around it, as of the sorted values. Found by selection,
+/// O(n): an 8K stereo frame has 134 M values, which a sort takes seconds
+/// over; each percentile after the first selects only among the values
+/// above the one before. Reorders `values`.
+fn percentiles<const N: usize>(values: &mut [f64], qs: [f64; N]) -> [f64; N] {
+    let mut out = [0.0; N];
     if values.is_empty() {
-        return 0.0;
+        return out;
     }
-    let x = q / 100.0 * (values.len() - 1) as f64;
-    let i = x.floor() as usize;
-    let (_, &mut lo, above) = values.select_nth_unstable_by(i, f64::total_cmp);
-    // The next order statistic is the least of those above the i-th.
-    let hi = above.iter().copied().min_by(f64::total_cmp).unwrap_or(lo);
-    lo + (hi - lo) * (x - i as f64)
+    let last = (values.len() - 1) as f64;
+    // Values before `from` are at or below the last order statistic found.
+    let mut from = 0;
+    for (o, q) in out.iter_mut().zip(qs) {
+        let x = q / 100.0 * last;
+        let i = (x.floor() as usize).max(from);
+        let (_, &mut lo, above) = values[from..].select_nth_unstable_by(i - from, f64::total_cmp);
+        // The next order statistic is the least of those above the i-th.
+        let hi = above.iter().copied().min_by(f64::total_cmp).unwrap_or(lo);
+        *o = lo + (hi - lo) * (x - i as f64);
+        from = i;
+    }
+    out
 }
 
 /// Statistics of the views of one frame; `reference` by `metering` (at `q`
@@ -134,16 +143,19 @@ pub fn frame_stats(views: &[&Image], q: f64, metering: Metering) -> FrameStats {
     let n = lum.len().max(1) as f64;
     let mean = lum.iter().sum::<f64>() / n;
     let mut lit: Vec<f64> = lum.iter().copied().filter(|&l| l > 0.0).collect();
+    let luminance_max = lum.iter().copied().max_by(f64::total_cmp).unwrap_or(0.0);
+    let [luminance_p50, luminance_p99, luminance_p999] = percentiles(&mut lum, [50.0, 99.0, 99.9]);
+    let [alpha_p50, alpha_p99] = percentiles(&mut alpha, [50.0, 99.0]);
     FrameStats {
-        luminance_max: lum.iter().copied().max_by(f64::total_cmp).unwrap_or(0.0),
+        luminance_max,
         luminance_mean: mean,
-        luminance_p50: percentile(&mut lum, 50.0),
-        luminance_p99: percentile(&mut lum, 99.0),
-        luminance_p999: percentile(&mut lum, 99.9),
-        alpha_p50: percentile(&mut alpha, 50.0),
-        alpha_p99: percentile(&mut alpha, 99.0),
+        luminance_p50,
+        luminance_p99,
+        luminance_p999,
+        alpha_p50,
+        alpha_p99,
         reference: match metering {
-            Metering::Highlight => percentile(&mut lit, q),
+            Metering::Highlight => percentiles(&mut lit, [q])[0],
             Metering::Average => mean,
         },
     }
@@ -383,12 +395,14 @@ mod tests {
         for n in [1usize, 2, 3, 10, 999, 4096] {
             let v: Vec<f64> =
                 (0..n).map(|_| if next() < 0.3 { 0.0 } else { (next() * 8.0).floor() / 4.0 + next() }).collect();
-            for q in [0.0, 1.0, 50.0, 99.0, 99.5, 99.9, 100.0] {
-                let mut w = v.clone();
-                assert_eq!(percentile(&mut w, q), sorted_percentile(&v, q), "n = {n}, q = {q}");
+            let qs = [0.0, 1.0, 50.0, 50.0, 99.0, 99.5, 99.9, 100.0];
+            let got = percentiles(&mut v.clone(), qs);
+            for (g, q) in got.iter().zip(qs) {
+                assert_eq!(*g, sorted_percentile(&v, q), "n = {n}, q = {q}");
+                assert_eq!(percentiles(&mut v.clone(), [q])[0], *g, "n = {n}, q = {q} alone");
             }
         }
-        assert_eq!(percentile(&mut [], 50.0), 0.0);
+        assert_eq!(percentiles(&mut [], [50.0]), [0.0]);
     }
 
     #[test]
