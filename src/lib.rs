@@ -7,8 +7,8 @@
 //! readers) → [`vdbio`] (the `.vdb` writer and loader) → [`transfer`]
 //! (transfer functions) and [`camera`] (lenses, stereo, paths) →
 //! [`output`] (the film, EXR, normalisation, preview pictures) →
-//! [`render`] (kD-tree of bricks, reconstruction, integration, the tile
-//! loop) → [`dist`] (distributed decompositions) → [`usd`] (USD layers) →
+//! [`render`](mod@render) (kD-tree of bricks, reconstruction, integration, the tile
+//! loop) → [`dist`] (distributed decompositions) → `usd` (USD layers, crate-private) →
 //! [`scene`] (scene files) → [`app`] (the `amrcast` command: frame
 //! sequences, progress, Ctrl-C, MPI). [`source`] opens any input by name;
 //! [`monitor`] is how long loops report progress and learn to stop.
@@ -68,7 +68,7 @@ pub mod scene;
 pub mod source;
 #[allow(missing_docs)]
 pub mod transfer;
-pub mod usd;
+pub(crate) mod usd;
 #[allow(missing_docs)]
 pub mod vdbio;
 

@@ -29,9 +29,11 @@
 //! ray's origin sideways by half the interocular distance, perpendicular to
 //! the ray's horizontal direction ([`Ods`]).
 
+pub mod conform;
 pub mod path;
 pub mod spec;
 
+pub use conform::ConformPolicy;
 pub use spec::{CameraKind, CameraSpec, LensKind};
 pub mod stereo;
 

@@ -126,7 +126,7 @@ pub struct CameraSpec {
     /// USD: how the layer's apertures are fitted to the resolution
     /// (UsdRender's aspectRatioConformPolicy tokens; default
     /// "adjustPixelAspectRatio": as authored, the pixels take their shape).
-    pub aspect_ratio_conform_policy: Option<crate::usd::import::ConformPolicy>,
+    pub aspect_ratio_conform_policy: Option<super::ConformPolicy>,
 }
 
 /// Names of the keys only a StereoPair may set, and whether `c` sets them.

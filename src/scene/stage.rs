@@ -28,8 +28,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context};
 use openusd::{sdf, usd};
 
+use crate::camera::ConformPolicy;
 use crate::scene::Scene;
-use crate::usd::import::{ConformPolicy, UsdFile, AMRCAST_CAMERA_ATTRIBUTES};
+use crate::usd::import::{UsdFile, AMRCAST_CAMERA_ATTRIBUTES};
 
 /// USD's fallback resolution of UsdRenderSettingsBase.
 pub const DEFAULT_RESOLUTION: [usize; 2] = [2048, 1080];
