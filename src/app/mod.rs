@@ -8,6 +8,7 @@ pub mod frame;
 pub mod interrupt;
 #[cfg(feature = "mpi")]
 pub mod mpi;
+mod plan;
 pub mod preview;
 pub mod progress;
 pub mod sequence;

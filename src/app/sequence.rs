@@ -13,6 +13,7 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 
 use crate::amr::Selection;
+use crate::app::plan::{Job, Plan};
 use crate::atomic::TempTarget;
 use crate::camera::Camera;
 use crate::monitor::Progress;
@@ -91,24 +92,12 @@ pub fn shard_from_env() -> anyhow::Result<Option<(usize, usize)>> {
     parse_shard(&format!("{}/{count}", id.saturating_sub(min))).map(Some)
 }
 
-/// One frame of one output: one file, or two for per-eye stereo.
-struct Job {
-    output: usize,
-    frame: i64,
-    paths: Vec<PathBuf>,
-}
-
 /// What a run did.
 #[derive(Debug, Clone, Default)]
 pub struct Summary {
     pub rendered: Vec<PathBuf>,
     pub skipped: Vec<PathBuf>,
     pub warnings: Vec<String>,
-}
-
-/// Whether `path` is a complete EXR (its header reads).
-fn complete(path: &Path) -> bool {
-    path.is_file() && exr::meta::MetaData::read_from_file(path, false).is_ok()
 }
 
 /// Removes `.NAME.tmp-*` siblings a killed run left behind.
@@ -393,131 +382,181 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
 /// As [`run`], rendering views with `r`; files are written only where `r`
 /// returns images.
 pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> anyhow::Result<Summary> {
-    let mut summary = Summary::default();
-    let mut jobs = Vec::new();
-    let mut exist = Vec::new();
-    for i in 0..scene.file.output.len() {
-        let frames = scene.output_frames(i)?;
-        if let (Some(&first), Some(&last)) = (frames.first(), frames.last()) {
-            exist.push(if first == last {
-                format!("output {}: frame {first}", i + 1)
-            } else {
-                format!("output {}: frames {first}-{last}", i + 1)
-            });
-        }
-        for frame in frames {
-            if opts.frames.is_some_and(|(a, b)| frame < a || frame > b) {
-                continue;
-            }
-            let o = &scene.file.output[i];
-            let paths = if o.per_eye {
-                STEREO_VIEWS.iter().map(|eye| scene.output_path(i, frame, Some(eye))).collect()
-            } else {
-                vec![scene.output_path(i, frame, None)]
-            };
-            jobs.push(Job { output: i, frame, paths });
-        }
-    }
-    if let (Some((a, b)), true) = (opts.frames, jobs.is_empty()) {
-        let asked = if a == b { format!("frame {a}") } else { format!("frames {a}-{b}") };
-        bail!("{}: --frames asks for {asked}, but the scene has {}", scene.path.display(), exist.join("; "));
-    }
-    if let Some((i, n)) = opts.shard {
-        jobs = jobs.into_iter().enumerate().filter(|(k, _)| k % n == i).map(|(_, j)| j).collect();
-    }
-    let mut seen = std::collections::HashSet::new();
-    for p in jobs.iter().flat_map(|j| &j.paths) {
-        if !seen.insert(p.clone()) {
-            bail!(
-                "{}: two frames would write {}; give the output path a #### frame number",
-                scene.path.display(),
-                p.display()
-            );
-        }
-    }
-    let wanted = r.agree(jobs.iter().map(|j| opts.force || !j.paths.iter().all(|p| complete(p))).collect())?;
-    let mut todo = Vec::new();
-    for (job, w) in jobs.into_iter().zip(wanted) {
-        if w {
-            todo.push(job);
-        } else {
-            summary.skipped.extend(job.paths);
-        }
-    }
+    let Plan { todo, skipped } = Plan::new(scene, opts, r)?;
+    let mut summary = Summary { skipped, ..Default::default() };
     if todo.is_empty() {
         return Ok(summary);
     }
-
     let t0 = Instant::now();
-    let total = todo.len();
-    let skipped = summary.skipped.len();
-    let stop = |completed: usize| -> anyhow::Error {
-        let mut resume = format!("amrcast render {}", scene.path.display());
-        if let Some((a, b)) = opts.frames {
-            resume += &format!(" --frames {a}-{b}");
-        }
-        if let Some((i, n)) = opts.shard {
-            resume += &format!(" --shard {i}/{n}");
-        }
-        crate::app::interrupt::Interrupted { completed, total, skipped, resume }.into()
-    };
+    let stop = Stop { scene, opts, total: todo.len(), skipped: summary.skipped.len() };
     let domain = r.open(scene, opts.memory)?;
     if crate::app::interrupt::requested() {
-        return Err(stop(0));
+        return Err(stop.after(0));
     }
     let load_secs = t0.elapsed().as_secs_f64();
-    let it = scene.integrator();
-    let hash = scene_hash(scene);
-    // Sequence normalisation: one pre-pass per output that has work.
-    let mut scales: BTreeMap<usize, BTreeMap<i64, (f64, f64)>> = BTreeMap::new();
-    let mut prepass_secs = 0.0;
-    for job in &todo {
-        let o = &scene.file.output[job.output];
-        if o.normalization == NormMode::Sequence && !scales.contains_key(&job.output) {
-            if !opts.quiet && r.writes() {
-                // Seconds of low-resolution renders before the first frame
-                // starts: say what they are.
-                eprintln!("{}", prepass_note(scene, job.output, domain)?);
-            }
-            let t = Instant::now();
-            let Some(sc) = prepass_scales(scene, job.output, r, domain)? else {
-                scales.insert(job.output, BTreeMap::new());
-                continue;
-            };
-            if crate::app::interrupt::requested() {
-                return Err(stop(0)); // the pre-pass was cut short: record nothing
-            }
-            // The sidecar is written with the output's first frame (below):
-            // a run that fails before it leaves none.
-            scales.insert(job.output, sc);
-            prepass_secs += t.elapsed().as_secs_f64();
-        }
-    }
-    let writes = r.writes();
     let many = todo.len() > 1;
+    let mut frames = FrameLoop::new(scene, domain, !opts.quiet && !many);
+    frames.prepass(r, &todo, opts.quiet, &stop)?;
     let bar = Progress::new(!opts.quiet && many, todo.len() as u64, "frames");
-    let mut warned = vec![false; scene.file.output.len()];
-    let mut sidecar_written = vec![false; scene.file.output.len()];
     for (done, job) in todo.iter().enumerate() {
         if crate::app::interrupt::requested() {
             bar.finish();
-            return Err(stop(done));
+            return Err(stop.after(done));
         }
-        let o = &scene.file.output[job.output];
-        let shot = scene.shot(&o.camera, job.frame, domain)?;
-        let mut exr = ExrOptions {
-            pixel: match o.pixel {
-                PixelKind::Half => PixelType::Half,
-                PixelKind::Float => PixelType::Float,
-            },
-            compression: match o.compression {
-                CompressionKind::Zip => Compression::Zip,
-                CompressionKind::Piz => Compression::Piz,
-                CompressionKind::Dwaa => Compression::Dwaa,
-                CompressionKind::None => Compression::None,
-            },
-            ..Default::default()
+        let rendered = frames.render(r, job, &mut summary.warnings)?;
+        if crate::app::interrupt::requested() {
+            // Stopped inside the frame (the render loop skips the remaining
+            // rows): nothing of it is written.
+            bar.finish();
+            return Err(stop.after(done));
+        }
+        let Some(rendered) = rendered else {
+            continue; // a rank that does not write
         };
+        let written = frames.write(job, rendered)?;
+        bar.inc();
+        if !opts.quiet && !many {
+            eprintln!("{}", frames.frame_line(job, &written, load_secs));
+        }
+        summary.rendered.extend(job.paths.iter().cloned());
+    }
+    bar.finish();
+    if !opts.quiet && many {
+        eprintln!("{}", frames.run_line(&summary, t0.elapsed().as_secs_f64()));
+    }
+    Ok(summary)
+}
+
+/// How an interrupted run reports itself: how far it got and the command
+/// that resumes it.
+struct Stop<'a> {
+    scene: &'a Scene,
+    opts: &'a RunOptions,
+    /// Frames the run set out to render.
+    total: usize,
+    /// Frames found complete before it started.
+    skipped: usize,
+}
+
+impl Stop<'_> {
+    /// The error of a run stopped after `completed` of its frames.
+    fn after(&self, completed: usize) -> anyhow::Error {
+        let mut resume = format!("amrcast render {}", self.scene.path.display());
+        if let Some((a, b)) = self.opts.frames {
+            resume += &format!(" --frames {a}-{b}");
+        }
+        if let Some((i, n)) = self.opts.shard {
+            resume += &format!(" --shard {i}/{n}");
+        }
+        let (total, skipped) = (self.total, self.skipped);
+        crate::app::interrupt::Interrupted { completed, total, skipped, resume }.into()
+    }
+}
+
+/// The frame loop's state: what every frame of the run shares, and what
+/// it has done once per output.
+struct FrameLoop<'a> {
+    scene: &'a Scene,
+    domain: Bounds,
+    it: Integrator,
+    /// [`scene_hash`], recorded in every frame's header.
+    hash: String,
+    /// Whether a one-frame run shows the render's row progress.
+    row_bar: bool,
+    /// Sequence normalisation: per output, each frame's `(scale,
+    /// reference)` from the pre-pass (empty on a rank that does not write).
+    scales: BTreeMap<usize, BTreeMap<i64, (f64, f64)>>,
+    /// Seconds the pre-passes took.
+    prepass_secs: f64,
+    /// Per output: its parallax warning was given.
+    warned: Vec<bool>,
+    /// Per output: its sequence sidecar was written.
+    sidecar_written: Vec<bool>,
+}
+
+/// One frame's views as rendered, before normalisation.
+struct Rendered {
+    cams: Vec<Camera>,
+    /// The EXR view name of each camera ("" for a mono frame).
+    labels: Vec<&'static str>,
+    views: Vec<Image>,
+    samples: u64,
+    pixels: u64,
+    /// When the frame's rendering started.
+    started: Instant,
+}
+
+/// The timings of a frame written.
+struct Written {
+    samples: u64,
+    pixels: u64,
+    /// Seconds from the start of rendering to the last view rendered.
+    render_secs: f64,
+    /// Seconds from the start of rendering to the frame (and its sidecar)
+    /// in place.
+    secs: f64,
+}
+
+impl<'a> FrameLoop<'a> {
+    fn new(scene: &'a Scene, domain: Bounds, row_bar: bool) -> Self {
+        let n = scene.file.output.len();
+        FrameLoop {
+            scene,
+            domain,
+            it: scene.integrator(),
+            hash: scene_hash(scene),
+            row_bar,
+            scales: BTreeMap::new(),
+            prepass_secs: 0.0,
+            warned: vec![false; n],
+            sidecar_written: vec![false; n],
+        }
+    }
+
+    /// Sequence normalisation's pre-pass: once for each output in `todo`
+    /// that normalises over its sequence. An interrupt during it records
+    /// nothing.
+    fn prepass(&mut self, r: &mut dyn ViewRenderer, todo: &[Job], quiet: bool, stop: &Stop) -> anyhow::Result<()> {
+        let scene = self.scene;
+        for job in todo {
+            let o = &scene.file.output[job.output];
+            if o.normalization == NormMode::Sequence && !self.scales.contains_key(&job.output) {
+                if !quiet && r.writes() {
+                    // Seconds of low-resolution renders before the first frame
+                    // starts: say what they are.
+                    eprintln!("{}", prepass_note(scene, job.output, self.domain)?);
+                }
+                let t = Instant::now();
+                let Some(sc) = prepass_scales(scene, job.output, r, self.domain)? else {
+                    self.scales.insert(job.output, BTreeMap::new());
+                    continue;
+                };
+                if crate::app::interrupt::requested() {
+                    return Err(stop.after(0)); // the pre-pass was cut short: record nothing
+                }
+                // The sidecar is written with the output's first frame
+                // ([`FrameLoop::write`]): a run that fails before it leaves none.
+                self.scales.insert(job.output, sc);
+                self.prepass_secs += t.elapsed().as_secs_f64();
+            }
+        }
+        Ok(())
+    }
+
+    /// Renders `job`'s views (both eyes of a stereo shot) after making its
+    /// directories; warns (once per output, into `warnings` too) when a
+    /// stereo shot's parallax exceeds its budget. `None` on a rank that
+    /// does not write.
+    fn render(
+        &mut self,
+        r: &mut dyn ViewRenderer,
+        job: &Job,
+        warnings: &mut Vec<String>,
+    ) -> anyhow::Result<Option<Rendered>> {
+        let scene = self.scene;
+        let writes = r.writes();
+        let o = &scene.file.output[job.output];
+        let shot = scene.shot(&o.camera, job.frame, self.domain)?;
         let aovs = crate::app::frame::aov_request(o);
         for p in job.paths.iter().filter(|_| writes) {
             if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -525,13 +564,12 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
             }
             remove_stale_temps(p);
         }
-        let t1 = Instant::now();
-        let row_bar = !opts.quiet && !many;
+        let started = Instant::now();
         let (cams, labels): (Vec<Camera>, Vec<&str>) = match &shot {
             Shot::Mono(cam) => (vec![cam.clone()], vec![""]),
             Shot::Stereo { eyes, parallax, budget, interocular } => {
-                if *parallax > *budget && !warned[job.output] && writes {
-                    warned[job.output] = true;
+                if *parallax > *budget && !self.warned[job.output] && writes {
+                    self.warned[job.output] = true;
                     let w = format!(
                         "{}: camera \"{}\": largest on-screen parallax ≈ {:.3} of the image width exceeds the budget {:.3} \
                          (interocular {interocular:.4}); reduce interocular or move zero_parallax",
@@ -541,7 +579,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
                         budget
                     );
                     crate::monitor::warn(&w);
-                    summary.warnings.push(w);
+                    warnings.push(w);
                 }
                 (eyes.to_vec(), STEREO_VIEWS.to_vec())
             }
@@ -549,7 +587,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         let mut views = Vec::with_capacity(cams.len());
         let (mut samples, mut pixels) = (0, 0);
         for cam in &cams {
-            let rendered = r.render(cam, &it, &aovs, row_bar).with_context(|| {
+            let rendered = r.render(cam, &self.it, &aovs, self.row_bar).with_context(|| {
                 format!(
                     "{}: output {} (camera \"{}\"), frame {}",
                     scene.path.display(),
@@ -564,28 +602,33 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
                 views.push(img);
             }
         }
-        if crate::app::interrupt::requested() {
-            // Stopped inside the frame (the render loop skips the remaining
-            // rows): nothing of it is written.
-            bar.finish();
-            return Err(stop(done));
-        }
         if views.len() < cams.len() {
-            continue; // a rank that does not write
+            return Ok(None);
         }
-        let render_secs = t1.elapsed().as_secs_f64();
+        Ok(Some(Rendered { cams, labels, views, samples, pixels, started }))
+    }
+
+    /// Normalises `job`'s rendered views and writes its file(s), then its
+    /// sidecar entry (frame mode) or, with the output's first frame, the
+    /// pre-pass's entries (sequence mode).
+    fn write(&mut self, job: &Job, rendered: Rendered) -> anyhow::Result<Written> {
+        let Rendered { cams, labels, mut views, samples, pixels, started } = rendered;
+        let render_secs = started.elapsed().as_secs_f64();
+        let (scene, hash) = (self.scene, self.hash.as_str());
+        let o = &scene.file.output[job.output];
+        let mut exr = exr_options(o);
         let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
-        let sequence = scales.get(&job.output).and_then(|s| s.get(&job.frame)).map(|s| s.0);
+        let sequence = self.scales.get(&job.output).and_then(|s| s.get(&job.frame)).map(|s| s.0);
         let (stats, scale) = crate::app::frame::normalise(o, &mut views, sequence);
         let named: Vec<(&str, &Camera)> = labels.iter().copied().zip(cams.iter()).collect();
-        exr.attributes = attributes(scene, o, job.frame, &named, &stats, scale, &hash);
+        exr.attributes = attributes(scene, o, job.frame, &named, &stats, scale, hash);
         match (views.len(), o.per_eye) {
             (1, _) => write_exr(&job.paths[0], &views[0], &exr)?,
             (_, false) => write_exr_stereo(&job.paths[0], &views[0], &views[1], &exr)?,
             (_, true) => {
                 for (k, (p, v)) in job.paths.iter().zip(&views).enumerate() {
                     let mut one = exr.clone();
-                    one.attributes = attributes(scene, o, job.frame, &named[k..=k], &stats, scale, &hash);
+                    one.attributes = attributes(scene, o, job.frame, &named[k..=k], &stats, scale, hash);
                     one.attributes.push(("amrcast.eye".into(), AttrValue::String(labels[k].into())));
                     write_exr(p, v, &one)?;
                 }
@@ -599,52 +642,69 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
                 side.frames.insert(job.frame.to_string(), SidecarFrame { scale, reference: stats.reference });
                 write_sidecar(&scene.sidecar_path(job.output), side)?;
             }
-            NormMode::Sequence if !sidecar_written[job.output] => {
-                if let Some(sc) = scales.get(&job.output).filter(|sc| !sc.is_empty()) {
+            NormMode::Sequence if !self.sidecar_written[job.output] => {
+                if let Some(sc) = self.scales.get(&job.output).filter(|sc| !sc.is_empty()) {
                     write_sidecar(&scene.sidecar_path(job.output), sequence_sidecar(o, sc))?;
                 }
-                sidecar_written[job.output] = true;
+                self.sidecar_written[job.output] = true;
             }
             _ => {}
         }
-        let secs = t1.elapsed().as_secs_f64();
-        bar.inc();
-        if !opts.quiet && !many {
-            eprintln!(
-                "wrote {} (camera \"{}\", frame {}): {:.3} s, {:.1} M samples/s, {:.4} s/Mpixel; load {:.2} s; \
-                 {}write {:.3} s",
-                job.paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
-                o.camera,
-                job.frame,
-                render_secs,
-                samples as f64 / render_secs / 1e6,
-                render_secs / (pixels as f64 / 1e6),
-                load_secs,
-                if prepass_secs > 0.0 {
-                    format!("normalisation pre-pass {prepass_secs:.2} s; ")
-                } else {
-                    String::new()
-                },
-                secs - render_secs
-            );
-        }
-        summary.rendered.extend(job.paths.iter().cloned());
+        Ok(Written { samples, pixels, render_secs, secs: started.elapsed().as_secs_f64() })
     }
-    bar.finish();
-    if !opts.quiet && many {
-        eprintln!(
+
+    /// The line a one-frame run prints for the frame it wrote.
+    fn frame_line(&self, job: &Job, w: &Written, load_secs: f64) -> String {
+        format!(
+            "wrote {} (camera \"{}\", frame {}): {:.3} s, {:.1} M samples/s, {:.4} s/Mpixel; load {:.2} s; \
+             {}write {:.3} s",
+            job.paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
+            self.scene.file.output[job.output].camera,
+            job.frame,
+            w.render_secs,
+            w.samples as f64 / w.render_secs / 1e6,
+            w.render_secs / (w.pixels as f64 / 1e6),
+            load_secs,
+            if self.prepass_secs > 0.0 {
+                format!("normalisation pre-pass {:.2} s; ", self.prepass_secs)
+            } else {
+                String::new()
+            },
+            w.secs - w.render_secs
+        )
+    }
+
+    /// The line a run of several frames ends with (`secs`: the whole run's).
+    fn run_line(&self, summary: &Summary, secs: f64) -> String {
+        format!(
             "rendered {} frames in {:.1} s{} ({} already complete, skipped)",
             summary.rendered.len(),
-            t0.elapsed().as_secs_f64(),
-            if prepass_secs > 0.0 {
-                format!(", normalisation pre-pass {prepass_secs:.1} s of it")
+            secs,
+            if self.prepass_secs > 0.0 {
+                format!(", normalisation pre-pass {:.1} s of it", self.prepass_secs)
             } else {
                 String::new()
             },
             summary.skipped.len()
-        );
+        )
     }
-    Ok(summary)
+}
+
+/// The EXR encoding output `o` asks for (header attributes are added per frame).
+fn exr_options(o: &OutputSpec) -> ExrOptions {
+    ExrOptions {
+        pixel: match o.pixel {
+            PixelKind::Half => PixelType::Half,
+            PixelKind::Float => PixelType::Float,
+        },
+        compression: match o.compression {
+            CompressionKind::Zip => Compression::Zip,
+            CompressionKind::Piz => Compression::Piz,
+            CompressionKind::Dwaa => Compression::Dwaa,
+            CompressionKind::None => Compression::None,
+        },
+        ..Default::default()
+    }
 }
 
 #[cfg(test)]
