@@ -50,14 +50,11 @@
 // Modules marked `allow(missing_docs)` still have undocumented public items
 // (about 420 in all); the lint holds for the others and for new modules.
 
-#[allow(missing_docs)]
 pub mod amr;
-#[allow(missing_docs)]
 pub mod app;
 pub mod atomic;
 #[allow(missing_docs)]
 pub mod camera;
-#[allow(missing_docs)]
 pub mod dist;
 pub mod geom;
 pub mod monitor;
@@ -67,13 +64,11 @@ pub mod output;
 pub mod render;
 #[allow(missing_docs)]
 pub mod scene;
-#[allow(missing_docs)]
 pub mod source;
 #[allow(missing_docs)]
 pub mod transfer;
 #[allow(missing_docs)]
 pub mod usd;
-#[allow(missing_docs)]
 pub mod vdbio;
 
 pub use amr::{Hierarchy, Selection};

@@ -12,9 +12,13 @@ use crate::vdbio;
 /// The kinds of input, as recognised from the name and the first bytes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum InputKind {
+    /// `synthetic:NAME[:BASE]`, a built-in dataset ([`amr::synthetic`]).
     Synthetic,
+    /// An AMReX plotfile directory ([`amr::plotfile`]).
     Plotfile,
+    /// A GDF (HDF5) file ([`amr::gdf`]).
     Gdf,
+    /// A `.vdb` written by `amrcast convert` ([`vdbio`]).
     Vdb,
 }
 

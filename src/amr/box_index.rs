@@ -7,6 +7,7 @@ use super::IndexBox;
 
 /// A bucket index of one level's boxes, for neighbour queries.
 pub struct BoxIndex {
+    /// The boxes indexed; [`BoxIndex::query`] returns positions in it.
     pub boxes: Vec<IndexBox>,
     size: i64,
     buckets: HashMap<[i64; 3], Vec<usize>>,

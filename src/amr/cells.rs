@@ -27,11 +27,14 @@ pub trait CellSource: Sync {
 
 /// A field of an in-memory hierarchy as a cell source.
 pub struct HierarchyCells<'a> {
-    pub h: &'a Hierarchy,
-    pub field: usize,
+    h: &'a Hierarchy,
+    /// Position of the field in `h.fields`.
+    field: usize,
 }
 
 impl<'a> HierarchyCells<'a> {
+    /// The cells of field `field` of `h`; [`MissingField`] when `h` has no
+    /// such field.
     pub fn new(h: &'a Hierarchy, field: &str) -> Result<Self, MissingField> {
         let i = h
             .fields

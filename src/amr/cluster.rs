@@ -35,12 +35,16 @@ pub struct ClusterParams {
 /// A flagged cell must be allowed.
 #[derive(Debug, Clone)]
 pub struct Flags {
+    /// The region flagged, in the level's index space.
     pub region: IndexBox,
+    /// Per cell of `region`: cover it.
     pub flag: Vec<bool>,
+    /// Per cell of `region`: a box may contain it (proper nesting).
     pub allowed: Vec<bool>,
 }
 
 impl Flags {
+    /// The number of flagged cells.
     pub fn count(&self) -> usize {
         self.flag.iter().filter(|&&f| f).count()
     }

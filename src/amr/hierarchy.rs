@@ -23,6 +23,7 @@ pub struct IndexBox {
 }
 
 impl IndexBox {
+    /// The box of `dims` cells starting at cell `lo`.
     pub fn new(lo: [i64; 3], dims: [i64; 3]) -> Self {
         IndexBox { lo, dims }
     }
@@ -32,10 +33,12 @@ impl IndexBox {
         [self.lo[0] + self.dims[0], self.lo[1] + self.dims[1], self.lo[2] + self.dims[2]]
     }
 
+    /// The number of cells (0 for an empty box).
     pub fn cells(&self) -> u64 {
         self.dims.iter().map(|&d| d.max(0) as u64).product()
     }
 
+    /// True when some axis has no cells.
     pub fn is_empty(&self) -> bool {
         self.dims.iter().any(|&d| d <= 0)
     }
@@ -48,6 +51,8 @@ impl IndexBox {
         IndexBox { lo, dims }
     }
 
+    /// True when every cell of `o` lies in this box (an empty `o` placed
+    /// inside counts).
     pub fn contains_box(&self, o: &IndexBox) -> bool {
         let (a, b) = (self.hi(), o.hi());
         (0..3).all(|i| o.lo[i] >= self.lo[i] && b[i] <= a[i])
@@ -85,12 +90,14 @@ impl fmt::Display for IndexBox {
 pub struct Level {
     /// Refinement relative to the next coarser level (1 for level 0).
     pub ratio: i64,
+    /// The level's boxes in its own index space; they do not overlap.
     pub boxes: Vec<IndexBox>,
 }
 
 /// A field's name and units as the source gave them.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct FieldInfo {
+    /// The name selections and scene files use (`density`, `temp`, ...).
     pub name: String,
     /// Units string ("g/cm**3", "code_density", "" when unknown).
     pub units: String,
@@ -99,19 +106,74 @@ pub struct FieldInfo {
 /// Values of one field: `levels[l][b]` holds box `b` of level `l`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Field {
+    /// Name and units.
     pub info: FieldInfo,
+    /// Per level, per box of [`Level::boxes`], the box's cell values in C
+    /// order (x slowest, see the module doc).
     pub levels: Vec<Vec<Vec<f32>>>,
 }
 
 /// Problems a hierarchy can have; every reader validates before returning.
 #[derive(Debug, Clone, PartialEq)]
 pub enum HierarchyError {
+    /// The domain edges or dimensions are invalid, there are no levels, or a
+    /// level's index space overflows 64 bits; says which.
     Domain(String),
-    BoxOutsideDomain { level: usize, index: usize, bx: IndexBox, domain: IndexBox },
-    Overlap { level: usize, a: usize, b: usize, a_box: IndexBox, b_box: IndexBox },
-    NotNested { level: usize, index: usize, bx: IndexBox, uncovered_coarse_cells: u64 },
-    BadRatio { level: usize, ratio: i64 },
-    DataShape { field: String, level: usize, index: usize, expected: usize, found: usize },
+    /// A box is empty or reaches outside its level's domain.
+    BoxOutsideDomain {
+        /// The level (0 = coarsest).
+        level: usize,
+        /// The box's position in the level's [`Level::boxes`].
+        index: usize,
+        /// The box, in the level's index space.
+        bx: IndexBox,
+        /// The level's whole domain, in the same index space.
+        domain: IndexBox,
+    },
+    /// Two boxes of one level share cells.
+    Overlap {
+        /// The level (0 = coarsest).
+        level: usize,
+        /// Position of the first box in [`Level::boxes`] (`a < b`).
+        a: usize,
+        /// Position of the second box.
+        b: usize,
+        /// Box `a`.
+        a_box: IndexBox,
+        /// Box `b`.
+        b_box: IndexBox,
+    },
+    /// A box covers coarse cells that no box of the next coarser level holds.
+    NotNested {
+        /// The level of the box (at least 1).
+        level: usize,
+        /// The box's position in the level's [`Level::boxes`].
+        index: usize,
+        /// The box, in the level's index space.
+        bx: IndexBox,
+        /// How many of the coarse cells under the box no coarse box holds.
+        uncovered_coarse_cells: u64,
+    },
+    /// A level above 0 refines by less than 2.
+    BadRatio {
+        /// The level (at least 1).
+        level: usize,
+        /// Its ratio as given.
+        ratio: i64,
+    },
+    /// A field's box holds a different number of values than the box has cells.
+    DataShape {
+        /// The field's name.
+        field: String,
+        /// The level (0 = coarsest).
+        level: usize,
+        /// The box's position in the level's [`Level::boxes`].
+        index: usize,
+        /// The box's cell count.
+        expected: usize,
+        /// The number of values the field holds for the box.
+        found: usize,
+    },
 }
 
 impl fmt::Display for HierarchyError {
@@ -147,13 +209,18 @@ impl std::error::Error for HierarchyError {}
 /// A whole AMR dataset (or the part of it a render asked for).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Hierarchy {
+    /// The domain's lower corner, in `length_unit`.
     pub domain_left: [f64; 3],
+    /// The domain's upper corner, in `length_unit`; above `domain_left` on
+    /// every axis.
     pub domain_right: [f64; 3],
     /// Level-0 cells along each axis.
     pub domain_dims: [i64; 3],
     /// What a unit of position means ("code_length", "cm", ...).
     pub length_unit: String,
+    /// Level 0 first; level 0 has ratio 1.
     pub levels: Vec<Level>,
+    /// The fields loaded, each with values on every box of every level.
     pub fields: Vec<Field>,
     /// Where the data came from ("gdf", "amrex", "synthetic:gauss", ...).
     pub source: String,
@@ -183,14 +250,17 @@ impl Hierarchy {
         [0, 1, 2].map(|a| self.domain_left[a] + lo[a] as f64 * h[a])
     }
 
+    /// The field called `name`, if loaded.
     pub fn field(&self, name: &str) -> Option<&Field> {
         self.fields.iter().find(|f| f.info.name == name)
     }
 
+    /// The loaded fields' names, in order.
     pub fn field_names(&self) -> Vec<&str> {
         self.fields.iter().map(|f| f.info.name.as_str()).collect()
     }
 
+    /// Cells of all boxes of all levels (covered coarse cells included).
     pub fn total_cells(&self) -> u64 {
         self.levels.iter().flat_map(|l| &l.boxes).map(|b| b.cells()).sum()
     }
@@ -313,10 +383,12 @@ pub struct Selection {
 }
 
 impl Selection {
+    /// Every field and every level.
     pub fn all() -> Self {
         Selection::default()
     }
 
+    /// True when `level` is at or below `max_level`.
     pub fn wants_level(&self, level: usize) -> bool {
         self.max_level.is_none_or(|m| level <= m)
     }

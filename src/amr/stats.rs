@@ -8,15 +8,20 @@ use rayon::prelude::*;
 pub struct FieldStats {
     /// Smallest and largest finite value (`None` if there is none).
     pub min: Option<f64>,
+    /// See `min`.
     pub max: Option<f64>,
     /// Smallest finite value > 0 (what a log scale can show).
     pub min_positive: Option<f64>,
+    /// Values counted, NaN and Inf included.
     pub cells: u64,
+    /// NaN values among them.
     pub nan: u64,
+    /// Infinite values (either sign) among them.
     pub inf: u64,
 }
 
 impl FieldStats {
+    /// NaN and infinite values together.
     pub fn nonfinite(&self) -> u64 {
         self.nan + self.inf
     }

@@ -38,21 +38,27 @@ const BLOB_SIGMA: f64 = 0.12;
 /// The point the `deep` dataset zooms into.
 const DEEP_POINT: [f64; 3] = [0.612_345, 0.387_654, 0.501_234];
 
-pub fn gauss_density(p: [f64; 3]) -> f64 {
+/// The `gauss` datasets' density at point `p` of the unit domain:
+/// log-Gaussian, 1e3 at the blob's centre falling to 1e-3.
+pub(crate) fn gauss_density(p: [f64; 3]) -> f64 {
     let r2: f64 = (0..3).map(|a| (p[a] - BLOB_CENTRE[a]).powi(2)).sum();
     10f64.powf(-3.0 + 6.0 * (-r2 / (2.0 * BLOB_SIGMA * BLOB_SIGMA)).exp())
 }
 
-pub fn gauss_temperature(p: [f64; 3]) -> f64 {
+/// The `gauss` datasets' temperature at `p`: a smooth periodic field
+/// around 1.5e4.
+pub(crate) fn gauss_temperature(p: [f64; 3]) -> f64 {
     use std::f64::consts::TAU;
     1e4 * (1.5 + (TAU * p[0]).sin() * (TAU * p[1]).cos() * 0.5 + 0.25 * (TAU * p[2]).cos())
 }
 
-pub fn linear_density(p: [f64; 3]) -> f64 {
+/// The `linear` dataset's density at `p`: 1 + 2x + 3y + 4z.
+pub(crate) fn linear_density(p: [f64; 3]) -> f64 {
     1.0 + 2.0 * p[0] + 3.0 * p[1] + 4.0 * p[2]
 }
 
-pub fn deep_density(p: [f64; 3]) -> f64 {
+/// The `deep` dataset's density at `p`: 1/r around the point it zooms into.
+pub(crate) fn deep_density(p: [f64; 3]) -> f64 {
     let r2: f64 = (0..3).map(|a| (p[a] - DEEP_POINT[a]).powi(2)).sum();
     1.0 / (r2.sqrt() + 1e-9)
 }

@@ -54,10 +54,13 @@ pub const LEVELS: usize = 4;
 pub const SIGMA: f64 = 1.5;
 /// `P(k) ∝ k^−n` of `g` (Kolmogorov's 11/3).
 pub const SPECTRAL_INDEX: f64 = 11.0 / 3.0;
+/// Plane waves per octave of wavenumber.
 pub const MODES_PER_OCTAVE: usize = 32;
 /// Shortest wavelength on a level, in its cells.
 pub const CELLS_PER_WAVE: i64 = 8;
-pub const SEED: u64 = 0x7475_7262_756c_656e; // "turbulen"
+/// The seed of the SplitMix64 stream every random number of the field
+/// comes from (the bytes of "turbulen").
+pub const SEED: u64 = 0x7475_7262_756c_656e;
 /// Refinement thresholds on `g` for levels 0, 1, 2 (ρ > e^(σ t − σ²/2)).
 pub const THRESHOLDS: [f32; LEVELS - 1] = [1.3, 1.9, 2.5];
 /// Largest side of a level-0 box.
@@ -98,7 +101,8 @@ struct Mode {
 
 /// The random field: its modes (octave by octave) and how many each level uses.
 pub struct Turbulence {
-    pub n: i64,
+    /// Level-0 cells per axis.
+    n: i64,
     modes: Vec<Mode>,
     per_level: Vec<usize>,
 }
@@ -110,6 +114,8 @@ fn octaves(n: i64, l: usize) -> usize {
 }
 
 impl Turbulence {
+    /// The field for `n` level-0 cells per axis: its modes drawn from
+    /// [`SEED`] and normalised to unit variance.
     pub fn new(n: i64) -> Turbulence {
         let total = octaves(n, LEVELS - 1);
         let mut rng = SplitMix64(SEED);

@@ -27,6 +27,8 @@ pub struct Frame {
     pub views: Vec<(String, Image)>,
     /// The camera of each view.
     pub cameras: Vec<Camera>,
+    /// Luminance and alpha statistics over all views, before the scale
+    /// (what the EXR header's `amrcast.stats.*` record).
     pub stats: FrameStats,
     /// The normalisation scale the frame's EXR header records; `None` for
     /// sequence normalisation not applied to the pixels (it needs the

@@ -83,8 +83,8 @@ pub struct PreviewArgs {
     /// the EXR's amrcast.normalization.scale attribute).
     #[arg(long, value_name = "S", conflicts_with = "normalization")]
     pub scale: Option<f32>,
-    /// Normalisation sidecar (JSON): {"frames": {"<frame>": {"scale": S}},
-    /// "scale": S} (the top-level scale is the fallback; "applied": true
+    /// Normalisation sidecar (JSON): `{"frames": {"<frame>": {"scale": S}},
+    /// "scale": S}` (the top-level scale is the fallback; "applied": true
     /// means the pixels already carry it).
     #[arg(long, value_name = "FILE.json")]
     pub normalization: Option<PathBuf>,

@@ -40,6 +40,8 @@ pub struct RunOptions {
     pub shard: Option<(usize, usize)>,
     /// Re-render frames that already exist.
     pub force: bool,
+    /// Print nothing but warnings: no progress bars, no pre-pass notes, no
+    /// per-frame or end-of-run lines.
     pub quiet: bool,
     /// Cap on resident brick data in bytes (`--memory`).
     pub memory: Option<usize>,
@@ -95,8 +97,12 @@ pub fn shard_from_env() -> anyhow::Result<Option<(usize, usize)>> {
 /// What a run did.
 #[derive(Debug, Clone, Default)]
 pub struct Summary {
+    /// The files written, in the order they were written.
     pub rendered: Vec<PathBuf>,
+    /// The files of frames found complete and not rendered again (resume).
     pub skipped: Vec<PathBuf>,
+    /// The warnings printed (stereo parallax over budget), one per output
+    /// at most.
     pub warnings: Vec<String>,
 }
 

@@ -55,9 +55,13 @@ pub fn composite_into(dst: &mut [RayResult], src: &[RayResult], dst_in_front: bo
 /// `dst_in_front`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Op {
+    /// The sending rank.
     pub src: usize,
+    /// The receiving rank, which holds the result.
     pub dst: usize,
+    /// The pixels sent, as indices into the row-major image.
     pub range: Range<usize>,
+    /// Whether `dst`'s part lies in front of `src`'s for this view.
     pub dst_in_front: bool,
 }
 
@@ -79,6 +83,8 @@ pub enum Method {
 /// The rounds of a compositing schedule and where the result ends up.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Schedule {
+    /// The ops, round by round; every op of a round reads the images as they
+    /// were before the round (module doc).
     pub rounds: Vec<Vec<Op>>,
     /// Which rank holds which pixels of the final image afterwards
     /// (disjoint ranges covering the image).

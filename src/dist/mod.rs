@@ -36,10 +36,13 @@ pub struct Subtrees {
     /// Subtree root node of each rank (fewer than the ranks if the tree has
     /// fewer leaves; the other ranks render nothing).
     pub roots: Vec<u32>,
+    /// The number of ranks shared among.
     pub ranks: usize,
 }
 
 impl Subtrees {
+    /// Expands `tree` breadth first into at most `ranks` subtrees, one per
+    /// rank ([`KdTree::breadth_first_subtrees`]).
     pub fn new(tree: &KdTree, ranks: usize) -> Subtrees {
         Subtrees { roots: tree.breadth_first_subtrees(ranks), ranks }
     }

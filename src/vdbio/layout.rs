@@ -7,7 +7,9 @@ use crate::amr::{FieldStats, Hierarchy, IndexBox};
 
 /// File metadata key of the JSON hierarchy record.
 pub const HIERARCHY_KEY: &str = "amrcast_hierarchy";
+/// [`StoredHierarchy::format`] of every record.
 pub const FORMAT_NAME: &str = "amrcast-hierarchy";
+/// [`StoredHierarchy::version`] of the records this build writes.
 pub const FORMAT_VERSION: u32 = 1;
 
 /// Name of the grid holding `field` on `level`: the bare field name for
@@ -27,7 +29,10 @@ pub fn grid_name(field: &str, level: usize) -> String {
 /// too small for OpenVDB (it refuses voxel volumes below ~3e-15).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WorldMap {
+    /// `s`: world units per unit of position.
     pub scale: f64,
+    /// Subtracted from positions before scaling (the domain's lower corner
+    /// when `scale` is not 1, else 0).
     pub offset: [f64; 3],
 }
 
@@ -44,28 +49,40 @@ impl WorldMap {
         WorldMap { scale: 2f64.powi(k), offset: h.domain_left }
     }
 
+    /// The world (grid transform) coordinates of position `p`.
     pub fn to_world(&self, p: [f64; 3]) -> [f64; 3] {
         [0, 1, 2].map(|a| (p[a] - self.offset[a]) * self.scale)
     }
 
+    /// The position, in the dataset's length unit, of world point `w`
+    /// (inverse of [`WorldMap::to_world`]).
     pub fn to_position(&self, w: [f64; 3]) -> [f64; 3] {
         [0, 1, 2].map(|a| w[a] / self.scale + self.offset[a])
     }
 }
 
+/// One level as the record stores it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StoredLevel {
+    /// Refinement relative to the next coarser level (1 for level 0).
     pub ratio: i64,
     /// Subtracted from AMR indices to get OpenVDB (32-bit) indices; zero
     /// unless the level's index space outgrows `i32`.
     pub index_offset: [i64; 3],
+    /// Cell edge lengths, in the dataset's length unit (checked against
+    /// each grid's voxel size on load).
     pub cell_size: [f64; 3],
+    /// The level's boxes, half-open, in its AMR index space (before
+    /// `index_offset`).
     pub boxes: Vec<IndexBox>,
 }
 
+/// One field as the record stores it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StoredField {
+    /// The field's name (level 0's grid name, see [`grid_name`]).
     pub name: String,
+    /// Its units as the source gave them ("" when unknown).
     pub units: String,
     /// Grid name per level.
     pub grids: Vec<String>,
@@ -77,25 +94,37 @@ pub struct StoredField {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StoredHierarchy {
+    /// Always `amrcast-hierarchy`.
     pub format: String,
+    /// The record's version; the loader reads version 1.
     pub version: u32,
+    /// [`Hierarchy::source`] (`gdf`, `amrex`, `synthetic:NAME`).
     pub source: String,
+    /// The domain's lower corner, in `length_unit`.
     pub domain_left: [f64; 3],
+    /// The domain's upper corner, in `length_unit`.
     pub domain_right: [f64; 3],
+    /// Level-0 cells per axis.
     pub domain_dims: [i64; 3],
+    /// What a unit of position means (`code_length`, `cm`, ...).
     pub length_unit: String,
+    /// How positions map to the grids' world coordinates.
     pub world: WorldMap,
+    /// Level 0 first.
     pub levels: Vec<StoredLevel>,
+    /// Every field in the file.
     pub fields: Vec<StoredField>,
     /// The amrcast version that wrote the file.
     pub writer: String,
 }
 
 impl StoredHierarchy {
+    /// Cells of all boxes of all levels, per field.
     pub fn total_cells(&self) -> u64 {
         self.levels.iter().flat_map(|l| &l.boxes).map(|b| b.cells()).sum()
     }
 
+    /// The field called `name`, if the file has it.
     pub fn field(&self, name: &str) -> Option<&StoredField> {
         self.fields.iter().find(|f| f.name == name)
     }

@@ -10,8 +10,10 @@ use crate::amr::{FieldStats, Hierarchy};
 use crate::atomic::TempTarget;
 use crate::monitor::Progress;
 
+/// How [`write_vdb`] writes.
 #[derive(Debug, Clone, Default)]
 pub struct WriteOptions {
+    /// The grids' compression (OpenVDB's codec).
     pub compression: Compression,
     /// Show a progress bar (only drawn on a terminal).
     pub progress: bool,
@@ -20,9 +22,13 @@ pub struct WriteOptions {
 /// What was written.
 #[derive(Debug, Clone)]
 pub struct WriteReport {
+    /// Grids written: one per (field, level).
     pub grids: usize,
+    /// Values written: cells of all levels times fields.
     pub cells: u64,
+    /// The file's size.
     pub bytes: u64,
+    /// The hierarchy record stored in the file.
     pub layout: StoredHierarchy,
 }
 

@@ -14,7 +14,9 @@ use crate::amr::Hierarchy;
 /// How [`write_plotfile_with`] lays the data out.
 #[derive(Debug, Clone, PartialEq)]
 pub struct WriteOptions {
+    /// The real type the FABs hold (values are converted from f32).
     pub real: RealKind,
+    /// The FABs' byte order.
     pub byte_order: ByteOrder,
     /// FABs per `Cell_D_NNNNN` file; 0 puts a level's FABs in one file, as a
     /// serial AMReX run does (a parallel run writes one file per writer).
