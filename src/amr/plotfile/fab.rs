@@ -168,25 +168,17 @@ pub(super) fn parse_fab_header(line: &str) -> std::result::Result<FabHeader, Str
     if !c.at_end() {
         return Err(format!("unexpected {} after the component count", c.found()));
     }
-    let kind = if fmt_arr == IEEE_DOUBLE {
-        RealKind::F64
-    } else if fmt_arr == IEEE_FLOAT {
-        RealKind::F32
-    } else {
+    let Some(kind) = [RealKind::F64, RealKind::F32].into_iter().find(|k| fmt_arr == k.format()) else {
         return Err(format!(
             "unsupported real format {fmt_arr:?}; expected IEEE double {IEEE_DOUBLE:?} or float {IEEE_FLOAT:?}"
         ));
     };
-    let nb = kind.bytes() as i64;
-    let normal: Vec<i64> = (1..=nb).collect();
-    let reverse: Vec<i64> = (1..=nb).rev().collect();
-    let order = if ord == normal {
-        ByteOrder::Big
-    } else if ord == reverse {
-        ByteOrder::Little
-    } else {
+    let nb = kind.bytes();
+    let Some(order) = [ByteOrder::Big, ByteOrder::Little].into_iter().find(|o| ord == o.order(nb)) else {
         return Err(format!(
-            "unsupported byte order {ord:?} for {nb}-byte reals; expected {normal:?} (big endian) or {reverse:?} (little endian)"
+            "unsupported byte order {ord:?} for {nb}-byte reals; expected {:?} (big endian) or {:?} (little endian)",
+            ByteOrder::Big.order(nb),
+            ByteOrder::Little.order(nb)
         ));
     };
     if ncomp < 0 {

@@ -74,6 +74,14 @@ impl RealKind {
             RealKind::F32 => 4,
         }
     }
+
+    /// The RealDescriptor format array a FAB header gives for this type.
+    fn format(self) -> [i64; 8] {
+        match self {
+            RealKind::F64 => IEEE_DOUBLE,
+            RealKind::F32 => IEEE_FLOAT,
+        }
+    }
 }
 
 /// Byte order of FAB data.
@@ -83,6 +91,18 @@ pub enum ByteOrder {
     Little,
     /// AMReX's "normal order" `(1 2 3 4 5 6 7 8)` (also `fab.format = IEEE_32`).
     Big,
+}
+
+impl ByteOrder {
+    /// The RealDescriptor byte-order array a FAB header gives for
+    /// `bytes`-byte reals: `(1 2 ... n)` big endian, reversed little endian.
+    fn order(self, bytes: usize) -> Vec<i64> {
+        let normal = 1..=bytes as i64;
+        match self {
+            ByteOrder::Big => normal.collect(),
+            ByteOrder::Little => normal.rev().collect(),
+        }
+    }
 }
 
 /// True when `path` is a directory with a `Header` whose first line is a

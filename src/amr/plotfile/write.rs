@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use anyhow::{bail, Context, Result};
 
 use super::header::AmrexBox;
-use super::{is_plotfile, ByteOrder, RealKind, IEEE_DOUBLE, IEEE_FLOAT, PLOTFILE_VERSION};
+use super::{is_plotfile, ByteOrder, RealKind, PLOTFILE_VERSION};
 use crate::amr::Hierarchy;
 
 /// How [`write_plotfile_with`] lays the data out.
@@ -96,6 +96,13 @@ pub fn write_plotfile_with(h: &Hierarchy, dir: &Path, opts: &WriteOptions) -> Re
 }
 
 /// Removes the directory on drop (unless forgotten).
+///
+/// Not [`crate::atomic::TempTarget`]: that reserves and removes a file and
+/// commits with one rename over the target, while a plotfile is a directory
+/// that replaces an existing one by two renames (old out of the way, new
+/// in, old back on failure), and its temporary names carry a per-call
+/// counter besides the process id, so that two writes of one path from one
+/// process never share a temporary.
 struct TempDir(PathBuf);
 
 impl TempDir {
@@ -245,14 +252,8 @@ fn header_text(h: &Hierarchy, time: f64) -> String {
 }
 
 pub(super) fn fab_header_line(bx: &AmrexBox, ncomp: usize, opts: &WriteOptions) -> String {
-    let (fmt_arr, nb) = match opts.real {
-        RealKind::F64 => (IEEE_DOUBLE, 8i64),
-        RealKind::F32 => (IEEE_FLOAT, 4i64),
-    };
-    let ord: Vec<i64> = match opts.byte_order {
-        ByteOrder::Big => (1..=nb).collect(),
-        ByteOrder::Little => (1..=nb).rev().collect(),
-    };
+    let fmt_arr = opts.real.format();
+    let ord = opts.byte_order.order(opts.real.bytes());
     let join = |v: &[i64]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(" ");
     format!("FAB (({}, ({})),({}, ({}))){bx} {ncomp}\n", fmt_arr.len(), join(&fmt_arr), ord.len(), join(&ord))
 }
