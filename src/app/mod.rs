@@ -1,7 +1,8 @@
 //! The application around the render core: sequence planning and writing
-//! (`sequence`), progress bars (`progress`) and Ctrl-C handling
-//! (`interrupt`), the preview command (`preview`) and the command-line
-//! names of library enums (`cli`, the one place clap meets library types).
+//! (`sequence`, with `plan` deciding which frame files a run writes),
+//! progress bars (`progress`) and Ctrl-C handling (`interrupt`), the
+//! preview command (`preview`) and the command-line names of library enums
+//! (`cli`, the one place clap meets library types).
 
 pub mod cli;
 pub mod frame;
