@@ -50,13 +50,10 @@
 // Modules marked `allow(missing_docs)` still have undocumented public items
 // (about 420 in all); the lint holds for the others and for new modules.
 
-#[allow(missing_docs)]
 pub mod amr;
-#[allow(missing_docs)]
 pub mod app;
 pub mod atomic;
 pub mod camera;
-#[allow(missing_docs)]
 pub mod dist;
 pub mod geom;
 pub mod monitor;
@@ -64,12 +61,10 @@ pub mod output;
 #[allow(missing_docs)]
 pub mod render;
 pub mod scene;
-#[allow(missing_docs)]
 pub mod source;
 #[allow(missing_docs)]
 pub mod transfer;
 pub(crate) mod usd;
-#[allow(missing_docs)]
 pub mod vdbio;
 
 pub use amr::{Hierarchy, Selection};
