@@ -47,8 +47,6 @@
 //! A scene file (docs/scenes.md) does the same with [`Scene`]:
 //! [`Scene::shot`] gives the camera(s) of an output at a frame.
 #![warn(missing_docs)]
-// Modules marked `allow(missing_docs)` still have undocumented public items
-// (about 420 in all); the lint holds for the others and for new modules.
 
 pub mod amr;
 pub mod app;
@@ -58,11 +56,10 @@ pub mod dist;
 pub mod geom;
 pub mod monitor;
 pub mod output;
-#[allow(missing_docs)]
+#[allow(missing_docs)] // kdtree.rs and reconstruct.rs: being documented
 pub mod render;
 pub mod scene;
 pub mod source;
-#[allow(missing_docs)]
 pub mod transfer;
 pub(crate) mod usd;
 pub mod vdbio;

@@ -74,6 +74,9 @@ pub const DEFAULT_DEPTH_OPACITY: f64 = 0.5;
 /// curved segments near sharp transfer-function features (the error
 /// study in docs/performance.md).
 pub const DEFAULT_STEP_DENSITY: f64 = 1.0;
+/// The default `min_transmittance`: a ray stops once less than 1e-4 of
+/// the light behind it would get through (its optical depth passes
+/// ln 10⁴ ≈ 9.2), far below what an image shows.
 pub const DEFAULT_MIN_TRANSMITTANCE: f64 = 1e-4;
 
 impl Default for Integrator {
@@ -101,6 +104,8 @@ pub struct RayResult {
 }
 
 impl RayResult {
+    /// The ray's opacity, `1 − e^(−τ)` (the pixel's alpha), computed
+    /// without cancellation for small τ.
     pub fn alpha(&self) -> f64 {
         -(-self.tau).exp_m1()
     }

@@ -12,7 +12,10 @@ use crate::render::{Error, Integrator, RayResult, Result, Volume};
 /// Statistics of a render.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct RenderStats {
+    /// Field samples taken, over all rays (a brick done in closed form
+    /// counts one).
     pub samples: u64,
+    /// Rays traced: one per pixel.
     pub rays: u64,
 }
 
@@ -25,6 +28,8 @@ pub struct AovRequest {
     pub optical_depth: bool,
     /// `transmittance.Y`: e^(−τ), what of the background shows through.
     pub transmittance: bool,
+    /// The opacity (0..1) at which `depth.Z` is taken: the distance where
+    /// `1 − e^(−τ)` first reaches it.
     pub depth_opacity: f64,
 }
 

@@ -11,10 +11,19 @@ use crate::render::bricks::{BrickSource, BuiltBrick};
 use crate::render::kdtree::KdTree;
 use crate::transfer::TransferFunction;
 
+/// A hierarchy ready to render with one transfer function: its kD-tree of
+/// bricks, the bricks' vertex data (resident, or built batch by batch from
+/// a source within a memory budget) and the transfer function's tables.
+/// Built by [`crate::render::prepare`] (or the scene layer); rendered by
+/// [`crate::render::render`].
 pub struct Volume {
+    /// The bricks and their visibility orders.
     pub tree: KdTree,
+    /// What the field's values look like (tabulated, pre-integrated).
     pub transfer: TransferFunction,
+    /// The domain's lower corner, dataset units.
     pub domain_left: [f64; 3],
+    /// The domain's upper corner, dataset units.
     pub domain_right: [f64; 3],
     /// Smallest cell edge per level.
     pub cell_size: Vec<f64>,
@@ -25,7 +34,10 @@ pub struct Volume {
     /// Whether `bricks` holds everything to render; if not, the renderer
     /// builds batches from `source` within `budget` bytes.
     pub resident: bool,
+    /// Where bricks are built from when not resident (a `.vdb` or a
+    /// hierarchy in memory).
     pub source: Option<BrickSource>,
+    /// Bytes of brick data a non-resident render keeps at once (`--memory`).
     pub budget: usize,
     /// The bricks this volume renders (all, unless it is one rank's part).
     pub active: Vec<bool>,

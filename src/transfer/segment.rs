@@ -136,7 +136,9 @@ pub(super) fn cumulative_table(table: &[[f32; 4]], h: f64) -> Box<[Cumulative]> 
 /// An emission linear in the scaled value, `ε_c(s) = a_c + b_c·s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinearEmission {
+    /// The emission at scaled value 0, per channel.
     pub a: [f64; 3],
+    /// The emission's slope per unit of scaled value, per channel.
     pub b: [f64; 3],
 }
 
@@ -151,6 +153,7 @@ pub(super) struct EmissionRun {
 /// knots ([`TransferFunction::linear_piece_on`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EmissionPiece {
+    /// The emission on the piece.
     pub emission: LinearEmission,
     /// The knots (table nodes) that bound it.
     pub knots: [u32; 2],
