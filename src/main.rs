@@ -254,7 +254,9 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
         }
     };
     if !quiet && !summary.skipped.is_empty() && summary.rendered.is_empty() {
-        eprintln!("all {} frames already complete (use --force to render again)", summary.skipped.len());
+        let n = summary.skipped.len();
+        let what = if n == 1 { "the one frame is".to_string() } else { format!("all {n} frames are") };
+        eprintln!("{what} already complete (use --force to render again)");
     }
     Ok(())
 }

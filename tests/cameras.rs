@@ -140,14 +140,9 @@ fn scene_error(text: &str) -> String {
     format!("{:#}", Scene::parse(text, Path::new("shot.toml")).unwrap_err())
 }
 
-const BASE: &str = r#"[volume]
-file = "synthetic:gauss:8"
-field = "density"
-[transfer]
-scale = "log"
-range = [-3.0, 3.0]
-colormap = { name = "viridis", emission = 1.0, absorption = 1.0 }
-[camera.main]
+static BASE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+    common::gauss_scene(
+        r#"[camera.main]
 type = "Camera"
 lens = "perspective"
 position = [0.5, 0.5, 2.0]
@@ -163,11 +158,13 @@ keys = [{ frame = 1, position = [0.5, 0.5, 2.0] }, { frame = 6, position = [0.5,
 [[output]]
 camera = "eyes"
 path = "out/f.####.exr"
-"#;
+"#,
+    )
+});
 
 #[test]
 fn scene_errors_name_file_line_and_problem() {
-    Scene::parse(BASE, Path::new("shot.toml")).unwrap();
+    Scene::parse(&BASE, Path::new("shot.toml")).unwrap();
     let cases = [
         (
             BASE.replace("interocular = 0.03", "interoculr = 0.03"),
@@ -390,15 +387,8 @@ fn progress_lines_report_each_eye_from_zero_to_done() {
     let scene = d.path().join("p.toml");
     std::fs::write(
         &scene,
-        r#"
-[volume]
-file = "synthetic:gauss:8"
-field = "density"
-[transfer]
-scale = "log"
-range = [-3.0, 3.0]
-colormap = { name = "viridis", emission = 1.0, absorption = 1.0 }
-[camera.main]
+        common::gauss_scene(
+            r#"[camera.main]
 type = "Camera"
 lens = "perspective"
 position = [0.5, 0.5, 2.5]
@@ -411,6 +401,7 @@ camera = "eyes"
 path = "out/e.exr"
 normalization = "none"
 "#,
+        ),
     )
     .unwrap();
     let o = amrcast(&["render", scene.to_str().unwrap(), "--progress-lines"]);

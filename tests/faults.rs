@@ -67,14 +67,9 @@ fn files(dir: &Path) -> Vec<String> {
 // ---------------------------------------------------------------------------
 // Scenes
 
-const SCENE: &str = r#"[volume]
-file = "synthetic:gauss:8"
-field = "density"
-[transfer]
-scale = "log"
-range = [-3.0, 3.0]
-colormap = { name = "viridis", emission = 1.0, absorption = 1.0 }
-[camera.main]
+static SCENE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+    common::gauss_scene(
+        r#"[camera.main]
 type = "Camera"
 position = [0.5, 0.5, 2.0]
 focus = [0.5, 0.5, 0.5]
@@ -82,7 +77,9 @@ resolution = [16, 16]
 [[output]]
 camera = "main"
 path = "out/f.####.exr"
-"#;
+"#,
+    )
+});
 
 /// Writes `text` as `dir/scene.toml` and renders it.
 fn render_text(dir: &Path, text: &str) -> (PathBuf, Output) {
@@ -95,7 +92,7 @@ fn render_text(dir: &Path, text: &str) -> (PathBuf, Output) {
 #[test]
 fn malformed_scenes_are_refused_with_file_line_and_key() {
     let d = tempfile::tempdir().unwrap();
-    let (p, o) = render_text(d.path(), SCENE);
+    let (p, o) = render_text(d.path(), &SCENE);
     assert!(o.status.success(), "the base scene renders: {}", stderr(&o));
     let p = s(&p).to_string();
     let cases: Vec<(String, Vec<String>)> = vec![
@@ -111,7 +108,7 @@ fn malformed_scenes_are_refused_with_file_line_and_key() {
             vec![format!("{p}: line 11, column 1"), "unknown field `fokus`".into(), "expected one of".into()],
         ),
         (
-            format!("{SCENE}[rendr]\nstep_density = 2.0\n"),
+            format!("{}[rendr]\nstep_density = 2.0\n", *SCENE),
             vec![format!("{p}: line 16"), "unknown field `rendr`".into()],
         ),
         // Wrong types.
@@ -679,7 +676,7 @@ fn read_only_output_directory_fails_cleanly() {
     let _m = Tmpfs::mount(&out, "1m", true);
     // The frame is named, not the normalisation sidecar (sequence
     // normalisation by default; the sidecar follows the frame).
-    let (_, o) = render_text(d.path(), SCENE);
+    let (_, o) = render_text(d.path(), &SCENE);
     let e = fails_with(&o, &["cannot write", "out/f.0001.exr", "Read-only file system"]);
     assert!(!e.contains("normalization.json") && e.matches("cannot write").count() == 1, "{e}");
     println!("render into a read-only tmpfs: {}", e.trim());
@@ -841,4 +838,20 @@ fn second_sigint_ends_at_once() {
     sigint(child.id());
     let st = child.wait().unwrap();
     assert_eq!(st.code(), Some(130), "{st}");
+}
+
+#[test]
+fn a_rerun_of_complete_frames_says_so_and_how_to_render_again() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("scene.toml");
+    std::fs::write(&p, &*SCENE).unwrap();
+    let first = amrcast(&["render", s(&p)]);
+    assert!(first.status.success(), "{}", stderr(&first));
+    let again = amrcast(&["render", s(&p)]);
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert!(
+        stderr(&again).contains("the one frame is already complete (use --force to render again)"),
+        "{}",
+        stderr(&again)
+    );
 }

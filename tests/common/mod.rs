@@ -9,6 +9,25 @@ use std::process::{Command, Output};
 
 use amrcast::amr::Hierarchy;
 
+/// The `[volume]` and `[transfer]` tables the CLI tests share: the
+/// built-in 3-level Gaussian (8³ root cells), viridis over log density
+/// −3 .. 3. Seven lines, so a test's own tables start at line 8.
+pub const GAUSS_VOLUME: &str = r#"[volume]
+file = "synthetic:gauss:8"
+field = "density"
+[transfer]
+scale = "log"
+range = [-3.0, 3.0]
+colormap = { name = "viridis", emission = 1.0, absorption = 1.0 }
+"#;
+
+/// A scene file's text: [`GAUSS_VOLUME`], then `rest` (cameras, paths,
+/// outputs, render settings).
+pub fn gauss_scene(rest: &str) -> String {
+    format!("{GAUSS_VOLUME}{rest}")
+}
+
+/// The repository root.
 pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
@@ -18,6 +37,7 @@ pub fn amrcast(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_amrcast")).args(args).output().expect("cannot start amrcast")
 }
 
+/// A process's standard error, as text.
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
