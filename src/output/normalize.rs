@@ -111,7 +111,11 @@ pub struct FrameStats {
 /// O(n): an 8K stereo frame has 134 M values, which a sort takes seconds
 /// over; each percentile after the first selects only among the values
 /// above the one before. Reorders `values`.
-fn percentiles<const N: usize>(values: &mut [f64], qs: [f64; N]) -> [f64; N] {
+fn percentiles<T: Copy + Into<f64>, const N: usize>(
+    values: &mut [T],
+    qs: [f64; N],
+    order: impl Fn(&T, &T) -> std::cmp::Ordering + Copy,
+) -> [f64; N] {
     let mut out = [0.0; N];
     if values.is_empty() {
         return out;
@@ -122,9 +126,10 @@ fn percentiles<const N: usize>(values: &mut [f64], qs: [f64; N]) -> [f64; N] {
     for (o, q) in out.iter_mut().zip(qs) {
         let x = q / 100.0 * last;
         let i = (x.floor() as usize).max(from);
-        let (_, &mut lo, above) = values[from..].select_nth_unstable_by(i - from, f64::total_cmp);
+        let (_, &mut lo, above) = values[from..].select_nth_unstable_by(i - from, order);
         // The next order statistic is the least of those above the i-th.
-        let hi = above.iter().copied().min_by(f64::total_cmp).unwrap_or(lo);
+        let hi = above.iter().copied().min_by(order).unwrap_or(lo);
+        let (lo, hi): (f64, f64) = (lo.into(), hi.into());
         *o = lo + (hi - lo) * (x - i as f64);
         from = i;
     }
@@ -134,18 +139,30 @@ fn percentiles<const N: usize>(values: &mut [f64], qs: [f64; N]) -> [f64; N] {
 /// Statistics of the views of one frame; `reference` by `metering` (at `q`
 /// percent for highlight metering).
 pub fn frame_stats(views: &[&Image], q: f64, metering: Metering) -> FrameStats {
+    // At 8K stereo these are 134 M values each: alpha stays f32 (its
+    // order statistics are the same values), and the lit pixels are a
+    // part of `lum`, not a copy.
     let mut lum: Vec<f64> = Vec::new();
-    let mut alpha: Vec<f64> = Vec::new();
+    let mut alpha: Vec<f32> = Vec::new();
     for v in views {
         lum.extend(v.rgba.iter().map(luminance));
-        alpha.extend(v.rgba.iter().map(|p| p[3] as f64));
+        alpha.extend(v.rgba.iter().map(|p| p[3]));
     }
     let n = lum.len().max(1) as f64;
     let mean = lum.iter().sum::<f64>() / n;
-    let mut lit: Vec<f64> = lum.iter().copied().filter(|&l| l > 0.0).collect();
     let luminance_max = lum.iter().copied().max_by(f64::total_cmp).unwrap_or(0.0);
-    let [luminance_p50, luminance_p99, luminance_p999] = percentiles(&mut lum, [50.0, 99.0, 99.9]);
-    let [alpha_p50, alpha_p99] = percentiles(&mut alpha, [50.0, 99.0]);
+    let [luminance_p50, luminance_p99, luminance_p999] = percentiles(&mut lum, [50.0, 99.0, 99.9], f64::total_cmp);
+    let [alpha_p50, alpha_p99] = percentiles(&mut alpha, [50.0, 99.0], f32::total_cmp);
+    // The lit pixels (luminance > 0; not NaN) to the end of `lum`.
+    let mut dark = 0;
+    for k in 0..lum.len() {
+        let lit = lum[k] > 0.0;
+        if !lit {
+            lum.swap(dark, k);
+            dark += 1;
+        }
+    }
+    let lit = &mut lum[dark..];
     FrameStats {
         luminance_max,
         luminance_mean: mean,
@@ -155,7 +172,7 @@ pub fn frame_stats(views: &[&Image], q: f64, metering: Metering) -> FrameStats {
         alpha_p50,
         alpha_p99,
         reference: match metering {
-            Metering::Highlight => percentiles(&mut lit, [q])[0],
+            Metering::Highlight => percentiles(lit, [q], f64::total_cmp)[0],
             Metering::Average => mean,
         },
     }
@@ -396,13 +413,16 @@ mod tests {
             let v: Vec<f64> =
                 (0..n).map(|_| if next() < 0.3 { 0.0 } else { (next() * 8.0).floor() / 4.0 + next() }).collect();
             let qs = [0.0, 1.0, 50.0, 50.0, 99.0, 99.5, 99.9, 100.0];
-            let got = percentiles(&mut v.clone(), qs);
+            let got = percentiles(&mut v.clone(), qs, f64::total_cmp);
             for (g, q) in got.iter().zip(qs) {
                 assert_eq!(*g, sorted_percentile(&v, q), "n = {n}, q = {q}");
-                assert_eq!(percentiles(&mut v.clone(), [q])[0], *g, "n = {n}, q = {q} alone");
+                assert_eq!(percentiles(&mut v.clone(), [q], f64::total_cmp)[0], *g, "n = {n}, q = {q} alone");
+                let mut narrow: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+                let wide: Vec<f64> = narrow.iter().map(|&x| x as f64).collect();
+                assert_eq!(percentiles(&mut narrow, [q], f32::total_cmp)[0], sorted_percentile(&wide, q), "f32");
             }
         }
-        assert_eq!(percentiles(&mut [], [50.0]), [0.0]);
+        assert_eq!(percentiles(&mut [0f64; 0], [50.0], f64::total_cmp), [0.0]);
     }
 
     #[test]
