@@ -60,25 +60,35 @@ pub fn render_with(
     let dtau = depth_tau(aovs);
     let (_, frame) = cam.pose();
     let mut img = Image::new(w, h);
-    let mut extra = vec![(NO_DEPTH, 0f32); w * h];
-    let bar = Progress::new(progress, h.div_ceil(ROWS) as u64, "rendering");
+    // Depth and optical depth per pixel only when an AOV asks for them
+    // (8 bytes a pixel: half a GB for one eye of an 8K dome master).
+    let any_aov = aovs.depth || aovs.optical_depth || aovs.transmittance;
+    let mut extra = vec![(NO_DEPTH, 0f32); if any_aov { w * h } else { 0 }];
+    let bands = h.div_ceil(ROWS);
+    let extra_bands: Vec<&mut [(f32, f32)]> =
+        if any_aov { extra.chunks_mut(w * ROWS).collect() } else { (0..bands).map(|_| &mut [][..]).collect() };
+    let bar = Progress::new(progress, bands as u64, "rendering");
     let samples: u64 = img
         .rgba
         .par_chunks_mut(w * ROWS)
-        .zip(extra.par_chunks_mut(w * ROWS))
+        .zip(extra_bands)
         .enumerate()
         .map(|(band, (px, ex))| {
             if crate::monitor::cancelled() {
                 return 0; // Ctrl-C: the caller discards this frame
             }
             let mut n = 0;
-            for (i, (p, e)) in px.iter_mut().zip(ex.iter_mut()).enumerate() {
+            for (i, p) in px.iter_mut().enumerate() {
                 let (x, y) = (i % w, band * ROWS + i / w);
                 if let Some(ray) = cam.ray(x, y) {
                     let mut r = RayResult::default();
                     vol.integrate_pass(&ray, it, dtau, &vol.bricks, &mut r);
                     n += r.samples;
-                    (*p, *e) = film(&r, cam, &ray, frame.forward);
+                    let (rgba, e) = film(&r, cam, &ray, frame.forward);
+                    *p = rgba;
+                    if let Some(slot) = ex.get_mut(i) {
+                        *slot = e;
+                    }
                 }
             }
             bar.inc();
