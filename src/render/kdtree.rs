@@ -11,8 +11,15 @@
 //! Construction works in the integer index space of the finest level, so
 //! every split plane and brick corner is exact. A region becomes a leaf when
 //! one box of the finest level intersecting it contains it; otherwise it is
-//! split along the face of one of those boxes that lies inside the region
-//! and is nearest its middle (keeps the tree balanced).
+//! split along a face, inside the region, of one of the boxes (any level)
+//! finer than the finest box containing it: the face that straddles the
+//! fewest of those boxes, then the most balanced one (see
+//! `Builder::plane`). Cutting at a fine box's face nearest the middle, as
+//! before, sliced every coarser box and coarse region it crossed: about 37
+//! bricks per box at 1e5 boxes, half of them thinner than one cell of their
+//! level. Properly nested patches (each inside one parent, as clustering
+//! per parent box makes them) can nearly always be separated without
+//! cutting any box: about 2.6 bricks per box, none thinner than a cell.
 //!
 //! Storage: only the dividing nodes are stored (16 bytes each, depth
 //! first), each naming its children as another split or a brick, so the
@@ -23,8 +30,8 @@
 //! depth first, left before right: a split's left child's id is its own
 //! plus one, its right child's is kept beside it.
 //!
-//! The build is O(n log n) in the boxes (each node costs time linear in the
-//! boxes meeting it, with no allocation per node); the ordering of a view
+//! The build is O(n log² n) in the boxes (each node sorts the boxes
+//! meeting it along each axis, with no allocation per node); the ordering of a view
 //! is O(bricks) copying plus a walk over the subtrees that the viewpoint's
 //! three axis planes cut (see [`KdTree::order`]).
 
@@ -201,6 +208,12 @@ struct Builder<'a> {
     depth: usize,
     max_depth: usize,
     cands: Vec<Candidate>,
+    /// One axis's lower and upper candidate faces, sorted (`plane`'s
+    /// scratch, reused by every node).
+    los: Vec<i64>,
+    his: Vec<i64>,
+    /// Each level's cell edge in cells of the finest level.
+    spans: Vec<i64>,
 }
 
 impl KdTree {
@@ -232,6 +245,9 @@ impl KdTree {
             depth: 0,
             max_depth: 0,
             cands,
+            los: Vec::new(),
+            his: Vec::new(),
+            spans: (0..=finest).map(|l| h.refinement(finest) / h.refinement(l)).collect(),
         };
         let root = b.grow(domain, 0, None);
         let corners = (b.position(domain.lo), b.position(domain.hi()));
@@ -315,26 +331,8 @@ impl Builder<'_> {
         };
         // The finest boxes meeting the region, none of which contains it.
         let first = cands.iter().rposition(|c| c.level != top).map_or(0, |i| i + 1);
-        let finest = &cands[first..];
-        // A face of a finest-level box strictly inside the region, nearest
-        // the region's middle relative to its extent along that axis (the
-        // first such face, boxes in order, on ties).
-        let hi = region.hi();
-        let mut best: Option<(f64, usize, i64)> = None;
-        for c in finest {
-            for (a, (&lo, &up)) in c.lo.iter().zip(&c.hi).enumerate() {
-                for f in [lo, up] {
-                    if f > region.lo[a] && f < hi[a] {
-                        let mid = 0.5 * (region.lo[a] + hi[a]) as f64;
-                        let score = (f as f64 - mid).abs() / region.dims[a] as f64;
-                        if best.is_none_or(|b| score < b.0) {
-                            best = Some((score, a, f));
-                        }
-                    }
-                }
-            }
-        }
-        let (_, axis, at) = best.expect("a box that meets but does not contain a region has a face inside it");
+        let (axis, at) = self.plane(region, start);
+        let finest = &self.cands[start + first..];
         let (lo_box, hi_box) = halves(region, axis, at);
         // A half that a finest box contains has that box as its finest
         // (the box meets it, and no other box of its level does where it
@@ -376,6 +374,80 @@ impl Builder<'_> {
             }
         };
         self.close_split(s, axis, at, left, right)
+    }
+
+    /// The split plane of `region`, whose candidates are `cands[start..]`
+    /// (all meet it, none contains it): of the faces of every candidate,
+    /// of any level, strictly inside the region, the one that
+    /// 1. straddles the fewest candidates (each straddled box is cut in
+    ///    two, and its pieces cut again by the planes of either side: a
+    ///    plane through a fine box's face that crosses coarser boxes slices
+    ///    them and their complements into slivers);
+    /// 2. then leaves the fewest candidates on its larger side (a balanced
+    ///    tree, so the build stays O(n log n) and rays cross few splits);
+    /// 3. then lies on the coarsest level's lattice (a coarse region cut
+    ///    there keeps whole cells);
+    /// 4. then is nearest the region's middle relative to its extent along
+    ///    that axis.
+    ///
+    /// On ties, the first such face, axes in order and positions
+    /// increasing. Per axis the candidates' lower and upper faces are sorted once
+    /// and swept: at a face `x`, `#(lo < x)` candidates meet the lower side,
+    /// `#(hi > x)` the upper one, and `#(lo < x) - #(hi <= x)` straddle it.
+    fn plane(&mut self, region: IndexBox, start: usize) -> (usize, i64) {
+        let hi = region.hi();
+        let m = self.cands.len() - start;
+        let mut best: Option<(PlaneKey, usize, i64)> = None;
+        for (a, &top) in hi.iter().enumerate() {
+            self.los.clear();
+            self.his.clear();
+            for c in &self.cands[start..] {
+                self.los.push(c.lo[a]);
+                self.his.push(c.hi[a]);
+            }
+            self.los.sort_unstable();
+            self.his.sort_unstable();
+            let (los, his) = (&self.los, &self.his);
+            let mid = 0.5 * (region.lo[a] + top) as f64;
+            let (mut i, mut j) = (0, 0);
+            // Faces in increasing order: `x` is the least not yet passed, so
+            // `i` counts the lower faces below it and `j` the upper ones.
+            while i < m || j < m {
+                let x = match (los.get(i), his.get(j)) {
+                    (Some(&l), Some(&h)) => l.min(h),
+                    (Some(&l), None) => l,
+                    (None, Some(&h)) => h,
+                    (None, None) => unreachable!("the loop runs while a face is left"),
+                };
+                let mut upto = j;
+                while upto < m && his[upto] == x {
+                    upto += 1;
+                }
+                if x > region.lo[a] && x < top {
+                    let key = PlaneKey {
+                        straddled: i - upto,
+                        larger_side: i.max(m - upto),
+                        lattice: self.lattice_rank(x),
+                        off_middle: (x as f64 - mid).abs() / region.dims[a] as f64,
+                    };
+                    if best.is_none_or(|(b, _, _)| key.beats(&b)) {
+                        best = Some((key, a, x));
+                    }
+                }
+                while i < m && los[i] == x {
+                    i += 1;
+                }
+                j = upto;
+            }
+        }
+        let (_, axis, at) = best.expect("a box that meets but does not contain a region has a face inside it");
+        (axis, at)
+    }
+
+    /// 0 for a lattice coordinate of the finest level on level 0's lattice
+    /// (a face level 0's cells can have), 1 on level 1's, and so on.
+    fn lattice_rank(&self, x: i64) -> usize {
+        self.spans.iter().position(|&r| x % r == 0).unwrap_or(self.spans.len())
     }
 
     /// Reserves the next split (depth first: before its children).
@@ -443,7 +515,9 @@ impl Builder<'_> {
             box_index: index,
             left_edge: self.position(region.lo),
             right_edge: self.position(region.hi()),
-            cost: region.cells() as f64 / (r * r * r) as f64,
+            // In floats: a coarse region of a deep hierarchy has more
+            // finest-level cells than an i64 holds.
+            cost: region.dims.iter().map(|&d| d as f64).product::<f64>() / (r as f64).powi(3),
             cells,
             region,
         };
@@ -489,6 +563,29 @@ impl Out {
         assert_eq!(self.len, self.buf.len(), "an order holds every brick once");
         self.buf.truncate(self.len);
         self.buf
+    }
+}
+
+/// How a split plane ranks (see `Builder::plane`): lexicographic, smaller
+/// first.
+#[derive(Clone, Copy)]
+struct PlaneKey {
+    /// Candidates the plane cuts in two.
+    straddled: usize,
+    /// Candidates meeting its larger side.
+    larger_side: usize,
+    /// The coarsest level whose lattice holds it (see `lattice_rank`).
+    lattice: usize,
+    /// Its distance to the region's middle, over the region's extent.
+    off_middle: f64,
+}
+
+impl PlaneKey {
+    fn beats(&self, o: &PlaneKey) -> bool {
+        (self.straddled, self.larger_side, self.lattice)
+            .cmp(&(o.straddled, o.larger_side, o.lattice))
+            .then(self.off_middle.total_cmp(&o.off_middle))
+            .is_lt()
     }
 }
 
