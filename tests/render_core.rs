@@ -679,3 +679,49 @@ fn empty_space_skipping_is_exact() {
     println!("empty-space skipping: {skipped} of {n} bricks, samples {} vs {}", sa.samples, sb.samples);
     assert!(sa.samples < sb.samples / 2);
 }
+
+/// Boxes no plane separates without cutting one (a pinwheel of four around
+/// a hole, in x and y), and a finer box across two of them (as AMReX allows:
+/// nested in the union of its level, not in one box): the split rule must
+/// then straddle boxes, and every invariant still holds.
+#[test]
+fn kdtree_invariants_when_every_separating_plane_cuts_a_box() {
+    let b = |lo: [i64; 3], hi: [i64; 3]| IndexBox::new(lo, [0, 1, 2].map(|a| hi[a] - lo[a]));
+    let pinwheel = vec![
+        b([2, 2, 2], [10, 6, 14]),
+        b([10, 2, 2], [14, 10, 14]),
+        b([6, 10, 2], [14, 14, 14]),
+        b([2, 6, 2], [6, 14, 14]),
+    ];
+    let across = vec![b([16, 6, 8], [24, 10, 20])];
+    let f = |p: [f64; 3]| 1.0 + p[0] + 2.0 * p[1] * p[2];
+    let h = sampled([0.0; 3], [1.0; 3], [8, 8, 8], &[(1, vec![b([0; 3], [8; 3])]), (2, pinwheel), (2, across)], &f);
+    check_tree(&h);
+}
+
+/// On clustered patches (each inside one parent) the split planes cut no
+/// box: each finest box is one brick, coarse regions are cut into few
+/// bricks, none thinner than a cell of its level. Cutting at a finest box's
+/// face nearest the middle (the rule before) made 20 bricks per box here,
+/// half of them thinner than a cell.
+#[test]
+fn kdtree_cuts_clustered_patches_into_few_whole_cell_bricks() {
+    check_tree(&synthetic::generate("turbulence:16", &Selection::all()).unwrap());
+    let h = synthetic::generate("turbulence:32", &Selection::all()).unwrap();
+    let t = KdTree::build(&h);
+    let finest = h.levels.len() - 1;
+    let boxes: usize = h.levels.iter().map(|l| l.boxes.len()).sum();
+    let n = t.bricks().len();
+    println!("turbulence:32: {boxes} boxes, {n} bricks");
+    assert!(n <= 3 * boxes, "{n} bricks for {boxes} boxes");
+    assert_eq!(t.bricks().iter().filter(|x| x.level == finest).count(), h.levels[finest].boxes.len());
+    for x in t.bricks() {
+        let r = h.refinement(finest) / h.refinement(x.level);
+        assert!(
+            x.region.dims.iter().all(|&d| d >= r),
+            "brick {:?} of level {} is thinner than a cell",
+            x.region,
+            x.level
+        );
+    }
+}
