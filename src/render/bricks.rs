@@ -20,10 +20,15 @@ use rayon::prelude::*;
 use super::error::{Error, Result};
 use crate::amr::{CellSource, HierarchyCells};
 use crate::amr::{Hierarchy, IndexBox, Selection};
-use crate::render::kdtree::{Brick, KdTree};
+use crate::render::kdtree::{Brick, KdTree, MAX_BRICK};
 use crate::render::reconstruct::{Reconstructor, VertexBox};
 use crate::transfer::TransferFunction;
 use crate::vdbio::VdbCells;
+
+/// Edge, in cells of a brick's level, of the tiles of a box whose bricks
+/// are built together (a group's patch spans at most twice this per axis,
+/// as a brick is at most MAX_BRICK long).
+const GROUP_TILE: i64 = MAX_BRICK;
 
 /// Where cell values come from.
 enum Cells {
@@ -91,14 +96,37 @@ impl BrickSource {
     ) -> Result<Vec<BuiltBrick>> {
         let to_scaled = |v: f64| tf.to_scaled(v);
         let bricks = tree.bricks();
+        // Bricks of one box are built together from one patch (see
+        // `Reconstructor::bricks`): the kD-tree cuts a coarse box around its
+        // finer boxes into several bricks, which built alone would each read
+        // their cells and a margin of three cells and look up their hanging
+        // vertices again. A group holds the bricks of a box that start in
+        // one GROUP_TILE³ tile of it, so its patch stays bounded on a large
+        // box. Groups are ordered by box, which keeps a box's bricks in one
+        // group however `ids` is ordered.
+        let key = |k: usize| {
+            let b = &bricks[ids[k] as usize];
+            (b.level, b.box_index, b.cells.lo.map(|v| v.div_euclid(GROUP_TILE)))
+        };
+        let mut order: Vec<usize> = (0..ids.len()).collect();
+        order.sort_by_key(|&k| key(k));
+        let groups: Vec<&[usize]> = order.chunk_by(|&a, &b| key(a) == key(b)).collect();
         let run = |cells: &dyn CellSource| -> Result<Vec<BuiltBrick>> {
             let r = Reconstructor::new(&self.geometry, cells, &to_scaled);
-            ids.par_iter()
-                .map(|&id| {
-                    let b = &bricks[id as usize];
-                    Ok(keep(r.brick(b.level, b.box_index, b.cells)?, tf, keep_empty))
+            let built = groups
+                .par_iter()
+                .map(|g| {
+                    let b = &bricks[ids[g[0]] as usize];
+                    let parts: Vec<IndexBox> = g.iter().map(|&k| bricks[ids[k] as usize].cells).collect();
+                    let vbs = r.bricks(b.level, b.box_index, &parts)?;
+                    Ok(g.iter().zip(vbs).map(|(&k, vb)| (k, keep(vb, tf, keep_empty))).collect::<Vec<_>>())
                 })
-                .collect()
+                .collect::<Result<Vec<_>>>()?;
+            let mut out = vec![None; ids.len()];
+            for (k, d) in built.into_iter().flatten() {
+                out[k] = d;
+            }
+            Ok(out)
         };
         match &self.cells {
             Cells::Memory { h, field } => run(&HierarchyCells::new(h, field)?),

@@ -283,6 +283,31 @@ impl Reconstructor<'_> {
     /// sample.
     pub fn brick(&self, l: usize, b: usize, cells: IndexBox) -> Result<VertexBox> {
         let p = self.patch(l, b, cells.lo, cells.hi())?;
+        Ok(self.cut(l, &p, cells))
+    }
+
+    /// The vertices of each of `parts` (parts of box `b` of level `l`),
+    /// from one patch over their bounding box: equal bit for bit to
+    /// building each alone (every vertex is a function of its position),
+    /// while the cells read, the margins and the hanging-vertex look-ups
+    /// are done once for the neighbouring parts of one box instead of once
+    /// per part.
+    pub fn bricks(&self, l: usize, b: usize, parts: &[IndexBox]) -> Result<Vec<VertexBox>> {
+        let Some(first) = parts.first() else { return Ok(Vec::new()) };
+        let (mut lo, mut hi) = (first.lo, first.hi());
+        for c in parts {
+            let h = c.hi();
+            for a in 0..3 {
+                lo[a] = lo[a].min(c.lo[a]);
+                hi[a] = hi[a].max(h[a]);
+            }
+        }
+        let p = self.patch(l, b, lo, hi)?;
+        Ok(parts.iter().map(|&cells| self.cut(l, &p, cells)).collect())
+    }
+
+    /// The vertices of `cells` out of a patch holding them.
+    fn cut(&self, l: usize, p: &Patch, cells: IndexBox) -> VertexBox {
         let vd = cells.dims.map(|d| d + 1);
         let mut values = Vec::with_capacity((vd[0] * vd[1] * vd[2]) as usize);
         for i in 0..vd[0] {
@@ -296,7 +321,7 @@ impl Reconstructor<'_> {
             .filter(|v| !v.is_nan())
             .fold([f32::INFINITY, f32::NEG_INFINITY], |r, &v| [r[0].min(v), r[1].max(v)]);
         let h = self.geometry;
-        Ok(VertexBox {
+        VertexBox {
             cells,
             left_edge: h.left_edge(l, cells.lo),
             inv_cell: h.cell_size(l).map(|d| 1.0 / d),
@@ -305,7 +330,7 @@ impl Reconstructor<'_> {
             empty_blocks: None,
             sharp_blocks: None,
             columns: Default::default(),
-        })
+        }
     }
 
     /// Vertex values of box `b` of level `l` over the vertices `vlo ..= vhi`
@@ -507,9 +532,9 @@ mod tests {
         }
     }
 
-    /// A brick built on its own holds exactly the vertex values of its box
-    /// built whole: the local rules make the reconstruction a function of
-    /// position only.
+    /// A brick built on its own, or with the other bricks of its box from
+    /// one patch, holds exactly the vertex values of its box built whole:
+    /// the local rules make the reconstruction a function of position only.
     #[test]
     fn bricks_built_alone_equal_their_box_bit_for_bit() {
         for spec in ["gauss4:24", "deep:6", "linear:8"] {
@@ -518,8 +543,22 @@ mod tests {
             let r = Reconstructor::new(&h, &cells, &|v| v.max(1e-30).log10());
             let whole = whole_boxes(&r, &h);
             let tree = KdTree::build(&h);
-            for br in tree.bricks() {
-                let vb = r.brick(br.level, br.box_index, br.cells).unwrap();
+            // Each brick alone, and all bricks of a box from one patch.
+            let alone = tree.bricks().iter().map(|br| r.brick(br.level, br.box_index, br.cells).unwrap());
+            let mut grouped: Vec<Option<VertexBox>> = vec![None; tree.bricks().len()];
+            for (l, level) in h.levels.iter().enumerate() {
+                for b in 0..level.boxes.len() {
+                    let ids: Vec<usize> = (0..tree.bricks().len())
+                        .filter(|&i| tree.bricks()[i].level == l && tree.bricks()[i].box_index == b)
+                        .collect();
+                    let parts: Vec<IndexBox> = ids.iter().map(|&i| tree.bricks()[i].cells).collect();
+                    for (i, vb) in ids.into_iter().zip(r.bricks(l, b, &parts).unwrap()) {
+                        grouped[i] = Some(vb);
+                    }
+                }
+            }
+            let grouped = grouped.into_iter().map(|vb| vb.expect("every brick is in its box's group"));
+            for (vb, br) in alone.chain(grouped).zip(tree.bricks().iter().cycle()) {
                 let wb = &whole[br.level][br.box_index];
                 let (sx, sy) = wb.stride();
                 let (bsx, bsy) = vb.stride();
