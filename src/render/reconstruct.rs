@@ -463,19 +463,34 @@ impl Reconstructor<'_> {
             hi: [i64; 3],
         }
         let mut groups: Vec<Group> = Vec::new();
+        let mut last = None;
         for &(at, v) in hanging {
             let q = v.map(|c| c as f64 / r as f64);
             // The first coarse box whose closed region holds q: only boxes
             // meeting the cells around q can (ascending, as a scan).
-            let around = IndexBox::new(q.map(|c| c.floor() as i64 - 1), [3; 3]);
-            let found = self.level_index(l - 1).query(&around).into_iter().find(|&n| {
+            // Neighbouring vertices mostly fall in the previous one's coarse
+            // box: strictly inside it, q is in no other box's closed region
+            // (boxes of a level do not overlap), so the look-up would find
+            // it too.
+            let inside = |n: usize| {
                 let (cb, hi) = (coarse[n], coarse[n].hi());
-                (0..3).all(|a| q[a] >= cb.lo[a] as f64 && q[a] <= hi[a] as f64)
-            });
+                (0..3).all(|a| q[a] > cb.lo[a] as f64 && q[a] < hi[a] as f64)
+            };
+            let found = match last {
+                Some(n) if inside(n) => Some(n),
+                _ => {
+                    let around = IndexBox::new(q.map(|c| c.floor() as i64 - 1), [3; 3]);
+                    self.level_index(l - 1).query(&around).into_iter().find(|&n| {
+                        let (cb, hi) = (coarse[n], coarse[n].hi());
+                        (0..3).all(|a| q[a] >= cb.lo[a] as f64 && q[a] <= hi[a] as f64)
+                    })
+                }
+            };
             let Some(cb) = found else {
                 values[at] = f32::NAN; // not nested: validation prevents this
                 continue;
             };
+            last = Some(cb);
             let bx = coarse[cb];
             let local = [0, 1, 2].map(|a| q[a] - bx.lo[a] as f64);
             let (i, _) = cell_of(local, bx.dims);
