@@ -316,12 +316,15 @@ impl Hierarchy {
             }
             check_overlaps(l, &level.boxes)?;
             if l > 0 {
-                let coarse = &self.levels[l - 1].boxes;
+                // Indexed: 10⁵ boxes a level against all of the level below
+                // would be 10¹⁰ intersections.
+                let coarse = super::BoxIndex::new(self.levels[l - 1].boxes.clone());
                 for (i, b) in level.boxes.iter().enumerate() {
                     let c = b.coarsen(level.ratio);
                     // Coarse boxes do not overlap, so the covered volume is
                     // the sum of the intersections.
-                    let covered: u64 = coarse.iter().map(|cb| cb.intersect(&c).cells()).sum();
+                    let covered: u64 =
+                        coarse.query(&c).into_iter().map(|k| coarse.boxes[k].intersect(&c).cells()).sum();
                     if covered < c.cells() {
                         return Err(HierarchyError::NotNested {
                             level: l,
