@@ -56,7 +56,6 @@ pub mod dist;
 pub mod geom;
 pub mod monitor;
 pub mod output;
-#[allow(missing_docs)] // kdtree.rs and reconstruct.rs: being documented
 pub mod render;
 pub mod scene;
 pub mod source;

@@ -51,6 +51,7 @@ const WALK_BELOW: u32 = 16;
 /// A leaf: a box-aligned block of cells of one level.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Brick {
+    /// The AMR level whose cells the brick holds.
     pub level: usize,
     /// Index of the covering box in `levels[level].boxes`.
     pub box_index: usize,
@@ -60,8 +61,9 @@ pub struct Brick {
     pub cells: IndexBox,
     /// The exact region, in the finest level's index space.
     pub region: IndexBox,
-    /// Corners in dataset positions.
+    /// Lower corner, in dataset positions.
     pub left_edge: [f64; 3],
+    /// Upper corner, in dataset positions.
     pub right_edge: [f64; 3],
     /// Estimated cost to render: its volume in cells of its level.
     pub cost: f64,
@@ -72,11 +74,16 @@ pub struct Brick {
 pub enum Node {
     /// Split at `position` along `axis`; `left` holds the lower side.
     Split {
+        /// 0, 1 or 2: the plane's normal axis.
         axis: usize,
+        /// The plane's coordinate along `axis`, dataset units.
         position: f64,
+        /// Node id of the lower side.
         left: u32,
+        /// Node id of the upper side.
         right: u32,
     },
+    /// A brick (its index in [`KdTree::bricks`]).
     Leaf(u32),
     /// A region no box covers (only if level 0 does not tile the domain).
     Empty,
@@ -147,6 +154,9 @@ impl Split {
     }
 }
 
+/// The kD-tree of a hierarchy's bricks: built once per hierarchy
+/// ([`KdTree::build`]), then asked for visibility orders, per-ray
+/// traversals and load-balancing decompositions (see the module notes).
 #[derive(Debug, Clone)]
 pub struct KdTree {
     /// Dividing nodes, depth first (a split's left child, if a split, is
@@ -601,6 +611,8 @@ fn halves(region: IndexBox, axis: usize, at: i64) -> (IndexBox, IndexBox) {
 }
 
 impl KdTree {
+    /// The bricks (leaves), numbered depth first: every subtree's bricks
+    /// are a contiguous range.
     pub fn bricks(&self) -> &[Brick] {
         &self.bricks
     }
@@ -619,6 +631,7 @@ impl KdTree {
         self.node_count
     }
 
+    /// The root's node id (always 0: ids number the nodes depth first).
     pub fn root(&self) -> u32 {
         0
     }

@@ -40,10 +40,14 @@ use crate::amr::{BoxIndex, CellSource, Hierarchy, IndexBox};
 /// Vertex values of one brick (or box): `(dims + 1)` per axis, x slowest.
 #[derive(Debug, Clone)]
 pub struct VertexBox {
+    /// The cells (of its level's index space) the vertices span.
     pub cells: IndexBox,
-    /// Dataset position of the lower corner, and cells per unit length.
+    /// Dataset position of the lower corner.
     pub left_edge: [f64; 3],
+    /// Cells per unit length, per axis.
     pub inv_cell: [f64; 3],
+    /// The vertex values, in the transfer function's scale (log10 or
+    /// linear), NaN where the data are.
     pub values: Vec<f32>,
     /// Smallest and largest non-NaN vertex value (for empty-space skipping).
     pub range: [f32; 2],
@@ -69,6 +73,7 @@ pub const BLOCK: i64 = 8;
 pub struct BlockFlags {
     /// Blocks per axis.
     pub n: [usize; 3],
+    /// One flag per block, x slowest.
     pub flags: Vec<bool>,
 }
 
@@ -267,8 +272,11 @@ impl VertexBox {
 /// is not used; it may have none), a cell source, and the map from values
 /// to the transfer function's scale (log10 or linear).
 pub struct Reconstructor<'a> {
+    /// The boxes (fields unused).
     pub geometry: &'a Hierarchy,
+    /// Where cell values come from (memory or a `.vdb`).
     pub cells: &'a dyn CellSource,
+    /// Cell value to the transfer function's scale.
     pub to_scaled: &'a (dyn Fn(f64) -> f64 + Sync),
     /// Per level, a bucket index of its boxes (built on first use): a
     /// brick's cells and hanging vertices look up the boxes around them
