@@ -70,10 +70,13 @@ impl Kernel {
 /// Opacity at which the depth AOV records a ray's distance (default 0.5).
 pub const DEFAULT_DEPTH_OPACITY: f64 = 0.5;
 
-/// The default step density: one segment per cell, with refinement of
-/// curved segments near sharp transfer-function features (the error
-/// study in docs/performance.md).
-pub const DEFAULT_STEP_DENSITY: f64 = 1.0;
+/// The default step density: two segments per cell, with refinement of
+/// curved segments near sharp transfer-function features. From the error
+/// study in docs/performance.md: the lowest density tried with ≤ 1 %
+/// relative L1 and ≤ 2 % of the peak in every transfer-function class on
+/// every dataset, turbulent data included (at 1 they miss there: 4.5 % of
+/// the peak on narrow layers, 1.1 % L1 on wide ones).
+pub const DEFAULT_STEP_DENSITY: f64 = 2.0;
 /// The default `min_transmittance`: a ray stops once less than 1e-4 of
 /// the light behind it would get through (its optical depth passes
 /// ln 10⁴ ≈ 9.2), far below what an image shows.
