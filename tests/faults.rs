@@ -395,7 +395,8 @@ fn gdf_files_that_lie_are_refused() {
     spec.grid_level = Table { shape: vec![2], values: vec![0, 0] };
     let p = d.path().join("count.gdf");
     write_gdf(&spec, &p);
-    assert!(read_gdf_err(&p).contains("grid_dimensions has 1, grid_left_index 1, grid_level 2"));
+    let e = read_gdf_err(&p);
+    assert!(e.contains("grid_dimensions has 1, grid_left_index 1, grid_level 2"), "{e}");
     // Missing data for a listed field.
     let mut spec = GdfSpec::one_grid([4, 4, 4]);
     spec.data.clear();

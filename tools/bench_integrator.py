@@ -156,7 +156,7 @@ def main(argv):
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--densities", default="0.5,1,1.5,2,4")
     ap.add_argument("--ref-density", type=float, default=16.0)
-    ap.add_argument("--default-density", type=float, default=1.0)
+    ap.add_argument("--default-density", type=float, default=2.0)
     ap.add_argument("--yt-samples", default="2,10")
     ap.add_argument("--yt-ref", type=int, default=64)
     ap.add_argument("--threads", type=int, default=2)

@@ -134,7 +134,14 @@ fn open(path: &Path) -> Result<hdf5::File> {
     if !path.exists() {
         bail!("{}: no such file", path.display());
     }
-    hdf5::File::open(path)
+    // Read-only, so without HDF5's file lock: the lock is an flock on the
+    // descriptor, which a process forked meanwhile (any subprocess another
+    // thread starts) inherits and holds until it exits, so a file just
+    // written could not be opened ("unable to lock file, errno = 11"); on
+    // network filesystems the lock often fails outright.
+    hdf5::File::with_options()
+        .with_fapl(|fapl| fapl.file_locking(false))
+        .open(path)
         .map_err(|e| anyhow!("{}: cannot open as an HDF5 file (truncated, corrupt or not HDF5?): {e}", path.display()))
 }
 
