@@ -704,14 +704,9 @@ fn out_frames(out: &Path) -> Vec<String> {
     files(out).into_iter().filter(|n| n.ends_with(".exr")).collect()
 }
 
-const SEQUENCE: &str = r#"[volume]
-file = "synthetic:gauss:16"
-field = "density"
-[transfer]
-scale = "log"
-range = [-3.0, 3.0]
-colormap = { name = "viridis", emission = 1.0, absorption = 1.0 }
-[camera.main]
+static SEQUENCE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+    common::gauss_volume(16)
+        + r#"[camera.main]
 type = "Camera"
 lens = "perspective"
 position = [0.5, 0.5, 2.0]
@@ -723,7 +718,8 @@ keys = [{ frame = 1, position = [0.5, 0.5, 2.0] }, { frame = FRAMES, position = 
 [[output]]
 camera = "main"
 path = "out/f.####.exr"
-"#;
+"#
+});
 
 /// A single frame of `res` x `res` pixels.
 fn one_frame(res: usize) -> String {

@@ -85,6 +85,7 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         // The ray's state in registers while the lanes are composited.
         let (mut rgb, mut tau, mut trans) = (m.light.rgb, m.light.tau, m.light.trans);
         let live = (1u32 << lanes) - 1;
+        let mut composited = false;
         if (seg.scalar | curved) & live == 0 {
             // Every lane plain: composited together, unless the packet
             // crosses the depth threshold or stops the ray (then lane by
@@ -96,46 +97,41 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
                     *c += trans * l;
                 }
                 (tau, trans) = (after, trans * att);
-                m.light = Light { rgb, tau, trans };
-                i += lanes as u64;
-                prev = back;
-                if lanes < 8 {
-                    break;
-                }
-                skip_empty_blocks(run, tf, &mut i, &mut prev, m);
-                continue;
+                composited = true;
             }
         }
-        let (sf, sb) = (front.values(), back.values());
-        let (scalar, seg) = (seg.scalar, seg.stored());
-        for k in 0..lanes {
-            let dtau = seg.tau[k] as f64;
-            let crosses_depth = tau < m.depth_tau && tau + dtau >= m.depth_tau;
-            let ends = || (tf.sample(sf[k]), tf.sample(sb[k]));
-            let (mut pieces, mut sampled) = (1.0, None);
-            if curved & (1 << k) != 0 && run.refines(i + k as u64) {
-                let (a, b) = ends();
-                pieces = tf.subdivisions(&a, [thirds[0][k], thirds[1][k]], &b);
-                sampled = Some((a, b));
-            }
-            if scalar & (1 << k) != 0 || crosses_depth || pieces > 1.0 {
-                m.light = Light { rgb, tau, trans };
-                let (a, b) = sampled.unwrap_or_else(ends);
-                let more = m.integrate(run, tf, i + k as u64, &a, &b, pieces);
-                (rgb, tau, trans) = (m.light.rgb, m.light.tau, m.light.trans);
-                if !more {
+        if !composited {
+            let (sf, sb) = (front.values(), back.values());
+            let (scalar, seg) = (seg.scalar, seg.stored());
+            for k in 0..lanes {
+                let dtau = seg.tau[k] as f64;
+                let crosses_depth = tau < m.depth_tau && tau + dtau >= m.depth_tau;
+                let ends = || (tf.sample(sf[k]), tf.sample(sb[k]));
+                let (mut pieces, mut sampled) = (1.0, None);
+                if curved & (1 << k) != 0 && run.refines(i + k as u64) {
+                    let (a, b) = ends();
+                    pieces = tf.subdivisions(&a, [thirds[0][k], thirds[1][k]], &b);
+                    sampled = Some((a, b));
+                }
+                if scalar & (1 << k) != 0 || crosses_depth || pieces > 1.0 {
+                    m.light = Light { rgb, tau, trans };
+                    let (a, b) = sampled.unwrap_or_else(ends);
+                    let more = m.integrate(run, tf, i + k as u64, &a, &b, pieces);
+                    (rgb, tau, trans) = (m.light.rgb, m.light.tau, m.light.trans);
+                    if !more {
+                        return false;
+                    }
+                    continue;
+                }
+                for (c, lane) in rgb.iter_mut().zip(&seg.rgb) {
+                    *c += trans * lane[k] as f64;
+                }
+                tau += dtau;
+                trans *= seg.att[k] as f64;
+                if tau > m.stop_tau {
+                    m.light = Light { rgb, tau, trans };
                     return false;
                 }
-                continue;
-            }
-            for (c, lane) in rgb.iter_mut().zip(&seg.rgb) {
-                *c += trans * lane[k] as f64;
-            }
-            tau += dtau;
-            trans *= seg.att[k] as f64;
-            if tau > m.stop_tau {
-                m.light = Light { rgb, tau, trans };
-                return false;
             }
         }
         m.light = Light { rgb, tau, trans };

@@ -10,21 +10,25 @@ use std::process::{Command, Output};
 use amrcast::amr::Hierarchy;
 
 /// The `[volume]` and `[transfer]` tables the CLI tests share: the
-/// built-in 3-level Gaussian (8³ root cells), viridis over log density
+/// built-in 3-level Gaussian (`n`³ root cells), viridis over log density
 /// −3 .. 3. Seven lines, so a test's own tables start at line 8.
-pub const GAUSS_VOLUME: &str = r#"[volume]
-file = "synthetic:gauss:8"
+pub fn gauss_volume(n: u32) -> String {
+    format!(
+        r#"[volume]
+file = "synthetic:gauss:{n}"
 field = "density"
 [transfer]
 scale = "log"
 range = [-3.0, 3.0]
-colormap = { name = "viridis", emission = 1.0, absorption = 1.0 }
-"#;
+colormap = {{ name = "viridis", emission = 1.0, absorption = 1.0 }}
+"#
+    )
+}
 
-/// A scene file's text: [`GAUSS_VOLUME`], then `rest` (cameras, paths,
-/// outputs, render settings).
+/// A scene file's text: [`gauss_volume`] at 8³ root cells, then `rest`
+/// (cameras, paths, outputs, render settings).
 pub fn gauss_scene(rest: &str) -> String {
-    format!("{GAUSS_VOLUME}{rest}")
+    format!("{}{rest}", gauss_volume(8))
 }
 
 /// The repository root.
