@@ -397,14 +397,10 @@ fn threads_do_not_change_a_single_bit() {
     let scene = d.path().join("s.toml");
     std::fs::write(
         &scene,
-        r#"[volume]
-file = "synthetic:gauss:12"
-field = "density"
-[transfer]
-scale = "log"
-range = [-3.0, 3.0]
-layers = [{ center = 1.0, width = 0.3, colormap = "magma", emission = 8.0, absorption = 2.0 }]
-[camera.p]
+        common::gauss_volume_with(
+            12,
+            r#"layers = [{ center = 1.0, width = 0.3, colormap = "magma", emission = 8.0, absorption = 2.0 }]"#,
+        ) + r#"[camera.p]
 type = "Camera"
 lens = "perspective"
 position = [1.3, 1.1, 1.9]

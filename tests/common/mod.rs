@@ -13,16 +13,13 @@ use amrcast::amr::Hierarchy;
 /// built-in 3-level Gaussian (`n`³ root cells), viridis over log density
 /// −3 .. 3. Seven lines, so a test's own tables start at line 8.
 pub fn gauss_volume(n: u32) -> String {
-    format!(
-        r#"[volume]
-file = "synthetic:gauss:{n}"
-field = "density"
-[transfer]
-scale = "log"
-range = [-3.0, 3.0]
-colormap = {{ name = "viridis", emission = 1.0, absorption = 1.0 }}
-"#
-    )
+    gauss_volume_with(n, r#"colormap = { name = "viridis", emission = 1.0, absorption = 1.0 }"#)
+}
+
+/// [`gauss_volume`] with another transfer-function key over the same log
+/// range (`layers = [...]`, `colormap = ...`, `points = [...]`).
+pub fn gauss_volume_with(n: u32, transfer: &str) -> String {
+    format!("[volume]\nfile = \"synthetic:gauss:{n}\"\nfield = \"density\"\n[transfer]\nscale = \"log\"\nrange = [-3.0, 3.0]\n{transfer}\n")
 }
 
 /// A scene file's text: [`gauss_volume`] at 8³ root cells, then `rest`
