@@ -40,17 +40,14 @@ enum Cells {
 /// all its values (all NaN maps to nothing too) and `keep_empty` is off.
 /// Otherwise its empty blocks are marked, unless `keep_empty`.
 pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> BuiltBrick {
-    // Refinement is part of the integrator's model: marked whatever
-    // `keep_empty` says, so every way of building bricks renders alike.
-    vb.mark_sharp_blocks(|a, b| tf.sharp_between(a, b));
-    if keep_empty {
-        return Some(Arc::new(vb));
-    }
     let [lo, hi] = vb.range;
-    if lo > hi || tf.is_zero_on(lo, hi) {
+    if !keep_empty && (lo > hi || tf.is_zero_on(lo, hi)) {
         return None;
     }
-    vb.mark_empty_blocks(|a, b| tf.is_zero_on(a, b));
+    // Refinement is part of the integrator's model: marked whatever
+    // `keep_empty` says, so every way of building bricks renders alike.
+    let is_zero = |a: f32, b: f32| tf.is_zero_on(a, b);
+    vb.mark_blocks(|a, b| tf.sharp_between(a, b), (!keep_empty).then_some(&is_zero as &dyn Fn(f32, f32) -> bool));
     Some(Arc::new(vb))
 }
 

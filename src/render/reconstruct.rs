@@ -52,10 +52,10 @@ pub struct VertexBox {
     /// Smallest and largest non-NaN vertex value (for empty-space skipping).
     pub range: [f32; 2],
     /// Blocks of cells the transfer function maps to nothing, if marked
-    /// (see [`VertexBox::mark_empty_blocks`]).
+    /// (see [`VertexBox::mark_blocks`]).
     pub empty_blocks: Option<BlockFlags>,
     /// Blocks whose segments the integrator refines, if any (see
-    /// [`VertexBox::mark_sharp_blocks`]).
+    /// [`VertexBox::mark_blocks`]).
     pub sharp_blocks: Option<BlockFlags>,
     /// Column integrals for axis-aligned projections, built on first use
     /// (`column.rs`).
@@ -151,55 +151,33 @@ impl VertexBox {
         trilinear(&self.values, i[0] as usize * sx + i[1] as usize * sy + i[2] as usize, sx, sy, f)
     }
 
-    /// Marks the blocks whose vertex values (every sample in a block
-    /// interpolates them) all lie where `is_zero(lo, hi)` says the transfer
-    /// function is zero. Leaves `empty_blocks` unset when none is empty.
-    pub fn mark_empty_blocks(&mut self, is_zero: impl Fn(f32, f32) -> bool) {
-        self.empty_blocks = self.flag_blocks(0, |[a, b]| a > b || is_zero(a, b));
-    }
-
-    /// Marks the blocks where `sharp(lo, hi)` says the transfer function
-    /// has a sharp feature within the vertex values of the block *and its
-    /// neighbours*: a segment no longer than `BLOCK` cells that starts in a
-    /// block stays inside them, so the flag of its front sample's block
-    /// bounds every value along it. Leaves `sharp_blocks` unset when none is.
-    pub fn mark_sharp_blocks(&mut self, sharp: impl Fn(f32, f32) -> bool) {
-        self.sharp_blocks = self.flag_blocks(BLOCK, |[a, b]| a <= b && sharp(a, b));
-    }
-
-    /// The blocks whose vertex range, over the block grown by `grow` cells
-    /// each way (0, or `BLOCK`: the block and its neighbours), satisfies
-    /// `flag`; `None` when none does.
-    fn flag_blocks(&self, grow: i64, flag: impl Fn([f32; 2]) -> bool) -> Option<BlockFlags> {
+    /// Marks the sharp blocks, and the empty ones if `is_zero` is given,
+    /// from one pass over the vertices (each block's vertex range).
+    ///
+    /// Sharp: `sharp(lo, hi)` says the transfer function has a sharp
+    /// feature within the vertex values of the block *and its neighbours*
+    /// (a segment no longer than `BLOCK` cells that starts in a block stays
+    /// inside them, so the flag of its front sample's block bounds every
+    /// value along it). `sharp` must hold on an interval whenever it holds
+    /// on a part of it: a brick whose whole range has no sharp feature is
+    /// passed over without a scan. Empty: every vertex value (every sample
+    /// in a block interpolates them) lies where `is_zero(lo, hi)` says the
+    /// transfer function is zero. A set left unset (`None`) flags nothing.
+    pub fn mark_blocks(&mut self, sharp: impl Fn(f32, f32) -> bool, is_zero: Option<&dyn Fn(f32, f32) -> bool>) {
+        let [lo, hi] = self.range;
+        let any_sharp = lo <= hi && sharp(lo, hi);
+        self.sharp_blocks = None;
+        if !any_sharp && is_zero.is_none() {
+            return;
+        }
         let (n, ranges) = self.block_ranges();
-        let flags: Vec<bool> = if grow == 0 {
-            ranges.iter().map(|&r| flag(r)).collect()
-        } else {
-            // A block grown by BLOCK cells each way holds exactly the
-            // vertices of its neighbours (clipped at the brick's faces, as
-            // the blocks are), so its range is the union of theirs: 27
-            // reads per block instead of a scan of 27 blocks' vertices.
-            assert_eq!(grow, BLOCK, "blocks grow by none or one block");
-            let around = |b: usize, n: usize| b.saturating_sub(1)..(b + 2).min(n);
-            let mut flags = Vec::with_capacity(ranges.len());
-            for bx in 0..n[0] {
-                for by in 0..n[1] {
-                    for bz in 0..n[2] {
-                        let mut r = [f32::INFINITY, f32::NEG_INFINITY];
-                        for x in around(bx, n[0]) {
-                            for y in around(by, n[1]) {
-                                for q in &ranges[(x * n[1] + y) * n[2]..][around(bz, n[2])] {
-                                    r = [r[0].min(q[0]), r[1].max(q[1])];
-                                }
-                            }
-                        }
-                        flags.push(flag(r));
-                    }
-                }
-            }
-            flags
-        };
-        flags.iter().any(|&e| e).then_some(BlockFlags { n, flags })
+        if any_sharp {
+            self.sharp_blocks = grown_flags(n, &ranges, |[a, b]| a <= b && sharp(a, b));
+        }
+        if let Some(is_zero) = is_zero {
+            let flags: Vec<bool> = ranges.iter().map(|&[a, b]| a > b || is_zero(a, b)).collect();
+            self.empty_blocks = flags.iter().any(|&e| e).then_some(BlockFlags { n, flags });
+        }
     }
 
     /// Blocks per axis, and each block's vertex range (`range_of` its
@@ -266,6 +244,33 @@ impl VertexBox {
     pub fn bytes(&self) -> usize {
         self.values.len() * std::mem::size_of::<f32>() + std::mem::size_of::<Self>()
     }
+}
+
+/// The blocks (`n` per axis, their vertex `ranges` x slowest) whose range
+/// over the block and its neighbours satisfies `flag`; `None` when none
+/// does. A block grown by BLOCK cells each way holds exactly the vertices of
+/// its neighbours (clipped at the brick's faces, as the blocks are), so its
+/// range is the union of theirs: 27 reads per block instead of a scan of
+/// 27 blocks' vertices.
+fn grown_flags(n: [usize; 3], ranges: &[[f32; 2]], flag: impl Fn([f32; 2]) -> bool) -> Option<BlockFlags> {
+    let around = |b: usize, n: usize| b.saturating_sub(1)..(b + 2).min(n);
+    let mut flags = Vec::with_capacity(ranges.len());
+    for bx in 0..n[0] {
+        for by in 0..n[1] {
+            for bz in 0..n[2] {
+                let mut r = [f32::INFINITY, f32::NEG_INFINITY];
+                for x in around(bx, n[0]) {
+                    for y in around(by, n[1]) {
+                        for q in &ranges[(x * n[1] + y) * n[2]..][around(bz, n[2])] {
+                            r = [r[0].min(q[0]), r[1].max(q[1])];
+                        }
+                    }
+                }
+                flags.push(flag(r));
+            }
+        }
+    }
+    flags.iter().any(|&e| e).then_some(BlockFlags { n, flags })
 }
 
 /// Builds vertex values of bricks: the hierarchy's geometry (its field data
@@ -601,7 +606,7 @@ mod tests {
             columns: Default::default(),
         };
         for width in [0.35, 0.45] {
-            vb.mark_sharp_blocks(|lo, hi| hi - lo > width);
+            vb.mark_blocks(|lo, hi| hi - lo > width, None);
             let got = vb.sharp_blocks.as_ref().map(|f| f.flags.clone());
             let n = dims.map(|d| ((d + BLOCK - 1) / BLOCK) as usize);
             let mut want = Vec::new();
