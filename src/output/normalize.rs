@@ -150,8 +150,9 @@ pub fn frame_stats(views: &[&Image], q: f64, metering: Metering) -> FrameStats {
     }
     let n = lum.len().max(1) as f64;
     let mean = lum.iter().sum::<f64>() / n;
-    let luminance_max = lum.iter().copied().max_by(f64::total_cmp).unwrap_or(0.0);
-    let [luminance_p50, luminance_p99, luminance_p999] = percentiles(&mut lum, [50.0, 99.0, 99.9], f64::total_cmp);
+    // The 100th percentile is the largest value (as `total_cmp` orders).
+    let [luminance_p50, luminance_p99, luminance_p999, luminance_max] =
+        percentiles(&mut lum, [50.0, 99.0, 99.9, 100.0], f64::total_cmp);
     let [alpha_p50, alpha_p99] = percentiles(&mut alpha, [50.0, 99.0], f32::total_cmp);
     // The lit pixels (luminance > 0; not NaN) to the end of `lum`.
     let mut dark = 0;
