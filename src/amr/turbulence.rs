@@ -165,60 +165,72 @@ impl Turbulence {
 
     /// `g` at the cell centres of `b` on level `l` (C order, x slowest).
     pub fn gaussian(&self, l: usize, b: &IndexBox) -> Vec<f32> {
+        self.waves(l, b).gaussian(b)
+    }
+
+    /// The per-axis factors `e^{i k_a x_a}` of level `l`'s modes at the
+    /// cell centres of `region` (a whole level in [`generate`]: each
+    /// `sin_cos` is then taken once per level, not once per box).
+    pub fn waves(&self, l: usize, region: &IndexBox) -> Waves {
         let m = self.per_level[l];
         let modes = &self.modes[..m];
         let dx = 1.0 / (self.n << l) as f64;
-        let [nx, ny, nz] = b.dims.map(|d| d as usize);
-        // e^{i(k_a x_a)} per axis and mode; the amplitude and phase ride on x.
-        let table = |a: usize, len: usize, mode_major: bool| {
+        // The cell average's factor depends on the mode and the level only.
+        let amp: Vec<f64> = modes.iter().map(|md| md.amp * Self::cell_average(md, dx)).collect();
+        // The amplitude and phase ride on x; z is stored mode-major so the
+        // innermost loop runs along contiguous z.
+        let table = |a: usize, mode_major: bool| {
+            let len = region.dims[a] as usize;
             let mut re = vec![0f32; len * m];
             let mut im = vec![0f32; len * m];
-            for c in 0..len {
-                let x = (b.lo[a] + c as i64) as f64 * dx + 0.5 * dx;
-                for (q, md) in modes.iter().enumerate() {
+            let column = |c: usize| {
+                let x = (region.lo[a] + c as i64) as f64 * dx + 0.5 * dx;
+                modes.iter().zip(&amp).map(move |(md, &amp)| {
                     let arg = md.k[a] * x + if a == 0 { md.phase } else { 0.0 };
                     let (s, co) = arg.sin_cos();
-                    let amp = if a == 0 { md.amp * Self::cell_average(md, dx) } else { 1.0 };
-                    let o = if mode_major { q * len + c } else { c * m + q };
-                    re[o] = (amp * co) as f32;
-                    im[o] = (amp * s) as f32;
+                    let amp = if a == 0 { amp } else { 1.0 };
+                    ((amp * co) as f32, (amp * s) as f32)
+                })
+            };
+            if mode_major {
+                for c in 0..len {
+                    for (q, (r, i)) in column(c).enumerate() {
+                        re[q * len + c] = r;
+                        im[q * len + c] = i;
+                    }
                 }
+            } else {
+                re.par_chunks_mut(m).zip(im.par_chunks_mut(m)).enumerate().for_each(|(c, (re, im))| {
+                    for (q, (r, i)) in column(c).enumerate() {
+                        re[q] = r;
+                        im[q] = i;
+                    }
+                });
             }
             (re, im)
         };
-        let (xr, xi) = table(0, nx, false);
-        let (yr, yi) = table(1, ny, false);
-        let (zr, zi) = table(2, nz, true);
-        let mut out = vec![0f32; nx * ny * nz];
-        let mut pr = vec![0f32; m];
-        let mut pi = vec![0f32; m];
-        for i in 0..nx {
-            for j in 0..ny {
-                for q in 0..m {
-                    let (a, bb, c, d) = (xr[i * m + q], xi[i * m + q], yr[j * m + q], yi[j * m + q]);
-                    pr[q] = a * c - bb * d;
-                    pi[q] = a * d + bb * c;
-                }
-                let acc = &mut out[(i * ny + j) * nz..][..nz];
-                for q in 0..m {
-                    let (a, bb) = (pr[q], pi[q]);
-                    let (r, s) = (&zr[q * nz..][..nz], &zi[q * nz..][..nz]);
-                    for k in 0..nz {
-                        acc[k] += a * r[k] - bb * s[k];
-                    }
-                }
-            }
-        }
-        out
+        Waves { region: *region, m, x: table(0, false), y: table(1, false), z: table(2, true) }
     }
 
     /// The flags of level-`l` box `b` (one of `boxes`, the level's boxes,
     /// indexed by `index`): dense cells, grown by [`BUFFER`], kept where
     /// properly nested. Also returns `g` on `b`.
     pub fn flags(&self, l: usize, b: &IndexBox, index: &BoxIndex) -> (Flags, Vec<f32>) {
-        let domain = IndexBox::new([0; 3], [self.n << l; 3]);
+        let grown = grow(b, BUFFER).intersect(&self.level_domain(l));
+        self.flags_in(&self.waves(l, &grown), l, b, index)
+    }
+
+    /// Level `l`'s cells: the domain in its index space.
+    fn level_domain(&self, l: usize) -> IndexBox {
+        IndexBox::new([0; 3], [self.n << l; 3])
+    }
+
+    /// [`Turbulence::flags`] with `g` from `waves` (which must cover `b`
+    /// grown by [`BUFFER`], within the domain).
+    fn flags_in(&self, waves: &Waves, l: usize, b: &IndexBox, index: &BoxIndex) -> (Flags, Vec<f32>) {
+        let domain = self.level_domain(l);
         let grown = grow(b, BUFFER).intersect(&domain);
-        let g = self.gaussian(l, &grown);
+        let g = waves.gaussian(&grown);
         let t = THRESHOLDS[l];
         let mut raw: Vec<bool> = g.iter().map(|&v| v > t).collect();
         dilate(&mut raw, grown.dims, BUFFER);
@@ -242,6 +254,75 @@ impl Turbulence {
         let allowed: Vec<bool> = extract(&anti, &halo, b).into_iter().map(|a| !a).collect();
         let flag = flag_g.iter().zip(&allowed).map(|(&f, &a)| f && a).collect();
         (Flags { region: *b, flag, allowed }, g_b)
+    }
+}
+
+/// Level `l`'s modes as per-axis factors over a region of cells (see
+/// [`Turbulence::waves`]); `g` of any box inside it is a sum of their
+/// products, the same numbers for every box the cell lies in.
+pub struct Waves {
+    region: IndexBox,
+    m: usize,
+    /// `(re, im)` per cell and mode, cell-major.
+    x: (Vec<f32>, Vec<f32>),
+    /// As `x`.
+    y: (Vec<f32>, Vec<f32>),
+    /// `(re, im)` per mode and cell, mode-major.
+    z: (Vec<f32>, Vec<f32>),
+}
+
+impl Waves {
+    /// `g` at the cell centres of `b` (inside the region; C order, x slowest).
+    pub fn gaussian(&self, b: &IndexBox) -> Vec<f32> {
+        assert!(self.region.contains_box(b), "box {b:?} outside the waves' region {:?}", self.region);
+        let mut out = vec![0f32; b.cells() as usize];
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked above). Only the vector
+            // width changes, not the operations (no FMA): every cell gets
+            // the same sums as on the plain path.
+            unsafe { self.sum_avx2(b, &mut out) };
+            return out;
+        }
+        self.sum(b, &mut out);
+        out
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sum_avx2(&self, b: &IndexBox, out: &mut [f32]) {
+        self.sum(b, out)
+    }
+
+    /// `Σ_q Re(X_q(i) Y_q(j) Z_q(k))`, mode by mode in the same order for
+    /// every cell, so the result does not depend on the box.
+    #[inline(always)]
+    fn sum(&self, b: &IndexBox, out: &mut [f32]) {
+        let m = self.m;
+        let off = [0, 1, 2].map(|a| (b.lo[a] - self.region.lo[a]) as usize);
+        let [nx, ny, nz] = b.dims.map(|d| d as usize);
+        let zlen = self.region.dims[2] as usize;
+        let mut pr = vec![0f32; m];
+        let mut pi = vec![0f32; m];
+        for i in 0..nx {
+            let (xr, xi) = (&self.x.0[(off[0] + i) * m..][..m], &self.x.1[(off[0] + i) * m..][..m]);
+            for j in 0..ny {
+                let (yr, yi) = (&self.y.0[(off[1] + j) * m..][..m], &self.y.1[(off[1] + j) * m..][..m]);
+                for q in 0..m {
+                    let (a, bb, c, d) = (xr[q], xi[q], yr[q], yi[q]);
+                    pr[q] = a * c - bb * d;
+                    pi[q] = a * d + bb * c;
+                }
+                let acc = &mut out[(i * ny + j) * nz..][..nz];
+                for q in 0..m {
+                    let (a, bb) = (pr[q], pi[q]);
+                    let (r, s) = (&self.z.0[q * zlen + off[2]..][..nz], &self.z.1[q * zlen + off[2]..][..nz]);
+                    for k in 0..nz {
+                        acc[k] += a * r[k] - bb * s[k];
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -314,12 +395,14 @@ pub fn generate(n: i64, max_level: Option<usize>) -> anyhow::Result<Hierarchy> {
         let cells: u64 = boxes.iter().map(|b| b.cells()).sum();
         bytes += cells as u128 * 4;
         limits::check_memory(bytes, format_args!("synthetic:turbulence:{n} up to level {l} ({cells} cells on it)"))?;
+        // The whole level's per-axis factors, once (a few MB at 10⁹ cells).
+        let waves = t.waves(l, &t.level_domain(l));
         if l + 1 < levels {
             let index = BoxIndex::new(boxes.clone());
             let done: Vec<(Vec<f32>, Vec<IndexBox>)> = boxes
                 .par_iter()
                 .map(|b| {
-                    let (f, g) = t.flags(l, b, &index);
+                    let (f, g) = t.flags_in(&waves, l, b, &index);
                     let kids = cluster(&f, &CLUSTER).into_iter().map(|c| c.refine(2)).collect();
                     (g.into_iter().map(density).collect(), kids)
                 })
@@ -332,7 +415,7 @@ pub fn generate(n: i64, max_level: Option<usize>) -> anyhow::Result<Hierarchy> {
             }
             level_boxes.push(next);
         } else {
-            values.push(boxes.par_iter().map(|b| t.gaussian(l, b).into_iter().map(density).collect()).collect());
+            values.push(boxes.par_iter().map(|b| waves.gaussian(b).into_iter().map(density).collect()).collect());
         }
     }
     level_boxes.truncate(values.len());
@@ -374,6 +457,13 @@ mod tests {
         let a = t.gaussian(1, &big);
         let b = t.gaussian(1, &small);
         assert_eq!(extract(&a, &big, &small), b, "a cell's value does not depend on its box");
+        // Nor on the region its factors were tabled over, nor on the
+        // vector width of the sum.
+        let level = t.waves(1, &t.level_domain(1));
+        assert_eq!(level.gaussian(&small), b, "tabled over the level");
+        let mut plain = vec![0f32; small.cells() as usize];
+        level.sum(&small, &mut plain);
+        assert_eq!(plain, b, "the plain sum");
         // Each parent is the mean of its eight children (conservative
         // restriction, as AMR codes keep coarse cells), and of a 4^3
         // midpoint quadrature of the field inside it.

@@ -234,21 +234,26 @@ int avdb_grid_copy_from_dense(avdb_grid *g, const int32_t min[3], const int32_t 
         // Dense<> wants a mutable pointer but copyFromDense only reads it.
         openvdb::tools::Dense<float, openvdb::tools::LayoutZYX> dense(bbox, const_cast<float *>(data));
         openvdb::tools::copyFromDense(dense, grid, /*tolerance=*/0.0f, /*serial=*/false);
-        // copyFromDense leaves voxels equal to the background inactive; an AMR
-        // box is data everywhere, so activate the whole box (values unchanged:
-        // those voxels already hold the background, which equals their value).
-        openvdb::MaskTree mask(false);
-        mask.fill(bbox, true, true);
-        grid.tree().topologyUnion(mask);
-        // copyFromDense treats NaN as "equal to the background" and drops it;
-        // NaN is data (reported, handled by the renderer), so put it back.
+        // copyFromDense leaves voxels equal to the background inactive, and
+        // treats NaN as "equal to the background" and drops it. An AMR box
+        // is data everywhere and NaN is data (reported, handled by the
+        // renderer), so both are put back voxel by voxel. (A MaskTree union
+        // per box would walk a whole 32^3 node table for every box: most of
+        // a 10^5-box conversion.)
+        const float background = grid.background();
         const size_t n = size_t(dims[0]) * dims[1] * dims[2];
         openvdb::FloatGrid::Accessor acc = grid.getAccessor();
         for (size_t i = 0; i < n; ++i) {
-            if (std::isnan(data[i])) {
+            const float v = data[i];
+            const bool nan = std::isnan(v);
+            if (nan || v == background) {
                 const size_t x = i / (size_t(dims[1]) * dims[2]), r = i % (size_t(dims[1]) * dims[2]);
-                acc.setValue(openvdb::Coord(min[0] + int32_t(x), min[1] + int32_t(r / dims[2]), min[2] + int32_t(r % dims[2])),
-                             data[i]);
+                const openvdb::Coord c(min[0] + int32_t(x), min[1] + int32_t(r / dims[2]), min[2] + int32_t(r % dims[2]));
+                if (nan) {
+                    acc.setValue(c, v);
+                } else {
+                    acc.setValueOn(c);
+                }
             }
         }
         return AVDB_OK;
