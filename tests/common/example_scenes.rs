@@ -25,8 +25,8 @@ pub struct Example {
 /// Every `.toml` (and `.json`) scene of scenes/, each camera's resolution divided by
 /// `shrink` (at least 8 pixels). The demo volume lives in `tmp`.
 pub fn load_all(tmp: &std::path::Path, shrink: usize) -> Vec<Example> {
-    let demo_vdb = tmp.join("gauss.vdb");
-    write_vdb(&synthetic::generate("gauss:64", &Selection::all()).unwrap(), &demo_vdb, &WriteOptions::default())
+    let demo_vdb = tmp.join("turbulence.vdb");
+    write_vdb(&synthetic::generate("turbulence", &Selection::all()).unwrap(), &demo_vdb, &WriteOptions::default())
         .unwrap();
     let mut out = Vec::new();
     let mut data: Vec<((String, Selection), Arc<Hierarchy>)> = Vec::new();
@@ -39,7 +39,7 @@ pub fn load_all(tmp: &std::path::Path, shrink: usize) -> Vec<Example> {
             continue;
         }
         let mut scene = Scene::load(&path).unwrap_or_else(|e| panic!("{e:#}"));
-        if scene.file.volume.file.contains("demo-out/gauss.vdb") {
+        if scene.file.volume.file.contains("demo-out/turbulence.vdb") {
             scene.file.volume.file = demo_vdb.to_string_lossy().into_owned();
         }
         for c in scene.file.camera.values_mut() {
