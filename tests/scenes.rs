@@ -23,7 +23,12 @@ fn every_example_scene_renders() {
                 for cam in cams {
                     let (img, _) = amrcast::render::render(vol, &cam, &scene.integrator(), false).unwrap();
                     img.validate().unwrap();
-                    let lit = img.rgba.iter().filter(|p| p[3] > 0.01).count();
+                    // Emission-only scenes (column maps) have no opacity.
+                    let lit = if vol.transfer.emission_only() {
+                        img.rgba.iter().filter(|p| p[0] > 0.0).count()
+                    } else {
+                        img.rgba.iter().filter(|p| p[3] > 0.01).count()
+                    };
                     assert!(
                         lit > img.rgba.len() / 50,
                         "{}: output {} frame {frame} is nearly empty",

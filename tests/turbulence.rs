@@ -2,7 +2,10 @@
 //! are properly nested and never overlap, the hierarchy validates; the
 //! dataset is bit-identical across runs and thread counts; renders converge
 //! with step density and agree with yt on an emission-only projection of the
-//! same cells written as GDF (python3 with yt; fails, never skips, without).
+//! same cells written as GDF: exactly (to f32 rounding) with `reconstruction
+//! = "cells"` against yt's off_axis_projection, to the two vertex rules'
+//! difference with trilinear against yt's interpolated projection (python3
+//! with yt; fails, never skips, without).
 
 mod common;
 
@@ -166,10 +169,12 @@ fn emission_only_projection_agrees_with_yt() {
     assert_eq!(g.levels, h.levels);
     let res = 128;
     for (view, normal, width) in [("face", [0.0, 0.0, -1.0], 1.0), ("oblique", [0.6, -0.35, -0.72], 1.7)] {
-        let scene = format!(
-            r#"[volume]
+        let scene = |reconstruction: &str, out: &str| {
+            format!(
+                r#"[volume]
 file = "{gdf}"
 field = "density"
+reconstruction = "{reconstruction}"
 [transfer]
 scale = "linear"
 range = [0.0, 1e4]
@@ -187,34 +192,58 @@ resolution = [{res}, {res}]
 step_density = 2.0
 [[output]]
 camera = "main"
-path = "{view}.exr"
+path = "{out}"
 pixel = "float"
 "#,
-            gdf = p("t.gdf"),
-            n0 = normal[0],
-            n1 = normal[1],
-            n2 = normal[2],
-        );
-        std::fs::write(p(&format!("{view}.toml")), scene).unwrap();
-        let o = common::amrcast(&["render", &p(&format!("{view}.toml")), "--quiet"]);
-        assert!(o.status.success(), "{}", common::stderr(&o));
+                gdf = p("t.gdf"),
+                n0 = normal[0],
+                n1 = normal[1],
+                n2 = normal[2],
+            )
+        };
+        for (rec, out) in [("trilinear", format!("{view}.exr")), ("cells", format!("{view}_cells.exr"))] {
+            std::fs::write(p(&format!("{view}_{rec}.toml")), scene(rec, &out)).unwrap();
+            let o = common::amrcast(&["render", &p(&format!("{view}_{rec}.toml")), "--quiet"]);
+            assert!(o.status.success(), "{}", common::stderr(&o));
+        }
         // yt's plane-parallel width spans the first to the last ray.
         let yt_width = width * (res - 1) as f64 / res as f64;
-        let mut args: Vec<String> = vec!["iproject".into(), p("t.gdf"), p(&format!("yt_{view}"))];
-        args.push("--normal".into());
-        args.extend(normal.iter().map(|v| v.to_string()));
+        let mut cam: Vec<String> = vec!["--normal".into()];
+        cam.extend(normal.iter().map(|v| v.to_string()));
         for (k, v) in [("--width", yt_width.to_string()), ("--depth", "2".into()), ("--res", res.to_string())] {
-            args.push(k.into());
-            args.push(v);
+            cam.push(k.into());
+            cam.push(v);
         }
+        let mut args: Vec<String> = vec!["iproject".into(), p("t.gdf"), p(&format!("yt_{view}"))];
+        args.extend(cam.iter().cloned());
         args.extend(["--samples", "1", "--threads", "1", "--repeat", "1"].map(String::from));
         py("yt_render.py", &args);
-        let cmp = py(
-            "compare_images.py",
-            &[p(&format!("{view}.exr")), p(&format!("yt_{view}.s1.npy")), "--orient".into(), "--json".into()],
+        // yt's own projection (off_axis_projection: the cell-constant field
+        // integrated exactly, cell by cell) against amrcast's cell-constant
+        // reconstruction: the same model, so they agree to rounding.
+        let mut exact: Vec<String> = vec!["project".into(), p("t.gdf"), p(&format!("yt_{view}_exact.npy"))];
+        exact.extend(cam.iter().cloned());
+        exact.extend(["--threads", "1", "--repeat", "1"].map(String::from));
+        py("yt_render.py", &exact);
+        // An image against yt's, in the layout the comparison finds best
+        // (which must be amrcast's own: no flip, no transpose).
+        let compare = |ours: String, yts: String, what: &str| -> serde_json::Value {
+            let cmp = py("compare_images.py", &[p(&ours), p(&yts), "--orient".into(), "--json".into()]);
+            let r: serde_json::Value = serde_json::from_str(&cmp).unwrap();
+            println!("{view}: amrcast vs {what}: {r}");
+            let orients = r["orient_l1_rel"].as_object().unwrap();
+            let best = orients.iter().min_by(|a, b| a.1.as_f64().unwrap().total_cmp(&b.1.as_f64().unwrap())).unwrap();
+            assert_eq!(best.0, "identity", "{r}");
+            r
+        };
+        let r = compare(
+            format!("{view}_cells.exr"),
+            format!("yt_{view}_exact.npy"),
+            "yt off_axis_projection (reconstruction = cells)",
         );
-        let r: serde_json::Value = serde_json::from_str(&cmp).unwrap();
-        println!("{view}: amrcast vs yt interpolated projection: {r}");
+        let l1 = r["l1_rel"].as_f64().unwrap();
+        assert!(l1 <= 1e-6, "{view}: cell-constant relative L1 {l1:e} > 1e-6 ({r})");
+        let r = compare(format!("{view}.exr"), format!("yt_{view}.s1.npy"), "yt interpolated projection");
         // Not 1e-3: the data are rough at the cell scale on purpose (cell
         // averages of a field with waves down to 8 finest cells, so ~1 root
         // cell), and there the two reconstructions differ by O(h² f'') at every
@@ -226,8 +255,5 @@ pixel = "float"
         assert!(l1 <= 4e-2, "{view}: relative L1 {l1:e} > 4e-2 ({r})");
         let mean = r["mean_ratio"].as_f64().unwrap();
         assert!((mean - 1.0).abs() < 0.03, "{view}: mean ratio {mean} ({r})");
-        let orients = r["orient_l1_rel"].as_object().unwrap();
-        let best = orients.iter().min_by(|a, b| a.1.as_f64().unwrap().total_cmp(&b.1.as_f64().unwrap())).unwrap();
-        assert_eq!(best.0, "identity", "{r}");
     }
 }

@@ -795,6 +795,7 @@ fn toml_to_export_usd_to_render_of_the_stage_gives_the_toml_pixels() {
         let levels = ex.hierarchy.levels.len() - 1;
         assert_eq!(a.volume.max_level.unwrap_or(levels).min(levels), b.volume.max_level.unwrap(), "{name}");
         assert_eq!(a.transfer, b.transfer, "{name}: [transfer]");
+        assert_eq!(a.volume.reconstruction, b.volume.reconstruction, "{name}: [volume] reconstruction");
         assert_eq!(scene.integrator(), from_stage.integrator(), "{name}: [render]");
         let domain = (ex.hierarchy.domain_left, ex.hierarchy.domain_right);
         let mut as_float = scene.clone();

@@ -136,14 +136,24 @@ impl ViewRenderer for Distributed<'_> {
         let domain = (src.geometry.domain_left, src.geometry.domain_right);
         let opts = match self.d {
             // Chunks change with the view: build each view's bricks then.
-            Decomposition::Chunks => VolumeOptions { budget: memory, lazy: true, ..Default::default() },
+            Decomposition::Chunks => VolumeOptions {
+                budget: memory,
+                lazy: true,
+                reconstruction: scene.reconstruction(),
+                ..Default::default()
+            },
             // Subtrees do not: build this rank's once, keep them resident.
             _ => {
                 let tree = KdTree::build(&src.geometry);
                 let s = Subtrees::new(&tree, self.size);
                 let part = s.part(&tree, self.rank);
                 self.subtrees = Some((s, part.clone()));
-                VolumeOptions { budget: memory, part: Some(part), ..Default::default() }
+                VolumeOptions {
+                    budget: memory,
+                    part: Some(part),
+                    reconstruction: scene.reconstruction(),
+                    ..Default::default()
+                }
             }
         };
         self.vol = Some(Volume::open(src, tf, &opts).with_context(|| format!("{p}: [volume]"))?);

@@ -177,7 +177,7 @@ impl Serial {
 
 impl ViewRenderer for Serial {
     fn open(&mut self, scene: &Scene, memory: Option<usize>) -> anyhow::Result<Bounds> {
-        let opts = VolumeOptions { budget: memory, ..Default::default() };
+        let opts = VolumeOptions { budget: memory, reconstruction: scene.reconstruction(), ..Default::default() };
         let (vol, domain) = match &self.hierarchy {
             Some(h) => crate::app::frame::open_in_memory(scene, h, &opts)?,
             None => load_volume(scene, &opts)?,

@@ -21,7 +21,7 @@ use super::error::{Error, Result};
 use crate::amr::{CellSource, HierarchyCells};
 use crate::amr::{Hierarchy, IndexBox, Selection};
 use crate::render::kdtree::{Brick, KdTree, MAX_BRICK};
-use crate::render::reconstruct::{Reconstructor, VertexBox};
+use crate::render::reconstruct::{Reconstruction, Reconstructor, VertexBox};
 use crate::transfer::TransferFunction;
 use crate::vdbio::VdbCells;
 
@@ -43,6 +43,9 @@ pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> Built
     let [lo, hi] = vb.range;
     if !keep_empty && (lo > hi || tf.is_zero_on(lo, hi)) {
         return None;
+    }
+    if vb.reconstruction == Reconstruction::Cells {
+        return Some(Arc::new(vb)); // crossed cell by cell: no blocks to mark
     }
     // Refinement is part of the integrator's model: marked whatever
     // `keep_empty` says, so every way of building bricks renders alike.
@@ -82,13 +85,14 @@ impl BrickSource {
         matches!(self.cells, Cells::Memory { .. })
     }
 
-    /// Builds the bricks `ids` of `tree`, in parallel; the result is in the
-    /// order of `ids`.
+    /// Builds the bricks `ids` of `tree` as `reconstruction` models the
+    /// field, in parallel; the result is in the order of `ids`.
     pub fn build(
         &self,
         tree: &KdTree,
         ids: &[u32],
         tf: &TransferFunction,
+        reconstruction: Reconstruction,
         keep_empty: bool,
     ) -> Result<Vec<BuiltBrick>> {
         let to_scaled = |v: f64| tf.to_scaled(v);
@@ -115,7 +119,10 @@ impl BrickSource {
                 .map(|g| {
                     let b = &bricks[ids[g[0]] as usize];
                     let parts: Vec<IndexBox> = g.iter().map(|&k| bricks[ids[k] as usize].cells).collect();
-                    let vbs = r.bricks(b.level, b.box_index, &parts)?;
+                    let vbs = match reconstruction {
+                        Reconstruction::Trilinear => r.bricks(b.level, b.box_index, &parts)?,
+                        Reconstruction::Cells => r.cell_bricks(b.level, b.box_index, &parts)?,
+                    };
                     Ok(g.iter().zip(vbs).map(|(&k, vb)| (k, keep(vb, tf, keep_empty))).collect::<Vec<_>>())
                 })
                 .collect::<Result<Vec<_>>>()?;

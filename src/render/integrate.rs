@@ -30,7 +30,7 @@
 //! 1e-4); what it leaves out is at most that fraction of what lies behind.
 
 use super::bricks::BuiltBrick;
-use super::reconstruct::{VertexBox, BLOCK};
+use super::reconstruct::{Reconstruction, VertexBox, BLOCK};
 use super::volume::Volume;
 use crate::camera::Ray;
 use crate::transfer::segment::{constant_segment, Sample};
@@ -183,6 +183,12 @@ impl Volume {
                 return true;
             }
             let brick = &bricks[b as usize];
+            if vb.reconstruction == Reconstruction::Cells {
+                let mut m = March::starting(out, stop_tau, depth_tau);
+                let more = super::cells::march_cells(vb, ray, ta, tb, tf, &mut m);
+                m.finish(out);
+                return more;
+            }
             if let Some(rgb) = axis.and_then(|a| {
                 super::column::brick_light(vb, [brick.left_edge[a], brick.right_edge[a]], tf, ray, a, ta, tb)
             }) {
@@ -192,21 +198,9 @@ impl Volume {
             }
             let step = lattice.step(self.cell_size[brick.level] / it.step_density);
             let run = BrickRun::new(vb, ray, ta, tb, lattice.base(ta, step), step);
-            // The ray's state in locals for the brick (registers, not memory).
-            // Transmittance as a running product, re-derived from τ at every
-            // brick so rounding cannot drift.
-            let mut m = March {
-                light: Light { rgb: out.rgb, tau: out.tau, trans: (-out.tau).exp() },
-                depth_t: out.depth_t,
-                taken: 0,
-                stop_tau,
-                depth_tau,
-            };
+            let mut m = March::starting(out, stop_tau, depth_tau);
             let more = if packets { super::packet::march(&run, tf, &mut m) } else { march_scalar(&run, tf, &mut m) };
-            out.rgb = m.light.rgb;
-            out.tau = m.light.tau;
-            out.depth_t = m.depth_t;
-            out.samples += m.taken;
+            m.finish(out);
             more
         });
     }
@@ -343,6 +337,29 @@ pub(super) struct March {
 }
 
 impl March {
+    /// The ray's state `out` in locals for one brick (registers, not
+    /// memory). Transmittance as a running product, re-derived from τ at
+    /// every brick so rounding cannot drift.
+    #[inline(always)]
+    pub fn starting(out: &RayResult, stop_tau: f64, depth_tau: f64) -> March {
+        March {
+            light: Light { rgb: out.rgb, tau: out.tau, trans: (-out.tau).exp() },
+            depth_t: out.depth_t,
+            taken: 0,
+            stop_tau,
+            depth_tau,
+        }
+    }
+
+    /// Hands the state back to the ray at the brick's exit.
+    #[inline(always)]
+    pub fn finish(self, out: &mut RayResult) {
+        out.rgb = self.light.rgb;
+        out.tau = self.light.tau;
+        out.depth_t = self.depth_t;
+        out.samples += self.taken;
+    }
+
     /// Integrates segment `i` of `run` (values `sf` → `sb`) by the scalar
     /// segment integrator, refined where it starts in a sharp block and is
     /// curved enough to need it (see [`TransferFunction::subdivisions`]);

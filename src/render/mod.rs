@@ -5,11 +5,13 @@
 //! [`reconstruct`] computes a brick's seam-free vertex values; [`bricks`]
 //! decides which bricks are built and kept; [`volume`] ties tree, transfer
 //! function and brick data together; [`integrate`] marches one ray through
-//! the bricks (emission–absorption), `column` integrates whole bricks in
+//! the bricks (emission–absorption), `cells` crosses a brick cell by cell
+//! when the field is taken as constant per cell, `column` integrates whole bricks in
 //! closed form for axis-aligned emission-only projections; [`tiles`] is the loop over the pixels of
 //! a camera into a film.
 
 pub mod bricks;
+mod cells;
 mod column;
 pub mod error;
 pub mod integrate;

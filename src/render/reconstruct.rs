@@ -37,7 +37,23 @@ use std::sync::OnceLock;
 
 use crate::amr::{BoxIndex, CellSource, Hierarchy, IndexBox};
 
-/// Vertex values of one brick (or box): `(dims + 1)` per axis, x slowest.
+/// How the field is reconstructed between cell centres.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Reconstruction {
+    /// Trilinear in every cell between vertex values, continuous across
+    /// faces and levels (the module notes): the default.
+    #[default]
+    Trilinear,
+    /// Each cell's value holds through the cell (piecewise constant), as
+    /// the code wrote it: integrals of cell data are exact sums over the
+    /// cells a ray crosses, which is what yt's `ProjectionPlot` and
+    /// `off_axis_projection` compute. Brick data are then the cells
+    /// themselves (see `cells.rs`).
+    Cells,
+}
+
+/// Vertex values of one brick (or box): `(dims + 1)` per axis, x slowest;
+/// or, under [`Reconstruction::Cells`], its cell values (`dims` per axis).
 #[derive(Debug, Clone)]
 pub struct VertexBox {
     /// The cells (of its level's index space) the vertices span.
@@ -60,6 +76,8 @@ pub struct VertexBox {
     /// Column integrals for axis-aligned projections, built on first use
     /// (`column.rs`).
     pub columns: super::column::Columns,
+    /// What `values` holds: vertices (trilinear) or cells.
+    pub reconstruction: Reconstruction,
 }
 
 /// Edge of an empty-space block, in cells.
@@ -360,6 +378,12 @@ impl Reconstructor<'_> {
                 values.extend_from_slice(&p.values[row..row + vd[2] as usize]);
             }
         }
+        self.vertex_box(l, cells, values, Reconstruction::Trilinear)
+    }
+
+    /// The brick of `cells` (on level `l`) holding `values` as
+    /// `reconstruction` lays them out, with their range.
+    fn vertex_box(&self, l: usize, cells: IndexBox, values: Vec<f32>, reconstruction: Reconstruction) -> VertexBox {
         let range = values
             .iter()
             .filter(|v| !v.is_nan())
@@ -374,7 +398,22 @@ impl Reconstructor<'_> {
             empty_blocks: None,
             sharp_blocks: None,
             columns: Default::default(),
+            reconstruction,
         }
+    }
+
+    /// The cells of each of `parts` (parts of box `b` of level `l`) in the
+    /// transfer function's scale, for [`Reconstruction::Cells`].
+    pub fn cell_bricks(&self, l: usize, b: usize, parts: &[IndexBox]) -> Result<Vec<VertexBox>> {
+        parts
+            .iter()
+            .map(|&cells| {
+                let mut raw = vec![0f32; cells.cells() as usize];
+                self.cells.read(l, b, &cells, &mut raw).map_err(Error::Read)?;
+                let values = raw.iter().map(|&v| (self.to_scaled)(v as f64) as f32).collect();
+                Ok(self.vertex_box(l, cells, values, Reconstruction::Cells))
+            })
+            .collect()
     }
 
     /// Vertex values of box `b` of level `l` over the vertices `vlo ..= vhi`
@@ -604,6 +643,7 @@ mod tests {
             empty_blocks: None,
             sharp_blocks: None,
             columns: Default::default(),
+            reconstruction: Reconstruction::Trilinear,
         };
         for width in [0.35, 0.45] {
             vb.mark_blocks(|lo, hi| hi - lo > width, None);

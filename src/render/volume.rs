@@ -9,6 +9,7 @@ use crate::amr::Hierarchy;
 use crate::geom::View;
 use crate::render::bricks::{BrickSource, BuiltBrick};
 use crate::render::kdtree::KdTree;
+use crate::render::reconstruct::Reconstruction;
 use crate::transfer::TransferFunction;
 
 /// A hierarchy ready to render with one transfer function: its kD-tree of
@@ -41,6 +42,8 @@ pub struct Volume {
     pub budget: usize,
     /// The bricks this volume renders (all, unless it is one rank's part).
     pub active: Vec<bool>,
+    /// How the field is modelled between cell centres.
+    pub reconstruction: Reconstruction,
 }
 
 /// How a volume is opened.
@@ -56,6 +59,9 @@ pub struct VolumeOptions {
     /// Build nothing now: bricks are built when a render asks for them
     /// (view-dependent MPI parts).
     pub lazy: bool,
+    /// How the field is modelled between cell centres (the scene's
+    /// `[volume] reconstruction`).
+    pub reconstruction: Reconstruction,
 }
 
 /// Share of the budget a batch may fill; the rest covers the renderer's
@@ -85,6 +91,7 @@ impl Volume {
             source: None,
             budget: usize::MAX,
             active: vec![true; n],
+            reconstruction: Reconstruction::Trilinear,
         }
     }
 
@@ -92,6 +99,7 @@ impl Volume {
     /// a budget smaller than the bricks' estimated size is given.
     pub fn open(source: BrickSource, tf: TransferFunction, opts: &VolumeOptions) -> Result<Volume> {
         let mut vol = Volume::empty_shell(&source.geometry, tf);
+        vol.reconstruction = opts.reconstruction;
         if let Some(part) = &opts.part {
             vol.active = vec![false; vol.active.len()];
             for &b in part {
@@ -105,7 +113,7 @@ impl Volume {
             let per =
                 if source.is_in_memory() { ids.len().max(1) } else { ids.len().div_ceil(RESIDENT_BATCHES).max(1) };
             for chunk in ids.chunks(per) {
-                let built = source.build(&vol.tree, chunk, &vol.transfer, opts.keep_empty)?;
+                let built = source.build(&vol.tree, chunk, &vol.transfer, vol.reconstruction, opts.keep_empty)?;
                 for (&b, d) in chunk.iter().zip(built) {
                     vol.bricks[b as usize] = d;
                 }
@@ -147,7 +155,7 @@ impl Volume {
     /// Builds a batch: brick data indexed by brick (`None` outside it).
     pub fn load(&self, batch: &[u32]) -> Result<Vec<BuiltBrick>> {
         let source = self.source.as_ref().expect("a non-resident volume has a source");
-        let built = source.build(&self.tree, batch, &self.transfer, false)?;
+        let built = source.build(&self.tree, batch, &self.transfer, self.reconstruction, false)?;
         let mut data = vec![None; self.tree.bricks().len()];
         for (&b, d) in batch.iter().zip(built) {
             data[b as usize] = d;

@@ -616,6 +616,10 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
     let _ = writeln!(s, "        matrix4d xformOp:transform = {}", matrix(&to_dataset));
     let _ = writeln!(s, "        uniform token[] xformOpOrder = [\"xformOp:transform\"]");
     transfer_attributes(&mut s, "        ", &scene.file.transfer);
+    if scene.file.volume.reconstruction != super::schema::ReconstructionSpec::default() {
+        let r = serde_token(&scene.file.volume.reconstruction);
+        let _ = writeln!(s, "        custom uniform token amrcast:reconstruction = \"{r}\"");
+    }
     let _ = writeln!(
         s,
         "        custom uniform string amrcast:preview = {}\n",

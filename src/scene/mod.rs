@@ -273,6 +273,15 @@ impl Scene {
         dir.join(rel)
     }
 
+    /// The `[volume]` table's `reconstruction` as the renderer's.
+    pub fn reconstruction(&self) -> crate::render::reconstruct::Reconstruction {
+        use crate::render::reconstruct::Reconstruction;
+        match self.file.volume.reconstruction {
+            schema::ReconstructionSpec::Trilinear => Reconstruction::Trilinear,
+            schema::ReconstructionSpec::Cells => Reconstruction::Cells,
+        }
+    }
+
     /// The `[render]` table's step density, early termination and kernel
     /// as the renderer's settings.
     pub fn integrator(&self) -> Integrator {

@@ -24,6 +24,24 @@ pub struct VolumeSpec {
     pub field: String,
     /// Finest level to load (model only what the scene needs).
     pub max_level: Option<usize>,
+    /// How the field varies inside a cell: `"trilinear"` (default;
+    /// continuous, seam-free) or `"cells"` (each cell's value holds through
+    /// it, as yt's projections take it).
+    #[serde(default)]
+    pub reconstruction: ReconstructionSpec,
+}
+
+/// The `[volume]` table's `reconstruction` key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ReconstructionSpec {
+    /// `"trilinear"`: trilinear between vertex values, continuous across
+    /// faces and levels.
+    #[default]
+    Trilinear,
+    /// `"cells"`: constant in each cell (exact sums over the cells a ray
+    /// crosses; no step density).
+    Cells,
 }
 
 /// The `[render]` table: integrator settings and the frame rate.

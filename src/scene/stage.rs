@@ -891,7 +891,14 @@ fn read_volume(r: &Reader, vol: &sdf::Path, dir: &Path, time: f64) -> anyhow::Re
     let abs = if vdb.is_absolute() { vdb.clone() } else { std::env::current_dir()?.join(&vdb) };
     let abs = abs.to_str().context("path not UTF-8")?.to_string();
     let _ = file_toml;
-    Ok((format!("[volume]\nfile = {}\nfield = {}\nmax_level = {max}\n", quote(&abs), quote(&field.name)), vdb))
+    let mut toml = format!("[volume]\nfile = {}\nfield = {}\nmax_level = {max}\n", quote(&abs), quote(&field.name));
+    if let Some(rec) = r.token(vol, "amrcast:reconstruction")? {
+        if rec != "trilinear" && rec != "cells" {
+            bail!("{}: \"{rec}\"; expected \"trilinear\" or \"cells\"", r.at_attr(vol, "amrcast:reconstruction"));
+        }
+        toml.push_str(&format!("reconstruction = {}\n", quote(&rec)));
+    }
+    Ok((toml, vdb))
 }
 
 fn asset_path_string(a: &sdf::AssetPath) -> Option<String> {
@@ -924,9 +931,10 @@ fn read_transfer(r: &Reader, vol: &sdf::Path) -> anyhow::Result<String> {
     let mut any = false;
     for name in r.properties(vol)? {
         let Some(key) = name.strip_prefix("amrcast:transfer:") else {
-            if name.starts_with("amrcast:") && name != "amrcast:preview" {
+            if name.starts_with("amrcast:") && name != "amrcast:preview" && name != "amrcast:reconstruction" {
                 bail!(
-                    "{}: unknown amrcast attribute on a Volume (expected amrcast:transfer:*, amrcast:preview)",
+                    "{}: unknown amrcast attribute on a Volume (expected amrcast:transfer:*, amrcast:reconstruction, \
+                     amrcast:preview)",
                     r.at_attr(vol, &name)
                 );
             }
