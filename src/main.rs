@@ -140,7 +140,10 @@ fn convert(input: &str, output: &std::path::Path, sel: Selection, codec: Codec, 
         Codec::None => openvdb_sys::Compression::None,
     };
     let t1 = Instant::now();
-    let report = vdbio::write_vdb(&h, output, &WriteOptions { compression, progress: !quiet })?;
+    let (fields, levels) = (h.fields.len(), h.levels.len());
+    // The hierarchy is not needed after this: each level's values go as
+    // soon as its grid holds them.
+    let report = vdbio::write_vdb_owned(h, output, &WriteOptions { compression, progress: !quiet })?;
     let t_write = t1.elapsed();
     for (field, level, s) in report.nonfinite() {
         eprintln!(
@@ -155,8 +158,8 @@ fn convert(input: &str, output: &std::path::Path, sel: Selection, codec: Codec, 
             "wrote {}: {} grids ({} fields x {} levels), {} cells, {:.1} MB; read {:.2} s, write {:.2} s ({:.2} M cells/s)",
             output.display(),
             report.grids,
-            h.fields.len(),
-            h.levels.len(),
+            fields,
+            levels,
             report.cells,
             report.bytes as f64 / 1e6,
             t_read.as_secs_f64(),

@@ -87,20 +87,50 @@ pub fn describe(h: &Hierarchy) -> StoredHierarchy {
 
 /// Writes `h` to `path` (atomically: a temporary file renamed into place).
 pub fn write_vdb(h: &Hierarchy, path: &Path, opts: &WriteOptions) -> anyhow::Result<WriteReport> {
+    check(h, path)?;
+    write_levels(h, describe(h), None, path, opts)
+}
+
+/// [`write_vdb`], releasing each level's values as soon as its grid is
+/// built: the peak holds the grids and what is left of the field, about
+/// one copy of the data instead of two (the converter's route).
+pub fn write_vdb_owned(mut h: Hierarchy, path: &Path, opts: &WriteOptions) -> anyhow::Result<WriteReport> {
+    check(&h, path)?;
+    let stored = describe(&h);
+    let values: Vec<Vec<Vec<Vec<f32>>>> = h.fields.iter_mut().map(|f| std::mem::take(&mut f.levels)).collect();
+    write_levels(&h, stored, Some(values), path, opts)
+}
+
+fn check(h: &Hierarchy, path: &Path) -> anyhow::Result<()> {
     h.validate().context("refusing to write an invalid hierarchy")?;
     if h.fields.is_empty() {
         bail!("{}: nothing to write (no fields selected)", path.display());
     }
-    let stored = describe(h);
+    Ok(())
+}
+
+/// Builds and writes the grids of `stored`, each level's values taken from
+/// `owned` (released once its grid is built) or else borrowed from `h`.
+fn write_levels(
+    h: &Hierarchy,
+    stored: StoredHierarchy,
+    mut owned: Option<Vec<Vec<Vec<Vec<f32>>>>>,
+    path: &Path,
+    opts: &WriteOptions,
+) -> anyhow::Result<WriteReport> {
     let target = TempTarget::new(path)?;
 
     let total = (h.fields.len() * h.levels.len()) as u64;
     let bar = Progress::new(opts.progress, total, "building grids");
     let mut grids = Vec::with_capacity(total as usize);
-    for (f, sf) in h.fields.iter().zip(&stored.fields) {
+    for (f, sf) in stored.fields.iter().enumerate() {
         for (l, sl) in stored.levels.iter().enumerate() {
+            let data: std::borrow::Cow<[Vec<f32>]> = match &mut owned {
+                Some(v) => std::borrow::Cow::Owned(std::mem::take(&mut v[f][l])),
+                None => std::borrow::Cow::Borrowed(&h.fields[f].levels[l]),
+            };
             grids.push(
-                build_grid(h, &stored, l, sl, sf, &f.levels[l])
+                build_grid(h, &stored, l, sl, sf, &data)
                     .with_context(|| format!("{}: building grid \"{}\"", path.display(), sf.grids[l]))?,
             );
             bar.inc();
