@@ -184,6 +184,13 @@ fn a_column_density_map_conserves_mass() {
     let n = (h.domain_dims[0] << fine) as usize;
     let cam = planar([0.0, 0.0, -1.0], [0.0, 1.0, 0.0], 1.0, 2 * n);
     let (img, _) = render(&vol, &cam, &Integrator::default(), false).unwrap();
+    // Whole bricks in closed form (column sums, the default kernel's route
+    // for axis-aligned emission-only rays) against the march cell by cell.
+    let scalar = Integrator { kernel: amrcast::render::Kernel::Scalar, ..Default::default() };
+    let (marched, _) = render(&vol, &cam, &scalar, false).unwrap();
+    let worst =
+        img.rgba.iter().zip(&marched.rgba).map(|(a, b)| ((a[0] - b[0]) / b[0].max(1e-3)).abs()).fold(0f32, f32::max);
+    assert!(worst < 1e-6, "closed form against the march: {worst:e}");
     let mean: f64 = img.rgba.iter().map(|p| p[0] as f64).sum::<f64>() / img.rgba.len() as f64;
     let h_f = 1.0 / n as f64;
     let mut mass = 0.0;

@@ -17,6 +17,10 @@
 //! is what the segment march converges to (it is exact there too, up to
 //! rounding, when its samples fall on the vertex planes).
 //!
+//! With `reconstruction = "cells"` the table holds per cell column the sum
+//! of its cell values times their lengths, and a ray takes its cell's
+//! column as it is (the field is constant across a cell).
+//!
 //! The table holds each column's integral over the brick's own extent,
 //! which may end inside its box's first or last cell (the field is linear
 //! inside a cell along the ray, so those pieces come in closed form too).
@@ -28,7 +32,7 @@
 
 use std::sync::OnceLock;
 
-use super::reconstruct::VertexBox;
+use super::reconstruct::{Reconstruction, VertexBox};
 use crate::camera::Ray;
 use crate::transfer::{EmissionPiece, TransferFunction};
 
@@ -85,6 +89,9 @@ impl VertexBox {
 /// axis inside a cell, `∫₀ʰ v₀ + z(v₁ − v₀) dz = h·v₀ + h²/2·(v₁ − v₀)`.
 /// A column with a vertex outside `piece` gets NaN: rays near it march.
 fn column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64, piece: &EmissionPiece) -> ColumnTable {
+    if vb.reconstruction == Reconstruction::Cells {
+        return cell_column_integrals(vb, a, lo, hi, piece);
+    }
     let vd = vb.cells.dims.map(|d| d as usize + 1);
     let stride = [vd[1] * vd[2], vd[2], 1];
     let n = vd[a] - 1;
@@ -105,6 +112,33 @@ fn column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64, piece: &Emission
             let whole = 0.5 * (at(0) + at(n)) + (1..n).map(at).sum::<f64>();
             // In dataset lengths: a ray along the axis divides by |dir|.
             out.push((whole - cut(head, at(0), at(1)) - cut(tail, at(n), at(n - 1))) / vb.inv_cell[a]);
+        }
+    }
+    ColumnTable { knots: piece.knots, integrals: out.into_boxed_slice() }
+}
+
+/// [`column_integrals`] of a brick of cell values (`reconstruction =
+/// "cells"`): per cell column, the sum of its values times their lengths
+/// inside the extent (the first and last cells may be cut, as above).
+fn cell_column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64, piece: &EmissionPiece) -> ColumnTable {
+    let d = vb.cells.dims.map(|d| d as usize);
+    let stride = [d[1] * d[2], d[2], 1];
+    let n = d[a];
+    let head = ((lo - vb.left_edge[a]) * vb.inv_cell[a]).clamp(0.0, 1.0);
+    let tail = (n as f64 - (hi - vb.left_edge[a]) * vb.inv_cell[a]).clamp(0.0, 1.0);
+    let (u, v) = across(a);
+    let mut out = Vec::with_capacity(d[u] * d[v]);
+    for iu in 0..d[u] {
+        for iv in 0..d[v] {
+            let base = iu * stride[u] + iv * stride[v];
+            let at = |k: usize| vb.values[base + k * stride[a]];
+            if !(0..n).all(|k| piece.holds(at(k))) {
+                out.push(f64::NAN);
+                continue;
+            }
+            let at = |k: usize| at(k) as f64;
+            let whole: f64 = (0..n).map(at).sum();
+            out.push((whole - head * at(0) - tail * at(n - 1)) / vb.inv_cell[a]);
         }
     }
     ColumnTable { knots: piece.knots, integrals: out.into_boxed_slice() }
@@ -141,10 +175,15 @@ pub fn brick_light(
     let local = |ax: usize| (ray.origin[ax] - vb.left_edge[ax]) * vb.inv_cell[ax];
     let (cu, fu) = cell(local(u), vb.cells.dims[u]);
     let (cv, fv) = cell(local(v), vb.cells.dims[v]);
-    let nv = vb.cells.dims[v] as usize + 1;
-    let c = |i: usize, j: usize| columns[i * nv + j];
-    let cells = (c(cu, cv) * (1.0 - fv) + c(cu, cv + 1) * fv) * (1.0 - fu)
-        + (c(cu + 1, cv) * (1.0 - fv) + c(cu + 1, cv + 1) * fv) * fu;
+    let cells = if vb.reconstruction == Reconstruction::Cells {
+        // The column of the cell the ray runs through.
+        columns[cu * vb.cells.dims[v] as usize + cv]
+    } else {
+        let nv = vb.cells.dims[v] as usize + 1;
+        let c = |i: usize, j: usize| columns[i * nv + j];
+        (c(cu, cv) * (1.0 - fv) + c(cu, cv + 1) * fv) * (1.0 - fu)
+            + (c(cu + 1, cv) * (1.0 - fv) + c(cu + 1, cv + 1) * fv) * fu
+    };
     if cells.is_nan() {
         return None; // a column of the four leaves the piece
     }

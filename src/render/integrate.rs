@@ -183,18 +183,18 @@ impl Volume {
                 return true;
             }
             let brick = &bricks[b as usize];
-            if vb.reconstruction == Reconstruction::Cells {
-                let mut m = March::starting(out, stop_tau, depth_tau);
-                let more = super::cells::march_cells(vb, ray, ta, tb, tf, &mut m);
-                m.finish(out);
-                return more;
-            }
             if let Some(rgb) = axis.and_then(|a| {
                 super::column::brick_light(vb, [brick.left_edge[a], brick.right_edge[a]], tf, ray, a, ta, tb)
             }) {
                 (0..3).for_each(|c| out.rgb[c] += rgb[c]);
                 out.samples += 1;
                 return true;
+            }
+            if vb.reconstruction == Reconstruction::Cells {
+                let mut m = March::starting(out, stop_tau, depth_tau);
+                let more = super::cells::march_cells(vb, ray, ta, tb, tf, &mut m);
+                m.finish(out);
+                return more;
             }
             let step = lattice.step(self.cell_size[brick.level] / it.step_density);
             let run = BrickRun::new(vb, ray, ta, tb, lattice.base(ta, step), step);
