@@ -26,7 +26,8 @@ relative L1 over RGB (sum |t - r| / sum |r|) and the largest pixel error relativ
 reference's peak. yt renders at each --yt-samples (num_samples, yt's default is 10) and
 is compared with its own converged render (num_samples --yt-ref), as the two renderers
 reconstruct the field differently (yt's vertex averages of densities, amrcast's of log10).
-For the projection yt's off_axis_projection (exact for its cell-constant model) is timed.
+For the projection yt's off_axis_projection (exact for its cell-constant model) is timed, and
+amrcast with reconstruction = "cells" (the same model) against it.
 Timings: medians of --runs renders at --threads threads; amrcast's own report of the
 render (excluding load), yt's Scene.render() (excluding load and the first render that
 builds its bricks).
@@ -90,10 +91,10 @@ def transfer_toml(spec):
     return out
 
 
-def scene(path, gdf, exr, res, density, view, tf, kernel="packets"):
+def scene(path, gdf, exr, res, density, view, tf, kernel="packets", reconstruction="trilinear"):
     n = view["normal"]
     with open(path, "w") as fh:
-        fh.write(f'[volume]\nfile = "{gdf}"\nfield = "density"\n{tf}'
+        fh.write(f'[volume]\nfile = "{gdf}"\nfield = "density"\nreconstruction = "{reconstruction}"\n{tf}'
                  f'[camera.main]\ntype = "Camera"\nlens = "planar"\nfocus = [0.5, 0.5, 0.5]\n'
                  f'normal = [{n[0]}, {n[1]}, {n[2]}]\nup = [0.0, 1.0, 0.0]\n'
                  f'width = [{view["width"]}, {view["width"]}, 2.0]\nresolution = [{res}, {res}]\n'
@@ -203,16 +204,17 @@ def main(argv):
             amrcast(args, sp, 1)
             e = errors(half_exr, ref_exr)
             case["ref"] = {"density": args.ref_density, "s": ref["s"], "l1_self": e["l1"] / 3, "max_self": e["max"] / 3}
-            def timed(tag, dens, kernel="packets", binary=None):
+            def timed(tag, dens, kernel="packets", binary=None, reconstruction="trilinear"):
                 """amrcast at one setting: median time, errors against the reference, per-sample cost."""
                 exr = os.path.join(out, f"{dname}_{cname}_{tag}.exr")
                 sp = os.path.join(out, f"{dname}_{cname}_{tag}.toml")
-                scene(sp, d["gdf"], exr, res, dens, view, tf, kernel=kernel)
+                scene(sp, d["gdf"], exr, res, dens, view, tf, kernel=kernel, reconstruction=reconstruction)
                 t = amrcast(args, sp, args.runs, binary)
                 t.update(errors(exr, ref_exr))
                 t["density"] = dens
                 t["ns_per_sample"] = t["s"] * args.threads / t["samples"] * 1e9
                 t["samples_per_ray"] = t["samples"] / (res * res)
+                t["exr"] = exr
                 return t
 
             for dens in densities:
@@ -235,6 +237,13 @@ def main(argv):
                     ts = lines[0]["times_s"]
                     case["yt"].append({"method": "off_axis_projection", "s": statistics.median(ts), "l1": 0.0, "max": 0.0,
                                        "vs_amrcast_ref": errors(prefix + ".npy", ref_exr, 1)})
+                    # The same model as off_axis_projection: amrcast with reconstruction = "cells",
+                    # compared with yt's image (both exact for cell-constant data).
+                    c = timed("cells", args.default_density, reconstruction="cells")
+                    c.update({"vs_yt": errors(c["exr"], prefix + ".npy", 1), "yt_s": statistics.median(ts)})
+                    case["cells"] = c
+                    print(f"bench_integrator: {dname} {cname} amrcast cells: {c['s']:.3f} s, vs yt L1 "
+                          f"{c['vs_yt']['l1']:.2e}", file=sys.stderr)
                 else:
                     tfj = os.path.join(out, f"{cname}.json")
                     json.dump(spec, open(tfj, "w"))
@@ -258,6 +267,7 @@ def main(argv):
             json.dump({"res": res, "threads": args.threads, "datasets": datasets, "results": results},
                       open(os.path.join(out, "results.json"), "w"), indent=1)
     tables(results, datasets, res, args)
+    cells_table(results)
     before_after(results, args)
     plot(results, datasets, res, args)
 
@@ -293,6 +303,20 @@ def tables(results, datasets, res, args):
         ys = f'{y["s"]:.3f} | {y["s"] / a["s"]:.1f}×' if y else "| "
         print(f'| {c["dataset"]} | {c["class"]} | {a["s"]:.3f} | {a["l1"]:.2e} | {a["max"]:.2e} | '
               f'{a["ns_per_sample"]:.1f} | {a["samples_per_ray"]:.1f} | {s["s"]:.3f} | {s["s"] / a["s"]:.2f}× | {ys} |')
+
+
+def cells_table(results):
+    rows = [c for c in results if "cells" in c]
+    if not rows:
+        return
+    print("\nEmission-only projection of the cell-constant field, both exact for that model (amrcast "
+          "`reconstruction = \"cells\"` against yt's off_axis_projection), same run:\n")
+    print("| dataset | amrcast cells (s) | yt off_axis_projection (s) | yt / amrcast | rel L1 vs yt | max / peak vs yt |")
+    print("|---|---|---|---|---|---|")
+    for c in rows:
+        x = c["cells"]
+        print(f'| {c["dataset"]} | {x["s"]:.3f} | {x["yt_s"]:.3f} | {x["yt_s"] / x["s"]:.1f}× | '
+              f'{x["vs_yt"]["l1"]:.1e} | {x["vs_yt"]["max"]:.1e} |')
 
 
 def before_after(results, args):

@@ -1,12 +1,14 @@
 """amrcast.from_yt against amrcast's native readers and the data yt was given."""
 
+import sys
+
 import numpy as np
 import pytest
 import yt
 from yt.utilities.grid_data_format.writer import write_to_gdf
 
 import amrcast
-from conftest import assert_same_hierarchy, inspect_vdb, run_cli
+from conftest import ROOT, assert_same_hierarchy, inspect_vdb, run_cli
 
 yt.set_log_level(40)
 
@@ -140,3 +142,45 @@ def test_non_contiguous_arrays_keep_their_logical_order():
     b = amrcast.HierarchyBuilder([0.0] * 3, [1.0] * 3, [2, 3, 4], [1], [("a", "")], "code_length", "test")
     b.add(0, [0, 0, 0], [2, 3, 4], [a])
     assert np.array_equal(b.finish().values("a", 0, 0), a.astype(np.float32))
+
+
+def test_cell_constant_projection_of_a_yt_dataset_is_yts_projection():
+    """A notebook's column-density map: yt.load_amr_grids -> from_yt -> a scene
+    dict with reconstruction = "cells" gives yt.off_axis_projection's image
+    (both integrate the cell-constant field exactly), face-on and oblique."""
+    import yt
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    from yt_render import to_ours
+
+    yt.set_log_level(40)
+    rng = np.random.default_rng(7)
+    unit = "code_mass/code_length**3"
+    grids = [
+        dict(left_edge=[0.0] * 3, right_edge=[1.0] * 3, level=0, dimensions=[8] * 3,
+             density=(rng.uniform(0.1, 2.0, (8, 8, 8)), unit)),
+        dict(left_edge=[0.25, 0.125, 0.5], right_edge=[0.75, 0.625, 1.0], level=1, dimensions=[8] * 3,
+             density=(rng.uniform(1.0, 5.0, (8, 8, 8)), unit)),
+    ]
+    ds = yt.load_amr_grids(grids, [8, 8, 8], bbox=np.array([[0.0, 1.0]] * 3), refine_by=2,
+                           periodicity=(False, False, False))
+    h = amrcast.from_yt(ds, fields=["density"])
+    res = 48
+    for normal, width in [([0.0, 0.0, -1.0], 1.0), ([0.6, -0.35, -0.72], 1.7)]:
+        scene = {
+            "volume": {"file": "(in memory)", "field": "density", "reconstruction": "cells"},
+            "transfer": {"scale": "linear", "range": [0.0, 1e4], "mode": "emission-only", "points": [
+                dict(value=0.0, emission=[0.0] * 3, absorption=0.0), dict(value=1e4, emission=[1e4] * 3, absorption=0.0)]},
+            "camera": {"main": dict(type="Camera", lens="planar", normal=normal, focus=[0.5] * 3, up=[0.0, 1.0, 0.0],
+                                    width=[width, width, 2.0], resolution=[res, res])},
+            "output": [dict(camera="main", path="out/column.exr", pixel="float", normalization="none")],
+        }
+        ours = amrcast.Scene(scene).render(0, volume=h).rgba[:, :, 0].astype(np.float64)
+        # yt's plane-parallel width spans the first to the last ray.
+        w = width * (res - 1) / res
+        im = yt.off_axis_projection(ds, ds.arr([0.5] * 3, "code_length"), np.array(normal) / np.linalg.norm(normal),
+                                    ds.arr([w, w, 2.0], "code_length"), res, ("stream", "density"),
+                                    north_vector=[0.0, 1.0, 0.0])
+        theirs = to_ours(im.to("code_mass/code_length**2").d, False)
+        l1 = np.abs(ours - theirs).sum() / np.abs(theirs).sum()
+        assert (theirs > 0).mean() > 0.5 and l1 < 1e-6, (normal, l1)
