@@ -205,3 +205,37 @@ fn a_column_density_map_conserves_mass() {
     println!("image mean {mean}, mass {mass}, {} levels, finest {n}³", h.levels.len());
     assert!((mean - mass).abs() < 1e-6 * mass, "mean column {mean} against mass {mass}");
 }
+
+/// An axis-aligned emission-only view shares each tile's bricks between its
+/// rays (tiles.rs); that gives the bits of tracing every ray on its own
+/// (`trace`, which the batched and distributed renders use), for both
+/// reconstructions, along two axes, with partial tiles at the edges.
+#[test]
+fn tiles_of_parallel_rays_give_the_bits_of_single_rays() {
+    use amrcast::render::{finish, trace, AovRequest};
+    let h = synthetic::generate("gauss:16", &Selection::all()).unwrap();
+    let spec: TransferSpec = toml::from_str(
+        "scale = \"log\"\nrange = [-5.0, 5.0]\nmode = \"emission-only\"\npoints = [\
+         { value = -5.0, emission = [0.0, 0.0, 0.0], absorption = 0.0 }, \
+         { value = 5.0, emission = [1.0, 2.0, 3.0], absorption = 0.0 }]",
+    )
+    .unwrap();
+    for reconstruction in [Reconstruction::Trilinear, Reconstruction::Cells] {
+        let opts = VolumeOptions { reconstruction, ..Default::default() };
+        let tf = TransferFunction::from_spec(&spec).unwrap();
+        let vol = Volume::open(BrickSource::in_memory(h.clone(), "density").unwrap(), tf, &opts).unwrap();
+        for (forward, up) in [([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]), ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0])] {
+            let frame = Frame::new(forward, up).unwrap();
+            let cam = Camera::new(Lens::Planar(Planar { focus: [0.5; 3], frame, width: [1.1, 0.9, 2.0] }), [45, 37]);
+            let it = Integrator::default();
+            let (tiled, stats) = render(&vol, &cam, &it, false).unwrap();
+            let rays = trace(&vol, &cam, &it, f64::INFINITY, false).unwrap();
+            let (single, single_stats) = finish(&rays, &cam, &AovRequest::default());
+            assert_eq!(tiled.rgba, single.rgba, "{reconstruction:?} along {forward:?}");
+            assert_eq!(stats.samples, single_stats.samples);
+            // Closed forms: one sample per brick crossed, far fewer than cells.
+            assert!(stats.samples < 8 * 45 * 37, "{reconstruction:?}: {} samples", stats.samples);
+            assert!(tiled.rgba.iter().filter(|p| p[0] > 0.0).count() > 45 * 37 / 2);
+        }
+    }
+}

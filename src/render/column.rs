@@ -152,43 +152,95 @@ fn cell_column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64, piece: &Emi
 #[allow(clippy::too_many_arguments)]
 pub fn brick_light(
     vb: &VertexBox,
-    [lo, hi]: [f64; 2],
+    extent: [f64; 2],
     tf: &TransferFunction,
     ray: &Ray,
     a: usize,
     ta: f64,
     tb: f64,
 ) -> Option<[f64; 3]> {
-    // The brick's faces across the ray, in ray parameter: the traversal's
-    // interval matches them up to rounding unless the ray starts or ends
-    // inside the brick.
-    let per_length = 1.0 / ray.dir[a];
-    let (fa, fb) = ((lo - ray.origin[a]) * per_length, (hi - ray.origin[a]) * per_length);
-    let (enter, exit) = (fa.min(fb), fa.max(fb));
-    let slack = 1e-9 * (exit - enter);
-    if ta > enter + slack || tb < exit - slack {
-        return None;
+    BrickColumn::new(vb, extent, tf, ray, a, ta, tb)?.light(ray)
+}
+
+/// What [`brick_light`] computes from the ray's direction and its
+/// position along the axis only: the same for every ray of an
+/// axis-aligned planar view (they share both), so a tile of rays computes
+/// it once per brick and [`BrickColumn::light`] per ray.
+#[derive(Debug, Clone, Copy)]
+pub struct BrickColumn<'a> {
+    vb: &'a VertexBox,
+    columns: &'a [f64],
+    /// The axes across the ray.
+    across: (usize, usize),
+    /// The ray's length inside the brick, in ray parameter.
+    length: f64,
+    /// Ray parameter per dataset length along the axis.
+    per_length: f64,
+    /// The emission piece's `ε = a + b s`, per channel.
+    emission: ([f64; 3], [f64; 3]),
+}
+
+impl<'a> BrickColumn<'a> {
+    /// The brick's part of [`brick_light`] for rays along axis `a` with
+    /// `ray`'s direction and position along it, or `None` where the brick
+    /// must be marched.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        vb: &'a VertexBox,
+        [lo, hi]: [f64; 2],
+        tf: &TransferFunction,
+        ray: &Ray,
+        a: usize,
+        ta: f64,
+        tb: f64,
+    ) -> Option<BrickColumn<'a>> {
+        // The brick's faces across the ray, in ray parameter: the
+        // traversal's interval matches them up to rounding unless the ray
+        // starts or ends inside the brick.
+        let per_length = 1.0 / ray.dir[a];
+        let (fa, fb) = ((lo - ray.origin[a]) * per_length, (hi - ray.origin[a]) * per_length);
+        let (enter, exit) = (fa.min(fb), fa.max(fb));
+        let slack = 1e-9 * (exit - enter);
+        if ta > enter + slack || tb < exit - slack {
+            return None;
+        }
+        let piece = tf.linear_piece_on(vb.range[0], vb.range[1])?;
+        let columns = vb.column_integrals(a, lo, hi, &piece)?;
+        Some(BrickColumn {
+            vb,
+            columns,
+            across: across(a),
+            length: exit - enter,
+            per_length: per_length.abs(),
+            emission: (piece.emission.a, piece.emission.b),
+        })
     }
-    let piece = tf.linear_piece_on(vb.range[0], vb.range[1])?;
-    let columns = vb.column_integrals(a, lo, hi, &piece)?;
-    let (u, v) = across(a);
-    let local = |ax: usize| (ray.origin[ax] - vb.left_edge[ax]) * vb.inv_cell[ax];
-    let (cu, fu) = cell(local(u), vb.cells.dims[u]);
-    let (cv, fv) = cell(local(v), vb.cells.dims[v]);
-    let cells = if vb.reconstruction == Reconstruction::Cells {
-        // The column of the cell the ray runs through.
-        columns[cu * vb.cells.dims[v] as usize + cv]
-    } else {
-        let nv = vb.cells.dims[v] as usize + 1;
-        let c = |i: usize, j: usize| columns[i * nv + j];
-        (c(cu, cv) * (1.0 - fv) + c(cu, cv + 1) * fv) * (1.0 - fu)
-            + (c(cu + 1, cv) * (1.0 - fv) + c(cu + 1, cv + 1) * fv) * fu
-    };
-    if cells.is_nan() {
-        return None; // a column of the four leaves the piece
+
+    /// The light of `ray` (one of the rays this was made for) through the
+    /// brick, or `None` near a column that leaves the piece.
+    #[inline]
+    pub fn light(&self, ray: &Ray) -> Option<[f64; 3]> {
+        let vb = self.vb;
+        let (u, v) = self.across;
+        let columns = self.columns;
+        let local = |ax: usize| (ray.origin[ax] - vb.left_edge[ax]) * vb.inv_cell[ax];
+        let (cu, fu) = cell(local(u), vb.cells.dims[u]);
+        let (cv, fv) = cell(local(v), vb.cells.dims[v]);
+        let cells = if vb.reconstruction == Reconstruction::Cells {
+            // The column of the cell the ray runs through.
+            columns[cu * vb.cells.dims[v] as usize + cv]
+        } else {
+            let nv = vb.cells.dims[v] as usize + 1;
+            let c = |i: usize, j: usize| columns[i * nv + j];
+            (c(cu, cv) * (1.0 - fv) + c(cu, cv + 1) * fv) * (1.0 - fu)
+                + (c(cu + 1, cv) * (1.0 - fv) + c(cu + 1, cv + 1) * fv) * fu
+        };
+        if cells.is_nan() {
+            return None; // a column of the four leaves the piece
+        }
+        let (integral, (ea, eb)) = (cells * self.per_length, self.emission);
+        Some(std::array::from_fn(|k| ea[k] * self.length + eb[k] * integral))
     }
-    let (length, integral, e) = (exit - enter, cells * per_length.abs(), piece.emission);
-    Some(std::array::from_fn(|k| e.a[k] * length + e.b[k] * integral))
 }
 
 /// The cell of a local coordinate (clamped onto `0 ..= dims`) and the

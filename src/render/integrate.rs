@@ -30,6 +30,7 @@
 //! 1e-4); what it leaves out is at most that fraction of what lies behind.
 
 use super::bricks::BuiltBrick;
+use super::column::BrickColumn;
 use super::reconstruct::{Reconstruction, VertexBox, BLOCK};
 use super::volume::Volume;
 use crate::camera::Ray;
@@ -203,6 +204,74 @@ impl Volume {
             m.finish(out);
             more
         });
+    }
+}
+
+/// The bricks with data a ray crosses, front to back, with the ray's
+/// parameters in each: see [`Volume::crossings`].
+pub(crate) type Crossings = Vec<(u32, f64, f64)>;
+
+impl Volume {
+    /// Whether every ray of `cam` is an axis-aligned emission-only ray that
+    /// [`Volume::integrate_crossings`] can take (a planar camera looking
+    /// along an axis, the packet kernel, a resident volume): such rays are
+    /// parallel and enter every brick face at the same parameter, so the
+    /// bricks and parameters of a tile of them can be found once.
+    pub(crate) fn coherent_axis(&self, cam: &crate::camera::Camera, it: &Integrator) -> bool {
+        let planar = matches!(cam.lens, crate::camera::Lens::Planar(_)) && cam.ods.is_none();
+        let ray = cam.ray(0, 0);
+        planar
+            && self.resident
+            && it.kernel == Kernel::Packets
+            && self.transfer.emission_only()
+            && ray.is_some_and(|r| super::column::axis_of(&r).is_some())
+    }
+
+    /// The bricks with data `ray` crosses and its parameters in them, as
+    /// [`Volume::integrate_pass`] visits them.
+    pub(crate) fn crossings(&self, ray: &Ray) -> Crossings {
+        let mut out = Vec::new();
+        let Some((t0, t1)) = self.clip(ray) else { return out };
+        self.tree.traverse(ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
+            if self.bricks[b as usize].is_some() && tb > ta {
+                out.push((b, ta, tb));
+            }
+            true
+        });
+        out
+    }
+
+    /// The closed forms of `crossings` (the bricks and parameters
+    /// [`Volume::crossings`] gives for `ray`) for every ray that crosses
+    /// the same bricks at the same parameters along the same axis, or
+    /// `None` if one of the bricks has to be marched.
+    pub(crate) fn brick_columns(&self, ray: &Ray, crossings: &[(u32, f64, f64)]) -> Option<Vec<BrickColumn<'_>>> {
+        let a = super::column::axis_of(ray)?;
+        let bricks = self.tree.bricks();
+        crossings
+            .iter()
+            .map(|&(b, ta, tb)| {
+                let vb = self.bricks[b as usize].as_deref().expect("crossings hold bricks with data");
+                let brick = &bricks[b as usize];
+                BrickColumn::new(vb, [brick.left_edge[a], brick.right_edge[a]], &self.transfer, ray, a, ta, tb)
+            })
+            .collect()
+    }
+
+    /// Integrates `ray` through `columns` (from [`Volume::brick_columns`]
+    /// for rays like it) into `out`: the operations of
+    /// [`Volume::integrate_pass`] in its order, so the same bits. False
+    /// (and `out` untouched) near a column that leaves the emission piece:
+    /// the caller then integrates the ray the usual way.
+    pub(crate) fn integrate_columns(&self, ray: &Ray, columns: &[BrickColumn], out: &mut RayResult) -> bool {
+        let mut r = *out;
+        for c in columns {
+            let Some(rgb) = c.light(ray) else { return false };
+            (0..3).for_each(|k| r.rgb[k] += rgb[k]);
+            r.samples += 1;
+        }
+        *out = r;
+        true
     }
 }
 

@@ -4,6 +4,7 @@
 
 use rayon::prelude::*;
 
+use super::column::BrickColumn;
 use crate::camera::{Camera, Lens, Ray};
 use crate::monitor::Progress;
 use crate::output::{Aov, Image};
@@ -68,6 +69,7 @@ pub fn render_with(
     let extra_bands: Vec<&mut [(f32, f32)]> =
         if any_aov { extra.chunks_mut(w * ROWS).collect() } else { (0..bands).map(|_| &mut [][..]).collect() };
     let bar = Progress::new(progress, bands as u64, "rendering");
+    let coherent = vol.coherent_axis(cam, it);
     let samples: u64 = img
         .rgba
         .par_chunks_mut(w * ROWS)
@@ -78,16 +80,30 @@ pub fn render_with(
                 return 0; // Ctrl-C: the caller discards this frame
             }
             let mut n = 0;
-            for (i, p) in px.iter_mut().enumerate() {
-                let (x, y) = (i % w, band * ROWS + i / w);
-                if let Some(ray) = cam.ray(x, y) {
-                    let mut r = RayResult::default();
-                    vol.integrate_pass(&ray, it, dtau, &vol.bricks, &mut r);
-                    n += r.samples;
-                    let (rgba, e) = film(&r, cam, &ray, frame.forward);
-                    *p = rgba;
-                    if let Some(slot) = ex.get_mut(i) {
-                        *slot = e;
+            let rows = px.len() / w;
+            // Tiles of TILE × ROWS pixels, left to right (each pixel is
+            // computed on its own, so the order does not matter).
+            for x0 in (0..w).step_by(TILE) {
+                let x1 = (x0 + TILE).min(w);
+                let shared =
+                    coherent.then(|| tile_crossings(vol, cam, [x0, x1 - 1], [band * ROWS, band * ROWS + rows - 1]));
+                for row in 0..rows {
+                    for x in x0..x1 {
+                        let (i, y) = (row * w + x, band * ROWS + row);
+                        let Some(ray) = cam.ray(x, y) else { continue };
+                        let mut r = RayResult::default();
+                        let done = shared
+                            .as_ref()
+                            .is_some_and(|c| c.as_ref().is_some_and(|c| vol.integrate_columns(&ray, c, &mut r)));
+                        if !done {
+                            vol.integrate_pass(&ray, it, dtau, &vol.bricks, &mut r);
+                        }
+                        n += r.samples;
+                        let (rgba, e) = film(&r, cam, &ray, frame.forward);
+                        px[i] = rgba;
+                        if let Some(slot) = ex.get_mut(i) {
+                            *slot = e;
+                        }
                     }
                 }
             }
@@ -144,6 +160,35 @@ pub fn depth_tau(aovs: &AovRequest) -> f64 {
 
 /// Rows per parallel work item.
 const ROWS: usize = 8;
+
+/// Columns of a tile whose rays may share their brick crossings.
+const TILE: usize = 8;
+
+/// The bricks every ray of the pixel rectangle `xs × ys` (inclusive
+/// ranges) crosses, in closed form, if the four corner rays cross the same
+/// ones at the same parameters: the bricks are boxes and the rays parallel
+/// (`Volume::coherent_axis`), so a brick the four corners cross at the
+/// same parameters is crossed at them by every ray between (its
+/// cross-section is a rectangle holding the corners), and the bricks tile
+/// space, so no other brick is. A corner on a face takes the upper side,
+/// as every traversal does. The rays share their direction and their
+/// position along the axis (a planar camera's rays differ only across
+/// it), so what a brick's closed form takes from them is the same too.
+fn tile_crossings<'a>(vol: &'a Volume, cam: &Camera, xs: [usize; 2], ys: [usize; 2]) -> Option<Vec<BrickColumn<'a>>> {
+    let corner = |x, y| cam.ray(x, y).map(|r| (vol.crossings(&r), r));
+    let (first, ray) = corner(xs[0], ys[0])?;
+    for (x, y) in [(xs[1], ys[0]), (xs[0], ys[1]), (xs[1], ys[1])] {
+        let (c, r) = corner(x, y)?;
+        if c != first || r.dir != ray.dir || r.origin[axis(&ray)?] != ray.origin[axis(&ray)?] {
+            return None;
+        }
+    }
+    vol.brick_columns(&ray, &first)
+}
+
+fn axis(ray: &Ray) -> Option<usize> {
+    super::column::axis_of(ray)
+}
 
 /// Integrates every pixel's ray of `cam` through the bricks `vol` renders:
 /// in one pass when the volume is resident, else in passes over batches
