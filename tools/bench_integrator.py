@@ -6,7 +6,7 @@ Usage:
     python3 tools/bench_integrator.py OUT_DIR [--bin target/release/amrcast] [--res 512]
         [--runs 3] [--densities 0.5,1,2,4] [--ref-density 16] [--default-density 1] [--yt-samples 2,10]
         [--yt-ref 64] [--threads 2] [--no-yt] [--turbulence] [--before BIN [--before-density 2]]
-        [--plot docs/images/integrator.png]
+        [--classes narrow,wide,dense,projection] [--plot docs/images/integrator.png]
 
 Datasets (tools/yt_render.py make): the 3-level Gaussian GDF (synthetic:gauss:64's layout,
 1.02 M cells, 4 grids) and the same cells cut into grids of at most 8 cells per axis
@@ -166,6 +166,7 @@ def main(argv):
     ap.add_argument("--before-density", type=float, default=2.0)
     ap.add_argument("--turbulence", action="store_true",
                     help="also synthetic:turbulence (structured data; amrcast only)")
+    ap.add_argument("--classes", default=",".join(CLASSES), help="the classes to run (default: all)")
     ap.add_argument("--plot", default=os.path.join(ROOT, "docs", "images", "integrator.png"))
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
@@ -190,6 +191,8 @@ def main(argv):
     results = []
     for dname, d in datasets.items():
         for cname, spec in CLASSES.items():
+            if cname not in args.classes.split(","):
+                continue
             view = FACE if spec is None else OBLIQUE
             tf = transfer_toml(spec)
             case = {"dataset": dname, "class": cname, "amrcast": [], "yt": []}
@@ -339,7 +342,7 @@ def plot(results, datasets, res, args):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    classes = list(CLASSES)
+    classes = [c for c in CLASSES if c in args.classes.split(",")]
     fig, axes = plt.subplots(len(datasets), len(classes), figsize=(4 * len(classes), 3.4 * len(datasets)),
                              squeeze=False)
     for i, dname in enumerate(datasets):
