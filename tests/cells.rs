@@ -239,3 +239,39 @@ fn tiles_of_parallel_rays_give_the_bits_of_single_rays() {
         }
     }
 }
+
+/// The tiles' shortcut where it could go wrong: the domain, and the bright
+/// bricks inside it, narrower than a tile, so that a tile's four corners
+/// see nothing (outside the domain, or only bricks the transfer function
+/// maps to nothing) while rays between them cross data.
+#[test]
+fn tiles_wider_than_the_data_miss_nothing() {
+    use amrcast::render::{finish, trace, AovRequest};
+    let h = synthetic::generate("gauss:16", &Selection::all()).unwrap();
+    // Zero below log density 0: only the blob's core has data.
+    let spec: TransferSpec = toml::from_str(
+        "scale = \"log\"\nrange = [0.0, 3.0]\nmode = \"emission-only\"\npoints = [\
+         { value = 0.0, emission = [0.0, 0.0, 0.0], absorption = 0.0 }, \
+         { value = 3.0, emission = [1.0, 1.0, 1.0], absorption = 0.0 }]",
+    )
+    .unwrap();
+    for reconstruction in [Reconstruction::Trilinear, Reconstruction::Cells] {
+        let opts = VolumeOptions { reconstruction, ..Default::default() };
+        let tf = TransferFunction::from_spec(&spec).unwrap();
+        let vol = Volume::open(BrickSource::in_memory(h.clone(), "density").unwrap(), tf, &opts).unwrap();
+        // One 8 × 8 tile: its corners in the thin gas (no data) around the
+        // core, or outside the domain; and a wider view of many tiles.
+        for (width, res) in [(1.0, 8), (2.0, 9), (3.0, 64)] {
+            let frame = Frame::new([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]).unwrap();
+            let cam =
+                Camera::new(Lens::Planar(Planar { focus: [0.5; 3], frame, width: [width, width, 2.0] }), [res, res]);
+            let it = Integrator::default();
+            let (tiled, _) = render(&vol, &cam, &it, false).unwrap();
+            let rays = trace(&vol, &cam, &it, f64::INFINITY, false).unwrap();
+            let (single, _) = finish(&rays, &cam, &AovRequest::default());
+            let lit = single.rgba.iter().filter(|p| p[0] > 0.0).count();
+            assert!(lit > 0, "{reconstruction:?}, width {width}: nothing lit");
+            assert_eq!(tiled.rgba, single.rgba, "{reconstruction:?}, width {width}");
+        }
+    }
+}

@@ -207,13 +207,13 @@ impl Volume {
     }
 }
 
-/// The bricks with data a ray crosses, front to back, with the ray's
-/// parameters in each: see [`Volume::crossings`].
+/// The bricks a ray crosses, front to back, with the ray's parameters in
+/// each: see [`Volume::crossings`].
 pub(crate) type Crossings = Vec<(u32, f64, f64)>;
 
 impl Volume {
     /// Whether every ray of `cam` is an axis-aligned emission-only ray that
-    /// [`Volume::integrate_crossings`] can take (a planar camera looking
+    /// [`Volume::integrate_columns`] can take (a planar camera looking
     /// along an axis, the packet kernel, a resident volume): such rays are
     /// parallel and enter every brick face at the same parameter, so the
     /// bricks and parameters of a tile of them can be found once.
@@ -227,31 +227,38 @@ impl Volume {
             && ray.is_some_and(|r| super::column::axis_of(&r).is_some())
     }
 
-    /// The bricks with data `ray` crosses and its parameters in them, as
-    /// [`Volume::integrate_pass`] visits them.
-    pub(crate) fn crossings(&self, ray: &Ray) -> Crossings {
-        let mut out = Vec::new();
-        let Some((t0, t1)) = self.clip(ray) else { return out };
+    /// Every brick `ray` crosses (with data or not) and its parameters in
+    /// them, as [`Volume::integrate_pass`] visits them, if they cover the
+    /// ray's part inside the domain without a gap (each brick starts where
+    /// the one before ends); `None` for a ray that misses the domain or
+    /// crosses space no brick holds.
+    pub(crate) fn crossings(&self, ray: &Ray) -> Option<Crossings> {
+        let (t0, t1) = self.clip(ray)?;
+        let mut out: Crossings = Vec::new();
+        let mut end = t0;
+        let mut gap = false;
         self.tree.traverse(ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
-            if self.bricks[b as usize].is_some() && tb > ta {
-                out.push((b, ta, tb));
-            }
+            gap |= ta != end;
+            end = tb;
+            out.push((b, ta, tb));
             true
         });
-        out
+        (!gap && end == t1).then_some(out)
     }
 
-    /// The closed forms of `crossings` (the bricks and parameters
-    /// [`Volume::crossings`] gives for `ray`) for every ray that crosses
-    /// the same bricks at the same parameters along the same axis, or
-    /// `None` if one of the bricks has to be marched.
+    /// The closed forms of the bricks with data among `crossings` (what
+    /// [`Volume::crossings`] gives for `ray`), skipped as
+    /// [`Volume::integrate_pass`] skips them, for every ray that crosses the
+    /// same bricks at the same parameters along the same axis; `None` if
+    /// one of them has to be marched.
     pub(crate) fn brick_columns(&self, ray: &Ray, crossings: &[(u32, f64, f64)]) -> Option<Vec<BrickColumn<'_>>> {
         let a = super::column::axis_of(ray)?;
         let bricks = self.tree.bricks();
         crossings
             .iter()
-            .map(|&(b, ta, tb)| {
-                let vb = self.bricks[b as usize].as_deref().expect("crossings hold bricks with data");
+            .filter_map(|&(b, ta, tb)| Some((self.bricks[b as usize].as_deref()?, b, ta, tb)))
+            .filter(|&(_, _, ta, tb)| tb > ta)
+            .map(|(vb, b, ta, tb)| {
                 let brick = &bricks[b as usize];
                 BrickColumn::new(vb, [brick.left_edge[a], brick.right_edge[a]], &self.transfer, ray, a, ta, tb)
             })

@@ -166,28 +166,28 @@ const TILE: usize = 8;
 
 /// The bricks every ray of the pixel rectangle `xs × ys` (inclusive
 /// ranges) crosses, in closed form, if the four corner rays cross the same
-/// ones at the same parameters: the bricks are boxes and the rays parallel
+/// ones at the same parameters, all of them (with data or not) from the
+/// domain's entry to its exit: the bricks are boxes and the rays parallel
 /// (`Volume::coherent_axis`), so a brick the four corners cross at the
 /// same parameters is crossed at them by every ray between (its
-/// cross-section is a rectangle holding the corners), and the bricks tile
-/// space, so no other brick is. A corner on a face takes the upper side,
-/// as every traversal does. The rays share their direction and their
-/// position along the axis (a planar camera's rays differ only across
-/// it), so what a brick's closed form takes from them is the same too.
+/// cross-section is a rectangle holding the corners), and those bricks
+/// fill the rays' whole path, so no other brick is crossed. (Comparing
+/// only the bricks with data would miss one between two corners that see
+/// none.) A corner on a face takes the upper side, as every traversal
+/// does. The rays share their direction and their position along the axis
+/// (a planar camera's rays differ only across it), so what a brick's
+/// closed form takes from them is the same too.
 fn tile_crossings<'a>(vol: &'a Volume, cam: &Camera, xs: [usize; 2], ys: [usize; 2]) -> Option<Vec<BrickColumn<'a>>> {
-    let corner = |x, y| cam.ray(x, y).map(|r| (vol.crossings(&r), r));
+    let corner = |x, y| cam.ray(x, y).and_then(|r| Some((vol.crossings(&r)?, r)));
     let (first, ray) = corner(xs[0], ys[0])?;
+    let a = super::column::axis_of(&ray)?;
     for (x, y) in [(xs[1], ys[0]), (xs[0], ys[1]), (xs[1], ys[1])] {
         let (c, r) = corner(x, y)?;
-        if c != first || r.dir != ray.dir || r.origin[axis(&ray)?] != ray.origin[axis(&ray)?] {
+        if c != first || r.dir != ray.dir || r.origin[a] != ray.origin[a] {
             return None;
         }
     }
     vol.brick_columns(&ray, &first)
-}
-
-fn axis(ray: &Ray) -> Option<usize> {
-    super::column::axis_of(ray)
 }
 
 /// Integrates every pixel's ray of `cam` through the bricks `vol` renders:
