@@ -26,6 +26,24 @@ fn tf() -> TransferFunction {
     TransferFunction::from_spec(&spec).unwrap()
 }
 
+/// An emission-only ramp from nothing at `lo` to `top` at `hi` (scaled
+/// values): a projection of the field.
+fn ramp(scale: &str, [lo, hi]: [f64; 2], top: [f64; 3]) -> TransferFunction {
+    let spec: TransferSpec = toml::from_str(&format!(
+        "scale = \"{scale}\"\nrange = [{lo:?}, {hi:?}]\nmode = \"emission-only\"\npoints = [\
+         {{ value = {lo:?}, emission = [0.0, 0.0, 0.0], absorption = 0.0 }}, \
+         {{ value = {hi:?}, emission = {top:?}, absorption = 0.0 }}]"
+    ))
+    .unwrap();
+    TransferFunction::from_spec(&spec).unwrap()
+}
+
+/// `h`'s density as a volume with `reconstruction`.
+fn volume_with(h: &Hierarchy, tf: TransferFunction, reconstruction: Reconstruction) -> Volume {
+    let opts = VolumeOptions { reconstruction, ..Default::default() };
+    Volume::open(BrickSource::in_memory(h.clone(), "density").unwrap(), tf, &opts).unwrap()
+}
+
 fn cells_volume(h: &Hierarchy, budget: Option<usize>) -> Volume {
     let opts = VolumeOptions { budget, reconstruction: Reconstruction::Cells, ..Default::default() };
     Volume::open(BrickSource::in_memory(h.clone(), "density").unwrap(), tf(), &opts).unwrap()
@@ -166,19 +184,7 @@ fn cell_constant_renders_are_bit_identical_across_threads_and_budgets() {
 #[test]
 fn a_column_density_map_conserves_mass() {
     let h = synthetic::generate("gauss:8", &Selection::all()).unwrap();
-    let spec: TransferSpec = toml::from_str(
-        "scale = \"linear\"\nrange = [0.0, 1e4]\nmode = \"emission-only\"\npoints = [\
-         { value = 0.0, emission = [0.0, 0.0, 0.0], absorption = 0.0 }, \
-         { value = 1e4, emission = [1e4, 1e4, 1e4], absorption = 0.0 }]",
-    )
-    .unwrap();
-    let opts = VolumeOptions { reconstruction: Reconstruction::Cells, ..Default::default() };
-    let vol = Volume::open(
-        BrickSource::in_memory(h.clone(), "density").unwrap(),
-        TransferFunction::from_spec(&spec).unwrap(),
-        &opts,
-    )
-    .unwrap();
+    let vol = volume_with(&h, ramp("linear", [0.0, 1e4], [1e4; 3]), Reconstruction::Cells);
     // Two pixels per finest cell across.
     let fine = h.levels.len() - 1;
     let n = (h.domain_dims[0] << fine) as usize;
@@ -214,16 +220,8 @@ fn a_column_density_map_conserves_mass() {
 fn tiles_of_parallel_rays_give_the_bits_of_single_rays() {
     use amrcast::render::{finish, trace, AovRequest};
     let h = synthetic::generate("gauss:16", &Selection::all()).unwrap();
-    let spec: TransferSpec = toml::from_str(
-        "scale = \"log\"\nrange = [-5.0, 5.0]\nmode = \"emission-only\"\npoints = [\
-         { value = -5.0, emission = [0.0, 0.0, 0.0], absorption = 0.0 }, \
-         { value = 5.0, emission = [1.0, 2.0, 3.0], absorption = 0.0 }]",
-    )
-    .unwrap();
     for reconstruction in [Reconstruction::Trilinear, Reconstruction::Cells] {
-        let opts = VolumeOptions { reconstruction, ..Default::default() };
-        let tf = TransferFunction::from_spec(&spec).unwrap();
-        let vol = Volume::open(BrickSource::in_memory(h.clone(), "density").unwrap(), tf, &opts).unwrap();
+        let vol = volume_with(&h, ramp("log", [-5.0, 5.0], [1.0, 2.0, 3.0]), reconstruction);
         for (forward, up) in [([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]), ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0])] {
             let frame = Frame::new(forward, up).unwrap();
             let cam = Camera::new(Lens::Planar(Planar { focus: [0.5; 3], frame, width: [1.1, 0.9, 2.0] }), [45, 37]);
@@ -249,16 +247,8 @@ fn tiles_wider_than_the_data_miss_nothing() {
     use amrcast::render::{finish, trace, AovRequest};
     let h = synthetic::generate("gauss:16", &Selection::all()).unwrap();
     // Zero below log density 0: only the blob's core has data.
-    let spec: TransferSpec = toml::from_str(
-        "scale = \"log\"\nrange = [0.0, 3.0]\nmode = \"emission-only\"\npoints = [\
-         { value = 0.0, emission = [0.0, 0.0, 0.0], absorption = 0.0 }, \
-         { value = 3.0, emission = [1.0, 1.0, 1.0], absorption = 0.0 }]",
-    )
-    .unwrap();
     for reconstruction in [Reconstruction::Trilinear, Reconstruction::Cells] {
-        let opts = VolumeOptions { reconstruction, ..Default::default() };
-        let tf = TransferFunction::from_spec(&spec).unwrap();
-        let vol = Volume::open(BrickSource::in_memory(h.clone(), "density").unwrap(), tf, &opts).unwrap();
+        let vol = volume_with(&h, ramp("log", [0.0, 3.0], [1.0; 3]), reconstruction);
         // One 8 × 8 tile: its corners in the thin gas (no data) around the
         // core, or outside the domain; and a wider view of many tiles.
         for (width, res) in [(1.0, 8), (2.0, 9), (3.0, 64)] {
