@@ -21,11 +21,17 @@
 /// Cells with a feature width below this fraction of the range are sharp.
 pub const SHARP_FRACTION: f64 = 1.0 / 50.0;
 
+/// Spans of more cells than this take the table's narrowest width.
+const LONG_SPAN: usize = 64;
+
 /// Per table cell feature widths, and where the sharp cells are.
 #[derive(Clone, Default)]
 pub(super) struct Sharpness {
     /// Feature width per cell, in table units (∞ where every channel is flat).
     width: Box<[f32]>,
+    /// `spans[k][i]`: the narrowest width over cells `i .. i + 2^(k+1)`, for
+    /// the spans up to [`LONG_SPAN`] cells `width_on` answers in two reads.
+    spans: Box<[Box<[f32]>]>,
     /// `prefix[j]`: the number of sharp cells before cell `j` (`cells + 1` entries).
     prefix: Box<[u32]>,
     /// The narrowest sharp cell's width, in table units (∞ when none is sharp).
@@ -59,7 +65,18 @@ impl Sharpness {
             }
             prefix.push(count);
         }
-        Sharpness { width, prefix: prefix.into_boxed_slice(), narrowest }
+        let mut spans: Vec<Box<[f32]>> = Vec::new();
+        let mut half: &[f32] = &width;
+        for k in 0.. {
+            let step = 1usize << k;
+            if 2 * step > LONG_SPAN + 1 || half.len() <= step {
+                break;
+            }
+            let next: Box<[f32]> = (0..half.len() - step).map(|i| half[i].min(half[i + step])).collect();
+            spans.push(next);
+            half = spans.last().expect("pushed");
+        }
+        Sharpness { width, spans: spans.into_boxed_slice(), prefix: prefix.into_boxed_slice(), narrowest }
     }
 
     /// Whether any cell is sharp.
@@ -89,16 +106,49 @@ impl Sharpness {
     /// table units (the whole table's narrowest when the span is long).
     pub(super) fn width_on(&self, lo: f64, hi: f64) -> f64 {
         let (a, b) = self.cells(lo, hi);
-        if b - a > 64 {
+        if b - a > LONG_SPAN {
             return self.narrowest;
         }
-        self.width[a..=b].iter().fold(f64::INFINITY, |m, &w| m.min(w as f64))
+        let n = b - a + 1;
+        if n == 1 {
+            return self.width[a] as f64;
+        }
+        // Two overlapping power-of-two spans cover a ..= b: the minimum
+        // over them is the minimum over the cells.
+        let k = (usize::BITS - 1 - n.leading_zeros()) as usize; // 2^k <= n
+        let t = &self.spans[k - 1];
+        t[a].min(t[b + 1 - (1 << k)]) as f64
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn span_minima_are_the_minima_over_the_cells() {
+        // Widths of every size, infinities among them, on tables shorter and
+        // longer than the longest span.
+        for n in [2usize, 3, 9, 64, 65, 66, 300] {
+            let mut x = 0x9E37_79B9u64;
+            let nodes: Vec<[f32; 4]> = (0..n)
+                .map(|i| {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    let v = if i % 7 == 3 { 0.0 } else { (x >> 40) as f32 / (1u64 << 24) as f32 };
+                    [v, 0.5 * v, 0.0, v]
+                })
+                .collect();
+            let s = Sharpness::new(&nodes);
+            let cells = s.width.len();
+            for a in 0..cells {
+                for b in a..cells.min(a + LONG_SPAN + 1) {
+                    let want = s.width[a..=b].iter().fold(f64::INFINITY, |m, &w| m.min(w as f64));
+                    let got = s.width_on(a as f64 + 0.5, b as f64 + 0.25);
+                    assert!(got == want || (got.is_infinite() && want.is_infinite()), "n {n}, cells {a}..={b}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn a_narrow_gaussian_is_sharp_and_a_ramp_is_not() {
