@@ -89,12 +89,13 @@ impl VertexBox {
 /// axis inside a cell, `∫₀ʰ v₀ + z(v₁ − v₀) dz = h·v₀ + h²/2·(v₁ − v₀)`.
 /// A column with a vertex outside `piece` gets NaN: rays near it march.
 fn column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64, piece: &EmissionPiece) -> ColumnTable {
-    if vb.reconstruction == Reconstruction::Cells {
-        return cell_column_integrals(vb, a, lo, hi, piece);
-    }
-    let vd = vb.cells.dims.map(|d| d as usize + 1);
+    // Values per axis: vertices (one more than cells), or cells under
+    // `reconstruction = "cells"`, where a column's integral is the sum of
+    // its values times their lengths inside the extent.
+    let cells = vb.reconstruction == Reconstruction::Cells;
+    let vd = vb.cells.dims.map(|d| d as usize + usize::from(!cells));
     let stride = [vd[1] * vd[2], vd[2], 1];
-    let n = vd[a] - 1;
+    let n = vb.cells.dims[a] as usize;
     let head = ((lo - vb.left_edge[a]) * vb.inv_cell[a]).clamp(0.0, 1.0);
     let tail = (n as f64 - (hi - vb.left_edge[a]) * vb.inv_cell[a]).clamp(0.0, 1.0);
     let cut = |h: f64, end: f64, next: f64| h * end + 0.5 * h * h * (next - end);
@@ -104,41 +105,19 @@ fn column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64, piece: &Emission
         for iv in 0..vd[v] {
             let base = iu * stride[u] + iv * stride[v];
             let at = |k: usize| vb.values[base + k * stride[a]];
-            if !(0..=n).all(|k| piece.holds(at(k))) {
+            if !(0..vd[a]).all(|k| piece.holds(at(k))) {
                 out.push(f64::NAN);
                 continue;
             }
             let at = |k: usize| at(k) as f64;
-            let whole = 0.5 * (at(0) + at(n)) + (1..n).map(at).sum::<f64>();
+            let integral = if cells {
+                (0..n).map(at).sum::<f64>() - head * at(0) - tail * at(n - 1)
+            } else {
+                let whole = 0.5 * (at(0) + at(n)) + (1..n).map(at).sum::<f64>();
+                whole - cut(head, at(0), at(1)) - cut(tail, at(n), at(n - 1))
+            };
             // In dataset lengths: a ray along the axis divides by |dir|.
-            out.push((whole - cut(head, at(0), at(1)) - cut(tail, at(n), at(n - 1))) / vb.inv_cell[a]);
-        }
-    }
-    ColumnTable { knots: piece.knots, integrals: out.into_boxed_slice() }
-}
-
-/// [`column_integrals`] of a brick of cell values (`reconstruction =
-/// "cells"`): per cell column, the sum of its values times their lengths
-/// inside the extent (the first and last cells may be cut, as above).
-fn cell_column_integrals(vb: &VertexBox, a: usize, lo: f64, hi: f64, piece: &EmissionPiece) -> ColumnTable {
-    let d = vb.cells.dims.map(|d| d as usize);
-    let stride = [d[1] * d[2], d[2], 1];
-    let n = d[a];
-    let head = ((lo - vb.left_edge[a]) * vb.inv_cell[a]).clamp(0.0, 1.0);
-    let tail = (n as f64 - (hi - vb.left_edge[a]) * vb.inv_cell[a]).clamp(0.0, 1.0);
-    let (u, v) = across(a);
-    let mut out = Vec::with_capacity(d[u] * d[v]);
-    for iu in 0..d[u] {
-        for iv in 0..d[v] {
-            let base = iu * stride[u] + iv * stride[v];
-            let at = |k: usize| vb.values[base + k * stride[a]];
-            if !(0..n).all(|k| piece.holds(at(k))) {
-                out.push(f64::NAN);
-                continue;
-            }
-            let at = |k: usize| at(k) as f64;
-            let whole: f64 = (0..n).map(at).sum();
-            out.push((whole - head * at(0) - tail * at(n - 1)) / vb.inv_cell[a]);
+            out.push(integral / vb.inv_cell[a]);
         }
     }
     ColumnTable { knots: piece.knots, integrals: out.into_boxed_slice() }

@@ -85,16 +85,17 @@ pub fn render_with(
             // computed on its own, so the order does not matter).
             for x0 in (0..w).step_by(TILE) {
                 let x1 = (x0 + TILE).min(w);
-                let shared =
-                    coherent.then(|| tile_crossings(vol, cam, [x0, x1 - 1], [band * ROWS, band * ROWS + rows - 1]));
+                let shared = if coherent {
+                    tile_crossings(vol, cam, [x0, x1 - 1], [band * ROWS, band * ROWS + rows - 1])
+                } else {
+                    None
+                };
                 for row in 0..rows {
                     for x in x0..x1 {
                         let (i, y) = (row * w + x, band * ROWS + row);
                         let Some(ray) = cam.ray(x, y) else { continue };
                         let mut r = RayResult::default();
-                        let done = shared
-                            .as_ref()
-                            .is_some_and(|c| c.as_ref().is_some_and(|c| vol.integrate_columns(&ray, c, &mut r)));
+                        let done = shared.as_ref().is_some_and(|c| vol.integrate_columns(&ray, c, &mut r));
                         if !done {
                             vol.integrate_pass(&ray, it, dtau, &vol.bricks, &mut r);
                         }

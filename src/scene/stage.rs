@@ -893,9 +893,11 @@ fn read_volume(r: &Reader, vol: &sdf::Path, dir: &Path, time: f64) -> anyhow::Re
     let _ = file_toml;
     let mut toml = format!("[volume]\nfile = {}\nfield = {}\nmax_level = {max}\n", quote(&abs), quote(&field.name));
     if let Some(rec) = r.token(vol, "amrcast:reconstruction")? {
-        if rec != "trilinear" && rec != "cells" {
-            bail!("{}: \"{rec}\"; expected \"trilinear\" or \"cells\"", r.at_attr(vol, "amrcast:reconstruction"));
-        }
+        // Checked here, where the attribute can be named (the scene's own
+        // parse would point into the generated TOML).
+        toml::Value::String(rec.clone())
+            .try_into::<super::schema::ReconstructionSpec>()
+            .map_err(|e| anyhow!("{}: {e}", r.at_attr(vol, "amrcast:reconstruction")))?;
         toml.push_str(&format!("reconstruction = {}\n", quote(&rec)));
     }
     Ok((toml, vdb))
