@@ -68,17 +68,21 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let sharp = run.vb.sharp_blocks.is_some();
     while i < n {
         let lanes = (n - i).min(8) as usize;
-        let back = tf.lanes(values8(run, i + 1));
+        // The ray parameters of samples i .. i + 8, as four overlapping
+        // quarters: the segments' ends, their lengths and (when refining)
+        // their thirds all come from these.
+        let times = Times8::at(run, i);
+        let back = tf.lanes(values_at8(run, [times.back[0], times.back[1]]));
         m.taken += lanes as u64;
         let front = back.fronts(&prev);
-        let seg = tf.segments8(&front, &back, lengths8(run, i));
+        let seg = tf.segments8(&front, &back, times.lengths());
         // Segments curved enough that refinement might cut them: the
         // refinement is decided here from the thirds the lanes measured,
         // as the scalar kernel decides it (`March::segment`); the ones it
         // cuts go to the scalar integrator's pieces.
         let (curved, thirds) = if sharp {
             m.taken += 2 * lanes as u64;
-            curved8(run, tf, i, &front, &back)
+            curved8(run, tf, &times, &front, &back)
         } else {
             (0, [[0.0; 8]; 2])
         };
@@ -211,25 +215,45 @@ fn times4(run: &BrickRun, first: u64) -> __m256d {
     _mm256_min_pd(_mm256_max_pd(t, _mm256_set1_pd(run.ta)), _mm256_set1_pd(run.tb))
 }
 
-/// The lengths of segments `first .. first + 8`, as `BrickRun::length`
-/// (zero past the exit), in f32 lanes.
-#[target_feature(enable = "avx2,fma")]
-fn lengths8(run: &BrickRun, first: u64) -> __m256 {
-    let half = |k: u64| _mm256_cvtpd_ps(_mm256_sub_pd(times4(run, first + k + 1), times4(run, first + k)));
-    _mm256_set_m128(half(4), half(0))
+/// The ray parameters of the ends of segments `first .. first + 8`
+/// (samples `first .. first + 8`), in halves of four: `front[h]` holds
+/// samples `first + 4h ..`, `back[h]` samples `first + 4h + 1 ..`.
+struct Times8 {
+    front: [__m256d; 2],
+    back: [__m256d; 2],
 }
 
-/// The lanes (bits) of segments `first .. first + 8` curved enough that
+impl Times8 {
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn at(run: &BrickRun, first: u64) -> Times8 {
+        Times8 {
+            front: [times4(run, first), times4(run, first + 4)],
+            back: [times4(run, first + 1), times4(run, first + 5)],
+        }
+    }
+
+    /// The segments' lengths, as `BrickRun::length` (zero past the exit),
+    /// in f32 lanes.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn lengths(&self) -> __m256 {
+        let half = |h: usize| _mm256_cvtpd_ps(_mm256_sub_pd(self.back[h], self.front[h]));
+        _mm256_set_m128(half(1), half(0))
+    }
+}
+
+/// The lanes (bits) of the segments of `times` curved enough that
 /// refinement might cut them (`TransferFunction::curved8`), and the field
 /// at a third and two thirds along each (as `BrickRun::thirds`, so the
 /// refinement decided from them is the scalar kernel's).
 #[target_feature(enable = "avx2,fma")]
-fn curved8(run: &BrickRun, tf: &TransferFunction, first: u64, front: &Lanes, back: &Lanes) -> (u32, [[f32; 8]; 2]) {
-    let at = |k: u64, u: f64| {
-        let (a, b) = (times4(run, first + k), times4(run, first + k + 1));
+fn curved8(run: &BrickRun, tf: &TransferFunction, times: &Times8, front: &Lanes, back: &Lanes) -> (u32, [[f32; 8]; 2]) {
+    let at = |h: usize, u: f64| {
+        let (a, b) = (times.front[h], times.back[h]);
         _mm256_add_pd(a, _mm256_mul_pd(_mm256_set1_pd(u), _mm256_sub_pd(b, a)))
     };
-    let third = |u: f64| values_at8(run, [at(0, u), at(4, u)]);
+    let third = |u: f64| values_at8(run, [at(0, u), at(1, u)]);
     let thirds = [third(1.0 / 3.0), third(2.0 / 3.0)];
     let mut out = [[0f32; 8]; 2];
     for (o, v) in out.iter_mut().zip(thirds) {
@@ -237,14 +261,6 @@ fn curved8(run: &BrickRun, tf: &TransferFunction, first: u64, front: &Lanes, bac
         unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
     }
     (tf.curved8(front.scaled(), thirds, back.scaled()), out)
-}
-
-/// The field at samples `first .. first + 8` (indices past `run.n` read
-/// sample `n`), as `BrickRun::value` computes them: positions in f64,
-/// cell and fractions as `VertexBox::locate`, trilinear in f32.
-#[target_feature(enable = "avx2,fma")]
-fn values8(run: &BrickRun, first: u64) -> __m256 {
-    values_at8(run, [times4(run, first), times4(run, first + 4)])
 }
 
 /// The field at the ray parameters of `t` (two halves of four), as

@@ -189,10 +189,11 @@ pub struct TransferFunction {
     last: f32,
     /// `(n - 1) / (hi - lo)` in f64, for the segment integrator.
     inv_step64: f64,
-    /// Per node `j`, the first knot at or above `j` and the last knot at or
-    /// below `j` (see [`TransferFunction::simplify`]).
-    knot_above: Box<[u32]>,
-    knot_below: Box<[u32]>,
+    /// Per node `j`, the last knot at or below `j` (entry `j`), then the
+    /// first knot at or above `j` (entry `n + j`), see
+    /// [`TransferFunction::simplify`]: one array, so the packet kernel's
+    /// walk looks a lane's next knot up with one load whichever way it goes.
+    knot_walk: Box<[u32]>,
     /// Cumulative integrals of the table's function at every node, for the
     /// segment integrator's series (see `segment.rs`).
     cumulative: Box<[segment::Cumulative]>,
@@ -228,6 +229,18 @@ fn colormap_by_name(what: &str, name: &str) -> anyhow::Result<&'static [[f32; 3]
 }
 
 impl TransferFunction {
+    /// The first knot at or above node `j`.
+    #[inline(always)]
+    fn knot_above(&self, j: usize) -> u32 {
+        self.knot_walk[self.last as usize + 1 + j]
+    }
+
+    /// The last knot at or below node `j`.
+    #[inline(always)]
+    fn knot_below(&self, j: usize) -> u32 {
+        self.knot_walk[j]
+    }
+
     /// Validates `spec` and builds the lookup table.
     ///
     /// Errors (each naming the offending key): `range` not finite, not `lo < hi`, or too large
@@ -342,8 +355,7 @@ impl TransferFunction {
             inv_step,
             last: (n - 1) as f32,
             inv_step64: (n - 1) as f64 / span,
-            knot_above: Box::new([]),
-            knot_below: Box::new([]),
+            knot_walk: Box::new([]),
             cumulative: Box::new([]),
             sharpness: Default::default(),
             linear_runs: Box::new([]),
@@ -360,8 +372,7 @@ impl TransferFunction {
         }
         let knots = simplify(&mut table);
         table.push(table[n - 1]);
-        tf.knot_above = knot_index(&knots, n, true);
-        tf.knot_below = knot_index(&knots, n, false);
+        tf.knot_walk = [knot_index(&knots, n, false), knot_index(&knots, n, true)].concat().into_boxed_slice();
         tf.cumulative = segment::cumulative_table(&table[..n], span / (n - 1) as f64);
         tf.sharpness = sharpness::Sharpness::new(&table[..n]);
         tf.block_max = table

@@ -227,11 +227,10 @@ impl TransferFunction {
         // sits on node j_f, else knot_below[j_f].
         let on_node = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_EQ_OQ>(a.f, zero));
         let below_at = _mm256_add_epi32(a.j, _mm256_and_si256(on_node, _mm256_set1_epi32(-1)));
-        let mut knot = _mm256_blendv_epi8(
-            self.knots(&self.knot_below, clamp(below_at), 0),
-            self.knots(&self.knot_above, a.j, 1),
-            up,
-        );
+        // Entries of `knot_walk`: knot_below[j] at j, knot_above[j] at n + j.
+        let above = |j: __m256i| _mm256_add_epi32(j, _mm256_set1_epi32(last + 1));
+        let mut knot =
+            self.knots(_mm256_blendv_epi8(clamp(below_at), above(_mm256_add_epi32(a.j, _mm256_set1_epi32(1))), up));
         // Where a table coordinate lies along the segment, (x − x_f) / (x_b −
         // x_f), from integer cell differences (exact) and fractions.
         let rel =
@@ -270,11 +269,11 @@ impl TransferFunction {
             (from_u, from_v) = (to_u, to_v);
             // The next knot: knot_above[K + 1] upwards, knot_below[K − 1]
             // downwards (clamped for the lanes that are done).
-            knot = _mm256_blendv_epi8(
-                self.knots(&self.knot_below, clamp(_mm256_sub_epi32(knot, _mm256_set1_epi32(1))), 0),
-                self.knots(&self.knot_above, _mm256_min_epi32(knot, _mm256_set1_epi32(last - 1)), 1),
+            knot = self.knots(_mm256_blendv_epi8(
+                clamp(_mm256_sub_epi32(knot, _mm256_set1_epi32(1))),
+                above(_mm256_add_epi32(_mm256_min_epi32(knot, _mm256_set1_epi32(last - 1)), _mm256_set1_epi32(1))),
                 up,
-            );
+            ));
         }
         // Lanes still between knots after MAX_PIECES go to the scalar walk.
         let fast = walk & !open & out.thin;
@@ -288,17 +287,20 @@ impl TransferFunction {
         }
     }
 
-    /// `index[j + d]` per lane, for `index` one of the knot indexes.
+    /// `knot_walk[e]` per lane, for entries `e` of `knot_walk` (a knot
+    /// below or above a node, see the field).
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    fn knots(&self, index: &[u32], j: __m256i, d: i32) -> __m256i {
+    fn knots(&self, e: __m256i) -> __m256i {
         let mut idx = [0i32; 8];
         // SAFETY: an 8-int array.
-        unsafe { _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, j) };
-        debug_assert!(idx.iter().all(|&j| j + d >= 0 && ((j + d) as usize) < index.len()));
-        // SAFETY: callers pass 0 ≤ j + d ≤ last (clamped in `segments8`),
-        // and the knot indexes have last + 1 entries.
-        let k = |l: usize| unsafe { *index.get_unchecked((idx[l] + d) as usize) } as i32;
+        unsafe { _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, e) };
+        let index = &self.knot_walk;
+        debug_assert!(idx.iter().all(|&e| e >= 0 && (e as usize) < index.len()));
+        // SAFETY: callers pass entries 0 ≤ j ≤ last below, n + j with
+        // 1 ≤ j ≤ last above (clamped in `segments8`), and `knot_walk`
+        // has 2n entries.
+        let k = |l: usize| unsafe { *index.get_unchecked(idx[l] as usize) } as i32;
         _mm256_setr_epi32(k(0), k(1), k(2), k(3), k(4), k(5), k(6), k(7))
     }
 

@@ -285,7 +285,7 @@ impl TransferFunction {
         if !(self.emission_only && xl <= xh) {
             return None;
         }
-        let run = self.linear_runs[self.knot_below[self.cell_of(xl)] as usize];
+        let run = self.linear_runs[self.knot_below(self.cell_of(xl)) as usize];
         (run.knots[1] as f64 >= xh).then_some(EmissionPiece {
             emission: run.emission,
             knots: run.knots,
@@ -305,7 +305,7 @@ impl TransferFunction {
         if !self.emission_only {
             return Box::new([]);
         }
-        let knots: Vec<usize> = (0..n).filter(|&j| self.knot_above[j] as usize == j).collect();
+        let knots: Vec<usize> = (0..n).filter(|&j| self.knot_above(j) as usize == j).collect();
         let max: [f64; 3] = std::array::from_fn(|c| self.table[..n].iter().fold(0.0f64, |m, v| m.max(v[c] as f64)));
         let tol: [f64; 3] = max.map(|m| m * super::KNOT_TOLERANCE);
         let line = |r: usize, k: usize| {
@@ -415,7 +415,7 @@ impl TransferFunction {
         }
         // The common case: both ends inside the range with no knot between
         // them, one linear piece.
-        if lo_x >= 0.0 && hi_x <= last && self.knot_above[self.cell_of(lo_x) + 1] as f64 >= hi_x {
+        if lo_x >= 0.0 && hi_x <= last && self.knot_above(self.cell_of(lo_x) + 1) as f64 >= hi_x {
             return self.piece(front.v, back.v, dt, light, depth_tau, 0.0);
         }
         if self.series_segment(xf, xb, dt, light, depth_tau) {
@@ -431,9 +431,9 @@ impl TransferFunction {
         let mut a = at(cur, front);
         while if up { cur < end } else { cur > end } {
             let next = if up {
-                (self.knot_above[(self.cell_of(cur) + 1).min(self.last as usize)] as f64).min(end)
+                (self.knot_above((self.cell_of(cur) + 1).min(self.last as usize)) as f64).min(end)
             } else {
-                (self.knot_below[(cur.ceil() as usize).saturating_sub(1)] as f64).max(end)
+                (self.knot_below((cur.ceil() as usize).saturating_sub(1)) as f64).max(end)
             };
             let b = if next == end { at(next, back) } else { self.node(next as usize) };
             let len = (next - cur).abs() * per_x;
