@@ -131,20 +131,26 @@ fn main() -> ExitCode {
 }
 
 fn convert(input: &str, output: &std::path::Path, sel: Selection, codec: Codec, quiet: bool) -> anyhow::Result<()> {
-    let t0 = Instant::now();
-    let h = source::load(input, &sel)?;
-    let t_read = t0.elapsed();
     let compression = match codec {
         Codec::Blosc => openvdb_sys::Compression::Blosc,
         Codec::Zip => openvdb_sys::Compression::Zip,
         Codec::None => openvdb_sys::Compression::None,
     };
-    let t1 = Instant::now();
-    let (fields, levels) = (h.fields.len(), h.levels.len());
-    // The hierarchy is not needed after this: each level's values go as
-    // soon as its grid holds them.
-    let report = vdbio::write_vdb_owned(h, output, &WriteOptions { compression, progress: !quiet })?;
-    let t_write = t1.elapsed();
+    let opts = WriteOptions { compression, progress: !quiet };
+    let t0 = Instant::now();
+    // A source made level by level is written so (the field is never whole
+    // in memory); the others are read, then written level by level with
+    // each level's values released once its grid holds them.
+    let (report, t_read) = match source::write_levels(input, &sel, output, &opts) {
+        Some(report) => (report?, None),
+        None => {
+            let h = source::load(input, &sel)?;
+            let t_read = t0.elapsed();
+            (vdbio::write_vdb_owned(h, output, &opts)?, Some(t_read))
+        }
+    };
+    let t_total = t0.elapsed();
+    let (fields, levels) = (report.layout.fields.len(), report.layout.levels.len());
     for (field, level, s) in report.nonfinite() {
         eprintln!(
             "amrcast: warning: {input}: field \"{field}\" level {level} holds {} NaN and {} infinite values \
@@ -153,18 +159,19 @@ fn convert(input: &str, output: &std::path::Path, sel: Selection, codec: Codec, 
         );
     }
     if !quiet {
-        let secs = (t_read + t_write).as_secs_f64();
+        let timing = match t_read {
+            Some(r) => format!("read {:.2} s, write {:.2} s", r.as_secs_f64(), (t_total - r).as_secs_f64()),
+            None => format!("streamed level by level in {:.2} s", t_total.as_secs_f64()),
+        };
         eprintln!(
-            "wrote {}: {} grids ({} fields x {} levels), {} cells, {:.1} MB; read {:.2} s, write {:.2} s ({:.2} M cells/s)",
+            "wrote {}: {} grids ({} fields x {} levels), {} cells, {:.1} MB; {timing} ({:.2} M cells/s)",
             output.display(),
             report.grids,
             fields,
             levels,
             report.cells,
             report.bytes as f64 / 1e6,
-            t_read.as_secs_f64(),
-            t_write.as_secs_f64(),
-            report.cells as f64 / secs / 1e6
+            report.cells as f64 / t_total.as_secs_f64() / 1e6
         );
     }
     Ok(())

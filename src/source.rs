@@ -72,6 +72,43 @@ pub fn load(input: &str, sel: &Selection) -> anyhow::Result<Hierarchy> {
     }
 }
 
+/// Writes `input` to the `.vdb` `output` level by level, where the source
+/// gives its levels one at a time (`synthetic:turbulence` as it makes
+/// them, GDF files as their grids are read): see
+/// [`crate::vdbio::LevelWriter`]; the file is the one [`load`] and
+/// [`crate::vdbio::write_vdb`] give. `None` for inputs that are read whole
+/// first ([`load`], then [`crate::vdbio::write_vdb_owned`]).
+pub fn write_levels(
+    input: &str,
+    sel: &Selection,
+    output: &Path,
+    opts: &crate::vdbio::WriteOptions,
+) -> Option<anyhow::Result<crate::vdbio::WriteReport>> {
+    if let Some(spec) = input.strip_prefix("synthetic:") {
+        return amr::synthetic::write_levels(spec, sel, output, opts);
+    }
+    match kind_of(input) {
+        Ok(InputKind::Gdf) => Some(write_gdf_levels(Path::new(input), sel, output, opts)),
+        Ok(_) => None,
+        Err(e) => Some(Err(e)),
+    }
+}
+
+fn write_gdf_levels(
+    input: &Path,
+    sel: &Selection,
+    output: &Path,
+    opts: &crate::vdbio::WriteOptions,
+) -> anyhow::Result<crate::vdbio::WriteReport> {
+    let reader = amr::gdf::GdfLevels::open(input, sel)?;
+    let levels = &reader.geometry.levels;
+    let mut w = crate::vdbio::LevelWriter::new(reader.geometry.clone(), levels.len(), output, opts)?;
+    for (l, level) in levels.iter().enumerate() {
+        w.add_level(level.ratio, level.boxes.clone(), reader.level(l)?)?;
+    }
+    w.finish()
+}
+
 /// The fields `input` offers, without reading their data where possible.
 pub fn fields(input: &str) -> anyhow::Result<Vec<FieldInfo>> {
     match kind_of(input)? {

@@ -18,6 +18,13 @@ fn yt_gdf_survives_convert_and_load() {
     assert!(o.status.success(), "{}", stderr(&o));
     let h = load_vdb(&out, &Selection::all()).unwrap();
     assert_eq!(h.source, "gdf");
+    // The converter writes a GDF level by level (one level's values in
+    // memory at a time): the file is the whole hierarchy's, byte for byte
+    // but for the header's UUID.
+    let whole = dir.path().join("whole.vdb");
+    let read = amrcast::amr::gdf::read_gdf(&gdf, &Selection::all()).unwrap();
+    amrcast::vdbio::write_vdb(&read, &whole, &Default::default()).unwrap();
+    assert!(vdb_bytes_without_uuid(&out) == vdb_bytes_without_uuid(&whole), "the streamed file differs");
     check_structure(&h, &r, r.max_level);
     for field in ["density", "temperature"] {
         let rel = check_values(&h, &r, field);

@@ -140,6 +140,39 @@ fn ratio_four_and_anisotropic_cells() {
     assert_same_hierarchy(&h, &roundtrip(&h, &Selection::all()));
 }
 
+/// The converter writes `synthetic:turbulence` level by level as it is
+/// made (vdbio::LevelWriter: the field is never whole in memory); the file
+/// is byte for byte the one the hierarchy made whole gives, but for the
+/// 36-character UUID OpenVDB puts in every file's header, whatever the
+/// level or field selection; and a selection of no field writes nothing.
+#[test]
+fn turbulence_written_level_by_level_is_the_file_of_the_whole_hierarchy() {
+    let d = tempfile::tempdir().unwrap();
+    let opts = WriteOptions::default();
+    let without_uuid = vdb_bytes_without_uuid;
+    for (spec, sel) in [
+        ("turbulence:16", Selection::all()),
+        ("turbulence:24", Selection { fields: Some(vec!["density".into()]), max_level: Some(2) }),
+    ] {
+        let (streamed, whole) = (d.path().join("streamed.vdb"), d.path().join("whole.vdb"));
+        let report = synthetic::write_levels(spec, &sel, &streamed, &opts).expect("turbulence streams").unwrap();
+        let h = synthetic::generate(spec, &sel).unwrap();
+        write_vdb(&h, &whole, &opts).unwrap();
+        assert_eq!(report.layout.levels.len(), h.levels.len(), "{spec}");
+        assert_eq!(report.cells, h.total_cells(), "{spec}");
+        assert!(without_uuid(&streamed) == without_uuid(&whole), "{spec}: the files differ beyond the UUID");
+        assert_eq!(load_vdb(&streamed, &Selection::all()).unwrap(), h, "{spec}");
+        assert!(no_leftovers(d.path()).is_empty());
+    }
+    // Other datasets are made whole.
+    assert!(synthetic::write_levels("gauss:8", &Selection::all(), &d.path().join("g.vdb"), &opts).is_none());
+    let none = Selection { fields: Some(vec![]), max_level: None };
+    let p = d.path().join("none.vdb");
+    let e = synthetic::write_levels("turbulence:16", &none, &p, &opts).unwrap().unwrap_err();
+    assert!(format!("{e:#}").contains("nothing to write"), "{e:#}");
+    assert!(!p.exists() && no_leftovers(d.path()).is_empty());
+}
+
 #[test]
 fn cli_convert_and_info() {
     let d = tempfile::tempdir().unwrap();

@@ -61,73 +61,123 @@ pub fn gdf_fields(path: &Path) -> Result<Vec<FieldInfo>> {
 /// Reads a GDF file into a validated [`Hierarchy`], loading only the fields
 /// and levels `sel` asks for.
 pub fn read_gdf(path: &Path, sel: &Selection) -> Result<Hierarchy> {
-    let p = path.display().to_string();
-    let file = open(path)?;
-    let meta = read_meta(&file, &p)?;
-    let infos = list_fields(&file, &p)?;
-    let available: Vec<String> = infos.iter().map(|f| f.name.clone()).collect();
-    let wanted = sel.pick_fields(&available, &p)?;
-
-    // Boxes per level (file order within a level), and which file grid each
-    // level box came from (for error messages).
-    let loaded: Vec<(usize, GridMeta)> =
-        meta.grids.iter().copied().enumerate().filter(|(_, g)| sel.wants_level(g.level)).collect();
-    let nlevels = loaded.iter().map(|(_, g)| g.level + 1).max().unwrap_or(0);
-    if nlevels == 0 {
-        bail!("{p}: no grids to load (the file lists {} grids)", meta.grids.len());
-    }
-    let mut levels: Vec<Level> =
-        (0..nlevels).map(|l| Level { ratio: if l == 0 { 1 } else { meta.refine_by }, boxes: Vec::new() }).collect();
-    let mut grid_of: Vec<Vec<usize>> = vec![Vec::new(); nlevels];
-    for &(gi, g) in &loaded {
-        levels[g.level].boxes.push(g.bx);
-        grid_of[g.level].push(gi);
-    }
-
-    let mut h = Hierarchy {
-        domain_left: meta.domain_left,
-        domain_right: meta.domain_right,
-        domain_dims: meta.domain_dims,
-        length_unit: meta.length_unit.clone(),
-        levels,
-        fields: Vec::new(),
-        source: "gdf".into(),
-    };
-    // Check the structure and the memory it claims before reading any data.
-    h.validate().map_err(|e| invalid(&p, &e, &grid_of))?;
-    let cells = h.total_cells();
-    let (big, _) = loaded.iter().max_by_key(|(_, g)| g.bx.cells()).expect("nlevels > 0");
+    let reader = GdfLevels::open(path, sel)?;
+    let mut h = reader.geometry.clone();
     check_memory(
-        cells as u128 * wanted.len() as u128 * 4,
+        h.total_cells() as u128 * h.fields.len() as u128 * 4,
         format_args!(
-            "{p}: grid_dimensions: the {} grids to load hold {cells} cells (largest: grid_dimensions[{big}] = {:?}) \
-             x {} fields of 4-byte values",
-            loaded.len(),
-            meta.grids[*big].bx.dims,
-            wanted.len()
+            "{}: grid_dimensions: the {} grids to load hold {} cells (largest: {}) x {} fields of 4-byte values",
+            reader.p,
+            reader.grid_of.iter().map(Vec::len).sum::<usize>(),
+            h.total_cells(),
+            reader.largest(),
+            h.fields.len()
         ),
     )?;
-
-    let mut fields: Vec<Field> = wanted
-        .iter()
-        .map(|name| {
-            let units = infos.iter().find(|f| &f.name == name).map(|f| f.units.clone()).unwrap_or_default();
-            Field { info: FieldInfo { name: name.clone(), units }, levels: vec![Vec::new(); nlevels] }
-        })
-        .collect();
-    for &(gi, g) in &loaded {
-        let gpath = grid_path(gi);
-        let group = file
-            .group(&gpath)
-            .map_err(|e| anyhow!("{p}: grid {gi} (level {}, box {}): cannot open group {gpath}: {e}", g.level, g.bx))?;
-        for f in &mut fields {
-            let vals = read_field(&group, &p, gi, &g, &f.info.name, meta.field_ordering)?;
-            f.levels[g.level].push(vals);
+    for l in 0..h.levels.len() {
+        for (f, values) in reader.level(l)?.into_iter().enumerate() {
+            h.fields[f].levels[l] = values;
         }
     }
-    h.fields = fields;
-    h.validate().map_err(|e| invalid(&p, &e, &grid_of))?;
+    h.validate().map_err(|e| invalid(&reader.p, &e, &reader.grid_of))?;
     Ok(h)
+}
+
+/// A GDF file opened for reading level by level: its validated geometry
+/// (fields named, without values) first, then each level's values on
+/// request, so a converter holds one level at a time
+/// ([`crate::vdbio::LevelWriter`]).
+pub struct GdfLevels {
+    p: String,
+    file: hdf5::File,
+    meta: Meta,
+    /// The hierarchy the selection loads, without values (`fields` hold
+    /// one empty vector per level).
+    pub geometry: Hierarchy,
+    /// The file grid of every box, per level (file order within a level).
+    grid_of: Vec<Vec<usize>>,
+}
+
+impl GdfLevels {
+    /// Opens `path` for the fields and levels of `sel` and checks the
+    /// hierarchy's structure before any data is read.
+    pub fn open(path: &Path, sel: &Selection) -> Result<GdfLevels> {
+        let p = path.display().to_string();
+        let file = open(path)?;
+        let meta = read_meta(&file, &p)?;
+        let infos = list_fields(&file, &p)?;
+        let available: Vec<String> = infos.iter().map(|f| f.name.clone()).collect();
+        let wanted = sel.pick_fields(&available, &p)?;
+
+        // Boxes per level (file order within a level), and which file grid
+        // each level box came from (for error messages and reading).
+        let loaded: Vec<(usize, GridMeta)> =
+            meta.grids.iter().copied().enumerate().filter(|(_, g)| sel.wants_level(g.level)).collect();
+        let nlevels = loaded.iter().map(|(_, g)| g.level + 1).max().unwrap_or(0);
+        if nlevels == 0 {
+            bail!("{p}: no grids to load (the file lists {} grids)", meta.grids.len());
+        }
+        let mut levels: Vec<Level> =
+            (0..nlevels).map(|l| Level { ratio: if l == 0 { 1 } else { meta.refine_by }, boxes: Vec::new() }).collect();
+        let mut grid_of: Vec<Vec<usize>> = vec![Vec::new(); nlevels];
+        for &(gi, g) in &loaded {
+            levels[g.level].boxes.push(g.bx);
+            grid_of[g.level].push(gi);
+        }
+        let mut geometry = Hierarchy {
+            domain_left: meta.domain_left,
+            domain_right: meta.domain_right,
+            domain_dims: meta.domain_dims,
+            length_unit: meta.length_unit.clone(),
+            levels,
+            fields: Vec::new(),
+            source: "gdf".into(),
+        };
+        // Check the structure before reading any data.
+        geometry.validate().map_err(|e| invalid(&p, &e, &grid_of))?;
+        geometry.fields = wanted
+            .iter()
+            .map(|name| {
+                let units = infos.iter().find(|f| &f.name == name).map(|f| f.units.clone()).unwrap_or_default();
+                Field { info: FieldInfo { name: name.clone(), units }, levels: vec![Vec::new(); nlevels] }
+            })
+            .collect();
+        Ok(GdfLevels { p, file, meta, geometry, grid_of })
+    }
+
+    /// The largest grid to load, for messages.
+    fn largest(&self) -> String {
+        let all = self.grid_of.iter().flatten();
+        all.max_by_key(|&&gi| self.meta.grids[gi].bx.cells())
+            .map_or_else(String::new, |&gi| format!("grid_dimensions[{gi}] = {:?}", self.meta.grids[gi].bx.dims))
+    }
+
+    /// The values of level `l`: per field, one vector per box (x slowest).
+    pub fn level(&self, l: usize) -> Result<Vec<Vec<Vec<f32>>>> {
+        let p = &self.p;
+        let level = &self.geometry.levels[l];
+        let cells: u64 = level.boxes.iter().map(|b| b.cells()).sum();
+        check_memory(
+            cells as u128 * self.geometry.fields.len() as u128 * 4,
+            format_args!(
+                "{p}: grid_dimensions: level {l}'s {} grids hold {cells} cells x {} fields of 4-byte values",
+                level.boxes.len(),
+                self.geometry.fields.len()
+            ),
+        )?;
+        let mut out: Vec<Vec<Vec<f32>>> = vec![Vec::with_capacity(level.boxes.len()); self.geometry.fields.len()];
+        for &gi in &self.grid_of[l] {
+            let g = self.meta.grids[gi];
+            let gpath = grid_path(gi);
+            let group = self.file.group(&gpath).map_err(|e| {
+                anyhow!("{p}: grid {gi} (level {}, box {}): cannot open group {gpath}: {e}", g.level, g.bx)
+            })?;
+            for (f, field) in self.geometry.fields.iter().enumerate() {
+                out[f].push(read_field(&group, p, gi, &g, &field.info.name, self.meta.field_ordering)?);
+            }
+        }
+        Ok(out)
+    }
 }
 
 fn open(path: &Path) -> Result<hdf5::File> {

@@ -65,16 +65,7 @@ pub(crate) fn deep_density(p: [f64; 3]) -> f64 {
 
 /// Parses `NAME` or `NAME:BASE` (the part after `synthetic:`) and builds it.
 pub fn generate(spec: &str, sel: &Selection) -> anyhow::Result<Hierarchy> {
-    let (name, base) = match spec.split_once(':') {
-        Some((n, b)) => {
-            let b: i64 = b.parse().with_context(|| format!("synthetic:{spec}: base size \"{b}\" is not an integer"))?;
-            if !(4..=2048).contains(&b) {
-                bail!("synthetic:{spec}: base size {b} must be in 4..=2048");
-            }
-            (n, Some(b))
-        }
-        None => (spec, None),
-    };
+    let (name, base) = parse(spec)?;
     let mut h = match name {
         "gauss" => nested_blob(base.unwrap_or(32), 2),
         "gauss4" => nested_blob(base.unwrap_or(16), 4),
@@ -96,6 +87,54 @@ pub fn generate(spec: &str, sel: &Selection) -> anyhow::Result<Hierarchy> {
     h.fields = keep.iter().map(|k| h.fields.iter().find(|f| &f.info.name == k).unwrap().clone()).collect();
     h.validate().with_context(|| format!("synthetic:{spec}"))?;
     Ok(h)
+}
+
+/// `NAME[:BASE]` split, the base size checked.
+fn parse(spec: &str) -> anyhow::Result<(&str, Option<i64>)> {
+    Ok(match spec.split_once(':') {
+        Some((n, b)) => {
+            let b: i64 = b.parse().with_context(|| format!("synthetic:{spec}: base size \"{b}\" is not an integer"))?;
+            if !(4..=2048).contains(&b) {
+                bail!("synthetic:{spec}: base size {b} must be in 4..=2048");
+            }
+            (n, Some(b))
+        }
+        None => (spec, None),
+    })
+}
+
+/// Writes `synthetic:SPEC` to `output` level by level as it is made
+/// ([`crate::vdbio::LevelWriter`]), for the dataset made that way
+/// (`turbulence`, the one that reaches 10⁹ cells): the file is the one
+/// [`generate`] then [`crate::vdbio::write_vdb`] give, without the whole
+/// field in memory. `None` for the other datasets (small, made whole).
+pub fn write_levels(
+    spec: &str,
+    sel: &Selection,
+    output: &std::path::Path,
+    opts: &crate::vdbio::WriteOptions,
+) -> Option<anyhow::Result<crate::vdbio::WriteReport>> {
+    let (name, base) = match parse(spec) {
+        Ok(p) => p,
+        Err(e) => return Some(Err(e)),
+    };
+    if name != "turbulence" {
+        return None;
+    }
+    let write = || {
+        let n = base.unwrap_or(super::turbulence::DEFAULT_N);
+        let mut start = super::turbulence::start(n)?;
+        let names: Vec<String> = start.fields.iter().map(|f| f.info.name.clone()).collect();
+        let keep = sel.pick_fields(&names, &format!("synthetic:{spec}"))?;
+        start.fields.retain(|f| keep.contains(&f.info.name));
+        let levels = sel.max_level.map_or(super::turbulence::LEVELS, |m| (m + 1).min(super::turbulence::LEVELS));
+        let mut w = crate::vdbio::LevelWriter::new(start, levels, output, opts)?;
+        super::turbulence::generate_levels(n, sel.max_level, |ratio, boxes, values| {
+            w.add_level(ratio, boxes, vec![values])
+        })?;
+        w.finish()
+    };
+    Some(write())
 }
 
 /// A box on level `l` spanning the domain fractions `from..to`, with the

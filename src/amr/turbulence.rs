@@ -374,9 +374,47 @@ fn density(g: f32) -> f32 {
 
 /// Builds `synthetic:turbulence:N` up to level `max_level` (all four by default).
 pub fn generate(n: i64, max_level: Option<usize>) -> anyhow::Result<Hierarchy> {
+    let mut h = start(n)?;
+    generate_levels(n, max_level, |ratio, boxes, values| {
+        h.levels.push(Level { ratio, boxes });
+        h.fields[0].levels.push(values);
+        Ok(())
+    })?;
+    Ok(h)
+}
+
+/// `synthetic:turbulence:N` without its levels: the unit-cube domain of
+/// N³ root cells and the density field's name and units.
+pub fn start(n: i64) -> anyhow::Result<Hierarchy> {
     if n < 8 {
         bail!("synthetic:turbulence:{n}: N must be at least 8");
     }
+    Ok(Hierarchy {
+        domain_left: [0.0; 3],
+        domain_right: [1.0; 3],
+        domain_dims: [n; 3],
+        length_unit: "code_length".into(),
+        levels: Vec::new(),
+        fields: vec![Field {
+            info: FieldInfo { name: "density".into(), units: "code_density".into() },
+            levels: Vec::new(),
+        }],
+        source: "synthetic:turbulence".into(),
+    })
+}
+
+/// Makes the levels of `synthetic:turbulence:N` one after the other and
+/// hands each to `sink` (its refinement ratio, boxes and density values,
+/// one vector per box) as soon as it is made, keeping nothing of it: a
+/// level's cells are flagged to place the next level's patches before it
+/// goes, so a converter can write a level while the next is made and never
+/// hold the whole field ([`crate::vdbio::LevelWriter`]).
+pub fn generate_levels(
+    n: i64,
+    max_level: Option<usize>,
+    mut sink: impl FnMut(i64, Vec<IndexBox>, Vec<Vec<f32>>) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    start(n)?;
     let levels = max_level.map_or(LEVELS, |m| (m + 1).min(LEVELS));
     let t = Turbulence::new(n);
     let mut root = Vec::new();
@@ -387,16 +425,15 @@ pub fn generate(n: i64, max_level: Option<usize>) -> anyhow::Result<Hierarchy> {
             }
         }
     }
-    let mut level_boxes = vec![root];
-    let mut values: Vec<Vec<Vec<f32>>> = Vec::new();
+    let mut boxes = root;
     let mut bytes: u128 = 0;
     for l in 0..levels {
-        let boxes = level_boxes[l].clone();
         let cells: u64 = boxes.iter().map(|b| b.cells()).sum();
         bytes += cells as u128 * 4;
         limits::check_memory(bytes, format_args!("synthetic:turbulence:{n} up to level {l} ({cells} cells on it)"))?;
         // The whole level's per-axis factors, once (a few MB at 10⁹ cells).
         let waves = t.waves(l, &t.level_domain(l));
+        let ratio = if l == 0 { 1 } else { 2 };
         if l + 1 < levels {
             let index = BoxIndex::new(boxes.clone());
             let done: Vec<(Vec<f32>, Vec<IndexBox>)> = boxes
@@ -407,35 +444,19 @@ pub fn generate(n: i64, max_level: Option<usize>) -> anyhow::Result<Hierarchy> {
                     (g.into_iter().map(density).collect(), kids)
                 })
                 .collect();
+            drop(index);
             let (v, kids): (Vec<_>, Vec<_>) = done.into_iter().unzip();
-            values.push(v);
             let next: Vec<IndexBox> = kids.into_iter().flatten().collect();
-            if next.is_empty() {
+            sink(ratio, std::mem::replace(&mut boxes, next), v)?;
+            if boxes.is_empty() {
                 break;
             }
-            level_boxes.push(next);
         } else {
-            values.push(boxes.par_iter().map(|b| waves.gaussian(b).into_iter().map(density).collect()).collect());
+            let v = boxes.par_iter().map(|b| waves.gaussian(b).into_iter().map(density).collect()).collect();
+            sink(ratio, std::mem::take(&mut boxes), v)?;
         }
     }
-    level_boxes.truncate(values.len());
-    let h = Hierarchy {
-        domain_left: [0.0; 3],
-        domain_right: [1.0; 3],
-        domain_dims: [n; 3],
-        length_unit: "code_length".into(),
-        levels: level_boxes
-            .into_iter()
-            .enumerate()
-            .map(|(l, boxes)| Level { ratio: if l == 0 { 1 } else { 2 }, boxes })
-            .collect(),
-        fields: vec![Field {
-            info: FieldInfo { name: "density".into(), units: "code_density".into() },
-            levels: values,
-        }],
-        source: "synthetic:turbulence".into(),
-    };
-    Ok(h)
+    Ok(())
 }
 
 #[cfg(test)]

@@ -20,4 +20,4 @@ mod write;
 pub use cells::{OpenGrids, VdbCells};
 pub use layout::{grid_name, StoredField, StoredHierarchy, StoredLevel, WorldMap, HIERARCHY_KEY};
 pub use load::{load_vdb, parse_record, read_layout};
-pub use write::{describe, write_vdb, write_vdb_owned, WriteOptions, WriteReport};
+pub use write::{describe, write_vdb, write_vdb_owned, LevelWriter, WriteOptions, WriteReport};

@@ -6,7 +6,7 @@ use anyhow::{bail, Context};
 use openvdb_sys::{write_grids, Compression, FloatGrid, GridClass, MetaMap, VdbFile};
 
 use super::layout::{self, grid_name, StoredField, StoredHierarchy, StoredLevel, WorldMap, HIERARCHY_KEY};
-use crate::amr::{FieldStats, Hierarchy};
+use crate::amr::{FieldStats, Hierarchy, IndexBox};
 use crate::atomic::TempTarget;
 use crate::monitor::Progress;
 
@@ -49,6 +49,13 @@ impl WriteReport {
 
 /// Builds the hierarchy record (with statistics) for `h`.
 pub fn describe(h: &Hierarchy) -> StoredHierarchy {
+    let stats = h.fields.iter().map(|f| f.levels.iter().map(|boxes| FieldStats::of_boxes(boxes)).collect()).collect();
+    describe_with(h, stats)
+}
+
+/// The hierarchy record of `h`'s geometry and field names, with the
+/// statistics `stats[field][level]` (`h`'s values are not read).
+fn describe_with(h: &Hierarchy, stats: Vec<Vec<FieldStats>>) -> StoredHierarchy {
     let levels = h
         .levels
         .iter()
@@ -63,11 +70,12 @@ pub fn describe(h: &Hierarchy) -> StoredHierarchy {
     let fields = h
         .fields
         .iter()
-        .map(|f| StoredField {
+        .zip(stats)
+        .map(|(f, stats)| StoredField {
             name: f.info.name.clone(),
             units: f.info.units.clone(),
             grids: (0..h.levels.len()).map(|l| grid_name(&f.info.name, l)).collect(),
-            stats: f.levels.iter().map(|boxes| FieldStats::of_boxes(boxes)).collect(),
+            stats,
         })
         .collect();
     StoredHierarchy {
@@ -129,15 +137,26 @@ fn write_levels(
                 Some(v) => std::borrow::Cow::Owned(std::mem::take(&mut v[f][l])),
                 None => std::borrow::Cow::Borrowed(&h.fields[f].levels[l]),
             };
-            grids.push(
-                build_grid(h, &stored, l, sl, sf, &data)
-                    .with_context(|| format!("{}: building grid \"{}\"", path.display(), sf.grids[l]))?,
-            );
+            let grid = level_grid(sf, l, sl, &data)
+                .and_then(|mut g| place_grid(&mut g, h.domain_left, &stored.world, sl).map(|()| g))
+                .with_context(|| format!("{}: building grid \"{}\"", path.display(), sf.grids[l]))?;
+            grids.push(grid);
             bar.inc();
         }
     }
     bar.finish();
+    finish_file(target, &grids, stored, path, opts)
+}
 
+/// Writes `grids` (field by field, level by level) and the hierarchy
+/// record into `target`, reads the file back, and moves it into place.
+fn finish_file(
+    target: TempTarget,
+    grids: &[FloatGrid],
+    stored: StoredHierarchy,
+    path: &Path,
+    opts: &WriteOptions,
+) -> anyhow::Result<WriteReport> {
     let meta = file_metadata(&stored)?;
     let refs: Vec<&FloatGrid> = grids.iter().collect();
     write_grids(target.path(), &refs, &meta, opts.compression)
@@ -152,26 +171,18 @@ fn write_levels(
     drop(check);
     let bytes = std::fs::metadata(target.path())?.len();
     target.commit()?;
-    Ok(WriteReport { grids: grids.len(), cells: h.total_cells() * h.fields.len() as u64, bytes, layout: stored })
+    let cells = stored.total_cells() * stored.fields.len() as u64;
+    Ok(WriteReport { grids: grids.len(), cells, bytes, layout: stored })
 }
 
-fn build_grid(
-    h: &Hierarchy,
-    stored: &StoredHierarchy,
-    level: usize,
-    sl: &StoredLevel,
-    sf: &StoredField,
-    data: &[Vec<f32>],
-) -> anyhow::Result<FloatGrid> {
-    let w = &stored.world;
-    let hl = sl.cell_size;
+/// The grid of field `sf` on `level` (boxes `sl`, values `data`, one vector
+/// per box), its name, class, voxels and metadata; not yet placed in the
+/// world (see [`place_grid`]).
+fn level_grid(sf: &StoredField, level: usize, sl: &StoredLevel, data: &[Vec<f32>]) -> anyhow::Result<FloatGrid> {
     let off = sl.index_offset;
-    // Voxel (0,0,0) sits at the centre of AMR cell `off` of this level.
-    let centre = [0, 1, 2].map(|a| h.domain_left[a] + (off[a] as f64 + 0.5) * hl[a]);
     let mut g = FloatGrid::new(0.0)?;
     g.set_name(&sf.grids[level])?;
     g.set_grid_class(GridClass::FogVolume)?;
-    g.set_transform(hl.map(|v| v * w.scale), w.to_world(centre))?;
     for (b, values) in sl.boxes.iter().zip(data) {
         let lo = [0, 1, 2].map(|a| (b.lo[a] - off[a]) as i32);
         let dims = b.dims.map(|d| d as i32);
@@ -190,6 +201,123 @@ fn build_grid(
         m.insert("amr_max", hi)?;
     }
     Ok(g)
+}
+
+/// Places a level's grid in the world: voxel (0,0,0) at the centre of AMR
+/// cell `sl.index_offset` of its level, voxels one cell wide, in the
+/// file's world coordinates (`world`, which depends on the finest level,
+/// so a streamed file places its grids once every level is known).
+fn place_grid(g: &mut FloatGrid, domain_left: [f64; 3], world: &WorldMap, sl: &StoredLevel) -> anyhow::Result<()> {
+    let (hl, off) = (sl.cell_size, sl.index_offset);
+    let centre = [0, 1, 2].map(|a| domain_left[a] + (off[a] as f64 + 0.5) * hl[a]);
+    g.set_transform(hl.map(|v| v * world.scale), world.to_world(centre))?;
+    Ok(())
+}
+
+/// A `.vdb` written level by level as its source makes them, for sources
+/// whose finer levels depend on the coarser ones (`synthetic:turbulence`
+/// flags a level's cells to place the next level's patches): each level's
+/// values become that level's grids as soon as they are made, and are
+/// dropped, so the field is never whole in memory. The peak is the grids
+/// built so far plus one level being made. The file is the one
+/// [`write_vdb`] writes for the same hierarchy.
+pub struct LevelWriter<'a> {
+    path: &'a Path,
+    opts: WriteOptions,
+    target: TempTarget,
+    /// The levels so far; fields named, without values.
+    geometry: Hierarchy,
+    /// Per field, per level.
+    stats: Vec<Vec<FieldStats>>,
+    /// Per field, per level, not yet placed.
+    grids: Vec<Vec<FloatGrid>>,
+    bar: Progress,
+}
+
+impl<'a> LevelWriter<'a> {
+    /// Starts `path` for the hierarchy `start` describes: its domain,
+    /// length unit, source and fields (names and units; any levels and
+    /// values it holds are dropped). `levels` is how many levels to expect
+    /// (for the progress bar).
+    pub fn new(mut start: Hierarchy, levels: usize, path: &'a Path, opts: &WriteOptions) -> anyhow::Result<Self> {
+        if start.fields.is_empty() {
+            bail!("{}: nothing to write (no fields selected)", path.display());
+        }
+        start.levels.clear();
+        start.fields.iter_mut().for_each(|f| f.levels.clear());
+        let geometry = start;
+        let n = geometry.fields.len();
+        Ok(LevelWriter {
+            path,
+            opts: opts.clone(),
+            target: TempTarget::new(path)?,
+            bar: Progress::new(opts.progress, (levels * n) as u64, "building grids"),
+            stats: vec![Vec::new(); n],
+            grids: (0..n).map(|_| Vec::new()).collect(),
+            geometry,
+        })
+    }
+
+    /// Adds the next level: its refinement ratio, boxes and, per field,
+    /// one vector of values per box (x slowest, as [`Hierarchy`] holds
+    /// them), which become grids and are dropped.
+    pub fn add_level(&mut self, ratio: i64, boxes: Vec<IndexBox>, values: Vec<Vec<Vec<f32>>>) -> anyhow::Result<()> {
+        let l = self.geometry.levels.len();
+        let p = self.path.display();
+        if values.len() != self.geometry.fields.len() {
+            bail!("{p}: level {l}: values of {} fields for {} fields", values.len(), self.geometry.fields.len());
+        }
+        for (f, field) in values.iter().enumerate() {
+            let name = &self.geometry.fields[f].info.name;
+            if field.len() != boxes.len() {
+                bail!("{p}: field \"{name}\" level {l}: values of {} boxes for {} boxes", field.len(), boxes.len());
+            }
+            if let Some((i, b)) = boxes.iter().enumerate().find(|(i, b)| field[*i].len() as u64 != b.cells()) {
+                bail!("{p}: field \"{name}\" level {l} box {i}: {} values for {} cells", field[i].len(), b.cells());
+            }
+        }
+        self.geometry.levels.push(crate::amr::Level { ratio, boxes });
+        let sl = StoredLevel {
+            ratio,
+            index_offset: layout::index_offset(&self.geometry.levels[l].boxes),
+            cell_size: self.geometry.cell_size(l),
+            boxes: self.geometry.levels[l].boxes.clone(),
+        };
+        for (f, data) in values.into_iter().enumerate() {
+            let info = &self.geometry.fields[f].info;
+            self.stats[f].push(FieldStats::of_boxes(&data));
+            let sf = StoredField {
+                name: info.name.clone(),
+                units: info.units.clone(),
+                grids: (0..=l).map(|k| grid_name(&info.name, k)).collect(),
+                stats: self.stats[f].clone(),
+            };
+            let grid =
+                level_grid(&sf, l, &sl, &data).with_context(|| format!("{p}: building grid \"{}\"", sf.grids[l]))?;
+            self.grids[f].push(grid);
+            self.bar.inc();
+        }
+        Ok(())
+    }
+
+    /// Validates the hierarchy the levels make, places the grids and
+    /// writes the file (atomically, as [`write_vdb`]).
+    pub fn finish(mut self) -> anyhow::Result<WriteReport> {
+        self.bar.finish();
+        // The geometry (the values were checked box by box as they came).
+        let fields = std::mem::take(&mut self.geometry.fields);
+        self.geometry.validate().context("refusing to write an invalid hierarchy")?;
+        self.geometry.fields = fields;
+        let stored = describe_with(&self.geometry, self.stats);
+        let mut grids = Vec::new();
+        for field in self.grids {
+            for (l, mut g) in field.into_iter().enumerate() {
+                place_grid(&mut g, self.geometry.domain_left, &stored.world, &stored.levels[l])?;
+                grids.push(g);
+            }
+        }
+        finish_file(self.target, &grids, stored, self.path, &self.opts)
+    }
 }
 
 fn file_metadata(s: &StoredHierarchy) -> anyhow::Result<MetaMap> {

@@ -80,6 +80,18 @@ pub fn assert_same_hierarchy(a: &Hierarchy, b: &Hierarchy) {
     }
 }
 
+/// A `.vdb` file's bytes without the 36-character UUID OpenVDB writes
+/// into every file's header (two writes of the same grids differ there
+/// only).
+#[allow(dead_code)]
+pub fn vdb_bytes_without_uuid(p: &Path) -> Vec<u8> {
+    let bytes = std::fs::read(p).unwrap();
+    let at = bytes.windows(4).position(|w| w.iter().all(|b| b.is_ascii_hexdigit())).unwrap();
+    let uuid = std::str::from_utf8(&bytes[at..at + 36]).unwrap();
+    assert!(uuid.split('-').map(str::len).eq([8, 4, 4, 4, 12]), "{}: {uuid}", p.display());
+    [&bytes[..at], &bytes[at + 36..]].concat()
+}
+
 pub fn no_leftovers(dir: &Path) -> Vec<String> {
     std::fs::read_dir(dir)
         .unwrap()
