@@ -194,6 +194,8 @@ pub struct TransferFunction {
     /// [`TransferFunction::simplify`]: one array, so the packet kernel's
     /// walk looks a lane's next knot up with one load whichever way it goes.
     knot_walk: Box<[u32]>,
+    /// Where `knot_walk`'s second half (the knots above) starts: `n`.
+    knots_above_at: usize,
     /// Cumulative integrals of the table's function at every node, for the
     /// segment integrator's series (see `segment.rs`).
     cumulative: Box<[segment::Cumulative]>,
@@ -232,7 +234,7 @@ impl TransferFunction {
     /// The first knot at or above node `j`.
     #[inline(always)]
     fn knot_above(&self, j: usize) -> u32 {
-        self.knot_walk[self.last as usize + 1 + j]
+        self.knot_walk[self.knots_above_at + j]
     }
 
     /// The last knot at or below node `j`.
@@ -356,6 +358,7 @@ impl TransferFunction {
             last: (n - 1) as f32,
             inv_step64: (n - 1) as f64 / span,
             knot_walk: Box::new([]),
+            knots_above_at: 0,
             cumulative: Box::new([]),
             sharpness: Default::default(),
             linear_runs: Box::new([]),
@@ -373,6 +376,7 @@ impl TransferFunction {
         let knots = simplify(&mut table);
         table.push(table[n - 1]);
         tf.knot_walk = [knot_index(&knots, n, false), knot_index(&knots, n, true)].concat().into_boxed_slice();
+        tf.knots_above_at = n;
         tf.cumulative = segment::cumulative_table(&table[..n], span / (n - 1) as f64);
         tf.sharpness = sharpness::Sharpness::new(&table[..n]);
         tf.block_max = table

@@ -362,6 +362,7 @@ impl TransferFunction {
     /// `d` by `m²`. A real number in `[1, MAX_SUBDIVISIONS]`: the
     /// integrator cuts pieces `1/m` of the segment long and a remainder, so
     /// the light stays continuous in the segment's ends.
+    #[inline]
     pub fn subdivisions(&self, front: &Sample, thirds: [f32; 2], back: &Sample) -> f64 {
         let (xf, xb) = (front.x, back.x);
         let x = thirds.map(|s| self.table_x(s));
