@@ -85,13 +85,24 @@ pub fn write_levels(
     opts: &crate::vdbio::WriteOptions,
 ) -> Option<anyhow::Result<crate::vdbio::WriteReport>> {
     if let Some(spec) = input.strip_prefix("synthetic:") {
-        return amr::synthetic::write_levels(spec, sel, output, opts);
+        let maker = amr::synthetic::level_maker(spec, sel)?;
+        return Some(maker.and_then(|m| write_made_levels(&m, output, opts)));
     }
     match kind_of(input) {
         Ok(InputKind::Gdf) => Some(write_gdf_levels(Path::new(input), sel, output, opts)),
         Ok(_) => None,
         Err(e) => Some(Err(e)),
     }
+}
+
+fn write_made_levels(
+    maker: &amr::synthetic::LevelMaker,
+    output: &Path,
+    opts: &crate::vdbio::WriteOptions,
+) -> anyhow::Result<crate::vdbio::WriteReport> {
+    let mut w = crate::vdbio::LevelWriter::new(maker.start.clone(), maker.levels, output, opts)?;
+    maker.make(|ratio, boxes, values| w.add_level(ratio, boxes, vec![values]))?;
+    w.finish()
 }
 
 fn write_gdf_levels(
@@ -101,6 +112,7 @@ fn write_gdf_levels(
     opts: &crate::vdbio::WriteOptions,
 ) -> anyhow::Result<crate::vdbio::WriteReport> {
     let reader = amr::gdf::GdfLevels::open(input, sel)?;
+    reader.check_memory()?;
     let levels = &reader.geometry.levels;
     let mut w = crate::vdbio::LevelWriter::new(reader.geometry.clone(), levels.len(), output, opts)?;
     for (l, level) in levels.iter().enumerate() {

@@ -155,7 +155,9 @@ fn turbulence_written_level_by_level_is_the_file_of_the_whole_hierarchy() {
         ("turbulence:24", Selection { fields: Some(vec!["density".into()]), max_level: Some(2) }),
     ] {
         let (streamed, whole) = (d.path().join("streamed.vdb"), d.path().join("whole.vdb"));
-        let report = synthetic::write_levels(spec, &sel, &streamed, &opts).expect("turbulence streams").unwrap();
+        let report = amrcast::source::write_levels(&format!("synthetic:{spec}"), &sel, &streamed, &opts)
+            .expect("turbulence streams")
+            .unwrap();
         let h = synthetic::generate(spec, &sel).unwrap();
         write_vdb(&h, &whole, &opts).unwrap();
         assert_eq!(report.layout.levels.len(), h.levels.len(), "{spec}");
@@ -165,10 +167,12 @@ fn turbulence_written_level_by_level_is_the_file_of_the_whole_hierarchy() {
         assert!(no_leftovers(d.path()).is_empty());
     }
     // Other datasets are made whole.
-    assert!(synthetic::write_levels("gauss:8", &Selection::all(), &d.path().join("g.vdb"), &opts).is_none());
+    assert!(
+        amrcast::source::write_levels("synthetic:gauss:8", &Selection::all(), &d.path().join("g.vdb"), &opts).is_none()
+    );
     let none = Selection { fields: Some(vec![]), max_level: None };
     let p = d.path().join("none.vdb");
-    let e = synthetic::write_levels("turbulence:16", &none, &p, &opts).unwrap().unwrap_err();
+    let e = amrcast::source::write_levels("synthetic:turbulence:16", &none, &p, &opts).unwrap().unwrap_err();
     assert!(format!("{e:#}").contains("nothing to write"), "{e:#}");
     assert!(!p.exists() && no_leftovers(d.path()).is_empty());
 }

@@ -62,18 +62,8 @@ pub fn gdf_fields(path: &Path) -> Result<Vec<FieldInfo>> {
 /// and levels `sel` asks for.
 pub fn read_gdf(path: &Path, sel: &Selection) -> Result<Hierarchy> {
     let reader = GdfLevels::open(path, sel)?;
+    reader.check_memory()?;
     let mut h = reader.geometry.clone();
-    check_memory(
-        h.total_cells() as u128 * h.fields.len() as u128 * 4,
-        format_args!(
-            "{}: grid_dimensions: the {} grids to load hold {} cells (largest: {}) x {} fields of 4-byte values",
-            reader.p,
-            reader.grid_of.iter().map(Vec::len).sum::<usize>(),
-            h.total_cells(),
-            reader.largest(),
-            h.fields.len()
-        ),
-    )?;
     for l in 0..h.levels.len() {
         for (f, values) in reader.level(l)?.into_iter().enumerate() {
             h.fields[f].levels[l] = values;
@@ -143,6 +133,24 @@ impl GdfLevels {
             })
             .collect();
         Ok(GdfLevels { p, file, meta, geometry, grid_of })
+    }
+
+    /// Refuses a selection whose values would not fit in memory (the
+    /// whole of it: a converter writing level by level still holds every
+    /// level's grids until the file is written), before any is read.
+    pub fn check_memory(&self) -> Result<()> {
+        let h = &self.geometry;
+        check_memory(
+            h.total_cells() as u128 * h.fields.len() as u128 * 4,
+            format_args!(
+                "{}: grid_dimensions: the {} grids to load hold {} cells (largest: {}) x {} fields of 4-byte values",
+                self.p,
+                self.grid_of.iter().map(Vec::len).sum::<usize>(),
+                h.total_cells(),
+                self.largest(),
+                h.fields.len()
+            ),
+        )
     }
 
     /// The largest grid to load, for messages.

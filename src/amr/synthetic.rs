@@ -103,17 +103,33 @@ fn parse(spec: &str) -> anyhow::Result<(&str, Option<i64>)> {
     })
 }
 
-/// Writes `synthetic:SPEC` to `output` level by level as it is made
-/// ([`crate::vdbio::LevelWriter`]), for the dataset made that way
-/// (`turbulence`, the one that reaches 10⁹ cells): the file is the one
-/// [`generate`] then [`crate::vdbio::write_vdb`] give, without the whole
-/// field in memory. `None` for the other datasets (small, made whole).
-pub fn write_levels(
-    spec: &str,
-    sel: &Selection,
-    output: &std::path::Path,
-    opts: &crate::vdbio::WriteOptions,
-) -> Option<anyhow::Result<crate::vdbio::WriteReport>> {
+/// A synthetic dataset that is made level by level (`turbulence`, the one
+/// that reaches 10⁹ cells), so a converter can write each level as it is
+/// made instead of holding the whole field.
+pub struct LevelMaker {
+    /// The hierarchy without levels: domain, source, the fields picked.
+    pub start: Hierarchy,
+    /// How many levels it will have at most.
+    pub levels: usize,
+    n: i64,
+    max_level: Option<usize>,
+}
+
+impl LevelMaker {
+    /// Makes the levels in order and hands each to `sink` (ratio, boxes,
+    /// values per box of the one field): the levels [`generate`] gives.
+    pub fn make(
+        &self,
+        sink: impl FnMut(i64, Vec<IndexBox>, Vec<Vec<f32>>) -> anyhow::Result<()>,
+    ) -> anyhow::Result<()> {
+        super::turbulence::generate_levels(self.n, self.max_level, sink)
+    }
+}
+
+/// `synthetic:SPEC`'s [`LevelMaker`] for the selection `sel`, if the
+/// dataset is made level by level; `None` for the others (small, made
+/// whole by [`generate`]).
+pub fn level_maker(spec: &str, sel: &Selection) -> Option<anyhow::Result<LevelMaker>> {
     let (name, base) = match parse(spec) {
         Ok(p) => p,
         Err(e) => return Some(Err(e)),
@@ -121,20 +137,16 @@ pub fn write_levels(
     if name != "turbulence" {
         return None;
     }
-    let write = || {
+    let maker = || {
         let n = base.unwrap_or(super::turbulence::DEFAULT_N);
         let mut start = super::turbulence::start(n)?;
         let names: Vec<String> = start.fields.iter().map(|f| f.info.name.clone()).collect();
         let keep = sel.pick_fields(&names, &format!("synthetic:{spec}"))?;
         start.fields.retain(|f| keep.contains(&f.info.name));
         let levels = sel.max_level.map_or(super::turbulence::LEVELS, |m| (m + 1).min(super::turbulence::LEVELS));
-        let mut w = crate::vdbio::LevelWriter::new(start, levels, output, opts)?;
-        super::turbulence::generate_levels(n, sel.max_level, |ratio, boxes, values| {
-            w.add_level(ratio, boxes, vec![values])
-        })?;
-        w.finish()
+        Ok(LevelMaker { start, levels, n, max_level: sel.max_level })
     };
-    Some(write())
+    Some(maker())
 }
 
 /// A box on level `l` spanning the domain fractions `from..to`, with the

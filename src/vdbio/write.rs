@@ -214,11 +214,12 @@ fn place_grid(g: &mut FloatGrid, domain_left: [f64; 3], world: &WorldMap, sl: &S
     Ok(())
 }
 
-/// A `.vdb` written level by level as its source makes them, for sources
+/// A `.vdb` written level by level as its source gives them: a source
 /// whose finer levels depend on the coarser ones (`synthetic:turbulence`
-/// flags a level's cells to place the next level's patches): each level's
-/// values become that level's grids as soon as they are made, and are
-/// dropped, so the field is never whole in memory. The peak is the grids
+/// flags a level's cells to place the next level's patches), or a file
+/// read one level at a time (GDF). Each level's values become that level's
+/// grids as soon as they exist, and are dropped, so the field is never
+/// whole in memory. The peak is the grids
 /// built so far plus one level being made. The file is the one
 /// [`write_vdb`] writes for the same hierarchy.
 pub struct LevelWriter<'a> {
