@@ -13,6 +13,7 @@ use crate::amr::{Field, FieldInfo, Hierarchy, Level, Selection};
 
 /// Opens `path` and parses its hierarchy record.
 pub fn read_layout(path: &Path) -> anyhow::Result<(VdbFile, StoredHierarchy)> {
+    super::framing::check(path)?;
     let file = VdbFile::open(path, true).with_context(|| format!("cannot read {}", path.display()))?;
     let meta = file.metadata()?;
     let json = match meta.get(HIERARCHY_KEY)? {

@@ -13,6 +13,7 @@
 //!   as typed metadata for readers that do not parse JSON.
 
 mod cells;
+mod framing;
 mod layout;
 mod load;
 mod write;
