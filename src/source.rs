@@ -74,7 +74,7 @@ pub fn load(input: &str, sel: &Selection) -> anyhow::Result<Hierarchy> {
 
 /// Writes `input` to the `.vdb` `output` level by level, where the source
 /// gives its levels one at a time (`synthetic:turbulence` as it makes
-/// them, GDF files as their grids are read): see
+/// them, GDF files and AMReX plotfiles as they are read): see
 /// [`crate::vdbio::LevelWriter`]; the file is the one [`load`] and
 /// [`crate::vdbio::write_vdb`] give. `None` for inputs that are read whole
 /// first ([`load`], then [`crate::vdbio::write_vdb_owned`]).
@@ -90,6 +90,7 @@ pub fn write_levels(
     }
     match kind_of(input) {
         Ok(InputKind::Gdf) => Some(write_gdf_levels(Path::new(input), sel, output, opts)),
+        Ok(InputKind::Plotfile) => Some(write_plotfile_levels(Path::new(input), sel, output, opts)),
         Ok(_) => None,
         Err(e) => Some(Err(e)),
     }
@@ -102,6 +103,21 @@ fn write_made_levels(
 ) -> anyhow::Result<crate::vdbio::WriteReport> {
     let mut w = crate::vdbio::LevelWriter::new(maker.start.clone(), maker.levels, output, opts)?;
     maker.make(|ratio, boxes, values| w.add_level(ratio, boxes, vec![values]))?;
+    w.finish()
+}
+
+fn write_plotfile_levels(
+    input: &Path,
+    sel: &Selection,
+    output: &Path,
+    opts: &crate::vdbio::WriteOptions,
+) -> anyhow::Result<crate::vdbio::WriteReport> {
+    let reader = amr::plotfile::PlotfileLevels::open(input, sel)?;
+    let mut w = crate::vdbio::LevelWriter::new(reader.start.clone(), reader.levels(), output, opts)?;
+    for l in 0..reader.levels() {
+        let (level, values) = reader.level(l)?;
+        w.add_level(level.ratio, level.boxes, values)?;
+    }
     w.finish()
 }
 

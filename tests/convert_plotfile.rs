@@ -21,6 +21,13 @@ fn plotfile_survives_convert_and_load() {
         assert!(o.status.success(), "{name}: {}", stderr(&o));
         let back = load_vdb(&out, &Selection::all()).unwrap();
         assert_eq!(back.source, "amrex");
+        // convert reads a plotfile level by level (one level's values in
+        // memory at a time): the file is the whole hierarchy's, byte for
+        // byte but for the header's UUID.
+        let whole = d.path().join("whole.vdb");
+        let read = amrcast::amr::plotfile::read_plotfile(&plt, &Selection::all()).unwrap();
+        amrcast::vdbio::write_vdb(&read, &whole, &Default::default()).unwrap();
+        assert!(vdb_bytes_without_uuid(&out) == vdb_bytes_without_uuid(&whole), "{name}: the streamed file differs");
         // Plotfiles carry no units.
         h.fields.iter_mut().for_each(|f| f.info.units.clear());
         assert_same_hierarchy(&h, &back);

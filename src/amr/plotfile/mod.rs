@@ -138,25 +138,73 @@ pub fn plotfile_fields(dir: &Path) -> Result<Vec<FieldInfo>> {
 /// data lengths against the files) and the result validated; errors name
 /// the file and the line or byte offset.
 pub fn read_plotfile(dir: &Path, sel: &Selection) -> Result<Hierarchy> {
-    if !dir.is_dir() {
-        if dir.exists() {
-            bail!("{}: not a directory; an AMReX plotfile is a directory with a Header", dir.display());
+    let reader = PlotfileLevels::open(dir, sel)?;
+    let mut h = reader.start.clone();
+    for l in 0..reader.levels() {
+        let (level, values) = reader.level(l)?;
+        h.levels.push(level);
+        for (f, v) in h.fields.iter_mut().zip(values) {
+            f.levels.push(v);
         }
-        bail!("{}: no such plotfile directory", dir.display());
     }
-    let hdr = parse_header(dir, HeaderDepth::Levels(sel.max_level))?;
-    let wanted = sel.pick_fields(&hdr.names, &dir.display().to_string())?;
-    let comps: Vec<usize> =
-        wanted.iter().map(|w| hdr.names.iter().position(|n| n == w).expect("pick_fields checked it")).collect();
+    h.validate().map_err(anyhow::Error::new).with_context(|| format!("{}: invalid AMR hierarchy", dir.display()))?;
+    Ok(h)
+}
 
-    let mut levels = Vec::with_capacity(hdr.levels.len());
-    let mut fields: Vec<Field> = wanted
-        .iter()
-        .map(|name| Field { info: FieldInfo { name: name.clone(), units: String::new() }, levels: Vec::new() })
-        .collect();
-    for hl in &hdr.levels {
+/// A plotfile opened for reading level by level (each level is its own
+/// `Level_L/Cell_H` and FAB files), so a converter holds one level at a
+/// time ([`crate::vdbio::LevelWriter`]).
+pub struct PlotfileLevels {
+    dir: std::path::PathBuf,
+    hdr: header::PlotHeader,
+    comps: Vec<usize>,
+    /// The hierarchy without levels: domain, source and the fields picked.
+    pub start: Hierarchy,
+}
+
+impl PlotfileLevels {
+    /// Parses `dir`'s Header (up to `sel`'s finest level) and picks the
+    /// fields of `sel`.
+    pub fn open(dir: &Path, sel: &Selection) -> Result<PlotfileLevels> {
+        if !dir.is_dir() {
+            if dir.exists() {
+                bail!("{}: not a directory; an AMReX plotfile is a directory with a Header", dir.display());
+            }
+            bail!("{}: no such plotfile directory", dir.display());
+        }
+        let hdr = parse_header(dir, HeaderDepth::Levels(sel.max_level))?;
+        let wanted = sel.pick_fields(&hdr.names, &dir.display().to_string())?;
+        let comps: Vec<usize> =
+            wanted.iter().map(|w| hdr.names.iter().position(|n| n == w).expect("pick_fields checked it")).collect();
+        let fields = wanted
+            .iter()
+            .map(|name| Field { info: FieldInfo { name: name.clone(), units: String::new() }, levels: Vec::new() })
+            .collect();
+        let start = Hierarchy {
+            domain_left: hdr.prob_lo,
+            domain_right: hdr.prob_hi,
+            domain_dims: hdr.domain_dims,
+            length_unit: "code_length".into(),
+            levels: Vec::new(),
+            fields,
+            source: "amrex".into(),
+        };
+        Ok(PlotfileLevels { dir: dir.to_path_buf(), hdr, comps, start })
+    }
+
+    /// How many levels the selection reads.
+    pub fn levels(&self) -> usize {
+        self.hdr.levels.len()
+    }
+
+    /// Level `l`: its refinement ratio and boxes and, per field, the values
+    /// of each box (x slowest). The Header's grid extents are checked
+    /// against Cell_H's boxes and the level's memory before it is read.
+    pub fn level(&self, l: usize) -> Result<(Level, Vec<Vec<Vec<f32>>>)> {
+        let (dir, hdr, comps) = (&self.dir, &self.hdr, &self.comps);
+        let hl = &hdr.levels[l];
         let l = hl.level;
-        let mf = read_cell_h(dir, &hdr, hl)?;
+        let mf = read_cell_h(dir, hdr, hl)?;
         // The Header's physical grid extents must agree with Cell_H's boxes.
         let h = hdr.cell_size(l);
         for (g, (bx, phys)) in mf.boxes.iter().zip(&hl.grids).enumerate() {
@@ -192,30 +240,16 @@ pub fn read_plotfile(dir: &Path, sel: &Selection) -> Result<Hierarchy> {
         let data: Vec<Vec<Vec<f32>>> = if comps.is_empty() {
             vec![Vec::new(); mf.boxes.len()]
         } else {
-            (0..mf.boxes.len()).into_par_iter().map(|b| read_fab(&mf, b, &comps)).collect::<Result<_>>()?
+            (0..mf.boxes.len()).into_par_iter().map(|b| read_fab(&mf, b, comps)).collect::<Result<_>>()?
         };
-        for f in fields.iter_mut() {
-            f.levels.push(Vec::with_capacity(mf.boxes.len()));
-        }
+        let mut values: Vec<Vec<Vec<f32>>> = vec![Vec::with_capacity(mf.boxes.len()); comps.len()];
         for per_box in data {
-            for (f, v) in fields.iter_mut().zip(per_box) {
-                f.levels.last_mut().expect("pushed above").push(v);
+            for (f, v) in values.iter_mut().zip(per_box) {
+                f.push(v);
             }
         }
-        levels.push(Level { ratio: hdr.ratios[l], boxes: mf.boxes });
+        Ok((Level { ratio: hdr.ratios[l], boxes: mf.boxes }, values))
     }
-
-    let h = Hierarchy {
-        domain_left: hdr.prob_lo,
-        domain_right: hdr.prob_hi,
-        domain_dims: hdr.domain_dims,
-        length_unit: "code_length".into(),
-        levels,
-        fields,
-        source: "amrex".into(),
-    };
-    h.validate().map_err(anyhow::Error::new).with_context(|| format!("{}: invalid AMR hierarchy", dir.display()))?;
-    Ok(h)
 }
 
 #[cfg(test)]
