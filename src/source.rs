@@ -88,12 +88,19 @@ pub fn write_levels(
         let maker = amr::synthetic::level_maker(spec, sel)?;
         return Some(maker.and_then(|m| write_made_levels(&m, output, opts)));
     }
-    match kind_of(input) {
-        Ok(InputKind::Gdf) => Some(write_gdf_levels(Path::new(input), sel, output, opts)),
-        Ok(InputKind::Plotfile) => Some(write_plotfile_levels(Path::new(input), sel, output, opts)),
-        Ok(_) => None,
-        Err(e) => Some(Err(e)),
-    }
+    let path = Path::new(input);
+    let written = match kind_of(input) {
+        Ok(InputKind::Gdf) => amr::gdf::GdfLevels::open(path, sel).and_then(|r| {
+            r.check_memory()?;
+            let levels = &r.geometry.levels;
+            write_each_level(r.geometry.clone(), levels.len(), output, opts, |l| Ok((levels[l].clone(), r.level(l)?)))
+        }),
+        Ok(InputKind::Plotfile) => amr::plotfile::PlotfileLevels::open(path, sel)
+            .and_then(|r| write_each_level(r.start.clone(), r.levels(), output, opts, |l| r.level(l))),
+        Ok(_) => return None,
+        Err(e) => Err(e),
+    };
+    Some(written)
 }
 
 fn write_made_levels(
@@ -106,33 +113,19 @@ fn write_made_levels(
     w.finish()
 }
 
-fn write_plotfile_levels(
-    input: &Path,
-    sel: &Selection,
+/// Writes the `levels` levels `level(l)` gives (boxes, then values per
+/// field and box) of the hierarchy `start` describes.
+fn write_each_level(
+    start: Hierarchy,
+    levels: usize,
     output: &Path,
     opts: &crate::vdbio::WriteOptions,
+    level: impl Fn(usize) -> anyhow::Result<(amr::Level, Vec<Vec<Vec<f32>>>)>,
 ) -> anyhow::Result<crate::vdbio::WriteReport> {
-    let reader = amr::plotfile::PlotfileLevels::open(input, sel)?;
-    let mut w = crate::vdbio::LevelWriter::new(reader.start.clone(), reader.levels(), output, opts)?;
-    for l in 0..reader.levels() {
-        let (level, values) = reader.level(l)?;
-        w.add_level(level.ratio, level.boxes, values)?;
-    }
-    w.finish()
-}
-
-fn write_gdf_levels(
-    input: &Path,
-    sel: &Selection,
-    output: &Path,
-    opts: &crate::vdbio::WriteOptions,
-) -> anyhow::Result<crate::vdbio::WriteReport> {
-    let reader = amr::gdf::GdfLevels::open(input, sel)?;
-    reader.check_memory()?;
-    let levels = &reader.geometry.levels;
-    let mut w = crate::vdbio::LevelWriter::new(reader.geometry.clone(), levels.len(), output, opts)?;
-    for (l, level) in levels.iter().enumerate() {
-        w.add_level(level.ratio, level.boxes.clone(), reader.level(l)?)?;
+    let mut w = crate::vdbio::LevelWriter::new(start, levels, output, opts)?;
+    for l in 0..levels {
+        let (lv, values) = level(l)?;
+        w.add_level(lv.ratio, lv.boxes, values)?;
     }
     w.finish()
 }
