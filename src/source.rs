@@ -93,10 +93,10 @@ pub fn write_levels(
         Ok(InputKind::Gdf) => amr::gdf::GdfLevels::open(path, sel).and_then(|r| {
             r.check_memory()?;
             let levels = &r.geometry.levels;
-            write_each_level(r.geometry.clone(), levels.len(), output, opts, |l| Ok((levels[l].clone(), r.level(l)?)))
+            write_each_level(&r.geometry, levels.len(), output, opts, |l| Ok((levels[l].clone(), r.level(l)?)))
         }),
         Ok(InputKind::Plotfile) => amr::plotfile::PlotfileLevels::open(path, sel)
-            .and_then(|r| write_each_level(r.start.clone(), r.levels(), output, opts, |l| r.level(l))),
+            .and_then(|r| write_each_level(&r.start, r.levels(), output, opts, |l| r.level(l))),
         Ok(_) => return None,
         Err(e) => Err(e),
     };
@@ -108,7 +108,7 @@ fn write_made_levels(
     output: &Path,
     opts: &crate::vdbio::WriteOptions,
 ) -> anyhow::Result<crate::vdbio::WriteReport> {
-    let mut w = crate::vdbio::LevelWriter::new(maker.start.clone(), maker.levels, output, opts)?;
+    let mut w = crate::vdbio::LevelWriter::new(&maker.start, maker.levels, output, opts)?;
     maker.make(|ratio, boxes, values| w.add_level(ratio, boxes, vec![values]))?;
     w.finish()
 }
@@ -116,7 +116,7 @@ fn write_made_levels(
 /// Writes the `levels` levels `level(l)` gives (boxes, then values per
 /// field and box) of the hierarchy `start` describes.
 fn write_each_level(
-    start: Hierarchy,
+    start: &Hierarchy,
     levels: usize,
     output: &Path,
     opts: &crate::vdbio::WriteOptions,

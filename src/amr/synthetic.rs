@@ -143,7 +143,7 @@ pub fn level_maker(spec: &str, sel: &Selection) -> Option<anyhow::Result<LevelMa
         let names: Vec<String> = start.fields.iter().map(|f| f.info.name.clone()).collect();
         let keep = sel.pick_fields(&names, &format!("synthetic:{spec}"))?;
         start.fields.retain(|f| keep.contains(&f.info.name));
-        let levels = sel.max_level.map_or(super::turbulence::LEVELS, |m| (m + 1).min(super::turbulence::LEVELS));
+        let levels = super::turbulence::level_count(sel.max_level);
         Ok(LevelMaker { start, levels, n, max_level: sel.max_level })
     };
     Some(maker())

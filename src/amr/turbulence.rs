@@ -383,6 +383,12 @@ pub fn generate(n: i64, max_level: Option<usize>) -> anyhow::Result<Hierarchy> {
     Ok(h)
 }
 
+/// How many levels `synthetic:turbulence` is made with up to `max_level`
+/// (at most, the finest may stay empty).
+pub fn level_count(max_level: Option<usize>) -> usize {
+    max_level.map_or(LEVELS, |m| (m + 1).min(LEVELS))
+}
+
 /// `synthetic:turbulence:N` without its levels: the unit-cube domain of
 /// N³ root cells and the density field's name and units.
 pub fn start(n: i64) -> anyhow::Result<Hierarchy> {
@@ -415,7 +421,7 @@ pub fn generate_levels(
     mut sink: impl FnMut(i64, Vec<IndexBox>, Vec<Vec<f32>>) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
     start(n)?;
-    let levels = max_level.map_or(LEVELS, |m| (m + 1).min(LEVELS));
+    let levels = level_count(max_level);
     let t = Turbulence::new(n);
     let mut root = Vec::new();
     for i in (0..n).step_by(ROOT_BLOCK as usize) {

@@ -6,7 +6,7 @@ use anyhow::{bail, Context};
 use openvdb_sys::{write_grids, Compression, FloatGrid, GridClass, MetaMap, VdbFile};
 
 use super::layout::{self, grid_name, StoredField, StoredHierarchy, StoredLevel, WorldMap, HIERARCHY_KEY};
-use crate::amr::{FieldStats, Hierarchy, IndexBox};
+use crate::amr::{FieldInfo, FieldStats, Hierarchy, IndexBox};
 use crate::atomic::TempTarget;
 use crate::monitor::Progress;
 
@@ -137,7 +137,8 @@ fn write_levels(
                 Some(v) => std::borrow::Cow::Owned(std::mem::take(&mut v[f][l])),
                 None => std::borrow::Cow::Borrowed(&h.fields[f].levels[l]),
             };
-            let grid = level_grid(sf, l, sl, &data)
+            let info = FieldInfo { name: sf.name.clone(), units: sf.units.clone() };
+            let grid = level_grid(&info, l, &sl.boxes, sl.index_offset, &sf.stats[l], &data)
                 .and_then(|mut g| place_grid(&mut g, h.domain_left, &stored.world, sl).map(|()| g))
                 .with_context(|| format!("{}: building grid \"{}\"", path.display(), sf.grids[l]))?;
             grids.push(grid);
@@ -175,25 +176,31 @@ fn finish_file(
     Ok(WriteReport { grids: grids.len(), cells, bytes, layout: stored })
 }
 
-/// The grid of field `sf` on `level` (boxes `sl`, values `data`, one vector
-/// per box), its name, class, voxels and metadata; not yet placed in the
-/// world (see [`place_grid`]).
-fn level_grid(sf: &StoredField, level: usize, sl: &StoredLevel, data: &[Vec<f32>]) -> anyhow::Result<FloatGrid> {
-    let off = sl.index_offset;
+/// The grid of field `field` on `level` (its `boxes`, their index offset
+/// `off`, the values' statistics `st` and the values `data`, one vector per
+/// box): its name, class, voxels and metadata; not yet placed in the world
+/// (see [`place_grid`]).
+fn level_grid(
+    field: &FieldInfo,
+    level: usize,
+    boxes: &[IndexBox],
+    off: [i64; 3],
+    st: &FieldStats,
+    data: &[Vec<f32>],
+) -> anyhow::Result<FloatGrid> {
     let mut g = FloatGrid::new(0.0)?;
-    g.set_name(&sf.grids[level])?;
+    g.set_name(&grid_name(&field.name, level))?;
     g.set_grid_class(GridClass::FogVolume)?;
-    for (b, values) in sl.boxes.iter().zip(data) {
+    for (b, values) in boxes.iter().zip(data) {
         let lo = [0, 1, 2].map(|a| (b.lo[a] - off[a]) as i32);
         let dims = b.dims.map(|d| d as i32);
         g.copy_from_dense(lo, dims, values)?;
     }
-    let st = &sf.stats[level];
     let mut m = g.metadata_mut();
-    m.insert("amr_field", sf.name.as_str())?;
-    m.insert("amr_units", sf.units.as_str())?;
+    m.insert("amr_field", field.name.as_str())?;
+    m.insert("amr_units", field.units.as_str())?;
     m.insert("amr_level", level as i32)?;
-    m.insert("amr_boxes", sl.boxes.len() as i64)?;
+    m.insert("amr_boxes", boxes.len() as i64)?;
     m.insert("amr_cells", st.cells as i64)?;
     m.insert("amr_nonfinite", st.nonfinite() as i64)?;
     if let (Some(lo), Some(hi)) = (st.min, st.max) {
@@ -240,13 +247,23 @@ impl<'a> LevelWriter<'a> {
     /// length unit, source and fields (names and units; any levels and
     /// values it holds are dropped). `levels` is how many levels to expect
     /// (for the progress bar).
-    pub fn new(mut start: Hierarchy, levels: usize, path: &'a Path, opts: &WriteOptions) -> anyhow::Result<Self> {
+    pub fn new(start: &Hierarchy, levels: usize, path: &'a Path, opts: &WriteOptions) -> anyhow::Result<Self> {
         if start.fields.is_empty() {
             bail!("{}: nothing to write (no fields selected)", path.display());
         }
-        start.levels.clear();
-        start.fields.iter_mut().for_each(|f| f.levels.clear());
-        let geometry = start;
+        let geometry = Hierarchy {
+            domain_left: start.domain_left,
+            domain_right: start.domain_right,
+            domain_dims: start.domain_dims,
+            length_unit: start.length_unit.clone(),
+            levels: Vec::new(),
+            fields: start
+                .fields
+                .iter()
+                .map(|f| crate::amr::Field { info: f.info.clone(), levels: Vec::new() })
+                .collect(),
+            source: start.source.clone(),
+        };
         let n = geometry.fields.len();
         Ok(LevelWriter {
             path,
@@ -277,27 +294,17 @@ impl<'a> LevelWriter<'a> {
                 bail!("{p}: field \"{name}\" level {l} box {i}: {} values for {} cells", field[i].len(), b.cells());
             }
         }
-        self.geometry.levels.push(crate::amr::Level { ratio, boxes });
-        let sl = StoredLevel {
-            ratio,
-            index_offset: layout::index_offset(&self.geometry.levels[l].boxes),
-            cell_size: self.geometry.cell_size(l),
-            boxes: self.geometry.levels[l].boxes.clone(),
-        };
+        let off = layout::index_offset(&boxes);
         for (f, data) in values.into_iter().enumerate() {
             let info = &self.geometry.fields[f].info;
-            self.stats[f].push(FieldStats::of_boxes(&data));
-            let sf = StoredField {
-                name: info.name.clone(),
-                units: info.units.clone(),
-                grids: (0..=l).map(|k| grid_name(&info.name, k)).collect(),
-                stats: self.stats[f].clone(),
-            };
-            let grid =
-                level_grid(&sf, l, &sl, &data).with_context(|| format!("{p}: building grid \"{}\"", sf.grids[l]))?;
+            let stats = FieldStats::of_boxes(&data);
+            let grid = level_grid(info, l, &boxes, off, &stats, &data)
+                .with_context(|| format!("{p}: building grid \"{}\"", grid_name(&info.name, l)))?;
+            self.stats[f].push(stats);
             self.grids[f].push(grid);
             self.bar.inc();
         }
+        self.geometry.levels.push(crate::amr::Level { ratio, boxes });
         Ok(())
     }
 
