@@ -54,6 +54,7 @@
 pub mod colormaps;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod packet;
+mod proportional;
 pub mod segment;
 mod sharpness;
 pub mod spec;
@@ -201,6 +202,9 @@ pub struct TransferFunction {
     cumulative: Box<[segment::Cumulative]>,
     /// Feature widths per cell, for the refinement of curved segments.
     sharpness: sharpness::Sharpness,
+    /// Runs where emission is proportional to absorption, integrated in
+    /// O(1) (`proportional.rs`).
+    proportional: proportional::Proportional,
     /// Emission-only: the runs of collinear knot pieces per knot
     /// ([`TransferFunction::linear_piece_on`]).
     linear_runs: Box<[segment::EmissionRun]>,
@@ -361,6 +365,7 @@ impl TransferFunction {
             knots_above_at: 0,
             cumulative: Box::new([]),
             sharpness: Default::default(),
+            proportional: Default::default(),
             linear_runs: Box::new([]),
         };
         let mut table = Vec::with_capacity(n + 1);
@@ -379,6 +384,7 @@ impl TransferFunction {
         tf.knots_above_at = n;
         tf.cumulative = segment::cumulative_table(&table[..n], span / (n - 1) as f64);
         tf.sharpness = sharpness::Sharpness::new(&table[..n]);
+        tf.proportional = proportional::Proportional::new(&table[..n], |p| knots.binary_search(&p).is_ok());
         tf.block_max = table
             .chunks(BLOCK)
             .map(|c| c.iter().fold([0.0f32; 4], |m, v| std::array::from_fn(|k| m[k].max(v[k]))))

@@ -52,6 +52,10 @@
 //! about `1e-16 (λ K_f)²`, so the series is used only where `|λ K_f| ≤ 1e3`
 //! (error below 1e-10). Without absorption it is exact (`C = λ ΔE`).
 //!
+//! **Proportional runs in O(1).** Where emission is proportional to
+//! absorption (a Gaussian layer, `proportional.rs`) the light is `r (1 −
+//! e^(−τ))` for any segment length and knot count; tried before the series.
+//!
 //! Long runs where the transfer function is zero (outside every Gaussian
 //! layer, outside `[lo, hi]`) are single knot-to-knot pieces skipped
 //! without work, so the cost per segment is one piece plus the pieces of
@@ -419,7 +423,8 @@ impl TransferFunction {
         if lo_x >= 0.0 && hi_x <= last && self.knot_above(self.cell_of(lo_x) + 1) as f64 >= hi_x {
             return self.piece(front.v, back.v, dt, light, depth_tau, 0.0);
         }
-        if self.series_segment(xf, xb, dt, light, depth_tau) {
+        if self.proportional_segment(xf, xb, dt, light, depth_tau) || self.series_segment(xf, xb, dt, light, depth_tau)
+        {
             return None;
         }
         let per_x = dt / (xb - xf).abs(); // distance per table unit
@@ -498,9 +503,44 @@ impl TransferFunction {
         true
     }
 
+    /// A segment crossing knots whose non-zero part lies in one run where
+    /// emission is proportional to absorption (`proportional.rs`): its light
+    /// `r (1 − e^(−τ))` in O(1). False (nothing done) if it does not, or if
+    /// it crosses the depth threshold (the walk finds where).
+    #[inline]
+    fn proportional_segment(&self, xf: f64, xb: f64, dt: f64, light: &mut Light, depth_tau: f64) -> bool {
+        let Some(seg) = self.proportional_at(xf, xb, dt) else { return false };
+        if light.tau < depth_tau && light.tau + seg.tau >= depth_tau {
+            return false;
+        }
+        let (w, att) = constant_segment(seg.tau, 1.0);
+        let lit = light.trans * seg.tau * w; // T (1 − e^(−τ))
+        for c in 0..3 {
+            light.rgb[c] += lit * seg.ratio[c];
+        }
+        light.tau += seg.tau;
+        light.trans *= att;
+        true
+    }
+
+    /// The proportional run's answer for a segment from `xf` to `xb` (`xf ≠
+    /// xb`), if it has one and the table has runs worth asking.
+    #[inline(always)]
+    pub(super) fn proportional_at(
+        &self,
+        xf: f64,
+        xb: f64,
+        dt: f64,
+    ) -> Option<super::proportional::ProportionalSegment> {
+        if !self.proportional.useful() {
+            return None;
+        }
+        self.proportional.segment(&self.table, xf, xb, dt)
+    }
+
     /// The table coordinate of a scaled value, in f64 (NaN stays NaN).
     #[inline(always)]
-    fn table_x(&self, s: f32) -> f64 {
+    pub(super) fn table_x(&self, s: f32) -> f64 {
         (s as f64 - self.lo) * self.inv_step64
     }
 
@@ -779,6 +819,64 @@ mod tests {
             assert!((got.tau - want.tau).abs() <= 1e-7 * want.tau + 1e-12, "case {case}: {got:?} vs {want:?}");
         }
         assert!(used > 200, "the series took only {used} of 300 segments");
+    }
+
+    /// Segments through narrow Gaussian layers (one colour ratio per
+    /// layer, some overlapping, some of one colour), thin and thick: the
+    /// proportional runs' O(1) path, against the brute force.
+    #[test]
+    fn segments_through_layers_by_their_proportional_runs_equal_a_brute_force_integration() {
+        let mut r = Rng(23);
+        let mut used = 0;
+        let mut worst = 0.0f64;
+        for case in 0..300 {
+            let (lo, hi) = (-3.0, 3.0);
+            let mut spec = TransferSpec {
+                scale: Scale::Linear,
+                range: [lo, hi],
+                mode: Mode::EmissionAbsorption,
+                layers: vec![],
+                colormap: None,
+                points: vec![],
+                table_size: Some(500 + (r.unit() * 8000.0) as usize),
+            };
+            let shared = [r.unit(), r.unit(), r.unit()];
+            for _ in 0..1 + (r.unit() * 4.0) as usize {
+                spec.layers.push(LayerSpec {
+                    center: lo + 6.0 * r.unit(),
+                    width: 6.0 * (0.0005 + 0.01 * r.unit()),
+                    color: Some(if r.unit() < 0.3 { shared } else { [r.unit(), r.unit(), r.unit()] }),
+                    colormap: None,
+                    emission: 1000.0 * r.unit(),
+                    absorption: 10f64.powf(4.0 * r.unit() - 1.0),
+                });
+            }
+            let tf = TransferFunction::from_spec(&spec).unwrap();
+            // Ends near a layer, so that the segment crosses some of it.
+            let l = &spec.layers[case % spec.layers.len()];
+            // (Within 40 widths: the brute force's 10⁵ steps resolve the
+            // layer to 1e-7 then.)
+            let near = |r: &mut Rng, w: f64| (l.center + w * l.width * (r.unit() - 0.5)) as f32;
+            let (sf, sb) = (near(&mut r, 8.0), near(&mut r, if case % 7 == 0 { 80.0 } else { 8.0 }));
+            let dt = 10f64.powf(4.0 * r.unit() - 4.0);
+            let (xf, xb) = (tf.table_x(sf), tf.table_x(sb));
+            used += usize::from(xf != xb && tf.proportional_at(xf, xb, dt).is_some());
+            let mut got = Light::default();
+            tf.integrate_segment(sf, sb, dt, &mut got, f64::INFINITY);
+            let want = brute(&tf, sf, sb, dt);
+            for c in 0..3 {
+                if want.rgb[c] > 1e-200 {
+                    worst = worst.max((got.rgb[c] - want.rgb[c]).abs() / want.rgb[c]);
+                }
+                assert!(close(got.rgb[c], want.rgb[c], 1e-6), "case {case}: {got:?} vs {want:?} ({sf} → {sb}, Δ {dt})");
+            }
+            if want.tau < 40.0 {
+                assert!((got.tau - want.tau).abs() <= 1e-7 * want.tau + 1e-12, "case {case}: {got:?} vs {want:?}");
+                assert!(close(got.trans, want.trans, 1e-6), "case {case}: T {} vs {}", got.trans, want.trans);
+            }
+        }
+        println!("proportional runs took {used} of 300 segments; worst relative colour error {worst:.2e}");
+        assert!(used > 150, "the proportional runs took only {used} of 300 segments");
     }
 
     #[test]
