@@ -16,9 +16,10 @@
 //! a time — a lane the packet could not integrate (a knot between its
 //! ends, a thick piece, an end outside the range), the one where the
 //! depth threshold is crossed, or a segment near a sharp transfer-function
-//! feature that refinement cuts (`curved8` flags the lanes worth asking,
-//! `TransferFunction::subdivisions` decides from the thirds the lanes
-//! measured), goes through the scalar segment integrator right there — so
+//! feature that refinement cuts (`curved8`: a quick bound in the lanes,
+//! then `TransferFunction::subdivisions`' own decision for the lanes that
+//! pass it, from the thirds the lanes measured), goes through the scalar
+//! segment integrator right there — so
 //! early termination, the depth AOV and empty-block skipping behave
 //! exactly as in the scalar reference (`integrate.rs`).
 //! Positions and table coordinates are computed in f64 like the reference;
@@ -76,10 +77,9 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         m.taken += lanes as u64;
         let front = back.fronts(&prev);
         let seg = tf.segments8(&front, &back, times.lengths());
-        // Segments curved enough that refinement might cut them: the
-        // refinement is decided here from the thirds the lanes measured,
-        // as the scalar kernel decides it (`March::segment`); the ones it
-        // cuts go to the scalar integrator's pieces.
+        // Segments that refinement cuts: decided here from the thirds the
+        // lanes measured, as the scalar kernel decides it (`March::segment`);
+        // the ones it cuts go to the scalar integrator's pieces.
         let (curved, thirds) = if sharp {
             m.taken += 2 * lanes as u64;
             curved8(run, tf, &times, &front, &back)
@@ -243,8 +243,8 @@ impl Times8 {
     }
 }
 
-/// The lanes (bits) of the segments of `times` curved enough that
-/// refinement might cut them (`TransferFunction::curved8`), and the field
+/// The lanes (bits) of the segments of `times` that refinement cuts
+/// (`TransferFunction::curved8`), and the field
 /// at a third and two thirds along each (as `BrickRun::thirds`, so the
 /// refinement decided from them is the scalar kernel's).
 #[target_feature(enable = "avx2,fma")]

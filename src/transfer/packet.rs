@@ -185,30 +185,58 @@ impl TransferFunction {
     }
 
     /// The lanes (bits) whose segment from `front` to `back`, with the
-    /// values `thirds` at a third and two thirds of it, passes the quick
-    /// test of `refine_floor`: `4 d ≥ floor.max(Δ · REFINE_TOLERANCE)` in
-    /// table units, `d` the largest deviation from the chord there, `Δ` the
-    /// span (NaN lanes pass: the scalar integrator sorts them out). The
-    /// test is a little generous, for the f32 rounding here; lanes that fail
-    /// it need no refinement.
+    /// values `thirds` at a third and two thirds of it, refinement cuts
+    /// (`subdivisions` > 1). First the quick test of `refine_floor` in the
+    /// lanes: `4 d ≥ floor.max(Δ · REFINE_TOLERANCE)` in table units, `d`
+    /// the largest deviation from the chord there, `Δ` the span, made 5 %
+    /// generous for the f32 rounding (NaN lanes pass); lanes that fail it
+    /// need no refinement. Those that pass are then decided one by one as
+    /// `subdivisions` decides them, from the same f64 table coordinates.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     pub(crate) fn curved8(&self, front: __m256, thirds: [__m256; 2], back: __m256) -> u32 {
-        let x = |s: __m256| _mm256_mul_ps(_mm256_sub_ps(s, _mm256_set1_ps(self.lo32)), _mm256_set1_ps(self.inv_step));
-        let (xf, xb) = (x(front), x(back));
+        // Table coordinates relative to the front, from differences of the
+        // values: their rounding goes with the segment's span, not with
+        // the distance from the range's low end.
+        let rel = |s: __m256| _mm256_mul_ps(_mm256_sub_ps(s, front), _mm256_set1_ps(self.inv_step));
         let abs = |v: __m256| _mm256_andnot_ps(_mm256_set1_ps(-0.0), v);
-        let third = _mm256_set1_ps(1.0 / 3.0);
-        let chord = |a: __m256, b: __m256| _mm256_mul_ps(_mm256_add_ps(_mm256_add_ps(a, a), b), third);
+        let span = rel(back);
         let dev = _mm256_max_ps(
-            abs(_mm256_sub_ps(x(thirds[0]), chord(xf, xb))),
-            abs(_mm256_sub_ps(x(thirds[1]), chord(xb, xf))),
+            abs(_mm256_fnmadd_ps(span, _mm256_set1_ps(1.0 / 3.0), rel(thirds[0]))),
+            abs(_mm256_fnmadd_ps(span, _mm256_set1_ps(2.0 / 3.0), rel(thirds[1]))),
         );
         let limit = _mm256_max_ps(
             _mm256_set1_ps(self.refine_floor() as f32),
-            _mm256_mul_ps(abs(_mm256_sub_ps(xb, xf)), _mm256_set1_ps(REFINE_TOLERANCE as f32)),
+            _mm256_mul_ps(abs(span), _mm256_set1_ps(REFINE_TOLERANCE as f32)),
         );
-        let quiet = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_mul_ps(_mm256_set1_ps(4.0 * 1.01), dev), limit);
-        !(_mm256_movemask_ps(quiet) as u32) & 0xff
+        let quiet = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_mul_ps(_mm256_set1_ps(4.0 * 1.05), dev), limit);
+        let curved = !(_mm256_movemask_ps(quiet) as u32) & 0xff;
+        if curved == 0 {
+            return 0;
+        }
+        // The lanes left are decided as `subdivisions` decides them, from
+        // the same f64 table coordinates: the quick bound takes the
+        // narrowest width anywhere, and most segments in a sharp block lie
+        // far from the narrow layer that flagged it.
+        let store = |v: __m256| {
+            let mut out = [0f32; 8];
+            // SAFETY: an 8-float array.
+            unsafe { _mm256_storeu_ps(out.as_mut_ptr(), v) };
+            out
+        };
+        let (sf, sb, t) = (store(front), store(back), thirds.map(store));
+        let mut out = 0;
+        let mut rest = curved;
+        while rest != 0 {
+            let k = rest.trailing_zeros();
+            rest &= rest - 1;
+            let x = |s: f32| self.table_x(s);
+            let k_ = k as usize;
+            if self.subdivisions_at(x(sf[k_]), [x(t[0][k_]), x(t[1][k_])], x(sb[k_])) > 1.0 {
+                out |= 1 << k;
+            }
+        }
+        out
     }
 
     /// The segments of lengths `len[k]` from `a[k]` to `b[k]`, `k < 8`.

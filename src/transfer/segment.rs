@@ -368,8 +368,13 @@ impl TransferFunction {
     /// the light stays continuous in the segment's ends.
     #[inline]
     pub fn subdivisions(&self, front: &Sample, thirds: [f32; 2], back: &Sample) -> f64 {
-        let (xf, xb) = (front.x, back.x);
-        let x = thirds.map(|s| self.table_x(s));
+        self.subdivisions_at(front.x, thirds.map(|s| self.table_x(s)), back.x)
+    }
+
+    /// [`subdivisions`](Self::subdivisions) from the table coordinates of
+    /// the four values.
+    #[inline]
+    pub(super) fn subdivisions_at(&self, xf: f64, x: [f64; 2], xb: f64) -> f64 {
         if !(xf.is_finite() && xb.is_finite() && x.iter().all(|v| v.is_finite())) {
             return 1.0;
         }
