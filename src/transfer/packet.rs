@@ -227,12 +227,11 @@ impl TransferFunction {
         let (sf, sb, t) = (store(front), store(back), thirds.map(store));
         let mut out = 0;
         let mut rest = curved;
+        let x = |s: f32| self.table_x(s);
         while rest != 0 {
-            let k = rest.trailing_zeros();
+            let k = rest.trailing_zeros() as usize;
             rest &= rest - 1;
-            let x = |s: f32| self.table_x(s);
-            let k_ = k as usize;
-            if self.subdivisions_at(x(sf[k_]), [x(t[0][k_]), x(t[1][k_])], x(sb[k_])) > 1.0 {
+            if self.subdivisions_at(x(sf[k]), [x(t[0][k]), x(t[1][k])], x(sb[k])) > 1.0 {
                 out |= 1 << k;
             }
         }
