@@ -448,12 +448,14 @@ impl March {
         } else {
             1.0
         };
-        self.integrate(run, tf, i, sf, sb, pieces)
+        self.integrate(run, tf, i, sf, sb, pieces, cut_values)
     }
 
     /// Integrates segment `i` in `pieces` (`segment`'s refinement, decided
-    /// by the caller); false once the ray is opaque enough to stop.
+    /// by the caller; `cuts` samples the field where it cuts); false once
+    /// the ray is opaque enough to stop.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     pub fn integrate(
         &mut self,
         run: &BrickRun,
@@ -462,10 +464,11 @@ impl March {
         sf: &Sample,
         sb: &Sample,
         pieces: f64,
+        cuts: CutValues,
     ) -> bool {
         let (t, len) = (run.t(i), run.length(i));
         if pieces > 1.0 {
-            self.refined(run, tf, t, len, sf, sb, pieces);
+            self.refined(run, tf, t, len, sf, sb, pieces, cuts);
         } else if let Some(u) = tf.integrate_between(sf, sb, len, &mut self.light, self.depth_tau) {
             if self.depth_t.is_none() {
                 self.depth_t = Some(t + u);
@@ -481,19 +484,31 @@ impl March {
     /// hence in the camera, at `ceil(m)` pieces.
     #[inline(never)]
     #[allow(clippy::too_many_arguments)]
-    fn refined(&mut self, run: &BrickRun, tf: &TransferFunction, t: f64, len: f64, sf: &Sample, sb: &Sample, m: f64) {
+    fn refined(
+        &mut self,
+        run: &BrickRun,
+        tf: &TransferFunction,
+        t: f64,
+        len: f64,
+        sf: &Sample,
+        sb: &Sample,
+        m: f64,
+        cuts: CutValues,
+    ) {
         let step = len / m;
-        let cuts = m.ceil() as u64 - 1; // interior sample points
+        let n = m.ceil() as usize - 1; // interior sample points
+                                       // Each cut `along` the segment, at ray parameter `at`.
+        let (mut along, mut at, mut value) = ([0f64; MAX_CUTS], [0f64; MAX_CUTS], [0f32; MAX_CUTS]);
+        for k in 0..n {
+            along[k] = ((k + 1) as f64 * step).min(len);
+            at[k] = t + along[k];
+        }
+        cuts(run, &at[..n], &mut value[..n]);
+        self.taken += n as u64;
         let mut front = *sf;
         let mut u = 0.0;
-        for k in 1..=cuts + 1 {
-            let (back, next) = if k <= cuts {
-                let next = (k as f64 * step).min(len);
-                self.taken += 1;
-                (tf.sample(run.value_at(t + next)), next)
-            } else {
-                (*sb, len)
-            };
+        for k in 0..=n {
+            let (back, next) = if k < n { (tf.sample(value[k]), along[k]) } else { (*sb, len) };
             if let Some(d) = tf.integrate_between(&front, &back, next - u, &mut self.light, self.depth_tau) {
                 self.depth_t.get_or_insert(t + u + d);
             }
@@ -502,6 +517,20 @@ impl March {
             }
             (front, u) = (back, next);
         }
+    }
+}
+
+/// Most cut points of a refined segment (`MAX_SUBDIVISIONS` pieces).
+const MAX_CUTS: usize = crate::transfer::segment::MAX_SUBDIVISIONS as usize - 1;
+
+/// Samples the field of a run at ray parameters `at` into `out` (the cut
+/// points of a refined segment).
+pub(super) type CutValues = fn(&BrickRun, &[f64], &mut [f32]);
+
+/// [`CutValues`] one point at a time, as the reference does.
+pub(super) fn cut_values(run: &BrickRun, at: &[f64], out: &mut [f32]) {
+    for (o, &t) in out.iter_mut().zip(at) {
+        *o = run.value_at(t);
     }
 }
 

@@ -120,7 +120,7 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
                 if scalar & (1 << k) != 0 || crosses_depth || pieces > 1.0 {
                     m.light = Light { rgb, tau, trans };
                     let (a, b) = sampled.unwrap_or_else(ends);
-                    let more = m.integrate(run, tf, i + k as u64, &a, &b, pieces);
+                    let more = m.integrate(run, tf, i + k as u64, &a, &b, pieces, cut_values8);
                     (rgb, tau, trans) = (m.light.rgb, m.light.tau, m.light.trans);
                     if !more {
                         return false;
@@ -147,6 +147,31 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         skip_empty_blocks(run, tf, &mut i, &mut prev, m);
     }
     true
+}
+
+/// A refined segment's cut points, eight at a time (`values_at8`: the same
+/// positions as `BrickRun::value_at`, f32 interpolation in the lanes) when
+/// there are enough of them to fill half a packet, else one by one.
+fn cut_values8(run: &BrickRun, at: &[f64], out: &mut [f32]) {
+    if at.len() < 4 {
+        return super::integrate::cut_values(run, at, out);
+    }
+    // SAFETY: the packet kernel, the only caller, runs where AVX2 and FMA are.
+    unsafe { cut_values_avx2(run, at, out) }
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn cut_values_avx2(run: &BrickRun, at: &[f64], out: &mut [f32]) {
+    for (t, o) in at.chunks(8).zip(out.chunks_mut(8)) {
+        // Lanes past the cuts repeat the last one (and are dropped).
+        let time = |k: usize| t[k.min(t.len() - 1)];
+        let half = |h: usize| _mm256_setr_pd(time(4 * h), time(4 * h + 1), time(4 * h + 2), time(4 * h + 3));
+        let v = values_at8(run, [half(0), half(1)]);
+        let mut lanes = [0f32; 8];
+        // SAFETY: an 8-float array.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), v) };
+        o.copy_from_slice(&lanes[..o.len()]);
+    }
 }
 
 /// Empty blocks, as in the reference (checked per packet): moves the front
