@@ -496,8 +496,9 @@ impl March {
         cuts: CutValues,
     ) {
         let step = len / m;
-        let n = m.ceil() as usize - 1; // interior sample points
-                                       // Each cut `along` the segment, at ray parameter `at`.
+        // The interior cut points, each `along` the segment, at ray
+        // parameter `at` (`m` is at most MAX_SUBDIVISIONS).
+        let n = (m.ceil() as usize - 1).min(MAX_CUTS);
         let (mut along, mut at, mut value) = ([0f64; MAX_CUTS], [0f64; MAX_CUTS], [0f32; MAX_CUTS]);
         for k in 0..n {
             along[k] = ((k + 1) as f64 * step).min(len);
