@@ -77,15 +77,17 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         m.taken += lanes as u64;
         let front = back.fronts(&prev);
         let seg = tf.segments8(&front, &back, times.lengths());
-        // Segments that refinement cuts: decided here from the thirds the
-        // lanes measured, as the scalar kernel decides it (`March::segment`);
-        // the ones it cuts go to the scalar integrator's pieces.
-        let (curved, thirds) = if sharp {
+        // How many pieces refinement cuts each segment into: decided here
+        // from the thirds the lanes measured, as the scalar kernel decides
+        // it (`March::segment`); the ones it cuts go to the scalar
+        // integrator's pieces.
+        let cut = if sharp {
             m.taken += 2 * lanes as u64;
             curved8(run, tf, &times, &front, &back)
         } else {
-            (0, [[0.0; 8]; 2])
+            [1.0; 8]
         };
+        let curved = (0..8).filter(|&k| cut[k] > 1.0).fold(0u32, |b, k| b | 1 << k);
         // The ray's state in registers while the lanes are composited.
         let (mut rgb, mut tau, mut trans) = (m.light.rgb, m.light.tau, m.light.trans);
         let live = (1u32 << lanes) - 1;
@@ -110,16 +112,10 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
             for k in 0..lanes {
                 let dtau = seg.tau[k] as f64;
                 let crosses_depth = tau < m.depth_tau && tau + dtau >= m.depth_tau;
-                let ends = || (tf.sample(sf[k]), tf.sample(sb[k]));
-                let (mut pieces, mut sampled) = (1.0, None);
-                if curved & (1 << k) != 0 && run.refines(i + k as u64) {
-                    let (a, b) = ends();
-                    pieces = tf.subdivisions(&a, [thirds[0][k], thirds[1][k]], &b);
-                    sampled = Some((a, b));
-                }
+                let pieces = if cut[k] > 1.0 && run.refines(i + k as u64) { cut[k] } else { 1.0 };
                 if scalar & (1 << k) != 0 || crosses_depth || pieces > 1.0 {
                     m.light = Light { rgb, tau, trans };
-                    let (a, b) = sampled.unwrap_or_else(ends);
+                    let (a, b) = (tf.sample(sf[k]), tf.sample(sb[k]));
                     let more = m.integrate(run, tf, i + k as u64, &a, &b, pieces, cut_values8);
                     (rgb, tau, trans) = (m.light.rgb, m.light.tau, m.light.trans);
                     if !more {
@@ -268,24 +264,18 @@ impl Times8 {
     }
 }
 
-/// The lanes (bits) of the segments of `times` that refinement cuts
-/// (`TransferFunction::curved8`), and the field
-/// at a third and two thirds along each (as `BrickRun::thirds`, so the
-/// refinement decided from them is the scalar kernel's).
+/// How many pieces refinement cuts each segment of `times` into
+/// (`TransferFunction::curved8`, 1 for the lanes it leaves whole), from the
+/// field at a third and two thirds along each (as `BrickRun::thirds`, so
+/// the refinement decided from them is the scalar kernel's).
 #[target_feature(enable = "avx2,fma")]
-fn curved8(run: &BrickRun, tf: &TransferFunction, times: &Times8, front: &Lanes, back: &Lanes) -> (u32, [[f32; 8]; 2]) {
+fn curved8(run: &BrickRun, tf: &TransferFunction, times: &Times8, front: &Lanes, back: &Lanes) -> [f64; 8] {
     let at = |h: usize, u: f64| {
         let (a, b) = (times.front[h], times.back[h]);
         _mm256_add_pd(a, _mm256_mul_pd(_mm256_set1_pd(u), _mm256_sub_pd(b, a)))
     };
     let third = |u: f64| values_at8(run, [at(0, u), at(1, u)]);
-    let thirds = [third(1.0 / 3.0), third(2.0 / 3.0)];
-    let mut out = [[0f32; 8]; 2];
-    for (o, v) in out.iter_mut().zip(thirds) {
-        // SAFETY: an 8-float array.
-        unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
-    }
-    (tf.curved8(front.scaled(), thirds, back.scaled()), out)
+    tf.curved8(front.scaled(), [third(1.0 / 3.0), third(2.0 / 3.0)], back.scaled())
 }
 
 /// The field at the ray parameters of `t` (two halves of four), as

@@ -184,9 +184,9 @@ impl TransferFunction {
         Lanes { s, j, f, inside, nan, below, above, v }
     }
 
-    /// The lanes (bits) whose segment from `front` to `back`, with the
-    /// values `thirds` at a third and two thirds of it, refinement cuts
-    /// (`subdivisions` > 1). First the quick test of `refine_floor` in the
+    /// Per lane, how many pieces refinement cuts the segment from `front`
+    /// to `back` into (`subdivisions`, 1 for the lanes it leaves whole),
+    /// with the values `thirds` at a third and two thirds of it. First the quick test of `refine_floor` in the
     /// lanes: `4 d ≥ floor.max(Δ · REFINE_TOLERANCE)` in table units, `d`
     /// the largest deviation from the chord there, `Δ` the span, made 5 %
     /// generous for the f32 rounding (NaN lanes pass); lanes that fail it
@@ -194,7 +194,7 @@ impl TransferFunction {
     /// `subdivisions` decides them, from the same f64 table coordinates.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    pub(crate) fn curved8(&self, front: __m256, thirds: [__m256; 2], back: __m256) -> u32 {
+    pub(crate) fn curved8(&self, front: __m256, thirds: [__m256; 2], back: __m256) -> [f64; 8] {
         // Table coordinates relative to the front, from differences of the
         // values: their rounding goes with the segment's span, not with
         // the distance from the range's low end.
@@ -210,9 +210,10 @@ impl TransferFunction {
             _mm256_mul_ps(abs(span), _mm256_set1_ps(REFINE_TOLERANCE as f32)),
         );
         let quiet = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_mul_ps(_mm256_set1_ps(4.0 * 1.05), dev), limit);
+        let mut pieces = [1.0; 8];
         let curved = !(_mm256_movemask_ps(quiet) as u32) & 0xff;
         if curved == 0 {
-            return 0;
+            return pieces;
         }
         // The lanes left are decided as `subdivisions` decides them, from
         // the same f64 table coordinates: the quick bound takes the
@@ -225,17 +226,14 @@ impl TransferFunction {
             out
         };
         let (sf, sb, t) = (store(front), store(back), thirds.map(store));
-        let mut out = 0;
         let mut rest = curved;
         let x = |s: f32| self.table_x(s);
         while rest != 0 {
             let k = rest.trailing_zeros() as usize;
             rest &= rest - 1;
-            if self.subdivisions_at(x(sf[k]), [x(t[0][k]), x(t[1][k])], x(sb[k])) > 1.0 {
-                out |= 1 << k;
-            }
+            pieces[k] = self.subdivisions_at(x(sf[k]), [x(t[0][k]), x(t[1][k])], x(sb[k]));
         }
-        out
+        pieces
     }
 
     /// The segments of lengths `len[k]` from `a[k]` to `b[k]`, `k < 8`.
