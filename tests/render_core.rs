@@ -245,9 +245,12 @@ fn check_tree(h: &Hierarchy) {
     let finest = h.levels.len() - 1;
     let gl = |x: &amrcast::render::kdtree::Brick| x.region;
     for (i, x) in b.iter().enumerate() {
-        // Covered by its box, single resolution, nothing finer inside.
+        // Covered by its box, which the level's boxes tile; single
+        // resolution, nothing finer inside.
         let r = h.refinement(finest) / h.refinement(x.level);
-        assert!(h.levels[x.level].boxes[x.box_index].refine(r).contains_box(&x.region));
+        assert!(x.covering.refine(r).contains_box(&x.region));
+        let tiled: u64 = h.levels[x.level].boxes.iter().map(|lb| lb.intersect(&x.covering).cells()).sum();
+        assert_eq!(tiled, x.covering.cells(), "brick {i}: its covering box is the level's boxes'");
         assert!(x.cells.refine(r).contains_box(&x.region));
         for (l, level) in h.levels.iter().enumerate().skip(x.level + 1) {
             let r = h.refinement(finest) / h.refinement(l);
@@ -316,6 +319,28 @@ fn kdtree_leaves_partition_the_domain_and_order_is_visibility_correct() {
     }
     let h = synthetic::generate("deep:8", &Selection { fields: None, max_level: Some(8) }).unwrap();
     check_tree(&h);
+}
+
+/// The same cells written as many small grids (a level chopped for load
+/// balance, as yt's `load_amr_grids` users and AMR codes write it) render
+/// bit for bit as the boxes they tile: the tree covers the grids as those
+/// boxes (`amr::coalesce`), with the same bricks and the same vertices.
+#[test]
+fn chopped_grids_render_bit_identically_to_the_boxes_they_tile() {
+    use amrcast::amr::coalesce::chop;
+    let h = synthetic::generate("gauss4:16", &Selection::all()).unwrap();
+    let cut = chop(&h, 4);
+    let grids = |h: &Hierarchy| h.levels.iter().map(|l| l.boxes.len()).sum::<usize>();
+    assert!(grids(&cut) > 40 * grids(&h), "{} grids from {}", grids(&cut), grids(&h));
+    check_tree(&cut);
+    assert_eq!(KdTree::build(&cut).bricks(), KdTree::build(&h).bricks());
+    let t = "scale = \"log\"\nrange = [-3.0, 1.0]\ncolormap = { name = \"inferno\", emission = 2.0, absorption = 1.0 }";
+    let cam = planar([0.5; 3], [0.6, -0.35, -0.72], [0.0, 1.0, 0.0], [1.2, 1.2, 2.0], [40, 40]);
+    let render_of = |h: &Hierarchy| render(&prepare(h, "density", tf(t)).unwrap(), &cam, &exact(2.0), false).unwrap().0;
+    let (a, b) = (render_of(&h), render_of(&cut));
+    let bits = |img: &amrcast::output::Image| img.rgba.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
+    assert!(a.rgba.iter().flatten().any(|&v| v > 0.0), "a picture to compare");
+    assert!(bits(&a) == bits(&b), "chopped grids changed the image");
 }
 
 #[test]
@@ -696,7 +721,8 @@ fn kdtree_invariants_when_every_separating_plane_cuts_a_box() {
 }
 
 /// On clustered patches (each inside one parent) the split planes cut no
-/// box: each finest box is one brick, coarse regions are cut into few
+/// box: each finest box (after merging the patches that tile a box in one
+/// parent) is one brick, but for a few merged ones, coarse regions are cut into few
 /// bricks, none thinner than a cell of its level. Cutting at a finest box's
 /// face nearest the middle (the rule before) made 20 bricks per box here,
 /// half of them thinner than a cell.
@@ -710,7 +736,20 @@ fn kdtree_cuts_clustered_patches_into_few_whole_cell_bricks() {
     let n = t.bricks().len();
     println!("turbulence:32: {boxes} boxes, {n} bricks");
     assert!(n <= 3 * boxes, "{n} bricks for {boxes} boxes");
-    assert_eq!(t.bricks().iter().filter(|x| x.level == finest).count(), h.levels[finest].boxes.len());
+    // One brick per finest box as the tree covers them (patches that tile
+    // a larger box inside one parent merged, `amr::coalesce`).
+    // A box longer than a brick may be is cut into bricks.
+    let covered = amrcast::amr::coalesce::coalesce_levels(&h)[finest].clone();
+    println!("finest level: {} boxes, {} as the tree covers them", h.levels[finest].boxes.len(), covered.len());
+    assert!(covered.len() < h.levels[finest].boxes.len(), "some clustered patches tile a box");
+    let short = |c: &IndexBox| c.dims.iter().all(|&d| d <= amrcast::render::kdtree::MAX_BRICK);
+    let fine: Vec<_> = t.bricks().iter().filter(|x| x.level == finest && short(&x.covering)).collect();
+    let whole = fine.iter().filter(|x| x.cells == x.covering).count();
+    let boxes_short = covered.iter().filter(|c| short(c)).count();
+    println!("{} finest bricks, {whole} whole, of {boxes_short} boxes", fine.len());
+    // Merged boxes are bigger and a few are cut (3 of 1 230 here: a plane
+    // that separates the rest must cross them).
+    assert!(whole as f64 >= 0.99 * boxes_short as f64 && fine.len() as f64 <= 1.01 * boxes_short as f64);
     for x in t.bricks() {
         let r = h.refinement(finest) / h.refinement(x.level);
         assert!(

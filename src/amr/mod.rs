@@ -3,6 +3,7 @@
 mod box_index;
 pub mod cells;
 pub mod cluster;
+pub mod coalesce;
 pub mod gdf;
 pub mod hierarchy;
 pub mod limits;

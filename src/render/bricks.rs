@@ -107,7 +107,7 @@ impl BrickSource {
         // group however `ids` is ordered.
         let key = |k: usize| {
             let b = &bricks[ids[k] as usize];
-            (b.level, b.box_index, b.cells.lo.map(|v| v.div_euclid(GROUP_TILE)))
+            (b.level, b.covering.lo, b.cells.lo.map(|v| v.div_euclid(GROUP_TILE)))
         };
         let mut order: Vec<usize> = (0..ids.len()).collect();
         order.sort_by_key(|&k| key(k));
@@ -120,8 +120,8 @@ impl BrickSource {
                     let b = &bricks[ids[g[0]] as usize];
                     let parts: Vec<IndexBox> = g.iter().map(|&k| bricks[ids[k] as usize].cells).collect();
                     let vbs = match reconstruction {
-                        Reconstruction::Trilinear => r.bricks(b.level, b.box_index, &parts)?,
-                        Reconstruction::Cells => r.cell_bricks(b.level, b.box_index, &parts)?,
+                        Reconstruction::Trilinear => r.bricks(b.level, b.covering, &parts)?,
+                        Reconstruction::Cells => r.cell_bricks(b.level, &parts)?,
                     };
                     Ok(g.iter().zip(vbs).map(|(&k, vb)| (k, keep(vb, tf, keep_empty))).collect::<Vec<_>>())
                 })

@@ -3,6 +3,10 @@
 //!
 //! Dividing nodes split space by an axis-aligned plane; leaves are bricks,
 //! each covered by exactly one AMR box of the finest level present in it.
+//! The boxes are the hierarchy's after `amr::coalesce`: grids that tile a
+//! larger box side by side count as that box (2 240 grids of 8³ cut from 4
+//! boxes give the bricks of the 4), so a ray crosses as few bricks as the
+//! refinement needs, not as many as the files hold.
 //! The tree gives a unique visibility order for any viewpoint or view
 //! direction, per-ray front-to-back traversal, and the two load-balancing
 //! decompositions (view-ordered chunks of equal cost, and breadth-first
@@ -37,6 +41,7 @@
 
 use std::mem::MaybeUninit;
 
+use crate::amr::coalesce::coalesce_levels;
 use crate::amr::{Hierarchy, IndexBox};
 use crate::geom::View;
 
@@ -53,8 +58,10 @@ const WALK_BELOW: u32 = 16;
 pub struct Brick {
     /// The AMR level whose cells the brick holds.
     pub level: usize,
-    /// Index of the covering box in `levels[level].boxes`.
-    pub box_index: usize,
+    /// The box of its level that covers it, in cells of that level: one
+    /// of the level's boxes, or several of them that tile a larger box
+    /// merged into it (`amr::coalesce`).
+    pub covering: IndexBox,
     /// The cells of its level the brick touches (outward rounded: a fine
     /// box's face may cut a coarse cell, so a coarse brick can hold part of
     /// a cell at its edge).
@@ -205,6 +212,8 @@ impl Candidate {
 /// per node.
 struct Builder<'a> {
     h: &'a Hierarchy,
+    /// Per level, its boxes as the tree covers them (`amr::coalesce_levels`).
+    boxes: Vec<Vec<IndexBox>>,
     finest: usize,
     /// The finest level's domain in cells.
     n: [i64; 3],
@@ -231,13 +240,16 @@ impl KdTree {
     /// one level do not overlap, see `Hierarchy::validate`).
     pub fn build(h: &Hierarchy) -> KdTree {
         let finest = h.levels.len() - 1;
-        let total: usize = h.levels.iter().map(|l| l.boxes.len()).sum();
+        // Grids that tile a larger box are covered as that box: the bricks
+        // a ray crosses, not the cells, set the render's overhead.
+        let boxes = coalesce_levels(h);
+        let total: usize = boxes.iter().map(Vec::len).sum();
         // Level by level, so every candidate list (a filtered part of this
         // one) is sorted by level and its finest boxes are its last ones.
         let mut cands = Vec::with_capacity(4 * total);
-        for (l, level) in h.levels.iter().enumerate() {
+        for (l, level) in boxes.iter().enumerate() {
             let r = h.refinement(finest) / h.refinement(l);
-            for (i, b) in level.boxes.iter().enumerate() {
+            for (i, b) in level.iter().enumerate() {
                 let g = b.refine(r);
                 cands.push(Candidate { lo: g.lo, hi: g.hi(), level: l as u32, index: i as u32 });
             }
@@ -245,6 +257,7 @@ impl KdTree {
         let domain = h.level_domain(finest);
         let mut b = Builder {
             h,
+            boxes,
             finest,
             n: domain.dims,
             splits: Vec::new(),
@@ -522,7 +535,7 @@ impl Builder<'_> {
         let cells = IndexBox::new(lo, [0, 1, 2].map(|a| hi[a] - lo[a]));
         let brick = Brick {
             level,
-            box_index: index,
+            covering: self.boxes[level][index],
             left_edge: self.position(region.lo),
             right_edge: self.position(region.hi()),
             // In floats: a coarse region of a deep hierarchy has more

@@ -322,6 +322,18 @@ impl Patch {
     }
 }
 
+/// `f(cell)` for every cell of `b`, x slowest (the order cell sources
+/// fill).
+fn for_each_cell(b: &IndexBox, mut f: impl FnMut([i64; 3])) {
+    for x in b.lo[0]..b.hi()[0] {
+        for y in b.lo[1]..b.hi()[1] {
+            for z in b.lo[2]..b.hi()[2] {
+                f([x, y, z]);
+            }
+        }
+    }
+}
+
 const COVERED: u8 = 1;
 const UNCOVERED: u8 = 2;
 const OUTSIDE: u8 = 3;
@@ -341,20 +353,20 @@ impl Reconstructor<'_> {
         &self.index.get_or_init(|| self.geometry.levels.iter().map(|lv| BoxIndex::new(lv.boxes.clone())).collect())[l]
     }
 
-    /// The vertices of `cells` (a part of box `b` of level `l`), ready to
-    /// sample.
-    pub fn brick(&self, l: usize, b: usize, cells: IndexBox) -> Result<VertexBox> {
-        let p = self.patch(l, b, cells.lo, cells.hi())?;
+    /// The vertices of `cells` (a part of the box `covering` of level `l`:
+    /// one of its boxes, or a box its boxes tile), ready to sample.
+    pub fn brick(&self, l: usize, covering: IndexBox, cells: IndexBox) -> Result<VertexBox> {
+        let p = self.patch(l, covering, cells.lo, cells.hi())?;
         Ok(self.cut(l, &p, cells))
     }
 
-    /// The vertices of each of `parts` (parts of box `b` of level `l`),
-    /// from one patch over their bounding box: equal bit for bit to
-    /// building each alone (every vertex is a function of its position),
-    /// while the cells read, the margins and the hanging-vertex look-ups
-    /// are done once for the neighbouring parts of one box instead of once
-    /// per part.
-    pub fn bricks(&self, l: usize, b: usize, parts: &[IndexBox]) -> Result<Vec<VertexBox>> {
+    /// The vertices of each of `parts` (parts of the box `covering` of
+    /// level `l`), from one patch over their bounding box: equal bit for
+    /// bit to building each alone (every vertex is a function of its
+    /// position), while the cells read, the margins and the hanging-vertex
+    /// look-ups are done once for the neighbouring parts of one box instead
+    /// of once per part.
+    pub fn bricks(&self, l: usize, covering: IndexBox, parts: &[IndexBox]) -> Result<Vec<VertexBox>> {
         let Some(first) = parts.first() else { return Ok(Vec::new()) };
         let (mut lo, mut hi) = (first.lo, first.hi());
         for c in parts {
@@ -364,7 +376,7 @@ impl Reconstructor<'_> {
                 hi[a] = hi[a].max(h[a]);
             }
         }
-        let p = self.patch(l, b, lo, hi)?;
+        let p = self.patch(l, covering, lo, hi)?;
         Ok(parts.iter().map(|&cells| self.cut(l, &p, cells)).collect())
     }
 
@@ -402,27 +414,48 @@ impl Reconstructor<'_> {
         }
     }
 
-    /// The cells of each of `parts` (parts of box `b` of level `l`) in the
-    /// transfer function's scale, for [`Reconstruction::Cells`].
-    pub fn cell_bricks(&self, l: usize, b: usize, parts: &[IndexBox]) -> Result<Vec<VertexBox>> {
+    /// The cells of each of `parts` (parts of one covering box of level
+    /// `l`) in the transfer function's scale, for [`Reconstruction::Cells`].
+    pub fn cell_bricks(&self, l: usize, parts: &[IndexBox]) -> Result<Vec<VertexBox>> {
         parts
             .iter()
             .map(|&cells| {
-                let mut raw = vec![0f32; cells.cells() as usize];
-                self.cells.read(l, b, &cells, &mut raw).map_err(Error::Read)?;
-                let values = raw.iter().map(|&v| (self.to_scaled)(v as f64) as f32).collect();
+                let mut values = vec![f32::NAN; cells.cells() as usize];
+                self.each_box_part(l, &cells, |part, raw| {
+                    let mut src = raw.iter();
+                    for_each_cell(part, |c| {
+                        values[cells.offset(c)] =
+                            (self.to_scaled)(*src.next().expect("sized to the part") as f64) as f32;
+                    });
+                })?;
                 Ok(self.vertex_box(l, cells, values, Reconstruction::Cells))
             })
             .collect()
     }
 
+    /// Reads the cells of `region` (of level `l`) box by box: `f(part,
+    /// values)` for each part of a box of the level inside it (its cells x
+    /// slowest), boxes in index order.
+    fn each_box_part(&self, l: usize, region: &IndexBox, mut f: impl FnMut(&IndexBox, &[f32])) -> Result<()> {
+        let boxes = &self.geometry.levels[l].boxes;
+        let mut buf = Vec::new();
+        for i in self.level_index(l).query(region) {
+            let part = boxes[i].intersect(region);
+            if part.is_empty() {
+                continue;
+            }
+            buf.resize(part.cells() as usize, 0f32);
+            self.cells.read(l, i, &part, &mut buf).map_err(Error::Read)?;
+            f(&part, &buf);
+        }
+        Ok(())
+    }
+
     /// Vertex values of box `b` of level `l` over the vertices `vlo ..= vhi`
     /// (clipped to the box), computed over a margin of two vertices so the
     /// domain-face extrapolation sees the vertices it reads.
-    fn patch(&self, l: usize, b: usize, vlo: [i64; 3], vhi: [i64; 3]) -> Result<Patch> {
+    fn patch(&self, l: usize, bx: IndexBox, vlo: [i64; 3], vhi: [i64; 3]) -> Result<Patch> {
         let h = self.geometry;
-        let boxes = &h.levels[l].boxes;
-        let bx = boxes[b];
         let (blo, bhi) = (bx.lo, bx.hi());
         let elo = [0, 1, 2].map(|a| (vlo[a] - 2).max(blo[a]));
         let ehi = [0, 1, 2].map(|a| (vhi[a] + 2).min(bhi[a]));
@@ -433,26 +466,14 @@ impl Reconstructor<'_> {
         let n = grown.cells() as usize;
         let mut val = vec![f64::NAN; n];
         let mut status = vec![UNCOVERED; n];
-        let mut buf = Vec::new();
-        // The boxes meeting `grown`, in index order (as a scan would find them).
-        for i in self.level_index(l).query(&grown) {
-            let part = boxes[i].intersect(&grown);
-            if part.is_empty() {
-                continue;
-            }
-            buf.resize(part.cells() as usize, 0f32);
-            self.cells.read(l, i, &part, &mut buf).map_err(Error::Read)?;
-            let mut src = buf.iter();
-            for x in part.lo[0]..part.hi()[0] {
-                for y in part.lo[1]..part.hi()[1] {
-                    for z in part.lo[2]..part.hi()[2] {
-                        let g = grown.offset([x, y, z]);
-                        val[g] = (self.to_scaled)(*src.next().expect("sized to the part") as f64);
-                        status[g] = COVERED;
-                    }
-                }
-            }
-        }
+        self.each_box_part(l, &grown, |part, raw| {
+            let mut src = raw.iter();
+            for_each_cell(part, |c| {
+                let g = grown.offset(c);
+                val[g] = (self.to_scaled)(*src.next().expect("sized to the part") as f64);
+                status[g] = COVERED;
+            });
+        })?;
         let dhi = h.level_domain(l).hi();
         for x in grown.lo[0]..grown.hi()[0] {
             for y in grown.lo[1]..grown.hi()[1] {
@@ -589,7 +610,7 @@ impl Reconstructor<'_> {
         }
         for Group { coarse_box: cb, points, lo, hi } in groups {
             let bx = coarse[cb];
-            let patch = self.patch(l - 1, cb, lo, hi)?;
+            let patch = self.patch(l - 1, bx, lo, hi)?;
             let (sx, sy) = ((patch.dims[1] * patch.dims[2]) as usize, patch.dims[2] as usize);
             for (at, local) in points {
                 let (i, f) = cell_of(local, bx.dims);
@@ -604,13 +625,12 @@ impl Reconstructor<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::amr::coalesce::chop;
     use crate::amr::{synthetic, HierarchyCells, Selection};
     use crate::render::kdtree::KdTree;
 
     fn whole_boxes(r: &Reconstructor, h: &Hierarchy) -> Vec<Vec<VertexBox>> {
-        (0..h.levels.len())
-            .map(|l| (0..h.levels[l].boxes.len()).map(|b| r.brick(l, b, h.levels[l].boxes[b]).unwrap()).collect())
-            .collect()
+        (0..h.levels.len()).map(|l| h.levels[l].boxes.iter().map(|&b| r.brick(l, b, b).unwrap()).collect()).collect()
     }
 
     /// The sharp blocks (each block's range grown by a block each way,
@@ -685,47 +705,71 @@ mod tests {
     }
 
     /// A brick built on its own, or with the other bricks of its box from
-    /// one patch, holds exactly the vertex values of its box built whole:
-    /// the local rules make the reconstruction a function of position only.
+    /// one patch, holds exactly the vertex values of the hierarchy's boxes
+    /// built whole, and so does every brick of the same data chopped into
+    /// small grids (whose tree covers the grids that tile a box as that
+    /// box): the local rules make the reconstruction a function of position
+    /// only.
     #[test]
-    fn bricks_built_alone_equal_their_box_bit_for_bit() {
+    fn bricks_equal_their_boxes_bit_for_bit_however_the_level_is_cut() {
         for spec in ["gauss4:24", "deep:6", "linear:8"] {
             let h = synthetic::generate(spec, &Selection::all()).unwrap();
             let cells = HierarchyCells::new(&h, "density").unwrap();
-            let r = Reconstructor::new(&h, &cells, &|v| v.max(1e-30).log10());
-            let whole = whole_boxes(&r, &h);
-            let tree = KdTree::build(&h);
-            // Each brick alone, and all bricks of a box from one patch.
-            let alone = tree.bricks().iter().map(|br| r.brick(br.level, br.box_index, br.cells).unwrap());
-            let mut grouped: Vec<Option<VertexBox>> = vec![None; tree.bricks().len()];
-            for (l, level) in h.levels.iter().enumerate() {
-                for b in 0..level.boxes.len() {
-                    let ids: Vec<usize> = (0..tree.bricks().len())
-                        .filter(|&i| tree.bricks()[i].level == l && tree.bricks()[i].box_index == b)
-                        .collect();
-                    let parts: Vec<IndexBox> = ids.iter().map(|&i| tree.bricks()[i].cells).collect();
-                    for (i, vb) in ids.into_iter().zip(r.bricks(l, b, &parts).unwrap()) {
+            let to_scaled = |v: f64| v.max(1e-30).log10();
+            let whole = whole_boxes(&Reconstructor::new(&h, &cells, &to_scaled), &h);
+            // The vertex at `v` of level `l` from any box of `h` holding it.
+            let want = |l: usize, v: [i64; 3]| {
+                let (b, wb) = whole[l]
+                    .iter()
+                    .enumerate()
+                    .find(|(_, wb)| (0..3).all(|a| v[a] >= wb.cells.lo[a] && v[a] <= wb.cells.hi()[a]))
+                    .expect("a box holds every brick vertex");
+                let (sx, sy) = wb.stride();
+                let g = [0, 1, 2].map(|a| (v[a] - wb.cells.lo[a]) as usize);
+                (b, wb.values[g[0] * sx + g[1] * sy + g[2]])
+            };
+            let cut = chop(&h, 5);
+            for data in [&h, &cut] {
+                let cells = HierarchyCells::new(data, "density").unwrap();
+                let r = Reconstructor::new(data, &cells, &to_scaled);
+                let tree = KdTree::build(data);
+                let bricks = tree.bricks();
+                let boxes: usize = data.levels.iter().map(|l| l.boxes.len()).sum();
+                println!("{spec}: {boxes} boxes, {} bricks", bricks.len());
+                if std::ptr::eq(data, &cut) {
+                    assert!(bricks.len() < boxes, "{spec}: the chopped grids are covered as the boxes they tile");
+                }
+                // Each brick alone, and all bricks of a covering box from one patch.
+                let alone = bricks.iter().map(|br| r.brick(br.level, br.covering, br.cells).unwrap());
+                let mut grouped: Vec<Option<VertexBox>> = vec![None; bricks.len()];
+                let mut coverings: Vec<(usize, IndexBox)> = bricks.iter().map(|b| (b.level, b.covering)).collect();
+                coverings.sort_by_key(|&(l, c)| (l, c.lo, c.dims));
+                coverings.dedup();
+                for (l, covering) in coverings {
+                    let ids: Vec<usize> =
+                        (0..bricks.len()).filter(|&i| bricks[i].level == l && bricks[i].covering == covering).collect();
+                    let parts: Vec<IndexBox> = ids.iter().map(|&i| bricks[i].cells).collect();
+                    for (i, vb) in ids.into_iter().zip(r.bricks(l, covering, &parts).unwrap()) {
                         grouped[i] = Some(vb);
                     }
                 }
-            }
-            let grouped = grouped.into_iter().map(|vb| vb.expect("every brick is in its box's group"));
-            for (vb, br) in alone.chain(grouped).zip(tree.bricks().iter().cycle()) {
-                let wb = &whole[br.level][br.box_index];
-                let (sx, sy) = wb.stride();
-                let (bsx, bsy) = vb.stride();
-                for i in 0..=br.cells.dims[0] {
-                    for j in 0..=br.cells.dims[1] {
-                        for k in 0..=br.cells.dims[2] {
-                            let g = [0, 1, 2].map(|a| br.cells.lo[a] + [i, j, k][a] - wb.cells.lo[a]);
-                            let want = wb.values[g[0] as usize * sx + g[1] as usize * sy + g[2] as usize];
-                            let got = vb.values[i as usize * bsx + j as usize * bsy + k as usize];
-                            assert_eq!(
-                                got.to_bits(),
-                                want.to_bits(),
-                                "{spec}: brick {:?} vertex {i},{j},{k}",
-                                br.cells
-                            );
+                let grouped = grouped.into_iter().map(|vb| vb.expect("every brick is in its box's group"));
+                for (vb, br) in alone.chain(grouped).zip(bricks.iter().cycle()) {
+                    let (bsx, bsy) = vb.stride();
+                    for i in 0..=br.cells.dims[0] {
+                        for j in 0..=br.cells.dims[1] {
+                            for k in 0..=br.cells.dims[2] {
+                                let v = [0, 1, 2].map(|a| br.cells.lo[a] + [i, j, k][a]);
+                                let (b, want) = want(br.level, v);
+                                let got = vb.values[i as usize * bsx + j as usize * bsy + k as usize];
+                                assert_eq!(
+                                    got.to_bits(),
+                                    want.to_bits(),
+                                    "{spec}: brick {:?} vertex {v:?} (box {b} of level {})",
+                                    br.cells,
+                                    br.level
+                                );
+                            }
                         }
                     }
                 }
