@@ -34,7 +34,9 @@
 //! OpenEXR default).
 //!
 //! Files are written to a temporary sibling and renamed into place, so a
-//! failed write leaves nothing under the target name.
+//! failed write leaves nothing under the target name. The header's
+//! attributes are in name order, as OpenEXR writes them (`exr_order.rs`),
+//! so a scene gives the same bytes on every run.
 
 use std::collections::HashSet;
 use std::path::Path;
@@ -256,6 +258,7 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
     // The callers say "cannot write PATH"; the reason alone from here.
     let target = TempTarget::new(path).map_err(|e| anyhow::anyhow!("{}", e.root_cause()))?;
     exr_image.write().to_file(target.path()).map_err(|e| anyhow::anyhow!("EXR encoder: {e}"))?;
+    super::exr_order::sort_header_attributes(target.path())?;
     target.commit()
 }
 
@@ -517,6 +520,35 @@ mod tests {
         r.aovs.clear();
         let e = format!("{:#}", write_exr_stereo(&p, &l, &r, &ExrOptions::default()).unwrap_err());
         assert!(e.contains("AOVs"), "{e}");
+    }
+
+    /// The exr crate writes custom attributes in hash-map order, which
+    /// changes from map to map: the file is put in name order, so writing
+    /// the same image again gives the same bytes (and the attributes read
+    /// back as written).
+    #[test]
+    fn the_same_image_gives_the_same_bytes_every_time() {
+        let d = tempfile::tempdir().unwrap();
+        let mut im = Image::new(4, 3);
+        im.rgba[5] = [0.5, 0.25, 1.0, 1.0];
+        let attrs: Vec<(String, AttrValue)> = (0..12)
+            .map(|k| (format!("amrcast.test.{}", (b'a' + (k * 7 % 12) as u8) as char), AttrValue::Int(k)))
+            .collect();
+        let opts = ExrOptions { attributes: attrs.clone(), ..ExrOptions::default() };
+        let files: Vec<Vec<u8>> = (0..6)
+            .map(|k| {
+                let p = d.path().join(format!("{k}.exr"));
+                write_exr_stereo(&p, &im, &im, &opts).unwrap();
+                std::fs::read(p).unwrap()
+            })
+            .collect();
+        assert!(files.iter().all(|f| f == &files[0]), "the same image wrote different bytes");
+        let text = String::from_utf8_lossy(&files[0]);
+        let at = |name: &str| text.find(&format!("{name}\0")).unwrap_or_else(|| panic!("{name} missing"));
+        let mut names: Vec<&str> = attrs.iter().map(|(n, _)| n.as_str()).collect();
+        names.sort_unstable();
+        assert!(names.windows(2).all(|w| at(w[0]) < at(w[1])), "attributes out of name order");
+        assert_eq!(read_exr_rgba(&d.path().join("0.exr")).unwrap(), im);
     }
 
     #[test]
