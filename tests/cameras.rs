@@ -332,7 +332,10 @@ fn the_normalisation_prepass_is_announced() {
     );
     assert!(lines[1].starts_with("wrote ") && lines[1].contains("normalisation pre-pass "), "{e}");
     // A one-frame output's pre-pass is its one frame; several frames: the
-    // summary gives the pre-pass's share.
+    // summary gives the pre-pass's share. (A run after the first takes the
+    // pre-pass from the sidecar, tests/compositing.rs: without it, it
+    // renders the pre-pass again.)
+    std::fs::remove_file(d.path().join("out/f.normalization.json")).unwrap();
     let o = amrcast(&["render", s, "--frames", "1-2", "--force"]);
     assert!(
         stderr(&o).contains("pre-pass renders all 6 frames")

@@ -95,6 +95,46 @@ fn sequence_normalisation_holds_a_zoom_steady() {
     assert!(step(&raw) > step(&norm), "normalisation must help");
 }
 
+/// Jobs over parts of a sequence (`--frames`), one after another: the first
+/// renders the sequence pre-pass and records it in the sidecar, the others
+/// take the scales from there instead of rendering it again, and every
+/// frame gets the scale a single run gives it. Editing the scene makes the
+/// next job render the pre-pass again (as a change of the data file's size
+/// or time does).
+#[test]
+fn later_jobs_of_a_sequence_reuse_its_prepass() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("zoom.toml");
+    let small = ZOOM.replace("resolution = [40, 40]", "resolution = [12, 12]");
+    std::fs::write(&scene, &small).unwrap();
+    let run = |frames: &str| {
+        let o = amrcast(&["render", scene.to_str().unwrap(), "--force", "--frames", frames]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        stderr(&o)
+    };
+    let prepass = |log: &str| log.contains("a pre-pass renders all 30 frames");
+    let reused = |log: &str| log.contains("the scales of its pre-pass from");
+    let first = run("1-2");
+    assert!(prepass(&first) && !reused(&first), "{first}");
+    let later = run("20-21");
+    assert!(reused(&later) && !prepass(&later), "{later}");
+    let scale = |f: i64| header_double(&d.path().join(format!("out/z.{f:04}.exr")), "amrcast.normalization.scale");
+    let parts = [1, 2, 20, 21].map(scale);
+    // One run over the whole sequence gives the same scales.
+    let whole = tempfile::tempdir().unwrap();
+    let whole_scene = whole.path().join("zoom.toml");
+    std::fs::write(&whole_scene, &small).unwrap();
+    let o = amrcast(&["render", whole_scene.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let whole_scale =
+        |f: i64| header_double(&whole.path().join(format!("out/z.{f:04}.exr")), "amrcast.normalization.scale");
+    assert_eq!(parts, [1, 2, 20, 21].map(whole_scale));
+    // An edited scene renders its pre-pass again.
+    std::fs::write(&scene, small.replace("width = 0.4", "width = 0.41")).unwrap();
+    let edited = run("3");
+    assert!(prepass(&edited) && !reused(&edited), "{edited}");
+}
+
 /// Job-array shards started together, each writing `normalization =
 /// "frame"` entries into the one sidecar as its frames finish: the sidecar
 /// ends with every frame, equal to the frame headers (the shards take turns

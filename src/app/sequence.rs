@@ -157,6 +157,40 @@ pub trait ViewRenderer {
     fn writes(&self) -> bool {
         true
     }
+    /// What identifies the data the views are rendered from, for reusing a
+    /// sequence pre-pass ([`input_stamp`] of the scene's volume file);
+    /// `None` when nothing can (data handed over in memory).
+    fn data_stamp(&self, scene: &Scene) -> Option<String> {
+        input_stamp(scene)
+    }
+}
+
+/// The size and modification time of the scene's volume file (of each
+/// entry of a directory input, such as a plotfile); the spec itself for a
+/// synthetic dataset (the scene's hash covers it).
+fn input_stamp(scene: &Scene) -> Option<String> {
+    let spec = &scene.file.volume.file;
+    if spec.starts_with("synthetic:") {
+        return Some(spec.clone());
+    }
+    let path = scene.resolve(spec);
+    let stamp = |m: &std::fs::Metadata| -> Option<String> {
+        let t = m.modified().ok()?.duration_since(std::time::UNIX_EPOCH).ok()?;
+        Some(format!("{}@{}.{:09}", m.len(), t.as_secs(), t.subsec_nanos()))
+    };
+    let meta = std::fs::metadata(&path).ok()?;
+    if !meta.is_dir() {
+        return stamp(&meta);
+    }
+    let mut entries: Vec<String> = std::fs::read_dir(&path)
+        .ok()?
+        .map(|e| {
+            let e = e.ok()?;
+            Some(format!("{}={}", e.file_name().to_string_lossy(), stamp(&e.metadata().ok()?)?))
+        })
+        .collect::<Option<_>>()?;
+    entries.sort();
+    Some(entries.join(","))
 }
 
 /// The renderer of a single process: the whole volume, opened as `--memory`
@@ -176,6 +210,11 @@ impl Serial {
 }
 
 impl ViewRenderer for Serial {
+    fn data_stamp(&self, scene: &Scene) -> Option<String> {
+        // A hierarchy handed over in memory (Python) has no file to stamp.
+        self.hierarchy.is_none().then(|| input_stamp(scene)).flatten()
+    }
+
     fn open(&mut self, scene: &Scene, memory: Option<usize>) -> anyhow::Result<Bounds> {
         let opts = VolumeOptions { budget: memory, reconstruction: scene.reconstruction(), ..Default::default() };
         let (vol, domain) = match &self.hierarchy {
@@ -366,7 +405,7 @@ pub(crate) fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()
 
 /// The sidecar of an output's sequence normalisation: every frame's scale
 /// from the pre-pass.
-fn sequence_sidecar(o: &OutputSpec, sc: &BTreeMap<i64, (f64, f64)>) -> Sidecar {
+fn sequence_sidecar(o: &OutputSpec, sc: &BTreeMap<i64, (f64, f64)>, prepass_of: Option<String>) -> Sidecar {
     let mut side = Sidecar::new(
         NormMode::Sequence,
         o.normalization_metering,
@@ -377,7 +416,33 @@ fn sequence_sidecar(o: &OutputSpec, sc: &BTreeMap<i64, (f64, f64)>) -> Sidecar {
     for (f, (scale, reference)) in sc {
         side.frames.insert(f.to_string(), SidecarFrame { scale: *scale, reference: *reference });
     }
+    side.prepass_of = prepass_of;
     side
+}
+
+/// The scales of output `i`'s whole sequence from its sidecar, if a run
+/// with the same settings rendered its pre-pass from the same scene and
+/// data (`prepass_of`) and the sidecar holds every frame of the output.
+fn reusable_scales(scene: &Scene, i: usize, prepass_of: &str) -> Option<BTreeMap<i64, (f64, f64)>> {
+    let o = &scene.file.output[i];
+    let text = std::fs::read_to_string(scene.sidecar_path(i)).ok()?;
+    let side: Sidecar = serde_json::from_str(&text).ok()?;
+    let want = sequence_sidecar(o, &BTreeMap::new(), Some(prepass_of.to_string()));
+    let same = side.mode == want.mode
+        && side.metering == want.metering
+        && side.percentile == want.percentile
+        && side.smoothing_frames == want.smoothing_frames
+        && side.applied == want.applied
+        && side.prepass_of == want.prepass_of;
+    if !same {
+        return None;
+    }
+    scene
+        .output_frames(i)
+        .ok()?
+        .into_iter()
+        .map(|f| side.frames.get(&f.to_string()).map(|e| (f, (e.scale, e.reference))))
+        .collect()
 }
 
 /// Renders the scene's outputs as `opts` asks.
@@ -474,6 +539,9 @@ struct FrameLoop<'a> {
     scales: BTreeMap<usize, BTreeMap<i64, (f64, f64)>>,
     /// Seconds the pre-passes took.
     prepass_secs: f64,
+    /// What a sequence pre-pass renders from (scene hash and data stamp),
+    /// recorded in the sidecar; `None` when the data has no stamp.
+    prepass_of: Option<String>,
     /// Per output: its parallax warning was given.
     warned: Vec<bool>,
     /// Per output: its sequence sidecar was written.
@@ -514,6 +582,7 @@ impl<'a> FrameLoop<'a> {
             row_bar,
             scales: BTreeMap::new(),
             prepass_secs: 0.0,
+            prepass_of: None,
             warned: vec![false; n],
             sidecar_written: vec![false; n],
         }
@@ -524,9 +593,33 @@ impl<'a> FrameLoop<'a> {
     /// nothing.
     fn prepass(&mut self, r: &mut dyn ViewRenderer, todo: &[Job], quiet: bool, stop: &Stop) -> anyhow::Result<()> {
         let scene = self.scene;
+        self.prepass_of = r.data_stamp(scene).map(|d| format!("scene {}; data {d}", self.hash));
         for job in todo {
             let o = &scene.file.output[job.output];
             if o.normalization == NormMode::Sequence && !self.scales.contains_key(&job.output) {
+                // A run over other frames of the same scene and data (another
+                // job's frame range or shard) left the whole sequence's
+                // scales: take them. The writing rank decides for all ranks,
+                // which render the pre-pass together or not at all.
+                let reused = self
+                    .prepass_of
+                    .as_deref()
+                    .filter(|_| r.writes())
+                    .and_then(|key| reusable_scales(scene, job.output, key));
+                if r.agree(vec![reused.is_some()])?[0] {
+                    if !quiet && r.writes() {
+                        eprintln!(
+                            "output {} (camera \"{}\"): normalization = \"sequence\": the scales of its pre-pass from {}",
+                            job.output + 1,
+                            o.camera,
+                            scene.sidecar_path(job.output).display()
+                        );
+                    }
+                    self.scales.insert(job.output, reused.unwrap_or_default());
+                    // Already in the sidecar.
+                    self.sidecar_written[job.output] = true;
+                    continue;
+                }
                 if !quiet && r.writes() {
                     // Seconds of low-resolution renders before the first frame
                     // starts: say what they are.
@@ -650,7 +743,8 @@ impl<'a> FrameLoop<'a> {
             }
             NormMode::Sequence if !self.sidecar_written[job.output] => {
                 if let Some(sc) = self.scales.get(&job.output).filter(|sc| !sc.is_empty()) {
-                    write_sidecar(&scene.sidecar_path(job.output), sequence_sidecar(o, sc))?;
+                    let side = sequence_sidecar(o, sc, self.prepass_of.clone());
+                    write_sidecar(&scene.sidecar_path(job.output), side)?;
                 }
                 self.sidecar_written[job.output] = true;
             }

@@ -242,6 +242,12 @@ pub struct Sidecar {
     /// Per frame (by frame number): the scale and the reference level it
     /// came from (the pre-pass level for `sequence`).
     pub frames: BTreeMap<String, SidecarFrame>,
+    /// Sequence mode: what the pre-pass rendered (the scene file's hash
+    /// and the volume file's size and modification time). A later run of
+    /// the same scene on the same data takes the scales from here instead
+    /// of rendering the pre-pass again; absent when the data had no file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prepass_of: Option<String>,
 }
 
 /// One frame's entry in a [`Sidecar`].
@@ -272,6 +278,7 @@ impl Sidecar {
             applied,
             how_to_apply: HOW_TO_APPLY.into(),
             frames: BTreeMap::new(),
+            prepass_of: None,
         }
     }
 }
