@@ -451,9 +451,10 @@ impl Reconstructor<'_> {
         Ok(())
     }
 
-    /// Vertex values of box `b` of level `l` over the vertices `vlo ..= vhi`
-    /// (clipped to the box), computed over a margin of two vertices so the
-    /// domain-face extrapolation sees the vertices it reads.
+    /// Vertex values of the box `bx` of level `l` (one of its boxes, or a
+    /// box its boxes tile) over the vertices `vlo ..= vhi` (clipped to the
+    /// box), computed over a margin of two vertices so the domain-face
+    /// extrapolation sees the vertices it reads.
     fn patch(&self, l: usize, bx: IndexBox, vlo: [i64; 3], vhi: [i64; 3]) -> Result<Patch> {
         let h = self.geometry;
         let (blo, bhi) = (bx.lo, bx.hi());
