@@ -16,15 +16,27 @@ impl Scene {
         self.resolve(&expand_frame(&pattern, frame))
     }
 
-    /// The sidecar of output `i`: its path without the frame number and
-    /// extension, plus `.normalization.json`.
+    /// The sidecar of output `i` ([`sidecar_name`] of its path).
     pub fn sidecar_path(&self, i: usize) -> PathBuf {
-        let pattern = self.file.output[i].path.replace("{eye}", "");
-        let stem = match pattern.find('#') {
-            Some(h) => pattern[..h].trim_end_matches(['.', '_', '-']).to_string(),
-            None => pattern.rsplit_once('.').map_or(pattern.clone(), |(a, _)| a.to_string()),
-        };
-        self.resolve(&format!("{stem}.normalization.json"))
+        self.resolve(&sidecar_name(&self.file.output[i].path))
+    }
+}
+
+/// The sidecar of an output path pattern: the pattern without its frame
+/// number (and the `.`, `_` or `-` before it) or extension, plus
+/// `.normalization.json`; `normalization.json` in its directory when
+/// nothing of the file name is left (`out/####.exr`), not a hidden
+/// `.normalization.json`.
+fn sidecar_name(pattern: &str) -> String {
+    let pattern = pattern.replace("{eye}", "");
+    let stem = match pattern.find('#') {
+        Some(h) => pattern[..h].trim_end_matches(['.', '_', '-']).to_string(),
+        None => pattern.rsplit_once('.').map_or(pattern.clone(), |(a, _)| a.to_string()),
+    };
+    if stem.is_empty() || stem.ends_with(['/', std::path::MAIN_SEPARATOR]) {
+        format!("{stem}normalization.json")
+    } else {
+        format!("{stem}.normalization.json")
     }
 }
 
@@ -94,6 +106,17 @@ mod tests {
         assert_eq!(frame_number(Path::new("out/zoom_stereo.0042.exr")), Some(42));
         assert_eq!(frame_number(Path::new("v2/shot3_0007.exr")), Some(7));
         assert_eq!(frame_number(Path::new("still.exr")), None);
+    }
+
+    #[test]
+    fn sidecars_are_named_after_the_shot() {
+        assert_eq!(sidecar_name("out/zoom.####.exr"), "out/zoom.normalization.json");
+        assert_eq!(sidecar_name("out/zoom_{eye}_####.exr"), "out/zoom.normalization.json");
+        assert_eq!(sidecar_name("still.exr"), "still.normalization.json");
+        // Nothing before the frame number: a visible file in the directory.
+        assert_eq!(sidecar_name("out/####.exr"), "out/normalization.json");
+        assert_eq!(sidecar_name("####.exr"), "normalization.json");
+        assert_eq!(sidecar_name("out/.####.exr"), "out/normalization.json");
     }
 
     #[test]
