@@ -385,11 +385,7 @@ pub(crate) fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()
         remove_stale_temps(path);
         if let Ok(text) = std::fs::read_to_string(path) {
             if let Ok(old) = serde_json::from_str::<Sidecar>(&text) {
-                if old.mode == side.mode
-                    && old.metering == side.metering
-                    && old.percentile == side.percentile
-                    && old.applied == side.applied
-                {
+                if old.same_settings(&side) {
                     for (k, v) in old.frames {
                         side.frames.entry(k).or_insert(v);
                     }
@@ -428,11 +424,8 @@ fn reusable_scales(scene: &Scene, i: usize, prepass_of: &str) -> Option<BTreeMap
     let text = std::fs::read_to_string(scene.sidecar_path(i)).ok()?;
     let side: Sidecar = serde_json::from_str(&text).ok()?;
     let want = sequence_sidecar(o, &BTreeMap::new(), Some(prepass_of.to_string()));
-    let same = side.mode == want.mode
-        && side.metering == want.metering
-        && side.percentile == want.percentile
+    let same = side.same_settings(&want)
         && side.smoothing_frames == want.smoothing_frames
-        && side.applied == want.applied
         && side.prepass_of == want.prepass_of;
     if !same {
         return None;

@@ -27,7 +27,7 @@ const MAX_HEADER_BYTES: usize = 1 << 24;
 /// name order (byte-wise, as OpenEXR's). The pixel data is not touched.
 pub fn sort_header_attributes(path: &Path) -> Result<()> {
     let mut file = OpenOptions::new().read(true).write(true).open(path).context("reopening the EXR file")?;
-    let mut head = vec![0u8; 8];
+    let mut head = [0u8; 8];
     file.read_exact(&mut head).context("reading the EXR version field")?;
     ensure!(head[..4] == MAGIC, "not an EXR file (magic {:02x?})", &head[..4]);
     let flags = u32::from_le_bytes([head[4], head[5], head[6], head[7]]);
@@ -36,9 +36,7 @@ pub fn sort_header_attributes(path: &Path) -> Result<()> {
     let mut chunk = 1 << 16;
     let headers = loop {
         let want = buf.len() + chunk;
-        let mut more = vec![0u8; chunk];
-        let got = read_up_to(&mut file, &mut more)?;
-        buf.extend_from_slice(&more[..got]);
+        let got = (&mut file).take(chunk as u64).read_to_end(&mut buf)?;
         match parse_headers(&buf, flags & MULTIPART != 0) {
             Ok(h) => break h,
             Err(Incomplete) if got == chunk && want < MAX_HEADER_BYTES => chunk *= 2,
@@ -46,12 +44,10 @@ pub fn sort_header_attributes(path: &Path) -> Result<()> {
         }
     };
     let mut out = buf.clone();
-    for attrs in headers {
-        let start = attrs.first().map_or(0, |a| a.start);
-        let mut sorted = attrs.clone();
-        sorted.sort_by(|a, b| buf[a.name.clone()].cmp(&buf[b.name.clone()]));
-        let mut at = start;
-        for a in &sorted {
+    for mut attrs in headers {
+        let mut at = attrs.first().map_or(0, |a| a.start);
+        attrs.sort_by(|a, b| buf[a.name.clone()].cmp(&buf[b.name.clone()]));
+        for a in &attrs {
             let bytes = &buf[a.start..a.end];
             out[at..at + bytes.len()].copy_from_slice(bytes);
             at += bytes.len();
@@ -65,20 +61,7 @@ pub fn sort_header_attributes(path: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Reads until `out` is full or the file ends; the bytes read.
-fn read_up_to(file: &mut std::fs::File, out: &mut [u8]) -> Result<usize> {
-    let mut n = 0;
-    while n < out.len() {
-        match file.read(&mut out[n..])? {
-            0 => break,
-            k => n += k,
-        }
-    }
-    Ok(n)
-}
-
 /// One attribute's bytes in the buffer: the whole record and its name.
-#[derive(Clone)]
 struct Attr {
     start: usize,
     end: usize,

@@ -281,6 +281,16 @@ impl Sidecar {
             prepass_of: None,
         }
     }
+
+    /// Whether `other`'s scales were made the same way as this one's (mode,
+    /// metering, percentile, and whether they are applied), so that their
+    /// frames' entries may stand together.
+    pub fn same_settings(&self, other: &Sidecar) -> bool {
+        self.mode == other.mode
+            && self.metering == other.metering
+            && self.percentile == other.percentile
+            && self.applied == other.applied
+    }
 }
 
 /// The EXR header attribute (`float`, or `double`) holding a frame's
