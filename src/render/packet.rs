@@ -226,11 +226,12 @@ fn composite8(seg: &Segments8) -> ([f64; 3], f64, f64) {
     ([out[0] as f64, out[1] as f64, out[2] as f64], out[3] as f64, _mm256_cvtss_f32(total) as f64)
 }
 
-/// The ray parameters of samples `first .. first + 4`, as `BrickRun::t`
-/// (indices past `run.n` give the exit).
+/// The ray parameters of samples `first + offset .. first + offset + 4`,
+/// as `BrickRun::t` (indices past `run.n` give the exit); `first` is the
+/// sample index as a float (exact: indices stay far below 2⁵³).
 #[target_feature(enable = "avx2,fma")]
-fn times4(run: &BrickRun, first: u64) -> __m256d {
-    let k = _mm256_add_pd(_mm256_set1_pd(first as f64), _mm256_setr_pd(0.0, 1.0, 2.0, 3.0));
+fn times4(run: &BrickRun, first: f64, offset: f64) -> __m256d {
+    let k = _mm256_add_pd(_mm256_set1_pd(first), _mm256_setr_pd(offset, offset + 1.0, offset + 2.0, offset + 3.0));
     // Multiply, then add (no FMA): the same rounding as the scalar `t`.
     let t = _mm256_add_pd(_mm256_set1_pd(run.base), _mm256_mul_pd(k, _mm256_set1_pd(run.step)));
     _mm256_min_pd(_mm256_max_pd(t, _mm256_set1_pd(run.ta)), _mm256_set1_pd(run.tb))
@@ -248,10 +249,10 @@ impl Times8 {
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn at(run: &BrickRun, first: u64) -> Times8 {
-        Times8 {
-            front: [times4(run, first), times4(run, first + 4)],
-            back: [times4(run, first + 1), times4(run, first + 5)],
-        }
+        // Through i64: an unsigned conversion takes a dozen instructions
+        // without AVX-512, a signed one one.
+        let k = first as i64 as f64;
+        Times8 { front: [times4(run, k, 0.0), times4(run, k, 4.0)], back: [times4(run, k, 1.0), times4(run, k, 5.0)] }
     }
 
     /// The segments' lengths, as `BrickRun::length` (zero past the exit),

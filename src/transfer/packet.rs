@@ -245,6 +245,15 @@ impl TransferFunction {
         let up = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(back, front));
         let up_bits = _mm256_movemask_ps(_mm256_castsi256_ps(up)) as u32;
         let (last, zero, one) = (self.last as i32, _mm256_setzero_ps(), _mm256_set1_ps(1.0));
+        // Lanes whose ends share a table cell have no node, hence no knot,
+        // strictly between them: one piece (most packets of a smooth
+        // colormap at the default density). When every lane is one, the
+        // knot look-ups are skipped; the piece is the walk's first.
+        let same_cell = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(a.j, b.j))) as u32;
+        if walk & !same_cell == 0 {
+            let p = thin_piece(len, &a.v, &b.v);
+            return finish(transparent, walk & p.thin, p);
+        }
         let clamp = |j: __m256i| _mm256_max_epi32(_mm256_min_epi32(j, _mm256_set1_epi32(last)), _mm256_setzero_si256());
         // The first knot strictly beyond the front in the ray's direction
         // through the table (as `integrate_between`'s walk): upwards
@@ -301,15 +310,7 @@ impl TransferFunction {
             ));
         }
         // Lanes still between knots after MAX_PIECES go to the scalar walk.
-        let fast = walk & !open & out.thin;
-        let scalar = !fast & !transparent & 0xff;
-        let keep = lane_mask(fast);
-        Segments8 {
-            rgb: out.light.map(|l| _mm256_and_ps(l, keep)),
-            tau: _mm256_and_ps(out.tau, keep),
-            att: _mm256_blendv_ps(one, out.att, keep),
-            scalar,
-        }
+        finish(transparent, walk & !open & out.thin, out)
     }
 
     /// `knot_walk[e]` per lane, for entries `e` of `knot_walk` (a knot
@@ -353,6 +354,21 @@ impl TransferFunction {
         // so the 8 floats of nodes j and j + 1 are in it.
         let rows = std::array::from_fn(|k| unsafe { _mm256_loadu_ps(table.add(4 * jj[k] as usize)) });
         transpose8(rows)
+    }
+}
+
+/// The walked pieces as [`Segments8`]: lanes in `fast` keep their light;
+/// the others are left empty and, unless `transparent`, marked for the
+/// scalar integrator.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn finish(transparent: u32, fast: u32, walked: Piece) -> Segments8 {
+    let keep = lane_mask(fast);
+    Segments8 {
+        rgb: walked.light.map(|l| _mm256_and_ps(l, keep)),
+        tau: _mm256_and_ps(walked.tau, keep),
+        att: _mm256_blendv_ps(_mm256_set1_ps(1.0), walked.att, keep),
+        scalar: !fast & !transparent & 0xff,
     }
 }
 
