@@ -369,6 +369,23 @@ fn stereo_eyes_differ_and_follow_the_path() {
 }
 
 #[test]
+fn transfer_points_outside_the_range_are_warned_about_at_the_transfer_table() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("outside.toml");
+    let points = r#"points = [{ value = -1.0, emission = [1, 1, 1], absorption = 0.0 }, { value = 4.5, emission = [1, 1, 1], absorption = 0.0 }]"#;
+    let rest = "[camera.main]\ntype = \"Camera\"\nlens = \"planar\"\nnormal = [0.0, 0.0, 1.0]\nresolution = [8, 8]\n[[output]]\ncamera = \"main\"\npath = \"o.exr\"\n";
+    std::fs::write(&scene, format!("{}{rest}", common::gauss_volume_with(8, points))).unwrap();
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // `[transfer]` is line 4 of the shared volume tables.
+    let want = format!(
+        "warning: {}: line 4, column 1: transfer.points[1].value = 4.5 lies outside transfer.range [-3, 3]",
+        scene.display()
+    );
+    assert!(stderr(&o).contains(&want), "{}", stderr(&o));
+}
+
+#[test]
 fn too_much_parallax_is_warned_about() {
     let d = tempfile::tempdir().unwrap();
     let scene = write_scene(d.path(), 2, 16);

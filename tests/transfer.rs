@@ -547,3 +547,39 @@ fn default_colormap_table_is_the_colormap_exactly() {
     }
     assert!(worst < 2e-6, "table differs from the colormap by {worst}");
 }
+
+#[test]
+fn what_lies_outside_the_range_is_named() {
+    let spec = parse(
+        r#"[transfer]
+scale = "linear"
+range = [0.0, 1.0]
+layers = [{ center = 0.5, width = 0.1, color = [1, 1, 1], emission = 1.0, absorption = 0.0 },
+          { center = 1.3, width = 0.1, color = [1, 1, 1], emission = 1.0, absorption = 0.0 },
+          { center = 1.5, width = 0.1, color = [1, 1, 1], emission = 1.0, absorption = 0.0 },
+          { center = -0.5, width = 0.1, color = [1, 1, 1], emission = 1.0, absorption = 0.0 }]
+points = [{ value = -0.2, emission = [1, 0, 0], absorption = 0.0 },
+          { value = 0.5, emission = [1, 0, 0], absorption = 0.0 },
+          { value = 2.0, emission = [1, 0, 0], absorption = 0.0 }]"#,
+    )
+    .unwrap();
+    let w = spec.outside_range();
+    // Layer 1 reaches into the range (3 widths beyond its end); 2 and 3 do not.
+    assert_eq!(w.len(), 3, "{w:?}");
+    assert!(
+        w[0].starts_with("transfer.layers[2] (center 1.5, width 0.1)") && w[0].contains("renders nothing"),
+        "{w:?}"
+    );
+    assert!(w[1].starts_with("transfer.layers[3]"), "{w:?}");
+    assert!(w[2].contains("points[0].value = -0.2, points[2].value = 2 lie outside transfer.range [0, 1]"), "{w:?}");
+    // Inside the range, nothing is said.
+    let inside = parse(
+        r#"[transfer]
+scale = "linear"
+range = [0.0, 1.0]
+points = [{ value = 0.0, emission = [1, 0, 0], absorption = 0.0 },
+          { value = 1.0, emission = [1, 0, 0], absorption = 0.0 }]"#,
+    )
+    .unwrap();
+    assert!(inside.outside_range().is_empty());
+}

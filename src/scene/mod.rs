@@ -135,6 +135,9 @@ impl Scene {
         };
         let mut scene = Scene { path: path.to_path_buf(), file, paths: BTreeMap::new(), text: text.to_string() };
         scene.check()?;
+        for w in scene.file.transfer.outside_range() {
+            crate::monitor::warn(&format!("{}: {w}", scene.at("[transfer]", 0, None)));
+        }
         for (name, ps) in &scene.file.path {
             let compiled = CameraPath::from_spec(ps).with_context(|| format!("{}: [path.{name}]", path.display()))?;
             scene.paths.insert(ps.camera.clone(), compiled);

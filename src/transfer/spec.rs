@@ -57,6 +57,48 @@ pub struct TransferSpec {
     pub table_size: Option<usize>,
 }
 
+/// A layer lies outside the range when its Gaussian stays below `e^(−8)` (3.4e-4) of its
+/// peak over the whole range: more than this many widths beyond an end.
+pub const LAYER_REACH_WIDTHS: f64 = 4.0;
+
+impl TransferSpec {
+    /// What the spec holds that cannot show because it lies outside `range`, where the
+    /// transfer function is zero: control points beyond it (the line to them is cut at the
+    /// range's end) and layers that stay below `e^(−8)` of their peak over the whole range.
+    /// Each message names the key; nothing is said of a spec that is not valid (bad
+    /// ranges, non-finite values: [`from_spec`](super::TransferFunction::from_spec) reports those).
+    pub fn outside_range(&self) -> Vec<String> {
+        let [lo, hi] = self.range;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Vec::new();
+        }
+        let range = format!("transfer.range [{lo}, {hi}]");
+        let mut out = Vec::new();
+        for (k, l) in self.layers.iter().enumerate() {
+            let reach = LAYER_REACH_WIDTHS * l.width;
+            if l.width > 0.0 && (l.center + reach < lo || l.center - reach > hi) {
+                out.push(format!(
+                    "transfer.layers[{k}] (center {}, width {}) lies more than {LAYER_REACH_WIDTHS} widths outside \
+                     {range}: it renders nothing",
+                    l.center, l.width
+                ));
+            }
+        }
+        let beyond: Vec<String> = (self.points.iter().enumerate())
+            .filter(|(_, p)| p.value < lo || p.value > hi)
+            .map(|(k, p)| format!("points[{k}].value = {}", p.value))
+            .collect();
+        if !beyond.is_empty() {
+            out.push(format!(
+                "transfer.{} outside {range}: the transfer function is zero outside the range, so the \
+                 points' line is cut at its ends",
+                if beyond.len() == 1 { format!("{} lies", beyond[0]) } else { format!("{} lie", beyond.join(", ")) }
+            ));
+        }
+        out
+    }
+}
+
 /// A Gaussian layer: `ε_rgb(s) = emission · color · g(s)`, `κ(s) = absorption · g(s)` with
 /// `g(s) = exp(-(s - center)² / (2 width²))`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
