@@ -567,7 +567,7 @@ points = [{ value = -0.2, emission = [1, 0, 0], absorption = 0.0 },
     // Layer 1 reaches into the range (3 widths beyond its end); 2 and 3 do not.
     assert_eq!(w.len(), 3, "{w:?}");
     assert!(
-        w[0].starts_with("transfer.layers[2] (center 1.5, width 0.1)") && w[0].contains("renders nothing"),
+        w[0].starts_with("transfer.layers[2] (center 1.5, width 0.1)") && w[0].contains("renders next to nothing"),
         "{w:?}"
     );
     assert!(w[1].starts_with("transfer.layers[3]"), "{w:?}");

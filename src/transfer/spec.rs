@@ -79,12 +79,15 @@ impl TransferSpec {
             if l.width > 0.0 && (l.center + reach < lo || l.center - reach > hi) {
                 out.push(format!(
                     "transfer.layers[{k}] (center {}, width {}) lies more than {LAYER_REACH_WIDTHS} widths outside \
-                     {range}: it renders nothing",
+                     {range}: it renders next to nothing (below e^-8 of its peak)",
                     l.center, l.width
                 ));
             }
         }
-        let beyond: Vec<String> = (self.points.iter().enumerate())
+        let beyond: Vec<String> = self
+            .points
+            .iter()
+            .enumerate()
             .filter(|(_, p)| p.value < lo || p.value > hi)
             .map(|(k, p)| format!("points[{k}].value = {}", p.value))
             .collect();
