@@ -667,6 +667,20 @@ fn bad_stages_name_the_layer_prim_and_attribute() {
     println!("truncated usdc: {}", stderr(&o).trim());
 }
 
+#[test]
+fn a_stage_transfer_layer_outside_the_range_is_warned_about_at_its_volume_prim() {
+    let d = tempfile::tempdir().unwrap();
+    pxr_stage(d.path(), "outsiderange");
+    let stage = d.path().join("stage.usda");
+    let o = amrcast(&["render", stage.to_str().unwrap(), "-q", "--frames", "4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let want = "stage.usda: prim /World/Volume: amrcast:transfer:*: transfer.layers[1] (center 9, width 0.3) \
+                lies more than 4 widths outside transfer.range [-3, 3]";
+    assert!(stderr(&o).contains("warning") && stderr(&o).contains(want), "{}", stderr(&o));
+    // Said once, at the prim, not again at a line of the scene the stage is read as.
+    assert_eq!(stderr(&o).matches("transfer.layers[1]").count(), 1, "{}", stderr(&o));
+}
+
 /// Every view and channel of two EXRs agrees to `tol` × the larger of 1
 /// and the channel's peak; returns the worst relative gap.
 fn same_pixels(a: &Path, b: &Path, tol: f64) -> f64 {

@@ -115,7 +115,20 @@ impl Scene {
     /// camera, keys of the wrong kind of camera, a bad frame range or path
     /// template), pointing at the offending key, and invalid `[path]`
     /// tables.
+    ///
+    /// Warns (through [`crate::monitor::warn`], located at the `[transfer]`
+    /// table) about transfer-function parts outside its range.
     pub fn parse(text: &str, path: &Path) -> anyhow::Result<Scene> {
+        let scene = Scene::parse_quiet(text, path)?;
+        for w in scene.file.transfer.outside_range() {
+            crate::monitor::warn(&format!("{}: {w}", scene.at("[transfer]", 0, None)));
+        }
+        Ok(scene)
+    }
+
+    /// [`Scene::parse`] without its warnings: for a scene written from a USD
+    /// stage, whose warnings name the stage's prims, not this text's lines.
+    pub(crate) fn parse_quiet(text: &str, path: &Path) -> anyhow::Result<Scene> {
         let file: SceneFile = if path.extension().is_some_and(|e| e == "json") {
             serde_json::from_str(text).map_err(|e| {
                 // serde_json ends its message with the position; say it once, first.
@@ -135,9 +148,6 @@ impl Scene {
         };
         let mut scene = Scene { path: path.to_path_buf(), file, paths: BTreeMap::new(), text: text.to_string() };
         scene.check()?;
-        for w in scene.file.transfer.outside_range() {
-            crate::monitor::warn(&format!("{}: {w}", scene.at("[transfer]", 0, None)));
-        }
         for (name, ps) in &scene.file.path {
             let compiled = CameraPath::from_spec(ps).with_context(|| format!("{}: [path.{name}]", path.display()))?;
             scene.paths.insert(ps.camera.clone(), compiled);

@@ -545,7 +545,7 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
     }
     toml.push_str(&outputs);
     let _ = vdb;
-    let scene = Scene::parse(&toml, path).with_context(|| {
+    let scene = Scene::parse_quiet(&toml, path).with_context(|| {
         format!("{}: the scene the stage describes is not valid (as TOML:\n{toml})", path.display())
     })?;
     Ok(StageScene { scene, notes, toml })
@@ -1028,6 +1028,9 @@ fn read_transfer(r: &Reader, vol: &sdf::Path) -> anyhow::Result<String> {
         Ok(spec) => {
             crate::transfer::TransferFunction::from_spec(&spec)
                 .with_context(|| format!("{}: amrcast:transfer:*", r.at(vol)))?;
+            for w in spec.outside_range() {
+                crate::monitor::warn(&format!("{}: amrcast:transfer:*: {w}", r.at(vol)));
+            }
             Ok(text)
         }
         Err(e) => bail!("{}: amrcast:transfer:*: {e}", r.at(vol)),

@@ -6,7 +6,7 @@ for `amrcast render STAGE` (tests/usd.rs).
       DIR/g.vdb (an amrcast .vdb of synthetic:gauss) and prints JSON: for
       every Camera prim, pxr's world-to-camera matrix (row vectors, the
       inverse of GfCamera's transform) at each time code of the stage.
-      CASE: full | nosettings | missingcamera | missinggrid | unknowninput | usdc
+      CASE: full | nosettings | missingcamera | missinggrid | unknowninput | outsiderange | usdc
             | conform | panorama
 
   conform: one frame (time code 4); products whose resolutions differ from
@@ -212,7 +212,11 @@ def author(d, case):
     stage.SetEndTimeCode(5)
     UsdGeom.Xform.Define(stage, "/World")
     grids = ("density", "density_level7") if case == "missinggrid" else ("density", "density_level1", "density_level2")
-    extra = {"amrcast:transfer:bogus": (Sdf.ValueTypeNames.Double, 1.0)} if case == "unknowninput" else None
+    extra = {
+        "unknowninput": {"amrcast:transfer:bogus": (Sdf.ValueTypeNames.Double, 1.0)},
+        # The second layer far above the range: valid, invisible, warned about.
+        "outsiderange": {"amrcast:transfer:layers:center": (Sdf.ValueTypeNames.DoubleArray, [0.5, 9.0])},
+    }.get(case)
     volume(stage, grids, extra)
     if case == "conform":
         return author_conform(stage, d)
