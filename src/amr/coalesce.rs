@@ -12,7 +12,7 @@ use super::{BoxIndex, Hierarchy, IndexBox};
 
 /// Per level of `h` (a valid hierarchy), its boxes with those that tile a
 /// larger box inside one box of the level below merged into it
-/// ([`coalesce`] within each parent), sorted by lower corner. Merging only
+/// ([`coalesce_within`] each parent), sorted by lower corner. Merging only
 /// within a parent keeps each merged box nested in one box of the merged
 /// coarser level, so the kD-tree still separates every level's boxes
 /// without cutting them.
@@ -40,14 +40,10 @@ pub fn coalesce_levels(h: &Hierarchy) -> Vec<Vec<IndexBox>> {
     out
 }
 
-/// `boxes` (of one level: no two overlap) with every pair that shares a
-/// whole face merged into one box, repeatedly, until no two do; sorted by
-/// lower corner. The result covers exactly the cells of `boxes`.
-pub fn coalesce(boxes: &[IndexBox]) -> Vec<IndexBox> {
-    coalesce_within(boxes, &vec![0; boxes.len()])
-}
-
-/// [`coalesce`], merging only boxes of the same `group`.
+/// `boxes` (of one level: no two overlap) with every pair of the same
+/// `group` that shares a whole face merged into one box, repeatedly, until
+/// no two do; sorted by lower corner. The result covers exactly the cells
+/// of `boxes`.
 fn coalesce_within(boxes: &[IndexBox], group: &[usize]) -> Vec<IndexBox> {
     let mut out: Vec<(usize, IndexBox)> = group.iter().copied().zip(boxes.iter().copied()).collect();
     loop {
@@ -85,7 +81,7 @@ fn merge_along(mut boxes: Vec<(usize, IndexBox)>, axis: usize) -> Vec<(usize, In
 
 /// `h` with every box cut into boxes of at most `edge` cells per axis,
 /// field data copied: what tools that cut a level into grids for load
-/// balance write (the inverse of [`coalesce`], for tests and benchmarks).
+/// balance write (the inverse of [`coalesce_levels`], for tests and benchmarks).
 pub fn chop(h: &Hierarchy, edge: i64) -> Hierarchy {
     assert!(edge > 0, "chop: edge must be positive");
     let mut out = h.clone();
@@ -126,6 +122,11 @@ pub fn chop(h: &Hierarchy, edge: i64) -> Hierarchy {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// All of `boxes` as one group.
+    fn coalesce(boxes: &[IndexBox]) -> Vec<IndexBox> {
+        coalesce_within(boxes, &vec![0; boxes.len()])
+    }
 
     fn cells(boxes: &[IndexBox]) -> Vec<[i64; 3]> {
         let mut out = Vec::new();

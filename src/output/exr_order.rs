@@ -34,7 +34,7 @@ pub fn sort_header_attributes(path: &Path) -> Result<()> {
     // Read the headers: grow the buffer until every header parses.
     let mut buf = Vec::new();
     let mut chunk = 1 << 16;
-    let headers = loop {
+    let (headers, end) = loop {
         let want = buf.len() + chunk;
         let got = (&mut file).take(chunk as u64).read_to_end(&mut buf)?;
         match parse_headers(&buf, flags & MULTIPART != 0) {
@@ -43,6 +43,8 @@ pub fn sort_header_attributes(path: &Path) -> Result<()> {
             Err(Incomplete) => bail!("EXR header longer than the file or than {MAX_HEADER_BYTES} bytes"),
         }
     };
+    // Only the headers are rewritten: the bytes read past them stay as they are.
+    buf.truncate(end);
     let mut out = buf.clone();
     for mut attrs in headers {
         let mut at = attrs.first().map_or(0, |a| a.start);
@@ -72,8 +74,9 @@ struct Attr {
 struct Incomplete;
 
 /// The attributes of each header in `buf` (the bytes after the version
-/// field): one header, or for a multi-part file headers up to an empty one.
-fn parse_headers(buf: &[u8], multipart: bool) -> std::result::Result<Vec<Vec<Attr>>, Incomplete> {
+/// field): one header, or for a multi-part file headers up to an empty one;
+/// and where the headers end in `buf`.
+fn parse_headers(buf: &[u8], multipart: bool) -> std::result::Result<(Vec<Vec<Attr>>, usize), Incomplete> {
     let mut at = 0;
     let mut headers = Vec::new();
     loop {
@@ -103,7 +106,7 @@ fn parse_headers(buf: &[u8], multipart: bool) -> std::result::Result<Vec<Vec<Att
             headers.push(attrs);
         }
         if !multipart || empty {
-            return Ok(headers);
+            return Ok((headers, at));
         }
     }
 }
