@@ -6,6 +6,7 @@
 //! `app::progress`). Without one, nothing is drawn, nothing is cancelled and
 //! warnings go to stderr.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
 
 /// One progress bar of a known number of steps.
@@ -44,10 +45,30 @@ pub fn cancelled() -> bool {
 
 /// Shows a warning through the installed monitor (stderr without one).
 pub fn warn(message: &str) {
+    if MUTED.load(Ordering::Relaxed) {
+        return;
+    }
     match MONITOR.get() {
         Some(m) => m.warn(message),
         None => eprintln!("amrcast: warning: {message}"),
     }
+}
+
+/// A note (`amrcast: note: …` on stderr): something a user may want to
+/// know that is not wrong, such as a USD stage's parts amrcast passes over.
+pub fn note(message: &str) {
+    if !MUTED.load(Ordering::Relaxed) {
+        eprintln!("amrcast: note: {message}");
+    }
+}
+
+static MUTED: AtomicBool = AtomicBool::new(false);
+
+/// Drops this process's later warnings and notes. For the ranks of an MPI
+/// job other than the first: they read the same scene and data as the
+/// first, which says everything once (errors still come from every rank).
+pub fn mute() {
+    MUTED.store(true, Ordering::Relaxed);
 }
 
 /// A progress bar, drawn by the installed monitor when wanted.

@@ -273,3 +273,30 @@ fn a_panicking_rank_aborts_the_job() {
     assert!(err.contains("amrcast: rank 1 of 3 panicked"), "{err}");
     assert!(took < Duration::from_secs(20), "the job took {took:?}");
 }
+
+/// Every rank reads the scene, but a warning about it is printed once (by
+/// rank 0), not once per rank; errors still come from the rank that has
+/// them (the tests above).
+#[test]
+fn scene_warnings_come_once_from_the_job() {
+    let (d, scene) = setup();
+    // A layer 11 widths above the range: valid, but it renders next to nothing.
+    let text = SCENE.replace(
+        "emission = 10.0, absorption = 3.0 }]",
+        "emission = 10.0, absorption = 3.0 },\n          { center = 9.0, width = 0.5, color = [1.0, 1.0, 1.0], emission = 1.0, absorption = 0.0 }]",
+    );
+    std::fs::write(&scene, text).unwrap();
+    for decomposition in ["chunks", "frames"] {
+        let o = mpirun(
+            3,
+            &[],
+            &["render", scene.to_str().unwrap(), "--quiet", "--force", "--mpi-decomposition", decomposition],
+        );
+        let err = stderr(&o);
+        assert!(o.status.success(), "{decomposition}: {err}");
+        let warned = err.matches("amrcast: warning: ").count();
+        assert_eq!(warned, 1, "{decomposition}: one warning, not one per rank:\n{err}");
+        assert!(err.contains("layers[3]") && err.contains("renders next to nothing"), "{decomposition}:\n{err}");
+    }
+    drop(d);
+}

@@ -55,6 +55,10 @@ pub fn render(scene: &Path, opts: &RunOptions, d: Decomposition, method: Method)
     let world = universe.world();
     let (rank, size) = (world.rank() as usize, world.size() as usize);
     install_panic_hook(rank, size);
+    if rank != 0 {
+        // Every rank reads the scene: its warnings once, from rank 0.
+        crate::monitor::mute();
+    }
     let result = render_rank(&world, scene, opts, d, method);
     match result {
         Ok(summary) => {

@@ -165,30 +165,46 @@ pub trait ViewRenderer {
     }
 }
 
-/// The size and modification time of the scene's volume file (of each
-/// entry of a directory input, such as a plotfile); the spec itself for a
-/// synthetic dataset (the scene's hash covers it).
+/// What identifies the scene's volume data: [`path_stamp`] of its file or
+/// directory (a plotfile); the spec itself for a synthetic dataset (the
+/// scene's hash covers it).
 fn input_stamp(scene: &Scene) -> Option<String> {
     let spec = &scene.file.volume.file;
     if spec.starts_with("synthetic:") {
         return Some(spec.clone());
     }
-    let path = scene.resolve(spec);
+    path_stamp(&scene.resolve(spec))
+}
+
+/// The size and modification time of a file; for a directory, those of
+/// every file under it, by path relative to it (sorted). Every file, not
+/// only the top-level entries: a level's data rewritten in place inside a
+/// plotfile's `Level_0/` changes no entry of the plotfile directory
+/// itself, nor the subdirectory's own time. `None` where something cannot
+/// be read (the pre-pass is then rendered again).
+fn path_stamp(path: &Path) -> Option<String> {
     let stamp = |m: &std::fs::Metadata| -> Option<String> {
         let t = m.modified().ok()?.duration_since(std::time::UNIX_EPOCH).ok()?;
         Some(format!("{}@{}.{:09}", m.len(), t.as_secs(), t.subsec_nanos()))
     };
-    let meta = std::fs::metadata(&path).ok()?;
+    let meta = std::fs::metadata(path).ok()?;
     if !meta.is_dir() {
         return stamp(&meta);
     }
-    let mut entries: Vec<String> = std::fs::read_dir(&path)
-        .ok()?
-        .map(|e| {
+    let mut entries = Vec::new();
+    let mut dirs = vec![path.to_path_buf()];
+    while let Some(dir) = dirs.pop() {
+        for e in std::fs::read_dir(&dir).ok()? {
             let e = e.ok()?;
-            Some(format!("{}={}", e.file_name().to_string_lossy(), stamp(&e.metadata().ok()?)?))
-        })
-        .collect::<Option<_>>()?;
+            let m = std::fs::metadata(e.path()).ok()?; // through symlinks, as the reader goes
+            if m.is_dir() {
+                dirs.push(e.path());
+            } else {
+                let rel = e.path().strip_prefix(path).ok()?.to_string_lossy().into_owned();
+                entries.push(format!("{rel}={}", stamp(&m)?));
+            }
+        }
+    }
     entries.sort();
     Some(entries.join(","))
 }
@@ -830,5 +846,33 @@ mod tests {
         let e = format!("{:#}", run(&scene, &opts).unwrap_err());
         assert!(e.contains("s.toml: output 1 (camera \"eyes\"), frame 1") && e.contains("(ODS)"), "{e}");
         assert!(!d.path().join("x.exr").exists());
+    }
+
+    /// A plotfile's level data rewritten in place changes the stamp, though
+    /// no entry of the plotfile directory (nor its `Level_0/`'s list) does.
+    #[test]
+    fn a_directory_stamp_sees_files_rewritten_deep_inside() {
+        let d = tempfile::tempdir().unwrap();
+        let level = d.path().join("plt00010/Level_0");
+        std::fs::create_dir_all(&level).unwrap();
+        std::fs::write(d.path().join("plt00010/Header"), "HyperCLaw-V1.1\n").unwrap();
+        let data = level.join("Cell_D_00000");
+        std::fs::write(&data, [0u8; 64]).unwrap();
+        let plt = d.path().join("plt00010");
+        let before = path_stamp(&plt).unwrap();
+        assert!(before.contains("Header=") && before.contains("Cell_D_00000="), "{before}");
+        assert_eq!(path_stamp(&plt).unwrap(), before, "the same files stamp alike");
+        // The same length, rewritten with a later time.
+        let f = std::fs::OpenOptions::new().write(true).open(&data).unwrap();
+        let later = std::time::SystemTime::now() + std::time::Duration::from_secs(5);
+        f.set_modified(later).unwrap();
+        drop(f);
+        let after = path_stamp(&plt).unwrap();
+        assert_ne!(after, before);
+        // A different length at the same time.
+        std::fs::write(&data, [0u8; 65]).unwrap();
+        std::fs::File::options().write(true).open(&data).unwrap().set_modified(later).unwrap();
+        assert_ne!(path_stamp(&plt).unwrap(), after);
+        assert_eq!(path_stamp(&d.path().join("missing")), None);
     }
 }

@@ -55,7 +55,7 @@ pub fn is_stage(path: &Path) -> bool {
 pub fn load_scene(path: &Path, settings: Option<&str>) -> anyhow::Result<Scene> {
     let s = read_stage(path, settings)?;
     for n in &s.notes {
-        eprintln!("amrcast: note: {n}");
+        crate::monitor::note(n);
     }
     Ok(s.scene)
 }
