@@ -210,7 +210,12 @@ impl<'a> BrickColumn<'a> {
             columns[cu * vb.cells.dims[v] as usize + cv]
         } else {
             let nv = vb.cells.dims[v] as usize + 1;
-            let c = |i: usize, j: usize| columns[i * nv + j];
+            debug_assert_eq!(columns.len(), (vb.cells.dims[u] as usize + 1) * nv);
+            // SAFETY: `cell` keeps cu < dims[u] and cv < dims[v], so the
+            // four columns around (cu, cv) are in the table of
+            // (dims[u] + 1)·(dims[v] + 1) vertex columns (`column_integrals`).
+            // Unchecked: half the cost of a projection's inner loop is here.
+            let c = |i: usize, j: usize| unsafe { *columns.get_unchecked(i * nv + j) };
             (c(cu, cv) * (1.0 - fv) + c(cu, cv + 1) * fv) * (1.0 - fu)
                 + (c(cu + 1, cv) * (1.0 - fv) + c(cu + 1, cv + 1) * fv) * fu
         };
@@ -227,7 +232,9 @@ impl<'a> BrickColumn<'a> {
 fn cell(x: f64, dims: i64) -> (usize, f64) {
     // `max` maps NaN to 0; the cast truncates a non-negative x (floor).
     let x = x.max(0.0).min(dims as f64);
-    let i = (x as i64).min(dims - 1);
+    // SAFETY: x is finite and in [0, dims] here; the cast without its
+    // saturation checks truncates it as `as` would.
+    let i = unsafe { x.to_int_unchecked::<i64>() }.min(dims - 1);
     (i as usize, x - i as f64)
 }
 
