@@ -300,3 +300,32 @@ fn scene_warnings_come_once_from_the_job() {
     }
     drop(d);
 }
+
+/// `--render-settings` picks a USD stage's RenderSettings prim under
+/// mpirun as it does serially: a second prim that renders only the
+/// perspective product writes only that file, with the serial render's
+/// pixels.
+#[test]
+fn a_distributed_stage_render_takes_the_render_settings_asked_for() {
+    let (d, scene) = setup();
+    let stage = d.path().join("shot.usda");
+    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&stage).unwrap();
+    let alt = "    def RenderSettings \"Alt\"\n    {\n        rel camera = </World/Cameras/eye>\n        \
+               uniform int2 resolution = (40, 32)\n        rel products = [</Render/Products/output2>]\n    }\n\n";
+    let at = text.find("    def Scope \"Products\"").expect("the export's products scope");
+    std::fs::write(&stage, format!("{}{alt}{}", &text[..at], &text[at..])).unwrap();
+    let s = stage.to_str().unwrap();
+    let serial = amrcast(&["render", s, "--render-settings", "/Render/Alt", "--quiet", "--force"]);
+    assert!(serial.status.success(), "{}", stderr(&serial));
+    std::fs::rename(d.path().join("out"), d.path().join("serial")).unwrap();
+    let args = ["render", s, "--render-settings", "/Render/Alt", "--quiet", "--mpi-decomposition", "chunks"];
+    let o = mpirun(2, &[], &args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = d.path().join("out");
+    let written: Vec<String> = files(&out).into_iter().filter(|f| f.ends_with(".exr")).collect();
+    assert_eq!(written, ["eye.exr"], "only /Render/Alt's product");
+    let worst = worst_relative(&out.join("eye.exr"), &d.path().join("serial/eye.exr"));
+    assert!(worst < 1e-5, "distributed vs serial: {worst:.2e}");
+}

@@ -45,11 +45,19 @@ fn test_hook(scene: &Scene, rank: usize) -> anyhow::Result<()> {
         .with_context(|| format!("cannot read {}", input.display()))
 }
 
-/// Runs `amrcast render` as one rank of an MPI job. Any error on any rank
-/// ends the whole job: the rank prints `amrcast: rank R of N: …` and calls
+/// Runs `amrcast render` as one rank of an MPI job, of the scene at
+/// `scene` (a USD stage with its RenderSettings prim `render_settings` when
+/// one is named, as `--render-settings` asks). Any error on any rank ends
+/// the whole job: the rank prints `amrcast: rank R of N: …` and calls
 /// MPI_Abort (so does a panic, through the hook). Returns the summary on
 /// rank 0 (`None` elsewhere).
-pub fn render(scene: &Path, opts: &RunOptions, d: Decomposition, method: Method) -> anyhow::Result<Option<Summary>> {
+pub fn render(
+    scene: &Path,
+    render_settings: Option<&str>,
+    opts: &RunOptions,
+    d: Decomposition,
+    method: Method,
+) -> anyhow::Result<Option<Summary>> {
     let (universe, _) = ::mpi::initialize_with_threading(Threading::Funneled)
         .context("MPI could not be initialised (or was already)")?;
     let world = universe.world();
@@ -59,7 +67,7 @@ pub fn render(scene: &Path, opts: &RunOptions, d: Decomposition, method: Method)
         // Every rank reads the scene: its warnings once, from rank 0.
         crate::monitor::mute();
     }
-    let result = render_rank(&world, scene, opts, d, method);
+    let result = render_rank(&world, scene, render_settings, opts, d, method);
     match result {
         Ok(summary) => {
             drop(universe); // MPI_Finalize
@@ -75,12 +83,13 @@ pub fn render(scene: &Path, opts: &RunOptions, d: Decomposition, method: Method)
 fn render_rank(
     world: &SimpleCommunicator,
     path: &Path,
+    render_settings: Option<&str>,
     opts: &RunOptions,
     d: Decomposition,
     method: Method,
 ) -> anyhow::Result<Summary> {
     let (rank, size) = (world.rank() as usize, world.size() as usize);
-    let scene = Scene::load(path)?;
+    let scene = Scene::load_with_settings(path, render_settings)?;
     let mut opts = opts.clone();
     opts.quiet |= rank != 0;
     match d {

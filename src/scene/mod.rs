@@ -101,6 +101,15 @@ impl Scene {
         Scene::parse(&text, path)
     }
 
+    /// [`Scene::load`], or a USD stage with its RenderSettings prim
+    /// `settings` when one is named (`amrcast render --render-settings`).
+    pub fn load_with_settings(path: &Path, settings: Option<&str>) -> anyhow::Result<Scene> {
+        match settings {
+            Some(_) => Scene::from_usd_stage(path, settings),
+            None => Scene::load(path),
+        }
+    }
+
     /// A USD stage as the scene (docs/usd.md): its RenderSettings `settings`
     /// (default: the stage's renderSettingsPrimPath).
     pub fn from_usd_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<Scene> {
