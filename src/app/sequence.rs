@@ -196,10 +196,12 @@ fn path_stamp(path: &Path) -> Option<String> {
     while let Some(dir) = dirs.pop() {
         for e in std::fs::read_dir(&dir).ok()? {
             let e = e.ok()?;
-            let m = std::fs::metadata(e.path()).ok()?; // through symlinks, as the reader goes
-            if m.is_dir() {
+            // Into real subdirectories only: a symlink to a directory is
+            // stamped as an entry (a link to an ancestor would never end).
+            if e.file_type().ok()?.is_dir() {
                 dirs.push(e.path());
             } else {
+                let m = std::fs::metadata(e.path()).ok()?; // through a link, as the reader goes
                 let rel = e.path().strip_prefix(path).ok()?.to_string_lossy().into_owned();
                 entries.push(format!("{rel}={}", stamp(&m)?));
             }
@@ -873,6 +875,12 @@ mod tests {
         std::fs::write(&data, [0u8; 65]).unwrap();
         std::fs::File::options().write(true).open(&data).unwrap().set_modified(later).unwrap();
         assert_ne!(path_stamp(&plt).unwrap(), after);
+        // A link back up the tree is an entry, not a way round forever.
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::symlink(&plt, level.join("up")).unwrap();
+            assert!(path_stamp(&plt).unwrap().contains("up="));
+        }
         assert_eq!(path_stamp(&d.path().join("missing")), None);
     }
 }
