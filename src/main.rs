@@ -70,7 +70,7 @@ enum Command {
         #[arg(long)]
         frames: Option<String>,
         /// The stage's upAxis metadata (positions are not rotated).
-        #[arg(long, value_enum, default_value_t = UpAxisArg::Y)]
+        #[arg(long, value_enum, ignore_case = true, default_value_t = UpAxisArg::Y)]
         up_axis: UpAxisArg,
         /// The stage's metersPerUnit (default 1: a dataset unit is a metre
         /// in a DCC; lens attributes are scaled to read as millimetres).

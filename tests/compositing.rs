@@ -135,6 +135,79 @@ fn later_jobs_of_a_sequence_reuse_its_prepass() {
     assert!(prepass(&edited) && !reused(&edited), "{edited}");
 }
 
+/// The pre-pass is rendered again when what the scene reads changes, not
+/// only its own file: a camera's USD layer edited, or another RenderSettings
+/// prim of one stage whose products write the same frames.
+#[test]
+fn a_prepass_is_not_reused_for_other_cameras_or_render_settings() {
+    let d = tempfile::tempdir().unwrap();
+    let layer = d.path().join("layout.usda");
+    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/usd_camera.usda"), &layer).unwrap();
+    let scene = d.path().join("s.toml");
+    let text = ZOOM.split("[camera.main]").next().unwrap().to_string()
+        + "[camera.main]\ntype = \"Camera\"\nusd = \"layout.usda\"\nprim = \"/World/Rig/Cam\"\nresolution = [12, 12]\n\
+           [[output]]\ncamera = \"main\"\npath = \"out/z.####.exr\"\nframes = \"1-6\"\nnormalization = \"sequence\"\n";
+    std::fs::write(&scene, text).unwrap();
+    let run = |path: &Path, extra: &[&str]| {
+        let mut args = vec!["render", path.to_str().unwrap(), "--force", "--frames", "1"];
+        args.extend_from_slice(extra);
+        let o = amrcast(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        stderr(&o)
+    };
+    let prepass = |log: &str| log.contains("a pre-pass renders all");
+    assert!(prepass(&run(&scene, &[])));
+    assert!(!prepass(&run(&scene, &[])), "the same scene and layer reuse it");
+    let usda = std::fs::read_to_string(&layer).unwrap();
+    assert!(usda.contains("(0, 0.1, 2.2)"));
+    std::fs::write(&layer, usda.replace("(0, 0.1, 2.2)", "(0, 0.1, 3.5)")).unwrap();
+    assert!(prepass(&run(&scene, &[])), "the camera's layer changed");
+
+    // A stage with a second RenderSettings prim whose product writes the
+    // first one's frames from another camera.
+    let vdb = d.path().join("g.vdb");
+    let o = amrcast(&["convert", "synthetic:gauss:16", "-o", vdb.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let flat = d.path().join("flat.toml");
+    let text = ZOOM.replace("resolution = [40, 40]", "resolution = [12, 12]").replace("synthetic:gauss:16", "g.vdb");
+    std::fs::write(&flat, text).unwrap();
+    let stage = d.path().join("shot.usda");
+    let o = amrcast(&["export-usd", flat.to_str().unwrap(), "-o", stage.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&stage).unwrap();
+    let at = text.find("    def Scope \"Products\"").expect("the export's products scope");
+    let alt = "    def RenderSettings \"Alt\"\n    {\n        rel camera = </World/Cameras/main>\n        \
+               uniform int2 resolution = (8, 8)\n        rel products = [</Render/Products/output1>]\n    }\n\n";
+    std::fs::write(&stage, format!("{}{alt}{}", &text[..at], &text[at..])).unwrap();
+    assert!(prepass(&run(&stage, &[])));
+    assert!(!prepass(&run(&stage, &[])));
+    assert!(prepass(&run(&stage, &["--render-settings", "/Render/Alt"])), "another RenderSettings prim");
+}
+
+/// Two normalising outputs whose paths differ only in the frame number's
+/// separator would keep their scales in one sidecar: refused before
+/// anything is rendered, naming both and the file. With `normalization =
+/// "none"` on one of them there is no sidecar to share.
+#[test]
+fn two_outputs_on_one_sidecar_are_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("s.toml");
+    let two = ZOOM.replace("resolution = [40, 40]", "resolution = [8, 8]")
+        + "[[output]]\ncamera = \"main\"\npath = \"out/z_####.exr\"\nnormalization = \"frame\"\n";
+    std::fs::write(&scene, &two).unwrap();
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--quiet"]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(
+        err.contains("outputs 1 and 2 would share the normalisation sidecar") && err.contains("z.normalization.json"),
+        "{err}"
+    );
+    assert!(!d.path().join("out").exists(), "nothing written");
+    std::fs::write(&scene, two.replace("normalization = \"frame\"", "normalization = \"none\"")).unwrap();
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--quiet", "--frames", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
 /// Job-array shards started together, each writing `normalization =
 /// "frame"` entries into the one sidecar as its frames finish: the sidecar
 /// ends with every frame, equal to the frame headers (the shards take turns

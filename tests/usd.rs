@@ -475,6 +475,40 @@ fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
     }
 }
 
+/// `--frames` that leave an output without frames leave it out of the
+/// stage (saying so) instead of writing an empty range the stage could not
+/// render; with no output left it is an error naming their frames.
+/// `--up-axis` takes `Z` as the docs write it.
+#[test]
+fn export_usd_frames_leave_out_outputs_without_frames() {
+    let d = tempfile::tempdir().unwrap();
+    for sub in ["data", "scenes"] {
+        std::fs::create_dir_all(d.path().join(sub)).unwrap();
+    }
+    let vdb = d.path().join("data/deep.vdb");
+    let o = amrcast(&["convert", "synthetic:deep", "-o", vdb.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let scene = d.path().join("scenes/s.toml");
+    std::fs::write(&scene, EXPORT_SCENE).unwrap();
+    let stage = d.path().join("scenes/shot.usda");
+    let (s, st) = (scene.to_str().unwrap(), stage.to_str().unwrap());
+    let o = amrcast(&["export-usd", s, "-o", st, "--frames", "1", "--up-axis", "Z"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("output 2 (frames 2-3) has no frame in --frames 1-1: left out"), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&stage).unwrap();
+    assert!(text.contains("upAxis = \"Z\"") && !text.contains("RenderProduct \"output2\""));
+    let o = amrcast(&["render", st, "-q"]);
+    assert!(o.status.success(), "the stage renders: {}", stderr(&o));
+    assert!(d.path().join("scenes/out/e.0001.exr").is_file() && !d.path().join("scenes/out/t.0002.exr").exists());
+    let o = amrcast(&["export-usd", s, "-o", d.path().join("none.usda").to_str().unwrap(), "--frames", "900-901"]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("--frames 900-901: no output has a frame in it"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!d.path().join("none.usda").exists());
+}
+
 #[test]
 fn export_usd_refuses_a_volume_that_is_not_a_vdb() {
     let d = tempfile::tempdir().unwrap();

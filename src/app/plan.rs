@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::bail;
 
 use crate::app::sequence::{RunOptions, ViewRenderer};
+use crate::output::normalize::NormMode;
 use crate::output::STEREO_VIEWS;
 use crate::scene::Scene;
 
@@ -87,6 +88,26 @@ fn frames(scene: &Scene, range: Option<(i64, i64)>) -> anyhow::Result<Vec<Job>> 
 /// Refuses a plan in which two frames write one file (an output path
 /// without a frame number over several frames).
 fn check_distinct(scene: &Scene, jobs: &[Job]) -> anyhow::Result<()> {
+    // Outputs that normalise keep their scales in a sidecar named after
+    // the path without its frame number: two of them on one sidecar would
+    // take each other's scales.
+    let mut sidecars: std::collections::HashMap<PathBuf, usize> = std::collections::HashMap::new();
+    for (i, o) in scene.file.output.iter().enumerate() {
+        if o.normalization == NormMode::None {
+            continue;
+        }
+        let side = scene.sidecar_path(i);
+        if let Some(j) = sidecars.insert(side.clone(), i) {
+            bail!(
+                "{}: outputs {} and {} would share the normalisation sidecar {} (a path without its frame \
+                 number and extension names it); give them distinct file names",
+                scene.path.display(),
+                j + 1,
+                i + 1,
+                side.display()
+            );
+        }
+    }
     let mut seen = std::collections::HashSet::new();
     for p in jobs.iter().flat_map(|j| &j.paths) {
         if !seen.insert(p.clone()) {

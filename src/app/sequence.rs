@@ -165,15 +165,28 @@ pub trait ViewRenderer {
     }
 }
 
-/// What identifies the scene's volume data: [`path_stamp`] of its file or
-/// directory (a plotfile); the spec itself for a synthetic dataset (the
-/// scene's hash covers it).
+/// What identifies the data the scene renders beyond its own text: the
+/// volume ([`path_stamp`] of its file or directory, such as a plotfile; the
+/// spec itself for a synthetic dataset, which the scene's hash covers) and
+/// every USD layer its cameras come from (`usd = …`, with the layers it
+/// sublayers; for a stage, the stage and its sublayers).
 fn input_stamp(scene: &Scene) -> Option<String> {
     let spec = &scene.file.volume.file;
-    if spec.starts_with("synthetic:") {
-        return Some(spec.clone());
+    let volume = if spec.starts_with("synthetic:") { spec.clone() } else { path_stamp(&scene.resolve(spec))? };
+    let mut layers = std::collections::BTreeSet::new();
+    for c in scene.file.camera.values() {
+        if let Some(rel) = &c.usd {
+            let file = scene.resolve(rel);
+            layers.extend(crate::usd::import::layer_stack(&file).ok()?);
+            layers.insert(file);
+        }
     }
-    path_stamp(&scene.resolve(spec))
+    if layers.is_empty() {
+        return Some(volume);
+    }
+    let stamps: Option<Vec<String>> =
+        layers.iter().map(|f| Some(format!("{}={}", f.display(), path_stamp(f)?))).collect();
+    Some(format!("{volume}; layers {}", stamps?.join(",")))
 }
 
 /// The size and modification time of a file; for a directory, those of
@@ -321,10 +334,14 @@ pub(crate) fn prepass_scales(
     Ok(Some(levels.iter().zip(scales).map(|(&(f, l), s)| (f, (s, l))).collect()))
 }
 
-/// A short stable hash of the scene file's text (FNV-1a, 64 bits).
+/// A short stable hash (FNV-1a, 64 bits) of the scene file's bytes and of
+/// the scene they were read as: for a USD stage that is the scene of the
+/// RenderSettings prim rendered (`--render-settings`), so two prims of one
+/// stage are two scenes.
 fn scene_hash(scene: &Scene) -> String {
     let bytes = std::fs::read(&scene.path).unwrap_or_default();
-    let h = bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3));
+    let fnv = |h: u64, bytes: &[u8]| bytes.iter().fold(h, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3));
+    let h = fnv(fnv(0xcbf29ce484222325u64, &bytes), scene.text().as_bytes());
     format!("{h:016x}")
 }
 

@@ -560,9 +560,16 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
         }
     }
     let mut products = Vec::new();
+    let mut outside = Vec::new();
     for (i, o) in scene.file.output.iter().enumerate() {
         let f = scene.output_frames(i)?;
         let (a, b) = (f[0].max(first), f[f.len() - 1].min(last));
+        if a > b {
+            // No frame of this output in the range asked for: a product of
+            // it would have no frames (an empty, unrenderable range).
+            outside.push(format!("output {} (frames {}-{})", i + 1, f[0], f[f.len() - 1]));
+            continue;
+        }
         let cam = match scene.shot(&o.camera, a, domain)? {
             Shot::Mono(c) => c,
             Shot::Stereo { eyes, .. } => eyes[0].clone(),
@@ -574,6 +581,12 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
             output: i,
             frames: (a, b),
         });
+    }
+    if products.is_empty() {
+        bail!("--frames {first}-{last}: no output has a frame in it ({})", outside.join(", "));
+    }
+    for o in outside {
+        warnings.push(format!("{o} has no frame in --frames {first}-{last}: left out of the stage"));
     }
 
     let out_dir = match out.parent() {

@@ -101,6 +101,12 @@ impl Scene {
         Scene::parse(&text, path)
     }
 
+    /// The text the scene was read as (for a USD stage, the scene text its
+    /// RenderSettings prim makes).
+    pub(crate) fn text(&self) -> &str {
+        &self.text
+    }
+
     /// [`Scene::load`], or a USD stage with its RenderSettings prim
     /// `settings` when one is named (`amrcast render --render-settings`).
     pub fn load_with_settings(path: &Path, settings: Option<&str>) -> anyhow::Result<Scene> {
