@@ -174,11 +174,22 @@ def from_yt(ds, fields=None, max_level=None):
         _length_unit(ds),
         f"yt:{ds.dataset_type}",
     )
+    # A 1D or 2D dataset (one root cell along an axis): yt does not refine
+    # the flat axis, amrcast refines every axis, so a grid on level lv is
+    # repeated to its level's thickness there (the field is constant
+    # across the flat axis: a slab one root cell thick, as yt draws it).
+    flat = [a for a in range(3) if dims0[a] == 1]
     for g in sorted(grids, key=lambda g: int(g.Level)):  # stable: yt's order within a level
+        lv = int(g.Level)
         lo = [int(v) for v in g.get_global_startindex()]
         dims = [int(v) for v in g.ActiveDimensions]
         arrays = [np.asarray(g[f]) for f, _ in picked]
-        b.add(int(g.Level), lo, dims, arrays)
+        thick = int(np.prod(ratios[1 : lv + 1]))
+        for a in flat:
+            if thick > 1 and dims[a] == 1:
+                arrays = [np.repeat(x, thick, axis=a) for x in arrays]
+                lo[a], dims[a] = 0, thick
+        b.add(lv, lo, dims, arrays)
         del arrays
         g.clear_data()
     return b.finish()
@@ -228,9 +239,11 @@ class Scene:
     """A scene with the schema of `amrcast render` (docs/scenes.md), from a
     TOML or JSON file, a USD stage (docs/usd.md) or from a dict of the TOML shape (relative paths in a
     dict resolve from base_dir, default the working directory). Validation
-    and messages are the CLI's; errors raise AmrcastError."""
+    and messages are the CLI's; errors raise AmrcastError. render_settings
+    names a USD stage's RenderSettings prim to render (`--render-settings`;
+    default the stage's renderSettingsPrimPath)."""
 
-    def __init__(self, source, base_dir=None):
+    def __init__(self, source, base_dir=None, render_settings=None):
         if isinstance(source, dict):
             text = json.dumps(source, indent=1, default=os.fspath)
             path = os.path.join(os.fspath(base_dir), "<scene dict>.json") if base_dir else "<scene dict>.json"
@@ -238,7 +251,10 @@ class Scene:
         elif isinstance(source, _NativeScene):
             self._s = source
         else:
-            self._s = _NativeScene.load(os.fspath(source))
+            self._s = _NativeScene.load(os.fspath(source), render_settings)
+            return
+        if render_settings is not None:
+            raise ValueError("render_settings applies to a USD stage file, not to a dict or a loaded scene")
 
     @property
     def path(self):

@@ -17,7 +17,7 @@ use pyo3::types::PyDict;
 use amrcast::amr::{Field, FieldInfo, Hierarchy, IndexBox, Level, Selection};
 use amrcast::app::frame::{render_frame, Frame};
 use amrcast::app::interrupt;
-use amrcast::app::sequence::{parse_bytes, run_with, RunOptions, Serial};
+use amrcast::app::sequence::{parse_bytes, run_with, shard_from_env, RunOptions, Serial};
 use amrcast::output::Image;
 use amrcast::scene::{parse_frames, Scene};
 use amrcast::vdbio::{self, WriteOptions};
@@ -341,11 +341,13 @@ fn frame_dict<'py>(py: Python<'py>, f: &Frame, frame: i64) -> PyResult<Bound<'py
 
 #[pymethods]
 impl PyScene {
-    /// Reads a scene file (TOML, or JSON when the name ends in .json), with
-    /// the CLI's checks and messages.
+    /// Reads a scene file (TOML, JSON when the name ends in .json, or a USD
+    /// stage with its RenderSettings prim `render_settings`), with the
+    /// CLI's checks and messages.
     #[staticmethod]
-    fn load(path: PathBuf) -> PyResult<Self> {
-        Ok(PyScene { scene: Scene::load(&path).map_err(err)? })
+    #[pyo3(signature = (path, render_settings=None))]
+    fn load(path: PathBuf, render_settings: Option<String>) -> PyResult<Self> {
+        Ok(PyScene { scene: Scene::load_with_settings(&path, render_settings.as_deref()).map_err(err)? })
     }
 
     /// Parses scene text as if read from `path` (which names it in
@@ -389,9 +391,20 @@ impl PyScene {
     ) -> PyResult<Bound<'py, PyDict>> {
         let h = volume.as_ref().map(|v| v.get());
         let scene = &self.scene;
+        let frames = self.frames(output)?;
         let frame = match frame {
+            // As `amrcast render --frames`: a frame the output has.
+            Some(f) if frames.binary_search(&f).is_err() => {
+                let (a, b) = (frames[0], frames[frames.len() - 1]);
+                let has = if a == b { format!("frame {a}") } else { format!("frames {a}-{b}") };
+                return Err(PyValueError::new_err(format!(
+                    "{}: output {} has {has}; frame {f} is not one of them",
+                    scene.path.display(),
+                    output + 1
+                )));
+            }
             Some(f) => f,
-            None => *self.frames(output)?.first().unwrap_or(&1),
+            None => *frames.first().unwrap_or(&1),
         };
         let f = interruptible(py, || {
             let mut r = renderer(h.map(|p| &p.h));
@@ -420,6 +433,11 @@ impl PyScene {
                 return Err(PyValueError::new_err(format!("shard = ({i}, {n}); expected (I, N) with 0 <= I < N")));
             }
         }
+        // As `amrcast render`: a job-array task takes its shard from SLURM.
+        let shard = match shard {
+            Some(s) => Some(s),
+            None => shard_from_env().map_err(err)?,
+        };
         let memory = memory.map(|m| parse_bytes(&m)).transpose().map_err(err)?;
         let opts = RunOptions { frames, shard, force, quiet, memory };
         let h = volume.as_ref().map(|v| v.get());
@@ -484,6 +502,10 @@ fn _write_plotfile(h: &Bound<'_, PyHierarchy>, dir: PathBuf) -> PyResult<()> {
 
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // The library's long loops (row bands, grid building) ask the monitor
+    // whether to stop: without one they never would, and Ctrl-C would wait
+    // for the whole view.
+    amrcast::app::progress::Silent::install();
     m.add_class::<PyHierarchy>()?;
     m.add_class::<HierarchyBuilder>()?;
     m.add_class::<PyScene>()?;

@@ -184,3 +184,34 @@ def test_cell_constant_projection_of_a_yt_dataset_is_yts_projection():
         theirs = to_ours(im.to("code_mass/code_length**2").d, False)
         l1 = np.abs(ours - theirs).sum() / np.abs(theirs).sum()
         assert (theirs > 0).mean() > 0.5 and l1 < 1e-6, (normal, l1)
+
+
+def test_a_2d_amr_dataset_is_a_slab_one_root_cell_thick():
+    """yt does not refine a 2D dataset's flat axis; amrcast refines every
+    axis, so each level's grids are repeated to its thickness there: the
+    column through a refined patch is its value times the slab's depth."""
+    import yt
+
+    yt.set_log_level(40)
+    unit = "code_mass/code_length**3"
+    grids = [
+        dict(left_edge=[0.0, 0.0, 0.0], right_edge=[1.0, 1.0, 1.0], level=0, dimensions=[16, 16, 1],
+             density=(np.ones((16, 16, 1)), unit)),
+        dict(left_edge=[0.25, 0.25, 0.0], right_edge=[0.75, 0.75, 1.0], level=1, dimensions=[16, 16, 1],
+             density=(np.full((16, 16, 1), 5.0), unit)),
+    ]
+    ds = yt.load_amr_grids(grids, [16, 16, 1], bbox=np.array([[0.0, 1.0]] * 3), refine_by=2,
+                           periodicity=(False, False, False))
+    h = amrcast.from_yt(ds, fields=["density"])
+    scene = {
+        "volume": {"file": "(in memory)", "field": "density", "reconstruction": "cells"},
+        "transfer": {"scale": "linear", "range": [0.0, 1e4], "mode": "emission-only", "points": [
+            dict(value=0.0, emission=[0.0] * 3, absorption=0.0), dict(value=1e4, emission=[1e4] * 3, absorption=0.0)]},
+        "camera": {"main": dict(type="Camera", lens="planar", normal=[0.0, 0.0, -1.0], focus=[0.5] * 3,
+                                up=[0.0, 1.0, 0.0], width=[1.0, 1.0, 2.0], resolution=[16, 16])},
+        "output": [dict(camera="main", path="out/column.exr", pixel="float", normalization="none")],
+    }
+    col = amrcast.Scene(scene).render(0, volume=h).rgba[:, :, 0].astype(np.float64)
+    # Pixel centres at (i + 0.5) / 16: the patch covers pixels 4..11.
+    assert np.allclose(col[5:11, 5:11], 5.0, rtol=1e-6), col[5:11, 5:11]
+    assert np.allclose(col[0:3, 0:3], 1.0, rtol=1e-6), col[0:3, 0:3]

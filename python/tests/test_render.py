@@ -173,6 +173,42 @@ def test_display_is_the_preview_transform():
     assert amrcast.display(rgba, exposure=1.0)[0, 1, 1] == 255  # 0.5 * 2 = 1
 
 
+def test_ctrl_c_stops_a_long_frame_at_its_next_row_band(shot, tmp_path):
+    # One frame that takes minutes uninterrupted (a step density of 1200:
+    # thousands of samples per ray, 100 row bands of about a second each
+    # in the dev-profile wheel), cut short by Ctrl-C at the band in
+    # progress, as the CLI's is, not after the whole view.
+    shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
+    s = spec(output=[dict(camera="main", path="slow.exr", normalization="none")])
+    s["camera"]["main"]["resolution"] = [160, 800]
+    s["render"] = dict(step_density=1200.0, min_transmittance=0.0)
+    write_scene(tmp_path, s, "slow.json")
+    script = textwrap.dedent(
+        f"""
+        import signal, time, amrcast
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        s = amrcast.Scene({str(tmp_path / "slow.json")!r})
+        print("start", flush=True)
+        t = time.time()
+        try:
+            s.render(0)
+            print("finished after", round(time.time() - t, 2), flush=True)
+        except KeyboardInterrupt:
+            print("interrupted after", round(time.time() - t, 2), flush=True)
+        """
+    )
+    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "start"
+    time.sleep(2.0)
+    sent = time.time()
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=600)
+    took = time.time() - sent
+    assert "interrupted after" in out, (out, err)
+    # A band takes about a second here; the whole frame, minutes.
+    assert took < 45, f"stopped {took:.1f} s after Ctrl-C: {out}"
+
+
 def test_ctrl_c_raises_keyboard_interrupt_and_keeps_complete_frames(shot, tmp_path):
     # A long sequence: frames 1-2000 of a camera at 256^2 px.
     shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
@@ -221,3 +257,49 @@ def test_ctrl_c_raises_keyboard_interrupt_and_keeps_complete_frames(shot, tmp_pa
     for n in frames:
         assert n.startswith("f.") and n.endswith(".exr"), n
         exr_channels(seq / n)
+
+
+def test_a_stage_render_settings_frames_and_job_array_shards_as_the_cli(shot, tmp_path):
+    # render_settings picks a USD stage's RenderSettings prim (the CLI's
+    # --render-settings): here a second prim rendering output 2 only.
+    shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
+    s = spec(output=[dict(camera="main", path="out/m.####.exr", frames="1-4", normalization="none"),
+                     dict(camera="persp", path="out/p.exr", normalization="none")])
+    scene = write_scene(tmp_path, s, "s.json")
+    stage = tmp_path / "shot.usda"
+    run_cli("export-usd", scene, "-o", stage, "--quiet")
+    text = stage.read_text()
+    at = text.index('    def Scope "Products"')
+    alt = ('    def RenderSettings "Alt"\n    {\n        rel camera = </World/Cameras/persp>\n'
+           '        uniform int2 resolution = (36, 24)\n        rel products = [</Render/Products/output2>]\n    }\n\n')
+    stage.write_text(text[:at] + alt + text[at:])
+    default = amrcast.Scene(stage)
+    alt_scene = amrcast.Scene(stage, render_settings="/Render/Alt")
+    assert len(default.outputs) == 2 and len(alt_scene.outputs) == 1
+    assert alt_scene.render(0).rgba.shape == (24, 36, 4)
+    with pytest.raises(amrcast.AmrcastError, match="/Render/Nope"):
+        amrcast.Scene(stage, render_settings="/Render/Nope")
+    with pytest.raises(ValueError, match="render_settings applies to a USD stage file"):
+        amrcast.Scene(s, render_settings="/Render/Alt")
+    # A frame the output does not have is refused, as --frames refuses it.
+    sc = amrcast.Scene(scene)
+    with pytest.raises(ValueError, match=r"output 1 has frames 1-4; frame 500 is not one of them"):
+        sc.render(0, frame=500)
+    with pytest.raises(ValueError, match=r"output 2 has frame 1; frame 2 is not one of them"):
+        sc.render(1, frame=2)
+    # A job-array task takes its shard from SLURM, as `amrcast render` does.
+    env = dict(SLURM_ARRAY_TASK_ID="1", SLURM_ARRAY_TASK_COUNT="2")
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        rendered, _ = sc.render_sequence(force=True)
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    names = sorted(os.path.basename(p) for p in rendered)
+    # Jobs in order: output 1's frames 1-4, then output 2's: shard 1/2 takes
+    # the second and fourth, as `amrcast render --shard 1/2` does.
+    assert names == ["m.0002.exr", "m.0004.exr"], names
