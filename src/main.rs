@@ -248,7 +248,7 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
         None => shard_from_env()?,
     };
     let memory = memory.map(|m| parse_bytes(&m).context("--memory")).transpose()?;
-    let opts = RunOptions { frames, shard, force, quiet, memory };
+    let opts = RunOptions { frames, shard, force, quiet, memory, render_settings: render_settings.clone() };
     let summary = match mpi_decomposition {
         None => run(&Scene::load_with_settings(&path, render_settings.as_deref())?, &opts)?,
         Some(d) => {

@@ -735,8 +735,9 @@ fn sigint_between_frames_stops_cleanly_and_resumes() {
     let scene = d.path().join("seq.toml");
     std::fs::write(&scene, SEQUENCE.replace("RES", "96").replace("FRAMES", "12")).unwrap();
     let out = d.path().join("out");
+    // Under a memory budget, which the resume command must keep.
     let child = Command::new(env!("CARGO_BIN_EXE_amrcast"))
-        .args(["render", s(&scene), "--quiet"])
+        .args(["render", s(&scene), "--quiet", "--memory", "64M"])
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -755,7 +756,7 @@ fn sigint_between_frames_stops_cleanly_and_resumes() {
     assert!(done.len() >= 2 && done.len() < 12, "{done:?}");
     assert!(
         e.contains(&format!("amrcast: interrupted: {} of 12 frames completed", done.len()))
-            && e.contains(&format!("Resume with `amrcast render {}`", s(&scene))),
+            && e.contains(&format!("Resume with `amrcast render {} --memory 67108864`", s(&scene))),
         "{e}"
     );
     assert_eq!(no_leftovers(&out), Vec::<String>::new(), "no temporary files");

@@ -509,6 +509,33 @@ fn export_usd_frames_leave_out_outputs_without_frames() {
     assert!(!d.path().join("none.usda").exists());
 }
 
+/// `[render] kernel = "scalar"` survives the round trip (the two kernels
+/// agree to 1e-5 of the peak, not bit for bit), as `amrcast:kernel` on the
+/// RenderSettings; a value other than the two is refused naming the
+/// attribute.
+#[test]
+fn the_scalar_kernel_goes_through_the_stage() {
+    let d = tempfile::tempdir().unwrap();
+    for sub in ["data", "scenes"] {
+        std::fs::create_dir_all(d.path().join(sub)).unwrap();
+    }
+    let vdb = d.path().join("data/deep.vdb");
+    let o = amrcast(&["convert", "synthetic:deep", "-o", vdb.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let scene = d.path().join("scenes/s.toml");
+    std::fs::write(&scene, EXPORT_SCENE.replace("[render]\n", "[render]\nkernel = \"scalar\"\n")).unwrap();
+    let stage = d.path().join("scenes/shot.usda");
+    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (a, b) = (Scene::load(&scene).unwrap(), Scene::load(&stage).unwrap());
+    assert_eq!(b.integrator().kernel, amrcast::render::Kernel::Scalar);
+    assert_eq!(a.integrator(), b.integrator());
+    let text = std::fs::read_to_string(&stage).unwrap();
+    std::fs::write(&stage, text.replace("amrcast:kernel = \"scalar\"", "amrcast:kernel = \"simd\"")).unwrap();
+    let e = format!("{:#}", Scene::load(&stage).unwrap_err());
+    assert!(e.contains("amrcast:kernel") && e.contains("expected \"packets\" or \"scalar\""), "{e}");
+}
+
 #[test]
 fn export_usd_refuses_a_volume_that_is_not_a_vdb() {
     let d = tempfile::tempdir().unwrap();

@@ -310,6 +310,8 @@ fn to_f32(a: &Bound<'_, PyAny>, dims: [i64; 3]) -> Result<Vec<f32>, String> {
 #[pyclass(name = "Scene", module = "amrcast", frozen)]
 struct PyScene {
     scene: Scene,
+    /// The stage's RenderSettings prim it was read with, if named.
+    render_settings: Option<String>,
 }
 
 /// One view of a frame as a dict: "rgba" (height, width, 4) and one
@@ -347,7 +349,8 @@ impl PyScene {
     #[staticmethod]
     #[pyo3(signature = (path, render_settings=None))]
     fn load(path: PathBuf, render_settings: Option<String>) -> PyResult<Self> {
-        Ok(PyScene { scene: Scene::load_with_settings(&path, render_settings.as_deref()).map_err(err)? })
+        let scene = Scene::load_with_settings(&path, render_settings.as_deref()).map_err(err)?;
+        Ok(PyScene { scene, render_settings })
     }
 
     /// Parses scene text as if read from `path` (which names it in
@@ -355,7 +358,7 @@ impl PyScene {
     /// scene's relative paths).
     #[staticmethod]
     fn parse(text: &str, path: PathBuf) -> PyResult<Self> {
-        Ok(PyScene { scene: Scene::parse(text, &path).map_err(err)? })
+        Ok(PyScene { scene: Scene::parse(text, &path).map_err(err)?, render_settings: None })
     }
 
     #[getter]
@@ -439,7 +442,7 @@ impl PyScene {
             None => shard_from_env().map_err(err)?,
         };
         let memory = memory.map(|m| parse_bytes(&m)).transpose().map_err(err)?;
-        let opts = RunOptions { frames, shard, force, quiet, memory };
+        let opts = RunOptions { frames, shard, force, quiet, memory, render_settings: self.render_settings.clone() };
         let h = volume.as_ref().map(|v| v.get());
         let scene = &self.scene;
         let s = interruptible(py, || {

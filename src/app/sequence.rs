@@ -45,6 +45,10 @@ pub struct RunOptions {
     pub quiet: bool,
     /// Cap on resident brick data in bytes (`--memory`).
     pub memory: Option<usize>,
+    /// The USD stage's RenderSettings prim the scene was read with
+    /// (`--render-settings`), for the resume command an interrupted run
+    /// prints.
+    pub render_settings: Option<String>,
 }
 
 /// Parses `I/N` (0 <= I < N).
@@ -546,6 +550,12 @@ impl Stop<'_> {
         }
         if let Some((i, n)) = self.opts.shard {
             resume += &format!(" --shard {i}/{n}");
+        }
+        if let Some(p) = &self.opts.render_settings {
+            resume += &format!(" --render-settings {p}");
+        }
+        if let Some(m) = self.opts.memory {
+            resume += &format!(" --memory {m}"); // bytes: `parse_bytes` reads a plain number
         }
         let (total, skipped) = (self.total, self.skipped);
         crate::app::interrupt::Interrupted { completed, total, skipped, resume }.into()

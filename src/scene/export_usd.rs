@@ -698,6 +698,11 @@ fn render_prims(s: &mut String, scene: &Scene, products: &[Product], range: (i64
     );
     let _ = writeln!(s, "        custom uniform double amrcast:step_density = {}", num(r.step_density));
     let _ = writeln!(s, "        custom uniform double amrcast:min_transmittance = {}", num(r.min_transmittance));
+    if r.kernel == crate::scene::schema::KernelSpec::Scalar {
+        // Only when not the default: the two kernels agree to 1e-5 of the
+        // peak, not bit for bit, and the stage renders as the scene does.
+        let _ = writeln!(s, "        custom uniform token amrcast:kernel = \"scalar\"");
+    }
     let _ = writeln!(s, "    }}\n\n    def Scope \"Products\"\n    {{");
     let mut vars: Vec<&str> = Vec::new();
     for p in products {

@@ -8,7 +8,8 @@
 //!
 //! - UsdRenderSettings (the stage's `renderSettingsPrimPath`, or the one
 //!   given): resolution, pixelAspectRatio, aspectRatioConformPolicy,
-//!   camera, products; `amrcast:step_density`, `amrcast:min_transmittance`.
+//!   camera, products; `amrcast:step_density`, `amrcast:min_transmittance`,
+//!   `amrcast:kernel`.
 //! - UsdRenderProduct → an `[[output]]`: productName (frame tokens `$F4`,
 //!   `<F4>`, `####`), camera, resolution, orderedVars, `amrcast:*` output
 //!   keys. A camera whose stereoRole is left/right renders its stereo pair
@@ -25,7 +26,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{anyhow, bail, ensure, Context};
 use openusd::{sdf, usd};
 
 use crate::camera::ConformPolicy;
@@ -388,7 +389,7 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
             .chain(&["includedPurposes", "materialBindingPurposes", "renderingColorSpace", "products"])
             .copied()
             .collect();
-        r.check_properties(sp, &known, &["step_density", "min_transmittance"])?;
+        r.check_properties(sp, &known, &["step_density", "min_transmittance", "kernel"])?;
         settings_base = r.render_base(sp)?;
         settings_res = r.resolution(sp)?;
         settings_cam = r.targets(sp, "camera")?.into_iter().next();
@@ -396,6 +397,14 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
             if let Some(v) = r.to_toml(sp, &format!("amrcast:{k}"))? {
                 let _ = writeln!(render, "{k} = {v}");
             }
+        }
+        if let Some(k) = r.token(sp, "amrcast:kernel")? {
+            ensure!(
+                matches!(k.as_str(), "packets" | "scalar"),
+                "{}: \"{k}\"; expected \"packets\" or \"scalar\"",
+                r.at_attr(sp, "amrcast:kernel")
+            );
+            let _ = writeln!(render, "kernel = \"{k}\"");
         }
         product_paths = r.targets(sp, "products")?;
     } else {
