@@ -295,6 +295,20 @@ path = "out/t.####.exr"
 frames = "2-3"
 "#;
 
+/// `data/deep.vdb` (synthetic:deep) and `scenes/s.toml` = `scene` under
+/// `dir`, as EXPORT_SCENE expects them; the scene's path.
+fn export_setup(dir: &Path, scene: &str) -> PathBuf {
+    for sub in ["data", "scenes"] {
+        std::fs::create_dir_all(dir.join(sub)).unwrap();
+    }
+    let vdb = dir.join("data/deep.vdb");
+    let o = amrcast(&["convert", "synthetic:deep", "-o", vdb.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let path = dir.join("scenes/s.toml");
+    std::fs::write(&path, scene).unwrap();
+    path
+}
+
 /// `a` and `b` agree to float precision (the lens attributes are `float`).
 fn close_f32(a: f64, b: f64) -> bool {
     a == b || (a - b).abs() <= 1e-6 * a.abs().max(1.0)
@@ -304,14 +318,8 @@ fn close_f32(a: f64, b: f64) -> bool {
 fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
     use amrcast::scene::export_usd::camera_values;
     let d = tempfile::tempdir().unwrap();
-    for sub in ["data", "scenes"] {
-        std::fs::create_dir_all(d.path().join(sub)).unwrap();
-    }
+    let scene_path = export_setup(d.path(), EXPORT_SCENE);
     let vdb = d.path().join("data/deep.vdb");
-    let o = amrcast(&["convert", "synthetic:deep", "-o", vdb.to_str().unwrap(), "-q"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let scene_path = d.path().join("scenes/s.toml");
-    std::fs::write(&scene_path, EXPORT_SCENE).unwrap();
     let usda = d.path().join("usd/shot.usda");
     let o = amrcast(&["export-usd", scene_path.to_str().unwrap(), "-o", usda.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -482,14 +490,7 @@ fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
 #[test]
 fn export_usd_frames_leave_out_outputs_without_frames() {
     let d = tempfile::tempdir().unwrap();
-    for sub in ["data", "scenes"] {
-        std::fs::create_dir_all(d.path().join(sub)).unwrap();
-    }
-    let vdb = d.path().join("data/deep.vdb");
-    let o = amrcast(&["convert", "synthetic:deep", "-o", vdb.to_str().unwrap(), "-q"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let scene = d.path().join("scenes/s.toml");
-    std::fs::write(&scene, EXPORT_SCENE).unwrap();
+    let scene = export_setup(d.path(), EXPORT_SCENE);
     let stage = d.path().join("scenes/shot.usda");
     let (s, st) = (scene.to_str().unwrap(), stage.to_str().unwrap());
     let o = amrcast(&["export-usd", s, "-o", st, "--frames", "1", "--up-axis", "Z"]);
@@ -516,14 +517,7 @@ fn export_usd_frames_leave_out_outputs_without_frames() {
 #[test]
 fn the_scalar_kernel_goes_through_the_stage() {
     let d = tempfile::tempdir().unwrap();
-    for sub in ["data", "scenes"] {
-        std::fs::create_dir_all(d.path().join(sub)).unwrap();
-    }
-    let vdb = d.path().join("data/deep.vdb");
-    let o = amrcast(&["convert", "synthetic:deep", "-o", vdb.to_str().unwrap(), "-q"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let scene = d.path().join("scenes/s.toml");
-    std::fs::write(&scene, EXPORT_SCENE.replace("[render]\n", "[render]\nkernel = \"scalar\"\n")).unwrap();
+    let scene = export_setup(d.path(), &EXPORT_SCENE.replace("[render]\n", "[render]\nkernel = \"scalar\"\n"));
     let stage = d.path().join("scenes/shot.usda");
     let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap(), "-q"]);
     assert!(o.status.success(), "{}", stderr(&o));
