@@ -530,6 +530,26 @@ fn the_scalar_kernel_goes_through_the_stage() {
     assert!(e.contains("amrcast:kernel") && e.contains("expected \"packets\" or \"scalar\""), "{e}");
 }
 
+/// Keys that would be silently ignored are refused, naming them: a
+/// StereoPair's `parallax_budget` on a mono camera from USD, and
+/// `--render-settings` on a scene that is not a stage.
+#[test]
+fn misplaced_usd_options_are_refused() {
+    let d = tempfile::tempdir().unwrap();
+    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/usd_camera.usda"), d.path().join("layout.usda"))
+        .unwrap();
+    let cams = "[camera.shot]\ntype = \"Camera\"\nusd = \"layout.usda\"\nprim = \"/World/Rig/Cam\"\n\
+                resolution = [16, 12]\nparallax_budget = 0.05\n";
+    let scene = write_scene(d.path(), cams, "shot");
+    let e = format!("{:#}", Scene::load(&scene).unwrap_err());
+    assert!(e.contains("parallax_budget belongs to a StereoPair, not a Camera"), "{e}");
+    std::fs::write(&scene, std::fs::read_to_string(&scene).unwrap().replace("parallax_budget = 0.05\n", "")).unwrap();
+    assert!(Scene::load(&scene).is_ok());
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--render-settings", "/Render/Settings", "-q"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("scene.toml is not a USD stage"), "{}", stderr(&o));
+}
+
 #[test]
 fn export_usd_refuses_a_volume_that_is_not_a_vdb() {
     let d = tempfile::tempdir().unwrap();

@@ -235,6 +235,21 @@ class Frame:
         return f"<amrcast.Frame {self.frame}: {', '.join(self.views)} {w}x{h}>"
 
 
+def _scene_value(v):
+    """A dict scene's value that JSON lacks: numpy arrays and scalars (and
+    unyt arrays such as ds.domain_center, in their own units) as numbers,
+    paths as strings."""
+    if hasattr(v, "tolist"):
+        return v.tolist()
+    try:
+        return os.fspath(v)
+    except TypeError:
+        raise TypeError(
+            f"amrcast.Scene: a scene value {v!r} of type {type(v).__name__} is none of numbers, strings, "
+            "lists, dicts, numpy arrays or paths"
+        ) from None
+
+
 class Scene:
     """A scene with the schema of `amrcast render` (docs/scenes.md), from a
     TOML or JSON file, a USD stage (docs/usd.md) or from a dict of the TOML shape (relative paths in a
@@ -245,7 +260,7 @@ class Scene:
 
     def __init__(self, source, base_dir=None, render_settings=None):
         if isinstance(source, dict):
-            text = json.dumps(source, indent=1, default=os.fspath)
+            text = json.dumps(source, indent=1, default=_scene_value)
             path = os.path.join(os.fspath(base_dir), "<scene dict>.json") if base_dir else "<scene dict>.json"
             self._s = _NativeScene.parse(text, path)
         elif isinstance(source, _NativeScene):

@@ -303,3 +303,22 @@ def test_a_stage_render_settings_frames_and_job_array_shards_as_the_cli(shot, tm
     # Jobs in order: output 1's frames 1-4, then output 2's: shard 1/2 takes
     # the second and fourth, as `amrcast render --shard 1/2` does.
     assert names == ["m.0002.exr", "m.0004.exr"], names
+
+
+def test_dict_scenes_take_numpy_and_unyt_values(shot, tmp_path):
+    # A notebook's scene dict: positions from numpy and yt (unyt arrays in
+    # code_length), a numpy integer resolution; the same pixels as lists.
+    import yt
+
+    shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
+    ds = yt.load_uniform_grid({"density": np.ones((4, 4, 4))}, [4, 4, 4])
+    s = spec(output=[dict(camera="main", path="x.exr", normalization="none")])
+    plain = amrcast.Scene(s, base_dir=tmp_path).render(0).rgba
+    main = s["camera"]["main"]
+    main["position"] = np.array(main["position"])
+    main["focus"] = ds.domain_center  # [0.5, 0.5, 0.5] code_length
+    main["resolution"] = [np.int64(40), np.int64(30)]
+    assert np.array_equal(amrcast.Scene(s, base_dir=tmp_path).render(0).rgba, plain)
+    main["focus"] = object()
+    with pytest.raises(TypeError, match="a scene value .* of type object is none of numbers"):
+        amrcast.Scene(s, base_dir=tmp_path)

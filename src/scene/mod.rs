@@ -111,6 +111,11 @@ impl Scene {
     /// `settings` when one is named (`amrcast render --render-settings`).
     pub fn load_with_settings(path: &Path, settings: Option<&str>) -> anyhow::Result<Scene> {
         match settings {
+            Some(p) if !stage::is_stage(path) => anyhow::bail!(
+                "--render-settings {p}: {} is not a USD stage (.usda, .usdc, .usd); RenderSettings prims \
+                 belong to stages",
+                path.display()
+            ),
             Some(_) => Scene::from_usd_stage(path, settings),
             None => Scene::load(path),
         }

@@ -184,6 +184,12 @@ pub(crate) fn validate(c: &CameraSpec, dir: &Path, fps: f64) -> Result<(), KeyEr
                     return Err(KeyError { key: k, error: anyhow!("{k} belongs to a StereoPair, not a Camera") });
                 }
             }
+            // The pair's keys other than those `set_keys` refuses already
+            // (a mono camera from USD would silently ignore them).
+            if c.parallax_budget.is_some() {
+                let k = "parallax_budget";
+                return Err(KeyError { key: k, error: anyhow!("{k} belongs to a StereoPair, not a Camera") });
+            }
             let Some(prim) = &c.prim else {
                 return Err(KeyError {
                     key: "usd",
