@@ -64,11 +64,11 @@ pub fn note(message: &str) {
 
 static MUTED: AtomicBool = AtomicBool::new(false);
 
-/// Drops this process's later warnings and notes. For the ranks of an MPI
-/// job other than the first: they read the same scene and data as the
-/// first, which says everything once (errors still come from every rank).
-pub fn mute() {
-    MUTED.store(true, Ordering::Relaxed);
+/// Drops this process's warnings and notes while `on`. For the ranks of an
+/// MPI job other than the first while they read the scene: the first reads
+/// the same and says it once (errors still come from every rank).
+pub fn mute(on: bool) {
+    MUTED.store(on, Ordering::Relaxed);
 }
 
 /// A progress bar, drawn by the installed monitor when wanted.

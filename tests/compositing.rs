@@ -203,9 +203,25 @@ fn two_outputs_on_one_sidecar_are_refused() {
         "{err}"
     );
     assert!(!d.path().join("out").exists(), "nothing written");
+    // Spelt another way, the same file.
+    std::fs::write(&scene, two.replace("path = \"out/z_####.exr\"", "path = \"./out/z_####.exr\"")).unwrap();
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--quiet"]);
+    assert!(!o.status.success() && stderr(&o).contains("would share the normalisation sidecar"), "{}", stderr(&o));
     std::fs::write(&scene, two.replace("normalization = \"frame\"", "normalization = \"none\"")).unwrap();
     let o = amrcast(&["render", scene.to_str().unwrap(), "--quiet", "--frames", "1"]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // A camera cut normalised per frame: other frames of one sequence, one
+    // sidecar, accepted (as a sequence's pre-pass sidecar is written whole,
+    // two sequence outputs are not).
+    let cut = two
+        .replace("path = \"out/z.####.exr\"\n", "path = \"out/z.####.exr\"\nframes = \"1-2\"\n")
+        .replace("normalization = \"sequence\"", "normalization = \"frame\"")
+        .replace("path = \"out/z_####.exr\"\n", "path = \"out/z.####.exr\"\nframes = \"3-4\"\nnormalization_metering = \"average\"\nnormalization_smoothing = 1.0\n");
+    std::fs::write(&scene, &cut).unwrap();
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--quiet", "--force"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let side = std::fs::read_to_string(d.path().join("out/z.normalization.json")).unwrap();
+    assert!(["\"1\"", "\"2\"", "\"3\"", "\"4\""].iter().all(|f| side.contains(f)), "{side}");
 }
 
 /// Job-array shards started together, each writing `normalization =

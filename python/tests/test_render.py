@@ -174,13 +174,14 @@ def test_display_is_the_preview_transform():
 
 
 def test_ctrl_c_stops_a_long_frame_at_its_next_row_band(shot, tmp_path):
-    # One frame that takes minutes uninterrupted (a step density of 1200:
-    # thousands of samples per ray, 100 row bands of about a second each
-    # in the dev-profile wheel), cut short by Ctrl-C at the band in
-    # progress, as the CLI's is, not after the whole view.
+    # One frame that takes minutes uninterrupted on one thread (a step
+    # density of 1200: thousands of samples per ray, 200 row bands of one
+    # to two seconds each in the dev-profile wheel, a tenth of that in a
+    # release one), cut short by Ctrl-C at the band in progress, as the
+    # CLI's is, not after the whole view.
     shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
     s = spec(output=[dict(camera="main", path="slow.exr", normalization="none")])
-    s["camera"]["main"]["resolution"] = [160, 800]
+    s["camera"]["main"]["resolution"] = [160, 1600]
     s["render"] = dict(step_density=1200.0, min_transmittance=0.0)
     write_scene(tmp_path, s, "slow.json")
     script = textwrap.dedent(
@@ -197,7 +198,11 @@ def test_ctrl_c_stops_a_long_frame_at_its_next_row_band(shot, tmp_path):
             print("interrupted after", round(time.time() - t, 2), flush=True)
         """
     )
-    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # One thread, whatever the machine has: the frame's length is then the
+    # machine's speed, not its core count.
+    env = dict(os.environ, RAYON_NUM_THREADS="1")
+    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=env)
     assert p.stdout.readline().strip() == "start"
     time.sleep(2.0)
     sent = time.time()
@@ -205,8 +210,8 @@ def test_ctrl_c_stops_a_long_frame_at_its_next_row_band(shot, tmp_path):
     out, err = p.communicate(timeout=600)
     took = time.time() - sent
     assert "interrupted after" in out, (out, err)
-    # A band takes about a second here; the whole frame, minutes.
-    assert took < 45, f"stopped {took:.1f} s after Ctrl-C: {out}"
+    # A band takes a second or two here; the whole frame, minutes.
+    assert took < 20, f"stopped {took:.1f} s after Ctrl-C: {out}"
 
 
 def test_ctrl_c_raises_keyboard_interrupt_and_keeps_complete_frames(shot, tmp_path):

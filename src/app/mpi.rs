@@ -63,10 +63,6 @@ pub fn render(
     let world = universe.world();
     let (rank, size) = (world.rank() as usize, world.size() as usize);
     install_panic_hook(rank, size);
-    if rank != 0 {
-        // Every rank reads the scene: its warnings once, from rank 0.
-        crate::monitor::mute();
-    }
     let result = render_rank(&world, scene, render_settings, opts, d, method);
     match result {
         Ok(summary) => {
@@ -89,7 +85,14 @@ fn render_rank(
     method: Method,
 ) -> anyhow::Result<Summary> {
     let (rank, size) = (world.rank() as usize, world.size() as usize);
-    let scene = Scene::load_with_settings(path, render_settings)?;
+    // Every rank reads the scene: its warnings once, from rank 0. (Later
+    // warnings are about what a rank renders, which may be its own frames.)
+    if rank != 0 {
+        crate::monitor::mute(true);
+    }
+    let scene = Scene::load_with_settings(path, render_settings);
+    crate::monitor::mute(false);
+    let scene = scene?;
     let mut opts = opts.clone();
     opts.quiet |= rank != 0;
     match d {

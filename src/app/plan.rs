@@ -91,16 +91,42 @@ fn check_distinct(scene: &Scene, jobs: &[Job]) -> anyhow::Result<()> {
     // Outputs that normalise keep their scales in a sidecar named after
     // the path without its frame number: two of them on one sidecar would
     // take each other's scales.
-    let mut sidecars: std::collections::HashMap<PathBuf, usize> = std::collections::HashMap::new();
+    // Outputs normalised frame by frame alike over frames that do not
+    // overlap (a camera cut into one sequence) may share one: its entries
+    // are per frame and added to. A sequence sidecar is its pre-pass's,
+    // written whole, and other settings replace the entries.
+    type Users = Vec<(usize, (i64, i64), NormMode)>;
+    let mut sidecars: std::collections::HashMap<PathBuf, Users> = std::collections::HashMap::new();
     for (i, o) in scene.file.output.iter().enumerate() {
         if o.normalization == NormMode::None {
             continue;
         }
-        let side = scene.sidecar_path(i);
-        if let Some(j) = sidecars.insert(side.clone(), i) {
+        let frames = scene.output_frames(i)?;
+        let range = (frames[0], frames[frames.len() - 1]);
+        let side = lexical(&scene.sidecar_path(i));
+        let others = sidecars.entry(side.clone()).or_default();
+        let same_settings = |p: &crate::scene::schema::OutputSpec| {
+            (p.normalization_metering, p.normalization_percentile, p.normalization_smoothing, p.apply_normalization)
+                == (
+                    o.normalization_metering,
+                    o.normalization_percentile,
+                    o.normalization_smoothing,
+                    o.apply_normalization,
+                )
+        };
+        let shares = |j: usize, r: &(i64, i64), m: NormMode| {
+            m == NormMode::Frame
+                && o.normalization == NormMode::Frame
+                && (r.1 < range.0 || range.1 < r.0)
+                && same_settings(&scene.file.output[j])
+        };
+        let clash = others.iter().find(|(j, r, m)| !shares(*j, r, *m)).map(|&(j, _, _)| j);
+        others.push((i, range, o.normalization));
+        if let Some(j) = clash {
             bail!(
                 "{}: outputs {} and {} would share the normalisation sidecar {} (a path without its frame \
-                 number and extension names it); give them distinct file names",
+                 number and extension names it; only outputs normalised per frame alike over different \
+                 frames can); give them distinct file names",
                 scene.path.display(),
                 j + 1,
                 i + 1,
@@ -119,6 +145,12 @@ fn check_distinct(scene: &Scene, jobs: &[Job]) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// `path` without its `.` components, so that `./out/x` and `out/x` compare
+/// equal.
+fn lexical(path: &Path) -> PathBuf {
+    path.components().filter(|c| *c != std::path::Component::CurDir).collect()
 }
 
 /// Whether `path` is a complete EXR (its header reads).

@@ -210,16 +210,23 @@ fn path_stamp(path: &Path) -> Option<String> {
     }
     let mut entries = Vec::new();
     let mut dirs = vec![path.to_path_buf()];
+    // Directories entered, by their real path: links are followed (a level
+    // may live elsewhere), each directory once (a link to an ancestor ends).
+    let mut seen: std::collections::HashSet<PathBuf> = path.canonicalize().into_iter().collect();
     while let Some(dir) = dirs.pop() {
         for e in std::fs::read_dir(&dir).ok()? {
             let e = e.ok()?;
-            // Into real subdirectories only: a symlink to a directory is
-            // stamped as an entry (a link to an ancestor would never end).
-            if e.file_type().ok()?.is_dir() {
-                dirs.push(e.path());
+            let rel = e.path().strip_prefix(path).ok()?.to_string_lossy().into_owned();
+            // Through a link, as the reader goes; a dangling link by itself.
+            let Ok(m) = std::fs::metadata(e.path()) else {
+                entries.push(format!("{rel}=dangling {}", stamp(&std::fs::symlink_metadata(e.path()).ok()?)?));
+                continue;
+            };
+            if m.is_dir() {
+                if seen.insert(e.path().canonicalize().ok()?) {
+                    dirs.push(e.path());
+                }
             } else {
-                let m = std::fs::metadata(e.path()).ok()?; // through a link, as the reader goes
-                let rel = e.path().strip_prefix(path).ok()?.to_string_lossy().into_owned();
                 entries.push(format!("{rel}={}", stamp(&m)?));
             }
         }
@@ -345,7 +352,12 @@ pub(crate) fn prepass_scales(
 fn scene_hash(scene: &Scene) -> String {
     let bytes = std::fs::read(&scene.path).unwrap_or_default();
     let fnv = |h: u64, bytes: &[u8]| bytes.iter().fold(h, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3));
-    let h = fnv(fnv(0xcbf29ce484222325u64, &bytes), scene.text().as_bytes());
+    let mut h = fnv(0xcbf29ce484222325u64, &bytes);
+    // A TOML or JSON file is its own scene text (its hash as before); a
+    // stage's scene, or a dict's (no file), is more than the file's bytes.
+    if scene.text().as_bytes() != bytes.as_slice() {
+        h = fnv(h, scene.text().as_bytes());
+    }
     format!("{h:016x}")
 }
 
@@ -631,7 +643,12 @@ impl<'a> FrameLoop<'a> {
     /// nothing.
     fn prepass(&mut self, r: &mut dyn ViewRenderer, todo: &[Job], quiet: bool, stop: &Stop) -> anyhow::Result<()> {
         let scene = self.scene;
-        self.prepass_of = r.data_stamp(scene).map(|d| format!("scene {}; data {d}", self.hash));
+        // The stamp walks the data directory and opens the camera layers:
+        // only where a sequence pre-pass may be reused or recorded.
+        let sequence = todo.iter().any(|j| scene.file.output[j.output].normalization == NormMode::Sequence);
+        if sequence && r.writes() {
+            self.prepass_of = r.data_stamp(scene).map(|d| format!("scene {}; data {d}", self.hash));
+        }
         for job in todo {
             let o = &scene.file.output[job.output];
             if o.normalization == NormMode::Sequence && !self.scales.contains_key(&job.output) {
@@ -902,11 +919,22 @@ mod tests {
         std::fs::write(&data, [0u8; 65]).unwrap();
         std::fs::File::options().write(true).open(&data).unwrap().set_modified(later).unwrap();
         assert_ne!(path_stamp(&plt).unwrap(), after);
-        // A link back up the tree is an entry, not a way round forever.
+        // Links are followed into the data they point at, each directory
+        // once (a link back up the tree ends), and a dangling one counts.
         #[cfg(unix)]
         {
             std::os::unix::fs::symlink(&plt, level.join("up")).unwrap();
-            assert!(path_stamp(&plt).unwrap().contains("up="));
+            assert!(path_stamp(&plt).is_some(), "a link to an ancestor ends");
+            let away = d.path().join("elsewhere/Level_1");
+            std::fs::create_dir_all(&away).unwrap();
+            std::fs::write(away.join("Cell_D_00000"), [0u8; 8]).unwrap();
+            std::os::unix::fs::symlink(&away, plt.join("Level_1")).unwrap();
+            let linked = path_stamp(&plt).unwrap();
+            assert!(linked.contains("Level_1/Cell_D_00000="), "{linked}");
+            std::fs::write(away.join("Cell_D_00000"), [0u8; 9]).unwrap();
+            assert_ne!(path_stamp(&plt).unwrap(), linked, "data behind a link rewritten");
+            std::os::unix::fs::symlink(d.path().join("gone"), plt.join("dangling")).unwrap();
+            assert!(path_stamp(&plt).unwrap().contains("dangling=dangling"));
         }
         assert_eq!(path_stamp(&d.path().join("missing")), None);
     }

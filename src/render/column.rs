@@ -185,6 +185,13 @@ impl<'a> BrickColumn<'a> {
         }
         let piece = tf.linear_piece_on(vb.range[0], vb.range[1])?;
         let columns = vb.column_integrals(a, lo, hi, &piece)?;
+        // What `light`'s unchecked reads rely on, checked once per brick.
+        let (u, v) = across(a);
+        let vertices = vb.reconstruction != Reconstruction::Cells;
+        let side = |ax: usize| vb.cells.dims[ax] as usize + usize::from(vertices);
+        if vb.cells.dims.iter().any(|&d| d < 1) || columns.len() != side(u) * side(v) {
+            return None;
+        }
         Some(BrickColumn {
             vb,
             columns,
@@ -210,10 +217,10 @@ impl<'a> BrickColumn<'a> {
             columns[cu * vb.cells.dims[v] as usize + cv]
         } else {
             let nv = vb.cells.dims[v] as usize + 1;
-            debug_assert_eq!(columns.len(), (vb.cells.dims[u] as usize + 1) * nv);
             // SAFETY: `cell` keeps cu < dims[u] and cv < dims[v], so the
             // four columns around (cu, cv) are in the table of
-            // (dims[u] + 1)·(dims[v] + 1) vertex columns (`column_integrals`).
+            // (dims[u] + 1)·(dims[v] + 1) vertex columns, its length as
+            // `BrickColumn::new` checked.
             // Unchecked: half the cost of a projection's inner loop is here.
             let c = |i: usize, j: usize| unsafe { *columns.get_unchecked(i * nv + j) };
             (c(cu, cv) * (1.0 - fv) + c(cu, cv + 1) * fv) * (1.0 - fu)

@@ -100,8 +100,6 @@ pub(crate) struct StageInfo {
     pub has_time_range: bool,
 }
 
-/// An opened stage (openusd stages are not `Send`: open one where it is
-/// used).
 /// The files of the layer stack `file` opens: the layer and the layers it
 /// sublayers (session layers and anonymous ones left out).
 pub(crate) fn layer_stack(file: &Path) -> anyhow::Result<Vec<PathBuf>> {
@@ -109,6 +107,8 @@ pub(crate) fn layer_stack(file: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(f.stage.layer_stack().into_iter().map(PathBuf::from).filter(|p| p.is_file()).collect())
 }
 
+/// An opened stage (openusd stages are not `Send`: open one where it is
+/// used).
 pub(crate) struct UsdFile {
     pub file: PathBuf,
     pub(crate) stage: usd::Stage,
