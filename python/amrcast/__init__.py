@@ -235,6 +235,41 @@ class Frame:
         return f"<amrcast.Frame {self.frame}: {', '.join(self.views)} {w}x{h}>"
 
 
+def _dict_key_at(text, message):
+    """The key path (`camera.main.resolution`, list items as `[k]`) of the
+    line `message` points at ("line N, column C") in `text`, the indent=1
+    JSON a dict scene is parsed as; None without a position."""
+    import re
+
+    m = re.search(r"line (\d+), column \d+", message)
+    lines = text.split("\n")
+    if not m or not 1 <= int(m.group(1)) <= len(lines):
+        return None
+    k = int(m.group(1)) - 1
+
+    def indent(line):
+        return len(line) - len(line.lstrip(" "))
+
+    if lines[k].strip().startswith(("]", "}")):
+        # A closing bracket: the value it closes.
+        opens = (j for j in range(k - 1, -1, -1) if indent(lines[j]) == indent(lines[k]) and lines[j].rstrip().endswith(("[", "{")))
+        k = next(opens, k)
+    path = []
+    while True:
+        level = indent(lines[k])
+        parent = next((j for j in range(k - 1, -1, -1) if indent(lines[j]) < level), None)
+        key = re.match(r'\s*"((?:[^"\\]|\\.)*)":', lines[k])
+        if key:
+            path.append(key.group(1))
+        elif parent is not None and lines[parent].rstrip().endswith("["):
+            items = sum(1 for x in lines[parent + 1 : k] if indent(x) == level and not x.strip().startswith(("]", "}")))
+            path.append(f"[{items}]")
+        if parent is None or indent(lines[parent]) == 0:
+            break
+        k = parent
+    return ".".join(reversed(path)).replace(".[", "[") or None
+
+
 def _scene_value(v):
     """A dict scene's value that JSON lacks: numpy arrays and scalars (and
     unyt arrays such as ds.domain_center, in their own units) as numbers,
@@ -262,7 +297,14 @@ class Scene:
         if isinstance(source, dict):
             text = json.dumps(source, indent=1, default=_scene_value)
             path = os.path.join(os.fspath(base_dir), "<scene dict>.json") if base_dir else "<scene dict>.json"
-            self._s = _NativeScene.parse(text, path)
+            try:
+                self._s = _NativeScene.parse(text, path)
+            except AmrcastError as e:
+                # The position is in JSON the user never saw: say which key.
+                where = _dict_key_at(text, str(e))
+                if where is None:
+                    raise
+                raise AmrcastError(f"{e} (at {where} of the scene dict)") from None
         elif isinstance(source, _NativeScene):
             self._s = source
         else:

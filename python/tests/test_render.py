@@ -327,3 +327,20 @@ def test_dict_scenes_take_numpy_and_unyt_values(shot, tmp_path):
     main["focus"] = object()
     with pytest.raises(TypeError, match="a scene value .* of type object is none of numbers"):
         amrcast.Scene(s, base_dir=tmp_path)
+
+
+def test_errors_in_a_dict_scene_name_the_key(shot):
+    # The position the CLI's message gives is in JSON the user never saw:
+    # the key path says where in the dict.
+    s = spec()
+    s["camera"]["main"]["resolution"] = [32]
+    with pytest.raises(amrcast.AmrcastError, match=r"expected an array of length 2 \(at camera\.main\.resolution of the scene dict\)"):
+        amrcast.Scene(s, base_dir=shot)
+    s = spec()
+    s["output"][1]["pixel"] = "double"
+    with pytest.raises(amrcast.AmrcastError, match=r"\(at output\[1\]\.pixel of the scene dict\)"):
+        amrcast.Scene(s, base_dir=shot)
+    s = spec()
+    s["transfer"]["layers"][1]["emission"] = "lots"
+    with pytest.raises(amrcast.AmrcastError, match=r"\(at transfer\.layers\[1\]\.emission of the scene dict\)"):
+        amrcast.Scene(s, base_dir=shot)
