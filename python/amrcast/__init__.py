@@ -14,6 +14,7 @@ from a notebook to a cluster run.
 
 import json
 import os
+import re
 
 import numpy as np
 
@@ -235,13 +236,12 @@ class Frame:
         return f"<amrcast.Frame {self.frame}: {', '.join(self.views)} {w}x{h}>"
 
 
-def _dict_key_at(text, message):
+def _dict_key_at(text, name, message):
     """The key path (`camera.main.resolution`, list items as `[k]`) of the
-    line `message` points at ("line N, column C") in `text`, the indent=1
-    JSON a dict scene is parsed as; None without a position."""
-    import re
-
-    m = re.search(r"line (\d+), column \d+", message)
+    line `message` points at ("NAME: line N, column C") in `text`, the
+    indent=1 JSON a dict scene named `name` is parsed as; None without such
+    a position (an error about another file keeps its own)."""
+    m = re.search(re.escape(name) + r": line (\d+), column \d+", message)
     lines = text.split("\n")
     if not m or not 1 <= int(m.group(1)) <= len(lines):
         return None
@@ -301,7 +301,7 @@ class Scene:
                 self._s = _NativeScene.parse(text, path)
             except AmrcastError as e:
                 # The position is in JSON the user never saw: say which key.
-                where = _dict_key_at(text, str(e))
+                where = _dict_key_at(text, path, str(e))
                 if where is None:
                     raise
                 raise AmrcastError(f"{e} (at {where} of the scene dict)") from None
