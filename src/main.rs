@@ -248,15 +248,15 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
         None => shard_from_env()?,
     };
     let memory = memory.map(|m| parse_bytes(&m).context("--memory")).transpose()?;
-    let opts = RunOptions { frames, shard, force, quiet, memory, render_settings: render_settings.clone() };
+    let opts = RunOptions { frames, shard, force, quiet, memory, render_settings };
     let summary = match mpi_decomposition {
-        None => run(&Scene::load_with_settings(&path, render_settings.as_deref())?, &opts)?,
+        None => run(&Scene::load_with_settings(&path, opts.render_settings.as_deref())?, &opts)?,
         Some(d) => {
             let method = match mpi_composite {
                 Composite::Tree => amrcast::dist::composite::Method::Tree,
                 Composite::Swap => amrcast::dist::composite::Method::Swap,
             };
-            match render_mpi(&path, render_settings.as_deref(), &opts, d, method)? {
+            match render_mpi(&path, &opts, d, method)? {
                 Some(s) => s,
                 None => return Ok(()), // not rank 0
             }
@@ -305,18 +305,16 @@ fn export_usd(
 #[cfg(feature = "mpi")]
 fn render_mpi(
     path: &std::path::Path,
-    render_settings: Option<&str>,
     opts: &amrcast::app::sequence::RunOptions,
     d: amrcast::dist::Decomposition,
     method: amrcast::dist::composite::Method,
 ) -> anyhow::Result<Option<amrcast::app::sequence::Summary>> {
-    amrcast::app::mpi::render(path, render_settings, opts, d, method)
+    amrcast::app::mpi::render(path, opts, d, method)
 }
 
 #[cfg(not(feature = "mpi"))]
 fn render_mpi(
     _: &std::path::Path,
-    _: Option<&str>,
     _: &amrcast::app::sequence::RunOptions,
     _: amrcast::dist::Decomposition,
     _: amrcast::dist::composite::Method,

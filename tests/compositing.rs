@@ -172,13 +172,7 @@ fn a_prepass_is_not_reused_for_other_cameras_or_render_settings() {
     let text = ZOOM.replace("resolution = [40, 40]", "resolution = [12, 12]").replace("synthetic:gauss:16", "g.vdb");
     std::fs::write(&flat, text).unwrap();
     let stage = d.path().join("shot.usda");
-    let o = amrcast(&["export-usd", flat.to_str().unwrap(), "-o", stage.to_str().unwrap(), "--quiet"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let text = std::fs::read_to_string(&stage).unwrap();
-    let at = text.find("    def Scope \"Products\"").expect("the export's products scope");
-    let alt = "    def RenderSettings \"Alt\"\n    {\n        rel camera = </World/Cameras/main>\n        \
-               uniform int2 resolution = (8, 8)\n        rel products = [</Render/Products/output1>]\n    }\n\n";
-    std::fs::write(&stage, format!("{}{alt}{}", &text[..at], &text[at..])).unwrap();
+    export_with_alt_settings(&flat, &stage, "/World/Cameras/main", [8, 8], "output1");
     assert!(prepass(&run(&stage, &[])));
     assert!(!prepass(&run(&stage, &[])));
     assert!(prepass(&run(&stage, &["--render-settings", "/Render/Alt"])), "another RenderSettings prim");

@@ -309,13 +309,7 @@ fn scene_warnings_come_once_from_the_job() {
 fn a_distributed_stage_render_takes_the_render_settings_asked_for() {
     let (d, scene) = setup();
     let stage = d.path().join("shot.usda");
-    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap(), "--quiet"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let text = std::fs::read_to_string(&stage).unwrap();
-    let alt = "    def RenderSettings \"Alt\"\n    {\n        rel camera = </World/Cameras/eye>\n        \
-               uniform int2 resolution = (40, 32)\n        rel products = [</Render/Products/output2>]\n    }\n\n";
-    let at = text.find("    def Scope \"Products\"").expect("the export's products scope");
-    std::fs::write(&stage, format!("{}{alt}{}", &text[..at], &text[at..])).unwrap();
+    export_with_alt_settings(&scene, &stage, "/World/Cameras/eye", [40, 32], "output2");
     let s = stage.to_str().unwrap();
     let serial = amrcast(&["render", s, "--render-settings", "/Render/Alt", "--quiet", "--force"]);
     assert!(serial.status.success(), "{}", stderr(&serial));

@@ -173,6 +173,32 @@ def test_display_is_the_preview_transform():
     assert amrcast.display(rgba, exposure=1.0)[0, 1, 1] == 255  # 0.5 * 2 = 1
 
 
+def render_in_child(scene, call, **env):
+    """A child Python running `amrcast.Scene(scene).<call>`, once it has
+    started (read its "start" line); it prints "finished after T" or
+    "interrupted after T | message" for a KeyboardInterrupt."""
+    script = textwrap.dedent(
+        f"""
+        import signal, time, amrcast
+        # Python installs its KeyboardInterrupt handler only when SIGINT is
+        # not ignored at start-up; a child inherits an ignored SIGINT.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        s = amrcast.Scene({str(scene)!r})
+        print("start", flush=True)
+        t = time.time()
+        try:
+            s.{call}
+            print("finished after", round(time.time() - t, 2), flush=True)
+        except KeyboardInterrupt as e:
+            print("interrupted after", round(time.time() - t, 2), "|", e, flush=True)
+        """
+    )
+    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=dict(os.environ, **env))
+    assert p.stdout.readline().strip() == "start"
+    return p
+
+
 def test_ctrl_c_stops_a_long_frame_at_its_next_row_band(shot, tmp_path):
     # One frame that takes minutes uninterrupted on one thread (a step
     # density of 1200: thousands of samples per ray, 200 row bands of one
@@ -184,26 +210,9 @@ def test_ctrl_c_stops_a_long_frame_at_its_next_row_band(shot, tmp_path):
     s["camera"]["main"]["resolution"] = [160, 1600]
     s["render"] = dict(step_density=1200.0, min_transmittance=0.0)
     write_scene(tmp_path, s, "slow.json")
-    script = textwrap.dedent(
-        f"""
-        import signal, time, amrcast
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        s = amrcast.Scene({str(tmp_path / "slow.json")!r})
-        print("start", flush=True)
-        t = time.time()
-        try:
-            s.render(0)
-            print("finished after", round(time.time() - t, 2), flush=True)
-        except KeyboardInterrupt:
-            print("interrupted after", round(time.time() - t, 2), flush=True)
-        """
-    )
     # One thread, whatever the machine has: the frame's length is then the
     # machine's speed, not its core count.
-    env = dict(os.environ, RAYON_NUM_THREADS="1")
-    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env=env)
-    assert p.stdout.readline().strip() == "start"
+    p = render_in_child(tmp_path / "slow.json", "render(0)", RAYON_NUM_THREADS="1")
     time.sleep(2.0)
     sent = time.time()
     p.send_signal(signal.SIGINT)
@@ -220,24 +229,7 @@ def test_ctrl_c_raises_keyboard_interrupt_and_keeps_complete_frames(shot, tmp_pa
     s = spec(output=[dict(camera="main", path="seq/f.####.exr", frames="1-2000", normalization="none")])
     s["camera"]["main"]["resolution"] = [256, 256]
     write_scene(tmp_path, s, "long.json")
-    script = textwrap.dedent(
-        f"""
-        import signal, sys, time, amrcast
-        # Python installs its KeyboardInterrupt handler only when SIGINT is
-        # not ignored at start-up; a child inherits an ignored SIGINT.
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        s = amrcast.Scene({str(tmp_path / "long.json")!r})
-        print("start", flush=True)
-        t = time.time()
-        try:
-            s.render_sequence()
-            print("finished")
-        except KeyboardInterrupt as e:
-            print("interrupted after", round(time.time() - t, 2), "|", e, flush=True)
-        """
-    )
-    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert p.stdout.readline().strip() == "start"
+    p = render_in_child(tmp_path / "long.json", "render_sequence()")
     seq = tmp_path / "seq"
     deadline = time.time() + 120
     while not (seq.exists() and any(n.endswith(".exr") for n in os.listdir(seq))):

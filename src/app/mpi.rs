@@ -46,24 +46,18 @@ fn test_hook(scene: &Scene, rank: usize) -> anyhow::Result<()> {
 }
 
 /// Runs `amrcast render` as one rank of an MPI job, of the scene at
-/// `scene` (a USD stage with its RenderSettings prim `render_settings` when
-/// one is named, as `--render-settings` asks). Any error on any rank ends
+/// `scene` (a USD stage with its RenderSettings prim
+/// `opts.render_settings` when one is named). Any error on any rank ends
 /// the whole job: the rank prints `amrcast: rank R of N: …` and calls
 /// MPI_Abort (so does a panic, through the hook). Returns the summary on
 /// rank 0 (`None` elsewhere).
-pub fn render(
-    scene: &Path,
-    render_settings: Option<&str>,
-    opts: &RunOptions,
-    d: Decomposition,
-    method: Method,
-) -> anyhow::Result<Option<Summary>> {
+pub fn render(scene: &Path, opts: &RunOptions, d: Decomposition, method: Method) -> anyhow::Result<Option<Summary>> {
     let (universe, _) = ::mpi::initialize_with_threading(Threading::Funneled)
         .context("MPI could not be initialised (or was already)")?;
     let world = universe.world();
     let (rank, size) = (world.rank() as usize, world.size() as usize);
     install_panic_hook(rank, size);
-    let result = render_rank(&world, scene, render_settings, opts, d, method);
+    let result = render_rank(&world, scene, opts, d, method);
     match result {
         Ok(summary) => {
             drop(universe); // MPI_Finalize
@@ -79,7 +73,6 @@ pub fn render(
 fn render_rank(
     world: &SimpleCommunicator,
     path: &Path,
-    render_settings: Option<&str>,
     opts: &RunOptions,
     d: Decomposition,
     method: Method,
@@ -90,7 +83,7 @@ fn render_rank(
     if rank != 0 {
         crate::monitor::mute(true);
     }
-    let scene = Scene::load_with_settings(path, render_settings);
+    let scene = Scene::load_with_settings(path, opts.render_settings.as_deref());
     crate::monitor::mute(false);
     let scene = scene?;
     let mut opts = opts.clone();

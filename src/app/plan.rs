@@ -8,6 +8,7 @@ use anyhow::bail;
 use crate::app::sequence::{RunOptions, ViewRenderer};
 use crate::output::normalize::NormMode;
 use crate::output::STEREO_VIEWS;
+use crate::scene::schema::OutputSpec;
 use crate::scene::Scene;
 
 /// One frame of one output: one file, or two for per-eye stereo.
@@ -86,43 +87,56 @@ fn frames(scene: &Scene, range: Option<(i64, i64)>) -> anyhow::Result<Vec<Job>> 
 }
 
 /// Refuses a plan in which two frames write one file (an output path
-/// without a frame number over several frames).
+/// without a frame number over several frames), or two outputs would take
+/// each other's normalisation scales.
 fn check_distinct(scene: &Scene, jobs: &[Job]) -> anyhow::Result<()> {
-    // Outputs that normalise keep their scales in a sidecar named after
-    // the path without its frame number: two of them on one sidecar would
-    // take each other's scales.
-    // Outputs normalised frame by frame alike over frames that do not
-    // overlap (a camera cut into one sequence) may share one: its entries
-    // are per frame and added to. A sequence sidecar is its pre-pass's,
-    // written whole, and other settings replace the entries.
-    type Users = Vec<(usize, (i64, i64), NormMode)>;
-    let mut sidecars: std::collections::HashMap<PathBuf, Users> = std::collections::HashMap::new();
-    for (i, o) in scene.file.output.iter().enumerate() {
-        if o.normalization == NormMode::None {
-            continue;
+    check_sidecars(scene)?;
+    let mut seen = std::collections::HashSet::new();
+    for p in jobs.iter().flat_map(|j| &j.paths) {
+        if !seen.insert(p.clone()) {
+            bail!(
+                "{}: two frames would write {}; give the output path a #### frame number",
+                scene.path.display(),
+                p.display()
+            );
         }
+    }
+    Ok(())
+}
+
+/// An output's first and last frame.
+type FrameRange = (i64, i64);
+
+/// Outputs that normalise keep their scales in a sidecar named after the
+/// path without its frame number. Outputs normalised per frame alike over
+/// frames that do not overlap (a camera cut into one sequence) may share
+/// one: its entries are per frame and added to. Any other pair would take
+/// each other's scales (a sequence sidecar is its pre-pass's, written
+/// whole; other settings replace the entries).
+fn check_sidecars(scene: &Scene) -> anyhow::Result<()> {
+    let outputs = &scene.file.output;
+    // Per sidecar, the outputs on it so far (index, first and last frame).
+    let mut sidecars: std::collections::HashMap<PathBuf, Vec<(usize, FrameRange)>> = Default::default();
+    for (i, o) in outputs.iter().enumerate().filter(|(_, o)| o.normalization != NormMode::None) {
         let frames = scene.output_frames(i)?;
         let range = (frames[0], frames[frames.len() - 1]);
         let side = lexical(&scene.sidecar_path(i));
-        let others = sidecars.entry(side.clone()).or_default();
-        let same_settings = |p: &crate::scene::schema::OutputSpec| {
-            (p.normalization_metering, p.normalization_percentile, p.normalization_smoothing, p.apply_normalization)
-                == (
-                    o.normalization_metering,
-                    o.normalization_percentile,
-                    o.normalization_smoothing,
-                    o.apply_normalization,
-                )
+        let settings = |p: &OutputSpec| {
+            (
+                p.normalization,
+                p.normalization_metering,
+                p.normalization_percentile,
+                p.normalization_smoothing,
+                p.apply_normalization,
+            )
         };
-        let shares = |j: usize, r: &(i64, i64), m: NormMode| {
-            m == NormMode::Frame
-                && o.normalization == NormMode::Frame
+        let shares = |j: usize, r: FrameRange| {
+            o.normalization == NormMode::Frame
+                && settings(&outputs[j]) == settings(o)
                 && (r.1 < range.0 || range.1 < r.0)
-                && same_settings(&scene.file.output[j])
         };
-        let clash = others.iter().find(|(j, r, m)| !shares(*j, r, *m)).map(|&(j, _, _)| j);
-        others.push((i, range, o.normalization));
-        if let Some(j) = clash {
+        let others = sidecars.entry(side.clone()).or_default();
+        if let Some(&(j, _)) = others.iter().find(|&&(j, r)| !shares(j, r)) {
             bail!(
                 "{}: outputs {} and {} would share the normalisation sidecar {} (a path without its frame \
                  number and extension names it; only outputs normalised per frame alike over different \
@@ -133,16 +147,7 @@ fn check_distinct(scene: &Scene, jobs: &[Job]) -> anyhow::Result<()> {
                 side.display()
             );
         }
-    }
-    let mut seen = std::collections::HashSet::new();
-    for p in jobs.iter().flat_map(|j| &j.paths) {
-        if !seen.insert(p.clone()) {
-            bail!(
-                "{}: two frames would write {}; give the output path a #### frame number",
-                scene.path.display(),
-                p.display()
-            );
-        }
+        others.push((i, range));
     }
     Ok(())
 }

@@ -45,9 +45,9 @@ pub struct RunOptions {
     pub quiet: bool,
     /// Cap on resident brick data in bytes (`--memory`).
     pub memory: Option<usize>,
-    /// The USD stage's RenderSettings prim the scene was read with
-    /// (`--render-settings`), for the resume command an interrupted run
-    /// prints.
+    /// The USD stage's RenderSettings prim the scene is read with
+    /// (`--render-settings`; MPI ranks read it so, and the resume command
+    /// an interrupted run prints repeats it).
     pub render_settings: Option<String>,
 }
 
@@ -177,13 +177,12 @@ pub trait ViewRenderer {
 fn input_stamp(scene: &Scene) -> Option<String> {
     let spec = &scene.file.volume.file;
     let volume = if spec.starts_with("synthetic:") { spec.clone() } else { path_stamp(&scene.resolve(spec))? };
-    let mut layers = std::collections::BTreeSet::new();
-    for c in scene.file.camera.values() {
-        if let Some(rel) = &c.usd {
-            let file = scene.resolve(rel);
-            layers.extend(crate::usd::import::layer_stack(&file).ok()?);
-            layers.insert(file);
-        }
+    // Each layer opened once: a stage's cameras all name the stage.
+    let roots: std::collections::BTreeSet<PathBuf> =
+        scene.file.camera.values().filter_map(|c| c.usd.as_deref()).map(|rel| scene.resolve(rel)).collect();
+    let mut layers = roots.clone();
+    for file in &roots {
+        layers.extend(crate::usd::import::layer_stack(file).ok()?);
     }
     if layers.is_empty() {
         return Some(volume);

@@ -99,3 +99,20 @@ pub fn no_leftovers(dir: &Path) -> Vec<String> {
         .filter(|n| n.contains(".tmp-"))
         .collect()
 }
+
+/// Exports `scene` to the stage `stage` (`amrcast export-usd`) and adds a
+/// second RenderSettings prim, `/Render/Alt`, that renders the export's
+/// product `product` (`output1`, …) from `camera` at `resolution`.
+#[allow(dead_code)] // not every test crate that shares this module uses it
+pub fn export_with_alt_settings(scene: &Path, stage: &Path, camera: &str, resolution: [u32; 2], product: &str) {
+    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(stage).unwrap();
+    let at = text.find("    def Scope \"Products\"").expect("the export's products scope");
+    let alt = format!(
+        "    def RenderSettings \"Alt\"\n    {{\n        rel camera = <{camera}>\n        \
+         uniform int2 resolution = ({}, {})\n        rel products = [</Render/Products/{product}>]\n    }}\n\n",
+        resolution[0], resolution[1]
+    );
+    std::fs::write(stage, format!("{}{alt}{}", &text[..at], &text[at..])).unwrap();
+}
