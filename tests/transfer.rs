@@ -82,6 +82,11 @@ fn parses_the_documented_example() {
     assert_eq!(default_table_size(&plain), (DEFAULT_TABLE_SIZE - 1).div_ceil(255) * 255 + 1);
     plain.colormap = None;
     assert_eq!(default_table_size(&plain), DEFAULT_TABLE_SIZE);
+    // A colormap alone: one node per entry.
+    let mut colormap = spec.clone();
+    colormap.layers.clear();
+    colormap.points.clear();
+    assert_eq!(default_table_size(&colormap), 256);
     // Round trip through TOML serialisation.
     let text = toml::to_string(&spec).unwrap();
     assert_eq!(toml::from_str::<TransferSpec>(&text).unwrap(), spec);

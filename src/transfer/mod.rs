@@ -69,8 +69,9 @@ pub use spec::{ColormapSpec, LayerSpec, Mode, PointSpec, Scale, TransferSpec};
 /// lets empty-space skipping pass over data outside every layer exactly.
 pub const GAUSSIAN_CUTOFF: f64 = 18.0;
 
-/// Default number of table nodes without Gaussian layers (colormaps and points are linear
-/// between their own nodes, so the table's knots collapse to those; see `docs/transfer.md`).
+/// Default number of table nodes without Gaussian layers, with points (they are linear
+/// between their own values, so the table's knots collapse to those; see `docs/transfer.md`).
+/// A colormap alone takes 256, one per entry ([`default_table_size`]).
 pub const DEFAULT_TABLE_SIZE: usize = 4096;
 /// Table nodes per width (standard deviation) of the narrowest Gaussian layer, by default:
 /// linear interpolation then stays within `(1/12)² / 8 ≈ 8.7e-4` of the layer's peak.
@@ -540,13 +541,23 @@ impl TransferFunction {
     }
 }
 
-/// The table size `from_spec` uses when `table_size` is not given: [`DEFAULT_TABLE_SIZE`]
-/// without Gaussian layers; with them, [`NODES_PER_WIDTH`] nodes per width of the narrowest
-/// layer over the range, within [`MIN_DEFAULT_TABLE_SIZE`] (1024 with a colormap or points)
-/// and [`MAX_DEFAULT_TABLE_SIZE`]. The integrator's cost grows with the knots a segment
-/// sweeps through, so a table no finer than the layers need keeps wide layers cheap and
-/// narrow ones exact.
+/// The table size `from_spec` uses when `table_size` is not given: a colormap alone gets
+/// one node per entry (256); otherwise [`DEFAULT_TABLE_SIZE`] without Gaussian layers, and
+/// with them [`NODES_PER_WIDTH`] nodes per width of the narrowest layer over the range,
+/// within [`MIN_DEFAULT_TABLE_SIZE`] (1024 with a colormap or points) and
+/// [`MAX_DEFAULT_TABLE_SIZE`]. The integrator's cost grows with the knots a segment sweeps
+/// through, so a table no finer than the layers need keeps wide layers cheap and narrow
+/// ones exact.
 pub fn default_table_size(spec: &TransferSpec) -> usize {
+    if spec.colormap.is_some() && spec.layers.is_empty() && spec.points.is_empty() {
+        // A colormap alone is linear between its entries (and its absorption
+        // linear in t), so a node per entry is the same function: every node
+        // a knot, and a segment between two entries shares one table cell,
+        // which the packet kernel integrates without walking the table.
+        // (4336 nodes, 16 per entry, gave the same image to 1e-7 with 3 %
+        // more instructions, in a table 16× larger.)
+        return COLORMAP_STEPS + 1;
+    }
     let n = default_table_size_unaligned(spec);
     if spec.colormap.is_some() {
         // Nodes on the colormap's entries (n − 1 a multiple of 255): the
