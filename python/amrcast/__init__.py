@@ -18,11 +18,11 @@ import re
 
 import numpy as np
 
-from ._native import AmrcastError, Hierarchy, HierarchyBuilder, input_fields
+from ._native import AmrcastError, AmrcastWarning, Hierarchy, HierarchyBuilder, input_fields
 from ._native import Scene as _NativeScene
-from ._native import display
+from ._native import display as _display
 
-__all__ = ["AmrcastError", "Frame", "Hierarchy", "Scene", "display", "from_yt", "load"]
+__all__ = ["AmrcastError", "AmrcastWarning", "Frame", "Hierarchy", "Scene", "display", "from_yt", "load"]
 
 #: yt's grid frontends, named in refusals.
 GRID_FRONTENDS = (
@@ -34,7 +34,10 @@ GRID_FRONTENDS = (
 def load(input, fields=None, max_level=None):
     """Reads `input` with amrcast's native readers (what `amrcast convert` reads):
     a GDF file, an AMReX plotfile directory, a .vdb written by amrcast, or
-    "synthetic:NAME[:BASE]". Returns a Hierarchy."""
+    "synthetic:NAME[:BASE]". Returns a Hierarchy. fields: a name or a list
+    of names (default all)."""
+    if isinstance(fields, str):
+        fields = [fields]
     return Hierarchy.load(os.fspath(input), fields=fields, max_level=max_level)
 
 
@@ -106,6 +109,14 @@ def _pick_fields(ds, fields):
                 f"amrcast.from_yt: {ds} has no field \"{want}\" (available: {', '.join(names) or 'none'})"
             )
         picked.append((match[0], want))
+    names = [name for _, name in picked]
+    for name in names:
+        if names.count(name) > 1:
+            both = [f for f, n in picked if n == name]
+            raise ValueError(
+                f"amrcast.from_yt: fields {both[0]!r} and {both[1]!r} would both be named \"{name}\" in the "
+                "hierarchy; pick one (field names must be unique)"
+            )
     return picked
 
 
@@ -116,6 +127,22 @@ def _length_unit(ds):
     except Exception:
         return "code_length"
     return units if value == 1.0 else f"{value!r}*{units}"
+
+
+def _units_of(ds, f, grid):
+    """The units of field `f` as yt gives its values: the field's declared
+    units, or (declared "auto", as derived fields may be) those of its
+    values on `grid`."""
+    try:
+        u = ds.field_info[f].units
+    except Exception:
+        u = None
+    if u is None or str(u) in ("", "auto", "None"):
+        try:
+            return str(grid[f].units)
+        except Exception:
+            return ""
+    return str(u)
 
 
 def from_yt(ds, fields=None, max_level=None):
@@ -160,12 +187,7 @@ def from_yt(ds, fields=None, max_level=None):
                 f"{level_dims[lv]} / {level_dims[lv - 1]} cells; amrcast needs one integer ratio on every axis"
             )
         ratios.append(r.pop())
-    units = []
-    for f, _ in picked:
-        try:
-            units.append(str(ds.field_info[f].units))
-        except Exception:
-            units.append("")
+    units = [_units_of(ds, f, grids[0]) for f, _ in picked]
     b = HierarchyBuilder(
         [float(v) for v in left],
         [float(v) for v in right],
@@ -196,6 +218,14 @@ def from_yt(ds, fields=None, max_level=None):
     return b.finish()
 
 
+def display(rgba, scale=1.0, exposure=0.0):
+    """The display transform of `amrcast preview` (docs/compositing.md): RGB
+    over black times `scale * 2**exposure` (scale None: 1), sRGB-encoded and
+    quantised to uint8 (height, width, 3); `rgba` is (height, width, 4),
+    premultiplied, any float dtype."""
+    return _display(np.asarray(rgba, dtype=np.float32), 1.0 if scale is None else float(scale), float(exposure))
+
+
 class Frame:
     """One rendered frame: per view ("mono", or "left" and "right"), a dict with
     "rgba" (height, width, 4) and one (height, width) array per AOV ("depth",
@@ -208,6 +238,9 @@ class Frame:
         #: The normalisation scale the EXR header records (None for sequence
         #: normalisation not applied: it needs the whole sequence).
         self.scale = d["scale"]
+        #: Whether the pixels already carry `scale` (the output's
+        #: apply_normalization): display() then does not apply it again.
+        self.scale_applied = d["scale_applied"]
         #: The frame statistics the EXR header records (amrcast.stats.*).
         self.stats = json.loads(d["stats"])
         self.frame = d["frame"]
@@ -226,10 +259,12 @@ class Frame:
 
     def display(self, view=None, exposure=0.0):
         """uint8 (height, width, 3) sRGB of a view through the preview display
-        transform (times the recorded normalisation scale, if any): for
-        matplotlib's imshow."""
+        transform (times the recorded normalisation scale, unless the pixels
+        carry it already): for matplotlib's imshow, and what `amrcast preview`
+        shows of the frame's EXR."""
         rgba = self.rgba if view is None else self.views[view]["rgba"]
-        return display(rgba, 1.0 if self.scale is None else self.scale, exposure)
+        scale = 1.0 if self.scale is None or self.scale_applied else self.scale
+        return display(rgba, scale, exposure)
 
     def __repr__(self):
         h, w, _ = self.rgba.shape
@@ -333,9 +368,16 @@ class Scene:
 
     def render_sequence(self, frames=None, shard=None, force=False, memory=None, quiet=True, volume=None):
         """Writes every output's frames as `amrcast render` does (same files,
-        resume, sidecars). frames: "A-B" or "N"; shard: (i, n); memory: "512M".
+        resume, sidecars). frames: "A-B", "N", an int N or a pair (A, B)
+        (inclusive); shard: (i, n); memory: "512M" or a number of bytes.
         Returns (rendered paths, skipped paths). Ctrl-C raises KeyboardInterrupt
         after the frame in progress is discarded (complete frames are kept)."""
+        if isinstance(frames, (int, np.integer)) and not isinstance(frames, bool):
+            frames = str(int(frames))
+        elif isinstance(frames, (tuple, list)) and len(frames) == 2:
+            frames = f"{int(frames[0])}-{int(frames[1])}"
+        if isinstance(memory, (int, np.integer)) and not isinstance(memory, bool):
+            memory = str(int(memory))
         return self._s.render_sequence(frames, shard, force, memory, quiet, volume)
 
     def __repr__(self):

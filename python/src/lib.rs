@@ -4,13 +4,14 @@
 //! sequences into the CLI's files. The yt side (`from_yt`) is Python, in
 //! `amrcast/__init__.py`; docs/python.md is the user's reference.
 
+use std::ffi::CString;
 use std::path::PathBuf;
-use std::sync::{mpsc, Arc};
+use std::sync::{mpsc, Arc, Mutex};
 use std::time::Duration;
 
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyException, PyKeyboardInterrupt, PyValueError};
+use pyo3::exceptions::{PyException, PyKeyboardInterrupt, PyUserWarning, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -23,6 +24,56 @@ use amrcast::scene::{parse_frames, Scene};
 use amrcast::vdbio::{self, WriteOptions};
 
 create_exception!(amrcast, AmrcastError, PyException, "An error of the amrcast library; the message is the CLI's.");
+create_exception!(
+    amrcast,
+    AmrcastWarning,
+    PyUserWarning,
+    "A warning of the amrcast library (the CLI's `amrcast: warning: …` lines), through Python's warnings."
+);
+
+/// The library's warnings since the last [`emit_warnings`]: the render runs
+/// without the GIL (often on rayon threads), so they wait here for the
+/// thread that holds it.
+static WARNINGS: Mutex<Vec<String>> = Mutex::new(Vec::new());
+
+/// The package's monitor: no bars, Ctrl-C as cancellation (the library's
+/// long loops ask it whether to stop; without it Ctrl-C would wait for the
+/// whole view), warnings kept for [`emit_warnings`].
+struct PyMonitor;
+
+impl amrcast::monitor::Monitor for PyMonitor {
+    fn bar(&self, _: u64, _: &str) -> Option<Box<dyn amrcast::monitor::Bar>> {
+        None
+    }
+
+    fn cancelled(&self) -> bool {
+        interrupt::requested()
+    }
+
+    fn warn(&self, message: &str) {
+        WARNINGS.lock().unwrap_or_else(|e| e.into_inner()).push(message.to_string());
+    }
+}
+
+/// Issues the waiting library warnings as `AmrcastWarning`s (so
+/// `warnings.catch_warnings`, `pytest -W error` and notebooks see them);
+/// an error when a warnings filter turns one into an exception.
+fn emit_warnings(py: Python<'_>) -> PyResult<()> {
+    let waiting = std::mem::take(&mut *WARNINGS.lock().unwrap_or_else(|e| e.into_inner()));
+    for w in waiting {
+        let text = CString::new(w.replace('\0', " ")).unwrap_or_default();
+        PyErr::warn(py, &py.get_type::<AmrcastWarning>(), &text, 1)?;
+    }
+    Ok(())
+}
+
+/// `r`, after the waiting warnings are issued (an error from a filter that
+/// raises replaces an `Ok`, not the library's own error).
+fn with_warnings<T>(py: Python<'_>, r: PyResult<T>) -> PyResult<T> {
+    let w = emit_warnings(py);
+    let v = r?;
+    w.map(|_| v)
+}
 
 /// The CLI's message (`{:#}`: the whole context chain) as an AmrcastError.
 fn err(e: anyhow::Error) -> PyErr {
@@ -52,10 +103,12 @@ fn interruptible<T: Send>(py: Python<'_>, f: impl FnOnce() -> anyhow::Result<T> 
                 let got = rx.recv_timeout(Duration::from_millis(50));
                 (rx, got)
             });
+            // Warnings as they come, between polls (the GIL is held here).
+            emit_warnings(py)?;
             match got {
                 Ok(r) => {
                     let _ = worker.join();
-                    return r.map_err(err);
+                    return with_warnings(py, r.map_err(err));
                 }
                 Err(mpsc::RecvTimeoutError::Disconnected) => {
                     let _ = worker.join();
@@ -102,7 +155,7 @@ impl PyHierarchy {
     fn load(py: Python<'_>, input: PathBuf, fields: Option<Vec<String>>, max_level: Option<usize>) -> PyResult<Self> {
         let input = input.to_string_lossy().into_owned();
         let sel = selection(fields, max_level);
-        let h = py.detach(|| amrcast::source::load(&input, &sel)).map_err(err)?;
+        let h = with_warnings(py, py.detach(|| amrcast::source::load(&input, &sel)).map_err(err))?;
         Ok(PyHierarchy { h: Arc::new(h) })
     }
 
@@ -194,7 +247,7 @@ impl PyHierarchy {
             }
         };
         let opts = WriteOptions { compression, progress: false };
-        py.detach(|| vdbio::write_vdb(&self.h, &path, &opts)).map(|_| ()).map_err(err)
+        with_warnings(py, py.detach(|| vdbio::write_vdb(&self.h, &path, &opts)).map(|_| ()).map_err(err))
     }
 
     fn __repr__(&self) -> String {
@@ -291,19 +344,49 @@ fn to_f32(a: &Bound<'_, PyAny>, dims: [i64; 3]) -> Result<Vec<f32>, String> {
     if let Ok(arr) = a.extract::<PyReadonlyArrayDyn<'_, f64>>() {
         check(arr.shape())?;
         // as_slice also accepts Fortran order, whose memory order is not [x, y, z].
-        return Ok(match arr.as_slice().ok().filter(|_| arr.is_c_contiguous()) {
+        let values: Vec<f32> = match arr.as_slice().ok().filter(|_| arr.is_c_contiguous()) {
             Some(s) => s.iter().map(|&v| v as f32).collect(),
             None => arr.as_array().iter().map(|&v| v as f32).collect(),
-        });
+        };
+        // A finite value beyond float32's range would be stored as ±inf and
+        // render as nothing (cgs cell masses and energies reach 1e40–1e50).
+        let overflow = values.iter().zip(arr.as_array().iter()).position(|(v, x)| v.is_infinite() && x.is_finite());
+        if let Some(k) = overflow {
+            let x = arr.as_array().iter().nth(k).copied().unwrap_or(f64::NAN);
+            return Err(format!(
+                "value {x:e} at cell {:?} of the box overflows float32 (largest {:e}), the type amrcast \
+                 stores fields in; read the field in units that fit (yt: yt.load(..., \
+                 unit_system=\"galactic\"), or a field scaled to other units)",
+                unravel(k, &want),
+                f32::MAX
+            ));
+        }
+        return Ok(values);
     }
     if let Ok(arr) = a.extract::<PyReadonlyArrayDyn<'_, f32>>() {
         check(arr.shape())?;
         return Ok(arr.as_array().iter().copied().collect());
     }
+    // Other numeric arrays (integers, float16, big-endian floats as FITS
+    // files give them): through float64 in native order, as numpy converts.
+    if let Ok(kind) = a.getattr("dtype").and_then(|d| d.getattr("kind")).and_then(|k| k.extract::<String>()) {
+        if matches!(kind.as_str(), "f" | "i" | "u") {
+            if let Ok(native) = a.call_method1("astype", ("=f8",)) {
+                return to_f32(&native, dims);
+            }
+        }
+    }
+    let dtype = a.getattr("dtype").map_or_else(|_| "no dtype".to_string(), |d| d.to_string());
     Err(format!(
-        "expected a float64 or float32 numpy array, got {}",
+        "expected a float64 or float32 numpy array in native byte order, got {} of dtype {dtype}",
         a.get_type().name().map_or("?".into(), |n| n.to_string())
     ))
+}
+
+/// The `[x, y, z]` index of element `k` of a C-order array of shape `dims`.
+fn unravel(k: usize, dims: &[usize]) -> [usize; 3] {
+    let (ny, nz) = (dims[1].max(1), dims[2].max(1));
+    [k / (ny * nz), (k / nz) % ny, k % nz]
 }
 
 /// A scene (the TOML/JSON schema of `amrcast render`).
@@ -334,6 +417,7 @@ fn frame_dict<'py>(py: Python<'py>, f: &Frame, frame: i64) -> PyResult<Bound<'py
     }
     d.set_item("views", views)?;
     d.set_item("scale", f.scale)?;
+    d.set_item("scale_applied", f.scale_applied)?;
     d.set_item("frame", frame)?;
     // FrameStats' fields by name, as JSON (amrcast/__init__.py parses it).
     let stats = serde_json::to_string(&f.stats).map_err(|e| AmrcastError::new_err(e.to_string()))?;
@@ -348,8 +432,8 @@ impl PyScene {
     /// CLI's checks and messages.
     #[staticmethod]
     #[pyo3(signature = (path, render_settings=None))]
-    fn load(path: PathBuf, render_settings: Option<String>) -> PyResult<Self> {
-        let scene = Scene::load_with_settings(&path, render_settings.as_deref()).map_err(err)?;
+    fn load(py: Python<'_>, path: PathBuf, render_settings: Option<String>) -> PyResult<Self> {
+        let scene = with_warnings(py, Scene::load_with_settings(&path, render_settings.as_deref()).map_err(err))?;
         Ok(PyScene { scene, render_settings })
     }
 
@@ -357,8 +441,8 @@ impl PyScene {
     /// messages, decides TOML or JSON by its extension, and anchors the
     /// scene's relative paths).
     #[staticmethod]
-    fn parse(text: &str, path: PathBuf) -> PyResult<Self> {
-        Ok(PyScene { scene: Scene::parse(text, &path).map_err(err)?, render_settings: None })
+    fn parse(py: Python<'_>, text: &str, path: PathBuf) -> PyResult<Self> {
+        Ok(PyScene { scene: with_warnings(py, Scene::parse(text, &path).map_err(err))?, render_settings: None })
     }
 
     #[getter]
@@ -505,10 +589,7 @@ fn _write_plotfile(h: &Bound<'_, PyHierarchy>, dir: PathBuf) -> PyResult<()> {
 
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    // The library's long loops (row bands, grid building) ask the monitor
-    // whether to stop: without one they never would, and Ctrl-C would wait
-    // for the whole view.
-    amrcast::app::progress::Silent::install();
+    amrcast::monitor::install(Box::new(PyMonitor));
     m.add_class::<PyHierarchy>()?;
     m.add_class::<HierarchyBuilder>()?;
     m.add_class::<PyScene>()?;
@@ -516,5 +597,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(display, m)?)?;
     m.add_function(wrap_pyfunction!(_write_plotfile, m)?)?;
     m.add("AmrcastError", m.py().get_type::<AmrcastError>())?;
+    m.add("AmrcastWarning", m.py().get_type::<AmrcastWarning>())?;
     Ok(())
 }

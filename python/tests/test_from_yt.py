@@ -215,3 +215,45 @@ def test_a_2d_amr_dataset_is_a_slab_one_root_cell_thick():
     # Pixel centres at (i + 0.5) / 16: the patch covers pixels 4..11.
     assert np.allclose(col[5:11, 5:11], 5.0, rtol=1e-6), col[5:11, 5:11]
     assert np.allclose(col[0:3, 0:3], 1.0, rtol=1e-6), col[0:3, 0:3]
+
+
+def test_values_beyond_float32_are_refused_and_other_dtypes_converted():
+    # cgs cell masses of a cosmological box (1e43 g) would be stored as inf.
+    ds = yt.load_uniform_grid({"cell_mass": (np.full((4, 4, 4), 1.5e43), "g")}, [4, 4, 4], length_unit="Mpc")
+    with pytest.raises(ValueError, match=r'field "cell_mass" level 0 box 0 .*value 1\.5e43 at cell \[0, 0, 0\] '
+                                         r'of the box overflows float32.*unit_system'):
+        amrcast.from_yt(ds, fields=["cell_mass"])
+    # Big-endian floats (as FITS gives them), integers and float16: converted as numpy does.
+    b = amrcast.HierarchyBuilder([0.0] * 3, [1.0] * 3, [2, 2, 2], [1], [("a", ""), ("b", ""), ("c", "")], "cm", "t")
+    a = np.arange(8, dtype=">f8").reshape(2, 2, 2)
+    b.add(0, [0, 0, 0], [2, 2, 2], [a, np.arange(8, dtype=np.int32).reshape(2, 2, 2), a.astype(np.float16)])
+    h = b.finish()
+    for name in "abc":
+        assert np.array_equal(h.values(name, 0, 0), np.arange(8, dtype=np.float32).reshape(2, 2, 2)), name
+    with pytest.raises(ValueError, match=r"expected a float64 or float32 numpy array.*dtype <U1"):
+        amrcast.HierarchyBuilder([0.0] * 3, [1.0] * 3, [1, 1, 1], [1], [("a", "")], "cm", "t").add(
+            0, [0, 0, 0], [1, 1, 1], [np.array([[["x"]]])])
+
+
+def test_two_fields_of_one_name_are_refused_and_auto_units_are_the_values():
+    ds = fake_amr_ds_with_density()
+    with pytest.raises(ValueError, match=r"fields \('gas', 'density'\) and .* would both be named \"density\""):
+        amrcast.from_yt(ds, fields=[("gas", "density"), ("stream", "density")])
+    b = amrcast.HierarchyBuilder([0.0] * 3, [1.0] * 3, [1, 1, 1], [1], [("a", ""), ("a", "K")], "cm", "t")
+    b.add(0, [0, 0, 0], [1, 1, 1], [np.ones((1, 1, 1)), np.ones((1, 1, 1))])
+    with pytest.raises(amrcast.AmrcastError, match=r'two fields are named "a"'):
+        b.finish()
+    # A derived field declared with units="auto" takes the units of its values.
+    from yt.units import dimensions
+
+    ds.add_field(("gas", "sigma"), function=lambda field, data: data["gas", "density"] * data["index", "dx"],
+                 sampling_type="cell", units="auto", dimensions=dimensions.mass / dimensions.length**2)
+    h = amrcast.from_yt(ds, fields=[("gas", "sigma")])
+    assert h.units == {"sigma": "g/cm**2"}, h.units
+    # amrcast.load takes one name as from_yt does.
+    assert amrcast.load("synthetic:gauss:8", fields="density").fields == ["density"]
+
+
+def fake_amr_ds_with_density():
+    data = {("stream", "density"): (np.full((4, 4, 4), 2.0), "g/cm**3")}
+    return yt.load_uniform_grid(data, [4, 4, 4], length_unit="cm")

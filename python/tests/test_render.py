@@ -336,3 +336,41 @@ def test_errors_in_a_dict_scene_name_the_key(shot):
     s["transfer"]["layers"][1]["emission"] = "lots"
     with pytest.raises(amrcast.AmrcastError, match=r"\(at transfer\.layers\[1\]\.emission of the scene dict\)"):
         amrcast.Scene(s, base_dir=shot)
+
+
+def test_display_of_a_frame_applies_the_scale_once_and_warnings_are_python_warnings(shot, tmp_path):
+    import warnings
+
+    scene = amrcast.Scene(shot / "scene.json")
+    f = scene.render(0)  # frame normalisation applied to the pixels
+    assert f.scale_applied and f.scale != 1.0
+    # What `amrcast preview` shows of the CLI's EXR (which carries the scale too).
+    run_cli("preview", shot / "out/main.exr", "-o", tmp_path / "p.png")
+    from PIL import Image
+
+    png = np.asarray(Image.open(tmp_path / "p.png").convert("RGB"))
+    assert np.array_equal(f.display(), png)
+    # The module's display takes None (no scale) and float64 arrays.
+    rgba = f.rgba.astype(np.float64)
+    assert np.array_equal(amrcast.display(rgba, None), amrcast.display(f.rgba, 1.0))
+    # A library warning (a layer outside the range) reaches Python's warnings.
+    s = spec(transfer={"scale": "log", "range": [-3.0, 3.0], "layers": [layer(-1.0, 2.0, 0.5), layer(5.0, 1.0, 1.0)]})
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("always")
+        amrcast.Scene(s, base_dir=shot)
+    assert any(issubclass(w.category, amrcast.AmrcastWarning) and "5" in str(w.message) for w in got), [
+        str(w.message) for w in got]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", amrcast.AmrcastWarning)
+        with pytest.raises(amrcast.AmrcastWarning):
+            amrcast.Scene(s, base_dir=shot)
+
+
+def test_render_sequence_takes_frames_as_numbers(shot, tmp_path):
+    d = tmp_path / "seq"
+    shutil.copytree(shot, d, ignore=shutil.ignore_patterns("out"))
+    scene = amrcast.Scene(write_scene(d, spec(output=[dict(SPEC["output"][0], path="out/m.####.exr")])))
+    rendered, _ = scene.render_sequence(frames=1)
+    assert [p.name for p in rendered] == ["m.0001.exr"]
+    rendered, skipped = scene.render_sequence(frames=(1, 1), force=True, memory=1 << 30)
+    assert [p.name for p in rendered] == ["m.0001.exr"] and not skipped

@@ -174,6 +174,12 @@ pub enum HierarchyError {
         /// The number of values the field holds for the box.
         found: usize,
     },
+    /// Two fields have the same name (a render or a `.vdb` could take
+    /// either).
+    DuplicateField {
+        /// The name.
+        name: String,
+    },
 }
 
 impl fmt::Display for HierarchyError {
@@ -196,6 +202,9 @@ impl fmt::Display for HierarchyError {
                 level - 1
             ),
             BadRatio { level, ratio } => write!(f, "level {level} has refinement ratio {ratio}; expected an integer >= 2"),
+            DuplicateField { name } => {
+                write!(f, "two fields are named \"{name}\"; field names must be unique (a render or a .vdb would take either)")
+            }
             DataShape { field, level, index, expected, found } => write!(
                 f,
                 "field \"{field}\" level {level} box {index}: {found} values, expected {expected} (the box's cell count)"
@@ -334,6 +343,11 @@ impl Hierarchy {
                         });
                     }
                 }
+            }
+        }
+        for (k, f) in self.fields.iter().enumerate() {
+            if self.fields[..k].iter().any(|g| g.info.name == f.info.name) {
+                return Err(HierarchyError::DuplicateField { name: f.info.name.clone() });
             }
         }
         for f in &self.fields {

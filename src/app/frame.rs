@@ -34,6 +34,9 @@ pub struct Frame {
     /// sequence normalisation not applied to the pixels (it needs the
     /// pre-pass over every frame, which only a sequence render does).
     pub scale: Option<f64>,
+    /// Whether `views` are already multiplied by `scale` (the output's
+    /// `apply_normalization`): a display then must not apply it again.
+    pub scale_applied: bool,
 }
 
 /// The AOV planes output `o` asks for.
@@ -113,7 +116,8 @@ pub fn render_frame(
     };
     let (stats, scale) = normalise(o, &mut views, sequence);
     let scale = (o.normalization != NormMode::Sequence || o.apply_normalization).then_some(scale);
-    Ok(Frame { views: labels.into_iter().map(String::from).zip(views).collect(), cameras, stats, scale })
+    let scale_applied = o.apply_normalization && scale.is_some();
+    Ok(Frame { views: labels.into_iter().map(String::from).zip(views).collect(), cameras, stats, scale, scale_applied })
 }
 
 fn render_view(

@@ -58,28 +58,6 @@ impl Monitor for Terminal {
     }
 }
 
-/// No progress at all, Ctrl-C as cancellation: for a host that handles
-/// the signal itself and calls [`super::interrupt::request`] (the Python
-/// package), so a render stops at its next row band as the CLI's does.
-pub struct Silent;
-
-impl Silent {
-    /// Installs the silent monitor for this process (once).
-    pub fn install() {
-        crate::monitor::install(Box::new(Silent));
-    }
-}
-
-impl Monitor for Silent {
-    fn bar(&self, _: u64, _: &str) -> Option<Box<dyn Bar>> {
-        None
-    }
-
-    fn cancelled(&self) -> bool {
-        super::interrupt::requested()
-    }
-}
-
 /// Progress as lines on stderr, whether or not it is a terminal:
 /// `amrcast: progress WHAT POS/TOTAL` each time a bar passes another
 /// percent, and `amrcast: progress WHAT done` when it ends. Cancellation and

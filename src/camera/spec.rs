@@ -174,14 +174,15 @@ pub const MAX_PIXELS: u64 = 1 << 30;
 pub const BYTES_PER_PIXEL: u64 = 64;
 
 /// Checks a resolution against [`MAX_SIDE`], [`MAX_PIXELS`] and the memory
-/// budget (two views for stereo).
-pub(crate) fn check_resolution([w, h]: [usize; 2]) -> anyhow::Result<()> {
+/// budget of `views` views (2 for a camera a StereoPair makes eyes of).
+pub(crate) fn check_resolution([w, h]: [usize; 2], views: u8) -> anyhow::Result<()> {
     if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE || (w as u64 * h as u64) > MAX_PIXELS {
         bail!("resolution = [{w}, {h}]; expected 1..={MAX_SIDE} pixels per side and at most 2^30 pixels");
     }
+    let what = if views == 1 { "one view".to_string() } else { format!("{views} views") };
     crate::amr::limits::check_memory(
-        w as u128 * h as u128 * BYTES_PER_PIXEL as u128 * 2,
-        format_args!("resolution = [{w}, {h}] ({} pixels, two views at {BYTES_PER_PIXEL} bytes a pixel)", w * h),
+        w as u128 * h as u128 * BYTES_PER_PIXEL as u128 * views as u128,
+        format_args!("resolution = [{w}, {h}] ({} pixels, {what} at {BYTES_PER_PIXEL} bytes a pixel)", w * h),
     )
 }
 
@@ -206,7 +207,8 @@ impl Camera {
     /// callers add the table name.
     pub fn from_spec(c: &CameraSpec, (lo, hi): Bounds) -> anyhow::Result<Camera> {
         let Some([w, h]) = c.resolution else { bail!("missing resolution = [width, height]") };
-        check_resolution([w, h])?;
+        // (The scene's checks budget the views a StereoPair adds.)
+        check_resolution([w, h], 1)?;
         let centre = [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]));
         let focus = finite3(c.focus.unwrap_or(centre), "focus")?;
         let up = finite3(c.up.unwrap_or([0.0, 1.0, 0.0]), "up")?;

@@ -67,7 +67,12 @@ impl Scene {
                             self.at(&cam_hdr(name), 0, None)
                         );
                     };
-                    check_resolution(res).map_err(|e| {
+                    // Two views when a StereoPair makes eyes of it.
+                    let paired = f
+                        .camera
+                        .values()
+                        .any(|s| s.kind == CameraKind::StereoPair && s.camera.as_deref() == Some(name.as_str()));
+                    check_resolution(res, if paired { 2 } else { 1 }).map_err(|e| {
                         anyhow::anyhow!("{}: [camera.{name}]: {e}", self.at(&cam_hdr(name), 0, Some("resolution")))
                     })?;
                 }
