@@ -136,6 +136,15 @@ fn convert(input: &str, output: &std::path::Path, sel: Selection, codec: Codec, 
         Codec::Zip => openvdb_sys::Compression::Zip,
         Codec::None => openvdb_sys::Compression::None,
     };
+    if let Some(f) = &sel.fields {
+        if let Some((k, name)) = f.iter().enumerate().find(|(k, n)| f[..*k].contains(n)) {
+            anyhow::bail!(
+                "--fields names \"{name}\" twice (entries {} and {}); each field once",
+                f.iter().position(|n| n == name).unwrap_or(0) + 1,
+                k + 1
+            );
+        }
+    }
     let opts = WriteOptions { compression, progress: !quiet };
     let t0 = Instant::now();
     // A source made level by level is written so (the field is never whole

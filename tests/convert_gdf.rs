@@ -47,6 +47,12 @@ fn yt_gdf_survives_convert_and_load() {
     assert_eq!(h.field_names(), ["temperature"]);
     check_structure(&h, &r, 1);
     check_values(&h, &r, "temperature");
+    // A field named twice would be two grids of one name in the file.
+    let dup = out.with_file_name("dup.vdb");
+    let o = amrcast(&["convert", gdf.to_str().unwrap(), "-o", dup.to_str().unwrap(), "--fields", "density,density"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--fields names \"density\" twice (entries 1 and 2)"), "{}", stderr(&o));
+    assert!(!dup.exists());
 }
 
 #[test]

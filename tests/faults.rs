@@ -185,7 +185,7 @@ fn absurd_resolutions_are_refused_before_allocating() {
         &[
             &format!("{}: line 12, column 14: [camera.main]", s(&p)),
             "resolution = [4096, 4096] (16777216 pixels",
-            "needs 2.1 GB of memory, more than the 268.4 MB available (AMRCAST_MAX_MEMORY=256M)",
+            "one view at 64 bytes a pixel) needs 1.1 GB of memory, more than the 268.4 MB available (AMRCAST_MAX_MEMORY=256M)",
         ],
     );
     assert!(!d.path().join("out").exists());
