@@ -399,6 +399,15 @@ fn export_usd_opens_in_pxr_with_the_scene_cameras_and_the_vdb() {
                             z <= clip[1] && (z >= clip[0] || clip[0] == 0.0),
                             "{prim} frame {f}: corner depth {z} outside {clip:?}"
                         );
+                        // With room to spare beyond the data (Cycles pads a
+                        // volume's bounds): half a domain diagonal at least.
+                        let diag = (0..3).map(|a| (domain.1[a] - domain.0[a]).powi(2)).sum::<f64>().sqrt();
+                        let lens_far = want.clipping_range[1];
+                        assert!(
+                            clip[1] >= (z + 0.5 * diag).min(lens_far) * (1.0 - 1e-6),
+                            "{prim} frame {f}: far {} too close to the corner at depth {z}",
+                            clip[1]
+                        );
                     }
                 }
                 checked += 1;
@@ -740,6 +749,17 @@ fn bad_stages_name_the_layer_prim_and_attribute() {
     assert!(stderr(&o).contains("stage.usdc"), "{}", stderr(&o));
     assert!(!d.path().join("out").exists());
     println!("truncated usdc: {}", stderr(&o).trim());
+}
+
+#[test]
+fn a_blocked_field_relationship_is_no_field() {
+    let d = tempfile::tempdir().unwrap();
+    pxr_stage(d.path(), "blockedfield");
+    let stage = d.path().join("stage.usda");
+    assert!(std::fs::read_to_string(&stage).unwrap().contains("field:temperature = None"));
+    let o = amrcast(&["render", stage.to_str().unwrap(), "-q", "--frames", "4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(d.path().join("out/a.0004.exr").exists());
 }
 
 #[test]

@@ -275,7 +275,10 @@ pub fn finite_clipping(values: &[UsdCameraValues], (lo, hi): ([f64; 3], [f64; 3]
     }
     let diag = geom::norm(geom::sub(hi, lo));
     let near = if zmin > 0.0 { lens[0].max(0.5 * zmin) } else { lens[0] };
-    let far = lens[1].min(if zmax > 0.0 { 1.01 * zmax } else { diag });
+    // A domain diagonal beyond the farthest corner: Cycles pads a volume's
+    // bounds, and a far plane at the corner itself cut the rays short there
+    // (a head-on view of a full domain rendered black in Blender).
+    let far = lens[1].min(if zmax > 0.0 { zmax + diag } else { diag });
     if far > near && far.is_finite() {
         [near, far]
     } else if lens[1].is_finite() {
@@ -414,15 +417,22 @@ pub const PREVIEW_SAMPLES: usize = 32;
 fn preview_json(t: &crate::transfer::TransferSpec, grids: &[String], product: &Product) -> anyhow::Result<String> {
     let tf = crate::transfer::TransferFunction::from_spec(t)?;
     let [lo, hi] = tf.range();
-    let mut at: Vec<f64> = vec![lo, hi];
-    for l in &t.layers {
-        at.extend((-2..=2).map(|k| l.center + k as f64 * l.width));
+    // In order of importance, so that with many layers every centre is a
+    // stop before any layer's flanks (truncating the sorted list dropped
+    // the upper layers, often the bright core).
+    let mut wanted: Vec<f64> = vec![lo, hi];
+    wanted.extend(t.layers.iter().map(|l| l.center));
+    wanted.extend(t.points.iter().map(|p| p.value));
+    for k in [-1.0, 1.0, -2.0, 2.0] {
+        wanted.extend(t.layers.iter().map(|l| l.center + k * l.width));
     }
-    at.extend(t.points.iter().map(|p| p.value));
-    at.retain(|s| (lo..=hi).contains(s));
+    let mut at: Vec<f64> = Vec::with_capacity(PREVIEW_SAMPLES);
+    for s in wanted {
+        if (lo..=hi).contains(&s) && !at.contains(&s) && at.len() < PREVIEW_SAMPLES {
+            at.push(s);
+        }
+    }
     at.sort_by(f64::total_cmp);
-    at.dedup();
-    at.truncate(PREVIEW_SAMPLES);
     let mut k = 1;
     while at.len() < PREVIEW_SAMPLES && k < 64 {
         // Fill the widest gap.
@@ -772,4 +782,41 @@ fn render_prims(s: &mut String, scene: &Scene, products: &[Product], range: (i64
     }
     let _ = writeln!(s, "    }}\n}}");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transfer::{LayerSpec, TransferSpec};
+
+    #[test]
+    fn a_preview_of_many_layers_keeps_every_centre() {
+        // Ten layers: 2 ends + 10 centres + 40 flanks are more stops than a
+        // ColorRamp holds; the upper layers' centres must not be the ones cut.
+        let centres: Vec<f64> = (0..10).map(|k| -2.0 + 0.5 * k as f64).collect();
+        let mut t: TransferSpec = toml::from_str("scale = \"log\"\nrange = [-3.0, 3.0]").unwrap();
+        t.layers = centres
+            .iter()
+            .map(|&c| {
+                toml::from_str::<LayerSpec>(&format!(
+                    "center = {c}\nwidth = 0.05\ncolor = [1.0, 1.0, 1.0]\nemission = 1.0\nabsorption = 0.5"
+                ))
+                .unwrap()
+            })
+            .collect();
+        let product = Product {
+            name: "p".into(),
+            camera: "/World/Cameras/main".into(),
+            resolution: [8, 8],
+            output: 0,
+            frames: (1, 1),
+        };
+        let json: serde_json::Value = serde_json::from_str(&preview_json(&t, &[], &product).unwrap()).unwrap();
+        let at: Vec<f64> = json["samples"].as_array().unwrap().iter().map(|s| s[0].as_f64().unwrap()).collect();
+        assert_eq!(at.len(), PREVIEW_SAMPLES);
+        assert!(at.windows(2).all(|w| w[0] < w[1]), "{at:?}");
+        for c in centres.iter().chain(&[-3.0, 3.0]) {
+            assert!(at.contains(c), "{c} not a stop: {at:?}");
+        }
+    }
 }

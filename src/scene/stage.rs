@@ -757,6 +757,11 @@ fn read_volume(r: &Reader, vol: &sdf::Path, dir: &Path, time: f64) -> anyhow::Re
     for name in r.properties(vol)? {
         if let Some(f) = name.strip_prefix("field:") {
             let t = r.targets(vol, &name)?;
+            if t.is_empty() {
+                // Blocked (`= None`, as an override layer drops a field a
+                // DCC exported): no field, as UsdVol reads it.
+                continue;
+            }
             let [target] = t.as_slice() else {
                 bail!("{}: expected one target, found {}", r.at_attr(vol, &name), t.len());
             };

@@ -152,8 +152,12 @@ def apply(scene=None):
             scene.render.resolution_x, scene.render.resolution_y = p["resolution"]
             scene.render.resolution_percentage = 100
         if p.get("stereo"):
+            # Multi-View: each view renders the camera with its suffix (the
+            # exported NAME_L / NAME_R eyes, their own positions and
+            # shifts). "Stereo 3D" would build Blender's own pair from the
+            # left eye (its interocular and convergence), not amrcast's.
             scene.render.use_multiview = True
-            scene.render.views_format = "STEREO_3D"
+            scene.render.views_format = "MULTIVIEW"
         done.append(obj.name)
     return done
 

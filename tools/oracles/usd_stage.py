@@ -6,7 +6,7 @@ for `amrcast render STAGE` (tests/usd.rs).
       DIR/g.vdb (an amrcast .vdb of synthetic:gauss) and prints JSON: for
       every Camera prim, pxr's world-to-camera matrix (row vectors, the
       inverse of GfCamera's transform) at each time code of the stage.
-      CASE: full | nosettings | missingcamera | missinggrid | unknowninput | outsiderange | usdc
+      CASE: full | nosettings | missingcamera | missinggrid | unknowninput | outsiderange | blockedfield | usdc
             | conform | panorama
 
   conform: one frame (time code 4); products whose resolutions differ from
@@ -218,6 +218,10 @@ def author(d, case):
         "outsiderange": {"amrcast:transfer:layers:center": (Sdf.ValueTypeNames.DoubleArray, [0.5, 9.0])},
     }.get(case)
     volume(stage, grids, extra)
+    if case == "blockedfield":
+        # A field relationship blocked (`= None`), as an override layer drops
+        # a grid a DCC exported: UsdVol reads no field there.
+        stage.GetPrimAtPath("/World/Volume").CreateRelationship("field:temperature", custom=True).SetTargets([])
     if case == "conform":
         return author_conform(stage, d)
     if case == "panorama":
