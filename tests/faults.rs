@@ -853,3 +853,32 @@ fn a_rerun_of_complete_frames_says_so_and_how_to_render_again() {
         stderr(&again)
     );
 }
+
+#[test]
+fn half_exrs_that_lose_the_picture_are_warned_about() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = |emission: &str, pixel: &str| {
+        let transfer = format!(r#"colormap = {{ name = "viridis", emission = {emission}, absorption = 1.0 }}"#);
+        let text = format!(
+            "{}[camera.main]\ntype = \"Camera\"\nposition = [0.5, 0.5, 2.0]\nfocus = [0.5, 0.5, 0.5]\nresolution = [16, 16]\n\
+             [[output]]\ncamera = \"main\"\npath = \"out/f.exr\"\n{pixel}",
+            common::gauss_volume_with(8, &transfer)
+        );
+        let p = d.path().join("scene.toml");
+        std::fs::write(&p, text).unwrap();
+        let o = amrcast(&["render", s(&p), "--force"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        stderr(&o)
+    };
+    // Bright (emission per unit length in a small domain's units, as cgs data gives it).
+    let e = scene("1e9", "");
+    assert!(e.contains("f.exr: ") && e.contains("exceed half's largest, 65504, and are clamped"), "{e}");
+    assert!(e.contains("set pixel = \"float\""), "{e}");
+    assert!(!scene("1e9", "pixel = \"float\"").contains("half"));
+    assert!(!scene("1e9", "normalization = \"frame\"\napply_normalization = true").contains("half's"));
+    // Faint: below half's normal range.
+    let e = scene("1e-9", "");
+    assert!(e.contains("is below half's normal range"), "{e}");
+    // An ordinary picture says nothing.
+    assert!(!scene("1.0", "").contains("half"), "{}", scene("1.0", ""));
+}

@@ -194,6 +194,11 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
         "image {width}x{height} is too large for EXR"
     );
 
+    if opts.pixel == PixelType::Half {
+        if let Some(w) = half_range_warning(views) {
+            crate::monitor::warn(&format!("{}: {w}", path.display()));
+        }
+    }
     let mut channels: Vec<AnyChannel<FlatSamples>> = Vec::new();
     for (k, im) in views.iter().enumerate() {
         let view = view_names.get(k).copied();
@@ -275,6 +280,43 @@ fn channel(name: &str, samples: FlatSamples) -> AnyChannel<FlatSamples> {
     // OpenEXR's default pLinear = false for every channel (the exr crate
     // would guess from the name and mark `right.R` linear but `R` not).
     AnyChannel { name: text(name), sample_data: samples, quantize_linearly: false, sampling: Vec2(1, 1) }
+}
+
+/// Smallest positive normal half (2⁻¹⁴): below it a half keeps fewer bits,
+/// and below 2⁻²⁵ none.
+const HALF_MIN_NORMAL: f32 = 6.103_515_6e-5;
+
+/// What storing `views`' colours as half loses, when it loses the picture:
+/// values clamped to ±[`HALF_MAX`], or a brightest value below half's
+/// normal range. (The statistics and normalisation scale in the header come
+/// from the float image, so a compositor applying the scale to a clamped
+/// file sees the wrong picture.) `None` when half holds it.
+fn half_range_warning(views: &[&Image]) -> Option<String> {
+    let (mut clamped, mut total, mut peak) = (0u64, 0u64, 0f32);
+    for im in views {
+        for p in &im.rgba {
+            for &v in &p[..3] {
+                let a = v.abs();
+                clamped += (a > HALF_MAX) as u64;
+                total += 1;
+                peak = peak.max(a);
+            }
+        }
+    }
+    let fix = "set pixel = \"float\" in the output, or apply_normalization = true to store the normalised picture";
+    if clamped > 0 {
+        Some(format!(
+            "{clamped} of {total} colour values exceed half's largest, {HALF_MAX}, and are clamped to it (the brightest is \
+             {peak:e}); {fix}"
+        ))
+    } else if peak > 0.0 && peak < HALF_MIN_NORMAL {
+        Some(format!(
+            "the brightest colour value, {peak:e}, is below half's normal range ({HALF_MIN_NORMAL:e}): the image keeps few \
+             or no bits; {fix}"
+        ))
+    } else {
+        None
+    }
 }
 
 /// Finite f32 → half, clamped to ±[`HALF_MAX`] instead of overflowing to Inf.
