@@ -568,7 +568,7 @@ points = [{ value = -0.2, emission = [1, 0, 0], absorption = 0.0 },
           { value = 2.0, emission = [1, 0, 0], absorption = 0.0 }]"#,
     )
     .unwrap();
-    let w = spec.outside_range();
+    let w = spec.warnings();
     // Layer 1 reaches into the range (3 widths beyond its end); 2 and 3 do not.
     assert_eq!(w.len(), 3, "{w:?}");
     assert!(
@@ -586,5 +586,40 @@ points = [{ value = 0.0, emission = [1, 0, 0], absorption = 0.0 },
           { value = 1.0, emission = [1, 0, 0], absorption = 0.0 }]"#,
     )
     .unwrap();
-    assert!(inside.outside_range().is_empty());
+    assert!(inside.warnings().is_empty());
+    // Non-finite values are refused when the function is built, not warned about first.
+    let inf = parse(
+        r#"[transfer]
+scale = "linear"
+range = [0.0, 1.0]
+layers = [{ center = inf, width = 0.1, color = [1, 1, 1], emission = 1.0, absorption = 0.0 }]"#,
+    )
+    .unwrap();
+    assert!(inf.warnings().is_empty(), "{:?}", inf.warnings());
+}
+
+#[test]
+fn layers_narrower_than_the_table_resolves_are_named_with_the_fix() {
+    let layer = |w: f64| {
+        format!(
+            "[transfer]\nscale = \"linear\"\nrange = [0.0, 1.0]\nlayers = [{{ center = 0.5, width = {w}, color = [1, 1, 1], \
+             emission = 1.0, absorption = 0.0 }}]"
+        )
+    };
+    // 1e-5 of the range: the default table is capped at 65 536 nodes, 0.66 a width.
+    let w = parse(&layer(1e-5)).unwrap().warnings();
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(
+        w[0].starts_with("transfer.layers[0] (width 0.00001) spans 0.66 table nodes per width (65536 nodes"),
+        "{w:?}"
+    );
+    assert!(w[0].ends_with("set transfer.table_size = 1200001 (12 nodes per width)"), "{w:?}");
+    // The table it suggests resolves it; so does the default for wider layers.
+    let mut sized = parse(&layer(1e-5)).unwrap();
+    sized.table_size = Some(1_200_001);
+    assert!(sized.warnings().is_empty());
+    assert!(parse(&layer(1e-3)).unwrap().warnings().is_empty());
+    // Too narrow for any table: narrow the range.
+    let w = parse(&layer(1e-9)).unwrap().warnings();
+    assert!(w[0].ends_with("narrow transfer.range (even table_size = 16777216 cannot resolve it)"), "{w:?}");
 }

@@ -140,7 +140,7 @@ impl Scene {
     /// table) about transfer-function parts outside its range.
     pub fn parse(text: &str, path: &Path) -> anyhow::Result<Scene> {
         let scene = Scene::parse_quiet(text, path)?;
-        for w in scene.file.transfer.outside_range() {
+        for w in scene.file.transfer.warnings() {
             crate::monitor::warn(&format!("{}: {w}", scene.at("[transfer]", 0, None)));
         }
         Ok(scene)

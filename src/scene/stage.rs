@@ -1042,7 +1042,7 @@ fn read_transfer(r: &Reader, vol: &sdf::Path) -> anyhow::Result<String> {
         Ok(spec) => {
             crate::transfer::TransferFunction::from_spec(&spec)
                 .with_context(|| format!("{}: amrcast:transfer:*", r.at(vol)))?;
-            for w in spec.outside_range() {
+            for w in spec.warnings() {
                 crate::monitor::warn(&format!("{}: amrcast:transfer:*: {w}", r.at(vol)));
             }
             Ok(text)

@@ -62,12 +62,13 @@ pub struct TransferSpec {
 pub const LAYER_REACH_WIDTHS: f64 = 4.0;
 
 impl TransferSpec {
-    /// What the spec holds that cannot show because it lies outside `range`, where the
-    /// transfer function is zero: control points beyond it (the line to them is cut at the
-    /// range's end) and layers that stay below `e^(−8)` of their peak over the whole range.
-    /// Each message names the key; nothing is said of a spec that is not valid (bad
-    /// ranges, non-finite values: [`from_spec`](super::TransferFunction::from_spec) reports those).
-    pub fn outside_range(&self) -> Vec<String> {
+    /// What the spec holds that cannot show as written: control points beyond `range`
+    /// (where the transfer function is zero, so the line to them is cut at the range's
+    /// end), layers that stay below `e^(−8)` of their peak over the whole range, and layers
+    /// narrower than the table resolves. Each message names the key; nothing is said of a
+    /// spec that is not valid (bad ranges, non-finite values:
+    /// [`from_spec`](super::TransferFunction::from_spec) reports those).
+    pub fn warnings(&self) -> Vec<String> {
         let [lo, hi] = self.range;
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
             return Vec::new();
@@ -76,7 +77,12 @@ impl TransferSpec {
         let mut out = Vec::new();
         for (k, l) in self.layers.iter().enumerate() {
             let reach = LAYER_REACH_WIDTHS * l.width;
-            if l.width > 0.0 && (l.center + reach < lo || l.center - reach > hi) {
+            // (Non-finite values are refused when the function is built.)
+            if l.width > 0.0
+                && reach.is_finite()
+                && l.center.is_finite()
+                && (l.center + reach < lo || l.center - reach > hi)
+            {
                 out.push(format!(
                     "transfer.layers[{k}] (center {}, width {}) lies more than {LAYER_REACH_WIDTHS} widths outside \
                      {range}: it renders next to nothing (below e^-8 of its peak)",
@@ -88,7 +94,7 @@ impl TransferSpec {
             .points
             .iter()
             .enumerate()
-            .filter(|(_, p)| p.value < lo || p.value > hi)
+            .filter(|(_, p)| p.value.is_finite() && (p.value < lo || p.value > hi))
             .map(|(k, p)| format!("points[{k}].value = {}", p.value))
             .collect();
         if !beyond.is_empty() {
@@ -98,9 +104,48 @@ impl TransferSpec {
                 if beyond.len() == 1 { format!("{} lies", beyond[0]) } else { format!("{} lie", beyond.join(", ")) }
             ));
         }
+        out.extend(self.under_resolved());
+        out
+    }
+
+    /// Layers narrower than the table resolves: with fewer than
+    /// [`MIN_NODES_PER_WIDTH`] nodes per width, linear interpolation misses
+    /// or overstates the layer's peak depending on where its centre falls
+    /// between nodes (by more than a percent of it). The default table is
+    /// sized to the narrowest layer but capped, so very narrow layers need
+    /// an explicit `table_size` (or a narrower range).
+    fn under_resolved(&self) -> Vec<String> {
+        let [lo, hi] = self.range;
+        let n = self.table_size.unwrap_or_else(|| super::default_table_size(self));
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) || n < 2 {
+            return Vec::new();
+        }
+        let spacing = (hi - lo) / (n - 1) as f64;
+        let mut out = Vec::new();
+        for (k, l) in self.layers.iter().enumerate() {
+            let per_width = l.width / spacing;
+            if !(l.width > 0.0 && l.width.is_finite()) || per_width >= MIN_NODES_PER_WIDTH {
+                continue;
+            }
+            let want = (super::NODES_PER_WIDTH * (hi - lo) / l.width).ceil() + 1.0;
+            let fix = if want <= super::MAX_TABLE_SIZE as f64 {
+                format!("set transfer.table_size = {} (12 nodes per width)", want as u64)
+            } else {
+                format!("narrow transfer.range (even table_size = {} cannot resolve it)", super::MAX_TABLE_SIZE)
+            };
+            out.push(format!(
+                "transfer.layers[{k}] (width {}) spans {per_width:.2} table nodes per width ({n} nodes over \
+                 transfer.range [{lo}, {hi}]): its brightness depends on where its centre falls between nodes; {fix}",
+                l.width
+            ));
+        }
         out
     }
 }
+
+/// Fewer table nodes per layer width than this draws a layer's peak wrong by
+/// more than about a percent of it (linear interpolation's `(1/k)² / 8`).
+pub const MIN_NODES_PER_WIDTH: f64 = 4.0;
 
 /// A Gaussian layer: `ε_rgb(s) = emission · color · g(s)`, `κ(s) = absorption · g(s)` with
 /// `g(s) = exp(-(s - center)² / (2 width²))`.
