@@ -882,3 +882,20 @@ fn half_exrs_that_lose_the_picture_are_warned_about() {
     // An ordinary picture says nothing.
     assert!(!scene("1.0", "").contains("half"), "{}", scene("1.0", ""));
 }
+
+#[test]
+fn a_transfer_range_that_misses_the_data_is_warned_about() {
+    let d = tempfile::tempdir().unwrap();
+    let render = |range: &str| {
+        let text = SCENE.replace("range = [-3.0, 3.0]", range);
+        let p = d.path().join("scene.toml");
+        std::fs::write(&p, text).unwrap();
+        let o = amrcast(&["render", s(&p), "--force"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        stderr(&o)
+    };
+    // The gauss density spans 1e-3 .. 1e3: a range written for cgs values misses it.
+    let e = render("range = [-27.0, -24.0]");
+    assert!(e.contains("warning: the transfer function is zero over every value of the field (transfer.range [-27, -24], scale \"log\")"), "{e}");
+    assert!(!render("range = [-3.0, 3.0]").contains("zero over every value"));
+}

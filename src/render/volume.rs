@@ -118,6 +118,23 @@ impl Volume {
                     vol.bricks[b as usize] = d;
                 }
             }
+            // (A rank's part of an MPI job may be empty space: only a whole
+            // volume says so.)
+            if opts.part.is_none() && !ids.is_empty() && vol.bricks.iter().all(|b| b.is_none()) {
+                // Every brick was dropped as invisible: the frame will be
+                // empty, which is nearly always a range in the wrong units
+                // or scale rather than what was meant.
+                let [lo, hi] = vol.transfer.range();
+                crate::monitor::warn(&format!(
+                    "the transfer function is zero over every value of the field (transfer.range [{lo}, {hi}], scale \
+                     \"{}\"): the images will be empty; `amrcast info` shows the field's range (in the units of the \
+                     file, which may not be those the range was written for)",
+                    match vol.transfer.scale() {
+                        crate::transfer::Scale::Linear => "linear",
+                        crate::transfer::Scale::Log10 => "log",
+                    }
+                ));
+            }
         } else {
             vol.resident = false;
         }
