@@ -239,6 +239,8 @@ fn bad_usd_cameras_name_the_file_prim_and_key() {
     assert!(e.contains("/World/NotACam is a \"Xform\", not a Camera"), "{e}");
     let e = scene_error(d.path(), &cam("usd = \"layout.usda\"\nprim = \"/World/Shear\""));
     assert!(e.contains("unsupported xformOp kind \"shear\"") && e.contains("/World/Shear"), "{e}");
+    let e = scene_error(d.path(), &cam("usd = \"layout.usda\"\nprim = \"/World/Skew/Cam\""));
+    assert!(e.contains("the camera's world matrix shears its frame") && e.contains("not 90°"), "{e}");
     let e = scene_error(d.path(), &cam("usd = \"layout.usda\"\nprim = \"/World/Rig/Cam\"\nfov = 30"));
     assert!(e.contains("fov does not apply to a camera from USD"), "{e}");
     let e = scene_error(d.path(), &cam("prim = \"/World/Rig/Cam\""));

@@ -441,6 +441,24 @@ impl CameraSample {
                 [m[0][3], m[1][3], m[2][3], m[3][3]]
             );
         }
+        // A non-uniform scale above a rotation shears the frame: pxr's
+        // GfFrustum, Blender and this frame would each orthogonalise it
+        // differently (tens of pixels apart), so it is refused. 1e-6 rad is
+        // 0.004 px across an 8K frame.
+        for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+            let (ra, rb) = (row(a), row(b));
+            let cos = geom::dot(ra, rb) / (geom::norm(ra) * geom::norm(rb));
+            if cos.abs() > 1e-6 {
+                bail!(
+                    "the camera's world matrix shears its frame (axes {} and {} meet at {:.4}°, not 90°; a non-uniform \
+                     scale on a rotated parent does this); a camera's transform must be a rotation, a uniform or \
+                     per-axis scale of the camera itself, and a translation",
+                    ["X", "Y", "Z"][a],
+                    ["X", "Y", "Z"][b],
+                    cos.clamp(-1.0, 1.0).acos().to_degrees()
+                );
+            }
+        }
         let position = geom::scale(row(3), k);
         // Scale in the transform does not change what a camera sees (GfFrustum
         // discards it too); the view is −Z and up is +Y of the camera frame.

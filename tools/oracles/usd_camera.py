@@ -91,6 +91,11 @@ def author(out):
     attr = bad.GetPrim().CreateAttribute("xformOp:shear", Sdf.ValueTypeNames.Double3)
     attr.Set(Gf.Vec3d(1, 0, 0))
     bad.GetXformOpOrderAttr().Set(["xformOp:shear"])
+    # A non-uniform scale above a rotation: the camera's frame is sheared.
+    skew = UsdGeom.Xform.Define(stage, "/World/Skew")
+    skew.AddScaleOp().Set(Gf.Vec3f(2.0, 0.5, 1.0))
+    skewed = UsdGeom.Camera.Define(stage, "/World/Skew/Cam")
+    skewed.AddRotateXYZOp().Set(Gf.Vec3f(0.0, 30.0, 20.0))
     del world
     stage.GetRootLayer().Save()
 
