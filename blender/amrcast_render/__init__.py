@@ -275,11 +275,21 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
             doc["output"].append(dict(camera="eyes", path=f, **out))
             plan = [("left", f, "", depth, "left"), ("right", f, "right.", depth, "right")]
         else:
+            multiview = r.use_multiview and r.views_format == "MULTIVIEW"
             for i, view in enumerate(views):
+                view_cam = cam
                 if len(views) == 1 and not r.use_multiview:
                     # The object's matrix in double precision (the engine
                     # call returns a float32 re-normalised copy).
                     m, shift_x = np.array(cam_eval.matrix_world), cam_eval.data.shift_x
+                elif multiview:
+                    # Each view renders its own camera, found by suffix
+                    # (Cam_L -> Cam_R) as Blender's Multi-View does, with its
+                    # own lens: the engine's camera matrix would be the
+                    # scene camera's for every view.
+                    view_eval = multiview_camera(scene, cam_obj, view).evaluated_get(depsgraph)
+                    view_cam = _camera_values(view_eval.data)
+                    m, shift_x = np.array(view_eval.matrix_world), view_eval.data.shift_x
                 else:
                     # Blender's eye (pivot, interocular, convergence mode),
                     # recomputed in double precision where we know the rule.
@@ -288,7 +298,7 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
                     shift_x = self.camera_shift_x(cam_eval, use_spherical_stereo=False)
                     if stereo3d and view in ("left", "right"):
                         m, shift_x = self._eye(cam_eval, view, m, shift_x)
-                t, depth = camera_table(cam, m, w_map, k, size, aspect, shift_x)
+                t, depth = camera_table(view_cam, m, w_map, k, size, aspect, shift_x)
                 name = f"view{i}"
                 doc["camera"][name] = t
                 f = os.path.join(workdir, f"{name}.exr")
@@ -333,9 +343,13 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
         vl = depsgraph.view_layer
         prefs = _prefs(bpy.context)
         w, h = self.resolution_x, self.resolution_y
+        # With a Render Region the result is the region (Blender's own
+        # rounding of the border to pixels): the whole frame is rendered and
+        # the region cut from it.
+        region = render_region(scene.render, w, h)
         # The result's views are Blender's: one unnamed view without
         # multiview, left and right for Stereo 3D.
-        result = self.begin_result(0, 0, w, h, layer=vl.name)
+        result = self.begin_result(0, 0, region[2] - region[0], region[3] - region[1], layer=vl.name)
         # Not in bpy.app.tempdir, which Blender removes on exit: kept files stay.
         workdir = tempfile.mkdtemp(prefix="amrcast-")
         try:
@@ -345,7 +359,7 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
                 f.write(to_toml(doc, transfer))
             print(f"amrcast: frame {scene.frame_current}: {scene_path}")
             if self._run(cli, scene_path, len(plan), transfer):
-                self._fill(result, vl, plan)
+                self._fill(result, vl, plan, region)
         finally:
             # Also after an error or Esc: an empty result leaves Blender
             # usable (end_result(cancel=True) made bpy 5.0.1 crash when the
@@ -400,26 +414,59 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
             _report_progress(self, 1.0)
         return True
 
-    def _fill(self, result, vl, plan):
+    def _fill(self, result, vl, plan, region):
         frames = {}
         layer = result.layers[0]
+        x0, y0, x1, y1 = region
+
+        def rows(a):
+            # Blender's rows run bottom-up, EXR's top-down; then the region.
+            return a[::-1][y0:y1, x0:x1]
+
         for view, f, prefix, (z0, zk), eye in plan:
             if f not in frames:
                 frames[f] = exr.read(f)
             ch = frames[f]
-            # Blender's rows run bottom-up, EXR's top-down.
-            rgba = np.stack([ch[prefix + c] for c in "RGBA"], axis=-1)[::-1].reshape(-1, 4)
+            rgba = rows(np.stack([ch[prefix + c] for c in "RGBA"], axis=-1)).reshape(-1, 4)
             layer.passes.find_by_name("Combined", view).rect = rgba
             aov = (lambda n, c: ch[f"{n}.{eye}.{c}"]) if eye else (lambda n, c: ch[f"{n}.{c}"])
             if vl.use_pass_z:
                 z = aov("depth", "Z").astype(np.float64)
                 # Blender units, from the camera (1e10 stays the background).
                 z = np.where(z >= 1e10, z, z0 + zk * z).astype(np.float32)
-                layer.passes.find_by_name("Depth", view).rect = z[::-1].reshape(-1, 1)
+                layer.passes.find_by_name("Depth", view).rect = rows(z).reshape(-1, 1)
             if vl.amrcast.use_pass_optical_depth:
-                layer.passes.find_by_name("optical_depth", view).rect = aov("optical_depth", "Y")[::-1].reshape(-1, 1)
+                layer.passes.find_by_name("optical_depth", view).rect = rows(aov("optical_depth", "Y")).reshape(-1, 1)
             if vl.amrcast.use_pass_transmittance:
-                layer.passes.find_by_name("transmittance", view).rect = aov("transmittance", "Y")[::-1].reshape(-1, 1)
+                layer.passes.find_by_name("transmittance", view).rect = rows(aov("transmittance", "Y")).reshape(-1, 1)
+
+
+def render_region(r, w, h):
+    """The pixels Blender renders, (x0, y0, x1, y1) from the bottom left:
+    the whole frame, or the Render Region as Blender rounds it (truncated to
+    whole pixels, at least one)."""
+    if not r.use_border:
+        return (0, 0, w, h)
+    x0, x1 = int(r.border_min_x * w), int(r.border_max_x * w)
+    y0, y1 = int(r.border_min_y * h), int(r.border_max_y * h)
+    return (x0, y0, max(x1, x0 + 1), max(y1, y0 + 1))
+
+
+def multiview_camera(scene, cam_obj, view):
+    """The camera Blender's Multi-View renders `view` with: the scene
+    camera's name with its longest matching view suffix replaced by this
+    view's (Cam_L -> Cam_R), if such a camera exists; else the scene camera."""
+    views = scene.render.views
+    suffix = views[view].camera_suffix if view in views else ""
+    name, best = cam_obj.name, None
+    for v in views:
+        s = v.camera_suffix
+        if s and len(name) > len(s) and name.endswith(s) and (best is None or len(s) > len(best)):
+            best = s
+    if best is None:
+        return cam_obj
+    other = bpy.data.objects.get(name[: -len(best)] + suffix)
+    return other if other is not None and other.type == "CAMERA" else cam_obj
 
 
 # ------------------------------------------------------------------- panels

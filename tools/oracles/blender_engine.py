@@ -82,9 +82,17 @@ def build(case, path):
     cd = bpy.data.cameras.new("cam")
     for k, v in case["camera"].items():
         setattr(cd, k, v)
-    co = bpy.data.objects.new("cam", cd)
+    # Multi-View renders each view's camera by suffix: cam_L, cam_R.
+    co = bpy.data.objects.new("cam_L" if "multiview_right" in case else "cam", cd)
     sc.collection.objects.link(co)
     sc.camera = co
+    if "multiview_right" in case:
+        right = bpy.data.objects.new("cam_R", cd.copy())
+        sc.collection.objects.link(right)
+        p = case["multiview_right"]
+        right.matrix_world = Matrix(mat(w @ look_at(p["position"], p["focus"], p["up"])))
+        r.use_multiview = True
+        r.views_format = "MULTIVIEW"
     poses = case["poses"]
     for frame, pose in poses.items():
         co.matrix_world = Matrix(mat(w @ look_at(pose["position"], pose["focus"], pose["up"])))
@@ -108,6 +116,10 @@ def build(case, path):
     frames = sorted(int(f) for f in poses)
     sc.frame_start, sc.frame_end = frames[0], frames[-1]
     sc.frame_set(frames[0])
+    if "border" in case:
+        # A Render Region, cropped: the result is the region.
+        r.use_border, r.use_crop_to_border = True, True
+        r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = case["border"]
     if "stereo" in case:
         r.use_multiview = True
         r.views_format = "STEREO_3D"
@@ -144,8 +156,10 @@ def evaluated(case):
         r = sc.render
         w, h = r.resolution_x * r.resolution_percentage // 100, r.resolution_y * r.resolution_percentage // 100
         vols = [o for o in sc.objects if o.type == "VOLUME"]
+        right = sc.objects.get("cam_R")
         out[str(frame)] = {
             "camera": mat(cam.matrix_world),
+            "camera_right": mat(right.evaluated_get(dg).matrix_world) if right else None,
             "volume": mat(vols[0].evaluated_get(dg).matrix_world) if vols else None,
             "projection": mat(cam.calc_matrix_camera(dg, x=w, y=h, scale_x=r.pixel_aspect_x, scale_y=r.pixel_aspect_y)),
             "size": [w, h],

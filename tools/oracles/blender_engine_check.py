@@ -92,6 +92,13 @@ PERSP = {"type": "PERSP", "lens": 35.0, "sensor_fit": "AUTO", "sensor_width": 36
 cases = [
     {"name": "persp", "camera": PERSP, "poses": {"1": pose([1.3, 0.9, 1.5])}, "resolution": [96, 64, 50],
      "transfer": TEXT},
+    # A Render Region: the region of persp's frame, nothing else (it failed).
+    {"name": "persp_border", "camera": PERSP, "poses": {"1": pose([1.3, 0.9, 1.5])}, "resolution": [96, 64, 50],
+     "transfer": TEXT, "border": [0.25, 0.75, 0.2, 0.9]},
+    # Multi-View with per-view cameras cam_L / cam_R: each view its own camera
+    # (every view rendered the scene camera).
+    {"name": "multiview", "camera": PERSP, "poses": {"1": pose([1.3, 0.9, 1.5])},
+     "multiview_right": pose([0.4, 1.1, 1.7]), "resolution": [48, 32, 100], "transfer": TEXT},
     {"name": "persp_vertical", "camera": dict(PERSP, sensor_fit="VERTICAL", sensor_height=24.0, shift_x=-0.12),
      "poses": {"1": pose([-0.3, 0.7, 1.4])}, "resolution": [30, 45, 100], "transfer": TEXT},
     {"name": "ortho", "camera": {"type": "ORTHO", "ortho_scale": 1.4, "shift_x": -0.08, "shift_y": 0.04,
@@ -266,7 +273,17 @@ def expected(case):
     base = {"type": "Camera", "position": pos.tolist(), "focus": (pos + fwd).tolist(), "up": up.tolist(),
             "resolution": size}
     tf = case.get("transfer")
-    if name in ("persp", "persp_vertical"):
+    if name == "multiview":
+        cams, outs, views = {}, [], {}
+        for view, key in (("left", "camera"), ("right", "camera_right")):
+            _, _, p, fw, u = dataset_camera(dict(ev, camera=ev[key]))
+            cams[view] = dict(base, lens="perspective", position=p.tolist(), focus=(p + fw).tolist(), up=u.tolist(),
+                              clipping_range=[c["clip_start"] / k, c["clip_end"] / k], **lens_keys(c, size))
+            outs.append((view, f"{TMP}/expected/{name}_{view}.exr", "1"))
+            views[view] = (f"expected/{name}_{view}.exr", "", (0.0, k))
+        scene_file(name, tf, cams, outs)
+        return views
+    if name in ("persp", "persp_vertical", "persp_border"):
         cam = dict(base, lens="perspective", clipping_range=[c["clip_start"] / k, c["clip_end"] / k],
                    **lens_keys(c, size))
         scene_file(name, tf, {"main": cam}, [("main", f"{TMP}/expected/{name}.exr", "1")])
@@ -379,9 +396,15 @@ def rel(a, b):
     return float((np.abs(a - b) / np.maximum(1.0, np.abs(b))).max())
 
 
-def compare(name, bl_file, view, exp_file, prefix, depth_map):
+def compare(name, bl_file, view, exp_file, prefix, depth_map, border=None):
     got = blender_view(channels(bl_file), view)
     want = channels(exp_file)
+    if border is not None:
+        # The Render Region as Blender rounds it (from the bottom left),
+        # cut from the CLI's whole frame (rows from the top).
+        h, w = next(iter(want.values())).shape
+        x0, x1, y0, y1 = int(border[0] * w), int(border[1] * w), int(border[2] * h), int(border[3] * h)
+        want = {n: a[h - y1 : h - y0, x0:x1] for n, a in want.items()}
     eye = {"": None, "right.": "right"}.get(prefix)
     if prefix == "" and "right.R" in want:
         eye = "left"
@@ -469,7 +492,12 @@ for case in cases:
         if name == "anim":
             compare(name + " frame " + view, f"blender/{name}_{int(view):04d}.exr", "", exp_file, prefix, dm)
         else:
-            compare(name, f"blender/{name}.exr", view, exp_file, prefix, dm)
+            compare(name, f"blender/{name}.exr", view, exp_file, prefix, dm, case.get("border"))
+    if name == "multiview":
+        # The views are the two cameras, not one of them twice.
+        bl = channels(f"blender/{name}.exr")
+        lr = [np.stack([blender_view(bl, v)("Combined", c) for c in "RGBA"], -1) for v in ("left", "right")]
+        check(float(np.abs(lr[0] - lr[1]).max()) > 1e-2, f"{name}: the left and right views differ")
     if name == "persp":
         names = sorted(n for n in channels(f"blender/{name}.exr"))
         want = sorted([f"ViewLayer.Combined.{c}" for c in "RGBA"]
