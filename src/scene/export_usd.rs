@@ -414,7 +414,12 @@ fn transfer_attributes(out: &mut String, i: &str, t: &crate::transfer::TransferS
 /// resolution.
 pub const PREVIEW_SAMPLES: usize = 32;
 
-fn preview_json(t: &crate::transfer::TransferSpec, grids: &[String], product: &Product) -> anyhow::Result<String> {
+fn preview_json(
+    t: &crate::transfer::TransferSpec,
+    grids: &[String],
+    product: &Product,
+    fps: f64,
+) -> anyhow::Result<String> {
     let tf = crate::transfer::TransferFunction::from_spec(t)?;
     let [lo, hi] = tf.range();
     // In order of importance, so that with many layers every centre is a
@@ -460,6 +465,7 @@ fn preview_json(t: &crate::transfer::TransferSpec, grids: &[String], product: &P
         "camera": leaf,
         "stereo": leaf.ends_with("_L"),
         "resolution": product.resolution,
+        "fps": fps,
     })
     .to_string())
 }
@@ -646,7 +652,7 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
     let _ = writeln!(
         s,
         "        custom uniform string amrcast:preview = {}\n",
-        usda_string(&preview_json(&scene.file.transfer, &grids, &products[0])?)
+        usda_string(&preview_json(&scene.file.transfer, &grids, &products[0], fps)?)
     );
     for g in &grids {
         // purpose "guide": DCCs do not make an object of each field prim.
@@ -811,7 +817,7 @@ mod tests {
             output: 0,
             frames: (1, 1),
         };
-        let json: serde_json::Value = serde_json::from_str(&preview_json(&t, &[], &product).unwrap()).unwrap();
+        let json: serde_json::Value = serde_json::from_str(&preview_json(&t, &[], &product, 24.0).unwrap()).unwrap();
         let at: Vec<f64> = json["samples"].as_array().unwrap().iter().map(|s| s[0].as_f64().unwrap()).collect();
         assert_eq!(at.len(), PREVIEW_SAMPLES);
         assert!(at.windows(2).all(|w| w[0] < w[1]), "{at:?}");

@@ -148,6 +148,12 @@ def apply(scene=None):
         cam = bpy.data.objects.get(p.get("camera", ""))
         if cam is not None:
             scene.camera = cam
+        if p.get("fps"):
+            # Blender's import keeps its own frame rate: the stage's, as
+            # fps / fps_base (29.97 = 30 / 1.001).
+            fps = float(p["fps"])
+            scene.render.fps = max(1, round(fps))
+            scene.render.fps_base = scene.render.fps / fps
         if p.get("resolution"):
             scene.render.resolution_x, scene.render.resolution_y = p["resolution"]
             scene.render.resolution_percentage = 100

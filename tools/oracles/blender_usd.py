@@ -59,6 +59,7 @@ def do_import(stage, addon, out, frame, frames):
         "resolution": [r.resolution_x, r.resolution_y],
         "frames": [sc.frame_start, sc.frame_end],
         "multiview": r.use_multiview,
+        "fps": r.fps / r.fps_base,
         "cameras": cams,
         "volume_material": [m.name for m in vols[0].data.materials] if vols else None,
         "objects": sorted(o.name for o in bpy.data.objects),

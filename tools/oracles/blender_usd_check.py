@@ -38,7 +38,7 @@ SCENE = {
         "range": [-3.0, 3.0],
         "layers": [layer(0.5, [1.0, 0.6, 0.2], 8.0, 1.0), layer(2.0, [0.3, 0.6, 1.0], 20.0, 4.0)],
     },
-    "render": {"fps": 24},
+    "render": {"fps": 30},  # not Blender's default 24: the add-on sets it
     "camera": {
         "main": dict(type="Camera", lens="perspective", position=[1.4, 1.0, 2.2], focus=[0.53, 0.47, 0.51],
                      fov=30.0, horizontal_aperture_offset=1.5, resolution=[320, 180]),
@@ -126,6 +126,7 @@ check(all(abs(bl["cameras"][k]["lens"] - 100 * c["frames"][0]["focal_length"]) <
 # 2. Render camera, resolution, a visible volume where amrcast draws it.
 check(bl["camera"] == "main" and bl["resolution"] == [320, 180], f"scene camera {bl['camera']}, resolution {bl['resolution']}")
 check(bl["frames"] == [1, 3], f"frame range {bl['frames']}")
+check(abs(bl["fps"] - 30.0) < 1e-9, f"frame rate {bl['fps']} (the stage's 30)")
 check(bool(bl["volume_material"]), f"volume material {bl['volume_material']}")
 ours, peak_ours = centroid(rgba("out/main.0002.exr"))
 img = rgba("blender.exr")
