@@ -94,9 +94,14 @@ def _pick_fields(ds, fields):
     for want in fields:
         if isinstance(want, tuple):
             if want not in ds.field_list and want not in ds.derived_field_list:
+                names = {f[1] for f in on_disk}
+                hint = ""
+                if all(isinstance(w, str) and w in names for w in want):
+                    # ("density", "temperature") read as one yt field tuple.
+                    hint = f"; a tuple is one yt field (type, name): to read several, pass a list: fields={list(want)!r}"
                 raise ValueError(
                     f"amrcast.from_yt: {ds} has no field {want!r} (available on disk: "
-                    f"{', '.join(map(repr, on_disk)) or 'none'})"
+                    f"{', '.join(map(repr, on_disk)) or 'none'}){hint}"
                 )
             picked.append((want, want[1]))
             continue

@@ -121,6 +121,9 @@ def test_refusals():
     ds = fake_amr_ds(fields=["Density", "Temperature"], units=["g/cm**3", "K"])
     with pytest.raises(ValueError, match=r'no field "pressure" \(available: Density, Temperature\)'):
         amrcast.from_yt(ds, fields=["pressure"])
+    with pytest.raises(ValueError, match=r"a tuple is one yt field \(type, name\): to read several, pass a list: "
+                                         r"fields=\['Density', 'Temperature'\]"):
+        amrcast.from_yt(ds, fields=("Density", "Temperature"))
     with pytest.raises(TypeError, match=r"expected a yt dataset.*got numpy.ndarray"):
         amrcast.from_yt(np.zeros((4, 4, 4)))
     with pytest.raises(TypeError, match=r"a yt data object: pass its dataset, obj.ds"):
