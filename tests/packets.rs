@@ -6,7 +6,7 @@
 
 mod common;
 
-use amrcast::amr::{synthetic, Hierarchy, Selection};
+use amrcast::amr::{synthetic, Hierarchy, IndexBox, Level, Selection};
 use amrcast::camera::{Camera, Frame, Lens, Planar};
 use amrcast::output::image::Image;
 use amrcast::render::{prepare, render, render_with, AovRequest, Integrator, Kernel};
@@ -137,6 +137,38 @@ fn the_hard_cases_agree_with_the_scalar_reference() {
         *x = [f32::NAN, f32::INFINITY, 0.0, -1.0, 1e-42, *x, *x][i % 7];
     }
     check("NaN and subnormal data", &bad, cmap, exact);
+}
+
+/// A narrow layer's flank magnifies an ulp of a sample (d ln κ / ds reaches
+/// 60 here), and along a ray down a column of constant value every segment
+/// carries the same error: the lanes' trilinear samples must be the scalar
+/// kernel's bits (an FMA in the lanes' interpolation made 1e-4 of the
+/// peak next to Inf cells).
+#[test]
+fn a_narrow_layers_flank_sees_the_scalar_kernels_samples() {
+    let mut h = Hierarchy {
+        domain_left: [0.0; 3],
+        domain_right: [1.0; 3],
+        domain_dims: [8; 3],
+        length_unit: "code_length".into(),
+        levels: vec![Level { ratio: 1, boxes: vec![IndexBox::new([0; 3], [8; 3])] }],
+        fields: vec![],
+        source: "test".into(),
+    };
+    // Constant along z (the view), a ramp across the layer's flank in x.
+    h.fields.push(synthetic::sample(&h, "density", "", &|p| 30.0 + 0.4 * p[0]));
+    let vol = prepare(
+        &h,
+        "density",
+        tf("scale = \"linear\"\nrange = [29.0, 32.0]\ncolormap = { name = \"viridis\", emission = 0.2, absorption = 0.1 }\n\
+            layers = [{ center = 30.0, width = 0.05, color = [1, 0, 0], emission = 40.0, absorption = 4.0 }]"),
+    )
+    .unwrap();
+    let frame = Frame::new([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]).unwrap();
+    let cam = Camera::new(Lens::Planar(Planar { focus: [0.5; 3], frame, width: [1.0, 1.0, 2.0] }), [96, 8]);
+    let [p, s] = kernels(Integrator { min_transmittance: 0.0, ..Default::default() });
+    let (a, b) = (render(&vol, &cam, &p, false).unwrap().0, render(&vol, &cam, &s, false).unwrap().0);
+    assert_agree("a narrow layer's flank", &a, &b);
 }
 
 /// Axis-aligned emission-only projections take whole bricks in closed form

@@ -329,7 +329,13 @@ fn values_at8(run: &BrickRun, times: [__m256d; 2]) -> __m256 {
     });
     let corner = transpose8(rows);
     let one = _mm256_set1_ps(1.0);
-    let lerp = |a: __m256, b: __m256, t: __m256| _mm256_fmadd_ps(b, t, _mm256_mul_ps(a, _mm256_sub_ps(one, t)));
+    // Unfused, as `trilinear` computes `a (1 − t) + b t`: the samples are the
+    // scalar kernel's bit for bit. An FMA rounds once less, and where a
+    // cell's corners ramp steeply (next to Inf cells, towards the range's
+    // ceiling) a narrow layer's slope amplifies the value's ulps: 1.8e-4 of
+    // the peak at width 0.05.
+    let lerp =
+        |a: __m256, b: __m256, t: __m256| _mm256_add_ps(_mm256_mul_ps(a, _mm256_sub_ps(one, t)), _mm256_mul_ps(b, t));
     let a = lerp(lerp(corner[0], corner[1], f[2]), lerp(corner[2], corner[3], f[2]), f[1]);
     let b = lerp(lerp(corner[4], corner[5], f[2]), lerp(corner[6], corner[7], f[2]), f[1]);
     lerp(a, b, f[0])
