@@ -188,9 +188,15 @@ pub fn scale_for(level: f64) -> f64 {
     }
 }
 
-/// Smooths the log reference levels (frame, level) with a Gaussian of
-/// `sigma` frames and returns the scale per frame. Dark frames (level 0)
-/// take no part and get the smoothed value of their neighbours.
+/// Smooths the log reference levels (frame, level) over `sigma` frames and
+/// returns the scale per frame: at each frame, a line fitted to the log
+/// levels with Gaussian weights (a local-linear fit), whose value there is
+/// the smoothed level. Within a shot that is the Gaussian mean; at its first
+/// and last frames, where the window holds frames on one side only, a mean
+/// would lag a zoom (frames 1–4 of a 1.4× fly-in sat 5–8 % dark) and the
+/// line does not: a steady exponential trend is followed exactly everywhere.
+/// Dark frames (level 0) take no part and get the smoothed value of their
+/// neighbours.
 pub fn sequence_scales(levels: &[(i64, f64)], sigma: f64) -> Vec<f64> {
     let lit: Vec<(f64, f64)> =
         levels.iter().filter(|(_, l)| *l > 0.0 && l.is_finite()).map(|&(f, l)| (f as f64, l.ln())).collect();
@@ -200,22 +206,28 @@ pub fn sequence_scales(levels: &[(i64, f64)], sigma: f64) -> Vec<f64> {
             if lit.is_empty() {
                 return 1.0;
             }
-            let (mut sw, mut s) = (0.0, 0.0);
+            // Weighted sums of 1, d, d², log level and d · log level, d the
+            // distance in frames.
+            let (mut sw, mut sd, mut sdd, mut s, mut sds) = (0.0, 0.0, 0.0, 0.0, 0.0);
             for &(g, ll) in &lit {
-                let w = if sigma > 0.0 {
-                    (-0.5 * ((f as f64 - g) / sigma).powi(2)).exp()
-                } else {
-                    (f as f64 == g) as u8 as f64
-                };
+                let d = g - f as f64;
+                let w = if sigma > 0.0 { (-0.5 * (d / sigma).powi(2)).exp() } else { (d == 0.0) as u8 as f64 };
                 sw += w;
+                sd += w * d;
+                sdd += w * d * d;
                 s += w * ll;
+                sds += w * d * ll;
             }
             if sw < 1e-300 {
                 // Far from every lit frame: the nearest one.
                 let near = lit.iter().min_by(|a, b| (a.0 - f as f64).abs().total_cmp(&(b.0 - f as f64).abs())).unwrap();
                 return scale_for(near.1.exp());
             }
-            scale_for((s / sw).exp())
+            // The line's value at d = 0; the mean where the fit has no
+            // slope to give (one lit frame in reach, or σ = 0).
+            let det = sw * sdd - sd * sd;
+            let level = if det > 1e-9 * sw * sdd.max(f64::MIN_POSITIVE) { (sdd * s - sd * sds) / det } else { s / sw };
+            scale_for(level.exp())
         })
         .collect()
 }
@@ -445,13 +457,20 @@ mod tests {
 
     #[test]
     fn sequence_scales_are_smooth_and_exact_for_geometric_growth() {
-        // Reference levels growing geometrically: log-linear, so Gaussian
-        // smoothing (symmetric) keeps them away from the ends.
+        // Reference levels growing geometrically (a zoom): log-linear, which
+        // the local-linear fit follows exactly, the first and last frames too
+        // (a Gaussian mean there sat 2.3x off for a 51x zoom over 30 frames).
         let levels: Vec<(i64, f64)> = (1..=60).map(|f| (f, 2f64.powf(f as f64 / 10.0))).collect();
         let s = sequence_scales(&levels, 4.0);
-        for (i, &(f, _)) in levels.iter().enumerate().skip(20).take(20) {
-            assert!((s[i] * 2f64.powf(f as f64 / 10.0) - 1.0).abs() < 1e-4, "frame {f}");
+        for (i, &(f, _)) in levels.iter().enumerate() {
+            assert!((s[i] * 2f64.powf(f as f64 / 10.0) - 1.0).abs() < 1e-9, "frame {f}: {}", s[i]);
         }
+        let zoom: Vec<(i64, f64)> = (1..=30).map(|f| (f, 51f64.powf((f - 1) as f64 / 29.0))).collect();
+        let s = sequence_scales(&zoom, 8.0);
+        assert!(s.iter().zip(&zoom).all(|(s, (_, l))| (s * l - 1.0).abs() < 1e-9), "{s:?}");
+        // A constant level with one lit frame, and with σ = 0: the level itself.
+        assert_eq!(sequence_scales(&[(1, 0.0), (2, 4.0), (3, 0.0)], 3.0), [0.25; 3]);
+        assert_eq!(sequence_scales(&[(1, 2.0), (2, 4.0)], 0.0), [0.5, 0.25]);
         // A single flash is smoothed away.
         let mut flash: Vec<(i64, f64)> = (1..=41).map(|f| (f, 1.0)).collect();
         flash[20].1 = 100.0;

@@ -237,6 +237,7 @@ impl TransferFunction {
     }
 
     /// The segments of lengths `len[k]` from `a[k]` to `b[k]`, `k < 8`.
+    #[inline]
     #[target_feature(enable = "avx2,fma")]
     pub(crate) fn segments8(&self, a: &Lanes, b: &Lanes, len: __m256) -> Segments8 {
         let (front, back) = (a.s, b.s);
