@@ -619,6 +619,19 @@ fn pxr_stage(dir: &Path, case: &str) -> Value {
     serde_json::from_str(&oracle("python3", "usd_stage.py", &["author", dir.to_str().unwrap(), case])).unwrap()
 }
 
+/// pxr's camera space (−Z forward) from an EXR `worldToCamera` (OpenEXR's
+/// standard: +Z the viewing direction): the z column negated.
+fn usd_camera(v: &Value) -> Vec<f64> {
+    m44(v).iter().enumerate().map(|(i, x)| if i % 4 == 2 { -x } else { *x }).collect()
+}
+
+/// Clip space (x, y in [−1, 1], +y up, as pxr's GfFrustum) from an EXR
+/// `worldToNDC` (OpenEXR's standard: [0, 1], +y down): x = 2x' − w,
+/// y = w − 2y' per row.
+fn clip_from_exr_ndc(m: &[f64]) -> Vec<f64> {
+    m.chunks(4).flat_map(|r| [2.0 * r[0] - r[3], r[3] - 2.0 * r[1], r[2], r[3]]).collect()
+}
+
 fn exr_header(path: &Path) -> Value {
     assert!(path.is_file(), "{} was not written", path.display());
     let v: Value =
@@ -666,7 +679,7 @@ fn pxr_authored_stage_renders_its_resolution_camera_frames_products_and_aovs() {
         ] {
             assert!(chans.contains(&(name.to_string(), ty.to_string())), "{name} {ty} not in {chans:?}");
         }
-        worst = worst.max(max_diff(&m44(&a["header"]["worldToCamera"]), &m44(&want["/World/A"][t.to_string()])));
+        worst = worst.max(max_diff(&usd_camera(&a["header"]["worldToCamera"]), &m44(&want["/World/A"][t.to_string()])));
         // Product "stereo": its own resolution; the left camera's stereoRole
         // makes a multi-view pair with its right sibling.
         let s = exr_header(&out.join(format!("s.{t:03}.exr")));
@@ -674,8 +687,11 @@ fn pxr_authored_stage_renders_its_resolution_camera_frames_products_and_aovs() {
         assert_eq!(s["header"]["multiView"], serde_json::json!(["left", "right"]));
         assert_eq!(s["channels"][0]["type"], "HALF");
         worst = worst
-            .max(max_diff(&m44(&s["header"]["worldToCamera"]), &m44(&want["/World/Rig/L"][t.to_string()])))
-            .max(max_diff(&m44(&s["header"]["worldToCamera_right"]), &m44(&want["/World/Rig/R"][t.to_string()])));
+            .max(max_diff(&usd_camera(&s["header"]["worldToCamera"]), &m44(&want["/World/Rig/L"][t.to_string()])))
+            .max(max_diff(
+                &usd_camera(&s["header"]["worldToCamera_right"]),
+                &m44(&want["/World/Rig/R"][t.to_string()]),
+            ));
     }
     // Something is seen: the blob is in front of camera A.
     let img = amrcast::output::exr::read_exr_rgba(&out.join("a.0004.exr")).unwrap();
@@ -690,7 +706,7 @@ fn pxr_authored_stage_renders_its_resolution_camera_frames_products_and_aovs() {
     assert!(o.status.success(), "{}", stderr(&o));
     let alt = exr_header(&out.join("alt.0004.exr"));
     assert_eq!(alt["header"]["dataWindow"], serde_json::json!([[0, 0], [19, 9]]));
-    let e = max_diff(&m44(&alt["header"]["worldToCamera"]), &m44(&want["/World/B"]["4"]));
+    let e = max_diff(&usd_camera(&alt["header"]["worldToCamera"]), &m44(&want["/World/B"]["4"]));
     assert!(e < 2e-6, "{e}");
     let o = amrcast(&["render", stage.to_str().unwrap(), "--render-settings", "/Render/Nope", "-q"]);
     assert!(!o.status.success() && stderr(&o).contains("/Render/Nope does not exist"), "{}", stderr(&o));
@@ -1115,6 +1131,7 @@ fn pxr_authored_stage_conforms_the_apertures_to_the_image_as_usd_render_does() {
         let h = &meta.headers[0];
         assert_eq!([h.layer_size.0, h.layer_size.1], cam.resolution, "{name}");
         let ndc = h.own_attributes.world_to_normalized_device.unwrap_or_else(|| panic!("{name}: no worldToNDC"));
+        let ndc = clip_from_exr_ndc(&ndc.iter().map(|&v| v as f64).collect::<Vec<_>>());
         let expect = m44(&w["world_to_ndc"]);
         for (a, b) in ndc.iter().zip(&expect) {
             let e = (*a as f64 - b).abs() / b.abs().max(1.0);

@@ -379,8 +379,8 @@ fn attributes(
     for (k, (view, cam)) in cams.iter().enumerate() {
         // The default (first) view gets OpenEXR's standard names.
         let suffix = if k == 0 { String::new() } else { format!("_{view}") };
-        a.push((format!("worldToCamera{suffix}"), m44f(cam.world_to_camera())));
-        if let Some(ndc) = cam.world_to_ndc() {
+        a.push((format!("worldToCamera{suffix}"), m44f(cam.exr_world_to_camera())));
+        if let Some(ndc) = cam.exr_world_to_ndc() {
             a.push((format!("worldToNDC{suffix}"), m44f(ndc)));
         }
     }

@@ -292,9 +292,11 @@ impl Camera {
         }
     }
 
-    /// OpenEXR's `worldToCamera`: row-vector convention (`p_cam = [p 1]·M`),
-    /// camera at the origin looking down −Z with +Y up and +X right. The
-    /// origin is the camera position (planar: the near face of the ray slab).
+    /// The world-to-camera matrix as USD and OpenGL take it: row vectors
+    /// (`p_cam = [p 1]·M`), the camera at the origin looking down −Z with +Y
+    /// up and +X right (right-handed). The origin is the camera position
+    /// (planar: the near face of the ray slab). The EXR header's
+    /// `worldToCamera` is [`Camera::exr_world_to_camera`].
     pub fn world_to_camera(&self) -> [[f64; 4]; 4] {
         let (mut o, fr) = self.pose();
         if let Lens::Planar(p) = &self.lens {
@@ -310,10 +312,11 @@ impl Camera {
         ]
     }
 
-    /// OpenEXR's `worldToNDC` (row vectors, divide by w): the image maps to
-    /// x, y in [−1, 1] (+y up); z maps the clipping range (planar: the ray
-    /// slab) to [−1, 1]. `None` for fisheye and equirect, which no 4×4
-    /// matrix describes.
+    /// World to OpenGL/USD clip space (row vectors, divide by w): the image
+    /// maps to x, y in [−1, 1] (+y up); z maps the clipping range (planar:
+    /// the ray slab) to [−1, 1] (what pxr's GfFrustum gives). `None` for
+    /// fisheye and equirect, which no 4×4 matrix describes. The EXR
+    /// header's `worldToNDC` is [`Camera::exr_world_to_ndc`].
     pub fn world_to_ndc(&self) -> Option<[[f64; 4]; 4]> {
         let mut p = [[0.0; 4]; 4];
         match &self.lens {
@@ -351,6 +354,29 @@ impl Camera {
             }
         }
         Some(out)
+    }
+
+    /// OpenEXR's standard `worldToCamera` (ImfStandardAttributes.h, as
+    /// RenderMan's camera space): row vectors, the camera at the origin with
+    /// +X right, +Y up and **+Z the viewing direction** (left-handed; points
+    /// in front have z > 0): [`Camera::world_to_camera`] with z negated.
+    pub fn exr_world_to_camera(&self) -> [[f64; 4]; 4] {
+        let mut m = self.world_to_camera();
+        for row in &mut m {
+            row[2] = -row[2];
+        }
+        m
+    }
+
+    /// OpenEXR's standard `worldToNDC` (as RenderMan's NDC): row vectors,
+    /// divide by w, then (0, 0) is the display window's upper left corner
+    /// and (1, 1) its lower right (+y down); z is the clip-space z of
+    /// [`Camera::world_to_ndc`], which the standard says to discard.
+    pub fn exr_world_to_ndc(&self) -> Option<[[f64; 4]; 4]> {
+        let m = self.world_to_ndc()?;
+        // x' = (x + w) / 2, y' = (w − y) / 2: clip space's [−1, 1], +y up, to
+        // [0, 1], +y down.
+        Some(m.map(|r| [0.5 * (r[0] + r[3]), 0.5 * (r[3] - r[1]), r[2], r[3]]))
     }
 
     /// The pixel a world point projects to, as continuous coordinates
@@ -448,6 +474,20 @@ mod tests {
                 assert!((px[0] - (x + 1.0) * 0.5 * w).abs() < 1e-9, "{p:?}");
                 assert!((px[1] - (1.0 - y) * 0.5 * hh).abs() < 1e-9, "{p:?}");
             }
+            // OpenEXR's NDC: the pixel over the image size, +y down.
+            let e = cam.exr_world_to_ndc().unwrap();
+            for p in [[0.5, 0.4, 0.3], [0.1, 0.9, 0.6]] {
+                let h: Vec<f64> = (0..4).map(|c| p[0] * e[0][c] + p[1] * e[1][c] + p[2] * e[2][c] + e[3][c]).collect();
+                let px = cam.project(p).unwrap();
+                let [w, hh] = cam.resolution.map(|v| v as f64);
+                assert!((h[0] / h[3] * w - px[0]).abs() < 1e-9 && (h[1] / h[3] * hh - px[1]).abs() < 1e-9, "{p:?}");
+            }
+            // OpenEXR's camera space: the point looked at has z > 0.
+            let (o, fr) = cam.pose();
+            let ahead = add(o, scale(fr.forward, 2.0));
+            let c = cam.exr_world_to_camera();
+            let z = (0..3).map(|r| ahead[r] * c[r][2]).sum::<f64>() + c[3][2];
+            assert!(z > 0.0, "{z}");
             // worldToCamera sends the camera position to the origin.
             let w2c = cam.world_to_camera();
             let (o, _) = cam.pose();

@@ -135,7 +135,9 @@ cases = [
      # Blender units; the rotation stays.
      "poses": {"1": pose([1.3, 0.9, 1.5]), "3": pose([1.3, 0.9, 1.5])}, "dolly": [-0.375, 0.25, -0.5],
      "resolution": [40, 30, 100], "transfer": TEXT},
-    {"name": "cancel", "camera": PERSP, "poses": {"1": pose([1.6, 1.1, 2.4])}, "resolution": [1600, 1200, 100],
+    # Large enough that the render is still running when Esc comes after 1 s
+    # (at 1600x1200 an idle machine finished it first).
+    {"name": "cancel", "camera": PERSP, "poses": {"1": pose([1.6, 1.1, 2.4])}, "resolution": [3200, 2400, 100],
      "transfer": TEXT, "cancel_after": 1.0},
     # Orientation of the panoramas against Cycles: an emission-only volume,
     # the same in both, off the view's centre in both directions.
@@ -441,7 +443,9 @@ def ndc_check(name):
     for p_ in pts:
         a = p_ @ m
         b = bl_m @ p_
-        worst = max(worst, float(np.abs(a[:2] / a[3] - b[:2] / b[3]).max()))
+        # OpenEXR's NDC ([0, 1], +y down) from Blender's clip space ([-1, 1], +y up).
+        bx, by = b[:2] / b[3]
+        worst = max(worst, float(np.abs(a[:2] / a[3] - np.array([(bx + 1) / 2, (1 - by) / 2])).max()))
     check(worst <= 1e-5, f"{name}: amrcast worldToNDC vs Blender calc_matrix_camera, max NDC diff {worst:.1e}")
 
 
