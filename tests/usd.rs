@@ -1134,7 +1134,7 @@ fn pxr_authored_stage_conforms_the_apertures_to_the_image_as_usd_render_does() {
         let ndc = clip_from_exr_ndc(&ndc.iter().map(|&v| v as f64).collect::<Vec<_>>());
         let expect = m44(&w["world_to_ndc"]);
         for (a, b) in ndc.iter().zip(&expect) {
-            let e = (*a as f64 - b).abs() / b.abs().max(1.0);
+            let e = (*a - b).abs() / b.abs().max(1.0);
             worst = worst.max(e);
             assert!(e < 1e-6, "{name} ({}): worldToNDC {ndc:?} vs pxr {expect:?}", w["policy"]);
         }
