@@ -124,6 +124,12 @@ fn malformed_scenes_are_refused_with_file_line_and_key() {
             SCENE.replace("type = \"Camera\"", "type = \"Kamera\""),
             vec![format!("{p}: line 9, column 8"), "expected `Camera` or `StereoPair`".into()],
         ),
+        // A key of another lens, at its line (it was found only when the
+        // frame was rendered, and not at all once the frame existed).
+        (
+            SCENE.replace("resolution = [16, 16]", "resolution = [16, 16]\nfov = 30.0"),
+            vec![format!("{p}: line 13, column 7"), "fov applies to lens = \"perspective\", not \"planar\"".into()],
+        ),
         // An empty file.
         (String::new(), vec![p.clone(), "missing field `volume`".into()]),
         // Not text.

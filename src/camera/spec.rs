@@ -162,6 +162,48 @@ pub(crate) fn lens_keys(c: &CameraSpec) -> [(&'static str, bool); 15] {
     ]
 }
 
+/// The first key of `c` its lens does not take, with the message saying
+/// which lens it belongs to (checked when the scene is read, at the key's
+/// line, and again when the camera is made).
+pub(crate) fn misplaced_lens_key(c: &CameraSpec) -> Option<(&'static str, String)> {
+    // The perspective-only keys, in lens_keys' order.
+    const PERSPECTIVE_ONLY: [&str; 7] = [
+        "focal_length",
+        "horizontal_aperture",
+        "vertical_aperture",
+        "horizontal_aperture_offset",
+        "vertical_aperture_offset",
+        "fov",
+        "clipping_range",
+    ];
+    let set = |k: &str| lens_keys(c).iter().any(|(key, on)| *key == k && *on);
+    let lens_kind = c.lens.unwrap_or_default();
+    if c.tilt.is_some() && lens_kind != LensKind::Fisheye {
+        return Some(("tilt", "tilt applies to lens = \"fisheye\"".into()));
+    }
+    let kind = match lens_kind {
+        LensKind::Planar => {
+            let k = PERSPECTIVE_ONLY.into_iter().find(|k| set(k))?;
+            return Some((k, format!("{k} applies to lens = \"perspective\", not \"planar\"")));
+        }
+        LensKind::Perspective => {
+            return c.width.is_some().then(|| {
+                (
+                    "width",
+                    "width applies to lens = \"planar\"; a perspective camera uses focal_length and apertures (or fov)"
+                        .into(),
+                )
+            });
+        }
+        LensKind::Fisheye => "fisheye",
+        LensKind::Equirect => "equirect",
+    };
+    if let Some(k) = PERSPECTIVE_ONLY.into_iter().find(|k| set(k) && !(*k == "fov" && kind == "fisheye")) {
+        return Some((k, format!("{k} does not apply to lens = \"{kind}\"")));
+    }
+    c.width.is_some().then(|| ("width", format!("width applies to lens = \"planar\", not \"{kind}\"")))
+}
+
 /// Largest image side in pixels.
 pub const MAX_SIDE: usize = 65536;
 
@@ -228,27 +270,12 @@ impl Camera {
         let frame = Frame::new(forward, up)?;
         let extent = [0, 1, 2].map(|a| hi[a] - lo[a]);
         let diag = geom::norm(extent);
-        // The perspective-only keys, in lens_keys' order.
-        const PERSPECTIVE_ONLY: [&str; 7] = [
-            "focal_length",
-            "horizontal_aperture",
-            "vertical_aperture",
-            "horizontal_aperture_offset",
-            "vertical_aperture_offset",
-            "fov",
-            "clipping_range",
-        ];
-        let perspective_only: Vec<(&str, bool)> =
-            lens_keys(c).into_iter().filter(|(k, _)| PERSPECTIVE_ONLY.contains(k)).collect();
-        let lens_kind = c.lens.unwrap_or_default();
-        if c.tilt.is_some() && lens_kind != LensKind::Fisheye {
-            bail!("tilt applies to lens = \"fisheye\"");
+        if let Some((_, message)) = misplaced_lens_key(c) {
+            bail!("{message}");
         }
+        let lens_kind = c.lens.unwrap_or_default();
         let lens = match lens_kind {
             LensKind::Planar => {
-                if let Some((k, _)) = perspective_only.iter().find(|(_, set)| *set) {
-                    bail!("{k} applies to lens = \"perspective\", not \"planar\"");
-                }
                 let width = match c.width {
                     Some(wd) => finite3(wd, "width")?,
                     None => {
@@ -263,14 +290,6 @@ impl Camera {
             }
             LensKind::Fisheye | LensKind::Equirect => {
                 let kind = if lens_kind == LensKind::Fisheye { "fisheye" } else { "equirect" };
-                if let Some((k, _)) =
-                    perspective_only.iter().find(|(k, set)| *set && !(*k == "fov" && kind == "fisheye"))
-                {
-                    bail!("{k} does not apply to lens = \"{kind}\"");
-                }
-                if c.width.is_some() {
-                    bail!("width applies to lens = \"planar\", not \"{kind}\"");
-                }
                 let Some(position) = c.position else { bail!("a {kind} camera needs a position") };
                 if lens_kind == LensKind::Equirect {
                     Lens::Equirect(Equirect { position, frame })
@@ -294,11 +313,6 @@ impl Camera {
                 }
             }
             LensKind::Perspective => {
-                if c.width.is_some() {
-                    bail!(
-                        "width applies to lens = \"planar\"; a perspective camera uses focal_length and apertures (or fov)"
-                    );
-                }
                 let position = match c.position {
                     Some(p) => p,
                     None => bail!("a perspective camera needs a position"),

@@ -8,7 +8,7 @@ use anyhow::{bail, Context};
 
 use super::naming::parse_frames;
 use super::{usd, Scene};
-use crate::camera::spec::{check_resolution, lens_keys, stereo_keys, CameraKind};
+use crate::camera::spec::{check_resolution, lens_keys, misplaced_lens_key, stereo_keys, CameraKind};
 
 impl Scene {
     pub(super) fn at(&self, header: &str, nth: usize, key: Option<&str>) -> String {
@@ -60,6 +60,9 @@ impl Scene {
                             "{}: [camera.{name}]: {k} belongs to a StereoPair, not a Camera",
                             self.at(&cam_hdr(name), 0, Some(k))
                         );
+                    }
+                    if let Some((k, message)) = misplaced_lens_key(c) {
+                        bail!("{}: [camera.{name}]: {message}", self.at(&cam_hdr(name), 0, Some(k)));
                     }
                     let Some(res) = c.resolution else {
                         bail!(
