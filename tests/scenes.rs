@@ -107,3 +107,21 @@ fn the_dome_scene_fills_its_circle_and_its_orbit_moves() {
     assert!(largest >= 40, "frames 1 and 13 differ by at most {largest}/255; expected the orbit to show");
     assert!(moved >= 0.05, "only {:.1} % of the pixels of frames 1 and 13 differ by more than 8/255", 100.0 * moved);
 }
+
+/// The dome orbits are loops: the last frame stops one frame's turn short of
+/// the first (a 360° orbit over frames 1-240 made frame 240 repeat frame 1,
+/// a held frame at the show's wrap).
+#[test]
+fn the_dome_orbits_loop_without_a_repeated_frame() {
+    for name in ["dome", "turbulence_dome"] {
+        let scene = amrcast::Scene::load(&common::repo().join(format!("scenes/{name}.toml"))).unwrap();
+        let pos = |frame: i64| match scene.shot("dome", frame, ([0.0; 3], [1.0; 3])).unwrap() {
+            Shot::Mono(c) => c.pose().0,
+            Shot::Stereo { .. } => panic!("{name}: camera \"dome\" is mono"),
+        };
+        let dist = |a: [f64; 3], b: [f64; 3]| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt();
+        let step = dist(pos(1), pos(2));
+        let wrap = dist(pos(240), pos(1));
+        assert!(step > 0.0 && (wrap / step - 1.0).abs() < 1e-6, "{name}: step {step}, wrap {wrap}");
+    }
+}
