@@ -905,3 +905,25 @@ fn a_transfer_range_that_misses_the_data_is_warned_about() {
     assert!(e.contains("warning: the transfer function is zero over every value of the field (transfer.range [-27, -24], scale \"log\")"), "{e}");
     assert!(!render("range = [-3.0, 3.0]").contains("zero over every value"));
 }
+
+#[test]
+fn dwaa_on_value_aovs_is_warned_about() {
+    let d = tempfile::tempdir().unwrap();
+    let text = SCENE.replace(
+        "path = \"out/f.####.exr\"",
+        "path = \"out/f.####.exr\"\ncompression = \"dwaa\"\naovs = [\"depth\", \"transmittance\"]",
+    );
+    let (p, o) = render_text(d.path(), &text);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let want = format!("{}: line 16, column 15: output 1: compression = \"dwaa\"", s(&p));
+    assert!(
+        stderr(&o).contains(&want) && stderr(&o).contains("stores the transmittance AOV lossily"),
+        "{}",
+        stderr(&o)
+    );
+    let (_, o) = render_text(
+        d.path(),
+        &text.replace("\"transmittance\"", "\"depth\"").replace("[\"depth\", \"depth\"]", "[\"depth\"]"),
+    );
+    assert!(!stderr(&o).contains("lossily"), "{}", stderr(&o));
+}

@@ -30,7 +30,8 @@
 //! contains Inf or NaN.
 //!
 //! [`Compression::Zip`] (zlib, 16-line blocks; lossless) is the default;
-//! `Piz` is lossless too; `Dwaa` is lossy (DCT on R, G, B; level 45, the
+//! `Piz` is lossless too; `Dwaa` is lossy (DCT on R, G, B and every channel
+//! named Y, the optical-depth and transmittance AOVs too; level 45, the
 //! OpenEXR default).
 //!
 //! Files are written to a temporary sibling and renamed into place, so a

@@ -143,6 +143,27 @@ impl Scene {
         for w in scene.file.transfer.warnings() {
             crate::monitor::warn(&format!("{}: {w}", scene.at("[transfer]", 0, None)));
         }
+        for (k, o) in scene.file.output.iter().enumerate() {
+            let lossy: Vec<&str> = o
+                .aovs
+                .iter()
+                .filter_map(|a| match a {
+                    schema::AovKind::OpticalDepth => Some("optical_depth"),
+                    schema::AovKind::Transmittance => Some("transmittance"),
+                    _ => None,
+                })
+                .collect();
+            if o.compression == schema::CompressionKind::Dwaa && !lossy.is_empty() {
+                crate::monitor::warn(&format!(
+                    "{}: output {}: compression = \"dwaa\" stores the {} AOV lossily (DWA compresses every channel named Y, \
+                     float too: errors near 1e-2); use \"zip\" or \"piz\" where the AOVs are used as numbers \
+                     (holdouts, merges)",
+                    scene.at("[[output]]", k, Some("compression")),
+                    k + 1,
+                    lossy.join(" and ")
+                ));
+            }
+        }
         Ok(scene)
     }
 

@@ -163,7 +163,9 @@ pub enum CompressionKind {
     Zip,
     /// `"piz"`: lossless wavelet.
     Piz,
-    /// `"dwaa"`: lossy DCT on RGB (alpha and AOVs stay lossless).
+    /// `"dwaa"`: lossy DCT on RGB and on the `optical_depth` and
+    /// `transmittance` AOVs (DWA compresses every channel named Y, a
+    /// warning says so); alpha and depth stay lossless.
     Dwaa,
     /// `"none"`: uncompressed.
     None,
