@@ -510,3 +510,29 @@ fn dwaa_decodes_close_in_openexr() {
         );
     }
 }
+
+/// Apertures out of the resolution's proportion make non-square pixels:
+/// `pixelAspectRatio` records them (OpenEXR: a pixel's width over its
+/// height), as exrheader reads it; square pixels keep 1.
+#[test]
+fn non_square_pixels_are_recorded_as_the_pixel_aspect_ratio() {
+    let d = tempfile::tempdir().unwrap();
+    let aspect = |apertures: &str| {
+        let text = common::gauss_scene(&format!(
+            "[camera.main]\ntype = \"Camera\"\nlens = \"perspective\"\nposition = [0.5, 0.5, 2.5]\nfocus = [0.5, 0.5, 0.5]\n\
+             resolution = [32, 16]\n{apertures}\n[[output]]\ncamera = \"main\"\npath = \"f.exr\"\n"
+        ));
+        let p = d.path().join("s.toml");
+        std::fs::write(&p, text).unwrap();
+        let o = common::amrcast(&["render", p.to_str().unwrap(), "--force", "-q"]);
+        assert!(o.status.success(), "{}", common::stderr(&o));
+        let meta = exr::meta::MetaData::read_from_file(d.path().join("f.exr"), false).unwrap();
+        let hdr = run_ok("exrheader", &[d.path().join("f.exr").to_str().unwrap()]);
+        (meta.headers[0].shared_attributes.pixel_aspect, hdr)
+    };
+    // Square apertures on a 2:1 frame: each pixel half as wide as tall.
+    let (a, hdr) = aspect("horizontal_aperture = 20.0\nvertical_aperture = 20.0");
+    assert_eq!(a, 0.5);
+    assert!(hdr.contains("pixelAspectRatio (type float): 0.5"), "{hdr}");
+    assert_eq!(aspect("horizontal_aperture = 20.0").0, 1.0);
+}

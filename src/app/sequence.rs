@@ -770,6 +770,10 @@ impl<'a> FrameLoop<'a> {
         let (scene, hash) = (self.scene, self.hash.as_str());
         let o = &scene.file.output[job.output];
         let mut exr = exr_options(o);
+        // Non-square pixels (apertures not in the resolution's proportion)
+        // are recorded, so a compositor shows the frame unsquashed.
+        let aspect = cams[0].pixel_aspect();
+        exr.pixel_aspect = ((aspect - 1.0).abs() > 1e-6).then_some(aspect);
         let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
         let sequence = self.scales.get(&job.output).and_then(|s| s.get(&job.frame)).map(|s| s.0);
         let (stats, scale) = crate::app::frame::normalise(o, &mut views, sequence);

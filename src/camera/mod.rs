@@ -379,6 +379,21 @@ impl Camera {
         Some(m.map(|r| [0.5 * (r[0] + r[3]), 0.5 * (r[3] - r[1]), r[2], r[3]]))
     }
 
+    /// A pixel's width over its height in the scene (OpenEXR's
+    /// `pixelAspectRatio`): 1 unless a perspective camera's apertures or a
+    /// planar camera's width and height are not in the resolution's
+    /// proportion (USD's `adjustPixelAspectRatio` keeps them so), or an
+    /// equirect frame is not 2:1.
+    pub fn pixel_aspect(&self) -> f64 {
+        let [w, h] = self.resolution.map(|v| v as f64);
+        match &self.lens {
+            Lens::Perspective(p) => (p.aperture[0] / w) / (p.aperture[1] / h),
+            Lens::Planar(p) => (p.width[0] / w) / (p.width[1] / h),
+            Lens::Equirect(_) => 2.0 * h / w,
+            Lens::Fisheye(_) => 1.0,
+        }
+    }
+
     /// The pixel a world point projects to, as continuous coordinates
     /// (`x` right, `y` down, pixel centres at +0.5), or `None` behind the
     /// camera / outside the lens. (For tests and the parallax budget.)

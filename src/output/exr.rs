@@ -115,6 +115,9 @@ pub struct ExrOptions {
     pub compression: Compression,
     /// Extra header attributes, written in addition to the standard ones.
     pub attributes: Vec<(String, AttrValue)>,
+    /// `pixelAspectRatio`, a pixel's width over its height (`None`: 1,
+    /// square pixels).
+    pub pixel_aspect: Option<f64>,
 }
 
 /// Attribute names the writer owns; user attributes may not use them.
@@ -258,8 +261,12 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
         line_order: LineOrder::Increasing,
     };
     let layer = Layer::new(Vec2(width, height), attributes, encoding, AnyChannels::sort(channels.into()));
-    // display window = data window = (0,0)..(w-1,h-1); pixel aspect 1
-    let exr_image = ::exr::image::Image::from_layer(layer);
+    // display window = data window = (0,0)..(w-1,h-1)
+    let mut exr_image = ::exr::image::Image::from_layer(layer);
+    if let Some(a) = opts.pixel_aspect {
+        ensure!(a.is_finite() && a > 0.0, "pixel aspect ratio {a}; expected a positive number");
+        exr_image.attributes.pixel_aspect = a as f32;
+    }
 
     // The callers say "cannot write PATH"; the reason alone from here.
     let target = TempTarget::new(path).map_err(|e| anyhow::anyhow!("{}", e.root_cause()))?;
