@@ -534,5 +534,7 @@ fn non_square_pixels_are_recorded_as_the_pixel_aspect_ratio() {
     let (a, hdr) = aspect("horizontal_aperture = 20.0\nvertical_aperture = 20.0");
     assert_eq!(a, 0.5);
     assert!(hdr.contains("pixelAspectRatio (type float): 0.5"), "{hdr}");
+    // The scene's frame rate as OpenEXR's framesPerSecond (the default 24).
+    assert!(hdr.contains("framesPerSecond (type rational): 24/1"), "{hdr}");
     assert_eq!(aspect("horizontal_aperture = 20.0").0, 1.0);
 }

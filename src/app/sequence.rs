@@ -365,6 +365,19 @@ fn m44f(m: [[f64; 4]; 4]) -> AttrValue {
 }
 
 /// Header attributes of one frame file.
+/// `fps` as OpenEXR's `framesPerSecond` rational: exact for whole rates,
+/// NTSC's 30000/1001 (given as that ratio) and decimals to four places
+/// (29.97 = 2997/100), else to 1e-4 of a frame per second.
+fn frame_rate(fps: f64) -> (i32, u32) {
+    for d in [1u32, 1001, 10, 100, 1000, 10_000] {
+        let n = (fps * d as f64).round();
+        if (n / d as f64 - fps).abs() <= 1e-12 * fps.abs().max(1.0) && n.abs() < i32::MAX as f64 {
+            return (n as i32, d);
+        }
+    }
+    ((fps * 10_000.0).round().clamp(1.0, i32::MAX as f64) as i32, 10_000)
+}
+
 fn attributes(
     scene: &Scene,
     o: &OutputSpec,
@@ -384,6 +397,8 @@ fn attributes(
             a.push((format!("worldToNDC{suffix}"), m44f(ndc)));
         }
     }
+    let (n, d) = frame_rate(scene.file.render.fps);
+    a.push(("framesPerSecond".into(), AttrValue::Rational(n, d)));
     a.push(("amrcast.frame".into(), AttrValue::Int(frame as i32)));
     a.push(("amrcast.camera".into(), s(&o.camera)));
     a.push((
@@ -869,6 +884,17 @@ fn exr_options(o: &OutputSpec) -> ExrOptions {
 mod tests {
     use super::*;
     use crate::scene::tests::GOOD;
+
+    #[test]
+    fn frame_rates_are_exact_rationals() {
+        assert_eq!(frame_rate(24.0), (24, 1));
+        assert_eq!(frame_rate(30000.0 / 1001.0), (30000, 1001));
+        assert_eq!(frame_rate(29.97), (2997, 100));
+        assert_eq!(frame_rate(23.976), (23976, 1000));
+        assert_eq!(frame_rate(12.5), (125, 10));
+        let (n, d) = frame_rate(std::f64::consts::PI);
+        assert!((n as f64 / d as f64 - std::f64::consts::PI).abs() < 1e-4);
+    }
 
     #[test]
     fn frames_outside_the_scene_are_an_error_saying_what_exists() {

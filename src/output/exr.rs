@@ -85,7 +85,7 @@ pub enum Compression {
 /// A header attribute value. Names must not be ones the writer sets itself
 /// (`channels`, `dataWindow`, `multiView`, …). Standard OpenEXR attributes
 /// of type string (`owner`, `comments`, `capDate`, `software` — replacing the
-/// default `amrcast <version>` — …), float (`near`, `far`,
+/// default `amrcast <version>` — …), rational (`framesPerSecond`), float (`near`, `far`,
 /// `fieldOfViewHorizontal`, `expTime`, …) and m44f (`worldToCamera`,
 /// `worldToNDC`) must have that type; any other name is written as given.
 #[derive(Clone, Debug, PartialEq)]
@@ -104,6 +104,8 @@ pub enum AttrValue {
     M44f([[f32; 4]; 4]),
     /// `stringvector`.
     StringVector(Vec<String>),
+    /// `rational`: numerator over denominator.
+    Rational(i32, u32),
 }
 
 /// How to write a file.
@@ -352,8 +354,13 @@ fn set_attribute(a: &mut LayerAttributes, name: &str, value: &AttrValue) -> anyh
         AttributeValue::Matrix4x4(m) => Ok(Some(m)),
         _ => Err(anyhow::anyhow!("standard attribute {name:?} must be an m44f")),
     };
+    let rational = |v: &AttrValue| match v {
+        AttrValue::Rational(n, d) if *d > 0 => Ok(Some((*n, *d))),
+        _ => Err(anyhow::anyhow!("standard attribute {name:?} must be a rational with a positive denominator")),
+    };
     match name {
         "software" => a.software_name = string(value)?,
+        "framesPerSecond" => a.frames_per_second = rational(value)?,
         "owner" => a.owner = string(value)?,
         "comments" => a.comments = string(value)?,
         "capDate" => a.capture_date = string(value)?,
@@ -401,6 +408,7 @@ fn attribute_value(v: &AttrValue) -> AttributeValue {
             AttributeValue::Matrix4x4(flat)
         }
         AttrValue::StringVector(v) => AttributeValue::TextVector(v.iter().map(|s| text(s)).collect()),
+        AttrValue::Rational(n, d) => AttributeValue::Rational((*n, *d)),
     }
 }
 
