@@ -275,16 +275,20 @@ def expected(case):
     base = {"type": "Camera", "position": pos.tolist(), "focus": (pos + fwd).tolist(), "up": up.tolist(),
             "resolution": size}
     tf = case.get("transfer")
-    if name == "multiview":
+    def camera_per_view(matrices):
+        """One perspective camera per view, from each view's Blender matrix."""
         cams, outs, views = {}, [], {}
-        for view, key in (("left", "camera"), ("right", "camera_right")):
-            _, _, p, fw, u = dataset_camera(dict(ev, camera=ev[key]))
+        for view, m in matrices.items():
+            _, _, p, fw, u = dataset_camera(dict(ev, camera=m))
             cams[view] = dict(base, lens="perspective", position=p.tolist(), focus=(p + fw).tolist(), up=u.tolist(),
                               clipping_range=[c["clip_start"] / k, c["clip_end"] / k], **lens_keys(c, size))
             outs.append((view, f"{TMP}/expected/{name}_{view}.exr", "1"))
             views[view] = (f"expected/{name}_{view}.exr", "", (0.0, k))
         scene_file(name, tf, cams, outs)
         return views
+
+    if name == "multiview":
+        return camera_per_view({"left": ev["camera"], "right": ev["camera_right"]})
     if name in ("persp", "persp_vertical", "persp_border"):
         cam = dict(base, lens="perspective", clipping_range=[c["clip_start"] / k, c["clip_end"] / k],
                    **lens_keys(c, size))
@@ -322,19 +326,14 @@ def expected(case):
         # rule (pivot RIGHT: the right eye is the camera, the left one is the
         # interocular along the camera's X axis to its left, same shift).
         st = {k: f32(v) for k, v in case["stereo"].items()}
-        cams, outs, views = {}, [], {}
+        matrices = {}
         for view, dx in (("left", -st["interocular_distance"]), ("right", 0.0)):
             m = np.asarray(ev["camera"]).copy()
             m[:3, :3] /= np.linalg.norm(m[:3, :3], axis=0)
             t = np.eye(4)
             t[0, 3] = dx
-            _, _, p, fw, u = dataset_camera(dict(ev, camera=(m @ t).tolist()))
-            cams[view] = dict(base, lens="perspective", position=p.tolist(), focus=(p + fw).tolist(), up=u.tolist(),
-                              clipping_range=[c["clip_start"] / k, c["clip_end"] / k], **lens_keys(c, size))
-            outs.append((view, f"{TMP}/expected/{name}_{view}.exr", "1"))
-            views[view] = (f"expected/{name}_{view}.exr", "", (0.0, k))
-        scene_file(name, tf, cams, outs)
-        return views
+            matrices[view] = (m @ t).tolist()
+        return camera_per_view(matrices)
     if name.startswith("stereo"):
         st = {k: f32(v) for k, v in case["stereo"].items()}
         iod, conv = st["interocular_distance"] / k, st["convergence_distance"] / k
