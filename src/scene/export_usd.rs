@@ -419,6 +419,7 @@ fn preview_json(
     grids: &[String],
     product: &Product,
     fps: f64,
+    ortho: &serde_json::Map<String, serde_json::Value>,
 ) -> anyhow::Result<String> {
     let tf = crate::transfer::TransferFunction::from_spec(t)?;
     let [lo, hi] = tf.range();
@@ -466,8 +467,23 @@ fn preview_json(
         "stereo": leaf.ends_with("_L"),
         "resolution": product.resolution,
         "fps": fps,
+        "ortho_apertures": ortho,
     })
     .to_string())
+}
+
+/// The orthographic cameras' horizontal apertures (tenths of a stage unit),
+/// by prim name, where constant over the frames: Blender 5.0's USD import
+/// takes the aperture for its ortho scale without USD's factor of a tenth
+/// (a view 10x too wide), and the add-on sets the scale from these.
+fn ortho_apertures(
+    cameras: &[(String, Option<&str>, Vec<UsdCameraValues>)],
+) -> serde_json::Map<String, serde_json::Value> {
+    cameras
+        .iter()
+        .filter(|(_, _, v)| v[0].orthographic && v.iter().all(|x| x.aperture[0] == v[0].aperture[0]))
+        .map(|(name, _, v)| (name.rsplit('/').next().unwrap_or(name).to_string(), v[0].aperture[0].into()))
+        .collect()
 }
 
 /// The Volume's transform: the `.vdb`'s world, `(position − offset)·scale`,
@@ -652,7 +668,7 @@ pub fn export_usd(scene: &Scene, out: &Path, opts: &ExportOptions) -> anyhow::Re
     let _ = writeln!(
         s,
         "        custom uniform string amrcast:preview = {}\n",
-        usda_string(&preview_json(&scene.file.transfer, &grids, &products[0], fps)?)
+        usda_string(&preview_json(&scene.file.transfer, &grids, &products[0], fps, &ortho_apertures(&cameras))?)
     );
     for g in &grids {
         // purpose "guide": DCCs do not make an object of each field prim.
@@ -817,7 +833,8 @@ mod tests {
             output: 0,
             frames: (1, 1),
         };
-        let json: serde_json::Value = serde_json::from_str(&preview_json(&t, &[], &product, 24.0).unwrap()).unwrap();
+        let json: serde_json::Value =
+            serde_json::from_str(&preview_json(&t, &[], &product, 24.0, &Default::default()).unwrap()).unwrap();
         let at: Vec<f64> = json["samples"].as_array().unwrap().iter().map(|s| s[0].as_f64().unwrap()).collect();
         assert_eq!(at.len(), PREVIEW_SAMPLES);
         assert!(at.windows(2).all(|w| w[0] < w[1]), "{at:?}");

@@ -145,6 +145,14 @@ def apply(scene=None):
         mat = preview_material(obj.name, p)
         obj.data.materials.clear()
         obj.data.materials.append(mat)
+        for name, aperture in p.get("ortho_apertures", {}).items():
+            # Blender 5.0's import takes an orthographic camera's aperture,
+            # in tenths of a stage unit, for its ortho scale in units (a
+            # view 10x too wide); corrected only where it did so.
+            ortho = bpy.data.objects.get(name)
+            if ortho is not None and ortho.type == "CAMERA" and ortho.data.type == "ORTHO":
+                if abs(ortho.data.ortho_scale - aperture) <= 1e-4 * aperture:
+                    ortho.data.ortho_scale = aperture / 10.0
         cam = bpy.data.objects.get(p.get("camera", ""))
         if cam is not None:
             scene.camera = cam

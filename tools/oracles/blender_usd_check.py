@@ -43,12 +43,16 @@ SCENE = {
         "main": dict(type="Camera", lens="perspective", position=[1.4, 1.0, 2.2], focus=[0.53, 0.47, 0.51],
                      fov=30.0, horizontal_aperture_offset=1.5, resolution=[320, 180]),
         "eyes": dict(type="StereoPair", camera="main"),
+        # Orthographic: Blender's import takes its aperture for the ortho
+        # scale without USD's tenth; the add-on corrects it.
+        "top": dict(type="Camera", lens="planar", normal=[0.0, -1.0, 0.0], up=[0.0, 0.0, -1.0],
+                    width=[1.0, 0.5625, 2.0], resolution=[320, 180]),
     },
     "path": {"move": dict(camera="main", keys=[dict(frame=1, position=[1.4, 1.0, 2.2]),
                                                dict(frame=3, position=[0.9, 0.8, 2.6])])},
     "output": [
         dict(camera=c, path=f"out/{c}.####.exr", frames=fr, pixel="float", normalization="none")
-        for c, fr in (("main", "1-3"), ("eyes", "1"))
+        for c, fr in (("main", "1-3"), ("eyes", "1"), ("top", "1-3"))
     ],
 }
 R = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1.0]])  # Y-up -> Z-up
@@ -117,11 +121,12 @@ for prim, c in pxr["cameras"].items():
         worst_m = max(worst_m, rel_err(b["frames"][f]["matrix_world"], want_m))
         worst_p = max(worst_p, rel_err(b["frames"][f]["projection"], want_p))
         n += 1
-check(n == 9, f"{n} camera-frames compared (3 cameras x 3 frames)")
+check(n == 12, f"{n} camera-frames compared (4 cameras, one orthographic, x 3 frames)")
 check(worst_m <= 1e-6, f"matrix_world vs pxr world matrix: {worst_m:.1e}")
 check(worst_p <= 1e-6, f"projection vs pxr GfFrustum: {worst_p:.1e}")
 check(all(abs(bl["cameras"][k]["lens"] - 100 * c["frames"][0]["focal_length"]) < 1e-3
-          for k, c in ((p.rsplit("/", 1)[1], c) for p, c in pxr["cameras"].items())), "lens reads as millimetres")
+          for k, c in ((p.rsplit("/", 1)[1], c) for p, c in pxr["cameras"].items()) if k != "top"),
+      "lens reads as millimetres")
 
 # 2. Render camera, resolution, a visible volume where amrcast draws it.
 check(bl["camera"] == "main" and bl["resolution"] == [320, 180], f"scene camera {bl['camera']}, resolution {bl['resolution']}")
