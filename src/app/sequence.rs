@@ -364,7 +364,6 @@ fn m44f(m: [[f64; 4]; 4]) -> AttrValue {
     AttrValue::M44f(m.map(|r| r.map(|v| v as f32)))
 }
 
-/// Header attributes of one frame file.
 /// `fps` as OpenEXR's `framesPerSecond` rational: exact for whole rates,
 /// NTSC's 30000/1001 (given as that ratio) and decimals to four places
 /// (29.97 = 2997/100), else to 1e-4 of a frame per second.
@@ -378,6 +377,7 @@ fn frame_rate(fps: f64) -> (i32, u32) {
     ((fps * 10_000.0).round().clamp(1.0, i32::MAX as f64) as i32, 10_000)
 }
 
+/// Header attributes of one frame file.
 fn attributes(
     scene: &Scene,
     o: &OutputSpec,
