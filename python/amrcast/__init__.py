@@ -328,7 +328,7 @@ def _scene_value(v):
 class Scene:
     """A scene with the schema of `amrcast render` (docs/scenes.md), from a
     TOML or JSON file, a USD stage (docs/usd.md) or from a dict of the TOML shape (relative paths in a
-    dict resolve from base_dir, default the working directory). Validation
+    dict resolve from base_dir, default the working directory when the Scene is made). Validation
     and messages are the CLI's; errors raise AmrcastError. render_settings
     names a USD stage's RenderSettings prim to render (`--render-settings`;
     default the stage's renderSettingsPrimPath)."""
@@ -336,7 +336,10 @@ class Scene:
     def __init__(self, source, base_dir=None, render_settings=None):
         if isinstance(source, dict):
             text = json.dumps(source, indent=1, default=_scene_value)
-            path = os.path.join(os.fspath(base_dir), "<scene dict>.json") if base_dir else "<scene dict>.json"
+            # Anchored now: a later os.chdir (as notebooks do) must not move
+            # the scene's relative paths.
+            base = os.path.abspath(os.fspath(base_dir)) if base_dir else os.getcwd()
+            path = os.path.join(base, "<scene dict>.json")
             try:
                 self._s = _NativeScene.parse(text, path)
             except AmrcastError as e:
@@ -348,7 +351,7 @@ class Scene:
         elif isinstance(source, _NativeScene):
             self._s = source
         else:
-            self._s = _NativeScene.load(os.fspath(source), render_settings)
+            self._s = _NativeScene.load(os.path.abspath(os.fspath(source)), render_settings)
             return
         if render_settings is not None:
             raise ValueError("render_settings applies to a USD stage file, not to a dict or a loaded scene")

@@ -374,3 +374,14 @@ def test_render_sequence_takes_frames_as_numbers(shot, tmp_path):
     assert [p.name for p in rendered] == ["m.0001.exr"]
     rendered, skipped = scene.render_sequence(frames=(1, 1), force=True, memory=1 << 30)
     assert [p.name for p in rendered] == ["m.0001.exr"] and not skipped
+
+
+def test_relative_paths_stay_anchored_after_chdir(shot, tmp_path, monkeypatch):
+    # A dict scene's relative paths resolve from the working directory at
+    # construction (notebooks chdir); a relative scene file likewise.
+    monkeypatch.chdir(shot)
+    d = amrcast.Scene(spec(output=[SPEC["output"][0]]))
+    f = amrcast.Scene("scene.json")
+    monkeypatch.chdir(tmp_path)
+    assert np.array_equal(d.render(0).rgba, f.render(0).rgba)
+    assert str(d.path).startswith(str(shot))
