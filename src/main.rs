@@ -76,6 +76,11 @@ enum Command {
         /// in a DCC; lens attributes are scaled to read as millimetres).
         #[arg(long)]
         meters_per_unit: Option<f64>,
+        /// When SCENE is a USD stage: the RenderSettings prim to export
+        /// (default: the stage's renderSettingsPrimPath), as `render
+        /// --render-settings` takes it.
+        #[arg(long, value_name = "PRIM")]
+        render_settings: Option<String>,
         /// No summary.
         #[arg(short, long)]
         quiet: bool,
@@ -113,8 +118,8 @@ fn main() -> ExitCode {
         Command::Info { input, json, boxes } => info(&input, json, boxes),
         Command::Render(args) => render(args),
         Command::Preview(args) => preview(&args),
-        Command::ExportUsd { scene, output, frames, up_axis, meters_per_unit, quiet } => {
-            export_usd(&scene, &output, frames, up_axis, meters_per_unit, quiet)
+        Command::ExportUsd { scene, output, frames, up_axis, meters_per_unit, render_settings, quiet } => {
+            export_usd(&scene, &output, frames, up_axis, meters_per_unit, render_settings.as_deref(), quiet)
         }
     };
     match result {
@@ -285,10 +290,11 @@ fn export_usd(
     frames: Option<String>,
     up_axis: UpAxisArg,
     meters_per_unit: Option<f64>,
+    render_settings: Option<&str>,
     quiet: bool,
 ) -> anyhow::Result<()> {
     use amrcast::scene::export_usd::{export_usd, ExportOptions, UpAxis};
-    let scene = amrcast::scene::Scene::load(path)?;
+    let scene = amrcast::scene::Scene::load_with_settings(path, render_settings)?;
     let frames = frames.map(|f| amrcast::scene::parse_frames(&f).context("--frames")).transpose()?;
     let up_axis = match up_axis {
         UpAxisArg::Y => UpAxis::Y,

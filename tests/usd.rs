@@ -770,6 +770,27 @@ fn bad_stages_name_the_layer_prim_and_attribute() {
 }
 
 #[test]
+fn export_usd_of_a_stage_takes_the_render_settings_asked_for() {
+    let d = tempfile::tempdir().unwrap();
+    pxr_stage(d.path(), "full");
+    let (stage, out) = (d.path().join("stage.usda"), d.path().join("re.usda"));
+    let export = |extra: &[&str]| {
+        let mut args = vec!["export-usd", stage.to_str().unwrap(), "-o", out.to_str().unwrap(), "-q"];
+        args.extend_from_slice(extra);
+        let o = amrcast(&args);
+        (o.status.success(), stderr(&o), std::fs::read_to_string(&out).unwrap_or_default())
+    };
+    // The default settings (/Render/Main, 48x32) and the other prim (/Render/Alt, 20x10).
+    let (ok, e, text) = export(&[]);
+    assert!(ok && text.contains("uniform int2 resolution = (48, 32)"), "{e}");
+    std::fs::remove_file(&out).unwrap();
+    let (ok, e, text) = export(&["--render-settings", "/Render/Alt"]);
+    assert!(ok && text.contains("uniform int2 resolution = (20, 10)"), "{e}\n{text}");
+    let (ok, e, _) = export(&["--render-settings", "/Render/Nope"]);
+    assert!(!ok && e.contains("/Render/Nope does not exist"), "{e}");
+}
+
+#[test]
 fn a_blocked_field_relationship_is_no_field() {
     let d = tempfile::tempdir().unwrap();
     pxr_stage(d.path(), "blockedfield");
