@@ -104,7 +104,14 @@ fn interruptible<T: Send>(py: Python<'_>, f: impl FnOnce() -> anyhow::Result<T> 
                 (rx, got)
             });
             // Warnings as they come, between polls (the GIL is held here).
-            emit_warnings(py)?;
+            // A filter that turns one into an error stops the render first.
+            if let Err(e) = emit_warnings(py) {
+                interrupt::request();
+                let _ = py.detach(move || rx.recv());
+                let _ = worker.join();
+                interrupt::clear();
+                return Err(e);
+            }
             match got {
                 Ok(r) => {
                     let _ = worker.join();

@@ -385,3 +385,19 @@ def test_relative_paths_stay_anchored_after_chdir(shot, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert np.array_equal(d.render(0).rgba, f.render(0).rgba)
     assert str(d.path).startswith(str(shot))
+
+
+def test_a_warning_made_an_error_stops_the_render(shot):
+    import warnings
+
+    # The range misses every value of the field: the volume warns when it opens.
+    s = spec(transfer={"scale": "log", "range": [-27.0, -24.0], "layers": [layer(-25.0, 2.0, 0.5)]})
+    scene = amrcast.Scene(s, base_dir=shot)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", amrcast.AmrcastWarning)
+        with pytest.raises(amrcast.AmrcastWarning, match="zero over every value of the field"):
+            scene.render(0)
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("always")
+        frame = scene.render(0)
+    assert frame.rgba.max() == 0.0 and any("zero over every value" in str(w.message) for w in got)
