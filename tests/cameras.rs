@@ -7,7 +7,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use amrcast::amr::{synthetic, Hierarchy, IndexBox, Level, Selection};
+use amrcast::amr::{synthetic, Hierarchy, Selection};
 use amrcast::camera::{Camera, Fisheye, Frame, Lens, Perspective};
 use amrcast::render::integrate::Integrator;
 use amrcast::render::{prepare, render};
@@ -17,24 +17,15 @@ use common::*;
 
 /// One bright cell in a dark 32³ box.
 fn bright_point() -> (Hierarchy, [f64; 3]) {
-    let mut h = Hierarchy {
-        domain_left: [0.0; 3],
-        domain_right: [1.0; 3],
-        domain_dims: [32; 3],
-        length_unit: "code_length".into(),
-        levels: vec![Level { ratio: 1, boxes: vec![IndexBox::new([0; 3], [32; 3])] }],
-        fields: vec![],
-        source: "test".into(),
-    };
     let c = [20i64, 9, 13];
     let centre = c.map(|v| (v as f64 + 0.5) / 32.0);
-    h.fields.push(synthetic::sample(&h, "density", "", &move |p| {
+    let h = unit_cube(32, &move |p| {
         if (0..3).all(|a| (p[a] - centre[a]).abs() < 1.0 / 64.0) {
             1000.0
         } else {
             0.0
         }
-    }));
+    });
     (h, centre)
 }
 

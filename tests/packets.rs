@@ -6,7 +6,7 @@
 
 mod common;
 
-use amrcast::amr::{synthetic, Hierarchy, IndexBox, Level, Selection};
+use amrcast::amr::{synthetic, Hierarchy, Selection};
 use amrcast::camera::{Camera, Frame, Lens, Planar};
 use amrcast::output::image::Image;
 use amrcast::render::{prepare, render, render_with, AovRequest, Integrator, Kernel};
@@ -146,17 +146,8 @@ fn the_hard_cases_agree_with_the_scalar_reference() {
 /// peak next to Inf cells).
 #[test]
 fn a_narrow_layers_flank_sees_the_scalar_kernels_samples() {
-    let mut h = Hierarchy {
-        domain_left: [0.0; 3],
-        domain_right: [1.0; 3],
-        domain_dims: [8; 3],
-        length_unit: "code_length".into(),
-        levels: vec![Level { ratio: 1, boxes: vec![IndexBox::new([0; 3], [8; 3])] }],
-        fields: vec![],
-        source: "test".into(),
-    };
     // Constant along z (the view), a ramp across the layer's flank in x.
-    h.fields.push(synthetic::sample(&h, "density", "", &|p| 30.0 + 0.4 * p[0]));
+    let h = common::unit_cube(8, &|p| 30.0 + 0.4 * p[0]);
     let vol = prepare(
         &h,
         "density",

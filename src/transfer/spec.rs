@@ -129,7 +129,7 @@ impl TransferSpec {
             }
             let want = (super::NODES_PER_WIDTH * (hi - lo) / l.width).ceil() + 1.0;
             let fix = if want <= super::MAX_TABLE_SIZE as f64 {
-                format!("set transfer.table_size = {} (12 nodes per width)", want as u64)
+                format!("set transfer.table_size = {} ({} nodes per width)", want as u64, super::NODES_PER_WIDTH)
             } else {
                 format!("narrow transfer.range (even table_size = {} cannot resolve it)", super::MAX_TABLE_SIZE)
             };

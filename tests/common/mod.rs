@@ -7,7 +7,7 @@ pub mod yt_gdf;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use amrcast::amr::Hierarchy;
+use amrcast::amr::{synthetic, Hierarchy, IndexBox, Level};
 
 /// The `[volume]` and `[transfer]` tables the CLI tests share: the
 /// built-in 3-level Gaussian (`n`³ root cells), viridis over log density
@@ -26,6 +26,22 @@ pub fn gauss_volume_with(n: u32, transfer: &str) -> String {
 /// (cameras, paths, outputs, render settings).
 pub fn gauss_scene(rest: &str) -> String {
     format!("{}{rest}", gauss_volume(8))
+}
+
+/// One level of `n`³ cells over the unit cube, its field `density` the
+/// cell-centre values of `f`.
+pub fn unit_cube(n: i64, f: &(dyn Fn([f64; 3]) -> f64 + Sync)) -> Hierarchy {
+    let mut h = Hierarchy {
+        domain_left: [0.0; 3],
+        domain_right: [1.0; 3],
+        domain_dims: [n; 3],
+        length_unit: "code_length".into(),
+        levels: vec![Level { ratio: 1, boxes: vec![IndexBox::new([0; 3], [n; 3])] }],
+        fields: vec![],
+        source: "test".into(),
+    };
+    h.fields.push(synthetic::sample(&h, "density", "", f));
+    h
 }
 
 /// The repository root.
