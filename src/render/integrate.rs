@@ -31,6 +31,7 @@
 
 use super::bricks::BuiltBrick;
 use super::column::BrickColumn;
+use super::kdtree::Occupancy;
 use super::reconstruct::{Reconstruction, VertexBox, BLOCK};
 use super::volume::Volume;
 use crate::camera::Ray;
@@ -153,16 +154,31 @@ impl Volume {
     /// resident.
     pub fn integrate_with_depth(&self, ray: &Ray, it: &Integrator, depth_tau: f64) -> RayResult {
         let mut out = RayResult::default();
-        self.integrate_pass(ray, it, depth_tau, &self.bricks, &mut out);
+        self.integrate_pass(ray, it, depth_tau, &self.bricks, &self.occupancy(&self.bricks), &mut out);
         out
     }
 
+    /// Which of the tree's subtrees hold a brick with data in `data`, for
+    /// [`Volume::integrate_pass`] (computed once per pass, not per ray).
+    pub fn occupancy(&self, data: &[BuiltBrick]) -> Occupancy {
+        self.tree.occupancy(|b| data[b as usize].is_some())
+    }
+
     /// Continues `out` through the bricks that have data in `data` (indexed
-    /// by brick), front to back. Bricks without data are passed over: a ray
-    /// integrated pass by pass over batches taken in the view's
+    /// by brick; `occupied` is [`Volume::occupancy`] of it), front to back.
+    /// Bricks without data are passed over, and subtrees without any in one
+    /// step: a ray integrated pass by pass over batches taken in the view's
     /// front-to-back order performs exactly the operations of one pass over
     /// all bricks, so the result is bit-identical.
-    pub fn integrate_pass(&self, ray: &Ray, it: &Integrator, depth_tau: f64, data: &[BuiltBrick], out: &mut RayResult) {
+    pub fn integrate_pass(
+        &self,
+        ray: &Ray,
+        it: &Integrator,
+        depth_tau: f64,
+        data: &[BuiltBrick],
+        occupied: &Occupancy,
+        out: &mut RayResult,
+    ) {
         let stop_tau = -it.min_transmittance.ln();
         if out.tau > stop_tau {
             return;
@@ -176,7 +192,7 @@ impl Volume {
         // where the emission is linear over them (`column.rs`); the scalar
         // kernel stays the march the packets are tested against.
         let axis = if it.kernel == Kernel::Packets && tf.emission_only() { super::column::axis_of(ray) } else { None };
-        self.tree.traverse(ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
+        self.tree.traverse(Some(occupied), ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
             // No data: empty space (the transfer function is exactly zero
             // over the brick's values), or not this pass's brick.
             let Some(vb) = data[b as usize].as_deref() else { return true };
@@ -237,7 +253,7 @@ impl Volume {
         let mut out: Crossings = Vec::new();
         let mut end = t0;
         let mut gap = false;
-        self.tree.traverse(ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
+        self.tree.traverse(None, ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
             gap |= ta != end;
             end = tb;
             out.push((b, ta, tb));

@@ -161,6 +161,11 @@ impl Split {
     }
 }
 
+/// Per split, whether a brick of interest lies beneath it
+/// ([`KdTree::occupancy`]).
+#[derive(Debug, Clone)]
+pub struct Occupancy(Vec<bool>);
+
 /// The kD-tree of a hierarchy's bricks: built once per hierarchy
 /// ([`KdTree::build`]), then asked for visibility orders, per-ray
 /// traversals and load-balancing decompositions (see the module notes).
@@ -1013,11 +1018,33 @@ impl KdTree {
         out
     }
 
+    /// Which subtrees hold a brick for which `has(brick)` is true (one with
+    /// data in a pass), for [`KdTree::traverse`] to pass over the others.
+    pub fn occupancy(&self, has: impl Fn(u32) -> bool) -> Occupancy {
+        // Splits are stored depth first, so a split's children come after
+        // it: one backward sweep sees every child before its parent.
+        let mut occupied = vec![false; self.splits.len()];
+        for s in (0..self.splits.len()).rev() {
+            let holds = |c: Child| match c {
+                Child::Split(i) => occupied[i as usize],
+                Child::Leaf(b) => has(b),
+                Child::Empty => false,
+            };
+            let n = &self.splits[s];
+            occupied[s] = holds(n.left()) || holds(n.right());
+        }
+        Occupancy(occupied)
+    }
+
     /// Calls `f(brick, t_enter, t_exit)` for each brick the ray
     /// `origin + t * dir` crosses within `[t0, t1]`, front to back; `f`
-    /// returns false to stop (early ray termination).
+    /// returns false to stop (early ray termination). With `occupied`, the
+    /// subtrees it marks as holding no brick are passed over whole: `f` is
+    /// then called for every brick `occupied` counts (with the same
+    /// parameters) and perhaps some others.
     pub fn traverse(
         &self,
+        occupied: Option<&Occupancy>,
         origin: [f64; 3],
         dir: [f64; 3],
         t0: f64,
@@ -1032,16 +1059,18 @@ impl KdTree {
         const INLINE: usize = 64;
         if self.depth + 2 <= INLINE {
             let mut stack = [MaybeUninit::<Entry>::uninit(); INLINE];
-            self.walk_ray(&mut stack, origin, dir, t0, t1, f);
+            self.walk_ray(&mut stack, occupied, origin, dir, t0, t1, f);
         } else {
             let mut stack = vec![MaybeUninit::<Entry>::uninit(); self.depth + 2];
-            self.walk_ray(&mut stack, origin, dir, t0, t1, f);
+            self.walk_ray(&mut stack, occupied, origin, dir, t0, t1, f);
         }
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn walk_ray(
         &self,
         stack: &mut [MaybeUninit<(Child, f64, f64)>],
+        occupied: Option<&Occupancy>,
         origin: [f64; 3],
         dir: [f64; 3],
         t0: f64,
@@ -1067,6 +1096,11 @@ impl KdTree {
                     }
                 }
                 Child::Split(s) => {
+                    // A subtree without data adds nothing: passing over it
+                    // leaves the parameters of the bricks after it as they were.
+                    if occupied.is_some_and(|o| !o.0[s as usize]) {
+                        continue;
+                    }
                     let n = &self.splits[s as usize];
                     let axis = n.axis();
                     let (left, right) = (n.left(), n.right());
@@ -1197,5 +1231,37 @@ mod tests {
         check_orders(&h, true);
         // Lattice planes too close for distinct positions: every order walks.
         check_orders(&holes([1e15, 0.0, 0.0], [1e15 + 1.0, 1.0, 1.0]), false);
+    }
+
+    /// A walk told which subtrees hold bricks of interest visits those
+    /// bricks in the same order with the same parameters as a full walk,
+    /// and passes over most of the rest.
+    #[test]
+    fn occupied_walk_visits_the_same_bricks_and_passes_over_the_rest() {
+        let h = synthetic::generate("turbulence:16", &Selection::all()).unwrap();
+        let t = KdTree::build(&h);
+        // A few bricks of interest, in one corner of the domain.
+        let has = |b: u32| t.bricks()[b as usize].left_edge.iter().all(|&x| x > 0.6);
+        let occupied = t.occupancy(has);
+        let (mut full, mut pruned) = (0usize, 0usize);
+        for k in 0..400 {
+            // Rays from outside the domain through all of it.
+            let u = [k % 20, k / 20].map(|i| (i as f64 + 0.5) / 20.0);
+            let origin = [-0.5, u[0], u[1]];
+            let dir = [1.0, 0.31 - 0.5 * u[1], 0.17 + 0.3 * u[0]];
+            let walk = |o: Option<&Occupancy>, visits: &mut usize| {
+                let mut out = Vec::new();
+                t.traverse(o, origin, dir, 0.0, 10.0, &mut |b, ta, tb| {
+                    *visits += 1;
+                    if has(b) {
+                        out.push((b, ta.to_bits(), tb.to_bits()));
+                    }
+                    true
+                });
+                out
+            };
+            assert_eq!(walk(Some(&occupied), &mut pruned), walk(None, &mut full), "ray {k}");
+        }
+        assert!(pruned * 4 < full, "the walk passes over empty subtrees: {pruned} of {full} visits");
     }
 }

@@ -70,6 +70,7 @@ pub fn render_with(
         if any_aov { extra.chunks_mut(w * ROWS).collect() } else { (0..bands).map(|_| &mut [][..]).collect() };
     let bar = Progress::new(progress, bands as u64, "rendering");
     let coherent = vol.coherent_axis(cam, it);
+    let occupied = vol.occupancy(&vol.bricks);
     let samples: u64 = img
         .rgba
         .par_chunks_mut(w * ROWS)
@@ -97,7 +98,7 @@ pub fn render_with(
                         let mut r = RayResult::default();
                         let done = shared.as_ref().is_some_and(|c| vol.integrate_columns(&ray, c, &mut r));
                         if !done {
-                            vol.integrate_pass(&ray, it, dtau, &vol.bricks, &mut r);
+                            vol.integrate_pass(&ray, it, dtau, &vol.bricks, &occupied, &mut r);
                         }
                         n += r.samples;
                         let (rgba, e) = film(&r, cam, &ray, frame.forward);
@@ -283,10 +284,11 @@ fn pass(
     bar: &Progress,
 ) {
     let w = cam.resolution[0];
+    let occupied = vol.occupancy(data);
     rays.par_chunks_mut(w * ROWS).enumerate().for_each(|(band, px)| {
         for (i, r) in px.iter_mut().enumerate() {
             if let Some(ray) = cam.ray(i % w, band * ROWS + i / w) {
-                vol.integrate_pass(&ray, it, depth_tau, data, r);
+                vol.integrate_pass(&ray, it, depth_tau, data, &occupied, r);
             }
         }
         bar.inc();
