@@ -356,16 +356,25 @@ fn to_f32(a: &Bound<'_, PyAny>, dims: [i64; 3]) -> Result<Vec<f32>, String> {
             None => arr.as_array().iter().map(|&v| v as f32).collect(),
         };
         // A finite value beyond float32's range would be stored as ±inf and
-        // render as nothing (cgs cell masses and energies reach 1e40–1e50).
-        let overflow = values.iter().zip(arr.as_array().iter()).position(|(v, x)| v.is_infinite() && x.is_finite());
-        if let Some(k) = overflow {
+        // render as nothing (cgs cell masses and energies reach 1e40–1e50);
+        // one below its smallest (subnormal) number, as 0 (a field in units
+        // far too large for it: 1e-47).
+        let lost = values
+            .iter()
+            .zip(arr.as_array().iter())
+            .position(|(v, x)| (v.is_infinite() && x.is_finite()) || (*v == 0.0 && *x != 0.0));
+        if let Some(k) = lost {
             let x = arr.as_array().iter().nth(k).copied().unwrap_or(f64::NAN);
+            let (what, limit) = if x.abs() > 1.0 {
+                ("overflows", format!("largest {:e}", f32::MAX))
+            } else {
+                ("underflows", format!("smallest {:e}: it would be stored as 0", f32::from_bits(1)))
+            };
             return Err(format!(
-                "value {x:e} at cell {:?} of the box overflows float32 (largest {:e}), the type amrcast \
+                "value {x:e} at cell {:?} of the box {what} float32 ({limit}), the type amrcast \
                  stores fields in; read the field in units that fit (yt: yt.load(..., \
                  unit_system=\"galactic\"), or a field scaled to other units)",
                 unravel(k, &want),
-                f32::MAX
             ));
         }
         return Ok(values);

@@ -260,3 +260,18 @@ def test_two_fields_of_one_name_are_refused_and_auto_units_are_the_values():
 def fake_amr_ds_with_density():
     data = {("stream", "density"): (np.full((4, 4, 4), 2.0), "g/cm**3")}
     return yt.load_uniform_grid(data, [4, 4, 4], length_unit="cm")
+
+
+def test_values_below_float32_are_refused_not_stored_as_zero():
+    # A field in units far too large for it: 1e-47 would be stored as 0.
+    a = np.full((4, 4, 4), 1e-24)
+    a[1, 2, 3] = 1e-47
+    ds = yt.load_uniform_grid({"density": (a, "g/cm**3")}, [4, 4, 4], length_unit="Mpc")
+    with pytest.raises(ValueError, match=r'field "density" level 0 box 0 .*value 1e-47 at cell \[1, 2, 3\] of the box '
+                                         r'underflows float32 \(smallest 1e-45: it would be stored as 0\).*units that fit'):
+        amrcast.from_yt(ds, fields=["density"])
+    # Zeros stay zeros; float32's subnormal numbers are stored as they round.
+    a[1, 2, 3], a[0, 0, 0] = 0.0, 1e-40
+    ds = yt.load_uniform_grid({"density": (a, "g/cm**3")}, [4, 4, 4], length_unit="Mpc")
+    v = amrcast.from_yt(ds, fields=["density"]).values("density", 0, 0)
+    assert v[1, 2, 3] == 0.0 and v[0, 0, 0] == np.float32(1e-40) and v[0, 0, 0] > 0
