@@ -88,11 +88,15 @@ def _pick_fields(ds, fields):
     on_disk = [f for f in ds.field_list if f[0] not in ptypes]
     if fields is None:
         return [(f, f[1]) for f in on_disk]
-    if isinstance(fields, (str, tuple)):
+    if isinstance(fields, (str, tuple)) or _field_tuple(fields):
         fields = [fields]
+    ftypes = {f[0] for f in ds.field_list} | {f[0] for f in ds.derived_field_list}
     picked = []
     for want in fields:
+        # A yt field object (ds.fields.gas.density, a DerivedField) by its name.
+        want = _field_tuple(want) or want
         if isinstance(want, tuple):
+            _refuse_particle_field(ds, want)
             if want not in ds.field_list and want not in ds.derived_field_list:
                 names = {f[1] for f in on_disk}
                 hint = ""
@@ -109,10 +113,23 @@ def _pick_fields(ds, fields):
         if not match and ("gas", want) in ds.derived_field_list:
             match = [("gas", want)]
         if not match:
+            particle = [f for f in ds.field_list if f[0] in ptypes and f[1] == want]
+            if particle:
+                _refuse_particle_field(ds, particle[0])
             names = sorted({f[1] for f in on_disk})
+            hint = ""
+            if want in ftypes:
+                # fields=["gas", "density"]: one yt field split into two names.
+                rest = [w for w in fields if isinstance(w, str) and w != want]
+                name = rest[0] if rest else "density"
+                hint = (
+                    f'; "{want}" is a field type: a yt field is a tuple (type, name), '
+                    f"as in fields=[({want!r}, {name!r})]"
+                )
             raise ValueError(
-                f"amrcast.from_yt: {ds} has no field \"{want}\" (available: {', '.join(names) or 'none'})"
+                f"amrcast.from_yt: {ds} has no field \"{want}\" (available: {', '.join(names) or 'none'}){hint}"
             )
+        _refuse_particle_field(ds, match[0])
         picked.append((match[0], want))
     names = [name for _, name in picked]
     for name in names:
@@ -123,6 +140,35 @@ def _pick_fields(ds, fields):
                 "hierarchy; pick one (field names must be unique)"
             )
     return picked
+
+
+def _field_tuple(f):
+    """The (type, name) tuple of a yt field object (anything whose `.name`
+    is such a tuple: ds.fields.gas.density), else None."""
+    name = getattr(f, "name", None)
+    if isinstance(name, tuple) and len(name) == 2 and all(isinstance(x, str) for x in name):
+        return name
+    return None
+
+
+def _refuse_particle_field(ds, f):
+    """Raises ValueError when yt field `f` holds one value per particle."""
+    try:
+        sampling = ds.field_info[f].sampling_type
+    except Exception:
+        return
+    if sampling != "particle":
+        return
+    ptype = f[0] if f[0] in getattr(ds, "particle_types", ()) else "all"
+    deposit = [d for d in ds.derived_field_list if d[0] == "deposit" and d[1].startswith(f"{ptype}_")]
+    cic = ("deposit", f"{ptype}_cic")
+    suggest = cic if cic in deposit or not deposit else deposit[0]
+    others = ", ".join(repr(d) for d in deposit[:6])
+    raise ValueError(
+        f"amrcast.from_yt: {f!r} is a particle field (sampling_type \"particle\": one value per particle, "
+        f"not per cell); amrcast renders mesh fields: read a field deposited on the grid instead, "
+        f"such as fields=[{suggest!r}]" + (f" (yt's deposit fields of {ptype!r}: {others})" if others else "")
+    )
 
 
 def _length_unit(ds):

@@ -262,6 +262,33 @@ def fake_amr_ds_with_density():
     return yt.load_uniform_grid(data, [4, 4, 4], length_unit="cm")
 
 
+def test_yt_field_objects_are_fields_and_a_split_tuple_is_told_the_tuple_form():
+    ds = yt.load_uniform_grid({"density": (np.arange(64.0).reshape(4, 4, 4) + 1, "g/cm**3")}, [4, 4, 4])
+    ref = amrcast.from_yt(ds, fields=[("gas", "density")])
+    # ds.fields.gas.density is a DerivedField whose .name is ("gas", "density").
+    for fields in ([ds.fields.gas.density], ds.fields.gas.density, [ds.fields.stream.density]):
+        h = amrcast.from_yt(ds, fields=fields)
+        assert h.fields == ["density"]
+        assert np.array_equal(h.values("density", 0, 0), ref.values("density", 0, 0))
+    # ["gas", "density"]: a field type and a name, meant as one field.
+    with pytest.raises(ValueError, match=r'"gas" is a field type.*fields=\[\(\'gas\', \'density\'\)\]'):
+        amrcast.from_yt(ds, fields=["gas", "density"])
+
+
+def test_particle_fields_are_refused_with_a_deposit_field_suggested():
+    rng = np.random.default_rng(8)
+    data = {"density": (np.ones((4, 4, 4)), "g/cm**3"), "particle_mass": (np.ones(10), "g")}
+    for a in "xyz":
+        data[f"particle_position_{a}"] = (rng.uniform(0, 1, 10), "code_length")
+    ds = yt.load_uniform_grid(data, [4, 4, 4])
+    for f in [("all", "particle_mass"), "particle_mass", ds.fields.io.particle_mass]:
+        with pytest.raises(ValueError, match=r"'particle_mass'\) is a particle field .*\('deposit', '(all|io)_cic'\)"):
+            amrcast.from_yt(ds, fields=[f])
+    # A deposit field is a mesh field, and reads.
+    h = amrcast.from_yt(ds, fields=[("deposit", "all_cic")])
+    assert h.fields == ["all_cic"] and h.values("all_cic", 0, 0).sum() > 0
+
+
 def test_values_below_float32_are_refused_not_stored_as_zero():
     # A field in units far too large for it: 1e-47 would be stored as 0.
     a = np.full((4, 4, 4), 1e-24)
