@@ -13,6 +13,7 @@ from a notebook to a cluster run.
 """
 
 import json
+import math
 import os
 import re
 
@@ -371,6 +372,25 @@ def _scene_value(v):
         ) from None
 
 
+def _scene_plain(v, path=""):
+    """A dict scene as JSON's types (see _scene_value); a NaN or infinite
+    number (a computed focus gone wrong) is a ValueError naming its key path
+    (`camera.main.focus[0]`): JSON has no such numbers, and the parser's
+    message would point at a line of JSON the user never saw."""
+    if isinstance(v, dict):
+        return {k: _scene_plain(x, f"{path}.{k}" if path else str(k)) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_scene_plain(x, f"{path}[{i}]") for i, x in enumerate(v)]
+    if v is None or isinstance(v, (str, bool, int)):
+        return v
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            what = "NaN" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+            raise ValueError(f"amrcast.Scene: {path or 'the scene'} is {what}; expected a finite number")
+        return float(v)
+    return _scene_plain(_scene_value(v), path)
+
+
 class Scene:
     """A scene with the schema of `amrcast render` (docs/scenes.md), from a
     TOML or JSON file, a USD stage (docs/usd.md) or from a dict of the TOML shape (relative paths in a
@@ -381,7 +401,7 @@ class Scene:
 
     def __init__(self, source, base_dir=None, render_settings=None):
         if isinstance(source, dict):
-            text = json.dumps(source, indent=1, default=_scene_value)
+            text = json.dumps(_scene_plain(source), indent=1, allow_nan=False)
             # Anchored now: a later os.chdir (as notebooks do) must not move
             # the scene's relative paths.
             base = os.path.abspath(os.fspath(base_dir)) if base_dir else os.getcwd()

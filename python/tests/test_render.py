@@ -401,3 +401,20 @@ def test_a_warning_made_an_error_stops_the_render(shot):
         warnings.simplefilter("always")
         frame = scene.render(0)
     assert frame.rgba.max() == 0.0 and any("zero over every value" in str(w.message) for w in got)
+
+
+def test_nan_and_inf_in_a_dict_scene_name_the_key(shot):
+    # A computed focus gone wrong: JSON has no NaN, and the parser's line
+    # number would be in JSON the user never saw.
+    s = spec()
+    s["camera"]["main"]["focus"] = [float("nan"), 0.5, 0.5]
+    with pytest.raises(ValueError, match=r"camera\.main\.focus\[0\] is NaN; expected a finite number"):
+        amrcast.Scene(s, base_dir=shot)
+    s = spec()
+    s["camera"]["persp"]["position"] = np.array([1.6, np.inf, 2.2])
+    with pytest.raises(ValueError, match=r"camera\.persp\.position\[1\] is inf; expected a finite number"):
+        amrcast.Scene(s, base_dir=shot)
+    s = spec()
+    s["transfer"]["layers"][1]["width"] = np.float32(-np.inf)
+    with pytest.raises(ValueError, match=r"transfer\.layers\[1\]\.width is -inf"):
+        amrcast.Scene(s, base_dir=shot)
