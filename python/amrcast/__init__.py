@@ -16,6 +16,8 @@ import json
 import math
 import os
 import re
+import struct
+import zlib
 
 import numpy as np
 
@@ -278,6 +280,22 @@ def display(rgba, scale=1.0, exposure=0.0):
     return _display(np.asarray(rgba, dtype=np.float32), 1.0 if scale is None else float(scale), float(exposure))
 
 
+def _png(rgb):
+    """An 8-bit RGB PNG of a uint8 (height, width, 3) array (zlib only, no
+    imaging library needed)."""
+    h, w, _ = rgb.shape
+    rows = np.zeros((h, 1 + 3 * w), dtype=np.uint8)  # filter byte 0 (none) per row
+    rows[:, 1:] = np.ascontiguousarray(rgb, dtype=np.uint8).reshape(h, 3 * w)
+
+    def chunk(kind, data):
+        body = kind + data
+        return struct.pack(">I", len(data)) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
+
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8 bits, truecolour
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(rows.tobytes(), 6))
+            + chunk(b"IEND", b""))
+
+
 class Frame:
     """One rendered frame: per view ("mono", or "left" and "right"), a dict with
     "rgba" (height, width, 4) and one (height, width) array per AOV ("depth",
@@ -317,6 +335,11 @@ class Frame:
         rgba = self.rgba if view is None else self.views[view]["rgba"]
         scale = 1.0 if self.scale is None or self.scale_applied else self.scale
         return display(rgba, scale, exposure)
+
+    def _repr_png_(self):
+        """PNG bytes of display() (the default view, no exposure): Jupyter
+        shows a cell ending in a Frame as the picture."""
+        return _png(self.display())
 
     def __repr__(self):
         h, w, _ = self.rgba.shape

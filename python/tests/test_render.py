@@ -418,3 +418,17 @@ def test_nan_and_inf_in_a_dict_scene_name_the_key(shot):
     s["transfer"]["layers"][1]["width"] = np.float32(-np.inf)
     with pytest.raises(ValueError, match=r"transfer\.layers\[1\]\.width is -inf"):
         amrcast.Scene(s, base_dir=shot)
+
+
+def test_a_frame_shows_itself_in_jupyter_as_its_display(shot):
+    import io
+
+    from PIL import Image
+
+    f = amrcast.Scene(shot / "scene.json").render(1)  # the stereo pair: the left eye, as display() shows
+    png = f._repr_png_()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n")
+    im = Image.open(io.BytesIO(png))
+    assert im.mode == "RGB" and im.size == (36, 24)
+    assert np.array_equal(np.asarray(im), f.display())
+    assert np.asarray(im).max() > 0
