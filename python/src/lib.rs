@@ -56,15 +56,48 @@ impl amrcast::monitor::Monitor for PyMonitor {
 }
 
 /// Issues the waiting library warnings as `AmrcastWarning`s (so
-/// `warnings.catch_warnings`, `pytest -W error` and notebooks see them);
-/// an error when a warnings filter turns one into an exception.
+/// `warnings.catch_warnings`, `pytest -W error` and notebooks see them),
+/// attributed to the user's line ([`user_stacklevel`]); an error when a
+/// warnings filter turns one into an exception.
 fn emit_warnings(py: Python<'_>) -> PyResult<()> {
     let waiting = std::mem::take(&mut *WARNINGS.lock().unwrap_or_else(|e| e.into_inner()));
+    if waiting.is_empty() {
+        return Ok(());
+    }
+    let level = user_stacklevel(py);
     for w in waiting {
         let text = CString::new(w.replace('\0', " ")).unwrap_or_default();
-        PyErr::warn(py, &py.get_type::<AmrcastWarning>(), &text, 1)?;
+        PyErr::warn(py, &py.get_type::<AmrcastWarning>(), &text, level)?;
     }
     Ok(())
+}
+
+/// The `stacklevel` that attributes a warning to the first Python frame
+/// outside the amrcast package (the line that called `Scene.render`,
+/// `amrcast.load`, …), not to the package's own line: Python's default
+/// filter shows a warning once per location, so with the package's line
+/// every later call, and every rerun of a notebook cell, went unwarned.
+fn user_stacklevel(py: Python<'_>) -> i32 {
+    let package = py
+        .import("amrcast")
+        .and_then(|m| m.getattr("__file__"))
+        .and_then(|f| f.extract::<String>())
+        .ok()
+        .and_then(|f| std::path::Path::new(&f).parent().map(|d| format!("{}/", d.display())));
+    let Some(package) = package else { return 1 };
+    // sys._getframe(0) from native code: the innermost Python frame, the
+    // caller of the extension's function.
+    let mut frame = py.import("sys").and_then(|s| s.call_method1("_getframe", (0,))).ok();
+    let mut level = 1;
+    while let Some(f) = frame.filter(|f| !f.is_none()) {
+        let file = f.getattr("f_code").and_then(|c| c.getattr("co_filename")).and_then(|n| n.extract::<String>());
+        if !file.is_ok_and(|n| n.starts_with(&package)) {
+            break;
+        }
+        level += 1;
+        frame = f.getattr("f_back").ok();
+    }
+    level
 }
 
 /// `r`, after the waiting warnings are issued (an error from a filter that

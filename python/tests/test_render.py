@@ -432,3 +432,26 @@ def test_a_frame_shows_itself_in_jupyter_as_its_display(shot):
     assert im.mode == "RGB" and im.size == (36, 24)
     assert np.array_equal(np.asarray(im), f.display())
     assert np.asarray(im).max() > 0
+
+
+def test_warnings_point_at_the_callers_line_so_each_call_site_is_warned(shot):
+    import warnings
+
+    # Python's default filter shows a warning once per location: with the
+    # package's own line as the location, a second call (a rerun notebook
+    # cell) was never warned. The location is the line that called amrcast.
+    s = spec(transfer={"scale": "log", "range": [-3.0, 3.0], "layers": [layer(-1.0, 2.0, 0.5), layer(5.0, 1.0, 1.0)]})
+    quiet = spec(transfer={"scale": "log", "range": [-27.0, -24.0], "layers": [layer(-25.0, 2.0, 0.5)]})
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("default")
+        for _ in range(2):
+            amrcast.Scene(s, base_dir=shot)  # one line, twice: warned once
+        amrcast.Scene(s, base_dir=shot)  # another line: warned again
+        scene = amrcast.Scene(quiet, base_dir=shot)
+        scene.render(0)  # a warning during the render, from its worker thread
+        scene.render(0)
+    ours = [w for w in got if issubclass(w.category, amrcast.AmrcastWarning)]
+    assert [os.path.basename(w.filename) for w in ours] == ["test_render.py"] * 4, [(w.filename, w.lineno) for w in ours]
+    lines = [w.lineno for w in ours]
+    assert len(set(lines)) == 4, lines
+    assert "zero over every value" in str(ours[3].message)
