@@ -28,6 +28,12 @@ impl TempTarget {
         if target.is_dir() {
             anyhow::bail!("{}: is a directory; expected a file path", target.display());
         }
+        // Writers that do not make their directories (convert, export-usd,
+        // Hierarchy.write_vdb): say which is missing, not the system's "No
+        // such file or directory" (for which part of the path?).
+        if !dir.exists() {
+            anyhow::bail!("cannot write {}: directory {} does not exist", target.display(), dir.display());
+        }
         let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
         fs::File::create(&tmp).with_context(|| format!("cannot write {}", target.display()))?;
         Ok(TempTarget { tmp, target: target.to_path_buf(), committed: false })
@@ -180,8 +186,15 @@ mod tests {
     }
 
     #[test]
+    fn a_missing_directory_is_named() {
+        let d = tempfile::tempdir().unwrap();
+        let e = TempTarget::new(&d.path().join("nodir/x.vdb")).err().unwrap().to_string();
+        assert!(e.ends_with(&format!("x.vdb: directory {} does not exist", d.path().join("nodir").display())), "{e}");
+    }
+
+    #[test]
     fn unwritable_place_names_the_target() {
-        let e = TempTarget::new(Path::new("/proc/amrcast-test/x.vdb")).err().unwrap();
-        assert!(format!("{e:#}").contains("cannot write /proc/amrcast-test/x.vdb"), "{e:#}");
+        let e = TempTarget::new(Path::new("/proc/x.vdb")).err().unwrap();
+        assert!(format!("{e:#}").contains("cannot write /proc/x.vdb"), "{e:#}");
     }
 }

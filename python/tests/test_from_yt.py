@@ -302,3 +302,18 @@ def test_values_below_float32_are_refused_not_stored_as_zero():
     ds = yt.load_uniform_grid({"density": (a, "g/cm**3")}, [4, 4, 4], length_unit="Mpc")
     v = amrcast.from_yt(ds, fields=["density"]).values("density", 0, 0)
     assert v[1, 2, 3] == 0.0 and v[0, 0, 0] == np.float32(1e-40) and v[0, 0, 0] > 0
+
+
+def test_write_vdb_into_a_missing_directory_says_which_as_convert_does(tmp_path):
+    import subprocess
+
+    from conftest import amrcast_bin
+
+    target = tmp_path / "nodir" / "x.vdb"
+    with pytest.raises(amrcast.AmrcastError) as e:
+        amrcast.load("synthetic:gauss:8").write_vdb(target)
+    assert str(e.value) == f"cannot write {target}: directory {target.parent} does not exist"
+    r = subprocess.run([amrcast_bin(), "convert", "synthetic:gauss:8", "-o", str(target), "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode == 1 and r.stderr.strip() == f"amrcast: error: {e.value}"
+    assert not target.parent.exists()
