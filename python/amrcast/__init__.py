@@ -305,8 +305,8 @@ class Frame:
 
     def __init__(self, d):
         self.views = d["views"]
-        #: The normalisation scale the EXR header records (None for sequence
-        #: normalisation not applied: it needs the whole sequence).
+        #: The normalisation scale the EXR header records (sequence
+        #: normalisation: the sidecar's or the pre-pass's, as `amrcast render`).
         self.scale = d["scale"]
         #: Whether the pixels already carry `scale` (the output's
         #: apply_normalization): display() then does not apply it again.

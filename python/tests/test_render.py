@@ -455,3 +455,26 @@ def test_warnings_point_at_the_callers_line_so_each_call_site_is_warned(shot):
     lines = [w.lineno for w in ours]
     assert len(set(lines)) == 4, lines
     assert "zero over every value" in str(ours[3].message)
+
+
+def test_display_of_a_sequence_normalised_frame_is_the_preview_of_its_exr(shot, tmp_path):
+    # normalization = "sequence" recorded, not applied: preview applies the
+    # header's scale, so render() must know it (the pre-pass, or the
+    # sidecar a CLI run left for the same scene and data).
+    from PIL import Image
+
+    shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
+    s = spec(output=[dict(camera="main", path="seq/s.####.exr", pixel="float", frames="1-4", normalization="sequence")])
+    s["path"] = {"zoom": {"camera": "main", "keys": [dict(frame=1, width=[1.0, 1.0, 2.0]), dict(frame=4, width=[0.3, 0.3, 2.0])]}}
+    scene = write_scene(tmp_path, s, "seq.json")
+    run_cli("render", scene, "--quiet")
+    h = amrcast.load(tmp_path / "gauss.vdb")
+    for k in [1, 3, 4]:
+        exr = tmp_path / f"seq/s.{k:04d}.exr"
+        header = OpenEXR.File(str(exr)).header()
+        run_cli("preview", exr, "-o", tmp_path / "p.png")
+        png = np.asarray(Image.open(tmp_path / "p.png").convert("RGB"))
+        for f in [amrcast.Scene(scene).render(frame=k), amrcast.Scene(s, base_dir=tmp_path).render(frame=k, volume=h)]:
+            assert f.scale == header["amrcast.normalization.scale"] and not f.scale_applied, (k, f.scale)
+            assert np.array_equal(f.display(), png), k
+    assert header["amrcast.normalization.scale"] != 1.0

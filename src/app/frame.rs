@@ -7,7 +7,7 @@
 use anyhow::{bail, Context};
 
 use crate::amr::Hierarchy;
-use crate::app::sequence::{prepass_scales, ViewRenderer};
+use crate::app::sequence::{sequence_scales_of, ViewRenderer};
 use crate::camera::Camera;
 use crate::output::normalize::{frame_stats, scale_for, FrameStats, NormMode, DEFAULT_PERCENTILE};
 use crate::output::{Image, STEREO_VIEWS};
@@ -30,9 +30,10 @@ pub struct Frame {
     /// Luminance and alpha statistics over all views, before the scale
     /// (what the EXR header's `amrcast.stats.*` record).
     pub stats: FrameStats,
-    /// The normalisation scale the frame's EXR header records; `None` for
-    /// sequence normalisation not applied to the pixels (it needs the
-    /// pre-pass over every frame, which only a sequence render does).
+    /// The normalisation scale the frame's EXR header records (sequence
+    /// normalisation: from the sidecar of a run over the same scene and
+    /// data, else from the pre-pass over every frame, as `amrcast render`);
+    /// always `Some` from [`render_frame`].
     pub scale: Option<f64>,
     /// Whether `views` are already multiplied by `scale` (the output's
     /// `apply_normalization`): a display then must not apply it again.
@@ -99,8 +100,10 @@ pub fn render_frame(
         let (img, _) = render_view(r, cam, &it, &aovs)?;
         views.push(img);
     }
-    let sequence = if o.normalization == NormMode::Sequence && o.apply_normalization {
-        let scales = prepass_scales(scene, output, r, domain)?.unwrap_or_default();
+    // Sequence normalisation, applied or only recorded: the scale the
+    // frame's EXR header records (what `amrcast preview` applies).
+    let sequence = if o.normalization == NormMode::Sequence {
+        let scales = sequence_scales_of(scene, output, r, domain)?.unwrap_or_default();
         if crate::app::interrupt::requested() {
             bail!("interrupted: the frame in progress was discarded");
         }
@@ -115,9 +118,14 @@ pub fn render_frame(
         None
     };
     let (stats, scale) = normalise(o, &mut views, sequence);
-    let scale = (o.normalization != NormMode::Sequence || o.apply_normalization).then_some(scale);
-    let scale_applied = o.apply_normalization && scale.is_some();
-    Ok(Frame { views: labels.into_iter().map(String::from).zip(views).collect(), cameras, stats, scale, scale_applied })
+    let scale_applied = o.apply_normalization;
+    Ok(Frame {
+        views: labels.into_iter().map(String::from).zip(views).collect(),
+        cameras,
+        stats,
+        scale: Some(scale),
+        scale_applied,
+    })
 }
 
 fn render_view(

@@ -344,6 +344,23 @@ pub(crate) fn prepass_scales(
     Ok(Some(levels.iter().zip(scales).map(|(&(f, l), s)| (f, (s, l))).collect()))
 }
 
+/// Output `i`'s sequence-normalisation scales as a run of `amrcast render`
+/// gets them: from the sidecar a run over the same scene and data left
+/// ([`reusable_scales`]), else from the pre-pass ([`prepass_scales`]).
+pub(crate) fn sequence_scales_of(
+    scene: &Scene,
+    i: usize,
+    r: &mut dyn ViewRenderer,
+    domain: Bounds,
+) -> anyhow::Result<Option<BTreeMap<i64, (f64, f64)>>> {
+    if let Some(data) = r.data_stamp(scene) {
+        if let Some(scales) = reusable_scales(scene, i, &format!("scene {}; data {data}", scene_hash(scene))) {
+            return Ok(Some(scales));
+        }
+    }
+    prepass_scales(scene, i, r, domain)
+}
+
 /// A short stable hash (FNV-1a, 64 bits) of the scene file's bytes and of
 /// the scene they were read as: for a USD stage that is the scene of the
 /// RenderSettings prim rendered (`--render-settings`), so two prims of one
