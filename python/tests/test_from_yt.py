@@ -317,3 +317,36 @@ def test_write_vdb_into_a_missing_directory_says_which_as_convert_does(tmp_path)
                        capture_output=True, text=True)
     assert r.returncode == 1 and r.stderr.strip() == f"amrcast: error: {e.value}"
     assert not target.parent.exists()
+
+
+def test_column_density_units_and_the_yt_image_layout_as_docs_python_md_says():
+    """docs/python.md: the map is in h.units[field] × h.length_unit, so
+    × ds.length_unit.to("cm") gives g/cm² for g/cm³; and yt's width is
+    W·(n−1)/n per axis, its array im[::-1, ::-1].T of ours (non-square)."""
+    rng = np.random.default_rng(1)
+    d = rng.uniform(1e-24, 1e-23, (16, 8, 12))
+    bbox = np.array([[-2.0, 2.0], [-1.0, 1.0], [10.0, 13.0]])
+    ds = yt.load_uniform_grid({"density": (d, "g/cm**3")}, d.shape, length_unit="kpc", bbox=bbox,
+                              periodicity=(False,) * 3)
+    h = amrcast.from_yt(ds, fields=["density"])
+    assert h.units["density"] == "g/cm**3" and h.length_unit == "kpc"
+    (nx, ny), (W, H) = (48, 30), (6.0, 3.75)
+    normal = np.array([0.3, -0.5, -0.8]) / np.linalg.norm([0.3, -0.5, -0.8])
+    hi = 1e-20
+    scene = {
+        "volume": {"file": "(in memory)", "field": "density", "reconstruction": "cells"},
+        "transfer": {"scale": "linear", "range": [0.0, hi], "mode": "emission-only", "points": [
+            dict(value=0.0, emission=[0.0] * 3, absorption=0.0), dict(value=hi, emission=[hi] * 3, absorption=0.0)]},
+        "camera": {"main": dict(type="Camera", lens="planar", normal=normal, focus=ds.domain_center, up=[0.0, 1.0, 0.0],
+                                width=[W, H, 20.0], resolution=[nx, ny])},
+        "output": [dict(camera="main", path="out/c.exr", pixel="float", normalization="none")],
+    }
+    column = amrcast.Scene(scene).render(volume=h).rgba[:, :, 0].astype(np.float64)
+    assert column.shape == (ny, nx)
+    column_cgs = column * float(ds.length_unit.to("cm"))
+    width = ds.arr([W * (nx - 1) / nx, H * (ny - 1) / ny, 20.0], "code_length")
+    im = yt.off_axis_projection(ds, ds.domain_center, normal, width, (nx, ny), ("gas", "density"),
+                                north_vector=[0.0, 1.0, 0.0]).to("g/cm**2").d
+    theirs = im[::-1, ::-1].T
+    assert (theirs > 0).mean() > 0.3
+    assert np.abs(column_cgs - theirs).sum() / np.abs(theirs).sum() < 1e-6
