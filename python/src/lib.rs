@@ -17,7 +17,7 @@ use pyo3::types::PyDict;
 
 use amrcast::amr::{Field, FieldInfo, Hierarchy, IndexBox, Level, Selection};
 use amrcast::app::frame::{render_frame, Frame};
-use amrcast::app::interrupt;
+use amrcast::app::interrupt::{self, Interrupted};
 use amrcast::app::sequence::{parse_bytes, run_with, shard_from_env, RunOptions, Serial};
 use amrcast::output::Image;
 use amrcast::scene::{parse_frames, Scene};
@@ -115,9 +115,20 @@ fn err(e: anyhow::Error) -> PyErr {
 
 /// Runs `f` on another thread with the GIL released, checking Python's
 /// signal handlers every 50 ms: on Ctrl-C the library's stop flag is set,
-/// the render stops at its next row band (or between frames), the partial
-/// frame is dropped and KeyboardInterrupt is raised.
+/// the render stops at its next row band (or between frames; a `.vdb`
+/// write between grids), the partial work is dropped and KeyboardInterrupt
+/// is raised. Work that ended complete before it could stop is returned.
 fn interruptible<T: Send>(py: Python<'_>, f: impl FnOnce() -> anyhow::Result<T> + Send) -> PyResult<T> {
+    interruptible_with(py, f, |lib| format!("{lib:#}"))
+}
+
+/// [`interruptible`], with `message` making the KeyboardInterrupt's text
+/// from the library's error (a sequence's resume hint in Python's terms).
+fn interruptible_with<T: Send>(
+    py: Python<'_>,
+    f: impl FnOnce() -> anyhow::Result<T> + Send,
+    message: impl Fn(&anyhow::Error) -> String,
+) -> PyResult<T> {
     interrupt::clear();
     std::thread::scope(|s| {
         let (tx, mut rx) = mpsc::channel();
@@ -166,8 +177,12 @@ fn interruptible<T: Send>(py: Python<'_>, f: impl FnOnce() -> anyhow::Result<T> 
                 }
                 // The library's message (frames completed, how to resume).
                 let msg = match r {
-                    Ok(Err(lib)) => format!("{lib:#}"),
-                    _ => "interrupted".to_string(),
+                    Ok(Err(lib)) => message(&lib),
+                    // Done before it could stop (the last row band, a file
+                    // already in place): the work is complete, so it is
+                    // returned, not reported as interrupted.
+                    Ok(Ok(v)) => return with_warnings(py, Ok(v)),
+                    Err(_) => "interrupted".to_string(),
                 };
                 return Err(PyKeyboardInterrupt::new_err(msg));
             }
@@ -195,7 +210,18 @@ impl PyHierarchy {
     fn load(py: Python<'_>, input: PathBuf, fields: Option<Vec<String>>, max_level: Option<usize>) -> PyResult<Self> {
         let input = input.to_string_lossy().into_owned();
         let sel = selection(fields, max_level);
-        let h = with_warnings(py, py.detach(|| amrcast::source::load(&input, &sel)).map_err(err))?;
+        // The readers do not stop part-way: a Ctrl-C is taken when the read
+        // ends (KeyboardInterrupt; the hierarchy read is dropped).
+        let h = interruptible(py, || {
+            let h = amrcast::source::load(&input, &sel)?;
+            if interrupt::requested() {
+                anyhow::bail!(
+                    "interrupted: {input} was read to its end (a read cannot stop part-way) and the hierarchy \
+                     dropped"
+                );
+            }
+            Ok(h)
+        })?;
         Ok(PyHierarchy { h: Arc::new(h) })
     }
 
@@ -273,7 +299,8 @@ impl PyHierarchy {
     }
 
     /// Writes the hierarchy as `amrcast convert` does: one FloatGrid per
-    /// (field, level) plus the hierarchy metadata, atomically.
+    /// (field, level) plus the hierarchy metadata, atomically, into an
+    /// existing directory. Ctrl-C stops it between grids (nothing written).
     #[pyo3(signature = (path, compression="blosc"))]
     fn write_vdb(&self, py: Python<'_>, path: PathBuf, compression: &str) -> PyResult<()> {
         let compression = match compression {
@@ -287,7 +314,8 @@ impl PyHierarchy {
             }
         };
         let opts = WriteOptions { compression, progress: false };
-        with_warnings(py, py.detach(|| vdbio::write_vdb(&self.h, &path, &opts)).map(|_| ()).map_err(err))
+        let h = &self.h;
+        interruptible(py, || vdbio::write_vdb(h, &path, &opts).map(|_| ()))
     }
 
     fn __repr__(&self) -> String {
@@ -444,6 +472,8 @@ struct PyScene {
     scene: Scene,
     /// The stage's RenderSettings prim it was read with, if named.
     render_settings: Option<String>,
+    /// Parsed from text (a dict): its path names no file.
+    from_dict: bool,
 }
 
 /// One view of a frame as a dict: "rgba" (height, width, 4) and one
@@ -483,7 +513,7 @@ impl PyScene {
     #[pyo3(signature = (path, render_settings=None))]
     fn load(py: Python<'_>, path: PathBuf, render_settings: Option<String>) -> PyResult<Self> {
         let scene = with_warnings(py, Scene::load_with_settings(&path, render_settings.as_deref()).map_err(err))?;
-        Ok(PyScene { scene, render_settings })
+        Ok(PyScene { scene, render_settings, from_dict: false })
     }
 
     /// Parses scene text as if read from `path` (which names it in
@@ -491,7 +521,8 @@ impl PyScene {
     /// scene's relative paths).
     #[staticmethod]
     fn parse(py: Python<'_>, text: &str, path: PathBuf) -> PyResult<Self> {
-        Ok(PyScene { scene: with_warnings(py, Scene::parse(text, &path).map_err(err))?, render_settings: None })
+        let scene = with_warnings(py, Scene::parse(text, &path).map_err(err))?;
+        Ok(PyScene { scene, render_settings: None, from_dict: true })
     }
 
     #[getter]
@@ -578,16 +609,39 @@ impl PyScene {
         let opts = RunOptions { frames, shard, force, quiet, memory, render_settings: self.render_settings.clone() };
         let h = volume.as_ref().map(|v| v.get());
         let scene = &self.scene;
-        let s = interruptible(py, || {
-            let mut r = renderer(h.map(|p| &p.h));
-            run_with(scene, &opts, &mut r)
-        })?;
+        // The CLI's resume command renders the same only from the scene's
+        // own file and volume: not a dict's (no such file) nor a Hierarchy.
+        let cli = !self.from_dict && h.is_none();
+        let s = interruptible_with(
+            py,
+            || {
+                let mut r = renderer(h.map(|p| &p.h));
+                run_with(scene, &opts, &mut r)
+            },
+            |lib| resume_message(lib, cli),
+        )?;
         Ok((s.rendered, s.skipped))
     }
 
     fn __repr__(&self) -> String {
         format!("<amrcast.Scene {}>", self.scene.path.display())
     }
+}
+
+/// A sequence's interruption in Python's terms: resume by calling
+/// `render_sequence` again (and, where the CLI renders the same, with its
+/// command).
+fn resume_message(lib: &anyhow::Error, cli: bool) -> String {
+    let Some(i) = lib.downcast_ref::<Interrupted>() else {
+        return format!("{lib:#}");
+    };
+    let before = if i.skipped > 0 { format!(" ({} were complete before)", i.skipped) } else { String::new() };
+    let shell = if cli { format!(", or run `{}`", i.resume) } else { String::new() };
+    format!(
+        "interrupted: {} of {} frames completed{before}; the frame in progress was discarded. Resume: call \
+         render_sequence(...) again with the same arguments (complete frames are skipped){shell}",
+        i.completed, i.total
+    )
 }
 
 fn renderer(h: Option<&Arc<Hierarchy>>) -> Serial {

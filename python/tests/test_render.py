@@ -173,17 +173,18 @@ def test_display_is_the_preview_transform():
     assert amrcast.display(rgba, exposure=1.0)[0, 1, 1] == 255  # 0.5 * 2 = 1
 
 
-def render_in_child(scene, call, **env):
-    """A child Python running `amrcast.Scene(scene).<call>`, once it has
+def render_in_child(scene, call, make="amrcast.Scene(path)", **env):
+    """A child Python running `<make>.<call>` (`path`: `scene`), once it has
     started (read its "start" line); it prints "finished after T" or
     "interrupted after T | message" for a KeyboardInterrupt."""
     script = textwrap.dedent(
         f"""
-        import signal, time, amrcast
+        import json, signal, time, amrcast
         # Python installs its KeyboardInterrupt handler only when SIGINT is
         # not ignored at start-up; a child inherits an ignored SIGINT.
         signal.signal(signal.SIGINT, signal.default_int_handler)
-        s = amrcast.Scene({str(scene)!r})
+        path = {str(scene)!r}
+        s = {make}
         print("start", flush=True)
         t = time.time()
         try:
@@ -223,6 +224,39 @@ def test_ctrl_c_stops_a_long_frame_at_its_next_row_band(shot, tmp_path):
     assert took < 20, f"stopped {took:.1f} s after Ctrl-C: {out}"
 
 
+def interrupt_sequence(p, seq):
+    """Ctrl-C to child `p` once its first frame is in `seq`; its output."""
+    deadline = time.time() + 120
+    while not (seq.exists() and any(n.endswith(".exr") for n in os.listdir(seq))):
+        assert time.time() < deadline and p.poll() is None, "no frame written"
+        time.sleep(0.05)
+    for _ in range(5):
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(timeout=20)
+            break
+        except subprocess.TimeoutExpired:
+            pass
+    out, err = p.communicate(timeout=60)
+    assert "interrupted after" in out, (out, err)
+    assert p.returncode == 0, (out, err)
+    return out
+
+
+def test_ctrl_c_in_a_dict_scenes_sequence_says_to_call_render_sequence_again(shot, tmp_path):
+    # A dict scene has no file to give `amrcast render`, nor has an
+    # in-memory volume: the resume hint is the Python call.
+    s = spec(output=[dict(camera="main", path="seq/f.####.exr", frames="1-2000", normalization="none")])
+    s["camera"]["main"]["resolution"] = [128, 128]
+    s["volume"]["file"] = "(in memory)"
+    write_scene(tmp_path, s, "dict.json")
+    make = f"amrcast.Scene(json.load(open(path)), base_dir={str(tmp_path)!r})"
+    p = render_in_child(tmp_path / "dict.json", f"render_sequence(volume=amrcast.load({str(shot / 'gauss.vdb')!r}))", make)
+    out = interrupt_sequence(p, tmp_path / "seq")
+    assert "frames completed" in out and "Resume: call render_sequence(...) again" in out, out
+    assert "(complete frames are skipped)" in out and "amrcast render" not in out and "<scene dict>" not in out, out
+
+
 def test_ctrl_c_raises_keyboard_interrupt_and_keeps_complete_frames(shot, tmp_path):
     # A long sequence: frames 1-2000 of a camera at 256^2 px.
     shutil.copy(shot / "gauss.vdb", tmp_path / "gauss.vdb")
@@ -246,7 +280,9 @@ def test_ctrl_c_raises_keyboard_interrupt_and_keeps_complete_frames(shot, tmp_pa
             pass
     out, err = p.communicate(timeout=60)
     assert "interrupted after" in out, (out, err)
-    assert "frames completed" in out and "Resume with" in out, out
+    assert "frames completed" in out and "Resume: call render_sequence(...) again" in out, out
+    # A scene file: the CLI resumes it too.
+    assert f"or run `amrcast render {tmp_path / 'long.json'}`" in out, out
     assert p.returncode == 0, (out, err)
     frames = sorted(n for n in os.listdir(seq))
     assert 1 <= len(frames) < 2000  # stopped well before the end
@@ -478,3 +514,65 @@ def test_display_of_a_sequence_normalised_frame_is_the_preview_of_its_exr(shot, 
             assert f.scale == header["amrcast.normalization.scale"] and not f.scale_applied, (k, f.scale)
             assert np.array_equal(f.display(), png), k
     assert header["amrcast.normalization.scale"] != 1.0
+
+
+def run_in_child(code, wait):
+    """A child Python running `code` (which prints "start" when it begins the
+    call), sent Ctrl-C `wait` seconds after "start"; its stdout."""
+    script = textwrap.dedent(
+        """
+        import signal, time, amrcast
+        import numpy as np
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        """
+    ) + textwrap.dedent(code)
+    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "start"
+    time.sleep(wait)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0, (out, err)
+    return out
+
+
+def test_ctrl_c_stops_write_vdb_between_grids_and_leaves_no_file(tmp_path):
+    # 3000 grids (fields) of 16^3: seconds of grid building, stopped at the
+    # grid in progress; nothing is left under the name, nor a temporary.
+    target = tmp_path / "many.vdb"
+    out = run_in_child(
+        f"""
+        n, k = 16, 3000
+        b = amrcast.HierarchyBuilder([0.0] * 3, [1.0] * 3, [n] * 3, [1], [(f"f{{i}}", "") for i in range(k)], "cm", "t")
+        b.add(0, [0, 0, 0], [n] * 3, [np.random.default_rng(0).random((n, n, n), dtype=np.float32)] * k)
+        h = b.finish()
+        print("start", flush=True)
+        t = time.time()
+        try:
+            h.write_vdb({str(target)!r}, compression="none")
+            print("finished after", round(time.time() - t, 2))
+        except KeyboardInterrupt as e:
+            print("interrupted after", round(time.time() - t, 2), "|", e)
+        """,
+        1.0,
+    )
+    assert out.startswith("interrupted after") and f"{target} was not written" in out, out
+    assert float(out.split()[2]) < 2.5, out  # Ctrl-C at 1 s; the whole write takes 6 s
+    assert os.listdir(tmp_path) == [], os.listdir(tmp_path)
+
+
+def test_ctrl_c_during_load_raises_once_the_read_ends_saying_so():
+    # The readers cannot stop part-way: the read runs to its end, then
+    # KeyboardInterrupt says so (the hierarchy is dropped).
+    out = run_in_child(
+        """
+        print("start", flush=True)
+        try:
+            h = amrcast.load("synthetic:turbulence:64")
+            print("finished")
+        except KeyboardInterrupt as e:
+            print("interrupted |", e)
+        """,
+        0.5,
+    )
+    assert out.strip() == ("interrupted | interrupted: synthetic:turbulence:64 was read to its end (a read cannot stop "
+                           "part-way) and the hierarchy dropped"), out

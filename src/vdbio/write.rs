@@ -133,6 +133,11 @@ fn write_levels(
     let mut grids = Vec::with_capacity(total as usize);
     for (f, sf) in stored.fields.iter().enumerate() {
         for (l, sl) in stored.levels.iter().enumerate() {
+            // Grid by grid, as the monitor asks long loops to (the Python
+            // package's Ctrl-C); the temporary file goes with `target`.
+            if crate::monitor::cancelled() {
+                bail!("interrupted: {} was not written", path.display());
+            }
             let data: std::borrow::Cow<[Vec<f32>]> = match &mut owned {
                 Some(v) => std::borrow::Cow::Owned(std::mem::take(&mut v[f][l])),
                 None => std::borrow::Cow::Borrowed(&h.fields[f].levels[l]),
