@@ -18,7 +18,7 @@ use crate::atomic::TempTarget;
 use crate::camera::Camera;
 use crate::monitor::Progress;
 use crate::output::normalize::{
-    frame_stats, sequence_scales, FrameStats, Metering, NormMode, Sidecar, SidecarFrame, DEFAULT_PERCENTILE,
+    frame_stats, sequence_scales_looped, FrameStats, Metering, NormMode, Sidecar, SidecarFrame, DEFAULT_PERCENTILE,
     DEFAULT_SMOOTHING,
 };
 use crate::output::{write_exr, write_exr_stereo, AttrValue, Compression, ExrOptions, Image, PixelType, STEREO_VIEWS};
@@ -320,7 +320,10 @@ pub(crate) fn prepass_scales(
     let q = o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE);
     let it = scene.integrator();
     let mut levels = Vec::new();
-    for frame in scene.output_frames(i)? {
+    let frames = scene.output_frames(i)?;
+    // A loop's period: the output's frames, the first following the last.
+    let period = o.normalization_loop.then_some(frames.len() as i64);
+    for frame in frames {
         let cams = match scene.shot(&o.camera, frame, domain)? {
             Shot::Mono(c) => vec![c],
             Shot::Stereo { eyes, .. } => eyes.to_vec(),
@@ -340,7 +343,7 @@ pub(crate) fn prepass_scales(
     if levels.is_empty() {
         return Ok(None);
     }
-    let scales = sequence_scales(&levels, o.normalization_smoothing.unwrap_or(DEFAULT_SMOOTHING));
+    let scales = sequence_scales_looped(&levels, o.normalization_smoothing.unwrap_or(DEFAULT_SMOOTHING), period);
     Ok(Some(levels.iter().zip(scales).map(|(&(f, l), s)| (f, (s, l))).collect()))
 }
 

@@ -198,8 +198,31 @@ pub fn scale_for(level: f64) -> f64 {
 /// Dark frames (level 0) take no part and get the smoothed value of their
 /// neighbours.
 pub fn sequence_scales(levels: &[(i64, f64)], sigma: f64) -> Vec<f64> {
-    let lit: Vec<(f64, f64)> =
-        levels.iter().filter(|(_, l)| *l > 0.0 && l.is_finite()).map(|&(f, l)| (f as f64, l.ln())).collect();
+    sequence_scales_looped(levels, sigma, None)
+}
+
+/// As [`sequence_scales`], for a sequence that loops every `period` frames
+/// when given (frame `f + period` is frame `f`): distances between frames
+/// are taken the short way round, so the frames on either side of the
+/// loop's seam are fitted as the neighbours they are on screen.
+pub fn sequence_scales_looped(levels: &[(i64, f64)], sigma: f64, period: Option<i64>) -> Vec<f64> {
+    let offset = |g: i64, f: i64| -> f64 {
+        let d = g - f;
+        match period {
+            // The signed distance in [−P/2, P/2).
+            Some(p) if p > 0 => ((d + p / 2).rem_euclid(p) - p / 2) as f64,
+            _ => d as f64,
+        }
+    };
+    // The frame opposite on a loop of even period lies as far one way
+    // round as the other: half of it at each side, so its odd moments
+    // cancel and the fit has the loop's mirror symmetry.
+    let odd = |d: f64| match period {
+        Some(p) if p > 0 && p % 2 == 0 && d == -(p / 2) as f64 => 0.0,
+        _ => 1.0,
+    };
+    let lit: Vec<(i64, f64)> =
+        levels.iter().filter(|(_, l)| *l > 0.0 && l.is_finite()).map(|&(f, l)| (f, l.ln())).collect();
     levels
         .iter()
         .map(|&(f, _)| {
@@ -210,17 +233,17 @@ pub fn sequence_scales(levels: &[(i64, f64)], sigma: f64) -> Vec<f64> {
             // distance in frames.
             let (mut sw, mut sd, mut sdd, mut s, mut sds) = (0.0, 0.0, 0.0, 0.0, 0.0);
             for &(g, ll) in &lit {
-                let d = g - f as f64;
+                let d = offset(g, f);
                 let w = if sigma > 0.0 { (-0.5 * (d / sigma).powi(2)).exp() } else { (d == 0.0) as u8 as f64 };
                 sw += w;
-                sd += w * d;
+                sd += w * d * odd(d);
                 sdd += w * d * d;
                 s += w * ll;
-                sds += w * d * ll;
+                sds += w * d * ll * odd(d);
             }
             if sw < 1e-300 {
                 // Far from every lit frame: the nearest one.
-                let near = lit.iter().min_by(|a, b| (a.0 - f as f64).abs().total_cmp(&(b.0 - f as f64).abs())).unwrap();
+                let near = lit.iter().min_by(|a, b| offset(a.0, f).abs().total_cmp(&offset(b.0, f).abs())).unwrap();
                 return scale_for(near.1.exp());
             }
             // The line's value at d = 0; the mean where the fit has no
@@ -478,5 +501,33 @@ mod tests {
         let jumps = s.windows(2).map(|w| (w[1] / w[0]).ln().abs()).fold(0.0, f64::max);
         assert!(jumps < 0.2, "largest frame-to-frame change {jumps}");
         assert_eq!(sequence_scales(&[(1, 0.0), (2, 0.0)], 3.0), [1.0, 1.0]);
+    }
+
+    #[test]
+    fn a_looped_sequence_is_smoothed_across_its_seam() {
+        // An orbit's levels: periodic, brightest where the loop closes.
+        let period = 48;
+        let level = |f: i64| (0.8 * (std::f64::consts::TAU * (f - 1) as f64 / period as f64).cos()).exp();
+        let levels: Vec<(i64, f64)> = (1..=period).map(|f| (f, level(f))).collect();
+        let step = |s: &[f64], a: usize, b: usize| (s[b] / s[a]).ln().abs();
+        // Fitted as two free ends, the seam jumps by several times the
+        // level's own change there; wrapped, it is a step like its
+        // neighbours (the level is mirror-symmetric about frame 1, so the
+        // steps P → 1 and 1 → 2 are equal) and no larger than the level's.
+        let open = sequence_scales(&levels, 8.0);
+        let looped = sequence_scales_looped(&levels, 8.0, Some(period));
+        let seam = |s: &[f64]| step(s, s.len() - 1, 0);
+        let true_seam = (level(1) / level(period)).ln().abs();
+        assert!(seam(&open) > 3.0 * true_seam, "open seam {} level's {true_seam}", seam(&open));
+        assert!((seam(&looped) - step(&looped, 0, 1)).abs() < 1e-9, "looped seam {}", seam(&looped));
+        assert!(seam(&looped) <= true_seam, "looped seam {} level's {true_seam}", seam(&looped));
+        // A loop has no first frame: starting it elsewhere gives the same
+        // scale to every frame.
+        let shifted: Vec<(i64, f64)> = (1..=period).map(|f| (f, level(f + 17))).collect();
+        let s = sequence_scales_looped(&shifted, 8.0, Some(period));
+        for f in 0..period as usize {
+            let same = looped[(f + 17) % period as usize];
+            assert!((s[f] / same - 1.0).abs() < 1e-12, "frame {}: {} against {same}", f + 1, s[f]);
+        }
     }
 }

@@ -9,6 +9,7 @@ use anyhow::{bail, Context};
 use super::naming::parse_frames;
 use super::{usd, Scene};
 use crate::camera::spec::{check_resolution, lens_keys, misplaced_lens_key, stereo_keys, CameraKind};
+use crate::output::normalize::NormMode;
 
 impl Scene {
     pub(super) fn at(&self, header: &str, nth: usize, key: Option<&str>) -> String {
@@ -176,6 +177,13 @@ impl Scene {
                 if !(sm >= 0.0 && sm.is_finite()) {
                     bail!("{p}: output {}: normalization_smoothing = {sm}; expected frames >= 0", i + 1);
                 }
+            }
+            if o.normalization_loop && o.normalization != NormMode::Sequence {
+                bail!(
+                    "{p}: output {}: normalization_loop smooths a sequence's scales around a loop; it needs \
+                     normalization = \"sequence\"",
+                    i + 1
+                );
             }
             let stereo = f.camera.get(&o.camera).is_some_and(|c| c.kind == CameraKind::StereoPair);
             if o.per_eye && !stereo {

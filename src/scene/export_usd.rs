@@ -782,6 +782,9 @@ fn render_prims(s: &mut String, scene: &Scene, products: &[Product], range: (i64
         if let Some(q) = o.normalization_smoothing {
             let _ = writeln!(s, "{a} double amrcast:normalization_smoothing = {}", num(q));
         }
+        if o.normalization_loop {
+            let _ = writeln!(s, "{a} bool amrcast:normalization_loop = 1");
+        }
         if o.apply_normalization {
             let _ = writeln!(s, "{a} bool amrcast:apply_normalization = 1");
         }

@@ -141,6 +141,11 @@ pub struct OutputSpec {
     pub normalization_percentile: Option<f64>,
     /// Temporal smoothing (Gaussian σ, frames) of the sequence mode.
     pub normalization_smoothing: Option<f64>,
+    /// The output's frames are a loop (the frame after the last is the
+    /// first): the sequence smoothing wraps around instead of fitting the
+    /// two ends apart.
+    #[serde(default)]
+    pub normalization_loop: bool,
     /// Multiply the pixels by the scale (default: only record it).
     #[serde(default)]
     pub apply_normalization: bool,

@@ -581,7 +581,7 @@ const RENDER_BASE: [&str; 8] = [
 ];
 
 /// `[[output]]` keys a RenderProduct may carry as `amrcast:KEY`.
-const OUTPUT_KEYS: [&str; 9] = [
+const OUTPUT_KEYS: [&str; 10] = [
     "frames",
     "compression",
     "depth_opacity",
@@ -589,6 +589,7 @@ const OUTPUT_KEYS: [&str; 9] = [
     "normalization_metering",
     "normalization_percentile",
     "normalization_smoothing",
+    "normalization_loop",
     "apply_normalization",
     "per_eye",
 ];
