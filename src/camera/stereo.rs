@@ -2,8 +2,9 @@
 //!
 //! - **Toe-in** (yt's stereo method): each eye moves by half the interocular
 //!   distance along the camera's right vector and is re-aimed at the original
-//!   focus. Works for every lens; it shows keystone (vertical) parallax
-//!   towards the corners.
+//!   focus (a tilted fisheye's frame is turned from the camera's aim to the
+//!   eye's, keeping the tilt). Works for every lens; it shows keystone
+//!   (vertical) parallax towards the corners.
 //! - **Off-axis** (the correct method): the eyes move the
 //!   same way but keep the camera's view direction; their frusta are sheared
 //!   (aperture offsets `∓ e·fl/Z0`) so that the plane at the zero-parallax
@@ -20,7 +21,7 @@
 use anyhow::{bail, ensure};
 
 use super::{Camera, Frame, Lens, Ods};
-use crate::geom::{add, dot, norm, scale, sub, V3};
+use crate::geom::{add, cross, dot, norm, normalize, scale, sub, V3};
 
 /// A StereoPair's `mode` key: how the two eyes are made (module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
@@ -112,8 +113,16 @@ pub fn eyes(cam: &Camera, focus: V3, s: &Stereo) -> anyhow::Result<([Camera; 2],
                         p.frame = Frame::new(sub(focus, p.position), fr.up)?;
                     }
                     Lens::Fisheye(f) => {
+                        // A tilted dome's zenith is not its aim: turn the
+                        // whole frame from the camera's aim at the focus to
+                        // the eye's, so the tilt is kept.
                         f.position = add(pos, shift);
-                        f.frame = Frame::new(sub(focus, f.position), fr.up)?;
+                        let to_eye_focus = sub(focus, f.position);
+                        ensure!(
+                            norm(to_focus) > 0.0 && norm(to_eye_focus) > 0.0,
+                            "toe-in needs the focus away from the camera and its eyes"
+                        );
+                        f.frame = turned(&fr, normalize(to_focus), normalize(to_eye_focus))?;
                     }
                     Lens::Equirect(e) => {
                         e.position = add(pos, shift);
@@ -158,6 +167,22 @@ pub fn eyes(cam: &Camera, focus: V3, s: &Stereo) -> anyhow::Result<([Camera; 2],
     Ok((out, iod))
 }
 
+/// `fr` turned by the rotation about `a × b` that takes the unit vector `a`
+/// to the unit vector `b` (Rodrigues); `fr` itself when they are equal.
+fn turned(fr: &Frame, a: V3, b: V3) -> anyhow::Result<Frame> {
+    if a == b {
+        return Ok(*fr);
+    }
+    let (v, c) = (cross(a, b), dot(a, b));
+    ensure!(
+        c > -1.0 + 1e-12,
+        "toe-in eyes would turn half round to face the focus; the focus lies on the line through the eyes"
+    );
+    let k = 1.0 / (1.0 + c);
+    let rot = |x: V3| add(add(scale(x, c), cross(v, x)), scale(v, dot(v, x) * k));
+    Frame::new(rot(fr.forward), rot(fr.up))
+}
+
 /// The largest on-screen horizontal parallax, as a fraction of the image
 /// width, estimated for content at the focus and at the corners of the box
 /// `lo..hi` (the nearest and farthest of those in front of the camera).
@@ -193,7 +218,7 @@ pub fn max_parallax(cam: &Camera, focus: V3, s: &Stereo, iod: f64, (lo, hi): (V3
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::{Equirect, Fisheye, Perspective, Planar};
+    use crate::camera::{CameraSpec, Equirect, Fisheye, Perspective, Planar};
 
     fn persp() -> Camera {
         Camera::new(
@@ -350,5 +375,33 @@ mod tests {
         let p = dome.project(r.dir).unwrap();
         assert!((p[0] - 70.0).abs() < 1e-9 && (p[1] - 60.0).abs() < 1e-9, "{p:?}");
         assert!(dome.ray_at(0.45, 0.45).is_none(), "outside the circle");
+    }
+
+    /// A toe-in eye of a tilted dome is the dome a scene gives at the eye's
+    /// position, aimed at the same focus with the same tilt; with no
+    /// interocular both eyes are the camera itself.
+    #[test]
+    fn toe_in_eyes_of_a_tilted_fisheye_keep_the_tilt() {
+        let spec = |at: V3| -> CameraSpec {
+            toml::from_str(&format!(
+                "type = \"Camera\"\nlens = \"fisheye\"\ntilt = 30.0\nposition = {at:?}\nfocus = [0.5, 0.5, 0.5]\n\
+                 resolution = [16, 16]\n"
+            ))
+            .unwrap()
+        };
+        let domain = ([0.0; 3], [1.0; 3]);
+        let dome = Camera::from_spec(&spec([0.8, 0.5, 0.5]), domain).unwrap();
+        let ([l, r], _) = eyes(&dome, [0.5; 3], &stereo(StereoMode::ToeIn, 0.0)).unwrap();
+        assert_eq!((&l, &r), (&dome, &dome), "no interocular: the eyes are the camera");
+        let ([l, r], _) = eyes(&dome, [0.5; 3], &stereo(StereoMode::ToeIn, 0.1)).unwrap();
+        assert!(norm(sub(l.pose().0, r.pose().0)) > 0.099);
+        for eye in [l, r] {
+            let want = Camera::from_spec(&spec(eye.pose().0), domain).unwrap();
+            for (x, y) in [(8, 8), (2, 8), (8, 1), (13, 11), (4, 3)] {
+                let (a, b) = (eye.ray(x, y).unwrap(), want.ray(x, y).unwrap());
+                assert!(norm(sub(a.dir, b.dir)) < 1e-12, "pixel ({x}, {y}): {:?} vs {:?}", a.dir, b.dir);
+                assert_eq!(a.origin, b.origin);
+            }
+        }
     }
 }
