@@ -211,6 +211,28 @@ fn scene_errors_name_file_line_and_problem() {
     assert!(e.contains("resolution = [32, 24]; a fisheye dome master is square"), "{e}");
 }
 
+/// A fisheye's tilt is degrees in (−180, 180]; anything else (400, 1e300,
+/// nan) is refused with the key named instead of rendered.
+#[test]
+fn a_fisheye_tilt_out_of_range_is_refused_naming_the_key() {
+    let text = |tilt: &str| {
+        BASE.replace("lens = \"perspective\"", &format!("lens = \"fisheye\"\ntilt = {tilt}"))
+            .replace("resolution = [32, 24]", "resolution = [24, 24]")
+    };
+    let domain = ([0.0; 3], [1.0; 3]);
+    for ok in ["180.0", "-179.5", "0.0", "30.0"] {
+        let s = Scene::parse(&text(ok), Path::new("shot.toml")).unwrap();
+        s.shot("eyes", 6, domain).unwrap_or_else(|e| panic!("tilt = {ok}: {e:#}"));
+    }
+    for (bad, shown) in [("400.0", "400.0"), ("1e300", "1e300"), ("nan", "NaN"), ("-180.0", "-180.0"), ("-inf", "-inf")]
+    {
+        let s = Scene::parse(&text(bad), Path::new("shot.toml")).unwrap();
+        let e = format!("{:#}", s.shot("main", 1, domain).unwrap_err());
+        let want = format!("[camera.main] at frame 1: tilt = {shown}; expected degrees in (-180, 180]");
+        assert!(e.contains(&want), "expected {want:?} in: {e}");
+    }
+}
+
 fn write_scene(dir: &Path, frames: usize, res: usize) -> std::path::PathBuf {
     let text = BASE
         .replace("resolution = [32, 24]", &format!("resolution = [{res}, {res}]"))

@@ -90,7 +90,8 @@ pub struct CameraSpec {
     pub fov: Option<f64>,
     /// Perspective: `[near, far]` along the view axis (default `[0, ∞)`).
     pub clipping_range: Option<[f64; 2]>,
-    /// Fisheye: degrees the dome's zenith is tilted towards its front.
+    /// Fisheye: degrees the dome's zenith is tilted towards its front, in
+    /// (−180, 180] (default 0; negative: towards its back).
     pub tilt: Option<f64>,
     /// StereoPair: the camera whose eyes these are.
     pub camera: Option<String>,
@@ -244,8 +245,8 @@ impl Camera {
     /// # Errors
     /// A missing or out-of-range `resolution`, a missing `position` (or
     /// `normal` for planar), non-finite vectors, `up` parallel to the view,
-    /// keys of another lens, a non-square fisheye, `fov`, apertures or
-    /// clipping range out of range. Messages name the key, not the table:
+    /// keys of another lens, a non-square fisheye, `fov`, `tilt`, apertures
+    /// or clipping range out of range. Messages name the key, not the table:
     /// callers add the table name.
     pub fn from_spec(c: &CameraSpec, (lo, hi): Bounds) -> anyhow::Result<Camera> {
         let Some([w, h]) = c.resolution else { bail!("missing resolution = [width, height]") };
@@ -304,7 +305,14 @@ impl Camera {
                     if !(fov > 0.0 && fov <= 360.0) {
                         bail!("fov = {fov}; expected degrees in (0, 360] for a fisheye lens");
                     }
-                    let tilt = c.tilt.unwrap_or(0.0).to_radians();
+                    let tilt = c.tilt.unwrap_or(0.0);
+                    if !(tilt > -180.0 && tilt <= 180.0) {
+                        bail!(
+                            "tilt = {tilt:?}; expected degrees in (-180, 180] (towards the dome's front, negative \
+                             towards its back)"
+                        );
+                    }
+                    let tilt = tilt.to_radians();
                     // Tilt the zenith towards the front of the dome (-up).
                     let (st, ct) = tilt.sin_cos();
                     let fwd = geom::add(geom::scale(frame.forward, ct), geom::scale(frame.up, -st));
