@@ -233,6 +233,71 @@ fn a_fisheye_tilt_out_of_range_is_refused_naming_the_key() {
     }
 }
 
+/// A StereoPair key the pair's mode ignores is refused when the scene is
+/// read, at its line, saying which mode uses it: zero_parallax does nothing
+/// for ods nor for toe-in off a planar lens, pole_attenuation nothing but
+/// for ods. The keys a mode uses are taken.
+#[test]
+fn stereo_keys_the_mode_ignores_are_refused_naming_the_mode_that_uses_them() {
+    let pair = |lens: &str, keys: &str| {
+        let square = if lens == "perspective" { "[32, 24]" } else { "[24, 24]" };
+        BASE.replace("lens = \"perspective\"", &format!("lens = \"{lens}\""))
+            .replace("resolution = [32, 24]", &format!("resolution = {square}"))
+            .replace("interocular = 0.03", &format!("interocular = 0.03\n{keys}"))
+    };
+    let refused = [
+        (
+            pair("perspective", "mode = \"toe-in\"\nzero_parallax = 2.0"),
+            "shot.toml: line 19, column 17: [camera.eyes]: zero_parallax applies to mode = \"off-axis\" and to \
+             \"toe-in\" on a planar lens, not to mode = \"toe-in\": toe-in eyes on a perspective lens converge at the \
+             camera's focus (move focus instead)",
+        ),
+        (
+            pair("fisheye", "mode = \"ods\"\nzero_parallax = 2.0"),
+            "line 19, column 17: [camera.eyes]: zero_parallax applies to mode = \"off-axis\" and to \"toe-in\" on a \
+             planar lens, not to mode = \"ods\": ODS eyes converge at infinity",
+        ),
+        (
+            pair("equirect", "zero_parallax = 2.0"),
+            "line 18, column 17: [camera.eyes]: zero_parallax applies to mode = \"off-axis\" and to \"toe-in\" on a \
+             planar lens, not to mode = \"ods\" (the default for lens = \"equirect\")",
+        ),
+        (
+            pair("fisheye", "mode = \"toe-in\"\npole_attenuation = 2.0"),
+            "line 19, column 20: [camera.eyes]: pole_attenuation applies to mode = \"ods\", not to mode = \"toe-in\"",
+        ),
+        (
+            pair("perspective", "pole_attenuation = 2.0"),
+            "line 18, column 20: [camera.eyes]: pole_attenuation applies to mode = \"ods\", not to mode = \"off-axis\" \
+             (the default for lens = \"perspective\")",
+        ),
+        (
+            pair("planar", "pole_attenuation = 2.0").replace("lens = \"planar\"\n", ""),
+            "[camera.eyes]: pole_attenuation applies to mode = \"ods\", not to mode = \"toe-in\" (the default for \
+             lens = \"planar\")",
+        ),
+    ];
+    for (text, want) in refused {
+        let e = scene_error(&text);
+        assert!(e.contains(want), "expected {want:?} in: {e}");
+    }
+    let domain = ([0.0; 3], [1.0; 3]);
+    for (text, remedy) in [
+        (pair("perspective", "zero_parallax = 2.0"), "reduce interocular or move zero_parallax"),
+        (pair("perspective", "mode = \"off-axis\"\nzero_parallax = 2.0"), "reduce interocular or move zero_parallax"),
+        (pair("planar", "mode = \"toe-in\"\nzero_parallax = 2.0"), "reduce interocular or move zero_parallax"),
+        (pair("perspective", "mode = \"toe-in\""), "reduce interocular or move focus (toe-in eyes converge there)"),
+        (pair("fisheye", "mode = \"toe-in\""), "reduce interocular or move focus (toe-in eyes converge there)"),
+        (pair("fisheye", "pole_attenuation = 2.0"), "reduce interocular"),
+        (pair("equirect", "mode = \"ods\"\npole_attenuation = 0.5"), "reduce interocular"),
+    ] {
+        let s = Scene::parse(&text, Path::new("shot.toml")).unwrap_or_else(|e| panic!("{e:#}\n{text}"));
+        // The parallax warning advises only what moves this mode's parallax.
+        let Shot::Stereo { remedy: r, .. } = s.shot("eyes", 1, domain).unwrap() else { panic!("stereo") };
+        assert_eq!(r, remedy, "{text}");
+    }
+}
+
 fn write_scene(dir: &Path, frames: usize, res: usize) -> std::path::PathBuf {
     let text = BASE
         .replace("resolution = [32, 24]", &format!("resolution = [{res}, {res}]"))
@@ -408,6 +473,16 @@ fn too_much_parallax_is_warned_about() {
     assert!(o.status.success(), "{}", stderr(&o));
     let e = stderr(&o);
     assert!(e.contains("warning") && e.contains("parallax") && e.contains("exceeds the budget 0.033"), "{e}");
+    assert!(e.contains("; reduce interocular or move zero_parallax"), "{e}");
+    // Toe-in eyes converge at the focus: zero_parallax (refused there) is not advised.
+    std::fs::write(&scene, text.replace("interocular = 0.03", "interocular = 0.5\nmode = \"toe-in\"")).unwrap();
+    let o = amrcast(&["render", scene.to_str().unwrap(), "--force", "--frames", "1"]);
+    let e = stderr(&o);
+    assert!(o.status.success() && e.contains("exceeds the budget"), "{e}");
+    assert!(
+        e.contains("; reduce interocular or move focus (toe-in eyes converge there)") && !e.contains("zero_parallax"),
+        "{e}"
+    );
     // The default interocular stays inside the budget.
     std::fs::write(&scene, text).unwrap();
     let o = amrcast(&["render", scene.to_str().unwrap(), "--force", "--frames", "1"]);

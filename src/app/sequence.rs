@@ -755,12 +755,12 @@ impl<'a> FrameLoop<'a> {
         let started = Instant::now();
         let (cams, labels): (Vec<Camera>, Vec<&str>) = match &shot {
             Shot::Mono(cam) => (vec![cam.clone()], vec![""]),
-            Shot::Stereo { eyes, parallax, budget, interocular } => {
+            Shot::Stereo { eyes, parallax, budget, interocular, remedy } => {
                 if *parallax > *budget && !self.warned[job.output] && writes {
                     self.warned[job.output] = true;
                     let w = format!(
                         "{}: camera \"{}\": largest on-screen parallax ≈ {:.3} of the image width exceeds the budget {:.3} \
-                         (interocular {interocular:.4}); reduce interocular or move zero_parallax",
+                         (interocular {interocular:.4}); {remedy}",
                         scene.path.display(),
                         o.camera,
                         parallax,

@@ -27,6 +27,28 @@ pub enum LensKind {
     Equirect,
 }
 
+impl LensKind {
+    /// The `lens` key's value.
+    pub fn name(self) -> &'static str {
+        match self {
+            LensKind::Planar => "planar",
+            LensKind::Perspective => "perspective",
+            LensKind::Fisheye => "fisheye",
+            LensKind::Equirect => "equirect",
+        }
+    }
+
+    /// The kind of a lens.
+    pub fn of(lens: &Lens) -> LensKind {
+        match lens {
+            Lens::Planar(_) => LensKind::Planar,
+            Lens::Perspective(_) => LensKind::Perspective,
+            Lens::Fisheye(_) => LensKind::Fisheye,
+            Lens::Equirect(_) => LensKind::Equirect,
+        }
+    }
+}
+
 /// What a `[camera.NAME]` table describes (its `type`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 pub enum CameraKind {
@@ -100,9 +122,11 @@ pub struct CameraSpec {
     pub mode: Option<StereoMode>,
     /// StereoPair: relative to the image-plane width, or `{ absolute = d }`.
     pub interocular: Option<Interocular>,
-    /// StereoPair: distance of the zero-parallax plane (default: the focus).
+    /// StereoPair (off-axis, and toe-in on a planar lens): distance of the
+    /// zero-parallax plane (default: the focus).
     pub zero_parallax: Option<f64>,
-    /// StereoPair (ods): offset ∝ cos(latitude)^pole_attenuation (default 1).
+    /// StereoPair (ods only): offset ∝ cos(latitude)^pole_attenuation
+    /// (default 1).
     pub pole_attenuation: Option<f64>,
     /// StereoPair: warn when on-screen parallax exceeds this fraction of
     /// the image width (default 1/30).

@@ -20,6 +20,7 @@
 
 use anyhow::{bail, ensure};
 
+use super::spec::{CameraSpec, LensKind};
 use super::{Camera, Frame, Lens, Ods};
 use crate::geom::{add, cross, dot, norm, normalize, scale, sub, V3};
 
@@ -35,6 +36,93 @@ pub enum StereoMode {
     /// `"ods"`: omni-directional stereo, per-ray eye offsets (fisheye and
     /// equirect).
     Ods,
+}
+
+impl StereoMode {
+    /// The mode a StereoPair without `mode` makes on a camera of `lens`:
+    /// toe-in for planar, off-axis for perspective, ods for fisheye and
+    /// equirect.
+    pub fn default_for(lens: LensKind) -> StereoMode {
+        match lens {
+            LensKind::Planar => StereoMode::ToeIn,
+            LensKind::Perspective => StereoMode::OffAxis,
+            LensKind::Fisheye | LensKind::Equirect => StereoMode::Ods,
+        }
+    }
+
+    /// The `mode` key's value.
+    pub fn name(self) -> &'static str {
+        match self {
+            StereoMode::ToeIn => "toe-in",
+            StereoMode::OffAxis => "off-axis",
+            StereoMode::Ods => "ods",
+        }
+    }
+
+    /// Whether [`eyes`] makes this mode on a camera of `lens`.
+    pub fn fits(self, lens: LensKind) -> bool {
+        match self {
+            StereoMode::ToeIn => true,
+            StereoMode::OffAxis => lens == LensKind::Perspective,
+            StereoMode::Ods => matches!(lens, LensKind::Fisheye | LensKind::Equirect),
+        }
+    }
+
+    /// Whether the eyes of this mode on a camera of `lens` depend on
+    /// `zero_parallax`: off-axis (the sheared frusta's plane) and toe-in on
+    /// a planar lens (how far behind the focus the eyes stand). Toe-in
+    /// eyes of the other lenses converge at the focus; ODS eyes at infinity.
+    pub fn uses_zero_parallax(self, lens: LensKind) -> bool {
+        match self {
+            StereoMode::OffAxis => true,
+            StereoMode::ToeIn => lens == LensKind::Planar,
+            StereoMode::Ods => false,
+        }
+    }
+
+    /// What the parallax-budget warning advises for this mode on `lens`:
+    /// only what changes the parallax of its eyes.
+    pub fn parallax_remedy(self, lens: LensKind) -> &'static str {
+        if self.uses_zero_parallax(lens) {
+            "reduce interocular or move zero_parallax"
+        } else if self == StereoMode::ToeIn {
+            "reduce interocular or move focus (toe-in eyes converge there)"
+        } else {
+            "reduce interocular"
+        }
+    }
+}
+
+/// The first key of the StereoPair table `pair` that its mode (`mode`, or
+/// the default for `lens`) does not use, with the message saying which mode
+/// uses it (checked when the scene is read, at the key's line, and again
+/// when the eyes are made: a USD camera's lens is known only then). `None`
+/// when the mode does not fit the lens: [`eyes`] says so.
+pub(crate) fn unused_stereo_key(pair: &CameraSpec, lens: LensKind) -> Option<(&'static str, String)> {
+    let mode = pair.mode.unwrap_or(StereoMode::default_for(lens));
+    if !mode.fits(lens) {
+        return None;
+    }
+    let named = match pair.mode {
+        Some(_) => format!("mode = \"{}\"", mode.name()),
+        None => format!("mode = \"{}\" (the default for lens = \"{}\")", mode.name(), lens.name()),
+    };
+    if pair.zero_parallax.is_some() && !mode.uses_zero_parallax(lens) {
+        let why = match mode {
+            StereoMode::ToeIn => {
+                format!("toe-in eyes on a {} lens converge at the camera's focus (move focus instead)", lens.name())
+            }
+            _ => "ODS eyes converge at infinity".to_string(),
+        };
+        return Some((
+            "zero_parallax",
+            format!("zero_parallax applies to mode = \"off-axis\" and to \"toe-in\" on a planar lens, not to {named}: {why}"),
+        ));
+    }
+    if pair.pole_attenuation.is_some() && mode != StereoMode::Ods {
+        return Some(("pole_attenuation", format!("pole_attenuation applies to mode = \"ods\", not to {named}")));
+    }
+    None
 }
 
 /// `interocular = 0.03` (relative) or `interocular = { absolute = 0.065 }`.

@@ -9,6 +9,7 @@ use anyhow::{bail, Context};
 use super::naming::parse_frames;
 use super::{usd, Scene};
 use crate::camera::spec::{check_resolution, lens_keys, misplaced_lens_key, stereo_keys, CameraKind};
+use crate::camera::stereo::unused_stereo_key;
 use crate::output::normalize::NormMode;
 
 impl Scene {
@@ -94,6 +95,13 @@ impl Scene {
                         );
                     };
                     match f.camera.get(base) {
+                        // A USD camera's lens is known when its eyes are made
+                        // (Scene::shot checks there).
+                        Some(b) if b.kind == CameraKind::Camera && b.usd.is_none() => {
+                            if let Some((k, message)) = unused_stereo_key(c, b.lens.unwrap_or_default()) {
+                                bail!("{}: [camera.{name}]: {message}", self.at(&cam_hdr(name), 0, Some(k)));
+                            }
+                        }
                         None => bail!(
                             "{}: [camera.{name}]: camera = \"{base}\" names no camera (defined: {})",
                             self.at(&cam_hdr(name), 0, Some("camera")),

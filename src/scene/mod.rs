@@ -69,6 +69,9 @@ pub enum Shot {
         /// The pair's `parallax_budget` (default 1/30): `render` warns when
         /// `parallax` exceeds it.
         budget: f64,
+        /// What the warning advises: only keys that change the parallax of
+        /// the pair's mode ([`StereoMode::parallax_remedy`]).
+        remedy: &'static str,
     },
 }
 
@@ -272,6 +275,7 @@ impl Scene {
                 interocular,
                 parallax,
                 budget: c.parallax_budget.unwrap_or(1.0 / 30.0),
+                remedy: "bring the layer's eyes closer together",
             });
         }
         let (base_name, pair) = if c.kind == CameraKind::StereoPair {
@@ -288,11 +292,12 @@ impl Scene {
         let Some(pair) = pair else { return Ok(Shot::Mono(cam)) };
         let centre = [0, 1, 2].map(|a| 0.5 * (domain.0[a] + domain.1[a]));
         let focus = base.focus.unwrap_or(centre);
-        let mode = pair.mode.unwrap_or(match cam.lens {
-            Lens::Planar(_) => StereoMode::ToeIn,
-            Lens::Perspective(_) => StereoMode::OffAxis,
-            Lens::Fisheye(_) | Lens::Equirect(_) => StereoMode::Ods,
-        });
+        let lens = LensKind::of(&cam.lens);
+        // Again here for a USD camera, whose lens the scene's checks do not know.
+        if let Some((k, message)) = stereo::unused_stereo_key(pair, lens) {
+            bail!("{}: [camera.{name}]: {message}", self.at(&format!("[camera.{name}]"), 0, Some(k)));
+        }
+        let mode = pair.mode.unwrap_or(StereoMode::default_for(lens));
         // A planar camera has no position of its own: its eyes stand where
         // the scene puts the camera (`position`), else at the near face of
         // its ray slab, as docs/scenes.md says.
@@ -315,6 +320,7 @@ impl Scene {
             interocular: iod,
             parallax,
             budget: pair.parallax_budget.unwrap_or(1.0 / 30.0),
+            remedy: mode.parallax_remedy(lens),
         })
     }
 
