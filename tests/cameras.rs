@@ -298,6 +298,47 @@ fn stereo_keys_the_mode_ignores_are_refused_naming_the_mode_that_uses_them() {
     }
 }
 
+/// A camera impossible partway along a path (at frame 5 the dome looks
+/// along its up) is refused before any frame renders, naming the frame, the
+/// camera table and the problem, and nothing is written (frames 1-4 were);
+/// also when the run asks only for frames before it.
+#[test]
+fn an_impossible_camera_along_a_path_is_refused_before_any_frame_renders() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = d.path().join("u.toml");
+    std::fs::write(
+        &scene,
+        common::gauss_scene(
+            r#"[camera.dome]
+type = "Camera"
+lens = "fisheye"
+position = [0.5, 0.5, 0.85]
+focus = [0.5, 0.5, 0.5]
+resolution = [16, 16]
+[path.p]
+camera = "dome"
+interpolation = "linear"
+keys = [{ frame = 1, position = [0.5, 0.5, 0.85] }, { frame = 5, position = [0.5, 0.85, 0.5] }]
+[[output]]
+camera = "dome"
+path = "out/u.####.exr"
+normalization = "none"
+"#,
+        ),
+    )
+    .unwrap();
+    let s = scene.to_str().unwrap();
+    for args in [vec!["render", s], vec!["render", s, "--frames", "1-2"]] {
+        let o = amrcast(&args);
+        let e = stderr(&o);
+        let want = format!(
+            "{s}: [camera.dome] at frame 5: up vector [0.0, 1.0, 0.0] is parallel to the view direction [0.0, -1.0, 0.0]"
+        );
+        assert!(!o.status.success() && e.contains(&want), "{args:?}: expected {want:?} in: {e}");
+        assert!(!d.path().join("out").exists(), "{args:?}: nothing is written: {e}");
+    }
+}
+
 fn write_scene(dir: &Path, frames: usize, res: usize) -> std::path::PathBuf {
     let text = BASE
         .replace("resolution = [32, 24]", &format!("resolution = [{res}, {res}]"))

@@ -9,7 +9,7 @@ use crate::app::sequence::{RunOptions, ViewRenderer};
 use crate::output::normalize::NormMode;
 use crate::output::STEREO_VIEWS;
 use crate::scene::schema::OutputSpec;
-use crate::scene::Scene;
+use crate::scene::{Bounds, Scene};
 
 /// One frame of one output: one file, or two for per-eye stereo.
 pub(crate) struct Job {
@@ -51,6 +51,31 @@ impl Plan {
         }
         Ok(plan)
     }
+}
+
+/// Makes the camera (both eyes of a StereoPair) of every frame of every
+/// output, so that a camera impossible partway along a path is refused
+/// before the first frame renders and nothing is written; the error names
+/// the frame, the camera table and the problem ([`Scene::shot`]). All of
+/// each output's frames, whatever `--frames`, `--shard` or a resume leave
+/// to this run: a sequence is rendered over runs, and its normalisation
+/// pre-pass renders every frame. Needs the domain, so it runs once the
+/// volume is open.
+pub(crate) fn check_cameras(scene: &Scene, domain: Bounds) -> anyhow::Result<()> {
+    // Outputs of one camera over the same frames are checked once.
+    let mut done = std::collections::HashSet::new();
+    for (i, o) in scene.file.output.iter().enumerate() {
+        let frames = scene.output_frames(i)?;
+        if let (Some(&a), Some(&b)) = (frames.first(), frames.last()) {
+            if !done.insert((o.camera.as_str(), a, b)) {
+                continue;
+            }
+        }
+        for frame in frames {
+            scene.shot(&o.camera, frame, domain)?;
+        }
+    }
+    Ok(())
 }
 
 /// Every output's frames within `range` (inclusive), with their file paths.

@@ -539,6 +539,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
     let t0 = Instant::now();
     let stop = Stop { scene, opts, total: todo.len(), skipped: summary.skipped.len() };
     let domain = r.open(scene, opts.memory)?;
+    crate::app::plan::check_cameras(scene, domain)?;
     if crate::app::interrupt::requested() {
         return Err(stop.after(0));
     }
