@@ -130,6 +130,14 @@ fn malformed_scenes_are_refused_with_file_line_and_key() {
             SCENE.replace("resolution = [16, 16]", "resolution = [16, 16]\nfov = 30.0"),
             vec![format!("{p}: line 13, column 7"), "fov applies to lens = \"perspective\", not \"planar\"".into()],
         ),
+        // A loop's smoothing without a sequence to smooth.
+        (
+            SCENE.replace(
+                "path = \"out/f.####.exr\"",
+                "path = \"out/f.####.exr\"\nnormalization = \"frame\"\nnormalization_loop = true",
+            ),
+            vec![format!("{p}: output 1: normalization_loop"), "needs normalization = \"sequence\"".into()],
+        ),
         // An empty file.
         (String::new(), vec![p.clone(), "missing field `volume`".into()]),
         // Not text.
