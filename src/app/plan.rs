@@ -4,8 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::bail;
+use exr::meta::attribute::{AttributeValue, Text};
+use exr::meta::{BlockDescription, MetaData};
 
-use crate::app::sequence::{RunOptions, ViewRenderer};
+use crate::app::sequence::{scene_hash, RunOptions, ViewRenderer};
 use crate::output::normalize::NormMode;
 use crate::output::STEREO_VIEWS;
 use crate::scene::schema::OutputSpec;
@@ -24,8 +26,15 @@ pub(crate) struct Plan {
     /// The frames to render, outputs in scene order, each output's frames in
     /// ascending order.
     pub todo: Vec<Job>,
-    /// The files of frames already complete (resume), not rendered again.
-    pub skipped: Vec<PathBuf>,
+    /// The frames already complete (resume), not rendered again.
+    pub kept: Vec<Job>,
+}
+
+impl Plan {
+    /// The files of the frames kept.
+    pub fn skipped(&self) -> Vec<PathBuf> {
+        self.kept.iter().flat_map(|j| j.paths.iter().cloned()).collect()
+    }
 }
 
 impl Plan {
@@ -40,13 +49,50 @@ impl Plan {
             jobs = jobs.into_iter().enumerate().filter(|(k, _)| k % n == i).map(|(_, j)| j).collect();
         }
         check_distinct(scene, &jobs)?;
-        let wanted = r.agree(jobs.iter().map(|j| opts.force || !j.paths.iter().all(|p| complete(p))).collect())?;
-        let mut plan = Plan { todo: Vec::new(), skipped: Vec::new() };
+        let hash = scene_hash(scene);
+        // Per output, the frames found but not kept, and why.
+        let mut other_scene: Vec<(usize, i64, String)> = Vec::new();
+        let mut cut_short: Vec<(usize, i64, String)> = Vec::new();
+        let mut todo = Vec::with_capacity(jobs.len());
+        for j in &jobs {
+            if opts.force {
+                todo.push(true);
+                continue;
+            }
+            let mut whole = true;
+            for p in &j.paths {
+                match found(p, &hash) {
+                    Found::Complete => {}
+                    Found::Missing => whole = false,
+                    Found::OtherScene(old) => {
+                        whole = false;
+                        other_scene.push((j.output, j.frame, old));
+                    }
+                    Found::CutShort(why) => {
+                        whole = false;
+                        cut_short.push((j.output, j.frame, format!("{}: {why}", p.display())));
+                    }
+                }
+            }
+            todo.push(!whole);
+        }
+        if !opts.quiet && r.writes() {
+            for line in not_kept(&other_scene, |old| {
+                format!("rendered from another version of the scene (scene_hash {old}, now {hash})")
+            }) {
+                crate::monitor::note(&line);
+            }
+            for line in not_kept(&cut_short, |why| format!("cut short ({why})")) {
+                crate::monitor::note(&line);
+            }
+        }
+        let wanted = r.agree(todo)?;
+        let mut plan = Plan { todo: Vec::new(), kept: Vec::new() };
         for (job, w) in jobs.into_iter().zip(wanted) {
             if w {
                 plan.todo.push(job);
             } else {
-                plan.skipped.extend(job.paths);
+                plan.kept.push(job);
             }
         }
         Ok(plan)
@@ -76,6 +122,43 @@ pub(crate) fn check_cameras(scene: &Scene, domain: Bounds) -> anyhow::Result<()>
         }
     }
     Ok(())
+}
+
+/// One line per output of the frames in `found` (output, frame, detail)
+/// not kept: `frame N of output K was WHY: rendering it again`, or `frames
+/// A-B, C of output K were WHY: rendering them again` (`why` of the first
+/// frame's detail).
+fn not_kept(found: &[(usize, i64, String)], why: impl Fn(&str) -> String) -> Vec<String> {
+    let mut outputs: Vec<usize> = found.iter().map(|f| f.0).collect();
+    outputs.dedup();
+    outputs
+        .into_iter()
+        .map(|o| {
+            let mut frames: Vec<i64> = found.iter().filter(|f| f.0 == o).map(|f| f.1).collect();
+            frames.dedup(); // both eyes of a per-eye frame
+            let first = &found.iter().find(|f| f.0 == o).unwrap().2;
+            if frames.len() == 1 {
+                format!("frame {} of output {} was {}: rendering it again", frames[0], o + 1, why(first))
+            } else {
+                format!("frames {} of output {} were {}: rendering them again", ranges(&frames), o + 1, why(first))
+            }
+        })
+        .collect()
+}
+
+/// Ascending frame numbers as runs: `1-3, 5, 7-9`.
+fn ranges(frames: &[i64]) -> String {
+    let mut out: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < frames.len() {
+        let mut j = i;
+        while j + 1 < frames.len() && frames[j + 1] == frames[j] + 1 {
+            j += 1;
+        }
+        out.push(if i == j { frames[i].to_string() } else { format!("{}-{}", frames[i], frames[j]) });
+        i = j + 1;
+    }
+    out.join(", ")
 }
 
 /// Every output's frames within `range` (inclusive), with their file paths.
@@ -183,7 +266,128 @@ fn lexical(path: &Path) -> PathBuf {
     path.components().filter(|c| *c != std::path::Component::CurDir).collect()
 }
 
-/// Whether `path` is a complete EXR (its header reads).
-fn complete(path: &Path) -> bool {
-    path.is_file() && exr::meta::MetaData::read_from_file(path, false).is_ok()
+/// What a frame file already there is.
+#[derive(Debug, PartialEq)]
+pub(crate) enum Found {
+    /// No file, or not an EXR whose header reads.
+    Missing,
+    /// An EXR whose chunks do not all lie within the file (a copy or write
+    /// cut short); why.
+    CutShort(String),
+    /// A whole frame of another version of the scene: the hash it records.
+    OtherScene(String),
+    /// A whole frame of this scene (or one recording no scene hash).
+    Complete,
+}
+
+/// What `path` is, for a scene whose [`scene_hash`] is `hash`: a frame is
+/// kept when its header reads, every chunk its offset tables list lies
+/// within the file ([`cut_short`]; no pixel is decoded) and its
+/// `amrcast.scene_hash` is `hash`.
+pub(crate) fn found(path: &Path, hash: &str) -> Found {
+    if !path.is_file() {
+        return Found::Missing;
+    }
+    let Ok(meta) = MetaData::read_from_file(path, false) else { return Found::Missing };
+    if let Some(why) = cut_short(path, &meta) {
+        return Found::CutShort(why);
+    }
+    let key = Text::from("amrcast.scene_hash");
+    let recorded = meta.headers.iter().find_map(|h| match h.own_attributes.other.get(&key) {
+        Some(AttributeValue::Text(t)) => Some(t.to_string()),
+        _ => None,
+    });
+    match recorded {
+        Some(old) if old != hash => Found::OtherScene(old),
+        _ => Found::Complete,
+    }
+}
+
+/// Why the EXR at `path` (whose headers `meta` are) is not whole: a chunk
+/// of its offset tables that starts before the tables end or ends past the
+/// end of the file; `None` when every chunk lies within it. Reads the
+/// headers' bytes, the tables and each chunk's few leading bytes (its part
+/// number, coordinates and data size), never the pixels.
+fn cut_short(path: &Path, meta: &MetaData) -> Option<String> {
+    use std::io::{BufRead, BufReader, Read};
+    use std::os::unix::fs::FileExt;
+    let file = std::fs::File::open(path).ok()?;
+    let len = file.metadata().ok()?.len();
+    // The file read in order, counting bytes.
+    struct Counted<'a> {
+        r: BufReader<&'a std::fs::File>,
+        pos: u64,
+    }
+    impl Counted<'_> {
+        fn take(&mut self, n: usize) -> Option<Vec<u8>> {
+            let mut b = vec![0u8; n];
+            self.r.read_exact(&mut b).ok()?;
+            self.pos += n as u64;
+            Some(b)
+        }
+        /// A null-terminated string, without its null.
+        fn text(&mut self) -> Option<Vec<u8>> {
+            let mut s = Vec::new();
+            self.pos += self.r.read_until(0, &mut s).ok()? as u64;
+            (s.pop() == Some(0)).then_some(s)
+        }
+    }
+    let mut c = Counted { r: BufReader::new(&file), pos: 0 };
+    let flags = u32::from_le_bytes(c.take(8)?[4..8].try_into().ok()?);
+    let multipart = flags & 0x1000 != 0;
+    // The headers: attributes (name, type name, size, value) up to an
+    // empty name; several parts end with one more empty header.
+    loop {
+        while !c.text()?.is_empty() {
+            c.text()?;
+            let size = i32::from_le_bytes(c.take(4)?.try_into().ok()?);
+            c.take(usize::try_from(size).ok()?)?;
+        }
+        if !multipart {
+            break;
+        }
+        if c.r.fill_buf().ok()?.first() == Some(&0) {
+            c.take(1)?;
+            break;
+        }
+    }
+    let pos = c.pos;
+    let tables_end = pos + 8 * meta.headers.iter().map(|h| h.chunk_count as u64).sum::<u64>();
+    if tables_end > len {
+        return Some(format!("its offset tables end at byte {tables_end}, past the file's {len} bytes"));
+    }
+    for (part, h) in meta.headers.iter().enumerate() {
+        let table = c.take(8 * h.chunk_count)?;
+        // Before the data size: the part number (several parts), then the
+        // block's y (scan lines) or its tile and level coordinates.
+        let lead = 4 * multipart as u64
+            + match h.blocks {
+                BlockDescription::ScanLines => 4,
+                BlockDescription::Tiles(_) => 16,
+            };
+        for (k, at) in table.chunks_exact(8).map(|b| u64::from_le_bytes(b.try_into().unwrap())).enumerate() {
+            let chunk = || format!("chunk {k} of part {part} at byte {at}");
+            // Deep data: its offset table's and samples' sizes, 8 bytes each,
+            // and an unpacked size; otherwise one 4-byte size.
+            let sizes = if h.deep { 24 } else { 4 };
+            let mut b = [0u8; 24];
+            if at < tables_end
+                || at + lead + sizes > len
+                || file.read_exact_at(&mut b[..sizes as usize], at + lead).is_err()
+            {
+                return Some(format!("{} lies outside the file's {len} bytes", chunk()));
+            }
+            let data = if h.deep {
+                let u = |i: usize| u64::from_le_bytes(b[i..i + 8].try_into().unwrap());
+                u(0).checked_add(u(8))
+            } else {
+                u64::try_from(i32::from_le_bytes(b[..4].try_into().unwrap())).ok()
+            };
+            let end = data.and_then(|d| (at + lead + sizes).checked_add(d));
+            if end.is_none_or(|e| e > len) {
+                return Some(format!("{} ends past the file's {len} bytes", chunk()));
+            }
+        }
+    }
+    None
 }

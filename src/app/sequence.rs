@@ -138,6 +138,21 @@ pub fn load_volume(scene: &Scene, opts: &VolumeOptions) -> anyhow::Result<(Volum
     Ok((Volume::open(src, tf, opts).with_context(|| format!("{p}: [volume]"))?, domain))
 }
 
+/// The domain of `scene`'s `[volume] file`: from a `.vdb`'s layout, else
+/// from its coarsest level (only the scene's field).
+fn volume_domain(scene: &Scene) -> anyhow::Result<Bounds> {
+    let f = &scene.file;
+    let p = scene.path.display();
+    let input = scene.resolve(&f.volume.file).to_string_lossy().into_owned();
+    if source::kind_of(&input).with_context(|| format!("{p}: [volume]"))? == source::InputKind::Vdb {
+        let (_, stored) = crate::vdbio::read_layout(Path::new(&input)).with_context(|| format!("{p}: [volume]"))?;
+        return Ok((stored.domain_left, stored.domain_right));
+    }
+    let sel = Selection { fields: Some(vec![f.volume.field.clone()]), max_level: Some(0) };
+    let h = source::load(&input, &sel).with_context(|| format!("{p}: [volume]"))?;
+    Ok((h.domain_left, h.domain_right))
+}
+
 /// How a run renders its views: [`Serial`] here, or one rank's share of a
 /// distributed render (`dist`). Every rank of a distributed run calls these
 /// in the same sequence.
@@ -160,6 +175,12 @@ pub trait ViewRenderer {
     /// Whether this process writes the frames.
     fn writes(&self) -> bool {
         true
+    }
+    /// The domain of the scene's volume, without opening it for rendering
+    /// (the `.vdb`'s layout, or another input's coarsest level): for
+    /// checking the cameras of a run that renders nothing.
+    fn domain(&mut self, scene: &Scene) -> anyhow::Result<Bounds> {
+        volume_domain(scene)
     }
     /// What identifies the data the views are rendered from, for reusing a
     /// sequence pre-pass ([`input_stamp`] of the scene's volume file);
@@ -251,6 +272,13 @@ impl Serial {
 }
 
 impl ViewRenderer for Serial {
+    fn domain(&mut self, scene: &Scene) -> anyhow::Result<Bounds> {
+        match &self.hierarchy {
+            Some(h) => Ok((h.domain_left, h.domain_right)),
+            None => volume_domain(scene),
+        }
+    }
+
     fn data_stamp(&self, scene: &Scene) -> Option<String> {
         // A hierarchy handed over in memory (Python) has no file to stamp.
         self.hierarchy.is_none().then(|| input_stamp(scene)).flatten()
@@ -367,15 +395,23 @@ pub(crate) fn sequence_scales_of(
 /// A short stable hash (FNV-1a, 64 bits) of the scene file's bytes and of
 /// the scene they were read as: for a USD stage that is the scene of the
 /// RenderSettings prim rendered (`--render-settings`), so two prims of one
-/// stage are two scenes.
-fn scene_hash(scene: &Scene) -> String {
+/// stage are two scenes. Nothing of the run is in it (`--frames`,
+/// `--shard`, the working directory, the scene's path as typed): every job
+/// of a farm rendering one scene records the same hash, and a resumed run
+/// keeps only frames of its scene ([`crate::app::plan`]).
+pub(crate) fn scene_hash(scene: &Scene) -> String {
     let bytes = std::fs::read(&scene.path).unwrap_or_default();
     let fnv = |h: u64, bytes: &[u8]| bytes.iter().fold(h, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3));
     let mut h = fnv(0xcbf29ce484222325u64, &bytes);
     // A TOML or JSON file is its own scene text (its hash as before); a
     // stage's scene, or a dict's (no file), is more than the file's bytes.
+    // Its comments are not (a stage's scene opens with one naming the
+    // stage by the path it was given).
     if scene.text().as_bytes() != bytes.as_slice() {
-        h = fnv(h, scene.text().as_bytes());
+        for line in scene.text().lines().filter(|l| !l.trim_start().starts_with('#')) {
+            h = fnv(h, line.as_bytes());
+            h = fnv(h, b"\n");
+        }
     }
     format!("{h:016x}")
 }
@@ -531,9 +567,19 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
 /// As [`run`], rendering views with `r`; files are written only where `r`
 /// returns images.
 pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> anyhow::Result<Summary> {
-    let Plan { todo, skipped } = Plan::new(scene, opts, r)?;
-    let mut summary = Summary { skipped, ..Default::default() };
+    let plan = Plan::new(scene, opts, r)?;
+    let mut summary = Summary { skipped: plan.skipped(), ..Default::default() };
+    let Plan { todo, kept } = plan;
     if todo.is_empty() {
+        // Nothing renders, yet the scene is checked as a render would: a
+        // camera it cannot make (a layer or the data changed since) fails
+        // here rather than reporting every frame complete.
+        if !kept.is_empty() {
+            let domain = r.domain(scene)?;
+            for job in &kept {
+                scene.shot(&scene.file.output[job.output].camera, job.frame, domain)?;
+            }
+        }
         return Ok(summary);
     }
     let t0 = Instant::now();
@@ -942,6 +988,26 @@ mod tests {
         let e = format!("{:#}", run(&scene, &opts).unwrap_err());
         assert!(e.contains("s.toml: output 1 (camera \"eyes\"), frame 1") && e.contains("(ODS)"), "{e}");
         assert!(!d.path().join("x.exr").exists());
+    }
+
+    /// A run with every frame complete renders nothing but still makes its
+    /// frames' cameras: data whose domain now puts the default focus on the
+    /// camera fails (the scene's text, and so its hash, is the same).
+    #[test]
+    fn a_run_with_every_frame_complete_still_makes_its_cameras() {
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("s.toml");
+        std::fs::write(&path, GOOD.replace("focus = [0.5, 0.5, 0.5]\n", "")).unwrap();
+        let scene = Scene::load(&path).unwrap();
+        let opts = RunOptions { quiet: true, ..Default::default() };
+        let h = crate::amr::synthetic::generate("constant:4", &Selection::all()).unwrap();
+        let mut moved = h.clone();
+        let done = run_with(&scene, &opts, &mut Serial::in_memory(std::sync::Arc::new(h))).unwrap();
+        assert_eq!(done.rendered, [d.path().join("x.exr")]);
+        (moved.domain_left, moved.domain_right) = ([0.0, 0.0, 1.5], [1.0, 1.0, 2.5]);
+        let e =
+            format!("{:#}", run_with(&scene, &opts, &mut Serial::in_memory(std::sync::Arc::new(moved))).unwrap_err());
+        assert!(e.contains("[camera.main] at frame 1") && e.contains("same point"), "{e}");
     }
 
     /// A plotfile's level data rewritten in place changes the stamp, though

@@ -903,7 +903,13 @@ fn read_volume(r: &Reader, vol: &sdf::Path, dir: &Path, time: f64) -> anyhow::Re
         );
     }
     let file_toml = vdb.to_str().with_context(|| format!("{} is not UTF-8", vdb.display()))?;
-    let abs = if vdb.is_absolute() { vdb.clone() } else { std::env::current_dir()?.join(&vdb) };
+    // The file's real path: the same scene text (and scene hash) however
+    // the stage was named and from whichever directory.
+    let abs = match std::fs::canonicalize(&vdb) {
+        Ok(real) => real,
+        Err(_) if vdb.is_absolute() => vdb.clone(),
+        Err(_) => std::env::current_dir()?.join(&vdb),
+    };
     let abs = abs.to_str().context("path not UTF-8")?.to_string();
     let _ = file_toml;
     let mut toml = format!("[volume]\nfile = {}\nfield = {}\nmax_level = {max}\n", quote(&abs), quote(&field.name));

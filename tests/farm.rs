@@ -1,0 +1,170 @@
+//! Render-farm runs of one scene: what a resumed run keeps (frames of the
+//! same scene, whole files), its sidecars, job-array shards and where
+//! frames are written.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::*;
+
+/// A three-frame mono shot of the Gaussian, 16 x 12 pixels, into `out/`.
+fn shot(extra: &str) -> String {
+    gauss_scene(&format!(
+        r#"[camera.main]
+type = "Camera"
+lens = "perspective"
+position = [0.5, 0.5, 2.0]
+focus = [0.5, 0.5, 0.5]
+resolution = [16, 12]
+[[output]]
+camera = "main"
+path = "out/f.####.exr"
+frames = "1-3"
+{extra}"#
+    ))
+}
+
+fn write(dir: &Path, text: &str) -> PathBuf {
+    let p = dir.join("shot.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn render(scene: &Path, args: &[&str]) -> (bool, String) {
+    let mut all = vec!["render", scene.to_str().unwrap()];
+    all.extend_from_slice(args);
+    let o = amrcast(&all);
+    (o.status.success(), stderr(&o))
+}
+
+fn header_string(p: &Path, key: &str) -> String {
+    let meta = exr::meta::MetaData::read_from_file(p, false).unwrap();
+    match meta.headers[0].own_attributes.other.get(&exr::meta::attribute::Text::from(key)) {
+        Some(exr::meta::attribute::AttributeValue::Text(t)) => t.to_string(),
+        other => panic!("{key}: {other:?}"),
+    }
+}
+
+/// Frames of another version of the scene are rendered again, each output
+/// saying so in one line; frames of this version are kept whatever the
+/// job's `--frames` and `--shard`; an edit that makes a camera impossible
+/// fails instead of finding every frame complete.
+#[test]
+fn a_resumed_run_renders_again_the_frames_of_an_edited_scene() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = write(d.path(), &shot(""));
+    let (ok, e) = render(&scene, &["--quiet", "--shard", "0/2"]);
+    assert!(ok, "{e}");
+    let (ok, e) = render(&scene, &["--quiet", "--frames", "2-3"]);
+    assert!(ok, "{e}");
+    let f1 = d.path().join("out/f.0001.exr");
+    let first = header_string(&f1, "amrcast.scene_hash");
+    // Every job of the farm recorded the same hash: nothing renders again.
+    let (ok, e) = render(&scene, &[]);
+    assert!(ok && e.contains("all 3 frames are already complete"), "{e}");
+    assert_eq!(header_string(&d.path().join("out/f.0002.exr"), "amrcast.scene_hash"), first);
+
+    // The transfer function edited: every frame is another version's.
+    write(d.path(), &shot("").replace("emission = 1.0", "emission = 2.0"));
+    let (ok, e) = render(&scene, &[]);
+    assert!(ok, "{e}");
+    let now = header_string(&f1, "amrcast.scene_hash");
+    assert_ne!(now, first);
+    let line = format!(
+        "frames 1-3 of output 1 were rendered from another version of the scene (scene_hash {first}, now {now}): \
+         rendering them again"
+    );
+    assert!(e.lines().filter(|l| l.contains("another version")).count() == 1 && e.contains(&line), "{e}");
+    assert!(e.contains("rendered 3 frames"), "{e}");
+
+    // One frame of another version, with --frames: only it, in the singular.
+    let (ok, e) = render(&scene, &["--frames", "2", "--force", "--quiet"]);
+    assert!(ok, "{e}");
+    let text = std::fs::read_to_string(&scene).unwrap();
+    write(d.path(), &text.replace("[16, 12]", "[16, 12]\n# a comment is an edit"));
+    let (ok, e) = render(&scene, &["--frames", "2"]);
+    assert!(ok && e.contains("frame 2 of output 1 was rendered from another version"), "{e}");
+    assert!(e.contains("rendering it again"), "{e}");
+
+    // An impossible camera: the run fails, naming it, and keeps the frames.
+    write(d.path(), &text.replace("position = [0.5, 0.5, 2.0]", "position = [0.5, 0.5, 0.5]"));
+    let (ok, e) = render(&scene, &["--quiet"]);
+    assert!(!ok && e.contains("[camera.main] at frame 1") && e.contains("same point"), "{e}");
+    assert!(f1.is_file());
+}
+
+/// A frame file cut short (a copy or transfer that stopped) is not
+/// complete: its header reads, but a chunk of its offset table ends past
+/// the end of the file. It is rendered again.
+#[test]
+fn a_truncated_frame_is_rendered_again() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = write(d.path(), &shot(""));
+    let (ok, e) = render(&scene, &["--quiet"]);
+    assert!(ok, "{e}");
+    let f2 = d.path().join("out/f.0002.exr");
+    let whole = std::fs::read(&f2).unwrap();
+    let f3 = d.path().join("out/f.0003.exr");
+    let len3 = std::fs::metadata(&f3).unwrap().len();
+    // Frame 2 loses its last byte, frame 3 half its pixels.
+    std::fs::File::options().write(true).open(&f2).unwrap().set_len(whole.len() as u64 - 1).unwrap();
+    std::fs::File::options().write(true).open(&f3).unwrap().set_len(len3 / 2 + 400).unwrap();
+    assert!(exr::meta::MetaData::read_from_file(&f2, false).is_ok(), "the header still reads");
+    let (ok, e) = render(&scene, &[]);
+    assert!(ok, "{e}");
+    assert!(
+        e.contains("frames 2-3 of output 1 were cut short (")
+            && e.contains("f.0002.exr: chunk ")
+            && e.contains("ends past the file's"),
+        "{e}"
+    );
+    assert!(e.contains("rendered 2 frames") && e.contains("(1 already complete, skipped)"), "{e}");
+    assert_eq!(std::fs::read(&f2).unwrap(), whole, "frame 2 whole again");
+    assert!(amrcast::output::read_exr_rgba(&f3).is_ok());
+    // Stereo (multi-view) frames too.
+    let stereo = shot("").replace(
+        "[[output]]\ncamera = \"main\"",
+        "[camera.eyes]\ntype = \"StereoPair\"\ncamera = \"main\"\n[[output]]\ncamera = \"eyes\"",
+    );
+    write(d.path(), &stereo);
+    let (ok, e) = render(&scene, &["--quiet"]);
+    assert!(ok, "{e}");
+    let len = std::fs::metadata(&f2).unwrap().len();
+    std::fs::File::options().write(true).open(&f2).unwrap().set_len(len - 3).unwrap();
+    let (ok, e) = render(&scene, &[]);
+    assert!(ok && e.contains("frame 2 of output 1 was cut short") && e.contains("wrote "), "{e}");
+    let o = Command::new(env!("CARGO_BIN_EXE_amrcast")).args(["render", scene.to_str().unwrap()]).output().unwrap();
+    assert!(stderr(&o).contains("all 3 frames are already complete"), "{}", stderr(&o));
+}
+
+/// Jobs of one USD stage record one scene hash, whichever directory they
+/// start in and however they name the stage (the scene read from a stage
+/// opens with a comment naming it by the path given).
+#[test]
+fn a_stage_records_one_scene_hash_however_it_is_named() {
+    let d = tempfile::tempdir().unwrap();
+    let vdb = d.path().join("data.vdb");
+    let o = amrcast(&["convert", "synthetic:gauss:8", "-o", vdb.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let scene = write(d.path(), &shot("").replace("synthetic:gauss:8", "data.vdb"));
+    let stage = d.path().join("stage.usda");
+    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap(), "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let job = |dir: &Path, name: &str, shard: &str| {
+        let o = Command::new(env!("CARGO_BIN_EXE_amrcast"))
+            .current_dir(dir)
+            .args(["render", name, "--shard", shard, "--quiet"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+    };
+    job(d.path(), "stage.usda", "0/2");
+    job(d.path().parent().unwrap(), stage.to_str().unwrap(), "1/2");
+    let out = d.path().join("out");
+    let hash = |f: &str| header_string(&out.join(f), "amrcast.scene_hash");
+    assert_eq!(hash("f.0001.exr"), hash("f.0002.exr"));
+    let (ok, e) = render(&stage, &[]);
+    assert!(ok && e.contains("all 3 frames are already complete"), "{e}");
+}
