@@ -168,3 +168,63 @@ fn a_stage_records_one_scene_hash_however_it_is_named() {
     let (ok, e) = render(&stage, &[]);
     assert!(ok && e.contains("all 3 frames are already complete"), "{e}");
 }
+
+fn header_number(p: &Path, key: &str) -> f64 {
+    let meta = exr::meta::MetaData::read_from_file(p, false).unwrap();
+    match meta.headers[0].own_attributes.other.get(&exr::meta::attribute::Text::from(key)) {
+        Some(exr::meta::attribute::AttributeValue::F64(v)) => *v,
+        other => panic!("{key}: {other:?}"),
+    }
+}
+
+/// Each frame's entry in `side` (scale, reference) against its header's.
+fn assert_sidecar_is_headers(side: &Path, frames: &[&Path]) {
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(side).unwrap()).unwrap();
+    for f in frames {
+        let n = amrcast::scene::naming::frame_number(f).unwrap().to_string();
+        let e = &json["frames"][&n];
+        assert_eq!(e["scale"].as_f64(), Some(header_number(f, "amrcast.normalization.scale")), "frame {n}: {json}");
+        assert_eq!(e["reference"].as_f64(), Some(header_number(f, "amrcast.stats.reference")), "frame {n}");
+    }
+}
+
+/// The sidecar entries of the frames a run keeps are what their headers
+/// record, also when the run's new pre-pass (other data) rewrites the
+/// sidecar; a sidecar lost is rebuilt by a run that renders nothing.
+#[test]
+fn the_sidecar_entries_of_kept_frames_are_their_headers() {
+    let d = tempfile::tempdir().unwrap();
+    let vdb = d.path().join("data.vdb");
+    let convert = |spec: &str| {
+        let o = amrcast(&["convert", spec, "-o", vdb.to_str().unwrap(), "--quiet"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    };
+    convert("synthetic:gauss:8");
+    let text = shot("normalization = \"sequence\"\n").replace("synthetic:gauss:8", "data.vdb");
+    let scene = write(d.path(), &text);
+    let (ok, e) = render(&scene, &["--frames", "1-2", "--quiet"]);
+    assert!(ok, "{e}");
+    let side = d.path().join("out/f.normalization.json");
+    let before = std::fs::read_to_string(&side).unwrap();
+    // Other data: the next run renders the pre-pass again, with other scales.
+    convert("synthetic:gauss:16");
+    let (ok, e) = render(&scene, &[]);
+    assert!(ok && e.contains("a pre-pass renders all 3 frames"), "{e}");
+    assert_ne!(std::fs::read_to_string(&side).unwrap(), before, "frame 3's entry is the new pre-pass's");
+    let frames: Vec<PathBuf> = (1..=3).map(|f| d.path().join(format!("out/f.{f:04}.exr"))).collect();
+    let frames: Vec<&Path> = frames.iter().map(|p| p.as_path()).collect();
+    assert_sidecar_is_headers(&side, &frames);
+    // Lost: every frame is complete, and the run puts the sidecar back.
+    std::fs::remove_file(&side).unwrap();
+    let (ok, e) = render(&scene, &[]);
+    assert!(ok && e.contains("all 3 frames are already complete"), "{e}");
+    assert_sidecar_is_headers(&side, &frames);
+    // As for frame normalisation, whose entries a run adds frame by frame.
+    let scene = write(d.path(), &text.replace("\"sequence\"", "\"frame\""));
+    let (ok, e) = render(&scene, &["--quiet"]);
+    assert!(ok, "{e}");
+    std::fs::remove_file(&side).unwrap();
+    let (ok, e) = render(&scene, &["--frames", "2-3"]);
+    assert!(ok && e.contains("all 2 frames are already complete"), "{e}");
+    assert_sidecar_is_headers(&side, &frames[1..]);
+}

@@ -8,7 +8,7 @@ use exr::meta::attribute::{AttributeValue, Text};
 use exr::meta::{BlockDescription, MetaData};
 
 use crate::app::sequence::{scene_hash, RunOptions, ViewRenderer};
-use crate::output::normalize::NormMode;
+use crate::output::normalize::{NormMode, SidecarFrame, NORMALIZATION_ATTRIBUTE};
 use crate::output::STEREO_VIEWS;
 use crate::scene::schema::OutputSpec;
 use crate::scene::{Bounds, Scene};
@@ -28,6 +28,9 @@ pub(crate) struct Plan {
     pub todo: Vec<Job>,
     /// The frames already complete (resume), not rendered again.
     pub kept: Vec<Job>,
+    /// Per output, the normalisation entry (scale and reference level)
+    /// the header of each kept frame records: what its sidecar entry is.
+    pub kept_entries: std::collections::BTreeMap<usize, std::collections::BTreeMap<i64, SidecarFrame>>,
 }
 
 impl Plan {
@@ -54,7 +57,9 @@ impl Plan {
         let mut other_scene: Vec<(usize, i64, String)> = Vec::new();
         let mut cut_short: Vec<(usize, i64, String)> = Vec::new();
         let mut todo = Vec::with_capacity(jobs.len());
+        let mut entries = Vec::with_capacity(jobs.len());
         for j in &jobs {
+            entries.push(None);
             if opts.force {
                 todo.push(true);
                 continue;
@@ -62,7 +67,8 @@ impl Plan {
             let mut whole = true;
             for p in &j.paths {
                 match found(p, &hash) {
-                    Found::Complete => {}
+                    // Both eyes of a per-eye frame record the same entry.
+                    Found::Complete(e) => *entries.last_mut().unwrap() = e,
                     Found::Missing => whole = false,
                     Found::OtherScene(old) => {
                         whole = false;
@@ -87,11 +93,14 @@ impl Plan {
             }
         }
         let wanted = r.agree(todo)?;
-        let mut plan = Plan { todo: Vec::new(), kept: Vec::new() };
-        for (job, w) in jobs.into_iter().zip(wanted) {
+        let mut plan = Plan { todo: Vec::new(), kept: Vec::new(), kept_entries: Default::default() };
+        for ((job, w), e) in jobs.into_iter().zip(wanted).zip(entries) {
             if w {
                 plan.todo.push(job);
             } else {
+                if let Some(e) = e {
+                    plan.kept_entries.entry(job.output).or_default().insert(job.frame, e);
+                }
                 plan.kept.push(job);
             }
         }
@@ -276,8 +285,9 @@ pub(crate) enum Found {
     CutShort(String),
     /// A whole frame of another version of the scene: the hash it records.
     OtherScene(String),
-    /// A whole frame of this scene (or one recording no scene hash).
-    Complete,
+    /// A whole frame of this scene (or one recording no scene hash), with
+    /// the normalisation scale and reference level its header records.
+    Complete(Option<SidecarFrame>),
 }
 
 /// What `path` is, for a scene whose [`scene_hash`] is `hash`: a frame is
@@ -292,15 +302,24 @@ pub(crate) fn found(path: &Path, hash: &str) -> Found {
     if let Some(why) = cut_short(path, &meta) {
         return Found::CutShort(why);
     }
-    let key = Text::from("amrcast.scene_hash");
-    let recorded = meta.headers.iter().find_map(|h| match h.own_attributes.other.get(&key) {
+    let attr = |name: &str| meta.headers.iter().find_map(|h| h.own_attributes.other.get(&Text::from(name)));
+    let number = |name: &str| match attr(name) {
+        Some(AttributeValue::F64(v)) => Some(*v),
+        Some(AttributeValue::F32(v)) => Some(f64::from(*v)),
+        _ => None,
+    };
+    let recorded = match attr("amrcast.scene_hash") {
         Some(AttributeValue::Text(t)) => Some(t.to_string()),
         _ => None,
-    });
-    match recorded {
-        Some(old) if old != hash => Found::OtherScene(old),
-        _ => Found::Complete,
+    };
+    if let Some(old) = recorded.filter(|old| old != hash) {
+        return Found::OtherScene(old);
     }
+    Found::Complete(
+        number(NORMALIZATION_ATTRIBUTE)
+            .zip(number("amrcast.stats.reference"))
+            .map(|(scale, reference)| SidecarFrame { scale, reference }),
+    )
 }
 
 /// Why the EXR at `path` (whose headers `meta` are) is not whole: a chunk

@@ -496,7 +496,13 @@ fn attributes(
 /// overwriting each other's entries) and by temporary file and rename (a
 /// reader never sees half a file). Called only after a frame is in place,
 /// so a run that writes no frame leaves no sidecar.
-pub(crate) fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()> {
+pub(crate) fn write_sidecar(path: &Path, side: Sidecar) -> anyhow::Result<()> {
+    update_sidecar(path, side, false)
+}
+
+/// [`write_sidecar`]; with `keep_old`, the entries already there (and
+/// the pre-pass they record) win over `side`'s, which only fill gaps.
+fn update_sidecar(path: &Path, mut side: Sidecar, keep_old: bool) -> anyhow::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         crate::atomic::create_dirs(dir)?;
     }
@@ -507,8 +513,13 @@ pub(crate) fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()
         if let Ok(text) = std::fs::read_to_string(path) {
             if let Ok(old) = serde_json::from_str::<Sidecar>(&text) {
                 if old.same_settings(&side) {
-                    for (k, v) in old.frames {
-                        side.frames.entry(k).or_insert(v);
+                    if keep_old {
+                        side.frames.extend(old.frames);
+                        side.prepass_of = old.prepass_of;
+                    } else {
+                        for (k, v) in old.frames {
+                            side.frames.entry(k).or_insert(v);
+                        }
                     }
                 }
             }
@@ -518,6 +529,38 @@ pub(crate) fn write_sidecar(path: &Path, mut side: Sidecar) -> anyhow::Result<()
             .with_context(|| format!("cannot write {}", path.display()))?;
         t.commit()
     })
+}
+
+/// Puts back the sidecar entries of the frames kept (`kept`: per output,
+/// from their headers) that their output's sidecar lacks: a sidecar lost
+/// (deleted, or its write failed on a full disk after the frame was in
+/// place) is rebuilt even by a run that renders nothing. Entries already
+/// there stay.
+fn restore_sidecars(scene: &Scene, kept: &BTreeMap<usize, BTreeMap<i64, SidecarFrame>>) -> anyhow::Result<()> {
+    for (&i, entries) in kept {
+        let o = &scene.file.output[i];
+        let mut side = match o.normalization {
+            NormMode::None => continue,
+            NormMode::Frame => Sidecar::new(
+                NormMode::Frame,
+                o.normalization_metering,
+                o.normalization_percentile.unwrap_or(DEFAULT_PERCENTILE),
+                0.0,
+                o.apply_normalization,
+            ),
+            NormMode::Sequence => sequence_sidecar(o, &BTreeMap::new(), None),
+        };
+        let path = scene.sidecar_path(i);
+        let old = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str::<Sidecar>(&t).ok());
+        let has =
+            |f: &i64| old.as_ref().is_some_and(|s| s.same_settings(&side) && s.frames.contains_key(&f.to_string()));
+        if entries.keys().all(has) {
+            continue;
+        }
+        side.frames = entries.iter().map(|(f, e)| (f.to_string(), *e)).collect();
+        update_sidecar(&path, side, true)?;
+    }
+    Ok(())
 }
 
 /// The sidecar of an output's sequence normalisation: every frame's scale
@@ -569,7 +612,10 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> anyhow::Result<Summary> {
 pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> anyhow::Result<Summary> {
     let plan = Plan::new(scene, opts, r)?;
     let mut summary = Summary { skipped: plan.skipped(), ..Default::default() };
-    let Plan { todo, kept } = plan;
+    let Plan { todo, kept, kept_entries } = plan;
+    if r.writes() {
+        restore_sidecars(scene, &kept_entries)?;
+    }
     if todo.is_empty() {
         // Nothing renders, yet the scene is checked as a render would: a
         // camera it cannot make (a layer or the data changed since) fails
@@ -592,6 +638,7 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
     let load_secs = t0.elapsed().as_secs_f64();
     let many = todo.len() > 1;
     let mut frames = FrameLoop::new(scene, domain, !opts.quiet && !many);
+    frames.kept = kept_entries;
     frames.prepass(r, &todo, opts.quiet, &stop)?;
     let bar = Progress::new(!opts.quiet && many, todo.len() as u64, "frames");
     for (done, job) in todo.iter().enumerate() {
@@ -677,6 +724,9 @@ struct FrameLoop<'a> {
     warned: Vec<bool>,
     /// Per output: its sequence sidecar was written.
     sidecar_written: Vec<bool>,
+    /// Per output: the sidecar entries of the frames kept, from their
+    /// headers ([`Plan::kept_entries`]).
+    kept: BTreeMap<usize, BTreeMap<i64, SidecarFrame>>,
 }
 
 /// One frame's views as rendered, before normalisation.
@@ -716,6 +766,7 @@ impl<'a> FrameLoop<'a> {
             prepass_of: None,
             warned: vec![false; n],
             sidecar_written: vec![false; n],
+            kept: BTreeMap::new(),
         }
     }
 
@@ -883,7 +934,11 @@ impl<'a> FrameLoop<'a> {
             }
             NormMode::Sequence if !self.sidecar_written[job.output] => {
                 if let Some(sc) = self.scales.get(&job.output).filter(|sc| !sc.is_empty()) {
-                    let side = sequence_sidecar(o, sc, self.prepass_of.clone());
+                    let mut side = sequence_sidecar(o, sc, self.prepass_of.clone());
+                    // Frames kept keep the entries their headers record.
+                    for (f, e) in self.kept.get(&job.output).into_iter().flatten() {
+                        side.frames.insert(f.to_string(), *e);
+                    }
                     write_sidecar(&scene.sidecar_path(job.output), side)?;
                 }
                 self.sidecar_written[job.output] = true;
