@@ -228,3 +228,40 @@ fn the_sidecar_entries_of_kept_frames_are_their_headers() {
     assert!(ok && e.contains("all 2 frames are already complete"), "{e}");
     assert_sidecar_is_headers(&side, &frames[1..]);
 }
+
+/// A job array with a step (`--array=0-4:2`: ids 0, 2, 4; SLURM sets
+/// SLURM_ARRAY_TASK_STEP=2, COUNT=3) splits the frames over its three
+/// tasks; variables that make no shard name themselves and `--shard`.
+#[test]
+fn job_arrays_with_a_step_take_one_shard_each() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = write(d.path(), &shot("").replace("frames = \"1-3\"", "frames = \"1-6\""));
+    let task = |id: &str| {
+        Command::new(env!("CARGO_BIN_EXE_amrcast"))
+            .args(["render", scene.to_str().unwrap(), "--quiet"])
+            .env("SLURM_ARRAY_TASK_ID", id)
+            .env("SLURM_ARRAY_TASK_COUNT", "3")
+            .env("SLURM_ARRAY_TASK_MIN", "0")
+            .env("SLURM_ARRAY_TASK_STEP", "2")
+            .output()
+            .unwrap()
+    };
+    let o = task("4");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut names: Vec<String> = std::fs::read_dir(d.path().join("out"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.retain(|n| n.ends_with(".exr"));
+    names.sort();
+    assert_eq!(names, ["f.0003.exr", "f.0006.exr"], "task 2 of 3");
+    for (id, want) in [("3", "not the first id plus a whole number of steps"), ("6", "task 3 (the id's steps")] {
+        let o = task(id);
+        let e = stderr(&o);
+        assert!(!o.status.success() && e.contains(want) && e.contains("--shard I/N"), "{e}");
+        assert!(
+            e.contains(&format!("SLURM_ARRAY_TASK_ID={id}, SLURM_ARRAY_TASK_MIN=0, SLURM_ARRAY_TASK_STEP=2")),
+            "{e}"
+        );
+    }
+}

@@ -84,18 +84,37 @@ pub fn parse_bytes(s: &str) -> anyhow::Result<usize> {
     Ok((v * (1u64 << shift) as f64) as usize)
 }
 
-/// The shard from `SLURM_ARRAY_TASK_ID` / `SLURM_ARRAY_TASK_COUNT` (offset by
-/// `SLURM_ARRAY_TASK_MIN` when set), if running in a job array.
+/// The shard from `SLURM_ARRAY_TASK_ID` / `SLURM_ARRAY_TASK_COUNT`, if
+/// running in a job array: task `(id - SLURM_ARRAY_TASK_MIN) /
+/// SLURM_ARRAY_TASK_STEP` of the count (`--array=0-6:2` has tasks 0, 2, 4,
+/// 6: shards 0..4 of 4). Variables that do not make a shard (an id off the
+/// step, an index not below the count) are an error pointing to `--shard`.
 pub fn shard_from_env() -> anyhow::Result<Option<(usize, usize)>> {
-    let get = |k: &str| std::env::var(k).ok().filter(|v| !v.is_empty());
+    shard_from(|k| std::env::var(k).ok().filter(|v| !v.is_empty()))
+}
+
+/// [`shard_from_env`] with the variables from `get`.
+fn shard_from(get: impl Fn(&str) -> Option<String>) -> anyhow::Result<Option<(usize, usize)>> {
     let (Some(id), Some(count)) = (get("SLURM_ARRAY_TASK_ID"), get("SLURM_ARRAY_TASK_COUNT")) else {
         return Ok(None);
     };
-    let min = get("SLURM_ARRAY_TASK_MIN").unwrap_or_else(|| "0".into());
     let num = |k: &str, v: &str| v.parse::<usize>().with_context(|| format!("{k}={v} is not a number"));
-    let (id, count, min) =
-        (num("SLURM_ARRAY_TASK_ID", &id)?, num("SLURM_ARRAY_TASK_COUNT", &count)?, num("SLURM_ARRAY_TASK_MIN", &min)?);
-    parse_shard(&format!("{}/{count}", id.saturating_sub(min))).map(Some)
+    let or = |k: &str, default: usize| get(k).map_or(Ok(default), |v| num(k, &v));
+    let (id, count) = (num("SLURM_ARRAY_TASK_ID", &id)?, num("SLURM_ARRAY_TASK_COUNT", &count)?);
+    let (min, step) = (or("SLURM_ARRAY_TASK_MIN", 0)?, or("SLURM_ARRAY_TASK_STEP", 1)?);
+    let vars = format!(
+        "SLURM_ARRAY_TASK_ID={id}, SLURM_ARRAY_TASK_MIN={min}, SLURM_ARRAY_TASK_STEP={step}, \
+         SLURM_ARRAY_TASK_COUNT={count}"
+    );
+    let fix = "give the shard with --shard I/N (0 <= I < N) instead";
+    if step == 0 || id < min || (id - min) % step != 0 {
+        bail!("job array: {vars}: the task id is not the first id plus a whole number of steps; {fix}");
+    }
+    let i = (id - min) / step;
+    if i >= count {
+        bail!("job array: {vars}: task {i} (the id's steps from the first) is not below the count; {fix}");
+    }
+    Ok(Some((i, count)))
 }
 
 /// What a run did.
@@ -1006,6 +1025,55 @@ fn exr_options(o: &OutputSpec) -> ExrOptions {
 mod tests {
     use super::*;
     use crate::scene::tests::GOOD;
+
+    #[test]
+    fn job_array_shards_count_in_steps() {
+        let env = |vars: &'static [(&'static str, &'static str)]| {
+            shard_from(move |k| vars.iter().find(|(n, _)| *n == k).map(|(_, v)| v.to_string()))
+        };
+        // --array=0-6:2: ids 0, 2, 4, 6.
+        assert_eq!(
+            env(&[("SLURM_ARRAY_TASK_ID", "6"), ("SLURM_ARRAY_TASK_COUNT", "4"), ("SLURM_ARRAY_TASK_STEP", "2")])
+                .unwrap(),
+            Some((3, 4))
+        );
+        assert_eq!(
+            env(&[
+                ("SLURM_ARRAY_TASK_ID", "7"),
+                ("SLURM_ARRAY_TASK_COUNT", "3"),
+                ("SLURM_ARRAY_TASK_MIN", "3"),
+                ("SLURM_ARRAY_TASK_STEP", "2")
+            ])
+            .unwrap(),
+            Some((2, 3))
+        );
+        assert_eq!(
+            env(&[("SLURM_ARRAY_TASK_ID", "5"), ("SLURM_ARRAY_TASK_COUNT", "3"), ("SLURM_ARRAY_TASK_MIN", "4")])
+                .unwrap(),
+            Some((1, 3))
+        );
+        assert_eq!(env(&[("SLURM_ARRAY_TASK_ID", "5")]).unwrap(), None);
+        let e = env(&[("SLURM_ARRAY_TASK_ID", "5"), ("SLURM_ARRAY_TASK_COUNT", "4"), ("SLURM_ARRAY_TASK_STEP", "2")])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("SLURM_ARRAY_TASK_ID=5")
+                && e.contains("not the first id plus a whole number of steps")
+                && e.contains("--shard I/N"),
+            "{e}"
+        );
+        let e = env(&[("SLURM_ARRAY_TASK_ID", "8"), ("SLURM_ARRAY_TASK_COUNT", "4"), ("SLURM_ARRAY_TASK_STEP", "2")])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("task 4 (the id's steps from the first) is not below the count") && e.contains("--shard"),
+            "{e}"
+        );
+        let e = env(&[("SLURM_ARRAY_TASK_ID", "2"), ("SLURM_ARRAY_TASK_COUNT", "4"), ("SLURM_ARRAY_TASK_MIN", "3")])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("SLURM_ARRAY_TASK_MIN=3") && e.contains("--shard"), "{e}");
+    }
 
     #[test]
     fn frame_rates_are_exact_rationals() {
