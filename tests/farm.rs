@@ -265,3 +265,28 @@ fn job_arrays_with_a_step_take_one_shard_each() {
         );
     }
 }
+
+/// The frame number is the last run of `#` in the file name: a `#` in a
+/// directory name stays; a path whose `#` are only in directories, or in
+/// several runs of the file name, is refused when the scene is read.
+#[test]
+fn hashes_in_directory_names_stay_as_they_are() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = write(d.path(), &shot("normalization = \"frame\"\n").replace("out/f.####.exr", "out/v##/f.####.exr"));
+    let (ok, e) = render(&scene, &["--quiet"]);
+    assert!(ok, "{e}");
+    let mut names: Vec<String> = std::fs::read_dir(d.path().join("out/v##"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["f.0001.exr", "f.0002.exr", "f.0003.exr", "f.normalization.json"]);
+    for (path, want) in [
+        ("out/v##/f.exr", "its # are in a directory name only"),
+        ("out/f_##_####.exr", "2 runs of # in the file name \"f_##_####.exr\""),
+    ] {
+        let text = shot("").replace("out/f.####.exr", path).replace("frames = \"1-3\"", "frames = \"1\"");
+        let e = format!("{:#}", amrcast::scene::Scene::parse(&text, Path::new("shot.toml")).unwrap_err());
+        assert!(e.contains("shot.toml: line 16, column 8: output 1: path = ") && e.contains(want), "{e}");
+    }
+}

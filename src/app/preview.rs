@@ -149,7 +149,7 @@ pub fn run(args: &PreviewArgs) -> anyhow::Result<Vec<PathBuf>> {
     // plan every name first: a naming mistake costs no work
     let mut bases: Vec<Option<String>> = vec![None; args.frames.len()];
     if let Some(out) = &args.output {
-        if args.frames.len() > 1 && !out.contains('#') {
+        if args.frames.len() > 1 && crate::scene::naming::frame_run(out).is_none() {
             bail!(
                 "{} input frames but -o {out} has no run of # for the frame number \
                  (e.g. -o previews/shot.####.png)",

@@ -171,6 +171,9 @@ impl Scene {
             if let Some(fr) = &o.frames {
                 parse_frames(fr).with_context(|| format!("{p}: output {}: frames", i + 1))?;
             }
+            if let Some(why) = super::naming::frame_run_problem(&o.path) {
+                bail!("{}: output {}: path = \"{}\": {why}", self.at("[[output]]", i, Some("path")), i + 1, o.path);
+            }
             if let Some(d) = o.depth_opacity {
                 if !(d > 0.0 && d < 1.0) {
                     bail!("{p}: output {}: depth_opacity = {d}; expected a number in (0, 1)", i + 1);

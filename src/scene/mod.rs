@@ -223,7 +223,7 @@ impl Scene {
             );
         }
         let frames: Vec<i64> = (a..=b).collect();
-        if frames.len() > 1 && !o.path.contains('#') {
+        if frames.len() > 1 && naming::frame_run(&o.path).is_none() {
             bail!(
                 "{}: output {}: {} frames but path \"{}\" has no #### for the frame number",
                 self.path.display(),

@@ -29,7 +29,7 @@ impl Scene {
 /// `.normalization.json`.
 fn sidecar_name(pattern: &str) -> String {
     let pattern = pattern.replace("{eye}", "");
-    let stem = match pattern.find('#') {
+    let stem = match frame_run(&pattern).map(|r| r.0) {
         Some(h) => pattern[..h].trim_end_matches(['.', '_', '-']).to_string(),
         None => pattern.rsplit_once('.').map_or(pattern.clone(), |(a, _)| a.to_string()),
     };
@@ -61,11 +61,47 @@ pub fn parse_frames(s: &str) -> anyhow::Result<(i64, i64)> {
     Ok((a, b))
 }
 
-/// Replaces the first run of `#` with the zero-padded frame number.
+/// Where a path's file name starts (after its last `/`, or the platform's
+/// separator).
+fn name_start(path: &str) -> usize {
+    path.rfind(['/', std::path::MAIN_SEPARATOR]).map_or(0, |i| i + 1)
+}
+
+/// The byte range of the frame-number run of `path`: the last run of `#`
+/// in its file name. A `#` in a directory name is a character like any
+/// other (`out/v#2/shot.####.exr` numbers the file, not the directory).
+pub fn frame_run(path: &str) -> Option<(usize, usize)> {
+    let at = name_start(path);
+    let name = &path[at..];
+    let end = name.rfind('#')? + 1;
+    Some((at + name[..end].trim_end_matches('#').len(), at + end))
+}
+
+/// Why an output path template cannot name its frames: `#` only in
+/// directory names (no frame number in the file name), or several runs
+/// of `#` in the file name (which one is the frame?). `None` when the
+/// file name has one run, or no `#` at all.
+pub fn frame_run_problem(path: &str) -> Option<String> {
+    let name = &path[name_start(path)..];
+    let runs = name.split(|c| c != '#').filter(|r| !r.is_empty()).count();
+    if runs == 0 && path.contains('#') {
+        Some(
+            "its # are in a directory name only; the frame number's #### goes in the file name \
+             (a # in a directory stays as it is)"
+                .into(),
+        )
+    } else if runs > 1 {
+        Some(format!("{runs} runs of # in the file name \"{name}\"; give one, for the frame number"))
+    } else {
+        None
+    }
+}
+
+/// Replaces the frame-number run ([`frame_run`]: the last run of `#` in
+/// the file name) with the zero-padded frame number.
 pub fn expand_frame(path: &str, frame: i64) -> String {
-    let Some(start) = path.find('#') else { return path.to_string() };
-    let len = path[start..].chars().take_while(|&c| c == '#').count();
-    format!("{}{:0width$}{}", &path[..start], frame, &path[start + len..], width = len)
+    let Some((start, end)) = frame_run(path) else { return path.to_string() };
+    format!("{}{:0width$}{}", &path[..start], frame, &path[end..], width = end - start)
 }
 
 /// `pattern` with an eye's name in it: `{eye}` replaced by `eye`, else
@@ -78,11 +114,11 @@ pub fn with_eye(pattern: &str, eye: &str) -> String {
     if pattern.contains("{eye}") {
         return pattern.replace("{eye}", eye);
     }
-    let name_start = pattern.rfind('/').map_or(0, |i| i + 1);
+    let name_start = name_start(pattern);
     let name = &pattern[name_start..];
     let at = name_start
-        + match name.find('#') {
-            Some(h) => name[..h].trim_end_matches(['.', '_']).len(),
+        + match frame_run(pattern) {
+            Some((h, _)) => name[..h - name_start].trim_end_matches(['.', '_']).len(),
             None => name.rfind('.').unwrap_or(name.len()),
         };
     format!("{}_{eye}{}", &pattern[..at], &pattern[at..])
@@ -117,6 +153,22 @@ mod tests {
         assert_eq!(sidecar_name("out/####.exr"), "out/normalization.json");
         assert_eq!(sidecar_name("####.exr"), "normalization.json");
         assert_eq!(sidecar_name("out/.####.exr"), "out/normalization.json");
+    }
+
+    #[test]
+    fn the_frame_number_is_the_file_names_run_of_hashes() {
+        assert_eq!(expand_frame("out/v####/shot.####.exr", 7), "out/v####/shot.0007.exr");
+        assert_eq!(expand_frame("out/#1/s_##.exr", 7), "out/#1/s_07.exr");
+        assert_eq!(expand_frame("out/still.exr", 7), "out/still.exr");
+        assert_eq!(sidecar_name("out/v####/shot.####.exr"), "out/v####/shot.normalization.json");
+        assert_eq!(sidecar_name("out/v##/####.exr"), "out/v##/normalization.json");
+        assert_eq!(with_eye("out/v##/shot.####.exr", "left"), "out/v##/shot_left.####.exr");
+        assert_eq!(frame_run_problem("out/v####/shot.####.exr"), None);
+        assert_eq!(frame_run_problem("out/still.exr"), None);
+        let e = frame_run_problem("out/v####/shot.exr").unwrap();
+        assert!(e.contains("directory name only"), "{e}");
+        let e = frame_run_problem("out/shot_##_####.exr").unwrap();
+        assert!(e.contains("2 runs of # in the file name \"shot_##_####.exr\""), "{e}");
     }
 
     #[test]
