@@ -290,3 +290,31 @@ fn hashes_in_directory_names_stay_as_they_are() {
         assert!(e.contains("shot.toml: line 16, column 8: output 1: path = ") && e.contains(want), "{e}");
     }
 }
+
+/// Frame numbers beyond the 32-bit `amrcast.frame` attribute are refused
+/// when the scene is read, at the key that gives them (they wrapped to
+/// negative frame numbers in the headers).
+#[test]
+fn frames_beyond_32_bits_are_refused_at_their_key() {
+    let big = shot("").replace("frames = \"1-3\"", "frames = \"2147483646-2147483648\"");
+    let e = format!("{:#}", amrcast::scene::Scene::parse(&big, Path::new("shot.toml")).unwrap_err());
+    assert!(
+        e.contains(
+            "shot.toml: line 17, column 10: output 1: frames = \"2147483646-2147483648\": frame 2147483648 is beyond"
+        ) && e.contains("32-bit"),
+        "{e}"
+    );
+    let low = shot("").replace("frames = \"1-3\"", "frames = \"-2147483649\"");
+    let e = format!("{:#}", amrcast::scene::Scene::parse(&low, Path::new("shot.toml")).unwrap_err());
+    assert!(e.contains("frame -2147483649 is beyond"), "{e}");
+    let keys = shot("").replace("frames = \"1-3\"\n", "")
+        + "[path.p]\ncamera = \"main\"\nkeys = [{ frame = 1, position = [0.5, 0.5, 2.0] }, { frame = 3e9, position = [0.5, 0.5, 1.0] }]\n";
+    let e = format!("{:#}", amrcast::scene::Scene::parse(&keys, Path::new("shot.toml")).unwrap_err());
+    assert!(e.contains("[path.p]: keys[1].frame = 3000000000 is beyond"), "{e}");
+    // The largest frame is fine, and so is its header.
+    let top = shot("").replace("frames = \"1-3\"", "frames = \"2147483647\"");
+    let d = tempfile::tempdir().unwrap();
+    let (ok, e) = render(&write(d.path(), &top), &["--quiet"]);
+    assert!(ok, "{e}");
+    assert!(d.path().join("out/f.2147483647.exr").is_file());
+}

@@ -474,6 +474,7 @@ fn attributes(
     }
     let (n, d) = frame_rate(scene.file.render.fps);
     a.push(("framesPerSecond".into(), AttrValue::Rational(n, d)));
+    // In range: Scene::output_frames refuses frames beyond i32.
     a.push(("amrcast.frame".into(), AttrValue::Int(frame as i32)));
     a.push(("amrcast.camera".into(), s(&o.camera)));
     a.push((

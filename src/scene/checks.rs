@@ -140,6 +140,15 @@ impl Scene {
                 ),
                 _ => {}
             }
+            if let Some((k, key)) =
+                ps.keys.iter().enumerate().find(|(_, k)| k.frame.abs() > i32::MAX as f64 && k.frame.is_finite())
+            {
+                bail!(
+                    "{}: [path.{name}]: keys[{k}].frame = {} {BEYOND_I32}",
+                    self.at(&format!("[path.{name}]"), 0, Some("keys")),
+                    key.frame
+                );
+            }
             if let Some((other, _)) = f.path.iter().find(|(n, o)| *n != name && o.camera == ps.camera) {
                 bail!("{p}: [path.{name}] and [path.{other}] both move camera \"{}\"", ps.camera);
             }
@@ -169,7 +178,14 @@ impl Scene {
                 );
             }
             if let Some(fr) = &o.frames {
-                parse_frames(fr).with_context(|| format!("{p}: output {}: frames", i + 1))?;
+                let (a, b) = parse_frames(fr).with_context(|| format!("{p}: output {}: frames", i + 1))?;
+                if let Some(f) = [a, b].into_iter().find(|f| i32::try_from(*f).is_err()) {
+                    bail!(
+                        "{}: output {}: frames = \"{fr}\": frame {f} {BEYOND_I32}",
+                        self.at("[[output]]", i, Some("frames")),
+                        i + 1
+                    );
+                }
             }
             if let Some(why) = super::naming::frame_run_problem(&o.path) {
                 bail!("{}: output {}: path = \"{}\": {why}", self.at("[[output]]", i, Some("path")), i + 1, o.path);
@@ -204,6 +220,10 @@ impl Scene {
         Ok(())
     }
 }
+
+/// Why a frame number outside the 32-bit range is refused.
+pub(crate) const BEYOND_I32: &str = "is beyond the frame numbers an EXR header records (amrcast.frame is a 32-bit \
+     integer: -2147483648 to 2147483647)";
 
 /// 1-based line and column of a byte offset.
 pub(crate) fn line_col(text: &str, offset: usize) -> (usize, usize) {

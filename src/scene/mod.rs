@@ -222,6 +222,11 @@ impl Scene {
                 i + 1
             );
         }
+        // Frames from a camera path's keys or a USD layer's time codes (a
+        // `frames` key is checked when the scene is read, at its line).
+        if let Some(f) = [a, b].into_iter().find(|f| i32::try_from(*f).is_err()) {
+            bail!("{}: output {}: frame {f} {}", self.path.display(), i + 1, checks::BEYOND_I32);
+        }
         let frames: Vec<i64> = (a..=b).collect();
         if frames.len() > 1 && naming::frame_run(&o.path).is_none() {
             bail!(
