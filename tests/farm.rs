@@ -318,3 +318,27 @@ fn frames_beyond_32_bits_are_refused_at_their_key() {
     assert!(ok, "{e}");
     assert!(d.path().join("out/f.2147483647.exr").is_file());
 }
+
+/// A run first makes its output directories and writes a file there, so
+/// an unwritable target fails at once, naming it, not after the volume
+/// is read and the sequence's pre-pass rendered (tests/faults.rs: a
+/// read-only file system).
+#[test]
+fn an_unwritable_target_fails_before_the_prepass() {
+    let d = tempfile::tempdir().unwrap();
+    std::fs::create_dir(d.path().join("out")).unwrap();
+    std::fs::write(d.path().join("out/v1"), b"a file where the directory goes").unwrap();
+    let text = shot("normalization = \"sequence\"\n").replace("out/f.####.exr", "out/v1/f.####.exr");
+    let (ok, e) = render(&write(d.path(), &text), &[]);
+    assert!(!ok && e.contains("cannot create directory") && e.contains("out/v1 is a file"), "{e}");
+    assert!(!e.contains("pre-pass"), "{e}");
+    // A writable one: the probe leaves nothing behind.
+    let (ok, e) = render(&write(d.path(), &shot("")), &["--quiet"]);
+    assert!(ok, "{e}");
+    let mut left: Vec<String> = std::fs::read_dir(d.path().join("out"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    left.sort();
+    assert_eq!(left, ["f.0001.exr", "f.0002.exr", "f.0003.exr", "f.normalization.json", "v1"]);
+}

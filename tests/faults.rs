@@ -695,6 +695,10 @@ fn read_only_output_directory_fails_cleanly() {
     let e = fails_with(&o, &["cannot write", "out/f.0001.exr", "Read-only file system"]);
     assert!(!e.contains("normalization.json") && e.matches("cannot write").count() == 1, "{e}");
     println!("render into a read-only tmpfs: {}", e.trim());
+    // At once: before the volume is read and the sequence's pre-pass rendered.
+    let o = amrcast(&["render", s(&d.path().join("scene.toml"))]);
+    let e = fails_with(&o, &["cannot write", "out/f.0001.exr", "Read-only file system"]);
+    assert!(!e.contains("pre-pass"), "{e}");
     assert_eq!(files(&out), Vec::<String>::new());
     let o = amrcast(&["convert", "synthetic:gauss:8", "-o", s(&out.join("g.vdb")), "--quiet"]);
     fails_with(&o, &["cannot write", "out/g.vdb", "Read-only file system"]);

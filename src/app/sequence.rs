@@ -648,6 +648,9 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         }
         return Ok(summary);
     }
+    if r.writes() {
+        check_writable(scene, &todo)?;
+    }
     let t0 = Instant::now();
     let stop = Stop { scene, opts, total: todo.len(), skipped: summary.skipped.len() };
     let domain = r.open(scene, opts.memory)?;
@@ -688,6 +691,27 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
         eprintln!("{}", frames.run_line(&summary, t0.elapsed().as_secs_f64()));
     }
     Ok(summary)
+}
+
+/// Makes the directories `todo` writes into and writes (then removes) a
+/// temporary file in each, beside its first frame: an unwritable target
+/// (read-only, full of files where directories should be) fails before the
+/// volume is opened and the pre-pass rendered, naming the frame.
+fn check_writable(scene: &Scene, todo: &[Job]) -> anyhow::Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    let sidecars = todo
+        .iter()
+        .filter(|j| scene.file.output[j.output].normalization != NormMode::None)
+        .map(|j| scene.sidecar_path(j.output));
+    for p in todo.iter().flat_map(|j| j.paths.iter().cloned()).chain(sidecars) {
+        let dir = p.parent().map(Path::to_path_buf).unwrap_or_default();
+        if !seen.insert(dir.clone()) {
+            continue;
+        }
+        crate::atomic::create_dirs(&dir)?;
+        drop(TempTarget::new(&p)?); // created, then removed
+    }
+    Ok(())
 }
 
 /// How an interrupted run reports itself: how far it got and the command
