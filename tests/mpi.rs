@@ -323,3 +323,30 @@ fn a_distributed_stage_render_takes_the_render_settings_asked_for() {
     let worst = worst_relative(&out.join("eye.exr"), &d.path().join("serial/eye.exr"));
     assert!(worst < 1e-5, "distributed vs serial: {worst:.2e}");
 }
+
+/// `chunks` needs one visibility order per view, which an ODS eye lacks:
+/// the job says so and names the decompositions that render it (the
+/// message was about --memory, from the batched passes); `subtrees` does.
+#[test]
+fn ods_eyes_under_chunks_say_to_use_subtrees_or_frames() {
+    let (d, scene) = setup();
+    let text = SCENE.replace("lens = \"perspective\"", "lens = \"equirect\"").replace(
+        "[[output]]\ncamera = \"eye\"",
+        "[camera.pair]\ntype = \"StereoPair\"\ncamera = \"eye\"\n[[output]]\ncamera = \"pair\"",
+    );
+    std::fs::write(&scene, text).unwrap();
+    let s = scene.to_str().unwrap();
+    let o = mpirun(2, &[], &["render", s, "--quiet", "--mpi-decomposition", "chunks"]);
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("output 2 (camera \"pair\")"), "{e}");
+    assert!(
+        e.contains("--mpi-decomposition chunks cuts each view's bricks")
+            && e.contains("(ODS) eye has none")
+            && e.contains("use --mpi-decomposition subtrees or frames")
+            && !e.contains("--memory"),
+        "{e}"
+    );
+    let o = mpirun(2, &[], &["render", s, "--quiet", "--mpi-decomposition", "subtrees"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(d.path().join("out/eye.exr").is_file());
+}

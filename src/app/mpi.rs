@@ -119,6 +119,11 @@ fn install_panic_hook(rank: usize, size: usize) {
     }));
 }
 
+/// Why `chunks` cannot render an omni-directional stereo eye.
+const CHUNKS_ODS: &str = "--mpi-decomposition chunks cuts each view's bricks into chunks in one visibility order, \
+    and an omni-directional stereo (ODS) eye has none (its rays start at different points); use \
+    --mpi-decomposition subtrees or frames";
+
 /// One rank's renderer of the compositing decompositions.
 struct Distributed<'a> {
     world: &'a SimpleCommunicator,
@@ -176,6 +181,9 @@ impl ViewRenderer for Distributed<'_> {
         aovs: &AovRequest,
         progress: bool,
     ) -> anyhow::Result<Option<(Image, RenderStats)>> {
+        if self.subtrees.is_none() && cam.ods.is_some() {
+            bail!("{CHUNKS_ODS}");
+        }
         let vol = self.vol.as_ref().expect("the volume is opened before rendering");
         let view = cam.view();
         let (part, order) = match &self.subtrees {
