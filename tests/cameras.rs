@@ -335,7 +335,10 @@ normalization = "none"
             "{s}: [camera.dome] at frame 5: up vector [0.0, 1.0, 0.0] is parallel to the view direction [0.0, -1.0, 0.0]"
         );
         assert!(!o.status.success() && e.contains(&want), "{args:?}: expected {want:?} in: {e}");
-        assert!(!d.path().join("out").exists(), "{args:?}: nothing is written: {e}");
+        // (The output directory is made, and probed, before the volume opens.)
+        let out = d.path().join("out");
+        let written = std::fs::read_dir(&out).map(|r| r.count()).unwrap_or(0);
+        assert_eq!(written, 0, "{args:?}: nothing is written in {}: {e}", out.display());
     }
 }
 

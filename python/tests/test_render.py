@@ -264,26 +264,14 @@ def test_ctrl_c_raises_keyboard_interrupt_and_keeps_complete_frames(shot, tmp_pa
     s["camera"]["main"]["resolution"] = [256, 256]
     write_scene(tmp_path, s, "long.json")
     p = render_in_child(tmp_path / "long.json", "render_sequence()")
-    seq = tmp_path / "seq"
-    deadline = time.time() + 120
-    while not (seq.exists() and any(n.endswith(".exr") for n in os.listdir(seq))):
-        assert time.time() < deadline and p.poll() is None, "no frame written"
-        time.sleep(0.05)
     # One Ctrl-C should do; under heavy load a run once did not stop within
-    # 300 s (not reproduced since), so press again as a user would.
-    for _ in range(5):
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(timeout=20)
-            break
-        except subprocess.TimeoutExpired:
-            pass
-    out, err = p.communicate(timeout=60)
-    assert "interrupted after" in out, (out, err)
+    # 300 s (not reproduced since), so `interrupt_sequence` presses again as
+    # a user would.
+    seq = tmp_path / "seq"
+    out = interrupt_sequence(p, seq)
     assert "frames completed" in out and "Resume: call render_sequence(...) again" in out, out
     # A scene file: the CLI resumes it too.
     assert f"or run `amrcast render {tmp_path / 'long.json'}`" in out, out
-    assert p.returncode == 0, (out, err)
     frames = sorted(n for n in os.listdir(seq))
     assert 1 <= len(frames) < 2000  # stopped well before the end
     # Complete frames only: every file a readable EXR under its frame name, no temporaries.
