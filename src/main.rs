@@ -226,9 +226,10 @@ struct RenderArgs {
     /// `--features mpi`), sharing the work this way (docs/mpi.md).
     #[arg(long, value_enum, value_name = "HOW")]
     mpi_decomposition: Option<amrcast::dist::Decomposition>,
-    /// How the ranks' partial images are composited (chunks and subtrees).
-    #[arg(long, value_enum, default_value_t = Composite::Tree, value_name = "SCHEDULE")]
-    mpi_composite: Composite,
+    /// How the ranks' partial images are composited (chunks and subtrees;
+    /// default tree). Only with --mpi-decomposition.
+    #[arg(long, value_enum, value_name = "SCHEDULE", requires = "mpi_decomposition")]
+    mpi_composite: Option<Composite>,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -266,7 +267,7 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
     let summary = match mpi_decomposition {
         None => run(&Scene::load_with_settings(&path, opts.render_settings.as_deref())?, &opts)?,
         Some(d) => {
-            let method = match mpi_composite {
+            let method = match mpi_composite.unwrap_or(Composite::Tree) {
                 Composite::Tree => amrcast::dist::composite::Method::Tree,
                 Composite::Swap => amrcast::dist::composite::Method::Swap,
             };

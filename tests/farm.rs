@@ -342,3 +342,14 @@ fn an_unwritable_target_fails_before_the_prepass() {
     left.sort();
     assert_eq!(left, ["f.0001.exr", "f.0002.exr", "f.0003.exr", "f.normalization.json", "v1"]);
 }
+
+/// `--mpi-composite` without `--mpi-decomposition` (a serial run, which
+/// composites nothing) is refused, naming the flag it needs.
+#[test]
+fn a_composite_schedule_without_a_decomposition_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = write(d.path(), &shot(""));
+    let (ok, e) = render(&scene, &["--mpi-composite", "swap", "--quiet"]);
+    assert!(!ok && e.contains("--mpi-decomposition"), "{e}");
+    assert!(!d.path().join("out").exists(), "nothing is rendered: {e}");
+}
