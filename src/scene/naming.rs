@@ -28,6 +28,10 @@ impl Scene {
 /// nothing of the file name is left (`out/####.exr`), not a hidden
 /// `.normalization.json`.
 fn sidecar_name(pattern: &str) -> String {
+    // An `{eye}` that is a whole directory name goes with its separator:
+    // `out/{eye}/d.####.exr` shares `out/`, and `{eye}/d.####.exr` the
+    // scene's directory (not `/`, the root, which removing it alone gave).
+    let pattern = pattern.split('/').filter(|c| *c != "{eye}").collect::<Vec<_>>().join("/");
     let pattern = pattern.replace("{eye}", "");
     let stem = match frame_run(&pattern).map(|r| r.0) {
         Some(h) => pattern[..h].trim_end_matches(['.', '_', '-']).to_string(),
@@ -148,6 +152,8 @@ mod tests {
     fn sidecars_are_named_after_the_shot() {
         assert_eq!(sidecar_name("out/zoom.####.exr"), "out/zoom.normalization.json");
         assert_eq!(sidecar_name("out/zoom_{eye}_####.exr"), "out/zoom.normalization.json");
+        assert_eq!(sidecar_name("out/{eye}/d.####.exr"), "out/d.normalization.json");
+        assert_eq!(sidecar_name("{eye}/d.####.exr"), "d.normalization.json");
         assert_eq!(sidecar_name("still.exr"), "still.normalization.json");
         // Nothing before the frame number: a visible file in the directory.
         assert_eq!(sidecar_name("out/####.exr"), "out/normalization.json");
