@@ -151,7 +151,9 @@ impl Volume {
 
     /// Integrates one ray, also recording where its optical depth reaches
     /// `depth_tau` (= −ln(1 − opacity threshold)). The volume must be
-    /// resident.
+    /// resident. For a ray or a few (it finds the occupied subtrees each
+    /// call); a film of rays takes [`Volume::occupancy`] once and
+    /// [`Volume::integrate_pass`] per ray.
     pub fn integrate_with_depth(&self, ray: &Ray, it: &Integrator, depth_tau: f64) -> RayResult {
         let mut out = RayResult::default();
         self.integrate_pass(ray, it, depth_tau, &self.bricks, &self.occupancy(&self.bricks), &mut out);
