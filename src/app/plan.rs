@@ -328,55 +328,19 @@ pub(crate) fn found(path: &Path, hash: &str) -> Found {
 /// headers' bytes, the tables and each chunk's few leading bytes (its part
 /// number, coordinates and data size), never the pixels.
 fn cut_short(path: &Path, meta: &MetaData) -> Option<String> {
-    use std::io::{BufRead, BufReader, Read};
     use std::os::unix::fs::FileExt;
+    let (pos, multipart) = crate::output::exr_order::offset_tables(path).ok()?;
     let file = std::fs::File::open(path).ok()?;
     let len = file.metadata().ok()?.len();
-    // The file read in order, counting bytes.
-    struct Counted<'a> {
-        r: BufReader<&'a std::fs::File>,
-        pos: u64,
-    }
-    impl Counted<'_> {
-        fn take(&mut self, n: usize) -> Option<Vec<u8>> {
-            let mut b = vec![0u8; n];
-            self.r.read_exact(&mut b).ok()?;
-            self.pos += n as u64;
-            Some(b)
-        }
-        /// A null-terminated string, without its null.
-        fn text(&mut self) -> Option<Vec<u8>> {
-            let mut s = Vec::new();
-            self.pos += self.r.read_until(0, &mut s).ok()? as u64;
-            (s.pop() == Some(0)).then_some(s)
-        }
-    }
-    let mut c = Counted { r: BufReader::new(&file), pos: 0 };
-    let flags = u32::from_le_bytes(c.take(8)?[4..8].try_into().ok()?);
-    let multipart = flags & 0x1000 != 0;
-    // The headers: attributes (name, type name, size, value) up to an
-    // empty name; several parts end with one more empty header.
-    loop {
-        while !c.text()?.is_empty() {
-            c.text()?;
-            let size = i32::from_le_bytes(c.take(4)?.try_into().ok()?);
-            c.take(usize::try_from(size).ok()?)?;
-        }
-        if !multipart {
-            break;
-        }
-        if c.r.fill_buf().ok()?.first() == Some(&0) {
-            c.take(1)?;
-            break;
-        }
-    }
-    let pos = c.pos;
     let tables_end = pos + 8 * meta.headers.iter().map(|h| h.chunk_count as u64).sum::<u64>();
     if tables_end > len {
         return Some(format!("its offset tables end at byte {tables_end}, past the file's {len} bytes"));
     }
+    let mut table_at = pos;
     for (part, h) in meta.headers.iter().enumerate() {
-        let table = c.take(8 * h.chunk_count)?;
+        let mut table = vec![0u8; 8 * h.chunk_count];
+        file.read_exact_at(&mut table, table_at).ok()?;
+        table_at += table.len() as u64;
         // Before the data size: the part number (several parts), then the
         // block's y (scan lines) or its tile and level coordinates.
         let lead = 4 * multipart as u64

@@ -27,22 +27,7 @@ const MAX_HEADER_BYTES: usize = 1 << 24;
 /// name order (byte-wise, as OpenEXR's). The pixel data is not touched.
 pub fn sort_header_attributes(path: &Path) -> Result<()> {
     let mut file = OpenOptions::new().read(true).write(true).open(path).context("reopening the EXR file")?;
-    let mut head = [0u8; 8];
-    file.read_exact(&mut head).context("reading the EXR version field")?;
-    ensure!(head[..4] == MAGIC, "not an EXR file (magic {:02x?})", &head[..4]);
-    let flags = u32::from_le_bytes([head[4], head[5], head[6], head[7]]);
-    // Read the headers: grow the buffer until every header parses.
-    let mut buf = Vec::new();
-    let mut chunk = 1 << 16;
-    let (headers, end) = loop {
-        let want = buf.len() + chunk;
-        let got = (&mut file).take(chunk as u64).read_to_end(&mut buf)?;
-        match parse_headers(&buf, flags & MULTIPART != 0) {
-            Ok(h) => break h,
-            Err(Incomplete) if got == chunk && want < MAX_HEADER_BYTES => chunk *= 2,
-            Err(Incomplete) => bail!("EXR header longer than the file or than {MAX_HEADER_BYTES} bytes"),
-        }
-    };
+    let Headers { attrs: headers, bytes: mut buf, end, .. } = read_headers(&mut file)?;
     // Only the headers are rewritten: the bytes read past them stay as they are.
     buf.truncate(end);
     let mut out = buf.clone();
@@ -61,6 +46,45 @@ pub fn sort_header_attributes(path: &Path) -> Result<()> {
         file.sync_data().ok();
     }
     Ok(())
+}
+
+/// Where the offset tables of the EXR file at `path` begin (the byte after
+/// its headers), and whether it is a multi-part file.
+pub(crate) fn offset_tables(path: &Path) -> Result<(u64, bool)> {
+    let h = read_headers(&mut std::fs::File::open(path)?)?;
+    Ok((8 + h.end as u64, h.flags & MULTIPART != 0))
+}
+
+/// An EXR file's headers as read from its start.
+struct Headers {
+    /// The version field's flags.
+    flags: u32,
+    /// Each header's attributes, as positions in `bytes`.
+    attrs: Vec<Vec<Attr>>,
+    /// Bytes read after the version field: the headers, and perhaps more.
+    bytes: Vec<u8>,
+    /// Where the headers end in `bytes`.
+    end: usize,
+}
+
+/// Reads `file`'s magic number, version field and headers: grows the buffer
+/// until every header parses.
+fn read_headers(file: &mut impl Read) -> Result<Headers> {
+    let mut head = [0u8; 8];
+    file.read_exact(&mut head).context("reading the EXR version field")?;
+    ensure!(head[..4] == MAGIC, "not an EXR file (magic {:02x?})", &head[..4]);
+    let flags = u32::from_le_bytes([head[4], head[5], head[6], head[7]]);
+    let mut bytes = Vec::new();
+    let mut chunk = 1 << 16;
+    loop {
+        let want = bytes.len() + chunk;
+        let got = file.by_ref().take(chunk as u64).read_to_end(&mut bytes)?;
+        match parse_headers(&bytes, flags & MULTIPART != 0) {
+            Ok((attrs, end)) => return Ok(Headers { flags, attrs, bytes, end }),
+            Err(Incomplete) if got == chunk && want < MAX_HEADER_BYTES => chunk *= 2,
+            Err(Incomplete) => bail!("EXR header longer than the file or than {MAX_HEADER_BYTES} bytes"),
+        }
+    }
 }
 
 /// One attribute's bytes in the buffer: the whole record and its name.

@@ -6,7 +6,7 @@
 
 pub mod display;
 pub mod exr;
-mod exr_order;
+pub(crate) mod exr_order;
 pub mod image;
 pub mod normalize;
 pub mod preview;
