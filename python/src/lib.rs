@@ -300,7 +300,8 @@ impl PyHierarchy {
 
     /// Writes the hierarchy as `amrcast convert` does: one FloatGrid per
     /// (field, level) plus the hierarchy metadata, atomically, into an
-    /// existing directory. Ctrl-C stops it between grids (nothing written).
+    /// existing directory. Ctrl-C stops it between grids, or once the file
+    /// write under way ends (nothing is left under the name either way).
     #[pyo3(signature = (path, compression="blosc"))]
     fn write_vdb(&self, py: Python<'_>, path: PathBuf, compression: &str) -> PyResult<()> {
         let compression = match compression {

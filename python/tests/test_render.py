@@ -541,26 +541,29 @@ def test_ctrl_c_stops_write_vdb_between_grids_and_leaves_no_file(tmp_path):
         except KeyboardInterrupt as e:
             print("interrupted after", round(time.time() - t, 2), "|", e)
         """,
-        1.0,
+        0.3,
     )
     assert out.startswith("interrupted after") and f"{target} was not written" in out, out
-    assert float(out.split()[2]) < 2.5, out  # Ctrl-C at 1 s; the whole write takes 6 s
+    # Ctrl-C at 0.3 s, while the 3000 grids are built (the whole write takes
+    # 2-2.5 s on these machines): it stops at the grid in progress.
+    assert float(out.split()[2]) < 1.5, out
     assert os.listdir(tmp_path) == [], os.listdir(tmp_path)
 
 
 def test_ctrl_c_during_load_raises_once_the_read_ends_saying_so():
     # The readers cannot stop part-way: the read runs to its end, then
-    # KeyboardInterrupt says so (the hierarchy is dropped).
+    # KeyboardInterrupt says so (the hierarchy is dropped). Ctrl-C at 0.2 s
+    # of a read that takes 1-2 s on these machines.
     out = run_in_child(
         """
         print("start", flush=True)
         try:
-            h = amrcast.load("synthetic:turbulence:64")
+            h = amrcast.load("synthetic:turbulence:96")
             print("finished")
         except KeyboardInterrupt as e:
             print("interrupted |", e)
         """,
-        0.5,
+        0.2,
     )
-    assert out.strip() == ("interrupted | interrupted: synthetic:turbulence:64 was read to its end (a read cannot stop "
+    assert out.strip() == ("interrupted | interrupted: synthetic:turbulence:96 was read to its end (a read cannot stop "
                            "part-way) and the hierarchy dropped"), out

@@ -167,6 +167,11 @@ fn finish_file(
     let refs: Vec<&FloatGrid> = grids.iter().collect();
     write_grids(target.path(), &refs, &meta, opts.compression)
         .with_context(|| format!("writing {}", path.display()))?;
+    // The write itself cannot stop part-way; a stop asked for during it
+    // still leaves nothing under the name (the temporary goes with `target`).
+    if crate::monitor::cancelled() {
+        bail!("interrupted: {} was not written", path.display());
+    }
     // Read the header back: a short write (full disk) shows up here rather
     // than in the next program that opens the file.
     let check = VdbFile::open(target.path(), true)
