@@ -120,7 +120,7 @@ impl BrickSource {
                     let b = &bricks[ids[g[0]] as usize];
                     let parts: Vec<IndexBox> = g.iter().map(|&k| bricks[ids[k] as usize].cells).collect();
                     let vbs = match reconstruction {
-                        Reconstruction::Trilinear => r.bricks(b.level, b.covering, &parts)?,
+                        Reconstruction::Trilinear => r.bricks(b.level, &parts)?,
                         Reconstruction::Cells => r.cell_bricks(b.level, &parts)?,
                     };
                     Ok(g.iter().zip(vbs).map(|(&k, vb)| (k, keep(vb, tf, keep_empty))).collect::<Vec<_>>())

@@ -17,8 +17,10 @@
 //!    lies inside one coarse cell, so on the shared face the fine trilinear
 //!    interpolant equals the coarse one exactly: no crack, no seam.
 //! 4. At the domain faces, vertices are extrapolated linearly from the two
-//!    vertices inside (axis by axis), so linear fields are reproduced
-//!    exactly up to the domain boundary.
+//!    vertices inward (axis by axis), so linear fields are reproduced
+//!    exactly up to the domain boundary. Those are the level's vertices
+//!    there by the rules above, whichever box holds them: a box one cell
+//!    thick at a face extrapolates from its neighbour's vertex.
 //!
 //! Sampling is then plain trilinear interpolation of a vertex array.
 //!
@@ -353,20 +355,20 @@ impl Reconstructor<'_> {
         &self.index.get_or_init(|| self.geometry.levels.iter().map(|lv| BoxIndex::new(lv.boxes.clone())).collect())[l]
     }
 
-    /// The vertices of `cells` (a part of the box `covering` of level `l`:
-    /// one of its boxes, or a box its boxes tile), ready to sample.
-    pub fn brick(&self, l: usize, covering: IndexBox, cells: IndexBox) -> Result<VertexBox> {
-        let p = self.patch(l, covering, cells.lo, cells.hi())?;
+    /// The vertices of `cells` (cells of level `l`, all covered by its
+    /// boxes), ready to sample.
+    pub fn brick(&self, l: usize, cells: IndexBox) -> Result<VertexBox> {
+        let p = self.patch(l, cells.lo, cells.hi())?;
         Ok(self.cut(l, &p, cells))
     }
 
-    /// The vertices of each of `parts` (parts of the box `covering` of
-    /// level `l`), from one patch over their bounding box: equal bit for
-    /// bit to building each alone (every vertex is a function of its
-    /// position), while the cells read, the margins and the hanging-vertex
-    /// look-ups are done once for the neighbouring parts of one box instead
-    /// of once per part.
-    pub fn bricks(&self, l: usize, covering: IndexBox, parts: &[IndexBox]) -> Result<Vec<VertexBox>> {
+    /// The vertices of each of `parts` (cells of level `l`, all covered by
+    /// its boxes; neighbours, such as the parts of one box), from one patch
+    /// over their bounding box: equal bit for bit to building each alone
+    /// (every vertex is a function of its position), while the cells read,
+    /// the margins and the hanging-vertex look-ups are done once for the
+    /// neighbouring parts instead of once per part.
+    pub fn bricks(&self, l: usize, parts: &[IndexBox]) -> Result<Vec<VertexBox>> {
         let Some(first) = parts.first() else { return Ok(Vec::new()) };
         let (mut lo, mut hi) = (first.lo, first.hi());
         for c in parts {
@@ -376,7 +378,7 @@ impl Reconstructor<'_> {
                 hi[a] = hi[a].max(h[a]);
             }
         }
-        let p = self.patch(l, covering, lo, hi)?;
+        let p = self.patch(l, lo, hi)?;
         Ok(parts.iter().map(|&cells| self.cut(l, &p, cells)).collect())
     }
 
@@ -451,15 +453,25 @@ impl Reconstructor<'_> {
         Ok(())
     }
 
-    /// Vertex values of the box `bx` of level `l` (one of its boxes, or a
-    /// box its boxes tile) over the vertices `vlo ..= vhi` (clipped to the
-    /// box), computed over a margin of two vertices so the domain-face
-    /// extrapolation sees the vertices it reads.
-    fn patch(&self, l: usize, bx: IndexBox, vlo: [i64; 3], vhi: [i64; 3]) -> Result<Patch> {
+    /// Vertex values of level `l` over the vertices `vlo ..= vhi` (inside
+    /// the level's coverage), and, where that range reaches a domain face,
+    /// inward to the two vertices the face's extrapolation reads: each
+    /// vertex a function of its position only, whatever box or brick asks.
+    fn patch(&self, l: usize, vlo: [i64; 3], vhi: [i64; 3]) -> Result<Patch> {
         let h = self.geometry;
-        let (blo, bhi) = (bx.lo, bx.hi());
-        let elo = [0, 1, 2].map(|a| (vlo[a] - 2).max(blo[a]));
-        let ehi = [0, 1, 2].map(|a| (vhi[a] + 2).min(bhi[a]));
+        let dhi = h.level_domain(l).hi();
+        // A level one cell thick has no second vertex to extrapolate from.
+        let extrapolates = |a: usize| dhi[a] >= 2;
+        let mut elo = [0, 1, 2].map(|a| vlo[a].max(0));
+        let mut ehi = [0, 1, 2].map(|a| vhi[a].min(dhi[a]));
+        for a in (0..3).filter(|&a| extrapolates(a)) {
+            if elo[a] == 0 {
+                ehi[a] = ehi[a].max(2);
+            }
+            if ehi[a] == dhi[a] {
+                elo[a] = elo[a].min(dhi[a] - 2);
+            }
+        }
         let vd = [0, 1, 2].map(|a| ehi[a] - elo[a] + 1);
 
         // The cells around those vertices, with their status.
@@ -475,7 +487,6 @@ impl Reconstructor<'_> {
                 status[g] = COVERED;
             });
         })?;
-        let dhi = h.level_domain(l).hi();
         for x in grown.lo[0]..grown.hi()[0] {
             for y in grown.lo[1]..grown.hi()[1] {
                 for z in grown.lo[2]..grown.hi()[2] {
@@ -520,13 +531,9 @@ impl Reconstructor<'_> {
         }
 
         // Linear extrapolation onto the domain faces, axis by axis.
-        for a in 0..3 {
-            if bx.dims[a] < 2 {
-                continue;
-            }
-            let faces = [(blo[a] == 0, 0i64, 1i64), (bhi[a] == dhi[a], dhi[a], -1)];
-            for (on_face, plane, step) in faces {
-                if !on_face || plane < elo[a] || plane > ehi[a] {
+        for a in (0..3).filter(|&a| extrapolates(a)) {
+            for (plane, step) in [(0i64, 1i64), (dhi[a], -1)] {
+                if plane < elo[a] || plane > ehi[a] {
                     continue;
                 }
                 let (u, w) = ((a + 1) % 3, (a + 2) % 3);
@@ -611,7 +618,7 @@ impl Reconstructor<'_> {
         }
         for Group { coarse_box: cb, points, lo, hi } in groups {
             let bx = coarse[cb];
-            let patch = self.patch(l - 1, bx, lo, hi)?;
+            let patch = self.patch(l - 1, lo, hi)?;
             let (sx, sy) = ((patch.dims[1] * patch.dims[2]) as usize, patch.dims[2] as usize);
             for (at, local) in points {
                 let (i, f) = cell_of(local, bx.dims);
@@ -631,7 +638,7 @@ mod tests {
     use crate::render::kdtree::KdTree;
 
     fn whole_boxes(r: &Reconstructor, h: &Hierarchy) -> Vec<Vec<VertexBox>> {
-        (0..h.levels.len()).map(|l| h.levels[l].boxes.iter().map(|&b| r.brick(l, b, b).unwrap()).collect()).collect()
+        (0..h.levels.len()).map(|l| h.levels[l].boxes.iter().map(|&b| r.brick(l, b).unwrap()).collect()).collect()
     }
 
     /// The sharp blocks (each block's range grown by a block each way,
@@ -688,18 +695,29 @@ mod tests {
         }
     }
 
+    /// Also when every box is one cell thick (grids of 1³ and 2³): a
+    /// domain face's vertices are extrapolated from the vertices inward of
+    /// it wherever they lie, not only inside the box asking (a thin box at
+    /// a face used to take the plain average there, half a cell's gradient
+    /// off, and disagree with its thicker neighbours: a seam).
     #[test]
     fn linear_field_is_reproduced_exactly_everywhere() {
-        let h = synthetic::generate("linear:8", &Selection::all()).unwrap();
-        let cells = HierarchyCells::new(&h, "density").unwrap();
-        let r = Reconstructor::new(&h, &cells, &|v| v);
-        for (l, level) in whole_boxes(&r, &h).iter().enumerate() {
-            for vb in level {
-                for &p in &[[0.0; 3], [0.5, 0.25, 0.75], [1.0, 1.0, 1.0], [0.999, 0.001, 0.5]] {
-                    let x = [0, 1, 2].map(|a| vb.left_edge[a] + p[a] * vb.cells.dims[a] as f64 / vb.inv_cell[a]);
-                    let got = vb.sample(x) as f64;
-                    let want = synthetic::linear_density(x);
-                    assert!((got - want).abs() < 2e-5 * want, "level {l} at {x:?}: {got} vs {want}");
+        let whole = synthetic::generate("linear:8", &Selection::all()).unwrap();
+        for h in [chop(&whole, 1), chop(&whole, 2), whole] {
+            let cells = HierarchyCells::new(&h, "density").unwrap();
+            let r = Reconstructor::new(&h, &cells, &|v| v);
+            for (l, level) in whole_boxes(&r, &h).iter().enumerate() {
+                for vb in level {
+                    for &p in &[[0.0; 3], [0.5, 0.25, 0.75], [1.0, 1.0, 1.0], [0.999, 0.001, 0.5]] {
+                        let x = [0, 1, 2].map(|a| vb.left_edge[a] + p[a] * vb.cells.dims[a] as f64 / vb.inv_cell[a]);
+                        let got = vb.sample(x) as f64;
+                        let want = synthetic::linear_density(x);
+                        assert!(
+                            (got - want).abs() < 2e-5 * want,
+                            "level {l} box {:?} at {x:?}: {got} vs {want}",
+                            vb.cells
+                        );
+                    }
                 }
             }
         }
@@ -741,7 +759,7 @@ mod tests {
                     assert!(bricks.len() < boxes, "{spec}: the chopped grids are covered as the boxes they tile");
                 }
                 // Each brick alone, and all bricks of a covering box from one patch.
-                let alone = bricks.iter().map(|br| r.brick(br.level, br.covering, br.cells).unwrap());
+                let alone = bricks.iter().map(|br| r.brick(br.level, br.cells).unwrap());
                 let mut grouped: Vec<Option<VertexBox>> = vec![None; bricks.len()];
                 let mut coverings: Vec<(usize, IndexBox)> = bricks.iter().map(|b| (b.level, b.covering)).collect();
                 coverings.sort_by_key(|&(l, c)| (l, c.lo, c.dims));
@@ -750,7 +768,7 @@ mod tests {
                     let ids: Vec<usize> =
                         (0..bricks.len()).filter(|&i| bricks[i].level == l && bricks[i].covering == covering).collect();
                     let parts: Vec<IndexBox> = ids.iter().map(|&i| bricks[i].cells).collect();
-                    for (i, vb) in ids.into_iter().zip(r.bricks(l, covering, &parts).unwrap()) {
+                    for (i, vb) in ids.into_iter().zip(r.bricks(l, &parts).unwrap()) {
                         grouped[i] = Some(vb);
                     }
                 }

@@ -206,7 +206,7 @@ pub fn prepare_with(h: &Hierarchy, field: &str, tf: TransferFunction, keep_empty
         .bricks()
         .par_iter()
         .map(|b| {
-            let vb = r.brick(b.level, b.covering, b.cells)?;
+            let vb = r.brick(b.level, b.cells)?;
             Ok(crate::render::bricks::keep(vb, tf, keep_empty))
         })
         .collect::<Result<_>>()?;
