@@ -34,6 +34,10 @@
 //! named Y, the optical-depth and transmittance AOVs too; level 45, the
 //! OpenEXR default).
 //!
+//! The encoder reads the pixels from the [`Image`] buffers a scan line at a
+//! time as it compresses each block; no channel is copied out whole (an 8K
+//! stereo pair's planes would be 1.07 GB in half).
+//!
 //! Files are written to a temporary sibling and renamed into place, so a
 //! failed write leaves nothing under the target name. The header's
 //! attributes are in name order, as OpenEXR writes them (`exr_order.rs`),
@@ -42,10 +46,12 @@
 use std::collections::HashSet;
 use std::path::Path;
 
+use ::exr::block::lines::LineRefMut;
+use ::exr::image::write::samples::{SamplesWriter, WritableSamples};
 use ::exr::image::{AnyChannel, AnyChannels, Encoding, FlatSamples, Layer};
-use ::exr::math::Vec2;
-use ::exr::meta::attribute::{AttributeValue, LineOrder, Text};
-use ::exr::meta::header::LayerAttributes;
+use ::exr::math::{RoundingMode, Vec2};
+use ::exr::meta::attribute::{AttributeValue, LevelMode, LineOrder, SampleType, Text};
+use ::exr::meta::header::{Header, LayerAttributes};
 use ::exr::prelude::{f16, Blocks, ReadChannels, ReadLayers, WritableImage};
 use anyhow::{bail, ensure, Context};
 
@@ -205,7 +211,9 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
             crate::monitor::warn(&format!("{}: {w}", path.display()));
         }
     }
-    let mut channels: Vec<AnyChannel<FlatSamples>> = Vec::new();
+    // Each channel reads its samples from the film line by line as the
+    // encoder asks for a block: no channel plane is copied out.
+    let mut channels: Vec<AnyChannel<FilmSamples>> = Vec::new();
     for (k, im) in views.iter().enumerate() {
         let view = view_names.get(k).copied();
         for (c, base) in ["R", "G", "B", "A"].into_iter().enumerate() {
@@ -214,16 +222,15 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
                 Some(v) if k > 0 => format!("{v}.{base}"),
                 _ => base.to_string(),
             };
-            let values = im.rgba.iter().map(|p| p[c]);
             let samples = match opts.pixel {
-                PixelType::Half => FlatSamples::F16(values.map(to_half).collect()),
-                PixelType::Float => FlatSamples::F32(values.collect()),
+                PixelType::Half => FilmSamples::HalfOf(&im.rgba, c),
+                PixelType::Float => FilmSamples::FloatOf(&im.rgba, c),
             };
             channels.push(channel(&name, samples));
         }
         for aov in &im.aovs {
             let name = aov_channel_name(aov, view);
-            channels.push(channel(&name, FlatSamples::F32(aov.values.clone())));
+            channels.push(channel(&name, FilmSamples::Plane(&aov.values)));
         }
     }
     let mut seen = HashSet::new();
@@ -286,10 +293,78 @@ fn aov_channel_name(aov: &Aov, view: Option<&str>) -> String {
     }
 }
 
-fn channel(name: &str, samples: FlatSamples) -> AnyChannel<FlatSamples> {
+fn channel<S>(name: &str, samples: S) -> AnyChannel<S> {
     // OpenEXR's default pLinear = false for every channel (the exr crate
     // would guess from the name and mark `right.R` linear but `R` not).
     AnyChannel { name: text(name), sample_data: samples, quantize_linearly: false, sampling: Vec2(1, 1) }
+}
+
+/// One channel's samples as the film holds them, for the encoder to read a
+/// line at a time (the exr crate's [`FlatSamples`] would need the whole
+/// plane copied out first: 1.07 GB of half for an 8K stereo pair).
+#[derive(Clone, Copy, Debug)]
+enum FilmSamples<'a> {
+    /// Component `c` of the RGBA pixels, stored as half ([`to_half`]).
+    HalfOf(&'a [[f32; 4]], usize),
+    /// Component `c` of the RGBA pixels, stored as float.
+    FloatOf(&'a [[f32; 4]], usize),
+    /// A single-channel plane, stored as float.
+    Plane(&'a [f32]),
+}
+
+/// [`FilmSamples`] of an image `width` pixels wide.
+#[derive(Clone, Copy, Debug)]
+struct FilmSamplesWriter<'a> {
+    samples: FilmSamples<'a>,
+    width: usize,
+}
+
+impl<'s, 'a: 's> WritableSamples<'s> for FilmSamples<'a> {
+    type Writer = FilmSamplesWriter<'a>;
+
+    fn sample_type(&self) -> SampleType {
+        match self {
+            FilmSamples::HalfOf(..) => SampleType::F16,
+            FilmSamples::FloatOf(..) | FilmSamples::Plane(_) => SampleType::F32,
+        }
+    }
+
+    fn infer_level_modes(&self) -> (LevelMode, RoundingMode) {
+        // as FlatSamples: one resolution level
+        (LevelMode::Singular, RoundingMode::Down)
+    }
+
+    fn create_samples_writer(&'s self, header: &Header) -> Self::Writer {
+        FilmSamplesWriter { samples: *self, width: header.layer_size.width() }
+    }
+}
+
+impl SamplesWriter for FilmSamplesWriter<'_> {
+    /// One line of one channel, in native byte order as the crate's own
+    /// `FlatSamples` writer stores it (the compressors make it little-endian).
+    fn extract_line(&self, line: LineRefMut<'_>) {
+        let start = line.location.position.y() * self.width + line.location.position.x();
+        let range = start..start + line.location.sample_count;
+        let bytes = if let FilmSamples::HalfOf(..) = self.samples { 2 } else { 4 };
+        debug_assert_eq!(line.value.len(), range.len() * bytes, "line of {:?}", line.location);
+        match self.samples {
+            FilmSamples::HalfOf(px, c) => {
+                for (out, p) in line.value.chunks_exact_mut(2).zip(&px[range]) {
+                    out.copy_from_slice(&to_half(p[c]).to_ne_bytes());
+                }
+            }
+            FilmSamples::FloatOf(px, c) => {
+                for (out, p) in line.value.chunks_exact_mut(4).zip(&px[range]) {
+                    out.copy_from_slice(&p[c].to_ne_bytes());
+                }
+            }
+            FilmSamples::Plane(values) => {
+                for (out, v) in line.value.chunks_exact_mut(4).zip(&values[range]) {
+                    out.copy_from_slice(&v.to_ne_bytes());
+                }
+            }
+        }
+    }
 }
 
 /// Smallest positive normal half (2⁻¹⁴): below it a half keeps fewer bits,
@@ -607,6 +682,207 @@ mod tests {
         names.sort_unstable();
         assert!(names.windows(2).all(|w| at(w[0]) < at(w[1])), "attributes out of name order");
         assert_eq!(read_exr_rgba(&d.path().join("0.exr")).unwrap(), im);
+    }
+
+    /// The writer before it streamed from the film, kept verbatim as the
+    /// reference: every channel copied out as a whole `FlatSamples` plane.
+    fn write_views_planar(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Result<()> {
+        let stereo = views.len() == 2;
+        let view_names: &[&str] = if stereo { &STEREO_VIEWS } else { &[] };
+        for (k, im) in views.iter().enumerate() {
+            let which = if stereo { format!("{} view: ", view_names[k]) } else { String::new() };
+            im.validate().map_err(|e| anyhow::anyhow!("{which}{e}"))?;
+        }
+        let (width, height) = (views[0].width, views[0].height);
+        if stereo {
+            let (l, r) = (views[0], views[1]);
+            ensure!(
+                (l.width, l.height) == (r.width, r.height),
+                "left view is {}x{} but right view is {}x{}",
+                l.width,
+                l.height,
+                r.width,
+                r.height
+            );
+            let names = |im: &Image| im.aovs.iter().map(|a| format!("{}.{}", a.layer, a.channel)).collect::<Vec<_>>();
+            let (mut ln, mut rn) = (names(l), names(r));
+            ln.sort();
+            rn.sort();
+            ensure!(ln == rn, "left view has AOVs {ln:?} but right view has {rn:?}");
+        }
+        ensure!(
+            i32::try_from(width).is_ok() && i32::try_from(height).is_ok(),
+            "image {width}x{height} is too large for EXR"
+        );
+
+        if opts.pixel == PixelType::Half {
+            if let Some(w) = half_range_warning(views) {
+                crate::monitor::warn(&format!("{}: {w}", path.display()));
+            }
+        }
+        let mut channels: Vec<AnyChannel<FlatSamples>> = Vec::new();
+        for (k, im) in views.iter().enumerate() {
+            let view = view_names.get(k).copied();
+            for (c, base) in ["R", "G", "B", "A"].into_iter().enumerate() {
+                // the default (first) view keeps unprefixed R, G, B, A
+                let name = match view {
+                    Some(v) if k > 0 => format!("{v}.{base}"),
+                    _ => base.to_string(),
+                };
+                let values = im.rgba.iter().map(|p| p[c]);
+                let samples = match opts.pixel {
+                    PixelType::Half => FlatSamples::F16(values.map(to_half).collect()),
+                    PixelType::Float => FlatSamples::F32(values.collect()),
+                };
+                channels.push(channel(&name, samples));
+            }
+            for aov in &im.aovs {
+                let name = aov_channel_name(aov, view);
+                channels.push(channel(&name, FlatSamples::F32(aov.values.clone())));
+            }
+        }
+        let mut seen = HashSet::new();
+        for ch in &channels {
+            ensure!(seen.insert(ch.name.clone()), "two channels are named {}", ch.name);
+        }
+
+        let mut attributes = LayerAttributes {
+            software_name: Some(Text::from(concat!("amrcast ", env!("CARGO_PKG_VERSION")))),
+            ..LayerAttributes::default()
+        };
+        if stereo {
+            attributes.multi_view_names = Some(view_names.iter().map(|v| Text::from(*v)).collect());
+        }
+        let mut user_names = HashSet::new();
+        for (name, value) in &opts.attributes {
+            ensure!(
+                !name.is_empty() && name.is_ascii() && !name.chars().any(|c| c.is_ascii_control()),
+                "attribute name {name:?} must be non-empty printable ASCII"
+            );
+            ensure!(
+                !RESERVED_ATTRIBUTES.contains(&name.as_str()),
+                "attribute {name:?} is set by the EXR writer itself and cannot be given"
+            );
+            ensure!(user_names.insert(name.as_str()), "attribute {name:?} is given twice");
+            set_attribute(&mut attributes, name, value)?;
+        }
+
+        let encoding = Encoding {
+            compression: match opts.compression {
+                Compression::Zip => ::exr::compression::Compression::ZIP16,
+                Compression::Piz => ::exr::compression::Compression::PIZ,
+                Compression::Dwaa => ::exr::compression::Compression::DWAA(None),
+                Compression::None => ::exr::compression::Compression::Uncompressed,
+            },
+            blocks: Blocks::ScanLines,
+            line_order: LineOrder::Increasing,
+        };
+        let layer = Layer::new(Vec2(width, height), attributes, encoding, AnyChannels::sort(channels.into()));
+        // display window = data window = (0,0)..(w-1,h-1)
+        let mut exr_image = ::exr::image::Image::from_layer(layer);
+        if let Some(a) = opts.pixel_aspect {
+            ensure!(a.is_finite() && a > 0.0, "pixel aspect ratio {a}; expected a positive number");
+            exr_image.attributes.pixel_aspect = a as f32;
+        }
+
+        // The callers say "cannot write PATH"; the reason alone from here.
+        let target = TempTarget::new(path).map_err(|e| anyhow::anyhow!("{}", e.root_cause()))?;
+        exr_image.write().to_file(target.path()).map_err(|e| anyhow::anyhow!("EXR encoder: {e}"))?;
+        crate::output::exr_order::sort_header_attributes(target.path())?;
+        target.commit()
+    }
+
+    /// A film with every kind of value the writer meets: ordinary colours,
+    /// ones beyond half's range (clamped), below its normal range, negative,
+    /// zero and -0; AOV planes with their own patterns.
+    fn film(width: usize, height: usize, seed: u64, aovs: &[(&str, &str)]) -> Image {
+        let mut state = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut im = Image::new(width, height);
+        for (i, p) in im.rgba.iter_mut().enumerate() {
+            for v in p.iter_mut() {
+                let u = next();
+                *v = match i % 11 {
+                    0 => 0.0,
+                    1 => -0.0,
+                    2 => (u * 2.0e5) as f32,
+                    3 => -(u * 1.0e5) as f32,
+                    4 => (u * 1.0e-6) as f32,
+                    5 => (u * 65519.0) as f32,
+                    _ => (u * 4.0 - 0.5) as f32,
+                };
+            }
+        }
+        for (k, (layer, channel)) in aovs.iter().enumerate() {
+            let values =
+                (0..width * height).map(|i| if i % 7 == k { 0.0 } else { (next() * 1.0e3) as f32 - 1.0 }).collect();
+            im.aovs.push(Aov { layer: layer.to_string(), channel: channel.to_string(), values });
+        }
+        im
+    }
+
+    /// Streaming from the film writes the bytes the planar writer wrote, for
+    /// every option: half / float, each compression, mono and stereo, AOVs,
+    /// attributes, pixel aspect; sizes that end in a partial block, a single
+    /// line or column, and enough lines for many blocks (compressed in
+    /// parallel).
+    #[test]
+    fn streaming_from_the_film_writes_the_planar_writers_bytes() {
+        let d = tempfile::tempdir().unwrap();
+        let attributes = vec![
+            ("owner".to_string(), AttrValue::String("amrcast tests".into())),
+            ("near".to_string(), AttrValue::Float(0.25)),
+            (
+                "worldToCamera".to_string(),
+                AttrValue::M44f([[1.0, 0.0, 0.0, 2.0], [0.0, 1.0, 0.0, 3.0], [0.0; 4], [0.0; 4]]),
+            ),
+            ("amrcast.scale".to_string(), AttrValue::Double(1.5e-3)),
+            ("amrcast.frame".to_string(), AttrValue::Int(17)),
+            ("amrcast.names".to_string(), AttrValue::StringVector(vec!["a".into(), "b".into()])),
+        ];
+        let sizes: [(usize, usize); 5] = [(1, 1), (37, 23), (1, 70), (64, 1), (211, 133)];
+        let aov_sets: [&[(&str, &str)]; 3] =
+            [&[], &[("depth", "Z")], &[("depth", "Z"), ("opticalDepth", "Y"), ("a.b", "T")]];
+        let mut compared = 0;
+        for (n, &(w, h)) in sizes.iter().enumerate() {
+            for (m, aovs) in aov_sets.iter().enumerate() {
+                let left = film(w, h, (n * 10 + m) as u64, aovs);
+                let right = film(w, h, (n * 10 + m) as u64 + 1000, aovs);
+                for pixel in [PixelType::Half, PixelType::Float] {
+                    for compression in [Compression::Zip, Compression::Piz, Compression::Dwaa, Compression::None] {
+                        let extra = (n + m) % 2 == 1;
+                        let opts = ExrOptions {
+                            pixel,
+                            compression,
+                            attributes: if extra { attributes.clone() } else { Vec::new() },
+                            pixel_aspect: extra.then_some(1.25),
+                        };
+                        for views in [vec![&left], vec![&left, &right]] {
+                            let (old, new) = (d.path().join("old.exr"), d.path().join("new.exr"));
+                            write_views_planar(&old, &views, &opts).unwrap();
+                            write_views(&new, &views, &opts).unwrap();
+                            let (old, new) = (std::fs::read(old).unwrap(), std::fs::read(new).unwrap());
+                            assert!(
+                                old == new,
+                                "{w}x{h}, AOVs {aovs:?}, {} views, {opts:?}: {} bytes against the planar writer's {}, first \
+                                 difference at byte {:?}",
+                                views.len(),
+                                new.len(),
+                                old.len(),
+                                old.iter().zip(&new).position(|(a, b)| a != b)
+                            );
+                            compared += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert_eq!(compared, 5 * 3 * 2 * 4 * 2);
     }
 
     #[test]
