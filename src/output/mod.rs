@@ -9,6 +9,7 @@ pub mod exr;
 pub(crate) mod exr_order;
 pub mod image;
 pub mod normalize;
+pub mod order_stats;
 pub mod preview;
 
 pub use self::exr::{

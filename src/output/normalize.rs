@@ -26,6 +26,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{ensure, Context};
 use serde::{Deserialize, Serialize};
 
+use super::order_stats::percentiles;
 use super::Image;
 
 /// An output's `normalization` key: where the scale of a frame comes from
@@ -105,65 +106,19 @@ pub struct FrameStats {
     pub reference: f64,
 }
 
-/// The `qs`-th percentiles (0..100, ascending) of `values` (in
-/// `f64::total_cmp` order), each by linear interpolation between the two
-/// order statistics around it, as of the sorted values. Found by selection,
-/// O(n): an 8K stereo frame has 134 M values, which a sort takes seconds
-/// over; each percentile after the first selects only among the values
-/// above the one before. Reorders `values`.
-fn percentiles<T: Copy + Into<f64>, const N: usize>(
-    values: &mut [T],
-    qs: [f64; N],
-    order: impl Fn(&T, &T) -> std::cmp::Ordering + Copy,
-) -> [f64; N] {
-    let mut out = [0.0; N];
-    if values.is_empty() {
-        return out;
-    }
-    let last = (values.len() - 1) as f64;
-    // Values before `from` are at or below the last order statistic found.
-    let mut from = 0;
-    for (o, q) in out.iter_mut().zip(qs) {
-        let x = q / 100.0 * last;
-        let i = (x.floor() as usize).max(from);
-        let (_, &mut lo, above) = values[from..].select_nth_unstable_by(i - from, order);
-        // The next order statistic is the least of those above the i-th.
-        let hi = above.iter().copied().min_by(order).unwrap_or(lo);
-        let (lo, hi): (f64, f64) = (lo.into(), hi.into());
-        *o = lo + (hi - lo) * (x - i as f64);
-        from = i;
-    }
-    out
-}
-
 /// Statistics of the views of one frame; `reference` by `metering` (at `q`
-/// percent for highlight metering).
+/// percent for highlight metering). The percentiles are exact (the order
+/// statistics of the pixels' values, interpolated as of the sorted
+/// values), found in passes over the pixels without a copy of them
+/// (`order_stats.rs`).
 pub fn frame_stats(views: &[&Image], q: f64, metering: Metering) -> FrameStats {
-    // At 8K stereo these are 134 M values each: alpha stays f32 (its
-    // order statistics are the same values), and the lit pixels are a
-    // part of `lum`, not a copy.
-    let mut lum: Vec<f64> = Vec::new();
-    let mut alpha: Vec<f32> = Vec::new();
-    for v in views {
-        lum.extend(v.rgba.iter().map(luminance));
-        alpha.extend(v.rgba.iter().map(|p| p[3]));
-    }
-    let n = lum.len().max(1) as f64;
-    let mean = lum.iter().sum::<f64>() / n;
+    let n = views.iter().map(|v| v.rgba.len()).sum::<usize>().max(1) as f64;
+    let mean = views.iter().flat_map(|v| v.rgba.iter()).map(luminance).sum::<f64>() / n;
     // The 100th percentile is the largest value (as `total_cmp` orders).
     let [luminance_p50, luminance_p99, luminance_p999, luminance_max] =
-        percentiles(&mut lum, [50.0, 99.0, 99.9, 100.0], f64::total_cmp);
-    let [alpha_p50, alpha_p99] = percentiles(&mut alpha, [50.0, 99.0], f32::total_cmp);
-    // The lit pixels (luminance > 0; not NaN) to the end of `lum`.
-    let mut dark = 0;
-    for k in 0..lum.len() {
-        let lit = lum[k] > 0.0;
-        if !lit {
-            lum.swap(dark, k);
-            dark += 1;
-        }
-    }
-    let lit = &mut lum[dark..];
+        percentiles(views, |p| Some(luminance(p)), [50.0, 99.0, 99.9, 100.0]);
+    // Alpha in f32: its order statistics are the same values.
+    let [alpha_p50, alpha_p99] = percentiles(views, |p| Some(p[3]), [50.0, 99.0]);
     FrameStats {
         luminance_max,
         luminance_mean: mean,
@@ -173,7 +128,8 @@ pub fn frame_stats(views: &[&Image], q: f64, metering: Metering) -> FrameStats {
         alpha_p50,
         alpha_p99,
         reference: match metering {
-            Metering::Highlight => percentiles(lit, [q], f64::total_cmp)[0],
+            // Of the lit pixels (luminance > 0; not NaN).
+            Metering::Highlight => percentiles(views, |p| Some(luminance(p)).filter(|&l| l > 0.0), [q])[0],
             Metering::Average => mean,
         },
     }
@@ -444,38 +400,6 @@ mod tests {
         assert!(s.reference > 0.5);
         assert_eq!(scale_for(0.0), 1.0);
         assert_eq!(scale_for(4.0), 0.25);
-    }
-
-    #[test]
-    fn percentiles_by_selection_are_those_of_the_sorted_values() {
-        let sorted_percentile = |v: &[f64], q: f64| {
-            let mut s = v.to_vec();
-            s.sort_by(f64::total_cmp);
-            let x = q / 100.0 * (s.len() - 1) as f64;
-            let i = x.floor() as usize;
-            let j = (i + 1).min(s.len() - 1);
-            s[i] + (s[j] - s[i]) * (x - i as f64)
-        };
-        // Pseudo-random values with many repeats (a render's dark pixels).
-        let mut state = 12345u64;
-        let mut next = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (state >> 33) as f64 / (1u64 << 31) as f64
-        };
-        for n in [1usize, 2, 3, 10, 999, 4096] {
-            let v: Vec<f64> =
-                (0..n).map(|_| if next() < 0.3 { 0.0 } else { (next() * 8.0).floor() / 4.0 + next() }).collect();
-            let qs = [0.0, 1.0, 50.0, 50.0, 99.0, 99.5, 99.9, 100.0];
-            let got = percentiles(&mut v.clone(), qs, f64::total_cmp);
-            for (g, q) in got.iter().zip(qs) {
-                assert_eq!(*g, sorted_percentile(&v, q), "n = {n}, q = {q}");
-                assert_eq!(percentiles(&mut v.clone(), [q], f64::total_cmp)[0], *g, "n = {n}, q = {q} alone");
-                let mut narrow: Vec<f32> = v.iter().map(|&x| x as f32).collect();
-                let wide: Vec<f64> = narrow.iter().map(|&x| x as f64).collect();
-                assert_eq!(percentiles(&mut narrow, [q], f32::total_cmp)[0], sorted_percentile(&wide, q), "f32");
-            }
-        }
-        assert_eq!(percentiles(&mut [0f64; 0], [50.0], f64::total_cmp), [0.0]);
     }
 
     #[test]

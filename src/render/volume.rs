@@ -73,6 +73,26 @@ const BATCH_SHARE: f64 = 0.9;
 /// batches keeps that transient near an eighth of the field.
 const RESIDENT_BATCHES: usize = 8;
 
+/// Hands the heap's free pages back to the system. The build frees the
+/// cells read and the patches (from `.vdb` files, OpenVDB's leaves) in
+/// small blocks that glibc keeps for later small allocations, while the
+/// film and the EXR writer's buffers, allocated after it, are large ones
+/// it maps afresh: without this, a frame's peak holds both (about 120 MB
+/// at 10⁸ cells, docs/performance.md).
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        extern "C" {
+            fn malloc_trim(pad: usize) -> std::os::raw::c_int;
+        }
+        // SAFETY: glibc's malloc_trim only returns free heap pages to the
+        // system; it takes no pointers and is thread-safe.
+        unsafe {
+            malloc_trim(0);
+        }
+    }
+}
+
 impl Volume {
     fn empty_shell(geometry: &Hierarchy, tf: TransferFunction) -> Volume {
         let tree = KdTree::build(geometry);
@@ -118,6 +138,7 @@ impl Volume {
                     vol.bricks[b as usize] = d;
                 }
             }
+            release_freed_memory();
             // (A rank's part of an MPI job may be empty space: only a whole
             // volume says so.)
             if opts.part.is_none() && !ids.is_empty() && vol.bricks.iter().all(|b| b.is_none()) {
