@@ -543,10 +543,10 @@ def test_ctrl_c_stops_write_vdb_between_grids_and_leaves_no_file(tmp_path):
         """,
         0.3,
     )
-    assert out.startswith("interrupted after") and f"{target} was not written" in out, out
     # Ctrl-C at 0.3 s, while the 3000 grids are built (the whole write takes
-    # 2-2.5 s on these machines): it stops at the grid in progress.
-    assert float(out.split()[2]) < 1.5, out
+    # 2-2.5 s on these machines): it stops at the grid in progress, not
+    # after the file write (whose message says so).
+    assert out.startswith("interrupted after") and out.strip().endswith(f"{target} was not written"), out
     assert os.listdir(tmp_path) == [], os.listdir(tmp_path)
 
 

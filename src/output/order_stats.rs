@@ -53,6 +53,9 @@ impl Keyed for f32 {
 /// Pixels per parallel piece of a pass.
 const CHUNK: usize = 1 << 16;
 
+/// Parallel shares of a pass, at most (each holds its own histogram).
+const MAX_SHARES: usize = 4;
+
 /// A bucket of at most this many values is gathered and selected in
 /// memory (at most 16 MB per wanted rank); the tests' few keep the deeper
 /// passes in use.
@@ -98,21 +101,23 @@ fn fold_keys<T: Keyed, A: Send>(
     add: impl Fn(&mut A, u64) + Sync + Send,
     reduce: impl Fn(A, A) -> A + Sync + Send,
 ) -> A {
-    // One accumulator per thread's share (a histogram is megabytes).
+    // A few shares, one accumulator each: a histogram is megabytes, and a
+    // pass is bound by memory, not by cores.
     let pieces: Vec<&[[f32; 4]]> = views.iter().flat_map(|v| v.rgba.chunks(CHUNK)).collect();
-    let share = pieces.len().div_ceil(rayon::current_num_threads()).max(1);
-    pieces
-        .par_chunks(share)
-        .map(|part| {
-            let mut acc = init();
-            for p in part.iter().flat_map(|px| px.iter()) {
-                if let Some(x) = value(p) {
-                    add(&mut acc, x.key());
-                }
+    let share = pieces.len().div_ceil(rayon::current_num_threads().min(MAX_SHARES)).max(1);
+    let fold = |part: &[&[[f32; 4]]]| {
+        let mut acc = init();
+        for p in part.iter().flat_map(|px| px.iter()) {
+            if let Some(x) = value(p) {
+                add(&mut acc, x.key());
             }
-            acc
-        })
-        .reduce(&init, reduce)
+        }
+        acc
+    };
+    if pieces.is_empty() {
+        return init();
+    }
+    pieces.par_chunks(share).map(fold).reduce_with(reduce).expect("a share")
 }
 
 /// One pass's counts: per search of `probes` (all at the same depth), the
@@ -155,6 +160,25 @@ pub fn order_statistics<T: Keyed>(
     value: impl Fn(&[f32; 4]) -> Option<T> + Sync,
     ranks_of: impl FnOnce(usize) -> Vec<usize>,
 ) -> (usize, Vec<T>) {
+    // A small frame (a pre-pass's) is gathered whole and selected: a
+    // histogram pass would cost more than its pixels.
+    if views.iter().map(|v| v.rgba.len()).sum::<usize>() <= GATHER {
+        let mut keys = fold_keys(
+            views,
+            &value,
+            Vec::new,
+            |k: &mut Vec<u64>, x| k.push(x),
+            |mut a, b| {
+                a.extend(b);
+                a
+            },
+        );
+        let n = keys.len();
+        let ranks = ranks_of(n);
+        assert!(ranks.iter().all(|&r| r < n), "ranks below the {n} values");
+        let found = ranks.iter().map(|&r| T::from_key(*keys.select_nth_unstable(r).1)).collect();
+        return (n, found);
+    }
     let mut open = vec![Search { prefix: 0, bits: 0, rank: 0 }];
     let mut pass = histograms(views, &value, &open);
     let n = pass.counts.iter().sum();
@@ -324,6 +348,19 @@ mod tests {
                 assert_eq!(got_lit[k], sorted_percentile(&lit, q), "lit, n = {n}, q = {q}");
                 assert_eq!(percentiles(&views, |p| Some(p[0] as f64), [q])[0], got[k], "n = {n}, q = {q} alone");
             }
+        }
+        // Keys that share their top 52 bits (f64 one ulp apart), more of
+        // them than the gathering limit: the passes go down to the last bit.
+        let mut img = Image::new(5000, 1);
+        for (i, p) in img.rgba.iter_mut().enumerate() {
+            p[0] = ((i * 7919) % 3000) as f32;
+        }
+        let ulps = |p: &[f32; 4]| Some(f64::from_bits(1f64.to_bits() + p[0] as u64));
+        let all: Vec<f64> = img.rgba.iter().map(|p| ulps(p).unwrap()).collect();
+        let qs = [0.0, 10.0, 50.0, 99.9, 100.0];
+        let got = percentiles(&[&img], ulps, qs);
+        for (k, q) in qs.into_iter().enumerate() {
+            assert_eq!(got[k], sorted_percentile(&all, q), "ulps, q = {q}");
         }
         // None at all: zeros.
         let dark = Image::new(4, 4);

@@ -170,7 +170,10 @@ fn finish_file(
     // The write itself cannot stop part-way; a stop asked for during it
     // still leaves nothing under the name (the temporary goes with `target`).
     if crate::monitor::cancelled() {
-        bail!("interrupted: {} was not written", path.display());
+        bail!(
+            "interrupted: {} was not written (the stop came during the file write, whose result was discarded)",
+            path.display()
+        );
     }
     // Read the header back: a short write (full disk) shows up here rather
     // than in the next program that opens the file.
