@@ -16,14 +16,13 @@ import json
 import math
 import os
 import re
-import struct
-import zlib
 
 import numpy as np
 
 from ._native import AmrcastError, AmrcastWarning, Hierarchy, HierarchyBuilder, input_fields
 from ._native import Scene as _NativeScene
 from ._native import display as _display
+from ._native import png as _png
 
 __all__ = ["AmrcastError", "AmrcastWarning", "Frame", "Hierarchy", "Scene", "display", "from_yt", "load"]
 
@@ -278,22 +277,6 @@ def display(rgba, scale=1.0, exposure=0.0):
     quantised to uint8 (height, width, 3); `rgba` is (height, width, 4),
     premultiplied, any float dtype."""
     return _display(np.asarray(rgba, dtype=np.float32), 1.0 if scale is None else float(scale), float(exposure))
-
-
-def _png(rgb):
-    """An 8-bit RGB PNG of a uint8 (height, width, 3) array (zlib only, no
-    imaging library needed)."""
-    h, w, _ = rgb.shape
-    rows = np.zeros((h, 1 + 3 * w), dtype=np.uint8)  # filter byte 0 (none) per row
-    rows[:, 1:] = np.ascontiguousarray(rgb, dtype=np.uint8).reshape(h, 3 * w)
-
-    def chunk(kind, data):
-        body = kind + data
-        return struct.pack(">I", len(data)) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
-
-    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8 bits, truecolour
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(rows.tobytes(), 6))
-            + chunk(b"IEND", b""))
 
 
 class Frame:

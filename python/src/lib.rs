@@ -684,6 +684,19 @@ fn display<'py>(
     PyArray1::from_vec(py, out).reshape([shape[0], shape[1], 3])
 }
 
+/// An 8-bit RGB PNG of `rgb`, a (height, width, 3) uint8 array (what
+/// `display` returns), as bytes.
+#[pyfunction]
+fn png<'py>(py: Python<'py>, rgb: numpy::PyReadonlyArray3<'py, u8>) -> PyResult<Bound<'py, pyo3::types::PyBytes>> {
+    let shape = rgb.shape().to_vec();
+    if shape[2] != 3 {
+        return Err(PyValueError::new_err(format!("rgb of shape {shape:?}; expected (height, width, 3)")));
+    }
+    let data: Vec<u8> = rgb.as_array().iter().copied().collect();
+    let bytes = amrcast::output::preview::png_bytes(&data, shape[1], shape[0]).map_err(err)?;
+    Ok(pyo3::types::PyBytes::new(py, &bytes))
+}
+
 /// Test helper: writes `h` as an AMReX plotfile with the library's writer
 /// (the Python tests read it back through yt and natively).
 #[pyfunction]
@@ -699,6 +712,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyScene>()?;
     m.add_function(wrap_pyfunction!(input_fields, m)?)?;
     m.add_function(wrap_pyfunction!(display, m)?)?;
+    m.add_function(wrap_pyfunction!(png, m)?)?;
     m.add_function(wrap_pyfunction!(_write_plotfile, m)?)?;
     m.add("AmrcastError", m.py().get_type::<AmrcastError>())?;
     m.add("AmrcastWarning", m.py().get_type::<AmrcastWarning>())?;

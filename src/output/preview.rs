@@ -361,6 +361,16 @@ pub fn write_picture(path: &Path, p: &Picture, format: Format, bits: Bits) -> an
     target.commit()
 }
 
+/// An 8-bit RGB PNG of `rgb` (`width * height` pixels of 3 bytes, rows top
+/// down), in memory (a notebook's inline picture).
+pub fn png_bytes(rgb: &[u8], width: usize, height: usize) -> anyhow::Result<Vec<u8>> {
+    let (w, h) = (u32::try_from(width)?, u32::try_from(height)?);
+    let img = ImageBuffer::<Rgb<u8>, _>::from_raw(w, h, rgb).context("picture buffer size")?;
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, ImageFormat::Png).context("encoding a PNG")?;
+    Ok(out.into_inner())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
