@@ -316,7 +316,7 @@ class Frame:
         carry it already): for matplotlib's imshow, and what `amrcast preview`
         shows of the frame's EXR."""
         rgba = self.rgba if view is None else self.views[view]["rgba"]
-        scale = 1.0 if self.scale is None or self.scale_applied else self.scale
+        scale = 1.0 if self.scale_applied else self.scale
         return display(rgba, scale, exposure)
 
     def _repr_png_(self):

@@ -32,9 +32,8 @@ pub struct Frame {
     pub stats: FrameStats,
     /// The normalisation scale the frame's EXR header records (sequence
     /// normalisation: from the sidecar of a run over the same scene and
-    /// data, else from the pre-pass over every frame, as `amrcast render`);
-    /// always `Some` from [`render_frame`].
-    pub scale: Option<f64>,
+    /// data, else from the pre-pass over every frame, as `amrcast render`).
+    pub scale: f64,
     /// Whether `views` are already multiplied by `scale` (the output's
     /// `apply_normalization`): a display then must not apply it again.
     pub scale_applied: bool,
@@ -118,14 +117,8 @@ pub fn render_frame(
         None
     };
     let (stats, scale) = normalise(o, &mut views, sequence);
-    let scale_applied = o.apply_normalization;
-    Ok(Frame {
-        views: labels.into_iter().map(String::from).zip(views).collect(),
-        cameras,
-        stats,
-        scale: Some(scale),
-        scale_applied,
-    })
+    let views = labels.into_iter().map(String::from).zip(views).collect();
+    Ok(Frame { views, cameras, stats, scale, scale_applied: o.apply_normalization })
 }
 
 fn render_view(
