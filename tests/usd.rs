@@ -541,6 +541,25 @@ fn the_scalar_kernel_goes_through_the_stage() {
     assert!(e.contains("amrcast:kernel") && e.contains("expected \"packets\" or \"scalar\""), "{e}");
 }
 
+/// `[render] adaptive_step = false` survives the round trip as
+/// `amrcast:adaptive_step` on the RenderSettings (written only when off,
+/// the default being on), and a stage without it steps adaptively.
+#[test]
+fn uniform_steps_go_through_the_stage() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = export_setup(d.path(), &EXPORT_SCENE.replace("[render]\n", "[render]\nadaptive_step = false\n"));
+    let stage = d.path().join("scenes/shot.usda");
+    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (a, b) = (Scene::load(&scene).unwrap(), Scene::load(&stage).unwrap());
+    assert!(!b.integrator().adaptive_step);
+    assert_eq!(a.integrator(), b.integrator());
+    let text = std::fs::read_to_string(&stage).unwrap();
+    assert!(text.contains("custom uniform bool amrcast:adaptive_step = false"), "{text}");
+    std::fs::write(&stage, text.replace("        custom uniform bool amrcast:adaptive_step = false\n", "")).unwrap();
+    assert!(Scene::load(&stage).unwrap().integrator().adaptive_step);
+}
+
 /// Keys that would be silently ignored are refused, naming them: a
 /// StereoPair's `parallax_budget` on a mono camera from USD, and
 /// `--render-settings` on a scene that is not a stage.

@@ -91,7 +91,7 @@ def transfer_toml(spec):
     return out
 
 
-def scene(path, gdf, exr, res, density, view, tf, kernel="packets", reconstruction="trilinear"):
+def scene(path, gdf, exr, res, density, view, tf, kernel="packets", reconstruction="trilinear", adaptive=True):
     n = view["normal"]
     with open(path, "w") as fh:
         fh.write(f'[volume]\nfile = "{gdf}"\nfield = "density"\nreconstruction = "{reconstruction}"\n{tf}'
@@ -99,6 +99,7 @@ def scene(path, gdf, exr, res, density, view, tf, kernel="packets", reconstructi
                  f'normal = [{n[0]}, {n[1]}, {n[2]}]\nup = [0.0, 1.0, 0.0]\n'
                  f'width = [{view["width"]}, {view["width"]}, 2.0]\nresolution = [{res}, {res}]\n'
                  f'[render]\nstep_density = {density}\nkernel = "{kernel}"\n'
+                 f'{"" if adaptive else "adaptive_step = false" + chr(10)}'
                  f'[[output]]\ncamera = "main"\npath = "{exr}"\npixel = "float"\n')
 
 
@@ -198,12 +199,14 @@ def main(argv):
             case = {"dataset": dname, "class": cname, "amrcast": [], "yt": []}
             ref_exr = os.path.join(out, f"{dname}_{cname}_ref.exr")
             sp = os.path.join(out, f"{dname}_{cname}_ref.toml")
-            scene(sp, d["gdf"], ref_exr, res, args.ref_density, view, tf)
+            # References step h / density in every brick (no coarser steps
+            # where the field is smooth): converged everywhere alike.
+            scene(sp, d["gdf"], ref_exr, res, args.ref_density, view, tf, adaptive=False)
             ref = amrcast(args, sp, 1)
             # The reference's own error, by Richardson (second order): (r/2 - r) / 3.
             half_exr = os.path.join(out, f"{dname}_{cname}_half.exr")
             sp = os.path.join(out, f"{dname}_{cname}_half.toml")
-            scene(sp, d["gdf"], half_exr, res, args.ref_density / 2, view, tf)
+            scene(sp, d["gdf"], half_exr, res, args.ref_density / 2, view, tf, adaptive=False)
             amrcast(args, sp, 1)
             e = errors(half_exr, ref_exr)
             case["ref"] = {"density": args.ref_density, "s": ref["s"], "l1_self": e["l1"] / 3, "max_self": e["max"] / 3}

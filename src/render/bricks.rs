@@ -51,7 +51,52 @@ pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> Built
     // `keep_empty` says, so every way of building bricks renders alike.
     let is_zero = |a: f32, b: f32| tf.is_zero_on(a, b);
     vb.mark_blocks(|a, b| tf.sharp_between(a, b), (!keep_empty).then_some(&is_zero as &dyn Fn(f32, f32) -> bool));
+    vb.step_scale = step_scale(&vb, tf);
     Some(Arc::new(vb))
+}
+
+/// The coarsest lattice steps a brick may take, as multiples of its
+/// level's (see [`step_scale`]).
+pub const STEP_SCALES: [f64; 2] = [2.0, 4.0];
+
+/// The error the linear model may be predicted to make, at most, where a
+/// brick takes a coarser step: the predicted deviation of the field from
+/// the straight line between two samples (the worst over the brick) times
+/// the transfer function's steepest slope over the brick's values, as a
+/// fraction of a channel's largest value. The prediction is a worst case;
+/// on the study's datasets the images came out 25–40× closer than it
+/// (docs/rendering.md, "Coarser steps where the field is smooth").
+pub const STEP_ERROR: f64 = 1.0 / 32.0;
+
+/// The multiple of its level's lattice step a brick's segments may take
+/// (1, or one of [`STEP_SCALES`]): the largest with which the linear model
+/// of the field between two samples is predicted to misjudge the transfer
+/// function by at most [`STEP_ERROR`] at the default step density. A
+/// segment of `l` cells deviates from the straight line by at most
+/// `K l² / 8`, `K` the brick's [`VertexBox::curvature`]; the transfer
+/// function turns that into at most `S K l² / 8` of a channel's peak, `S`
+/// its [`TransferFunction::max_slope_on`] the brick's values. Bricks with
+/// sharp blocks (whose segments are refined instead) keep their step, and
+/// so do bricks with non-finite values, and every brick of an
+/// emission-only transfer function: a projection along a grid axis is
+/// exact at whole step densities (the field is linear between cell faces),
+/// which segments longer than a cell would give up, and it is cheap anyway. The scale depends on the data and
+/// the transfer function only, not on the step density or the camera, so
+/// the error still falls as the square of the step and frames stay
+/// continuous; the lattices of the scales nest (powers of two).
+pub fn step_scale(vb: &VertexBox, tf: &TransferFunction) -> f64 {
+    let [lo, hi] = vb.range;
+    if vb.sharp_blocks.is_some() || lo > hi || tf.emission_only() {
+        return 1.0;
+    }
+    let slope = tf.max_slope_on(lo, hi);
+    // The curvature below which scale `c` is allowed (segments of c / d cells).
+    let limit = |c: f64| {
+        let cells = c / crate::render::integrate::DEFAULT_STEP_DENSITY;
+        8.0 * STEP_ERROR / (slope * cells * cells)
+    };
+    let Some(k) = vb.curvature_up_to(limit(STEP_SCALES[0]) as f32) else { return 1.0 };
+    STEP_SCALES.iter().copied().filter(|&c| (k as f64) <= limit(c)).fold(1.0, f64::max)
 }
 
 /// Builds brick data of one field.

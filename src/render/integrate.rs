@@ -47,6 +47,10 @@ pub struct Integrator {
     pub min_transmittance: f64,
     /// Which implementation of the inner loop marches the rays.
     pub kernel: Kernel,
+    /// Whether bricks where the field is smooth take the coarser steps
+    /// their `step_scale` allows (`bricks::step_scale`); off, every brick
+    /// steps `h / step_density`.
+    pub adaptive_step: bool,
 }
 
 /// The inner loop's implementation. Both integrate the same model; they
@@ -90,6 +94,7 @@ impl Default for Integrator {
             step_density: DEFAULT_STEP_DENSITY,
             min_transmittance: DEFAULT_MIN_TRANSMITTANCE,
             kernel: Kernel::default(),
+            adaptive_step: true,
         }
     }
 }
@@ -215,7 +220,8 @@ impl Volume {
                 m.finish(out);
                 return more;
             }
-            let step = lattice.step(self.cell_size[brick.level] / it.step_density);
+            let scale = if it.adaptive_step { vb.step_scale } else { 1.0 };
+            let step = lattice.step(self.cell_size[brick.level] * scale / it.step_density);
             let run = BrickRun::new(vb, ray, ta, tb, lattice.base(ta, step), step);
             let mut m = March::starting(out, stop_tau, depth_tau);
             let more = if packets { super::packet::march(&run, tf, &mut m) } else { march_scalar(&run, tf, &mut m) };

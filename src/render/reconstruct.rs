@@ -80,6 +80,9 @@ pub struct VertexBox {
     pub columns: super::column::Columns,
     /// What `values` holds: vertices (trilinear) or cells.
     pub reconstruction: Reconstruction,
+    /// The brick's lattice step as a multiple of the level's (1, 2 or 4):
+    /// coarser where the field is smooth enough (see `bricks::keep`).
+    pub step_scale: f64,
 }
 
 /// Edge of an empty-space block, in cells.
@@ -169,6 +172,62 @@ impl VertexBox {
     pub fn sample_cell(&self, i: [i64; 3], f: [f32; 3]) -> f32 {
         let (sx, sy) = self.stride();
         trilinear(&self.values, i[0] as usize * sx + i[1] as usize * sy + i[2] as usize, sx, sy, f)
+    }
+
+    /// The brick's curvature `K`, if it is at most `limit` (`None` once it
+    /// is found larger, or a value is not finite, or the box is not
+    /// vertices): the largest second difference of the vertex values along
+    /// each axis plus the largest mixed one over each pair of axes. Along
+    /// any line of unit speed in cells the trilinear field bends by at most
+    /// `K` per cell² (a cell's mixed terms, and the changes of slope at its
+    /// faces, are these differences), so over a segment of `l` cells it
+    /// leaves the straight line between its ends by at most `K l² / 8`.
+    pub fn curvature_up_to(&self, limit: f32) -> Option<f32> {
+        if self.reconstruction != Reconstruction::Trilinear || limit.is_nan() || limit < 0.0 {
+            return None;
+        }
+        let (sx, sy) = self.stride();
+        let d = self.cells.dims.map(|d| d as usize + 1);
+        let v = &self.values;
+        // Largest |second difference| along x, y, z, then mixed xy, xz, yz.
+        let mut m = [0f32; 6];
+        for i in 0..d[0] {
+            for j in 0..d[1] {
+                let row = i * sx + j * sy;
+                for k in 0..d[2] {
+                    let o = row + k;
+                    let x = v[o];
+                    if !x.is_finite() {
+                        return None;
+                    }
+                    let second = |a: usize| (v[o + 2 * a] - 2.0 * v[o + a] + x).abs();
+                    let mixed = |a: usize, b: usize| (v[o + a + b] - v[o + a] - v[o + b] + x).abs();
+                    if i + 2 < d[0] {
+                        m[0] = m[0].max(second(sx));
+                    }
+                    if j + 2 < d[1] {
+                        m[1] = m[1].max(second(sy));
+                    }
+                    if k + 2 < d[2] {
+                        m[2] = m[2].max(second(1));
+                    }
+                    if i + 1 < d[0] && j + 1 < d[1] {
+                        m[3] = m[3].max(mixed(sx, sy));
+                    }
+                    if i + 1 < d[0] && k + 1 < d[2] {
+                        m[4] = m[4].max(mixed(sx, 1));
+                    }
+                    if j + 1 < d[1] && k + 1 < d[2] {
+                        m[5] = m[5].max(mixed(sy, 1));
+                    }
+                }
+                // Checked per row: the sum only grows.
+                if m.iter().sum::<f32>() > limit {
+                    return None;
+                }
+            }
+        }
+        Some(m.iter().sum())
     }
 
     /// Marks the sharp blocks, and the empty ones if `is_zero` is given,
@@ -413,6 +472,7 @@ impl Reconstructor<'_> {
             sharp_blocks: None,
             columns: Default::default(),
             reconstruction,
+            step_scale: 1.0,
         }
     }
 
@@ -672,6 +732,7 @@ mod tests {
             sharp_blocks: None,
             columns: Default::default(),
             reconstruction: Reconstruction::Trilinear,
+            step_scale: 1.0,
         };
         for width in [0.35, 0.45] {
             vb.mark_blocks(|lo, hi| hi - lo > width, None);

@@ -735,6 +735,9 @@ fn render_prims(s: &mut String, scene: &Scene, products: &[Product], range: (i64
         // peak, not bit for bit, and the stage renders as the scene does.
         let _ = writeln!(s, "        custom uniform token amrcast:kernel = \"scalar\"");
     }
+    if !r.adaptive_step {
+        let _ = writeln!(s, "        custom uniform bool amrcast:adaptive_step = false");
+    }
     let _ = writeln!(s, "    }}\n\n    def Scope \"Products\"\n    {{");
     let mut vars: Vec<&str> = Vec::new();
     for p in products {

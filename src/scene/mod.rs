@@ -347,8 +347,8 @@ impl Scene {
         }
     }
 
-    /// The `[render]` table's step density, early termination and kernel
-    /// as the renderer's settings.
+    /// The `[render]` table's step density, early termination, kernel and
+    /// adaptive step as the renderer's settings.
     pub fn integrator(&self) -> Integrator {
         Integrator {
             step_density: self.file.render.step_density,
@@ -357,6 +357,7 @@ impl Scene {
                 schema::KernelSpec::Packets => Kernel::Packets,
                 schema::KernelSpec::Scalar => Kernel::Scalar,
             },
+            adaptive_step: self.file.render.adaptive_step,
         }
     }
 

@@ -63,6 +63,11 @@ pub struct RenderSpec {
     /// them) or `"scalar"` (the f64 reference).
     #[serde(default)]
     pub kernel: KernelSpec,
+    /// Bricks where the field is smooth take coarser steps, up to 4× (true,
+    /// the default), within the error bound of docs/rendering.md; false
+    /// steps `h / step_density` everywhere (convergence studies).
+    #[serde(default = "default_adaptive")]
+    pub adaptive_step: bool,
 }
 
 /// The `[render]` table's `kernel` key.
@@ -74,6 +79,10 @@ pub enum KernelSpec {
     Packets,
     /// `"scalar"`: the f64 reference loop.
     Scalar,
+}
+
+fn default_adaptive() -> bool {
+    true
 }
 
 fn default_fps() -> f64 {
@@ -94,6 +103,7 @@ impl Default for RenderSpec {
             min_transmittance: DEFAULT_MIN_TRANSMITTANCE,
             fps: default_fps(),
             kernel: KernelSpec::default(),
+            adaptive_step: default_adaptive(),
         }
     }
 }

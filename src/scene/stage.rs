@@ -9,7 +9,7 @@
 //! - UsdRenderSettings (the stage's `renderSettingsPrimPath`, or the one
 //!   given): resolution, pixelAspectRatio, aspectRatioConformPolicy,
 //!   camera, products; `amrcast:step_density`, `amrcast:min_transmittance`,
-//!   `amrcast:kernel`.
+//!   `amrcast:kernel`, `amrcast:adaptive_step`.
 //! - UsdRenderProduct → an `[[output]]`: productName (frame tokens `$F4`,
 //!   `<F4>`, `####`), camera, resolution, orderedVars, `amrcast:*` output
 //!   keys. A camera whose stereoRole is left/right renders its stereo pair
@@ -389,11 +389,11 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
             .chain(&["includedPurposes", "materialBindingPurposes", "renderingColorSpace", "products"])
             .copied()
             .collect();
-        r.check_properties(sp, &known, &["step_density", "min_transmittance", "kernel"])?;
+        r.check_properties(sp, &known, &["step_density", "min_transmittance", "kernel", "adaptive_step"])?;
         settings_base = r.render_base(sp)?;
         settings_res = r.resolution(sp)?;
         settings_cam = r.targets(sp, "camera")?.into_iter().next();
-        for k in ["step_density", "min_transmittance"] {
+        for k in ["step_density", "min_transmittance", "adaptive_step"] {
             if let Some(v) = r.to_toml(sp, &format!("amrcast:{k}"))? {
                 let _ = writeln!(render, "{k} = {v}");
             }

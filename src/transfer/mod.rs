@@ -183,6 +183,11 @@ pub struct TransferFunction {
     table: Box<[[f32; 4]]>,
     /// Maximum of `table[k * BLOCK .. (k + 1) * BLOCK]` per block `k` (last block partial).
     block_max: Box<[[f32; 4]]>,
+    /// Per table cell, the largest change of a channel across it relative
+    /// to the channel's largest value (for [`TransferFunction::max_slope_on`]).
+    slopes: Box<[f32]>,
+    /// Maximum of `slopes` per block of `BLOCK` cells (last block partial).
+    slope_block_max: Box<[f32]>,
     lo32: f32,
     hi32: f32,
     /// `(n - 1) / (hi - lo)` in f32.
@@ -357,6 +362,8 @@ impl TransferFunction {
             components,
             table: Box::new([]),
             block_max: Box::new([]),
+            slopes: Box::new([]),
+            slope_block_max: Box::new([]),
             lo32,
             hi32,
             inv_step,
@@ -390,6 +397,12 @@ impl TransferFunction {
             .chunks(BLOCK)
             .map(|c| c.iter().fold([0.0f32; 4], |m, v| std::array::from_fn(|k| m[k].max(v[k]))))
             .collect();
+        let peak: [f32; 4] = std::array::from_fn(|c| table.iter().fold(0f32, |m, v| m.max(v[c])));
+        tf.slopes = table[..n]
+            .windows(2)
+            .map(|w| (0..4).filter(|&c| peak[c] > 0.0).fold(0f32, |m, c| m.max((w[1][c] - w[0][c]).abs() / peak[c])))
+            .collect();
+        tf.slope_block_max = tf.slopes.chunks(BLOCK).map(|c| c.iter().fold(0f32, |m, &v| m.max(v))).collect();
         tf.table = table.into_boxed_slice();
         tf.linear_runs = tf.linear_runs();
         Ok(tf)
@@ -525,6 +538,41 @@ impl TransferFunction {
     /// (never true where lookup could be non-zero; see [`max_on`](Self::max_on)).
     pub fn is_zero_on(&self, a: f32, b: f32) -> bool {
         self.max_on(a, b) == [0.0; 4]
+    }
+
+    /// An upper bound on how steeply any channel of the table's function
+    /// changes for scaled values in `[a, b]` (either order), each channel
+    /// relative to its own largest value, per unit of the scaled value:
+    /// the largest such slope over every cell the interval touches.
+    /// Infinite where the interval reaches past an end of the range at
+    /// which the function is not zero (it drops to zero there) and for a
+    /// NaN bound; 0 when the interval misses the range. Costs O(cells / 64
+    /// + 128), as [`max_on`](Self::max_on).
+    pub fn max_slope_on(&self, a: f32, b: f32) -> f64 {
+        if a.is_nan() || b.is_nan() {
+            return f64::INFINITY;
+        }
+        let (a, b) = (a.min(b), a.max(b));
+        let n = self.table.len() - 1; // the nodes, without the copy of the last
+        let steps = |v: &[f32; 4]| v.iter().any(|&c| c != 0.0);
+        if (a < self.lo32 && steps(&self.table[0])) || (b > self.hi32 && steps(&self.table[n - 1])) {
+            return f64::INFINITY;
+        }
+        let (a, b) = (a.max(self.lo32), b.min(self.hi32));
+        if a > b {
+            return 0.0;
+        }
+        let (j0, j1) = (self.cell(a), self.cell(b).min(n - 2));
+        let (b0, b1) = (j0.div_ceil(BLOCK), (j1 + 1) / BLOCK); // whole blocks b0..b1
+        let cells = |r: std::ops::Range<usize>| self.slopes[r].iter().fold(0f32, |m, &v| m.max(v));
+        let m = if b0 >= b1 {
+            cells(j0..j1 + 1)
+        } else {
+            cells(j0..b0 * BLOCK)
+                .max(self.slope_block_max[b0..b1].iter().fold(0f32, |m, &v| m.max(v)))
+                .max(cells(b1 * BLOCK..j1 + 1))
+        };
+        m as f64 * self.inv_step64
     }
 
     /// Channel-wise maximum of `table[j0..=j1]`.
