@@ -425,6 +425,70 @@ fn table_size_study() {
     }
 }
 
+/// Random intervals: max_slope_on bounds every channel's slope (relative to its peak) between
+/// dense samples inside the interval, and is infinite exactly where the interval leaves the
+/// range past an end at which the function is not zero.
+#[test]
+fn max_slope_on_bounds_the_slopes_and_sees_the_cut_at_the_range_ends() {
+    let tfs = [
+        build(EXAMPLE).unwrap(),
+        build(
+            "[transfer]\nscale = \"log\"\nrange = [-3.5, 3.5]\n\
+             colormap = { name = \"inferno\", emission = 1.0, absorption = 0.5 }",
+        )
+        .unwrap(),
+        build(
+            "[transfer]\nscale = \"log\"\nrange = [-2.0, 2.0]\ntable_size = 300\n\
+             layers = [{ center = -1.0, width = 0.01, color = [1, 0, 0], emission = 3.0, absorption = 2.0 }]",
+        )
+        .unwrap(),
+    ];
+    let mut r = Lcg(0x51de);
+    for tf in &tfs {
+        let [lo, hi] = tf.range();
+        let span = hi - lo;
+        // Each channel's largest value (at a node: lookup interpolates between two).
+        let peak = tf.max_on(lo as f32, hi as f32);
+        for it in 0..1000 {
+            let a = r.range(lo, hi);
+            let len = if it % 2 == 0 { r.range(0.0, 0.02) } else { r.range(0.0, 0.5) } * span;
+            let (a, b) = (a as f32, ((a + len).min(hi)) as f32);
+            let bound = tf.max_slope_on(a, b);
+            assert!(bound.is_finite(), "inside the range the bound is finite");
+            let k = 200;
+            let at = |i: usize| a + (b - a) * (i as f32 / k as f32);
+            for i in 0..k {
+                let (s0, s1) = (at(i), at(i + 1));
+                if s1 <= s0 {
+                    continue;
+                }
+                let (v0, v1) = (tf.lookup(s0), tf.lookup(s1));
+                // The f32 rounding of lookup's table coordinate (a few ulps of it, in s) and
+                // of its values (a few ulps of them) is allowed for.
+                let ds = (s1 - s0) as f64 + 8.0 * f32::EPSILON as f64 * (span + s1.abs() as f64);
+                for c in (0..4).filter(|&c| peak[c] > 0.0) {
+                    let change = (v1[c] - v0[c]).abs() as f64 - 4.0 * f32::EPSILON as f64 * v0[c].max(v1[c]) as f64;
+                    assert!(
+                        change / peak[c] as f64 <= bound * ds * 1.001,
+                        "channel {c} changes by {change} over [{s0}, {s1}]: more than {bound} per unit"
+                    );
+                }
+            }
+        }
+        // The table's ends: the colormap and the example are not zero at both.
+        let ends = [tf.lookup(lo as f32), tf.lookup(hi as f32)];
+        let past = [
+            tf.max_slope_on((lo - 0.1 * span) as f32, lo as f32),
+            tf.max_slope_on(hi as f32, (hi + 0.1 * span) as f32),
+        ];
+        for (end, b) in ends.iter().zip(past) {
+            assert_eq!(b.is_infinite(), end.iter().any(|&v| v != 0.0), "{end:?}: {b}");
+        }
+        assert_eq!(tf.max_slope_on((hi + 0.1 * span) as f32, (hi + 0.2 * span) as f32), 0.0, "beyond the range: flat");
+        assert!(tf.max_slope_on(f32::NAN, 0.0).is_infinite());
+    }
+}
+
 /// Random intervals: max_on bounds every lookup on a dense sampling, and is_zero_on implies
 /// every lookup is exactly zero.
 #[test]

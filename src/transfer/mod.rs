@@ -544,7 +544,7 @@ impl TransferFunction {
     /// changes for scaled values in `[a, b]` (either order), each channel
     /// relative to its own largest value, per unit of the scaled value:
     /// the largest such slope over every cell the interval touches.
-    /// Infinite where the interval reaches past an end of the range at
+    /// Infinite where the interval reaches across an end of the range at
     /// which the function is not zero (it drops to zero there) and for a
     /// NaN bound; 0 when the interval misses the range. Costs O(cells / 64
     /// + 128), as [`max_on`](Self::max_on).
@@ -555,7 +555,8 @@ impl TransferFunction {
         let (a, b) = (a.min(b), a.max(b));
         let n = self.table.len() - 1; // the nodes, without the copy of the last
         let steps = |v: &[f32; 4]| v.iter().any(|&c| c != 0.0);
-        if (a < self.lo32 && steps(&self.table[0])) || (b > self.hi32 && steps(&self.table[n - 1])) {
+        let (below, above) = (a < self.lo32 && b >= self.lo32, a <= self.hi32 && b > self.hi32);
+        if (below && steps(&self.table[0])) || (above && steps(&self.table[n - 1])) {
             return f64::INFINITY;
         }
         let (a, b) = (a.max(self.lo32), b.min(self.hi32));
