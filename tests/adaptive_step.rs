@@ -54,9 +54,9 @@ fn errors(test: &[[f32; 4]], reference: &[[f32; 4]]) -> (f64, f64) {
 
 #[test]
 fn smooth_data_takes_coarser_steps_turbulent_data_keeps_most_of_its_own() {
-    let gauss = prepare(&synthetic::generate("gauss:32", &Selection::all()).unwrap(), "density", tf(DENSE)).unwrap();
+    let gauss = prepare(&synthetic::generate("gauss:64", &Selection::all()).unwrap(), "density", tf(DENSE)).unwrap();
     let [one, two, four] = scales(&gauss);
-    println!("gauss:32 bricks at scales 1, 2, 4: {one}, {two}, {four}");
+    println!("gauss:64 bricks at scales 1, 2, 4: {one}, {two}, {four}");
     assert!(two + four > 4 * one, "the smooth blob's bricks take coarser steps: {one}, {two}, {four}");
     let turb =
         prepare(&synthetic::generate("turbulence:16", &Selection::all()).unwrap(), "density", tf(DENSE)).unwrap();
@@ -67,7 +67,7 @@ fn smooth_data_takes_coarser_steps_turbulent_data_keeps_most_of_its_own() {
 
 #[test]
 fn scales_are_refused_where_the_bound_does_not_hold() {
-    let h = synthetic::generate("gauss:32", &Selection::all()).unwrap();
+    let h = synthetic::generate("gauss:64", &Selection::all()).unwrap();
     // Narrow layers: sharp (refined) bricks, or steep ones, keep their step.
     let narrow = "scale = \"log\"\nrange = [-3.5, 3.5]\nlayers = [{ center = 1.0, width = 0.007, color = [1, 1, 1], \
                   emission = 100.0, absorption = 20.0 }]";
@@ -101,7 +101,7 @@ fn scales_are_refused_where_the_bound_does_not_hold() {
 
 #[test]
 fn coarser_steps_stay_within_the_error_they_are_chosen_for_and_converge_at_second_order() {
-    let h: Hierarchy = synthetic::generate("gauss:32", &Selection::all()).unwrap();
+    let h: Hierarchy = synthetic::generate("gauss:64", &Selection::all()).unwrap();
     let vol = prepare(&h, "density", tf(DENSE)).unwrap();
     let cam = oblique(48);
     let (reference, _) = render(&vol, &cam, &it(32.0, false), false).unwrap();

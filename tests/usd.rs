@@ -543,7 +543,8 @@ fn the_scalar_kernel_goes_through_the_stage() {
 
 /// `[render] adaptive_step = false` survives the round trip as
 /// `amrcast:adaptive_step` on the RenderSettings (written only when off,
-/// the default being on), and a stage without it steps adaptively.
+/// the default being on), a stage without it steps adaptively, and a value
+/// that is not a bool is refused naming the attribute.
 #[test]
 fn uniform_steps_go_through_the_stage() {
     let d = tempfile::tempdir().unwrap();
@@ -558,6 +559,11 @@ fn uniform_steps_go_through_the_stage() {
     assert!(text.contains("custom uniform bool amrcast:adaptive_step = false"), "{text}");
     std::fs::write(&stage, text.replace("        custom uniform bool amrcast:adaptive_step = false\n", "")).unwrap();
     assert!(Scene::load(&stage).unwrap().integrator().adaptive_step);
+    // Not a bool: refused, naming the attribute.
+    let wrong = text.replace("bool amrcast:adaptive_step = false", "token amrcast:adaptive_step = \"off\"");
+    std::fs::write(&stage, wrong).unwrap();
+    let e = format!("{:#}", Scene::load(&stage).unwrap_err());
+    assert!(e.contains("amrcast:adaptive_step") && e.contains("expected a bool"), "{e}");
 }
 
 /// Keys that would be silently ignored are refused, naming them: a

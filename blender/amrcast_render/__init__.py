@@ -111,7 +111,7 @@ class AmrcastSceneSettings(bpy.types.PropertyGroup):
     colormap: bpy.props.EnumProperty(name="Colormap", items=[(c, c, "") for c in COLORMAPS], default="viridis",
                                      description="The default transfer function's colormap")
     step_density: bpy.props.FloatProperty(name="Step Density", default=2.0, min=0.01,
-                                          description="Segments per cell of the level a ray crosses")
+                                          description="Segments per cell of the level a ray crosses (per 2 or 4 cells where the field is smooth)")
     min_transmittance: bpy.props.FloatProperty(name="Min Transmittance", default=1e-4, min=0.0, max=1.0,
                                                precision=6, description="Early ray termination")
     depth_opacity: bpy.props.FloatProperty(name="Depth Opacity", default=0.5, min=0.0, max=1.0,

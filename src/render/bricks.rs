@@ -21,7 +21,7 @@ use super::error::{Error, Result};
 use crate::amr::{CellSource, HierarchyCells};
 use crate::amr::{Hierarchy, IndexBox, Selection};
 use crate::render::kdtree::{Brick, KdTree, MAX_BRICK};
-use crate::render::reconstruct::{Reconstruction, Reconstructor, VertexBox};
+use crate::render::reconstruct::{bend, Reconstruction, Reconstructor, VertexBox};
 use crate::transfer::TransferFunction;
 use crate::vdbio::VdbCells;
 
@@ -60,27 +60,32 @@ pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> Built
 pub const STEP_SCALES: [f64; 2] = [2.0, 4.0];
 
 /// The error the linear model may be predicted to make, at most, where a
-/// brick takes a coarser step: the predicted deviation of the field from
-/// the straight line between two samples (the worst over the brick) times
-/// the transfer function's steepest slope over the brick's values, as a
-/// fraction of a channel's largest value. The prediction is a worst case;
-/// on the study's datasets the images came out 25–40× closer than it
-/// (docs/rendering.md, "Coarser steps where the field is smooth").
-pub const STEP_ERROR: f64 = 1.0 / 32.0;
+/// brick takes a coarser step: the most the field can leave the straight
+/// line between two samples anywhere in the brick (`reconstruct::bend`)
+/// times the transfer function's steepest slope over the brick's values,
+/// as a fraction of a channel's largest value. The prediction is a worst
+/// case (the worst vertex, the steepest slope, the worst place of a face
+/// crossing, all at once): on the error study's datasets the images came
+/// out 50–65× closer to the converged reference than it, the worst pixel
+/// about 1e-3 of the peak. From the study (docs/rendering.md, "Coarser
+/// steps where the field is smooth"): 1/32 gave the same worst pixel for
+/// 1.5× the samples on smooth data; 1/8 took wide layers to 5e-3.
+pub const STEP_ERROR: f64 = 1.0 / 16.0;
 
 /// The multiple of its level's lattice step a brick's segments may take
 /// (1, or one of [`STEP_SCALES`]): the largest with which the linear model
 /// of the field between two samples is predicted to misjudge the transfer
 /// function by at most [`STEP_ERROR`] at the default step density. A
-/// segment of `l` cells deviates from the straight line by at most
-/// `K l² / 8`, `K` the brick's [`VertexBox::curvature`]; the transfer
-/// function turns that into at most `S K l² / 8` of a channel's peak, `S`
-/// its [`TransferFunction::max_slope_on`] the brick's values. Bricks with
+/// segment of `l` cells leaves the straight line by at most `bend(K, l)`,
+/// `K` the brick's [`VertexBox::curvature`]; the transfer function turns
+/// that into at most `S bend(K, l)` of a channel's peak, `S` its
+/// [`TransferFunction::max_slope_on`] the brick's values. Bricks with
 /// sharp blocks (whose segments are refined instead) keep their step, and
 /// so do bricks with non-finite values, and every brick of an
 /// emission-only transfer function: a projection along a grid axis is
 /// exact at whole step densities (the field is linear between cell faces),
-/// which segments longer than a cell would give up, and it is cheap anyway. The scale depends on the data and
+/// which a scale would give up wherever `density / scale` is not whole
+/// (and the projection is cheap anyway). The scale depends on the data and
 /// the transfer function only, not on the step density or the camera, so
 /// the error still falls as the square of the step and frames stay
 /// continuous; the lattices of the scales nest (powers of two).
@@ -90,13 +95,12 @@ pub fn step_scale(vb: &VertexBox, tf: &TransferFunction) -> f64 {
         return 1.0;
     }
     let slope = tf.max_slope_on(lo, hi);
-    // The curvature below which scale `c` is allowed (segments of c / d cells).
-    let limit = |c: f64| {
-        let cells = c / crate::render::integrate::DEFAULT_STEP_DENSITY;
-        8.0 * STEP_ERROR / (slope * cells * cells)
-    };
-    let Some(k) = vb.curvature_up_to(limit(STEP_SCALES[0]) as f32) else { return 1.0 };
-    STEP_SCALES.iter().copied().filter(|&c| (k as f64) <= limit(c)).fold(1.0, f64::max)
+    // Whether scale `c` (segments of c / d cells at the default density d)
+    // keeps the predicted error within bounds for curvature `k`.
+    let fits = |k: [f64; 2], c: f64| slope * bend(k, c / crate::render::integrate::DEFAULT_STEP_DENSITY) <= STEP_ERROR;
+    let widen = |[j, m]: [f32; 2]| [j as f64, m as f64];
+    let Some(k) = vb.curvature(|j, m| fits(widen([j, m]), STEP_SCALES[0])) else { return 1.0 };
+    STEP_SCALES.iter().copied().filter(|&c| fits(widen(k), c)).fold(1.0, f64::max)
 }
 
 /// Builds brick data of one field.

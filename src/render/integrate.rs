@@ -2,8 +2,10 @@
 //! through the kD-tree's bricks.
 //!
 //! Each brick's part of the ray is cut at the points of a lattice of step
-//! `h / density` along the ray (`h` = the brick's smallest cell edge,
-//! `density` = segments per local cell), anchored in the scene: lattice
+//! `σ h / density` along the ray (`h` = the brick's smallest cell edge,
+//! `density` = segments per local cell, `σ` = the brick's step scale: 1,
+//! or 2 or 4 where the field is smooth enough, `bricks::step_scale`),
+//! anchored in the scene: lattice
 //! point `k` lies at `t_ref + k·step`, where `t_ref` is the foot of the
 //! domain's centre on the ray. The brick's segments are the lattice
 //! intervals, the first and last cut short by the brick's faces. Because
@@ -41,7 +43,8 @@ use crate::transfer::{Light, TransferFunction};
 /// Integration settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Integrator {
-    /// Segments per cell of the level being crossed.
+    /// Segments per cell of the level being crossed (per `σ` cells in a
+    /// brick of step scale `σ`, with `adaptive_step`).
     pub step_density: f64,
     /// Stop a ray once its transmittance falls below this.
     pub min_transmittance: f64,

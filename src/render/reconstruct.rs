@@ -85,6 +85,12 @@ pub struct VertexBox {
     pub step_scale: f64,
 }
 
+/// The most a field of curvature `[J, M]` ([`VertexBox::curvature`]) can
+/// leave the chord over a segment of `l` cells.
+pub fn bend([j, m]: [f64; 2], l: f64) -> f64 {
+    j * (l * l / 8.0 + l / 4.0) + m * l * l / 8.0
+}
+
 /// Edge of an empty-space block, in cells.
 pub const BLOCK: i64 = 8;
 
@@ -174,16 +180,21 @@ impl VertexBox {
         trilinear(&self.values, i[0] as usize * sx + i[1] as usize * sy + i[2] as usize, sx, sy, f)
     }
 
-    /// The brick's curvature `K`, if it is at most `limit` (`None` once it
-    /// is found larger, or a value is not finite, or the box is not
-    /// vertices): the largest second difference of the vertex values along
-    /// each axis plus the largest mixed one over each pair of axes. Along
-    /// any line of unit speed in cells the trilinear field bends by at most
-    /// `K` per cell² (a cell's mixed terms, and the changes of slope at its
-    /// faces, are these differences), so over a segment of `l` cells it
-    /// leaves the straight line between its ends by at most `K l² / 8`.
-    pub fn curvature_up_to(&self, limit: f32) -> Option<f32> {
-        if self.reconstruction != Reconstruction::Trilinear || limit.is_nan() || limit < 0.0 {
+    /// How much the brick's field can bend along a line, as `[J, M]`: `J`
+    /// the sum over the axes of the largest second difference of the
+    /// vertex values along each, `M` the sum over the pairs of axes of the
+    /// largest mixed one. Inside a cell the trilinear field along a line of
+    /// unit speed (in cells) bends by at most `M` per cell² (its mixed
+    /// terms); at a cell face its slope along the line jumps by at most `J`
+    /// (the axis second differences are those jumps: the field is only
+    /// continuous across faces). A segment of `l` cells crosses faces at
+    /// most `l + 1` times per axis, so it leaves the chord between its ends
+    /// by at most `bend(l) = J (l²/8 + l/4) + M l²/8`
+    /// ([`bend`]; one jump `J` mid-segment alone gives `J l / 4`).
+    /// `None` for a box of cells, a non-finite value, or once `fits(J, M)`
+    /// fails (the sums only grow as the scan goes on).
+    pub fn curvature(&self, fits: impl Fn(f32, f32) -> bool) -> Option<[f32; 2]> {
+        if self.reconstruction != Reconstruction::Trilinear {
             return None;
         }
         let (sx, sy) = self.stride();
@@ -221,13 +232,13 @@ impl VertexBox {
                         m[5] = m[5].max(mixed(sy, 1));
                     }
                 }
-                // Checked per row: the sum only grows.
-                if m.iter().sum::<f32>() > limit {
+                // Checked per row: the sums only grow.
+                if !fits(m[0] + m[1] + m[2], m[3] + m[4] + m[5]) {
                     return None;
                 }
             }
         }
-        Some(m.iter().sum())
+        Some([m[0] + m[1] + m[2], m[3] + m[4] + m[5]])
     }
 
     /// Marks the sharp blocks, and the empty ones if `is_zero` is given,

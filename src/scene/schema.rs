@@ -48,7 +48,8 @@ pub enum ReconstructionSpec {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RenderSpec {
-    /// Ray segments per cell of the level a ray crosses (default 2): the
+    /// Ray segments per cell of the level a ray crosses (default 2; per 2
+    /// or 4 cells in bricks smooth enough for `adaptive_step`): the
     /// speed-versus-error knob (docs/scenes.md, "Render settings").
     #[serde(default = "default_density")]
     pub step_density: f64,

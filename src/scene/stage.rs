@@ -393,10 +393,17 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
         settings_base = r.render_base(sp)?;
         settings_res = r.resolution(sp)?;
         settings_cam = r.targets(sp, "camera")?.into_iter().next();
-        for k in ["step_density", "min_transmittance", "adaptive_step"] {
+        for k in ["step_density", "min_transmittance"] {
             if let Some(v) = r.to_toml(sp, &format!("amrcast:{k}"))? {
                 let _ = writeln!(render, "{k} = {v}");
             }
+        }
+        match r.value(sp, "amrcast:adaptive_step")? {
+            None => {}
+            Some(sdf::Value::Bool(b)) => {
+                let _ = writeln!(render, "adaptive_step = {b}");
+            }
+            Some(v) => bail!("{}: {v:?}; expected a bool", r.at_attr(sp, "amrcast:adaptive_step")),
         }
         if let Some(k) = r.token(sp, "amrcast:kernel")? {
             ensure!(
