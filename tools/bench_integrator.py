@@ -344,6 +344,7 @@ def plot(results, datasets, res, args):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     classes = [c for c in CLASSES if c in args.classes.split(",")]
     fig, axes = plt.subplots(len(datasets), len(classes), figsize=(4 * len(classes), 3.4 * len(datasets)),
@@ -371,6 +372,8 @@ def plot(results, datasets, res, args):
             ax.set_xlabel("render time (s)", fontsize=8)
             ax.set_ylabel("relative L1 error", fontsize=8)
             ax.tick_params(labelsize=7)
+            # Minor ticks unlabelled: a short log axis labels them all, on top of each other.
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.legend(fontsize=6)
     fig.suptitle(f"Speed against error, {res}² pixels, {args.threads} threads (tools/bench_integrator.py)", fontsize=10)
     fig.tight_layout()
