@@ -43,6 +43,29 @@ pub fn cancelled() -> bool {
     MONITOR.get().is_some_and(|m| m.cancelled())
 }
 
+/// What a long loop (a reader, grid building) ends with when the monitor
+/// asks it to stop part-way: the caller drops what it made and says what
+/// was stopped (`source::load`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Cancelled;
+
+impl std::fmt::Display for Cancelled {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("stopped part-way, as asked")
+    }
+}
+
+impl std::error::Error for Cancelled {}
+
+/// `Err(Cancelled)` once the installed monitor asks to stop ([`cancelled`]),
+/// for long loops to call between steps.
+pub fn check() -> anyhow::Result<()> {
+    if cancelled() {
+        return Err(anyhow::Error::new(Cancelled));
+    }
+    Ok(())
+}
+
 /// Shows a warning through the installed monitor (stderr without one).
 pub fn warn(message: &str) {
     if MUTED.load(Ordering::Relaxed) {

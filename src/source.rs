@@ -62,14 +62,21 @@ pub fn kind_of(input: &str) -> anyhow::Result<InputKind> {
     }
 }
 
-/// Loads the selected part of `input`.
+/// Loads the selected part of `input`. The readers stop part-way (grid by
+/// grid, level by level) when the installed monitor asks them to
+/// ([`crate::monitor::check`]); what they read is then dropped and the
+/// error says so.
 pub fn load(input: &str, sel: &Selection) -> anyhow::Result<Hierarchy> {
-    match kind_of(input)? {
+    let loaded = match kind_of(input)? {
         InputKind::Synthetic => amr::synthetic::generate(&input["synthetic:".len()..], sel),
         InputKind::Plotfile => amr::plotfile::read_plotfile(Path::new(input), sel),
         InputKind::Gdf => amr::gdf::read_gdf(Path::new(input), sel),
         InputKind::Vdb => vdbio::load_vdb(Path::new(input), sel),
-    }
+    };
+    loaded.map_err(|e| match e.downcast_ref::<crate::monitor::Cancelled>() {
+        Some(_) => anyhow::anyhow!("interrupted: {input} was stopped part-way and what was read is dropped"),
+        None => e,
+    })
 }
 
 /// Writes `input` to the `.vdb` `output` level by level, where the source

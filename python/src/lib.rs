@@ -210,15 +210,14 @@ impl PyHierarchy {
     fn load(py: Python<'_>, input: PathBuf, fields: Option<Vec<String>>, max_level: Option<usize>) -> PyResult<Self> {
         let input = input.to_string_lossy().into_owned();
         let sel = selection(fields, max_level);
-        // The readers do not stop part-way: a Ctrl-C is taken when the read
-        // ends (KeyboardInterrupt; the hierarchy read is dropped).
+        // The readers stop between grids (or levels, or a synthetic
+        // dataset's boxes) when Ctrl-C sets the stop flag; one that comes
+        // after the last of them is taken when the read ends. Either way
+        // KeyboardInterrupt, and the hierarchy read is dropped.
         let h = interruptible(py, || {
             let h = amrcast::source::load(&input, &sel)?;
             if interrupt::requested() {
-                anyhow::bail!(
-                    "interrupted: {input} was read to its end (a read cannot stop part-way) and the hierarchy \
-                     dropped"
-                );
+                anyhow::bail!("interrupted: {input} was read to its end and the hierarchy dropped");
             }
             Ok(h)
         })?;

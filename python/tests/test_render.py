@@ -550,10 +550,10 @@ def test_ctrl_c_stops_write_vdb_between_grids_and_leaves_no_file(tmp_path):
     assert os.listdir(tmp_path) == [], os.listdir(tmp_path)
 
 
-def test_ctrl_c_during_load_raises_once_the_read_ends_saying_so():
-    # The readers cannot stop part-way: the read runs to its end, then
-    # KeyboardInterrupt says so (the hierarchy is dropped). Ctrl-C at 0.2 s
-    # of a read that takes 1-2 s on these machines.
+def test_ctrl_c_during_load_stops_the_read_part_way_saying_so():
+    # The readers stop at their next grid, level or box: KeyboardInterrupt
+    # says so (what was read is dropped). Ctrl-C at 0.2 s of a read that
+    # takes 1-2 s on these machines.
     out = run_in_child(
         """
         print("start", flush=True)
@@ -565,5 +565,5 @@ def test_ctrl_c_during_load_raises_once_the_read_ends_saying_so():
         """,
         0.2,
     )
-    assert out.strip() == ("interrupted | interrupted: synthetic:turbulence:96 was read to its end (a read cannot stop "
-                           "part-way) and the hierarchy dropped"), out
+    assert out.strip() == ("interrupted | interrupted: synthetic:turbulence:96 was stopped part-way and what was "
+                           "read is dropped"), out

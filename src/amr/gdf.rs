@@ -175,6 +175,7 @@ impl GdfLevels {
         )?;
         let mut out: Vec<Vec<Vec<f32>>> = vec![Vec::with_capacity(level.boxes.len()); self.geometry.fields.len()];
         for &gi in &self.grid_of[l] {
+            crate::monitor::check()?; // grid by grid, as long loops do
             let g = self.meta.grids[gi];
             let gpath = grid_path(gi);
             let group = self.file.group(&gpath).map_err(|e| {

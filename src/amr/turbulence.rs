@@ -434,6 +434,9 @@ pub fn generate_levels(
     let mut boxes = root;
     let mut bytes: u128 = 0;
     for l in 0..levels {
+        // Level by level, and box by box below (a 10⁹-cell level takes
+        // minutes): a stop the monitor asks for ends the making part-way.
+        crate::monitor::check()?;
         let cells: u64 = boxes.iter().map(|b| b.cells()).sum();
         bytes += cells as u128 * 4;
         limits::check_memory(bytes, format_args!("synthetic:turbulence:{n} up to level {l} ({cells} cells on it)"))?;
@@ -445,12 +448,16 @@ pub fn generate_levels(
             let done: Vec<(Vec<f32>, Vec<IndexBox>)> = boxes
                 .par_iter()
                 .map(|b| {
+                    if crate::monitor::cancelled() {
+                        return (Vec::new(), Vec::new()); // dropped below
+                    }
                     let (f, g) = t.flags_in(&waves, l, b, &index);
                     let kids = cluster(&f, &CLUSTER).into_iter().map(|c| c.refine(2)).collect();
                     (g.into_iter().map(density).collect(), kids)
                 })
                 .collect();
             drop(index);
+            crate::monitor::check()?;
             let (v, kids): (Vec<_>, Vec<_>) = done.into_iter().unzip();
             let next: Vec<IndexBox> = kids.into_iter().flatten().collect();
             sink(ratio, std::mem::replace(&mut boxes, next), v)?;
@@ -458,7 +465,16 @@ pub fn generate_levels(
                 break;
             }
         } else {
-            let v = boxes.par_iter().map(|b| waves.gaussian(b).into_iter().map(density).collect()).collect();
+            let v = boxes
+                .par_iter()
+                .map(|b| {
+                    if crate::monitor::cancelled() {
+                        return Vec::new(); // dropped below
+                    }
+                    waves.gaussian(b).into_iter().map(density).collect()
+                })
+                .collect();
+            crate::monitor::check()?;
             sink(ratio, std::mem::take(&mut boxes), v)?;
         }
     }

@@ -653,7 +653,13 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
     }
     let t0 = Instant::now();
     let stop = Stop { scene, opts, total: todo.len(), skipped: summary.skipped.len() };
-    let domain = r.open(scene, opts.memory)?;
+    let domain = match r.open(scene, opts.memory) {
+        Ok(d) => d,
+        // Ctrl-C during the read stopped it part-way (`source::load`): the
+        // run ends interrupted (exit 130, how to resume), not as a failed read.
+        Err(_) if crate::app::interrupt::requested() => return Err(stop.after(0)),
+        Err(e) => return Err(e),
+    };
     crate::app::plan::check_cameras(scene, domain)?;
     if crate::app::interrupt::requested() {
         return Err(stop.after(0));

@@ -139,12 +139,14 @@ pub fn load_vdb(path: &Path, sel: &Selection) -> anyhow::Result<Hierarchy> {
         }
         let mut per_level = Vec::with_capacity(nlevels);
         for (l, sl) in stored.levels[..nlevels].iter().enumerate() {
+            crate::monitor::check()?; // grid by grid, as long loops do
             let gname = &sf.grids[l];
             let grid =
                 file.read_grid(gname).with_context(|| format!("{}: field \"{name}\" level {l}", path.display()))?;
             check_voxel_size(path, gname, grid.voxel_size()?, sl.cell_size.map(|h| h * stored.world.scale))?;
             let mut boxes = Vec::with_capacity(sl.boxes.len());
             for b in &sl.boxes {
+                crate::monitor::check()?;
                 let lo = [0, 1, 2].map(|a| (b.lo[a] - sl.index_offset[a]) as i32);
                 let mut values = vec![0f32; b.cells() as usize];
                 grid.copy_to_dense(lo, b.dims.map(|d| d as i32), &mut values)

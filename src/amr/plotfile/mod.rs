@@ -141,6 +141,7 @@ pub fn read_plotfile(dir: &Path, sel: &Selection) -> Result<Hierarchy> {
     let reader = PlotfileLevels::open(dir, sel)?;
     let mut h = reader.start.clone();
     for l in 0..reader.levels() {
+        crate::monitor::check()?; // level by level, as long loops do
         let (level, values) = reader.level(l)?;
         h.levels.push(level);
         for (f, v) in h.fields.iter_mut().zip(values) {
