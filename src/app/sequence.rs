@@ -653,13 +653,12 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
     }
     let t0 = Instant::now();
     let stop = Stop { scene, opts, total: todo.len(), skipped: summary.skipped.len() };
-    let domain = match r.open(scene, opts.memory) {
-        Ok(d) => d,
-        // Ctrl-C during the read stopped it part-way (`source::load`): the
-        // run ends interrupted (exit 130, how to resume), not as a failed read.
-        Err(_) if crate::app::interrupt::requested() => return Err(stop.after(0)),
-        Err(e) => return Err(e),
-    };
+    // Ctrl-C during a read or a brick build stops it part-way (the
+    // readers and builders ask the monitor): an error while a stop is asked
+    // for is that stop, and the run ends interrupted (exit 130, how to
+    // resume), not as a failed read.
+    let stopped = |e: anyhow::Error, done: usize| if crate::app::interrupt::requested() { stop.after(done) } else { e };
+    let domain = r.open(scene, opts.memory).map_err(|e| stopped(e, 0))?;
     crate::app::plan::check_cameras(scene, domain)?;
     if crate::app::interrupt::requested() {
         return Err(stop.after(0));
@@ -668,14 +667,14 @@ pub fn run_with(scene: &Scene, opts: &RunOptions, r: &mut dyn ViewRenderer) -> a
     let many = todo.len() > 1;
     let mut frames = FrameLoop::new(scene, domain, !opts.quiet && !many);
     frames.kept = kept_entries;
-    frames.prepass(r, &todo, opts.quiet, &stop)?;
+    frames.prepass(r, &todo, opts.quiet, &stop).map_err(|e| stopped(e, 0))?;
     let bar = Progress::new(!opts.quiet && many, todo.len() as u64, "frames");
     for (done, job) in todo.iter().enumerate() {
         if crate::app::interrupt::requested() {
             bar.finish();
             return Err(stop.after(done));
         }
-        let rendered = frames.render(r, job, &mut summary.warnings)?;
+        let rendered = frames.render(r, job, &mut summary.warnings).map_err(|e| stopped(e, done))?;
         if crate::app::interrupt::requested() {
             // Stopped inside the frame (the render loop skips the remaining
             // rows): nothing of it is written.

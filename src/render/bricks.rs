@@ -166,6 +166,11 @@ impl BrickSource {
             let built = groups
                 .par_iter()
                 .map(|g| {
+                    // Group by group, as long loops do: a stop the monitor
+                    // asks for ends the build part-way.
+                    if crate::monitor::cancelled() {
+                        return Err(Error::read(crate::monitor::Cancelled));
+                    }
                     let b = &bricks[ids[g[0]] as usize];
                     let parts: Vec<IndexBox> = g.iter().map(|&k| bricks[ids[k] as usize].cells).collect();
                     let vbs = match reconstruction {
