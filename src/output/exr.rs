@@ -178,6 +178,32 @@ pub fn read_exr_rgba(path: &Path) -> anyhow::Result<Image> {
 }
 
 fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Result<()> {
+    let (width, height) = checked_size(path, views, opts)?;
+    // Each channel reads its samples from the film line by line as the
+    // encoder asks for a block: no channel plane is copied out.
+    let channels = film_channels(
+        views,
+        |im, c| match opts.pixel {
+            PixelType::Half => FilmSamples::HalfOf(&im.rgba, c),
+            PixelType::Float => FilmSamples::FloatOf(&im.rgba, c),
+        },
+        |aov| FilmSamples::Plane(&aov.values),
+    )?;
+    let (attributes, encoding) = layer_header(views.len() == 2, opts)?;
+    let layer = Layer::new(Vec2(width, height), attributes, encoding, AnyChannels::sort(channels.into()));
+    // display window = data window = (0,0)..(w-1,h-1)
+    let mut exr_image = ::exr::image::Image::from_layer(layer);
+    exr_image.attributes.pixel_aspect = pixel_aspect(opts)?;
+    // The callers say "cannot write PATH"; the reason alone from here.
+    let target = TempTarget::new(path).map_err(|e| anyhow::anyhow!("{}", e.root_cause()))?;
+    exr_image.write().to_file(target.path()).map_err(|e| anyhow::anyhow!("EXR encoder: {e}"))?;
+    super::exr_order::sort_header_attributes(target.path())?;
+    target.commit()
+}
+
+/// The views' common size, once each is valid and (stereo) the two agree
+/// in size and AOVs; warns where half pixels would lose the picture.
+fn checked_size(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Result<(usize, usize)> {
     let stereo = views.len() == 2;
     let view_names: &[&str] = if stereo { &STEREO_VIEWS } else { &[] };
     for (k, im) in views.iter().enumerate() {
@@ -205,16 +231,25 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
         i32::try_from(width).is_ok() && i32::try_from(height).is_ok(),
         "image {width}x{height} is too large for EXR"
     );
-
     if opts.pixel == PixelType::Half {
         if let Some(w) = half_range_warning(views) {
             crate::monitor::warn(&format!("{}: {w}", path.display()));
         }
     }
-    // Each channel reads its samples from the film line by line as the
-    // encoder asks for a block: no channel plane is copied out.
-    let mut channels: Vec<AnyChannel<FilmSamples>> = Vec::new();
-    for (k, im) in views.iter().enumerate() {
+    Ok((width, height))
+}
+
+/// The views' channels, named (`R`, `right.R`, `depth.right.Z`, …), with
+/// samples `rgba(view, channel)` and `aov(plane)`; two of one name are
+/// refused.
+fn film_channels<'a, S>(
+    views: &[&'a Image],
+    rgba: impl Fn(&'a Image, usize) -> S,
+    aov: impl Fn(&'a Aov) -> S,
+) -> anyhow::Result<Vec<AnyChannel<S>>> {
+    let view_names: &[&str] = if views.len() == 2 { &STEREO_VIEWS } else { &[] };
+    let mut channels = Vec::new();
+    for (k, &im) in views.iter().enumerate() {
         let view = view_names.get(k).copied();
         for (c, base) in ["R", "G", "B", "A"].into_iter().enumerate() {
             // the default (first) view keeps unprefixed R, G, B, A
@@ -222,28 +257,28 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
                 Some(v) if k > 0 => format!("{v}.{base}"),
                 _ => base.to_string(),
             };
-            let samples = match opts.pixel {
-                PixelType::Half => FilmSamples::HalfOf(&im.rgba, c),
-                PixelType::Float => FilmSamples::FloatOf(&im.rgba, c),
-            };
-            channels.push(channel(&name, samples));
+            channels.push(channel(&name, rgba(im, c)));
         }
-        for aov in &im.aovs {
-            let name = aov_channel_name(aov, view);
-            channels.push(channel(&name, FilmSamples::Plane(&aov.values)));
+        for a in &im.aovs {
+            channels.push(channel(&aov_channel_name(a, view), aov(a)));
         }
     }
     let mut seen = HashSet::new();
     for ch in &channels {
         ensure!(seen.insert(ch.name.clone()), "two channels are named {}", ch.name);
     }
+    Ok(channels)
+}
 
+/// The layer's attributes (software, multiView, the caller's own, checked)
+/// and its encoding.
+fn layer_header(stereo: bool, opts: &ExrOptions) -> anyhow::Result<(LayerAttributes, Encoding)> {
     let mut attributes = LayerAttributes {
         software_name: Some(Text::from(concat!("amrcast ", env!("CARGO_PKG_VERSION")))),
         ..LayerAttributes::default()
     };
     if stereo {
-        attributes.multi_view_names = Some(view_names.iter().map(|v| Text::from(*v)).collect());
+        attributes.multi_view_names = Some(STEREO_VIEWS.iter().map(|v| Text::from(*v)).collect());
     }
     let mut user_names = HashSet::new();
     for (name, value) in &opts.attributes {
@@ -258,7 +293,6 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
         ensure!(user_names.insert(name.as_str()), "attribute {name:?} is given twice");
         set_attribute(&mut attributes, name, value)?;
     }
-
     let encoding = Encoding {
         compression: match opts.compression {
             Compression::Zip => ::exr::compression::Compression::ZIP16,
@@ -269,19 +303,18 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
         blocks: Blocks::ScanLines,
         line_order: LineOrder::Increasing,
     };
-    let layer = Layer::new(Vec2(width, height), attributes, encoding, AnyChannels::sort(channels.into()));
-    // display window = data window = (0,0)..(w-1,h-1)
-    let mut exr_image = ::exr::image::Image::from_layer(layer);
-    if let Some(a) = opts.pixel_aspect {
-        ensure!(a.is_finite() && a > 0.0, "pixel aspect ratio {a}; expected a positive number");
-        exr_image.attributes.pixel_aspect = a as f32;
-    }
+    Ok((attributes, encoding))
+}
 
-    // The callers say "cannot write PATH"; the reason alone from here.
-    let target = TempTarget::new(path).map_err(|e| anyhow::anyhow!("{}", e.root_cause()))?;
-    exr_image.write().to_file(target.path()).map_err(|e| anyhow::anyhow!("EXR encoder: {e}"))?;
-    super::exr_order::sort_header_attributes(target.path())?;
-    target.commit()
+/// The file's pixelAspectRatio: the option's, checked, else 1.
+fn pixel_aspect(opts: &ExrOptions) -> anyhow::Result<f32> {
+    match opts.pixel_aspect {
+        Some(a) => {
+            ensure!(a.is_finite() && a > 0.0, "pixel aspect ratio {a}; expected a positive number");
+            Ok(a as f32)
+        }
+        None => Ok(1.0),
+    }
 }
 
 /// `depth.Z` (mono or the first stereo view without a name) or
@@ -684,108 +717,26 @@ mod tests {
         assert_eq!(read_exr_rgba(&d.path().join("0.exr")).unwrap(), im);
     }
 
-    /// The writer before it streamed from the film, kept verbatim as the
-    /// reference: every channel copied out as a whole `FlatSamples` plane.
+    /// The writer before it streamed from the film, as the reference: every
+    /// channel copied out as a whole `FlatSamples` plane, the rest (checks,
+    /// names, header, encoding) shared with `write_views`.
     fn write_views_planar(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Result<()> {
-        let stereo = views.len() == 2;
-        let view_names: &[&str] = if stereo { &STEREO_VIEWS } else { &[] };
-        for (k, im) in views.iter().enumerate() {
-            let which = if stereo { format!("{} view: ", view_names[k]) } else { String::new() };
-            im.validate().map_err(|e| anyhow::anyhow!("{which}{e}"))?;
-        }
-        let (width, height) = (views[0].width, views[0].height);
-        if stereo {
-            let (l, r) = (views[0], views[1]);
-            ensure!(
-                (l.width, l.height) == (r.width, r.height),
-                "left view is {}x{} but right view is {}x{}",
-                l.width,
-                l.height,
-                r.width,
-                r.height
-            );
-            let names = |im: &Image| im.aovs.iter().map(|a| format!("{}.{}", a.layer, a.channel)).collect::<Vec<_>>();
-            let (mut ln, mut rn) = (names(l), names(r));
-            ln.sort();
-            rn.sort();
-            ensure!(ln == rn, "left view has AOVs {ln:?} but right view has {rn:?}");
-        }
-        ensure!(
-            i32::try_from(width).is_ok() && i32::try_from(height).is_ok(),
-            "image {width}x{height} is too large for EXR"
-        );
-
-        if opts.pixel == PixelType::Half {
-            if let Some(w) = half_range_warning(views) {
-                crate::monitor::warn(&format!("{}: {w}", path.display()));
-            }
-        }
-        let mut channels: Vec<AnyChannel<FlatSamples>> = Vec::new();
-        for (k, im) in views.iter().enumerate() {
-            let view = view_names.get(k).copied();
-            for (c, base) in ["R", "G", "B", "A"].into_iter().enumerate() {
-                // the default (first) view keeps unprefixed R, G, B, A
-                let name = match view {
-                    Some(v) if k > 0 => format!("{v}.{base}"),
-                    _ => base.to_string(),
-                };
+        let (width, height) = checked_size(path, views, opts)?;
+        let channels = film_channels(
+            views,
+            |im, c| {
                 let values = im.rgba.iter().map(|p| p[c]);
-                let samples = match opts.pixel {
+                match opts.pixel {
                     PixelType::Half => FlatSamples::F16(values.map(to_half).collect()),
                     PixelType::Float => FlatSamples::F32(values.collect()),
-                };
-                channels.push(channel(&name, samples));
-            }
-            for aov in &im.aovs {
-                let name = aov_channel_name(aov, view);
-                channels.push(channel(&name, FlatSamples::F32(aov.values.clone())));
-            }
-        }
-        let mut seen = HashSet::new();
-        for ch in &channels {
-            ensure!(seen.insert(ch.name.clone()), "two channels are named {}", ch.name);
-        }
-
-        let mut attributes = LayerAttributes {
-            software_name: Some(Text::from(concat!("amrcast ", env!("CARGO_PKG_VERSION")))),
-            ..LayerAttributes::default()
-        };
-        if stereo {
-            attributes.multi_view_names = Some(view_names.iter().map(|v| Text::from(*v)).collect());
-        }
-        let mut user_names = HashSet::new();
-        for (name, value) in &opts.attributes {
-            ensure!(
-                !name.is_empty() && name.is_ascii() && !name.chars().any(|c| c.is_ascii_control()),
-                "attribute name {name:?} must be non-empty printable ASCII"
-            );
-            ensure!(
-                !RESERVED_ATTRIBUTES.contains(&name.as_str()),
-                "attribute {name:?} is set by the EXR writer itself and cannot be given"
-            );
-            ensure!(user_names.insert(name.as_str()), "attribute {name:?} is given twice");
-            set_attribute(&mut attributes, name, value)?;
-        }
-
-        let encoding = Encoding {
-            compression: match opts.compression {
-                Compression::Zip => ::exr::compression::Compression::ZIP16,
-                Compression::Piz => ::exr::compression::Compression::PIZ,
-                Compression::Dwaa => ::exr::compression::Compression::DWAA(None),
-                Compression::None => ::exr::compression::Compression::Uncompressed,
+                }
             },
-            blocks: Blocks::ScanLines,
-            line_order: LineOrder::Increasing,
-        };
+            |aov| FlatSamples::F32(aov.values.clone()),
+        )?;
+        let (attributes, encoding) = layer_header(views.len() == 2, opts)?;
         let layer = Layer::new(Vec2(width, height), attributes, encoding, AnyChannels::sort(channels.into()));
-        // display window = data window = (0,0)..(w-1,h-1)
         let mut exr_image = ::exr::image::Image::from_layer(layer);
-        if let Some(a) = opts.pixel_aspect {
-            ensure!(a.is_finite() && a > 0.0, "pixel aspect ratio {a}; expected a positive number");
-            exr_image.attributes.pixel_aspect = a as f32;
-        }
-
-        // The callers say "cannot write PATH"; the reason alone from here.
+        exr_image.attributes.pixel_aspect = pixel_aspect(opts)?;
         let target = TempTarget::new(path).map_err(|e| anyhow::anyhow!("{}", e.root_cause()))?;
         exr_image.write().to_file(target.path()).map_err(|e| anyhow::anyhow!("EXR encoder: {e}"))?;
         crate::output::exr_order::sort_header_attributes(target.path())?;

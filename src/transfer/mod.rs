@@ -564,30 +564,28 @@ impl TransferFunction {
             return 0.0;
         }
         let (j0, j1) = (self.cell(a), self.cell(b).min(n - 2));
-        let (b0, b1) = (j0.div_ceil(BLOCK), (j1 + 1) / BLOCK); // whole blocks b0..b1
-        let cells = |r: std::ops::Range<usize>| self.slopes[r].iter().fold(0f32, |m, &v| m.max(v));
-        let m = if b0 >= b1 {
-            cells(j0..j1 + 1)
-        } else {
-            cells(j0..b0 * BLOCK)
-                .max(self.slope_block_max[b0..b1].iter().fold(0f32, |m, &v| m.max(v)))
-                .max(cells(b1 * BLOCK..j1 + 1))
-        };
+        let m = fold_range(&self.slopes, &self.slope_block_max, j0, j1, 0f32, |m, &v| m.max(v));
         m as f64 * self.inv_step64
     }
 
     /// Channel-wise maximum of `table[j0..=j1]`.
     fn node_max(&self, j0: usize, j1: usize) -> [f32; 4] {
-        let j1 = j1.min(self.table.len() - 1);
         let fold = |m: [f32; 4], v: &[f32; 4]| -> [f32; 4] { std::array::from_fn(|k| m[k].max(v[k])) };
-        let (b0, b1) = (j0.div_ceil(BLOCK), (j1 + 1) / BLOCK); // whole blocks b0..b1
-        if b0 >= b1 {
-            return self.table[j0..=j1].iter().fold([0.0; 4], fold);
-        }
-        let m = self.table[j0..b0 * BLOCK].iter().fold([0.0; 4], fold);
-        let m = self.block_max[b0..b1].iter().fold(m, fold);
-        self.table[b1 * BLOCK..=j1].iter().fold(m, fold)
+        fold_range(&self.table, &self.block_max, j0, j1.min(self.table.len() - 1), [0.0; 4], fold)
     }
+}
+
+/// `f` folded over `items[j0..=j1]` from `init` (empty when `j0 = j1 + 1`),
+/// whole blocks of [`BLOCK`] items taken from `blocks` (each block's fold,
+/// the last one partial): O((j1 − j0) / BLOCK + 2 BLOCK).
+fn fold_range<T: Copy>(items: &[T], blocks: &[T], j0: usize, j1: usize, init: T, f: impl Fn(T, &T) -> T) -> T {
+    let (b0, b1) = (j0.div_ceil(BLOCK), (j1 + 1) / BLOCK); // whole blocks b0..b1
+    if b0 >= b1 {
+        return items[j0..=j1].iter().fold(init, &f);
+    }
+    let m = items[j0..b0 * BLOCK].iter().fold(init, &f);
+    let m = blocks[b0..b1].iter().fold(m, &f);
+    items[b1 * BLOCK..=j1].iter().fold(m, &f)
 }
 
 /// The table size `from_spec` uses when `table_size` is not given: a colormap alone gets
