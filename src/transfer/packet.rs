@@ -3,7 +3,9 @@
 //!
 //! Along a ray through a brick most segments have both ends inside the
 //! range and thin pieces (optical depth τ ≤ 1/32), whose light is the
-//! third-order series `L (w_a ε_a + w_b ε_b)` of `segment.rs`. Here eight
+//! third-order series `L (w_a ε_a + w_b ε_b)` of `segment.rs` (taken to
+//! first or second order when every lane's piece is thin enough for that
+//! to be as exact, see `thin_piece`). Here eight
 //! segments are computed side by side: each is walked knot to knot through
 //! the table in its own direction, as the scalar walk does, up to
 //! [`MAX_PIECES`] pieces (lanes that reach their back early go on with
@@ -408,18 +410,41 @@ fn thin_piece(len: __m256, a: &[__m256; 4], b: &[__m256; 4]) -> Piece {
     let thin = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(tau, c(super::segment::THIN_PIECE_TAU as f32))) as u32;
     let alpha = _mm256_mul_ps(len, ka);
     let beta = _mm256_mul_ps(_mm256_mul_ps(half, len), _mm256_sub_ps(kb, ka));
+    // The series to the order the packet's thickest lane needs: each
+    // order left out is below `0.4 τ^k` of a piece's light (`k` the first
+    // order left out; the worst case is κ falling to zero across the
+    // piece), so 4e-7 for first order up to τ = 1e-3 and 1.2e-7 for second
+    // order up to τ = 1e-2. Faint media (a dome inside a thin cloud) rarely
+    // need more than the first.
+    let all = |limit: f32| _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(tau, c(limit))) == 0xff;
+    let order = if all(FIRST_ORDER_TAU) {
+        1
+    } else if all(SECOND_ORDER_TAU) {
+        2
+    } else {
+        3
+    };
+    let first = |w: [f32; 2]| _mm256_fmadd_ps(alpha, c(w[0]), _mm256_mul_ps(beta, c(w[1])));
     let (a2, ab, b2) = (_mm256_mul_ps(alpha, alpha), _mm256_mul_ps(alpha, beta), _mm256_mul_ps(beta, beta));
-    let (a3, a2b, ab2, b3) =
-        (_mm256_mul_ps(a2, alpha), _mm256_mul_ps(a2, beta), _mm256_mul_ps(ab, beta), _mm256_mul_ps(b2, beta));
-    let poly = |w1: [f32; 2], w2: [f32; 3], w3: [f32; 4]| {
-        let first = _mm256_fmadd_ps(alpha, c(w1[0]), _mm256_mul_ps(beta, c(w1[1])));
-        let second = _mm256_fmadd_ps(a2, c(w2[0]), _mm256_fmadd_ps(ab, c(w2[1]), _mm256_mul_ps(b2, c(w2[2]))));
-        let third = _mm256_fmadd_ps(
+    let second = |w: [f32; 3]| _mm256_fmadd_ps(a2, c(w[0]), _mm256_fmadd_ps(ab, c(w[1]), _mm256_mul_ps(b2, c(w[2]))));
+    let third = |w: [f32; 4]| {
+        let (a3, a2b, ab2, b3) =
+            (_mm256_mul_ps(a2, alpha), _mm256_mul_ps(a2, beta), _mm256_mul_ps(ab, beta), _mm256_mul_ps(b2, beta));
+        _mm256_fmadd_ps(
             a3,
-            c(w3[0]),
-            _mm256_fmadd_ps(a2b, c(w3[1]), _mm256_fmadd_ps(ab2, c(w3[2]), _mm256_mul_ps(b3, c(w3[3])))),
-        );
-        _mm256_sub_ps(_mm256_sub_ps(_mm256_add_ps(half, second), first), third)
+            c(w[0]),
+            _mm256_fmadd_ps(a2b, c(w[1]), _mm256_fmadd_ps(ab2, c(w[2]), _mm256_mul_ps(b3, c(w[3])))),
+        )
+    };
+    let poly = |w1: [f32; 2], w2: [f32; 3], w3: [f32; 4]| {
+        let mut w = _mm256_sub_ps(half, first(w1));
+        if order >= 2 {
+            w = _mm256_add_ps(w, second(w2));
+        }
+        if order >= 3 {
+            w = _mm256_sub_ps(w, third(w3));
+        }
+        w
     };
     // The weights of ε_a and ε_b: ∫(1−v) e^(−τ(v)) and ∫v e^(−τ(v)).
     let wa = poly(
@@ -437,6 +462,12 @@ fn thin_piece(len: __m256, a: &[__m256; 4], b: &[__m256; 4]) -> Piece {
     Piece { light, tau, att, thin }
 }
 
+/// Largest optical depth of the pieces of a packet whose light the lanes
+/// take to first order in it, and to second order (`thin_piece`).
+const FIRST_ORDER_TAU: f32 = 1e-3;
+/// See [`FIRST_ORDER_TAU`].
+const SECOND_ORDER_TAU: f32 = 1e-2;
+
 /// A lane mask (all ones where bit `k` of `bits` is set).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -444,4 +475,67 @@ fn lane_mask(bits: u32) -> __m256 {
     let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
     let m = _mm256_and_si256(_mm256_set1_epi32(bits as i32), lane_bits);
     _mm256_castsi256_ps(_mm256_cmpeq_epi32(m, lane_bits))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transfer::{Light, Mode, PointSpec, Scale, TransferSpec};
+
+    /// Eight segments inside one table cell (one linear piece each), all
+    /// of optical depth about `tau`, through the lanes and through the
+    /// scalar integrator (Gauss–Legendre or the third-order series, in f64).
+    fn lanes_against_scalar(tau: f64, falls: bool) -> f64 {
+        let (k0, k1) = if falls { (2.0, 0.0) } else { (0.5, 1.5) };
+        let spec = TransferSpec {
+            scale: Scale::Linear,
+            range: [0.0, 1.0],
+            mode: Mode::EmissionAbsorption,
+            layers: vec![],
+            colormap: None,
+            points: vec![
+                PointSpec { value: 0.0, emission: [1.0, 2.0, 3.0], absorption: k0 },
+                PointSpec { value: 1.0, emission: [3.0, 0.5, 1.0], absorption: k1 },
+            ],
+            table_size: Some(2),
+        };
+        let tf = TransferFunction::from_spec(&spec).unwrap();
+        let fronts = [0.0f32, 0.1, 0.9, 0.3, 0.5, 0.95, 0.2, 0.7];
+        let backs = [1.0f32, 0.6, 0.05, 0.35, 0.5, 0.0, 0.8, 0.1];
+        // Lengths giving optical depth τ·(0.5 .. 1) per lane.
+        let lens: [f32; 8] = std::array::from_fn(|k| {
+            let mean_kappa = k0 + (k1 - k0) * 0.5 * (fronts[k] + backs[k]) as f64;
+            (tau * (0.5 + k as f64 / 14.0) / mean_kappa) as f32
+        });
+        let mut worst = 0f64;
+        // SAFETY: the test asserts AVX2 and FMA first.
+        unsafe {
+            let a = tf.lanes(_mm256_loadu_ps(fronts.as_ptr()));
+            let b = tf.lanes(_mm256_loadu_ps(backs.as_ptr()));
+            let seg = tf.segments8(&a, &b, _mm256_loadu_ps(lens.as_ptr())).stored();
+            for k in 0..8 {
+                let mut want = Light::default();
+                tf.integrate_segment(fronts[k], backs[k], lens[k] as f64, &mut want, f64::INFINITY);
+                for c in 0..3 {
+                    worst = worst.max((seg.rgb[c][k] as f64 - want.rgb[c]).abs() / want.rgb[c]);
+                }
+                worst = worst.max((seg.att[k] as f64 - want.trans).abs());
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn thin_pieces_at_each_order_equal_the_scalar_integrator() {
+        assert!(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"));
+        // Each order's limit (first order up to τ = 1e-3, second up to
+        // 1e-2, third up to 1/32), with κ rising and κ falling to zero
+        // (the worst case of the truncation): within f32 rounding.
+        for tau in [1e-4, 9e-4, 5e-3, 9.5e-3, 0.02, 0.03] {
+            for falls in [false, true] {
+                let worst = lanes_against_scalar(tau, falls);
+                assert!(worst < 1e-6, "τ ≈ {tau}, κ falling {falls}: {worst:.2e}");
+            }
+        }
+    }
 }
