@@ -4,7 +4,7 @@ classes users render, on two hierarchies, in one run (docs/performance.md, "Inte
 
 Usage:
     python3 tools/bench_integrator.py OUT_DIR [--bin target/release/amrcast] [--res 512]
-        [--runs 3] [--densities 0.5,1,2,4] [--ref-density 16] [--default-density 1] [--yt-samples 2,10]
+        [--runs 3] [--densities 0.5,1,2,4] [--ref-density 16] [--default-density 2] [--yt-samples 2,10]
         [--yt-ref 64] [--threads 2] [--no-yt] [--turbulence] [--before BIN [--before-density 2]]
         [--classes narrow,wide,dense,projection] [--plot docs/images/integrator.png]
 

@@ -480,25 +480,14 @@ fn lane_mask(bits: u32) -> __m256 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::transfer::{Light, Mode, PointSpec, Scale, TransferSpec};
+    use crate::transfer::{Light, TransferSpec};
 
     /// Eight segments inside one table cell (one linear piece each), all
     /// of optical depth about `tau`, through the lanes and through the
     /// scalar integrator (Gauss–Legendre or the third-order series, in f64).
     fn lanes_against_scalar(tau: f64, falls: bool) -> f64 {
         let (k0, k1) = if falls { (2.0, 0.0) } else { (0.5, 1.5) };
-        let spec = TransferSpec {
-            scale: Scale::Linear,
-            range: [0.0, 1.0],
-            mode: Mode::EmissionAbsorption,
-            layers: vec![],
-            colormap: None,
-            points: vec![
-                PointSpec { value: 0.0, emission: [1.0, 2.0, 3.0], absorption: k0 },
-                PointSpec { value: 1.0, emission: [3.0, 0.5, 1.0], absorption: k1 },
-            ],
-            table_size: Some(2),
-        };
+        let spec = TransferSpec::two_points(([1.0, 2.0, 3.0], k0), ([3.0, 0.5, 1.0], k1));
         let tf = TransferFunction::from_spec(&spec).unwrap();
         let fronts = [0.0f32, 0.1, 0.9, 0.3, 0.5, 0.95, 0.2, 0.7];
         let backs = [1.0f32, 0.6, 0.05, 0.35, 0.5, 0.0, 0.8, 0.1];

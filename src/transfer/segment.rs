@@ -927,18 +927,7 @@ mod tests {
 
     #[test]
     fn huge_optical_depths_and_zero_absorption_are_exact() {
-        let spec = |kappa: f64| TransferSpec {
-            scale: Scale::Linear,
-            range: [0.0, 1.0],
-            mode: Mode::EmissionAbsorption,
-            layers: vec![],
-            colormap: None,
-            points: vec![
-                PointSpec { value: 0.0, emission: [1.0, 2.0, 3.0], absorption: 0.0 },
-                PointSpec { value: 1.0, emission: [3.0, 2.0, 1.0], absorption: kappa },
-            ],
-            table_size: Some(2),
-        };
+        let spec = |kappa: f64| TransferSpec::two_points(([1.0, 2.0, 3.0], 0.0), ([3.0, 2.0, 1.0], kappa));
         // κ = 0: the plain line integral of a linear emission.
         let tf = TransferFunction::from_spec(&spec(0.0)).unwrap();
         let mut l = Light::default();

@@ -193,3 +193,22 @@ pub struct PointSpec {
     /// Absorption per unit length at `value`.
     pub absorption: f64,
 }
+
+#[cfg(test)]
+impl TransferSpec {
+    /// Emission and absorption linear over `[0, 1]` (linear scale) from
+    /// `(emission, absorption)` `at0` to `at1`, in a table of two nodes:
+    /// one piece, for the integrators' tests.
+    pub(crate) fn two_points(at0: ([f64; 3], f64), at1: ([f64; 3], f64)) -> TransferSpec {
+        let point = |value: f64, (emission, absorption): ([f64; 3], f64)| PointSpec { value, emission, absorption };
+        TransferSpec {
+            scale: Scale::Linear,
+            range: [0.0, 1.0],
+            mode: Mode::EmissionAbsorption,
+            layers: vec![],
+            colormap: None,
+            points: vec![point(0.0, at0), point(1.0, at1)],
+            table_size: Some(2),
+        }
+    }
+}
