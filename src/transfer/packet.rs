@@ -3,9 +3,9 @@
 //!
 //! Along a ray through a brick most segments have both ends inside the
 //! range and thin pieces (optical depth τ ≤ 1/32), whose light is the
-//! third-order series `L (w_a ε_a + w_b ε_b)` of `segment.rs` (taken to
-//! first or second order when every lane's piece is thin enough for that
-//! to be as exact, see `thin_piece`). Here eight
+//! third-order series `L (w_a ε_a + w_b ε_b)` of `segment.rs` (to first
+//! or second order only when every lane's piece is thin enough that the
+//! orders left out stay below 4e-7 of its light, see `thin_piece`). Here eight
 //! segments are computed side by side: each is walked knot to knot through
 //! the table in its own direction, as the scalar walk does, up to
 //! [`MAX_PIECES`] pieces (lanes that reach their back early go on with
@@ -414,8 +414,7 @@ fn thin_piece(len: __m256, a: &[__m256; 4], b: &[__m256; 4]) -> Piece {
     // order left out is below `0.4 τ^k` of a piece's light (`k` the first
     // order left out; the worst case is κ falling to zero across the
     // piece), so 4e-7 for first order up to τ = 1e-3 and 1.2e-7 for second
-    // order up to τ = 1e-2. Faint media (a dome inside a thin cloud) rarely
-    // need more than the first.
+    // order up to τ = 1e-2.
     let all = |limit: f32| _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(tau, c(limit))) == 0xff;
     let order = if all(FIRST_ORDER_TAU) {
         1
