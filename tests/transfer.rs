@@ -338,7 +338,10 @@ fn components_add() {
             parts.iter().fold([0.0; 4], |m, tf| std::array::from_fn(|c| m[c] + tf.lookup(s as f32)[c]));
         for c in 0..4 {
             approx::assert_relative_eq!(e[c], sum[c], max_relative = 1e-12, epsilon = 1e-14);
-            approx::assert_relative_eq!(l[c], lsum[c], max_relative = 1e-5, epsilon = 1e-6);
+            // The layer's own table has only Gaussian layers, whose knots
+            // may move a node by 1/(64 · 12²) of the layer's peak (2 here,
+            // docs/transfer.md); the sum's colormap keeps its table exact.
+            approx::assert_relative_eq!(l[c], lsum[c], max_relative = 1e-5, epsilon = 2.0 / (64.0 * 144.0) + 1e-6);
         }
     }
     // Points are zero outside their span, linear inside.
@@ -405,6 +408,30 @@ fn default_table_meets_the_narrow_gaussian_error_budget() {
         let h_over_w = 1.0 / ((n - 1) as f64 * w_rel);
         assert!(err < 1.1 * h_over_w * h_over_w / 8.0 + 1e-5, "{err}");
     }
+}
+
+#[test]
+fn a_dim_layer_keeps_its_shape_beside_a_bright_one() {
+    // A layer 100× dimmer than its neighbour: the knots may merge nodes by a
+    // fraction of the dimmest layer's peak where it reaches, not of the
+    // brightest's, so the dim layer's table stays within the 1e-3 budget of
+    // its own peak (1 here) wherever the bright one does not reach.
+    let tf = build(
+        "[transfer]\nscale = \"linear\"\nrange = [-3.0, 3.0]\n\
+         layers = [{ center = 0.0, width = 0.1, color = [1, 1, 1], emission = 1.0, absorption = 1.0 },\
+                   { center = 1.0, width = 0.1, color = [1, 1, 1], emission = 100.0, absorption = 100.0 }]",
+    )
+    .unwrap();
+    let mut worst = 0f64;
+    for i in 0..=20000 {
+        // The dim layer's support up to where the bright one's begins (0.4).
+        let s = -0.6 + 0.95 * i as f64 / 20000.0;
+        let (l, e) = (tf.lookup(s as f32), tf.eval_exact(s as f32 as f64));
+        for c in 0..4 {
+            worst = worst.max((l[c] as f64 - e[c]).abs());
+        }
+    }
+    assert!(worst < 1e-3, "the dim layer's table is off by {worst:.2e} of its peak");
 }
 
 /// The study quoted in docs/transfer.md (`cargo test --test transfer table_size_study -- --nocapture`):

@@ -386,7 +386,8 @@ impl TransferFunction {
             );
             table.push(v);
         }
-        let knots = simplify(&mut table);
+        let tolerance = tf.knot_tolerances(&table);
+        let knots = simplify(&mut table, &tolerance);
         table.push(table[n - 1]);
         tf.knot_walk = [knot_index(&knots, n, false), knot_index(&knots, n, true)].concat().into_boxed_slice();
         tf.knots_above_at = n;
@@ -640,19 +641,25 @@ fn default_table_size_unaligned(spec: &TransferSpec) -> usize {
 /// largest value (f32's half-ulp, 2⁻²⁴): below the table's own rounding.
 const KNOT_TOLERANCE: f64 = 1.0 / 16_777_216.0;
 
+/// Knot tolerance where only Gaussian layers are non-zero, relative to the
+/// peak of the dimmest layer there: an eighth of what linear interpolation
+/// between the nodes costs a layer anyway at the default resolution,
+/// `(1/NODES_PER_WIDTH)² / 8` of its peak, so a layer's table stays within
+/// 1e-3 of its peak (docs/transfer.md). Merges the nodes of a layer's tails
+/// where they bend by less.
+const LAYER_KNOT_TOLERANCE: f64 = 1.0 / (64.0 * NODES_PER_WIDTH * NODES_PER_WIDTH);
+
 /// Finds the knots of a tabulated piecewise-linear function and makes the
 /// table exactly linear between them: node 0 and the last node are knots,
-/// and so is every node where the function bends by more than
-/// [`KNOT_TOLERANCE`] of a channel's maximum, or where it starts or stops
-/// being zero (so zero runs stay exactly zero). The segment integrator
+/// and so is every node where the function bends by more than its
+/// `tolerance` per channel (`TransferFunction::knot_tolerances`), or where
+/// it starts or stops being zero (so zero runs stay exactly zero). The segment integrator
 /// then integrates knot to knot: a colormap's 4096 table nodes become its
 /// 256 entries, a zero run one piece. Greedy, O(n) per channel: a run
 /// grows while one line from its first knot stays within the tolerance of
 /// every node (the corridor of admissible slopes is still open).
-fn simplify(table: &mut [[f32; 4]]) -> Vec<usize> {
+fn simplify(table: &mut [[f32; 4]], tolerance: &[[f64; 4]]) -> Vec<usize> {
     let n = table.len();
-    let max: [f64; 4] = std::array::from_fn(|c| table.iter().fold(0.0f64, |m, v| m.max(v[c] as f64)));
-    let tol: [f64; 4] = std::array::from_fn(|c| max[c] * KNOT_TOLERANCE);
     let zero = |v: &[f32; 4]| *v == [0.0; 4];
     let mut knots = vec![0usize];
     let mut start = 0usize;
@@ -668,6 +675,7 @@ fn simplify(table: &mut [[f32; 4]]) -> Vec<usize> {
             }
             let d = (k - start) as f64;
             let v = table[k].map(f64::from);
+            let tol = tolerance[k];
             let mut open = true;
             for c in 0..4 {
                 slope_lo[c] = slope_lo[c].max((v[c] - tol[c] - a[c]) / d);
@@ -697,6 +705,50 @@ fn simplify(table: &mut [[f32; 4]]) -> Vec<usize> {
         start = end;
     }
     knots
+}
+
+impl TransferFunction {
+    /// How far `simplify` may move each node of `table` (filled from this
+    /// function's components), per channel: [`KNOT_TOLERANCE`] of the
+    /// channel's largest value, and where only Gaussian layers reach the
+    /// node (within their cutoff), [`LAYER_KNOT_TOLERANCE`] of the dimmest
+    /// of them, so that every layer keeps its shape to that fraction of its
+    /// own peak however bright the others are. A colormap or points, exact
+    /// in the table, keep the fine tolerance wherever they reach.
+    fn knot_tolerances(&self, table: &[[f32; 4]]) -> Vec<[f64; 4]> {
+        let n = table.len();
+        let max: [f64; 4] = std::array::from_fn(|c| table.iter().fold(0.0f64, |m, v| m.max(v[c] as f64)));
+        let fine: [f64; 4] = std::array::from_fn(|c| max[c] * KNOT_TOLERANCE);
+        let span = self.hi - self.lo;
+        (0..n)
+            .map(|i| {
+                let s = if i == n - 1 { self.hi } else { self.lo + span * (i as f64 / (n - 1) as f64) };
+                let mut tol = [f64::INFINITY; 4];
+                for comp in &self.components {
+                    match comp {
+                        Component::Gaussian { center, inv_two_w2, rgb, kappa } => {
+                            if (s - center) * (s - center) * inv_two_w2 > GAUSSIAN_CUTOFF {
+                                continue;
+                            }
+                            let peak = [rgb[0], rgb[1], rgb[2], if self.emission_only { 0.0 } else { *kappa }];
+                            for c in 0..4 {
+                                if peak[c] > 0.0 {
+                                    tol[c] = tol[c].min(LAYER_KNOT_TOLERANCE * peak[c]);
+                                }
+                            }
+                        }
+                        Component::Colormap { .. } => return fine,
+                        Component::Points { values, .. } => {
+                            if s >= values[0] && s <= values[values.len() - 1] {
+                                return fine;
+                            }
+                        }
+                    }
+                }
+                std::array::from_fn(|c| if tol[c].is_finite() { tol[c].max(fine[c]) } else { fine[c] })
+            })
+            .collect()
+    }
 }
 
 /// For every node, the first knot at or above it (`above`) or the last at or
