@@ -653,9 +653,9 @@ const LAYER_KNOT_TOLERANCE: f64 = 1.0 / (64.0 * NODES_PER_WIDTH * NODES_PER_WIDT
 /// table exactly linear between them: node 0 and the last node are knots,
 /// and so is every node where the function bends by more than its
 /// `tolerance` per channel (`TransferFunction::knot_tolerances`), or where
-/// it starts or stops being zero (so zero runs stay exactly zero). The segment integrator
-/// then integrates knot to knot: a colormap's 4096 table nodes become its
-/// 256 entries, a zero run one piece. Greedy, O(n) per channel: a run
+/// it starts or stops being zero (so zero runs stay exactly zero). The
+/// segment integrator then integrates knot to knot: a colormap's 4096
+/// table nodes become its 256 entries, a zero run one piece. Greedy, O(n) per channel: a run
 /// grows while one line from its first knot stays within the tolerance of
 /// every node (the corridor of admissible slopes is still open).
 fn simplify(table: &mut [[f32; 4]], tolerance: &[[f64; 4]]) -> Vec<usize> {
