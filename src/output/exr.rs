@@ -189,7 +189,19 @@ fn write_views(path: &Path, views: &[&Image], opts: &ExrOptions) -> anyhow::Resu
         },
         |aov| FilmSamples::Plane(&aov.values),
     )?;
-    let (attributes, encoding) = layer_header(views.len() == 2, opts)?;
+    encode(path, (width, height), views.len() == 2, opts, channels)
+}
+
+/// Encodes `channels` of a `size` image (one view, or `stereo`) with the
+/// header of `opts` into `path`, through a temporary file.
+fn encode<S: for<'s> WritableSamples<'s>>(
+    path: &Path,
+    (width, height): (usize, usize),
+    stereo: bool,
+    opts: &ExrOptions,
+    channels: Vec<AnyChannel<S>>,
+) -> anyhow::Result<()> {
+    let (attributes, encoding) = layer_header(stereo, opts)?;
     let layer = Layer::new(Vec2(width, height), attributes, encoding, AnyChannels::sort(channels.into()));
     // display window = data window = (0,0)..(w-1,h-1)
     let mut exr_image = ::exr::image::Image::from_layer(layer);
@@ -352,7 +364,7 @@ struct FilmSamplesWriter<'a> {
     width: usize,
 }
 
-impl<'s, 'a: 's> WritableSamples<'s> for FilmSamples<'a> {
+impl<'s, 'a> WritableSamples<'s> for FilmSamples<'a> {
     type Writer = FilmSamplesWriter<'a>;
 
     fn sample_type(&self) -> SampleType {
@@ -733,14 +745,7 @@ mod tests {
             },
             |aov| FlatSamples::F32(aov.values.clone()),
         )?;
-        let (attributes, encoding) = layer_header(views.len() == 2, opts)?;
-        let layer = Layer::new(Vec2(width, height), attributes, encoding, AnyChannels::sort(channels.into()));
-        let mut exr_image = ::exr::image::Image::from_layer(layer);
-        exr_image.attributes.pixel_aspect = pixel_aspect(opts)?;
-        let target = TempTarget::new(path).map_err(|e| anyhow::anyhow!("{}", e.root_cause()))?;
-        exr_image.write().to_file(target.path()).map_err(|e| anyhow::anyhow!("EXR encoder: {e}"))?;
-        crate::output::exr_order::sort_header_attributes(target.path())?;
-        target.commit()
+        encode(path, (width, height), views.len() == 2, opts, channels)
     }
 
     /// A film with every kind of value the writer meets: ordinary colours,
