@@ -521,6 +521,17 @@ fn export_usd_frames_leave_out_outputs_without_frames() {
     assert!(!d.path().join("none.usda").exists());
 }
 
+/// The export scene with `line` added to its `[render]` table, exported as
+/// a stage in `dir`: the stage's path, and the scene and the stage loaded.
+fn render_setting_round_trip(dir: &Path, line: &str) -> (PathBuf, Scene, Scene) {
+    let scene = export_setup(dir, &EXPORT_SCENE.replace("[render]\n", &format!("[render]\n{line}\n")));
+    let stage = dir.join("scenes/shot.usda");
+    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap(), "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (a, b) = (Scene::load(&scene).unwrap(), Scene::load(&stage).unwrap());
+    (stage, a, b)
+}
+
 /// `[render] kernel = "scalar"` survives the round trip (the two kernels
 /// agree to 1e-5 of the peak, not bit for bit), as `amrcast:kernel` on the
 /// RenderSettings; a value other than the two is refused naming the
@@ -528,11 +539,7 @@ fn export_usd_frames_leave_out_outputs_without_frames() {
 #[test]
 fn the_scalar_kernel_goes_through_the_stage() {
     let d = tempfile::tempdir().unwrap();
-    let scene = export_setup(d.path(), &EXPORT_SCENE.replace("[render]\n", "[render]\nkernel = \"scalar\"\n"));
-    let stage = d.path().join("scenes/shot.usda");
-    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap(), "-q"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let (a, b) = (Scene::load(&scene).unwrap(), Scene::load(&stage).unwrap());
+    let (stage, a, b) = render_setting_round_trip(d.path(), "kernel = \"scalar\"");
     assert_eq!(b.integrator().kernel, amrcast::render::Kernel::Scalar);
     assert_eq!(a.integrator(), b.integrator());
     let text = std::fs::read_to_string(&stage).unwrap();
@@ -548,11 +555,7 @@ fn the_scalar_kernel_goes_through_the_stage() {
 #[test]
 fn uniform_steps_go_through_the_stage() {
     let d = tempfile::tempdir().unwrap();
-    let scene = export_setup(d.path(), &EXPORT_SCENE.replace("[render]\n", "[render]\nadaptive_step = false\n"));
-    let stage = d.path().join("scenes/shot.usda");
-    let o = amrcast(&["export-usd", scene.to_str().unwrap(), "-o", stage.to_str().unwrap(), "-q"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let (a, b) = (Scene::load(&scene).unwrap(), Scene::load(&stage).unwrap());
+    let (stage, a, b) = render_setting_round_trip(d.path(), "adaptive_step = false");
     assert!(!b.integrator().adaptive_step);
     assert_eq!(a.integrator(), b.integrator());
     let text = std::fs::read_to_string(&stage).unwrap();
