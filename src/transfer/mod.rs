@@ -378,7 +378,7 @@ impl TransferFunction {
         };
         let mut table = Vec::with_capacity(n + 1);
         for i in 0..n {
-            let s = if i == n - 1 { hi } else { lo + span * (i as f64 / (n - 1) as f64) };
+            let s = tf.node_value(i, n);
             let v = tf.eval_exact(s).map(|x| x as f32);
             ensure!(
                 v.iter().all(|x| x.is_finite()),
@@ -386,8 +386,8 @@ impl TransferFunction {
             );
             table.push(v);
         }
-        let tolerance = tf.knot_tolerances(&table);
-        let knots = simplify(&mut table, &tolerance);
+        let peak: [f32; 4] = std::array::from_fn(|c| table.iter().fold(0f32, |m, v| m.max(v[c])));
+        let knots = simplify(&mut table, &tf.knot_tolerances(n, peak));
         table.push(table[n - 1]);
         tf.knot_walk = [knot_index(&knots, n, false), knot_index(&knots, n, true)].concat().into_boxed_slice();
         tf.knots_above_at = n;
@@ -398,7 +398,7 @@ impl TransferFunction {
             .chunks(BLOCK)
             .map(|c| c.iter().fold([0.0f32; 4], |m, v| std::array::from_fn(|k| m[k].max(v[k]))))
             .collect();
-        let peak: [f32; 4] = std::array::from_fn(|c| table.iter().fold(0f32, |m, v| m.max(v[c])));
+        // (The knots lie on nodes, so the table between them keeps `peak`.)
         tf.slopes = table[..n]
             .windows(2)
             .map(|w| (0..4).filter(|&c| peak[c] > 0.0).fold(0f32, |m, c| m.max((w[1][c] - w[0][c]).abs() / peak[c])))
@@ -655,9 +655,10 @@ const LAYER_KNOT_TOLERANCE: f64 = 1.0 / (64.0 * NODES_PER_WIDTH * NODES_PER_WIDT
 /// `tolerance` per channel (`TransferFunction::knot_tolerances`), or where
 /// it starts or stops being zero (so zero runs stay exactly zero). The
 /// segment integrator then integrates knot to knot: a colormap's 4096
-/// table nodes become its 256 entries, a zero run one piece. Greedy, O(n) per channel: a run
-/// grows while one line from its first knot stays within the tolerance of
-/// every node (the corridor of admissible slopes is still open).
+/// table nodes become its 256 entries, a zero run one piece. Greedy, O(n)
+/// per channel: a run grows while one line from its first knot stays
+/// within the tolerance of every node (the corridor of admissible slopes
+/// is still open).
 fn simplify(table: &mut [[f32; 4]], tolerance: &[[f64; 4]]) -> Vec<usize> {
     let n = table.len();
     let zero = |v: &[f32; 4]| *v == [0.0; 4];
@@ -708,21 +709,28 @@ fn simplify(table: &mut [[f32; 4]], tolerance: &[[f64; 4]]) -> Vec<usize> {
 }
 
 impl TransferFunction {
-    /// How far `simplify` may move each node of `table` (filled from this
-    /// function's components), per channel: [`KNOT_TOLERANCE`] of the
-    /// channel's largest value, and where only Gaussian layers reach the
+    /// The scaled value of node `i` of a table of `n` nodes over the range
+    /// (the last exactly `hi`).
+    fn node_value(&self, i: usize, n: usize) -> f64 {
+        if i == n - 1 {
+            self.hi
+        } else {
+            self.lo + (self.hi - self.lo) * (i as f64 / (n - 1) as f64)
+        }
+    }
+
+    /// How far `simplify` may move each of the `n` nodes of this function's
+    /// table (whose channels' largest values are `peak`), per channel:
+    /// [`KNOT_TOLERANCE`] of the channel's largest value, and where only Gaussian layers reach the
     /// node (within their cutoff), [`LAYER_KNOT_TOLERANCE`] of the dimmest
     /// of them, so that every layer keeps its shape to that fraction of its
     /// own peak however bright the others are. A colormap or points, exact
     /// in the table, keep the fine tolerance wherever they reach.
-    fn knot_tolerances(&self, table: &[[f32; 4]]) -> Vec<[f64; 4]> {
-        let n = table.len();
-        let max: [f64; 4] = std::array::from_fn(|c| table.iter().fold(0.0f64, |m, v| m.max(v[c] as f64)));
-        let fine: [f64; 4] = std::array::from_fn(|c| max[c] * KNOT_TOLERANCE);
-        let span = self.hi - self.lo;
+    fn knot_tolerances(&self, n: usize, peak: [f32; 4]) -> Vec<[f64; 4]> {
+        let fine: [f64; 4] = peak.map(|m| m as f64 * KNOT_TOLERANCE);
         (0..n)
             .map(|i| {
-                let s = if i == n - 1 { self.hi } else { self.lo + span * (i as f64 / (n - 1) as f64) };
+                let s = self.node_value(i, n);
                 let mut tol = [f64::INFINITY; 4];
                 for comp in &self.components {
                     match comp {
