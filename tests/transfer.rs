@@ -336,12 +336,17 @@ fn components_add() {
         let l = all.lookup(s as f32);
         let lsum: [f32; 4] =
             parts.iter().fold([0.0; 4], |m, tf| std::array::from_fn(|c| m[c] + tf.lookup(s as f32)[c]));
+        let colormap = parts[1].eval_exact(s);
         for c in 0..4 {
             approx::assert_relative_eq!(e[c], sum[c], max_relative = 1e-12, epsilon = 1e-14);
             // The layer's own table has only Gaussian layers, whose knots
-            // may move a node by 1/(64 · 12²) of the layer's peak (2 here,
-            // docs/transfer.md); the sum's colormap keeps its table exact.
-            approx::assert_relative_eq!(l[c], lsum[c], max_relative = 1e-5, epsilon = 2.0 / (64.0 * 144.0) + 1e-6);
+            // may move a node by 1/(64 · 12²) of the layer's peak (2 here);
+            // where the colormap reaches, both its own table and the sum's
+            // may move a node by 2⁻⁸ of the colormap's value there
+            // (docs/transfer.md, "Knots").
+            let allowed = 1e-5 * lsum[c].abs() as f64 + 2.0 / (64.0 * 144.0) + 1e-6 + 2.0 / 256.0 * colormap[c];
+            let off = (l[c] - lsum[c]).abs() as f64;
+            assert!(off <= allowed, "s = {s}, channel {c}: {} vs the parts' {} (allowed {allowed:.2e})", l[c], lsum[c]);
         }
     }
     // Points are zero outside their span, linear inside.
@@ -626,9 +631,11 @@ fn lookup_probe_links() {
 }
 
 #[test]
-fn default_colormap_table_is_the_colormap_exactly() {
-    // Nodes on the entries: between two entries the table's interpolation is the colormap's,
-    // so a lookup anywhere equals the colormap (to f32 rounding), not only at the nodes.
+fn default_colormap_table_keeps_every_colour_within_its_tolerance() {
+    // Nodes on the entries, merged where the colormap is nearly straight:
+    // a lookup anywhere (not only at the nodes) stays within 2⁻⁸ of the
+    // colormap's own value in each channel, and no closer bound holds
+    // everywhere (the merge uses what it is given).
     let tf = build("[transfer]\nscale = \"linear\"\nrange = [-3.5, 3.5]\ncolormap = { name = \"inferno\", emission = 2.0, absorption = 0.5 }")
         .unwrap();
     assert_eq!((tf.table_size() - 1) % 255, 0, "{}", tf.table_size());
@@ -638,10 +645,14 @@ fn default_colormap_table_is_the_colormap_exactly() {
         let got = tf.lookup((-3.5 + 7.0 * t) as f32);
         let want = amrcast::transfer::sample_colormap(&colormaps::INFERNO, t);
         for c in 0..3 {
-            worst = worst.max((got[c] as f64 - 2.0 * want[c]).abs());
+            // Relative to the colour's own value, f32's rounding aside.
+            worst = worst.max((got[c] as f64 - 2.0 * want[c]).abs() / (2.0 * want[c]).max(1e-3));
         }
+        approx::assert_relative_eq!(got[3] as f64, 0.5 * t, max_relative = 1e-5, epsilon = 1e-6);
     }
-    assert!(worst < 2e-6, "table differs from the colormap by {worst}");
+    println!("largest deviation of the table from inferno: {worst:.3e} of the colour");
+    assert!(worst < 1.0 / 256.0 + 1e-6, "table differs from the colormap by {worst:.3e} of the colour");
+    assert!(worst > 1.0 / 1024.0, "the entries are not merged ({worst:.3e})");
 }
 
 #[test]

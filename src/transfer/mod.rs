@@ -387,7 +387,8 @@ impl TransferFunction {
             table.push(v);
         }
         let peak: [f32; 4] = std::array::from_fn(|c| table.iter().fold(0f32, |m, v| m.max(v[c])));
-        let knots = simplify(&mut table, &tf.knot_tolerances(n, peak));
+        let tolerances = tf.knot_tolerances(&table, peak);
+        let knots = simplify(&mut table, &tolerances);
         table.push(table[n - 1]);
         tf.knot_walk = [knot_index(&knots, n, false), knot_index(&knots, n, true)].concat().into_boxed_slice();
         tf.knots_above_at = n;
@@ -609,7 +610,8 @@ pub fn default_table_size(spec: &TransferSpec) -> usize {
     let n = default_table_size_unaligned(spec);
     if spec.colormap.is_some() {
         // Nodes on the colormap's entries (n − 1 a multiple of 255): the
-        // table then is the colormap exactly, with one knot per entry, not
+        // table then is the colormap (to the knots' tolerance), with a knot
+        // only at entries where it bends, not
         // a pair of knots around every entry that falls between two nodes
         // (a segment across such a pair is two knots for the integrator).
         (n - 1).div_ceil(COLORMAP_STEPS) * COLORMAP_STEPS + 1
@@ -649,13 +651,21 @@ const KNOT_TOLERANCE: f64 = 1.0 / 16_777_216.0;
 /// where they bend by less.
 const LAYER_KNOT_TOLERANCE: f64 = 1.0 / (64.0 * NODES_PER_WIDTH * NODES_PER_WIDTH);
 
+/// Knot tolerance where a colormap reaches a node, relative to the node's
+/// own value in each channel: 2⁻⁸, so a colour moves by less than one 8-bit
+/// display step (1/255 of full scale) at any exposure a compositor gives
+/// it, a relative bound that grading does not enlarge. Merges the nodes
+/// where the colormap is nearly straight (inferno's 256 entries become 73
+/// knots): the walk's cost follows the knots a segment sweeps.
+const COLORMAP_KNOT_TOLERANCE: f64 = 1.0 / 256.0;
+
 /// Finds the knots of a tabulated piecewise-linear function and makes the
 /// table exactly linear between them: node 0 and the last node are knots,
 /// and so is every node where the function bends by more than its
 /// `tolerance` per channel (`TransferFunction::knot_tolerances`), or where
 /// it starts or stops being zero (so zero runs stay exactly zero). The
 /// segment integrator then integrates knot to knot: a colormap's 4096
-/// table nodes become its 256 entries, a zero run one piece. Greedy, O(n)
+/// table nodes become the entries where it bends, a zero run one piece. Greedy, O(n)
 /// per channel: a run grows while one line from its first knot stays
 /// within the tolerance of every node (the corridor of admissible slopes
 /// is still open).
@@ -719,14 +729,17 @@ impl TransferFunction {
         }
     }
 
-    /// How far `simplify` may move each of the `n` nodes of this function's
-    /// table (whose channels' largest values are `peak`), per channel:
-    /// [`KNOT_TOLERANCE`] of the channel's largest value, and where only Gaussian layers reach the
-    /// node (within their cutoff), [`LAYER_KNOT_TOLERANCE`] of the dimmest
-    /// of them, so that every layer keeps its shape to that fraction of its
-    /// own peak however bright the others are. A colormap or points, exact
-    /// in the table, keep the fine tolerance wherever they reach.
-    fn knot_tolerances(&self, n: usize, peak: [f32; 4]) -> Vec<[f64; 4]> {
+    /// How far `simplify` may move each node of this function's `table`
+    /// (whose channels' largest values are `peak`), per channel:
+    /// [`KNOT_TOLERANCE`] of the channel's largest value; where only
+    /// Gaussian layers reach the node (within their cutoff),
+    /// [`LAYER_KNOT_TOLERANCE`] of the dimmest of them, so that every layer
+    /// keeps its shape to that fraction of its own peak however bright the
+    /// others are; where a colormap reaches it, at most
+    /// [`COLORMAP_KNOT_TOLERANCE`] of the node's own value. Points, exact in
+    /// the table, keep the fine tolerance wherever they reach.
+    fn knot_tolerances(&self, table: &[[f32; 4]], peak: [f32; 4]) -> Vec<[f64; 4]> {
+        let n = table.len();
         let fine: [f64; 4] = peak.map(|m| m as f64 * KNOT_TOLERANCE);
         (0..n)
             .map(|i| {
@@ -745,7 +758,11 @@ impl TransferFunction {
                                 }
                             }
                         }
-                        Component::Colormap { .. } => return fine,
+                        Component::Colormap { .. } => {
+                            for c in 0..4 {
+                                tol[c] = tol[c].min(COLORMAP_KNOT_TOLERANCE * table[i][c].abs() as f64);
+                            }
+                        }
                         Component::Points { values, .. } => {
                             if s >= values[0] && s <= values[values.len() - 1] {
                                 return fine;
@@ -809,6 +826,30 @@ mod tests {
             assert!(colormaps::by_name(name).is_some(), "{name}");
         }
         assert!(colormaps::by_name("nope").is_none());
+    }
+
+    #[test]
+    fn a_colormap_merges_its_nearly_straight_entries() {
+        // Inferno alone: one node per entry, the knots where it bends by
+        // more than 2⁻⁸ of a colour's own value (absorption, linear, bends
+        // nowhere). Fewer than half the entries stay knots.
+        let counts: Vec<usize> = ["inferno", "viridis", "magma", "gray"]
+            .iter()
+            .map(|name| {
+                let mut s = spec([-3.5, 3.5]);
+                s.colormap = Some(ColormapSpec { name: (*name).into(), emission: 2.0, absorption: 0.5 });
+                let tf = TransferFunction::from_spec(&s).unwrap();
+                assert_eq!(tf.table_size(), 256);
+                // Distinct knots above the nodes: the knots.
+                let above = &tf.knot_walk[tf.knots_above_at..];
+                above.iter().collect::<std::collections::BTreeSet<_>>().len() + 1
+            })
+            .collect();
+        println!("knots of inferno, viridis, magma, gray: {counts:?}");
+        assert!(counts[..3].iter().all(|&k| k > 20 && k < 128), "{counts:?}");
+        // A straight ramp (gray, rounded to f32 entries) keeps hardly more
+        // than its ends.
+        assert!(counts[3] <= 4, "{counts:?}");
     }
 
     #[test]
