@@ -188,11 +188,12 @@ impl TransferFunction {
 
     /// Per lane, how many pieces refinement cuts the segment from `front`
     /// to `back` into (`subdivisions`, 1 for the lanes it leaves whole),
-    /// with the values `thirds` at a third and two thirds of it. First the quick test of `refine_floor` in the
-    /// lanes: `4 d ≥ floor.max(Δ · REFINE_TOLERANCE)` in table units, `d`
-    /// the largest deviation from the chord there, `Δ` the span, made 5 %
-    /// generous for the f32 rounding (NaN lanes pass); lanes that fail it
-    /// need no refinement. Those that pass are then decided one by one as
+    /// with the values `thirds` at a third and two thirds of it. First a
+    /// quick test in the lanes: `4 d ≥ w.max(Δ) · REFINE_TOLERANCE` in table
+    /// units, `d` the largest deviation from the chord there, `Δ` the span,
+    /// `w` a lower bound of the feature width near the segment's values
+    /// (`width_bound`), `d` made 5 % generous for the f32 rounding (NaN
+    /// lanes pass); lanes that fail it need no refinement. Those that pass are then decided one by one as
     /// `subdivisions` decides them, from the same f64 table coordinates.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
@@ -207,20 +208,19 @@ impl TransferFunction {
             abs(_mm256_fnmadd_ps(span, _mm256_set1_ps(1.0 / 3.0), rel(thirds[0]))),
             abs(_mm256_fnmadd_ps(span, _mm256_set1_ps(2.0 / 3.0), rel(thirds[1]))),
         );
+        let dev = _mm256_mul_ps(_mm256_set1_ps(1.05), dev);
         let limit = _mm256_max_ps(
-            _mm256_set1_ps(self.refine_floor() as f32),
+            _mm256_mul_ps(self.width_bound(front, span, thirds.map(rel), dev), _mm256_set1_ps(REFINE_TOLERANCE as f32)),
             _mm256_mul_ps(abs(span), _mm256_set1_ps(REFINE_TOLERANCE as f32)),
         );
-        let quiet = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_mul_ps(_mm256_set1_ps(4.0 * 1.05), dev), limit);
+        let quiet = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_mul_ps(_mm256_set1_ps(4.0), dev), limit);
         let mut pieces = [1.0; 8];
         let curved = !(_mm256_movemask_ps(quiet) as u32) & 0xff;
         if curved == 0 {
             return pieces;
         }
         // The lanes left are decided as `subdivisions` decides them, from
-        // the same f64 table coordinates: the quick bound takes the
-        // narrowest width anywhere, and most segments in a sharp block lie
-        // far from the narrow layer that flagged it.
+        // the same f64 table coordinates.
         let store = |v: __m256| {
             let mut out = [0f32; 8];
             // SAFETY: an 8-float array.
@@ -236,6 +236,48 @@ impl TransferFunction {
             pieces[k] = self.subdivisions_at(x(sf[k]), [x(t[0][k]), x(t[1][k])], x(sb[k]));
         }
         pieces
+    }
+
+    /// Per lane, a lower bound of the feature width `subdivisions` finds
+    /// for a segment from `front` whose other values lie `span` and `rel`
+    /// table units from it and whose deviation from its chord is at most
+    /// `dev`: the narrowest width over the table blocks (`Sharpness::blocks`)
+    /// that cover those values widened by `dev` and a cell for the f32
+    /// rounding, or the narrowest anywhere if they cover more than two.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn width_bound(&self, front: __m256, span: __m256, rel: [__m256; 2], dev: __m256) -> __m256 {
+        let sharp = &self.sharpness;
+        let x = _mm256_mul_ps(_mm256_sub_ps(front, _mm256_set1_ps(self.lo as f32)), _mm256_set1_ps(self.inv_step));
+        let (lo, hi) = (
+            _mm256_min_ps(_mm256_min_ps(_mm256_setzero_ps(), span), _mm256_min_ps(rel[0], rel[1])),
+            _mm256_max_ps(_mm256_max_ps(_mm256_setzero_ps(), span), _mm256_max_ps(rel[0], rel[1])),
+        );
+        let margin = _mm256_add_ps(dev, _mm256_set1_ps(1.0));
+        let last = (sharp.blocks.len() * super::sharpness::BLOCK_CELLS) as f32 - 1.0;
+        // As `Sharpness::cells` (max first maps NaN to 0: NaN lanes pass
+        // the test anyway), then the block of each end.
+        let block = |v: __m256| {
+            let c = _mm256_min_ps(_mm256_max_ps(v, _mm256_setzero_ps()), _mm256_set1_ps(last));
+            _mm256_srli_epi32::<4>(_mm256_cvttps_epi32(c))
+        };
+        let (a, b) =
+            (block(_mm256_sub_ps(_mm256_add_ps(x, lo), margin)), block(_mm256_add_ps(_mm256_add_ps(x, hi), margin)));
+        let mut ia = [0i32; 8];
+        let mut ib = [0i32; 8];
+        // SAFETY: 8-int arrays.
+        unsafe {
+            _mm256_storeu_si256(ia.as_mut_ptr() as *mut __m256i, a);
+            _mm256_storeu_si256(ib.as_mut_ptr() as *mut __m256i, b);
+        }
+        let w = |l: usize| {
+            if ib[l] - ia[l] > 1 {
+                sharp.narrowest as f32
+            } else {
+                sharp.blocks[ia[l] as usize].min(sharp.blocks[ib[l] as usize])
+            }
+        };
+        _mm256_setr_ps(w(0), w(1), w(2), w(3), w(4), w(5), w(6), w(7))
     }
 
     /// The segments of lengths `len[k]` from `a[k]` to `b[k]`, `k < 8`.
@@ -511,6 +553,73 @@ mod tests {
             }
         }
         worst
+    }
+
+    #[test]
+    fn curved_lanes_are_cut_as_the_scalar_kernel_cuts_them() {
+        assert!(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"));
+        // Narrow layers of several widths and a wide one, over a range the
+        // segments also leave: the lanes' quick bound must never pass over
+        // a segment `subdivisions` cuts, whatever its values (near a layer,
+        // far from all, across two, outside the range, NaN).
+        let layer = |center: f64, width: f64| super::super::LayerSpec {
+            center,
+            width,
+            color: Some([1.0, 0.5, 0.25]),
+            colormap: None,
+            emission: 2.0,
+            absorption: 3.0,
+        };
+        let spec = TransferSpec {
+            scale: crate::transfer::Scale::Linear,
+            range: [-3.5, 3.5],
+            mode: crate::transfer::Mode::EmissionAbsorption,
+            layers: vec![layer(-2.0, 0.007), layer(-0.5, 0.02), layer(1.0, 0.004), layer(2.5, 0.3)],
+            colormap: None,
+            points: vec![],
+            table_size: None,
+        };
+        let tf = TransferFunction::from_spec(&spec).unwrap();
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut cut, mut asked) = (0, 0);
+        for _ in 0..40_000 {
+            let lane = |u: &mut dyn FnMut() -> f64| -> [f32; 4] {
+                // A segment near a layer centre (or anywhere), its span and
+                // its bend from the chord drawn over several scales.
+                let centre = [-2.0, -0.5, 1.0, 2.5, 7.0 * u() - 3.5, 4.0][(u() * 6.0) as usize];
+                let span = (u() - 0.5) * [1e-3, 1e-2, 0.1, 1.0][(u() * 4.0) as usize];
+                let bend = (u() - 0.5) * [0.0, 1e-5, 1e-3, 1e-2][(u() * 4.0) as usize];
+                let front = centre + (u() - 0.5) * 0.05;
+                let mut at = |t: f64| (front + span * t + bend * 4.0 * t * (1.0 - t) * (1.0 + u() - 0.5)) as f32;
+                let v = [front as f32, at(1.0 / 3.0), at(2.0 / 3.0), at(1.0)];
+                if u() < 0.01 {
+                    [v[0], f32::NAN, v[2], v[3]]
+                } else {
+                    v
+                }
+            };
+            let lanes: [[f32; 4]; 8] = std::array::from_fn(|_| lane(&mut uniform));
+            let column = |k: usize| -> [f32; 8] { std::array::from_fn(|l| lanes[l][k]) };
+            // SAFETY: the test asserts AVX2 and FMA first.
+            let got = unsafe {
+                let v = |k: usize| _mm256_loadu_ps(column(k).as_ptr());
+                tf.curved8(v(0), [v(1), v(2)], v(3))
+            };
+            for (l, v) in lanes.iter().enumerate() {
+                let want = tf.subdivisions(&tf.sample(v[0]), [v[1], v[2]], &tf.sample(v[3]));
+                assert_eq!(got[l], want, "values {v:?}");
+                cut += (want > 1.0) as usize;
+                asked += 1;
+            }
+        }
+        // Both outcomes are exercised.
+        assert!(cut > asked / 50 && cut < asked / 2, "{cut} of {asked} cut");
     }
 
     #[test]

@@ -389,13 +389,6 @@ impl TransferFunction {
         (4.0 * dev / scale).sqrt().min(MAX_SUBDIVISIONS)
     }
 
-    /// The narrowest feature width in table units times
-    /// [`REFINE_TOLERANCE`]: a segment with `4 d < that.max(Δ ·
-    /// REFINE_TOLERANCE)` (table units) needs one piece.
-    pub(crate) fn refine_floor(&self) -> f64 {
-        self.sharpness.narrowest * REFINE_TOLERANCE
-    }
-
     /// [`integrate_segment`](Self::integrate_segment) between two samples
     /// (a ray marching through a brick reuses each sample for two segments).
     #[inline]

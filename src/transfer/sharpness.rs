@@ -25,6 +25,9 @@ pub const SHARP_FRACTION: f64 = 1.0 / 50.0;
 const LONG_SPAN: usize = 64;
 
 /// Per table cell feature widths, and where the sharp cells are.
+/// Cells per entry of [`Sharpness::blocks`].
+pub(super) const BLOCK_CELLS: usize = 16;
+
 #[derive(Clone, Default)]
 pub(super) struct Sharpness {
     /// Feature width per cell, in table units (∞ where every channel is flat).
@@ -32,6 +35,9 @@ pub(super) struct Sharpness {
     /// `spans[k][i]`: the narrowest width over cells `i .. i + 2^(k+1)`, for
     /// the spans up to [`LONG_SPAN`] cells `width_on` answers in two reads.
     spans: Box<[Box<[f32]>]>,
+    /// `blocks[i]`: the narrowest width over cells `i·BLOCK_CELLS .. (i + 1)·BLOCK_CELLS`
+    /// (the packet kernel's bound, `TransferFunction::curved8`).
+    pub(super) blocks: Box<[f32]>,
     /// `prefix[j]`: the number of sharp cells before cell `j` (`cells + 1` entries).
     prefix: Box<[u32]>,
     /// The narrowest sharp cell's width, in table units (∞ when none is sharp).
@@ -76,7 +82,8 @@ impl Sharpness {
             spans.push(next);
             half = spans.last().expect("pushed");
         }
-        Sharpness { width, spans: spans.into_boxed_slice(), prefix: prefix.into_boxed_slice(), narrowest }
+        let blocks = width.chunks(BLOCK_CELLS).map(|c| c.iter().fold(f32::INFINITY, |m, &w| m.min(w))).collect();
+        Sharpness { width, spans: spans.into_boxed_slice(), blocks, prefix: prefix.into_boxed_slice(), narrowest }
     }
 
     /// Whether any cell is sharp.
