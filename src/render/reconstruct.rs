@@ -20,7 +20,10 @@
 //!    vertices inward (axis by axis), so linear fields are reproduced
 //!    exactly up to the domain boundary. Those are the level's vertices
 //!    there by the rules above, whichever box holds them: a box one cell
-//!    thick at a face extrapolates from its neighbour's vertex.
+//!    thick at a face extrapolates from its neighbour's vertex. A level
+//!    two cells thick along an axis has one vertex inward of each face
+//!    there; the face vertex's own value before extrapolation (the average
+//!    of the cells inside, the field half a cell in) is the second.
 //!
 //! Sampling is then plain trilinear interpolation of a vertex array.
 //!
@@ -620,9 +623,18 @@ impl Reconstructor<'_> {
                         }
                         let mut v1 = v;
                         v1[a] += step;
-                        let mut v2 = v;
-                        v2[a] += 2 * step;
-                        p.values[at] = 2.0 * p.values[p.at(v1)] - p.values[p.at(v2)];
+                        let inward = p.values[p.at(v1)];
+                        p.values[at] = if dhi[a] == 2 {
+                            // The only vertex inward is the middle one, and
+                            // the second is the opposite face's: take the
+                            // face vertex's own average (of the cells on
+                            // the inside only, the value half a cell in).
+                            2.0 * p.values[at] - inward
+                        } else {
+                            let mut v2 = v;
+                            v2[a] += 2 * step;
+                            2.0 * inward - p.values[p.at(v2)]
+                        };
                     }
                 }
             }
@@ -792,6 +804,36 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// Also on a level two cells thick along an axis (a slab one root cell
+    /// thick, refined by 2, the whole domain, so no vertex hangs on the
+    /// root level, which is constant across the slab): its faces' vertices
+    /// have one vertex inward, the middle one, and used to read the
+    /// opposite face's for the second.
+    #[test]
+    fn linear_field_is_reproduced_on_a_level_two_cells_thick() {
+        let mut h = Hierarchy {
+            domain_left: [0.0; 3],
+            domain_right: [1.0; 3],
+            domain_dims: [1, 6, 5],
+            length_unit: "code_length".into(),
+            levels: vec![
+                crate::amr::Level { ratio: 1, boxes: vec![IndexBox::new([0; 3], [1, 6, 5])] },
+                crate::amr::Level { ratio: 2, boxes: vec![IndexBox::new([0; 3], [2, 12, 10])] },
+            ],
+            fields: vec![],
+            source: String::new(),
+        };
+        h.fields = vec![synthetic::sample(&h, "density", "code_density", &synthetic::linear_density)];
+        let cells = HierarchyCells::new(&h, "density").unwrap();
+        let r = Reconstructor::new(&h, &cells, &|v| v);
+        let vb = r.brick(1, h.levels[1].boxes[0]).unwrap();
+        for &p in &[[0.0, 0.0, 0.0], [1.0, 0.5, 0.5], [0.0, 1.0, 1.0], [0.5, 0.25, 0.75], [1.0, 1.0, 0.0]] {
+            let x = [0, 1, 2].map(|a| vb.left_edge[a] + p[a] * vb.cells.dims[a] as f64 / vb.inv_cell[a]);
+            let (got, want) = (vb.sample(x) as f64, synthetic::linear_density(x));
+            assert!((got - want).abs() < 2e-5 * want, "at {x:?}: {got} vs {want}");
         }
     }
 
