@@ -655,7 +655,7 @@ const LAYER_KNOT_TOLERANCE: f64 = 1.0 / (64.0 * NODES_PER_WIDTH * NODES_PER_WIDT
 /// own value in each channel: 2⁻⁸, so a colour moves by less than one 8-bit
 /// display step (1/255 of full scale) at any exposure a compositor gives
 /// it, a relative bound that grading does not enlarge. Merges the nodes
-/// where the colormap is nearly straight (inferno's 256 entries become 73
+/// where the colormap is nearly straight (inferno's 256 entries become 72
 /// knots): the walk's cost follows the knots a segment sweeps.
 const COLORMAP_KNOT_TOLERANCE: f64 = 1.0 / 256.0;
 
@@ -840,9 +840,10 @@ mod tests {
                 s.colormap = Some(ColormapSpec { name: (*name).into(), emission: 2.0, absorption: 0.5 });
                 let tf = TransferFunction::from_spec(&s).unwrap();
                 assert_eq!(tf.table_size(), 256);
-                // Distinct knots above the nodes: the knots.
+                // Each knot is the first knot at or above itself, and
+                // only knots are: the distinct entries are the knots.
                 let above = &tf.knot_walk[tf.knots_above_at..];
-                above.iter().collect::<std::collections::BTreeSet<_>>().len() + 1
+                above.iter().collect::<std::collections::BTreeSet<_>>().len()
             })
             .collect();
         println!("knots of inferno, viridis, magma, gray: {counts:?}");

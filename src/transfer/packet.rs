@@ -254,12 +254,12 @@ impl TransferFunction {
             _mm256_max_ps(_mm256_max_ps(_mm256_setzero_ps(), span), _mm256_max_ps(rel[0], rel[1])),
         );
         let margin = _mm256_add_ps(dev, _mm256_set1_ps(1.0));
-        let last = (sharp.blocks.len() * super::sharpness::BLOCK_CELLS) as f32 - 1.0;
+        let last = ((sharp.blocks.len() << super::sharpness::BLOCK_SHIFT) - 1) as f32;
         // As `Sharpness::cells` (max first maps NaN to 0: NaN lanes pass
         // the test anyway), then the block of each end.
         let block = |v: __m256| {
             let c = _mm256_min_ps(_mm256_max_ps(v, _mm256_setzero_ps()), _mm256_set1_ps(last));
-            _mm256_srli_epi32::<4>(_mm256_cvttps_epi32(c))
+            _mm256_srl_epi32(_mm256_cvttps_epi32(c), _mm_cvtsi32_si128(super::sharpness::BLOCK_SHIFT as i32))
         };
         let (a, b) =
             (block(_mm256_sub_ps(_mm256_add_ps(x, lo), margin)), block(_mm256_add_ps(_mm256_add_ps(x, hi), margin)));

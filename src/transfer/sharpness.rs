@@ -24,10 +24,11 @@ pub const SHARP_FRACTION: f64 = 1.0 / 50.0;
 /// Spans of more cells than this take the table's narrowest width.
 const LONG_SPAN: usize = 64;
 
-/// Per table cell feature widths, and where the sharp cells are.
-/// Cells per entry of [`Sharpness::blocks`].
-pub(super) const BLOCK_CELLS: usize = 16;
+/// Cells per entry of [`Sharpness::blocks`]: `1 << BLOCK_SHIFT`.
+pub(super) const BLOCK_SHIFT: u32 = 4;
+const BLOCK_CELLS: usize = 1 << BLOCK_SHIFT;
 
+/// Per table cell feature widths, and where the sharp cells are.
 #[derive(Clone, Default)]
 pub(super) struct Sharpness {
     /// Feature width per cell, in table units (∞ where every channel is flat).
