@@ -6,7 +6,7 @@ Usage:
     python3 tools/bench_integrator.py OUT_DIR [--bin target/release/amrcast] [--res 512]
         [--runs 3] [--densities 0.5,1,2,4] [--ref-density 16] [--default-density 2] [--yt-samples 2,10]
         [--yt-ref 64] [--threads 2] [--no-yt] [--turbulence] [--before BIN [--before-density 2]]
-        [--classes narrow,wide,dense,projection] [--plot docs/images/integrator.png]
+        [--classes narrow,wide,dense,projection] [--plot PNG (default OUT_DIR/integrator.png)]
 
 Datasets (tools/yt_render.py make): the 3-level Gaussian GDF (synthetic:gauss:64's layout,
 1.02 M cells, 4 grids) and the same cells cut into grids of at most 8 cells per axis
@@ -168,10 +168,14 @@ def main(argv):
     ap.add_argument("--turbulence", action="store_true",
                     help="also synthetic:turbulence (structured data; amrcast only)")
     ap.add_argument("--classes", default=",".join(CLASSES), help="the classes to run (default: all)")
-    ap.add_argument("--plot", default=os.path.join(ROOT, "docs", "images", "integrator.png"))
+    # Into OUT_DIR unless asked: a run of some classes or densities must not
+    # replace the documented plot (docs/images/integrator.png, drawn with
+    # --plot from a full run).
+    ap.add_argument("--plot", help="where to draw the plot (default OUT_DIR/integrator.png)")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     out = os.path.abspath(args.out)
+    args.plot = args.plot or os.path.join(out, "integrator.png")
     densities = [float(d) for d in args.densities.split(",")]
     res = args.res
     datasets = {}
