@@ -794,22 +794,6 @@ fn knot_index(knots: &[usize], n: usize, above: bool) -> Box<[u32]> {
 mod tests {
     use super::*;
 
-    fn spec(range: [f64; 2]) -> TransferSpec {
-        TransferSpec {
-            scale: Scale::Linear,
-            range,
-            mode: Mode::EmissionAbsorption,
-            layers: vec![],
-            colormap: None,
-            points: vec![],
-            table_size: None,
-        }
-    }
-
-    fn layer(center: f64, width: f64) -> LayerSpec {
-        LayerSpec { center, width, color: Some([1.0, 0.5, 0.25]), colormap: None, emission: 2.0, absorption: 3.0 }
-    }
-
     #[test]
     fn colormap_sampling_interpolates_and_clamps() {
         let t = &colormaps::VIRIDIS;
@@ -836,7 +820,7 @@ mod tests {
         let counts: Vec<usize> = ["inferno", "viridis", "magma", "gray"]
             .iter()
             .map(|name| {
-                let mut s = spec([-3.5, 3.5]);
+                let mut s = TransferSpec::bare([-3.5, 3.5]);
                 s.colormap = Some(ColormapSpec { name: (*name).into(), emission: 2.0, absorption: 0.5 });
                 let tf = TransferFunction::from_spec(&s).unwrap();
                 assert_eq!(tf.table_size(), 256);
@@ -855,8 +839,8 @@ mod tests {
 
     #[test]
     fn table_nodes_are_exact_at_nodes() {
-        let mut s = spec([0.0, 1.0]);
-        s.layers.push(layer(0.3, 0.1));
+        let mut s = TransferSpec::bare([0.0, 1.0]);
+        s.layers.push(LayerSpec::plain(0.3, 0.1));
         s.table_size = Some(11);
         let tf = TransferFunction::from_spec(&s).unwrap();
         assert_eq!(tf.table_size(), 11);
@@ -874,9 +858,9 @@ mod tests {
 
     #[test]
     fn node_max_blocks_agree_with_scan() {
-        let mut s = spec([0.0, 1.0]);
-        s.layers.push(layer(0.3, 0.02));
-        s.layers.push(layer(0.8, 0.05));
+        let mut s = TransferSpec::bare([0.0, 1.0]);
+        s.layers.push(LayerSpec::plain(0.3, 0.02));
+        s.layers.push(LayerSpec::plain(0.8, 0.05));
         s.table_size = Some(1000);
         let tf = TransferFunction::from_spec(&s).unwrap();
         let n = tf.table.len();
@@ -894,14 +878,14 @@ mod tests {
     #[test]
     fn f32_unrepresentable_ranges_are_rejected() {
         assert!(TransferFunction::from_spec(&{
-            let mut s = spec([0.0, 1e300]);
-            s.layers.push(layer(0.0, 1.0));
+            let mut s = TransferSpec::bare([0.0, 1e300]);
+            s.layers.push(LayerSpec::plain(0.0, 1.0));
             s
         })
         .is_err());
         assert!(TransferFunction::from_spec(&{
-            let mut s = spec([1.0, 1.0 + 1e-12]);
-            s.layers.push(layer(1.0, 1.0));
+            let mut s = TransferSpec::bare([1.0, 1.0 + 1e-12]);
+            s.layers.push(LayerSpec::plain(1.0, 1.0));
             s
         })
         .is_err());

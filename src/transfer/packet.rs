@@ -203,14 +203,14 @@ impl TransferFunction {
         // the distance from the range's low end.
         let rel = |s: __m256| _mm256_mul_ps(_mm256_sub_ps(s, front), _mm256_set1_ps(self.inv_step));
         let abs = |v: __m256| _mm256_andnot_ps(_mm256_set1_ps(-0.0), v);
-        let span = rel(back);
+        let (span, inner) = (rel(back), thirds.map(rel));
         let dev = _mm256_max_ps(
-            abs(_mm256_fnmadd_ps(span, _mm256_set1_ps(1.0 / 3.0), rel(thirds[0]))),
-            abs(_mm256_fnmadd_ps(span, _mm256_set1_ps(2.0 / 3.0), rel(thirds[1]))),
+            abs(_mm256_fnmadd_ps(span, _mm256_set1_ps(1.0 / 3.0), inner[0])),
+            abs(_mm256_fnmadd_ps(span, _mm256_set1_ps(2.0 / 3.0), inner[1])),
         );
         let dev = _mm256_mul_ps(_mm256_set1_ps(1.05), dev);
         let limit = _mm256_max_ps(
-            _mm256_mul_ps(self.width_bound(front, span, thirds.map(rel), dev), _mm256_set1_ps(REFINE_TOLERANCE as f32)),
+            _mm256_mul_ps(self.width_bound(front, span, inner, dev), _mm256_set1_ps(REFINE_TOLERANCE as f32)),
             _mm256_mul_ps(abs(span), _mm256_set1_ps(REFINE_TOLERANCE as f32)),
         );
         let quiet = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_mul_ps(_mm256_set1_ps(4.0), dev), limit);
@@ -241,9 +241,8 @@ impl TransferFunction {
     /// Per lane, a lower bound of the feature width `subdivisions` finds
     /// for a segment from `front` whose other values lie `span` and `rel`
     /// table units from it and whose deviation from its chord is at most
-    /// `dev`: the narrowest width over the table blocks (`Sharpness::blocks`)
-    /// that cover those values widened by `dev` and a cell for the f32
-    /// rounding, or the narrowest anywhere if they cover more than two.
+    /// `dev`: `Sharpness::width_on_blocks` of the table blocks that cover
+    /// those values widened by `dev` and a cell for the f32 rounding.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn width_bound(&self, front: __m256, span: __m256, rel: [__m256; 2], dev: __m256) -> __m256 {
@@ -254,7 +253,7 @@ impl TransferFunction {
             _mm256_max_ps(_mm256_max_ps(_mm256_setzero_ps(), span), _mm256_max_ps(rel[0], rel[1])),
         );
         let margin = _mm256_add_ps(dev, _mm256_set1_ps(1.0));
-        let last = ((sharp.blocks.len() << super::sharpness::BLOCK_SHIFT) - 1) as f32;
+        let last = ((sharp.block_count() << super::sharpness::BLOCK_SHIFT) - 1) as f32;
         // As `Sharpness::cells` (max first maps NaN to 0: NaN lanes pass
         // the test anyway), then the block of each end.
         let block = |v: __m256| {
@@ -270,13 +269,7 @@ impl TransferFunction {
             _mm256_storeu_si256(ia.as_mut_ptr() as *mut __m256i, a);
             _mm256_storeu_si256(ib.as_mut_ptr() as *mut __m256i, b);
         }
-        let w = |l: usize| {
-            if ib[l] - ia[l] > 1 {
-                sharp.narrowest as f32
-            } else {
-                sharp.blocks[ia[l] as usize].min(sharp.blocks[ib[l] as usize])
-            }
-        };
+        let w = |l: usize| sharp.width_on_blocks(ia[l] as usize, ib[l] as usize);
         _mm256_setr_ps(w(0), w(1), w(2), w(3), w(4), w(5), w(6), w(7))
     }
 
@@ -562,23 +555,10 @@ mod tests {
         // segments also leave: the lanes' quick bound must never pass over
         // a segment `subdivisions` cuts, whatever its values (near a layer,
         // far from all, across two, outside the range, NaN).
-        let layer = |center: f64, width: f64| super::super::LayerSpec {
-            center,
-            width,
-            color: Some([1.0, 0.5, 0.25]),
-            colormap: None,
-            emission: 2.0,
-            absorption: 3.0,
-        };
-        let spec = TransferSpec {
-            scale: crate::transfer::Scale::Linear,
-            range: [-3.5, 3.5],
-            mode: crate::transfer::Mode::EmissionAbsorption,
-            layers: vec![layer(-2.0, 0.007), layer(-0.5, 0.02), layer(1.0, 0.004), layer(2.5, 0.3)],
-            colormap: None,
-            points: vec![],
-            table_size: None,
-        };
+        let mut spec = TransferSpec::bare([-3.5, 3.5]);
+        spec.layers = [(-2.0, 0.007), (-0.5, 0.02), (1.0, 0.004), (2.5, 0.3)]
+            .map(|(centre, width)| crate::transfer::LayerSpec::plain(centre, width))
+            .into();
         let tf = TransferFunction::from_spec(&spec).unwrap();
         let mut x = 0x2545_f491_4f6c_dd1du64;
         let mut uniform = move || {

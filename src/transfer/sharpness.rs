@@ -37,8 +37,8 @@ pub(super) struct Sharpness {
     /// the spans up to [`LONG_SPAN`] cells `width_on` answers in two reads.
     spans: Box<[Box<[f32]>]>,
     /// `blocks[i]`: the narrowest width over cells `i·BLOCK_CELLS .. (i + 1)·BLOCK_CELLS`
-    /// (the packet kernel's bound, `TransferFunction::curved8`).
-    pub(super) blocks: Box<[f32]>,
+    /// (the packet kernel's bound, [`Sharpness::width_on_blocks`]).
+    blocks: Box<[f32]>,
     /// `prefix[j]`: the number of sharp cells before cell `j` (`cells + 1` entries).
     prefix: Box<[u32]>,
     /// The narrowest sharp cell's width, in table units (∞ when none is sharp).
@@ -85,6 +85,23 @@ impl Sharpness {
         }
         let blocks = width.chunks(BLOCK_CELLS).map(|c| c.iter().fold(f32::INFINITY, |m, &w| m.min(w))).collect();
         Sharpness { width, spans: spans.into_boxed_slice(), blocks, prefix: prefix.into_boxed_slice(), narrowest }
+    }
+
+    /// The number of [`BLOCK_CELLS`]-cell blocks.
+    pub(super) fn block_count(&self) -> usize {
+        self.blocks.len()
+    }
+
+    /// A lower bound of [`width_on`](Self::width_on) over any cells of
+    /// blocks `a ..= b` (`a ≤ b < block_count()`): their narrowest width
+    /// when they are at most two, else the narrowest anywhere.
+    #[inline(always)]
+    pub(super) fn width_on_blocks(&self, a: usize, b: usize) -> f32 {
+        if b - a > 1 {
+            self.narrowest as f32
+        } else {
+            self.blocks[a].min(self.blocks[b])
+        }
     }
 
     /// Whether any cell is sharp.

@@ -196,6 +196,20 @@ pub struct PointSpec {
 
 #[cfg(test)]
 impl TransferSpec {
+    /// Nothing yet over `range` (linear scale, emission–absorption, the
+    /// default table size): the components are the test's to add.
+    pub(crate) fn bare(range: [f64; 2]) -> TransferSpec {
+        TransferSpec {
+            scale: Scale::Linear,
+            range,
+            mode: Mode::EmissionAbsorption,
+            layers: vec![],
+            colormap: None,
+            points: vec![],
+            table_size: None,
+        }
+    }
+
     /// Emission and absorption linear over `[0, 1]` (linear scale) from
     /// `(emission, absorption)` `at0` to `at1`, in a table of two nodes:
     /// one piece, for the integrators' tests.
@@ -210,5 +224,14 @@ impl TransferSpec {
             points: vec![point(0.0, at0), point(1.0, at1)],
             table_size: Some(2),
         }
+    }
+}
+
+#[cfg(test)]
+impl LayerSpec {
+    /// A layer at `center` of `width`, colour [1, 0.5, 0.25], emission 2,
+    /// absorption 3, for the tests.
+    pub(crate) fn plain(center: f64, width: f64) -> LayerSpec {
+        LayerSpec { center, width, color: Some([1.0, 0.5, 0.25]), colormap: None, emission: 2.0, absorption: 3.0 }
     }
 }
