@@ -449,8 +449,12 @@ fn gdf_claiming_1e12_cells_is_refused_before_allocating() {
         "{e}"
     );
     assert!(t0.elapsed() < Duration::from_secs(10));
-    // Dimensions beyond the reader's plausibility limit.
+    // Dimensions beyond the reader's plausibility limit. A new path, not a
+    // rewrite of the one just read: HDF5 opens without close-on-exec, so a
+    // child another test spawns meanwhile can inherit the read's descriptor
+    // and its file lock, and creating over a locked file fails with EAGAIN.
     spec.grid_dimensions = Table::rows(&[[i32::MAX; 3]]);
+    let p = d.path().join("implausible.gdf");
     write_gdf(&spec, &p);
     assert!(read_gdf_err(&p).contains("is implausibly large"));
 }
