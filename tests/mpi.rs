@@ -162,6 +162,35 @@ fn every_decomposition_equals_the_serial_render_and_repeats_bit_for_bit() {
 }
 
 #[test]
+fn adaptive_pixels_go_round_by_round_and_give_the_serial_frame() {
+    // Frames 2048 pixels wide use adaptive pixels (docs/rendering.md): the
+    // ranks composite each round and rank 0 decides the next.
+    let (_d, scene) = setup();
+    let wide = SCENE
+        .replace("resolution = [48, 40]", "resolution = [2048, 24]")
+        .replace("width = [1.2, 1.2, 3.0]", "width = [1.2, 0.0140625, 3.0]");
+    std::fs::write(&scene, &wide).unwrap();
+    let serial = render_to(&scene, "serial", None, &[]);
+    std::fs::write(&scene, wide.replace("min_transmittance = 0.0", "min_transmittance = 0.0\npixel_tolerance = 0.0"))
+        .unwrap();
+    let full = render_to(&scene, "full", None, &[]);
+    let f = "flat.exr";
+    assert!(
+        read_exr_rgba(&serial.join(f)).unwrap().rgba != read_exr_rgba(&full.join(f)).unwrap().rgba,
+        "the wide frame is interpolated somewhere"
+    );
+    std::fs::write(&scene, &wide).unwrap();
+    for (name, args) in
+        [("subtrees", ["--mpi-decomposition", "subtrees"]), ("chunks", ["--mpi-decomposition", "chunks"])]
+    {
+        let a = render_to(&scene, &format!("{name}-2"), Some(2), &args);
+        let w = worst_relative(&a.join(f), &serial.join(f));
+        eprintln!("{name} np=2 {f}: largest relative difference from serial {w:.2e}");
+        assert!(w <= 1e-6, "{name} np=2: {w:e} from the serial render");
+    }
+}
+
+#[test]
 fn frames_decomposition_renders_each_frame_once_like_the_serial_run() {
     let (d, scene) = setup();
     let serial = render_to(&scene, "serial", None, &[]);

@@ -20,7 +20,7 @@ use crate::dist::{Decomposition, Subtrees};
 use crate::output::Image;
 use crate::render::kdtree::KdTree;
 use crate::render::volume::VolumeOptions;
-use crate::render::{depth_tau, finish, trace_part, AovRequest, RenderStats};
+use crate::render::{depth_tau, render_rounds, trace_part, AovRequest, RenderStats};
 use crate::render::{Integrator, RayResult, Volume};
 use crate::scene::{Bounds, Scene};
 use crate::transfer::TransferFunction;
@@ -193,10 +193,27 @@ impl ViewRenderer for Distributed<'_> {
                 (std::mem::take(&mut chunks[self.rank]), (0..self.size).collect())
             }
         };
-        let rays = trace_part(vol, cam, it, depth_tau(aovs), &part, progress && self.rank == 0)?;
-        let schedule = Schedule::new(self.method, &order, rays.len());
-        let out = execute(self.world, &schedule, rays);
-        Ok(out.map(|rays| finish(&rays, cam, aovs)))
+        let [w, h] = cam.resolution;
+        let schedule = Schedule::new(self.method, &order, w * h);
+        let dtau = depth_tau(aovs);
+        let world = self.world;
+        let root = world.process_at_rank(0);
+        // Adaptive pixels round by round: every rank traces its part of the
+        // round's pixels, the parts are composited on rank 0, which decides
+        // the next round and broadcasts it, so the frame is the serial one.
+        render_rounds(
+            cam,
+            it,
+            aovs,
+            |todo| -> anyhow::Result<_> {
+                let rays = trace_part(vol, cam, it, dtau, &part, Some(todo), progress && self.rank == 0)?;
+                Ok(execute(world, &schedule, rays))
+            },
+            |todo| {
+                root.broadcast_into(todo.words_mut());
+                Ok(())
+            },
+        )
     }
 
     fn agree(&mut self, todo: Vec<bool>) -> anyhow::Result<Vec<bool>> {

@@ -786,6 +786,8 @@ struct Rendered {
     views: Vec<Image>,
     samples: u64,
     pixels: u64,
+    /// Rays traced (fewer than pixels where adaptive pixels interpolate).
+    traced: u64,
     /// When the frame's rendering started.
     started: Instant,
 }
@@ -794,6 +796,7 @@ struct Rendered {
 struct Written {
     samples: u64,
     pixels: u64,
+    traced: u64,
     /// Seconds from the start of rendering to the last view rendered.
     render_secs: f64,
     /// Seconds from the start of rendering to the frame (and its sidecar)
@@ -920,7 +923,7 @@ impl<'a> FrameLoop<'a> {
             }
         };
         let mut views = Vec::with_capacity(cams.len());
-        let (mut samples, mut pixels) = (0, 0);
+        let (mut samples, mut pixels, mut traced) = (0, 0, 0);
         for cam in &cams {
             let rendered = r.render(cam, &self.it, &aovs, self.row_bar).with_context(|| {
                 format!(
@@ -934,20 +937,21 @@ impl<'a> FrameLoop<'a> {
             if let Some((img, st)) = rendered {
                 samples += st.samples;
                 pixels += st.rays;
+                traced += st.traced;
                 views.push(img);
             }
         }
         if views.len() < cams.len() {
             return Ok(None);
         }
-        Ok(Some(Rendered { cams, labels, views, samples, pixels, started }))
+        Ok(Some(Rendered { cams, labels, views, samples, pixels, traced, started }))
     }
 
     /// Normalises `job`'s rendered views and writes its file(s), then its
     /// sidecar entry (frame mode) or, with the output's first frame, the
     /// pre-pass's entries (sequence mode).
     fn write(&mut self, job: &Job, rendered: Rendered) -> anyhow::Result<Written> {
-        let Rendered { cams, labels, mut views, samples, pixels, started } = rendered;
+        let Rendered { cams, labels, mut views, samples, pixels, traced, started } = rendered;
         let render_secs = started.elapsed().as_secs_f64();
         let (scene, hash) = (self.scene, self.hash.as_str());
         let o = &scene.file.output[job.output];
@@ -994,20 +998,21 @@ impl<'a> FrameLoop<'a> {
             }
             _ => {}
         }
-        Ok(Written { samples, pixels, render_secs, secs: started.elapsed().as_secs_f64() })
+        Ok(Written { samples, pixels, traced, render_secs, secs: started.elapsed().as_secs_f64() })
     }
 
     /// The line a one-frame run prints for the frame it wrote.
     fn frame_line(&self, job: &Job, w: &Written, load_secs: f64) -> String {
         format!(
-            "wrote {} (camera \"{}\", frame {}): {:.3} s, {:.1} M samples/s, {:.4} s/Mpixel; load {:.2} s; \
-             {}write {:.3} s",
+            "wrote {} (camera \"{}\", frame {}): {:.3} s, {:.1} M samples/s, {:.4} s/Mpixel, rays traced at {:.1} % \
+             of the pixels; load {:.2} s; {}write {:.3} s",
             job.paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
             self.scene.file.output[job.output].camera,
             job.frame,
             w.render_secs,
             w.samples as f64 / w.render_secs / 1e6,
             w.render_secs / (w.pixels as f64 / 1e6),
+            100.0 * w.traced as f64 / w.pixels.max(1) as f64,
             load_secs,
             if self.prepass_secs > 0.0 {
                 format!("normalisation pre-pass {:.2} s; ", self.prepass_secs)

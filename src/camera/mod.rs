@@ -218,6 +218,16 @@ impl Camera {
         self.ray_at(u, v)
     }
 
+    /// Whether the lens has a ray at pixel `(x, y)`: exactly where
+    /// [`Camera::ray`] gives one, without computing it.
+    #[inline]
+    pub fn has_ray(&self, x: usize, y: usize) -> bool {
+        let [w, h] = self.resolution;
+        let u = (x as f64 + 0.5) / w as f64 - 0.5;
+        let v = 0.5 - (y as f64 + 0.5) / h as f64;
+        !matches!(self.lens, Lens::Fisheye(_)) || fisheye_radius(u, v) <= 1.0
+    }
+
     /// The ray through image-plane point `(u, v)`, both in [−1/2, 1/2]
     /// with `v` up.
     pub fn ray_at(&self, u: f64, v: f64) -> Option<Ray> {
@@ -234,7 +244,7 @@ impl Camera {
                 Some(Ray { origin, dir: p.frame.forward, t0: -0.5 * p.width[2], t1: 0.5 * p.width[2] })
             }
             Lens::Fisheye(f) => {
-                let r = 2.0 * (u * u + v * v).sqrt();
+                let r = fisheye_radius(u, v);
                 if r > 1.0 {
                     return None;
                 }
@@ -429,6 +439,12 @@ impl Camera {
             }
         }
     }
+}
+
+/// A fisheye's image-plane radius of `(u, v)`: 1 at the circle's edge.
+#[inline]
+fn fisheye_radius(u: f64, v: f64) -> f64 {
+    2.0 * (u * u + v * v).sqrt()
 }
 
 #[cfg(test)]

@@ -93,7 +93,7 @@ pub fn render_local(
     let (parts, order) = split(&vol.tree, d, cam.view(), ranks);
     let images = parts
         .iter()
-        .map(|p| crate::render::trace_part(vol, cam, it, depth_tau, p, false))
+        .map(|p| crate::render::trace_part(vol, cam, it, depth_tau, p, None, false))
         .collect::<crate::render::Result<Vec<_>>>()?;
     let pixels = cam.resolution[0] * cam.resolution[1];
     Ok(Schedule::new(method, &order, pixels).run_local(images))
@@ -157,7 +157,8 @@ layers = [{ center = -2.0, width = 1.0, color = [0.3, 0.4, 1.0], emission = 0.5,
             // Control: the wrong order (back to front) is visibly wrong.
             let (parts, mut order) = split(&vol.tree, Decomposition::Chunks, cam.view(), 4);
             order.reverse();
-            let images = parts.iter().map(|p| crate::render::trace_part(&vol, &cam, &it, f64::INFINITY, p, false));
+            let images =
+                parts.iter().map(|p| crate::render::trace_part(&vol, &cam, &it, f64::INFINITY, p, None, false));
             let pixels = serial.len();
             let wrong =
                 Schedule::new(Method::Tree, &order, pixels).run_local(images.collect::<Result<_, _>>().unwrap());
@@ -207,7 +208,7 @@ layers = [{ center = -1.0, width = 1.5, color = [1.0, 0.6, 0.3], emission = 20.0
                 // either render can leave out is min_transmittance of it.
                 let mut light = vec![0.0f64; serial.len()];
                 for p in &parts {
-                    let rays = crate::render::trace_part(&vol, &cam, &full, f64::INFINITY, p, false).unwrap();
+                    let rays = crate::render::trace_part(&vol, &cam, &full, f64::INFINITY, p, None, false).unwrap();
                     for (l, r) in light.iter_mut().zip(&rays) {
                         *l += r.rgb.iter().fold(0.0f64, |a, &b| a.max(b));
                     }

@@ -54,6 +54,10 @@ pub struct Integrator {
     /// their `step_scale` allows (`bricks::step_scale`); off, every brick
     /// steps `h / step_density`.
     pub adaptive_step: bool,
+    /// Adaptive pixels: a block of pixels whose traced corners agree to
+    /// this fraction of the frame's peak is interpolated (`pixels.rs`); 0
+    /// traces every pixel.
+    pub pixel_tolerance: f64,
 }
 
 /// The inner loop's implementation. Both integrate the same model; they
@@ -98,6 +102,7 @@ impl Default for Integrator {
             min_transmittance: DEFAULT_MIN_TRANSMITTANCE,
             kernel: Kernel::default(),
             adaptive_step: true,
+            pixel_tolerance: super::pixels::DEFAULT_PIXEL_TOLERANCE,
         }
     }
 }

@@ -8,7 +8,8 @@
 //! the bricks (emission–absorption), `cells` crosses a brick cell by cell
 //! when the field is taken as constant per cell, `column` integrates whole bricks in
 //! closed form for axis-aligned emission-only projections; [`tiles`] is the loop over the pixels of
-//! a camera into a film.
+//! a camera into a film, in the rounds [`pixels`] plans (adaptive pixels: smooth blocks are
+//! interpolated from traced corners).
 
 pub mod bricks;
 mod cells;
@@ -17,11 +18,14 @@ pub mod error;
 pub mod integrate;
 pub mod kdtree;
 mod packet;
+pub mod pixels;
 pub mod reconstruct;
 pub mod tiles;
 pub mod volume;
 
 pub use error::{Error, Result};
 pub use integrate::{Integrator, Kernel, RayResult};
-pub use tiles::{depth_tau, finish, render, render_with, trace, trace_part, AovRequest, RenderStats, NO_DEPTH};
+pub use tiles::{
+    depth_tau, finish, render, render_rounds, render_with, trace, trace_part, AovRequest, RenderStats, NO_DEPTH,
+};
 pub use volume::{prepare, prepare_with, Volume, VolumeOptions};

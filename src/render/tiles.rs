@@ -5,6 +5,8 @@
 use rayon::prelude::*;
 
 use super::column::BrickColumn;
+use super::kdtree::Occupancy;
+use super::pixels::{frame_tolerance, Film, Mask, PixelPlan};
 use crate::camera::{Camera, Lens, Ray};
 use crate::monitor::Progress;
 use crate::output::{Aov, Image};
@@ -16,8 +18,11 @@ pub struct RenderStats {
     /// Field samples taken, over all rays (a brick done in closed form
     /// counts one).
     pub samples: u64,
-    /// Rays traced: one per pixel.
+    /// Pixels of the view (the rays a render without adaptive pixels
+    /// traces).
     pub rays: u64,
+    /// Rays traced (the other pixels are interpolated).
+    pub traced: u64,
 }
 
 /// Extra planes a render can produce (see docs/compositing.md).
@@ -32,6 +37,13 @@ pub struct AovRequest {
     /// The opacity (0..1) at which `depth.Z` is taken: the distance where
     /// `1 − e^(−τ)` first reaches it.
     pub depth_opacity: f64,
+}
+
+impl AovRequest {
+    /// Whether any plane needs per-pixel depth and optical depth.
+    pub fn any(&self) -> bool {
+        self.depth || self.optical_depth || self.transmittance
+    }
 }
 
 /// Depth written where a ray never reaches the opacity threshold (Blender's
@@ -52,69 +64,117 @@ pub fn render_with(
     progress: bool,
 ) -> Result<(Image, RenderStats)> {
     if !vol.resident {
-        let rays = trace(vol, cam, it, depth_tau(aovs), progress)?;
-        return Ok(finish(&rays, cam, aovs));
+        return trace_batched(vol, cam, it, aovs, progress);
     }
-    // One pass, straight into the film: no per-pixel ray state is kept
-    // (24 bytes per pixel instead of 80).
+    // Straight into the film: no per-pixel ray state is kept (24 bytes per
+    // pixel instead of 80).
     let [w, h] = cam.resolution;
     let dtau = depth_tau(aovs);
-    let (_, frame) = cam.pose();
     let mut img = Image::new(w, h);
     // Depth and optical depth per pixel only when an AOV asks for them
     // (8 bytes a pixel: half a GB for one eye of an 8K dome master).
-    let any_aov = aovs.depth || aovs.optical_depth || aovs.transmittance;
-    let mut extra = vec![(NO_DEPTH, 0f32); if any_aov { w * h } else { 0 }];
-    let bands = h.div_ceil(ROWS);
-    let extra_bands: Vec<&mut [(f32, f32)]> =
-        if any_aov { extra.chunks_mut(w * ROWS).collect() } else { (0..bands).map(|_| &mut [][..]).collect() };
-    let bar = Progress::new(progress, bands as u64, "rendering");
+    let mut extra = vec![(NO_DEPTH, 0f32); if aovs.any() { w * h } else { 0 }];
     let coherent = vol.coherent_axis(cam, it);
     let occupied = vol.occupancy(&vol.bricks);
-    let samples: u64 = img
-        .rgba
-        .par_chunks_mut(w * ROWS)
-        .zip(extra_bands)
-        .enumerate()
-        .map(|(band, (px, ex))| {
-            if crate::monitor::cancelled() {
-                return 0; // Ctrl-C: the caller discards this frame
-            }
-            let mut n = 0;
-            let rows = px.len() / w;
-            // Tiles of TILE × ROWS pixels, left to right (each pixel is
-            // computed on its own, so the order does not matter).
-            for x0 in (0..w).step_by(TILE) {
-                let x1 = (x0 + TILE).min(w);
-                let shared = if coherent {
-                    tile_crossings(vol, cam, [x0, x1 - 1], [band * ROWS, band * ROWS + rows - 1])
-                } else {
-                    None
-                };
-                for row in 0..rows {
-                    for x in x0..x1 {
-                        let (i, y) = (row * w + x, band * ROWS + row);
-                        let Some(ray) = cam.ray(x, y) else { continue };
-                        let mut r = RayResult::default();
-                        let done = shared.as_ref().is_some_and(|c| vol.integrate_columns(&ray, c, &mut r));
-                        if !done {
-                            vol.integrate_pass(&ray, it, dtau, &vol.bricks, &occupied, &mut r);
-                        }
-                        n += r.samples;
-                        let (rgba, e) = film(&r, cam, &ray, frame.forward);
-                        px[i] = rgba;
-                        if let Some(slot) = ex.get_mut(i) {
-                            *slot = e;
-                        }
-                    }
+    let mut plan = PixelPlan::new(w, h, frame_tolerance(w, h, it.pixel_tolerance));
+    let mut stats = RenderStats { rays: (w * h) as u64, ..Default::default() };
+    for round in 1.. {
+        let bar = Progress::new(progress, h.div_ceil(ROWS) as u64, &round_label("rendering", round));
+        let todo = plan.todo();
+        let extra_bands: Vec<&mut [(f32, f32)]> = if extra.is_empty() {
+            (0..h.div_ceil(ROWS)).map(|_| &mut [][..]).collect()
+        } else {
+            extra.chunks_mut(w * ROWS).collect()
+        };
+        let (samples, traced) = img
+            .rgba
+            .par_chunks_mut(w * ROWS)
+            .zip(extra_bands)
+            .enumerate()
+            .map(|(band, (px, ex))| {
+                if crate::monitor::cancelled() {
+                    return (0, 0); // Ctrl-C: the caller discards this frame
+                }
+                let n = trace_band(vol, cam, it, dtau, &occupied, coherent, band, todo, px, ex);
+                bar.inc();
+                n
+            })
+            .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        bar.finish();
+        stats.samples += samples;
+        stats.traced += traced;
+        let film = Film { rgba: &mut img.rgba, extra: &mut extra };
+        if !plan.decide(&film, |x, y| cam.has_ray(x, y)) {
+            break;
+        }
+    }
+    plan.fill(&mut Film { rgba: &mut img.rgba, extra: &mut extra });
+    Ok((with_aovs(img, &extra, aovs), stats))
+}
+
+/// A progress bar's label for a round of adaptive pixels.
+fn round_label(what: &str, round: usize) -> String {
+    if round == 1 {
+        what.to_string()
+    } else {
+        format!("{what}, refining ({round})")
+    }
+}
+
+/// Traces the pixels of band `band` (of `ROWS` rows) that `todo` lists,
+/// into the band's film `px` and AOV values `ex` (empty without AOVs).
+/// Returns the samples taken and the rays traced.
+#[allow(clippy::too_many_arguments)]
+fn trace_band(
+    vol: &Volume,
+    cam: &Camera,
+    it: &Integrator,
+    dtau: f64,
+    occupied: &Occupancy,
+    coherent: bool,
+    band: usize,
+    todo: &Mask,
+    px: &mut [[f32; 4]],
+    ex: &mut [(f32, f32)],
+) -> (u64, u64) {
+    let w = cam.resolution[0];
+    let (_, frame) = cam.pose();
+    let rows = px.len() / w;
+    let first = band * ROWS * w;
+    let (mut samples, mut traced) = (0, 0);
+    // Tiles of TILE × ROWS pixels, left to right (each pixel is computed on
+    // its own, so the order does not matter; a tile's shared crossings do
+    // not depend on which of its pixels are traced).
+    for x0 in (0..w).step_by(TILE) {
+        let x1 = (x0 + TILE).min(w);
+        if !(0..rows).any(|row| todo.any_in(first + row * w + x0..first + row * w + x1)) {
+            continue;
+        }
+        let shared =
+            if coherent { tile_crossings(vol, cam, [x0, x1 - 1], [band * ROWS, band * ROWS + rows - 1]) } else { None };
+        for row in 0..rows {
+            for x in x0..x1 {
+                let (i, y) = (row * w + x, band * ROWS + row);
+                if !todo.get(first + i) {
+                    continue;
+                }
+                let Some(ray) = cam.ray(x, y) else { continue };
+                let mut r = RayResult::default();
+                let done = shared.as_ref().is_some_and(|c| vol.integrate_columns(&ray, c, &mut r));
+                if !done {
+                    vol.integrate_pass(&ray, it, dtau, &vol.bricks, occupied, &mut r);
+                }
+                samples += r.samples;
+                traced += 1;
+                let (rgba, e) = film(&r, cam, &ray, frame.forward);
+                px[i] = rgba;
+                if let Some(slot) = ex.get_mut(i) {
+                    *slot = e;
                 }
             }
-            bar.inc();
-            n
-        })
-        .sum();
-    bar.finish();
-    Ok((with_aovs(img, &extra, aovs), RenderStats { samples, rays: (w * h) as u64 }))
+        }
+    }
+    (samples, traced)
 }
 
 /// A traced ray on the film: premultiplied RGBA, the depth AOV (distance
@@ -196,11 +256,24 @@ fn tile_crossings<'a>(vol: &'a Volume, cam: &Camera, xs: [usize; 2], ys: [usize;
 /// in one pass when the volume is resident, else in passes over batches
 /// that fit its budget (bit-identical; see `Volume::integrate_pass`).
 pub fn trace(vol: &Volume, cam: &Camera, it: &Integrator, depth_tau: f64, progress: bool) -> Result<Vec<RayResult>> {
+    trace_pixels(vol, cam, it, depth_tau, None, progress)
+}
+
+/// [`trace`] of the pixels `todo` lists (all without it); the others stay
+/// clear.
+fn trace_pixels(
+    vol: &Volume,
+    cam: &Camera,
+    it: &Integrator,
+    depth_tau: f64,
+    todo: Option<&Mask>,
+    progress: bool,
+) -> Result<Vec<RayResult>> {
     let [w, h] = cam.resolution;
     let mut rays = vec![RayResult::default(); w * h];
     if vol.resident {
         let bar = Progress::new(progress, h.div_ceil(ROWS) as u64, "rendering");
-        pass(vol, cam, it, depth_tau, &vol.bricks, &mut rays, &bar);
+        pass(vol, cam, it, depth_tau, &vol.bricks, todo, &mut rays, &bar);
         bar.finish();
     } else {
         ensure_one_order(cam)?;
@@ -208,24 +281,100 @@ pub fn trace(vol: &Volume, cam: &Camera, it: &Integrator, depth_tau: f64, progre
         let bar = Progress::new(progress, (h.div_ceil(ROWS) * batches.len()) as u64, "rendering (batched)");
         for batch in &batches {
             let data = vol.load(batch)?;
-            pass(vol, cam, it, depth_tau, &data, &mut rays, &bar);
+            pass(vol, cam, it, depth_tau, &data, todo, &mut rays, &bar);
         }
         bar.finish();
     }
     Ok(rays)
 }
 
-/// Integrates every pixel's ray of `cam` through the bricks `part` only,
-/// from a clear start (T = 1): one rank's share of a distributed render,
-/// to be composited with the other parts in visibility order. Bricks that
-/// are not resident are built (in front-to-back batches within the
-/// volume's budget) and released afterwards.
+/// A render from bricks built batch by batch (`--memory`): each round of
+/// adaptive pixels passes over every batch, so the frame is the resident
+/// render's.
+fn trace_batched(
+    vol: &Volume,
+    cam: &Camera,
+    it: &Integrator,
+    aovs: &AovRequest,
+    progress: bool,
+) -> Result<(Image, RenderStats)> {
+    let dtau = depth_tau(aovs);
+    let out = render_rounds(
+        cam,
+        it,
+        aovs,
+        |todo| trace_pixels(vol, cam, it, dtau, Some(todo), progress).map(Some),
+        |_| Ok(()),
+    )?;
+    Ok(out.expect("a serial render has the image"))
+}
+
+/// A render in rounds of adaptive pixels (see `pixels.rs`) whose rays are
+/// traced elsewhere: `trace_round(todo)` integrates the pixels `todo`
+/// lists and returns every pixel's result (clear where not listed), or
+/// `None` on the ranks of a distributed render that do not hold the image;
+/// `share(todo)` hands the next round's pixels from the rank that decides
+/// them to the others (a no-op in one process). Returns the image where
+/// `trace_round` gave the results.
+pub fn render_rounds<E>(
+    cam: &Camera,
+    it: &Integrator,
+    aovs: &AovRequest,
+    mut trace_round: impl FnMut(&Mask) -> std::result::Result<Option<Vec<RayResult>>, E>,
+    mut share: impl FnMut(&mut Mask) -> std::result::Result<(), E>,
+) -> std::result::Result<Option<(Image, RenderStats)>, E> {
+    let [w, h] = cam.resolution;
+    let (_, frame) = cam.pose();
+    let mut img = Image::new(w, h);
+    let mut extra = vec![(NO_DEPTH, 0f32); if aovs.any() { w * h } else { 0 }];
+    let mut plan = PixelPlan::new(w, h, frame_tolerance(w, h, it.pixel_tolerance));
+    let mut stats = RenderStats { rays: (w * h) as u64, ..Default::default() };
+    let mut todo = plan.todo().clone();
+    let mut holds_image = false;
+    loop {
+        if let Some(rays) = trace_round(&todo)? {
+            holds_image = true;
+            for i in todo.iter() {
+                let r = &rays[i];
+                if let Some(ray) = cam.ray(i % w, i / w) {
+                    let (p, e) = film(r, cam, &ray, frame.forward);
+                    img.rgba[i] = p;
+                    if let Some(slot) = extra.get_mut(i) {
+                        *slot = e;
+                    }
+                    stats.samples += r.samples;
+                    stats.traced += 1;
+                }
+            }
+            let more = plan.decide(&Film { rgba: &mut img.rgba, extra: &mut extra }, |x, y| cam.has_ray(x, y));
+            todo.clone_from(plan.todo());
+            debug_assert_eq!(more, todo.any());
+        }
+        share(&mut todo)?;
+        if !todo.any() {
+            break;
+        }
+    }
+    if !holds_image {
+        return Ok(None);
+    }
+    plan.fill(&mut Film { rgba: &mut img.rgba, extra: &mut extra });
+    Ok(Some((with_aovs(img, &extra, aovs), stats)))
+}
+
+/// Integrates the rays of `cam` that `todo` lists (every pixel without
+/// it) through the bricks `part` only, from a clear start (T = 1): one
+/// rank's share of a distributed render, to be composited with the other
+/// parts in visibility order. Bricks that are not resident are built (in
+/// front-to-back batches within the volume's budget) and released
+/// afterwards.
 pub fn trace_part(
     vol: &Volume,
     cam: &Camera,
     it: &Integrator,
     depth_tau: f64,
     part: &[u32],
+    todo: Option<&Mask>,
     progress: bool,
 ) -> Result<Vec<RayResult>> {
     let [w, h] = cam.resolution;
@@ -254,7 +403,7 @@ pub fn trace_part(
         } else {
             vol.load(batch)?
         };
-        pass(vol, cam, it, depth_tau, &data, &mut rays, &bar);
+        pass(vol, cam, it, depth_tau, &data, todo, &mut rays, &bar);
     }
     bar.finish();
     Ok(rays)
@@ -273,13 +422,16 @@ fn ensure_one_order(cam: &Camera) -> Result<()> {
     Ok(())
 }
 
-/// One pass of every ray over the bricks with data in `data`.
+/// One pass of every ray `todo` lists (all without it) over the bricks
+/// with data in `data`.
+#[allow(clippy::too_many_arguments)]
 fn pass(
     vol: &Volume,
     cam: &Camera,
     it: &Integrator,
     depth_tau: f64,
     data: &[crate::render::bricks::BuiltBrick],
+    todo: Option<&Mask>,
     rays: &mut [RayResult],
     bar: &Progress,
 ) {
@@ -287,6 +439,9 @@ fn pass(
     let occupied = vol.occupancy(data);
     rays.par_chunks_mut(w * ROWS).enumerate().for_each(|(band, px)| {
         for (i, r) in px.iter_mut().enumerate() {
+            if todo.is_some_and(|t| !t.get(band * ROWS * w + i)) {
+                continue;
+            }
             if let Some(ray) = cam.ray(i % w, band * ROWS + i / w) {
                 vol.integrate_pass(&ray, it, depth_tau, data, &occupied, r);
             }
@@ -307,5 +462,6 @@ pub fn finish(rays: &[RayResult], cam: &Camera, aovs: &AovRequest) -> (Image, Re
         }
     }
     let samples = rays.iter().map(|r| r.samples).sum();
-    (with_aovs(img, &extra, aovs), RenderStats { samples, rays: (w * h) as u64 })
+    let traced = (0..w * h).filter(|&i| cam.has_ray(i % w, i / w)).count() as u64;
+    (with_aovs(img, &extra, aovs), RenderStats { samples, rays: (w * h) as u64, traced })
 }

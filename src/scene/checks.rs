@@ -157,6 +157,12 @@ impl Scene {
         if !(r.step_density.is_finite() && r.step_density > 0.0 && r.step_density <= 1e4) {
             bail!("{p}: [render] step_density = {}; expected a number in (0, 1e4]", r.step_density);
         }
+        if !(r.pixel_tolerance >= 0.0 && r.pixel_tolerance <= 1.0) {
+            bail!(
+                "{p}: [render] pixel_tolerance = {}; expected a number in [0, 1] (0 traces every pixel)",
+                r.pixel_tolerance
+            );
+        }
         if !(r.fps.is_finite() && r.fps > 0.0) {
             bail!("{p}: [render] fps = {}; expected a positive number", r.fps);
         }

@@ -730,6 +730,7 @@ fn render_prims(s: &mut String, scene: &Scene, products: &[Product], range: (i64
     );
     let _ = writeln!(s, "        custom uniform double amrcast:step_density = {}", num(r.step_density));
     let _ = writeln!(s, "        custom uniform double amrcast:min_transmittance = {}", num(r.min_transmittance));
+    let _ = writeln!(s, "        custom uniform double amrcast:pixel_tolerance = {}", num(r.pixel_tolerance));
     if r.kernel == crate::scene::schema::KernelSpec::Scalar {
         // Only when not the default: the two kernels agree to 1e-5 of the
         // peak, not bit for bit, and the stage renders as the scene does.

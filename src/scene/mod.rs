@@ -358,6 +358,7 @@ impl Scene {
                 schema::KernelSpec::Scalar => Kernel::Scalar,
             },
             adaptive_step: self.file.render.adaptive_step,
+            pixel_tolerance: self.file.render.pixel_tolerance,
         }
     }
 

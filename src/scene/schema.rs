@@ -69,6 +69,11 @@ pub struct RenderSpec {
     /// steps `h / step_density` everywhere (convergence studies).
     #[serde(default = "default_adaptive")]
     pub adaptive_step: bool,
+    /// Adaptive pixels: blocks of pixels whose traced corners differ by at
+    /// most this fraction of the frame's peak are interpolated (default
+    /// 2⁻⁸); 0 traces every pixel (docs/scenes.md, "Render settings").
+    #[serde(default = "default_pixel_tolerance")]
+    pub pixel_tolerance: f64,
 }
 
 /// The `[render]` table's `kernel` key.
@@ -84,6 +89,10 @@ pub enum KernelSpec {
 
 fn default_adaptive() -> bool {
     true
+}
+
+fn default_pixel_tolerance() -> f64 {
+    crate::render::pixels::DEFAULT_PIXEL_TOLERANCE
 }
 
 fn default_fps() -> f64 {
@@ -105,6 +114,7 @@ impl Default for RenderSpec {
             fps: default_fps(),
             kernel: KernelSpec::default(),
             adaptive_step: default_adaptive(),
+            pixel_tolerance: default_pixel_tolerance(),
         }
     }
 }

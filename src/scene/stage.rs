@@ -9,7 +9,7 @@
 //! - UsdRenderSettings (the stage's `renderSettingsPrimPath`, or the one
 //!   given): resolution, pixelAspectRatio, aspectRatioConformPolicy,
 //!   camera, products; `amrcast:step_density`, `amrcast:min_transmittance`,
-//!   `amrcast:kernel`, `amrcast:adaptive_step`.
+//!   `amrcast:kernel`, `amrcast:adaptive_step`, `amrcast:pixel_tolerance`.
 //! - UsdRenderProduct → an `[[output]]`: productName (frame tokens `$F4`,
 //!   `<F4>`, `####`), camera, resolution, orderedVars, `amrcast:*` output
 //!   keys. A camera whose stereoRole is left/right renders its stereo pair
@@ -389,11 +389,15 @@ pub fn read_stage(path: &Path, settings: Option<&str>) -> anyhow::Result<StageSc
             .chain(&["includedPurposes", "materialBindingPurposes", "renderingColorSpace", "products"])
             .copied()
             .collect();
-        r.check_properties(sp, &known, &["step_density", "min_transmittance", "kernel", "adaptive_step"])?;
+        r.check_properties(
+            sp,
+            &known,
+            &["step_density", "min_transmittance", "kernel", "adaptive_step", "pixel_tolerance"],
+        )?;
         settings_base = r.render_base(sp)?;
         settings_res = r.resolution(sp)?;
         settings_cam = r.targets(sp, "camera")?.into_iter().next();
-        for k in ["step_density", "min_transmittance"] {
+        for k in ["step_density", "min_transmittance", "pixel_tolerance"] {
             if let Some(v) = r.to_toml(sp, &format!("amrcast:{k}"))? {
                 let _ = writeln!(render, "{k} = {v}");
             }
