@@ -137,6 +137,7 @@ struct Block {
 pub struct PixelPlan {
     width: usize,
     height: usize,
+    spacing: usize,
     tolerance: f32,
     /// Pixels traced in the rounds before this one.
     traced: Mask,
@@ -183,12 +184,23 @@ impl PixelPlan {
         PixelPlan {
             width,
             height,
+            spacing,
             tolerance: tolerance as f32,
             traced: Mask::new(width * height),
             todo,
             open,
             smooth: Vec::new(),
             bounds: None,
+        }
+    }
+
+    /// The most rounds the plan can take: the lattice, then one per
+    /// halving of the spacing.
+    pub fn max_rounds(&self) -> usize {
+        if self.spacing > 1 {
+            self.spacing.trailing_zeros() as usize + 1
+        } else {
+            1
         }
     }
 
@@ -416,6 +428,21 @@ mod tests {
         }
         plan.fill(&mut Film { rgba: &mut rgba, extra: &mut [] });
         (rgba, traced)
+    }
+
+    #[test]
+    fn no_plan_takes_more_rounds_than_it_says() {
+        for (w, h) in [(41, 19), (64, 64), (9, 200)] {
+            let f = |x: usize, y: usize| [((x * 7 + y * 3) % 5) as f32, 0.0, 0.0, 1.0]; // nothing agrees
+            let mut plan = PixelPlan::new(w, h, DEFAULT_PIXEL_TOLERANCE);
+            let mut rgba: Vec<[f32; 4]> = (0..w * h).map(|i| f(i % w, i / w)).collect();
+            let mut rounds = 1;
+            while plan.decide(&Film { rgba: &mut rgba, extra: &mut [] }, |_, _| true) {
+                rounds += 1;
+            }
+            assert_eq!(rounds, plan.max_rounds(), "{w}x{h}");
+        }
+        assert_eq!(PixelPlan::new(8, 8, 0.0).max_rounds(), 1);
     }
 
     #[test]

@@ -78,8 +78,10 @@ pub fn render_with(
     let occupied = vol.occupancy(&vol.bricks);
     let mut plan = PixelPlan::new(w, h, frame_tolerance(w, h, it.pixel_tolerance));
     let mut stats = RenderStats { rays: (w * h) as u64, ..Default::default() };
-    for round in 1.. {
-        let bar = Progress::new(progress, h.div_ceil(ROWS) as u64, &round_label("rendering", round));
+    // One bar over every round's bands, so that it only moves forward (a
+    // frame that needs fewer rounds jumps to the end).
+    let bar = Progress::new(progress, (h.div_ceil(ROWS) * plan.max_rounds()) as u64, "rendering");
+    loop {
         let todo = plan.todo();
         let extra_bands: Vec<&mut [(f32, f32)]> = if extra.is_empty() {
             (0..h.div_ceil(ROWS)).map(|_| &mut [][..]).collect()
@@ -100,7 +102,6 @@ pub fn render_with(
                 n
             })
             .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-        bar.finish();
         stats.samples += samples;
         stats.traced += traced;
         let film = Film { rgba: &mut img.rgba, extra: &mut extra };
@@ -108,17 +109,9 @@ pub fn render_with(
             break;
         }
     }
+    bar.finish();
     plan.fill(&mut Film { rgba: &mut img.rgba, extra: &mut extra });
     Ok((with_aovs(img, &extra, aovs), stats))
-}
-
-/// A progress bar's label for a round of adaptive pixels.
-fn round_label(what: &str, round: usize) -> String {
-    if round == 1 {
-        what.to_string()
-    } else {
-        format!("{what}, refining ({round})")
-    }
 }
 
 /// Traces the pixels of band `band` (of `ROWS` rows) that `todo` lists,
