@@ -69,6 +69,11 @@ fn setup() -> (tempfile::TempDir, PathBuf) {
 
 /// `mpirun -np N amrcast ARGS` on loopback, as root if need be.
 fn mpirun(np: usize, env: &[(&str, &str)], args: &[&str]) -> Output {
+    mpirun_within(np, env, args, Duration::from_secs(600)).expect("mpirun still running after 10 minutes")
+}
+
+/// [`mpirun`], killed and `None` if it has not ended within `limit`.
+fn mpirun_within(np: usize, env: &[(&str, &str)], args: &[&str], limit: Duration) -> Option<Output> {
     let mut c = Command::new("mpirun");
     c.env("OMPI_ALLOW_RUN_AS_ROOT", "1").env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1");
     c.args(["--oversubscribe", "--mca", "btl", "self,vader", "--mca", "oob_tcp_if_include", "lo"]);
@@ -77,7 +82,32 @@ fn mpirun(np: usize, env: &[(&str, &str)], args: &[&str]) -> Output {
         c.env(k, v).args(["-x", k]);
     }
     c.arg(env!("CARGO_BIN_EXE_amrcast")).args(args);
-    c.output().unwrap_or_else(|e| panic!("cannot run mpirun ({e}): install OpenMPI (tools/test does)"))
+    c.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+    let mut child = c.spawn().unwrap_or_else(|e| panic!("cannot run mpirun ({e}): install OpenMPI (tools/test does)"));
+    // Drain the pipes while waiting, so a chatty job cannot block on them.
+    let drain = |mut r: Box<dyn std::io::Read + Send>| {
+        std::thread::spawn(move || {
+            let mut v = Vec::new();
+            let _ = r.read_to_end(&mut v);
+            v
+        })
+    };
+    let out = drain(Box::new(child.stdout.take().unwrap()));
+    let err = drain(Box::new(child.stderr.take().unwrap()));
+    let t = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break Some(st);
+        }
+        if t.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let (stdout, stderr) = (out.join().unwrap(), err.join().unwrap());
+    status.map(|status| Output { status, stdout, stderr })
 }
 
 /// Renders the scene (serially, or under mpirun with `mpi_args`) and moves
@@ -270,13 +300,22 @@ fn resume_is_decided_once_for_all_ranks() {
 fn failing_job(np: usize, rank: usize, how: &str, decomposition: &str) -> (Output, Duration) {
     let (_d, scene) = setup();
     let hook = format!("{rank}:{how}");
-    let t = Instant::now();
-    let o = mpirun(
-        np,
-        &[("AMRCAST_TEST_FAIL_RANK", &hook)],
-        &["render", scene.to_str().unwrap(), "--quiet", "--mpi-decomposition", decomposition],
-    );
-    let took = t.elapsed();
+    let args = ["render", scene.to_str().unwrap(), "--quiet", "--mpi-decomposition", decomposition];
+    // OpenMPI's launcher has been seen to hang now and then with every rank
+    // of such a job already gone (zombies; mpirun busy with the other
+    // tests' jobs): that is the launcher's, not the job's, so a launch that
+    // has not ended in a minute is retried once, and the retry is judged.
+    let attempt = || {
+        let t = Instant::now();
+        mpirun_within(np, &[("AMRCAST_TEST_FAIL_RANK", &hook)], &args, Duration::from_secs(60))
+            .map(|o| (o, t.elapsed()))
+    };
+    let (o, took) = attempt()
+        .or_else(|| {
+            eprintln!("{decomposition}: mpirun did not end within a minute; retrying once");
+            attempt()
+        })
+        .expect("mpirun hung twice");
     assert!(!scene.parent().unwrap().join("out/flat.exr").exists() || decomposition == "frames");
     (o, took)
 }
