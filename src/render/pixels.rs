@@ -174,13 +174,17 @@ impl PixelPlan {
                 todo.set(y as usize * width + x as usize);
             }
         }
+        // Only blocks with pixels between their corners (none at spacing
+        // 1: an 8K eye would otherwise list 67 M empty blocks, 1 GB).
         let mut open = Vec::new();
         for y in ys.windows(2) {
             for x in xs.windows(2) {
-                open.push(Block { x: [x[0], x[1]], y: [y[0], y[1]] });
+                let b = Block { x: [x[0], x[1]], y: [y[0], y[1]] };
+                if b.has_inside() {
+                    open.push(b);
+                }
             }
         }
-        open.retain(Block::has_inside);
         PixelPlan {
             width,
             height,
