@@ -408,8 +408,14 @@ impl<'a> BrickRun<'a> {
     #[inline]
     pub fn refines(&self, i: u64) -> bool {
         let Some(blocks) = &self.vb.sharp_blocks else { return false };
-        let cells = self.step * self.dp.iter().fold(0.0f64, |m, d| m.max(d.abs()));
-        cells > BLOCK as f64 || blocks.has(self.locate(i).0)
+        self.refines_everywhere() || blocks.has(self.locate(i).0)
+    }
+
+    /// Whether the segments are longer than a block (along an axis), so
+    /// [`refines`](Self::refines) holds wherever the brick has a sharp block.
+    #[inline]
+    pub fn refines_everywhere(&self) -> bool {
+        self.step * self.dp.iter().fold(0.0f64, |m, d| m.max(d.abs())) > BLOCK as f64
     }
 
     /// The field at sample `i`.

@@ -29,6 +29,7 @@
 use std::arch::x86_64::*;
 
 use super::integrate::{march_scalar, BrickRun, March};
+use super::reconstruct::{BlockFlags, BLOCK_SHIFT};
 use crate::transfer::packet::{transpose8, Lanes, Segments8};
 use crate::transfer::{Light, TransferFunction};
 
@@ -66,22 +67,32 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         m.taken += 1;
     }
     let mut prev = tf.lanes(_mm256_set1_ps(s_front));
-    let sharp = run.vb.sharp_blocks.is_some();
+    // Refinement is decided only for segments that start in a sharp block
+    // (`BrickRun::refines`), everywhere in the brick when its segments are
+    // longer than a block. `front_sharp`: whether sample `i`'s block is.
+    let sharp = run.vb.sharp_blocks.as_ref();
+    let everywhere = sharp.is_some() && run.refines_everywhere();
+    let mut front_sharp = sharp.is_some_and(|b| b.has(run.locate(i).0));
     while i < n {
         let lanes = (n - i).min(8) as usize;
         // The ray parameters of samples i .. i + 8, as four overlapping
         // quarters: the segments' ends, their lengths and (when refining)
         // their thirds all come from these.
         let times = Times8::at(run, i);
-        let back = tf.lanes(values_at8(run, [times.back[0], times.back[1]]));
+        let (values, cells) = values_cells_at8(run, [times.back[0], times.back[1]]);
+        let back = tf.lanes(values);
         m.taken += lanes as u64;
         let front = back.fronts(&prev);
         let seg = tf.segments8(&front, &back, times.lengths());
         // How many pieces refinement cuts each segment into: decided here
         // from the thirds the lanes measured, as the scalar kernel decides
-        // it (`March::segment`); the ones it cuts go to the scalar
-        // integrator's pieces.
-        let cut = if sharp {
+        // it (`March::segment`), for packets with a segment that starts in
+        // a sharp block (lane k starts at back sample k − 1); the ones it
+        // cuts go to the scalar integrator's pieces.
+        let back_sharp = sharp.map_or(0, |b| flagged8(b, &cells));
+        let starts_sharp = front_sharp || back_sharp & ((1 << (lanes - 1)) - 1) != 0;
+        front_sharp = back_sharp & 0x80 != 0;
+        let cut = if sharp.is_some() && (everywhere || starts_sharp) {
             m.taken += 2 * lanes as u64;
             curved8(run, tf, &times, &front, &back)
         } else {
@@ -140,7 +151,9 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         if lanes < 8 {
             break;
         }
-        skip_empty_blocks(run, tf, &mut i, &mut prev, m);
+        if skip_empty_blocks(run, tf, &mut i, &mut prev, m) {
+            front_sharp = sharp.is_some_and(|b| b.has(run.locate(i).0));
+        }
     }
     true
 }
@@ -171,9 +184,9 @@ fn cut_values_avx2(run: &BrickRun, at: &[f64], out: &mut [f32]) {
 }
 
 /// Empty blocks, as in the reference (checked per packet): moves the front
-/// sample `i` past them.
+/// sample `i` past them. Whether it moved.
 #[inline(always)]
-fn skip_empty_blocks(run: &BrickRun, tf: &TransferFunction, i: &mut u64, prev: &mut Lanes, m: &mut March) {
+fn skip_empty_blocks(run: &BrickRun, tf: &TransferFunction, i: &mut u64, prev: &mut Lanes, m: &mut March) -> bool {
     if run.vb.empty_blocks.is_some() {
         let (c, _) = run.locate(*i);
         if let Some(j) = run.skip_empty(c, *i) {
@@ -181,8 +194,10 @@ fn skip_empty_blocks(run: &BrickRun, tf: &TransferFunction, i: &mut u64, prev: &
             // SAFETY: the packet kernel runs only where AVX2 is available.
             *prev = unsafe { tf.lanes(_mm256_set1_ps(run.value(j))) };
             m.taken += 1;
+            return true;
         }
     }
+    false
 }
 
 /// Eight plain segments composited front to back: their light as seen from
@@ -281,8 +296,16 @@ fn curved8(run: &BrickRun, tf: &TransferFunction, times: &Times8, front: &Lanes,
 
 /// The field at the ray parameters of `t` (two halves of four), as
 /// `BrickRun::value_at` computes it.
+#[inline]
 #[target_feature(enable = "avx2,fma")]
 fn values_at8(run: &BrickRun, times: [__m256d; 2]) -> __m256 {
+    values_cells_at8(run, times).0
+}
+
+/// [`values_at8`], and the cells (brick-local, per axis) that hold the
+/// eight positions, as `BrickRun::locate` finds them.
+#[target_feature(enable = "avx2,fma")]
+fn values_cells_at8(run: &BrickRun, times: [__m256d; 2]) -> (__m256, [__m256i; 3]) {
     let vb = run.vb;
     let dims = vb.cells.dims;
     let (sx, sy) = ((dims[1] as i32 + 1) * (dims[2] as i32 + 1), dims[2] as i32 + 1);
@@ -338,5 +361,56 @@ fn values_at8(run: &BrickRun, times: [__m256d; 2]) -> __m256 {
         |a: __m256, b: __m256, t: __m256| _mm256_add_ps(_mm256_mul_ps(a, _mm256_sub_ps(one, t)), _mm256_mul_ps(b, t));
     let a = lerp(lerp(corner[0], corner[1], f[2]), lerp(corner[2], corner[3], f[2]), f[1]);
     let b = lerp(lerp(corner[4], corner[5], f[2]), lerp(corner[6], corner[7], f[2]), f[1]);
-    lerp(a, b, f[0])
+    (lerp(a, b, f[0]), c)
+}
+
+/// Which of eight cells (as from [`values_cells_at8`]) lie in flagged
+/// blocks: bit `k` for lane `k`.
+#[target_feature(enable = "avx2,fma")]
+fn flagged8(blocks: &BlockFlags, cells: &[__m256i; 3]) -> u32 {
+    let shift = _mm_cvtsi32_si128(BLOCK_SHIFT as i32);
+    let [bx, by, bz] = cells.map(|c| _mm256_srl_epi32(c, shift));
+    let (ny, nz) = (_mm256_set1_epi32(blocks.n[1] as i32), _mm256_set1_epi32(blocks.n[2] as i32));
+    let index = _mm256_add_epi32(_mm256_mullo_epi32(_mm256_add_epi32(_mm256_mullo_epi32(bx, ny), by), nz), bz);
+    let mut at = [0i32; 8];
+    // SAFETY: an 8-int array.
+    unsafe { _mm256_storeu_si256(at.as_mut_ptr() as *mut __m256i, index) };
+    at.iter().enumerate().fold(0, |m, (k, &b)| m | (blocks.flags[b as usize] as u32) << k)
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::super::reconstruct::BLOCK;
+    use super::*;
+
+    /// `flagged8` reads the flag `BlockFlags::has` reads, lane by lane: the
+    /// packet kernel skips refinement's thirds only where no segment starts
+    /// in a sharp block, so a wrong bit would leave a sharp segment unrefined.
+    #[test]
+    fn the_lanes_read_the_flags_of_their_own_blocks() {
+        if !available() {
+            return;
+        }
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = |m: u64| {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 33) % m
+        };
+        for _ in 0..200 {
+            let dims = [0; 3].map(|_| 1 + next(40) as i64);
+            let n = dims.map(|d| ((d + BLOCK - 1) / BLOCK) as usize);
+            let flags = (0..n.iter().product::<usize>()).map(|_| next(3) == 0).collect();
+            let blocks = BlockFlags { n, flags };
+            for _ in 0..20 {
+                let cells: [[i64; 3]; 8] = std::array::from_fn(|_| dims.map(|d| next(d as u64) as i64));
+                let axis = |a: usize| -> [i32; 8] { std::array::from_fn(|k| cells[k][a] as i32) };
+                // SAFETY: the CPU has AVX2 (checked above); 8-int arrays.
+                let lanes = [0, 1, 2].map(|a| unsafe { _mm256_loadu_si256(axis(a).as_ptr() as *const __m256i) });
+                let got = unsafe { flagged8(&blocks, &lanes) };
+                for (k, &cell) in cells.iter().enumerate() {
+                    assert_eq!(got >> k & 1 == 1, blocks.has(cell), "lane {k}, cell {cell:?}, blocks {n:?}");
+                }
+            }
+        }
+    }
 }

@@ -94,8 +94,11 @@ pub fn bend([j, m]: [f64; 2], l: f64) -> f64 {
     j * (l * l / 8.0 + l / 4.0) + m * l * l / 8.0
 }
 
-/// Edge of an empty-space block, in cells.
-pub const BLOCK: i64 = 8;
+/// Edge of an empty-space block, in cells (a power of two: the packet
+/// kernel finds a cell's block by a shift).
+pub const BLOCK: i64 = 1 << BLOCK_SHIFT;
+/// log2 of [`BLOCK`].
+pub const BLOCK_SHIFT: u32 = 3;
 
 /// A flag per `BLOCK³`-cell block of a brick: the empty blocks (only
 /// values the transfer function maps to zero: samples in them add exactly
