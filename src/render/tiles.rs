@@ -70,25 +70,19 @@ pub fn render_with(
     // pixel instead of 80).
     let [w, h] = cam.resolution;
     let dtau = depth_tau(aovs);
-    let mut img = Image::new(w, h);
-    // Depth and optical depth per pixel only when an AOV asks for them
-    // (8 bytes a pixel: half a GB for one eye of an 8K dome master).
-    let mut extra = vec![(NO_DEPTH, 0f32); if aovs.any() { w * h } else { 0 }];
     let coherent = vol.coherent_axis(cam, it);
     let occupied = vol.occupancy(&vol.bricks);
-    let mut plan = PixelPlan::new(w, h, frame_tolerance(w, h, it.pixel_tolerance));
-    let mut stats = RenderStats { rays: (w * h) as u64, ..Default::default() };
     // One bar over every round's bands, so that it only moves forward (a
     // frame that needs fewer rounds jumps to the end).
-    let bar = Progress::new(progress, (h.div_ceil(ROWS) * plan.max_rounds()) as u64, "rendering");
-    loop {
-        let todo = plan.todo();
-        let extra_bands: Vec<&mut [(f32, f32)]> = if extra.is_empty() {
+    let rounds_at_most = PixelPlan::new(w, h, frame_tolerance(w, h, it.pixel_tolerance)).max_rounds();
+    let bar = Progress::new(progress, (h.div_ceil(ROWS) * rounds_at_most) as u64, "rendering");
+    let trace_round = |todo: &Mask, film: &mut Film| {
+        let extra_bands: Vec<&mut [(f32, f32)]> = if film.extra.is_empty() {
             (0..h.div_ceil(ROWS)).map(|_| &mut [][..]).collect()
         } else {
-            extra.chunks_mut(w * ROWS).collect()
+            film.extra.chunks_mut(w * ROWS).collect()
         };
-        let (samples, traced) = img
+        let counts = film
             .rgba
             .par_chunks_mut(w * ROWS)
             .zip(extra_bands)
@@ -102,16 +96,11 @@ pub fn render_with(
                 n
             })
             .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-        stats.samples += samples;
-        stats.traced += traced;
-        let film = Film { rgba: &mut img.rgba, extra: &mut extra };
-        if !plan.decide(&film, |x, y| cam.has_ray(x, y)) {
-            break;
-        }
-    }
+        Ok::<_, Error>(Some(counts))
+    };
+    let out = in_rounds(cam, it, aovs, trace_round, |_| Ok(()))?;
     bar.finish();
-    plan.fill(&mut Film { rgba: &mut img.rgba, extra: &mut extra });
-    Ok((with_aovs(img, &extra, aovs), stats))
+    Ok(out.expect("a serial render has the image"))
 }
 
 /// Traces the pixels of band `band` (of `ROWS` rows) that `todo` lists,
@@ -314,32 +303,60 @@ pub fn render_rounds<E>(
     it: &Integrator,
     aovs: &AovRequest,
     mut trace_round: impl FnMut(&Mask) -> std::result::Result<Option<Vec<RayResult>>, E>,
+    share: impl FnMut(&mut Mask) -> std::result::Result<(), E>,
+) -> std::result::Result<Option<(Image, RenderStats)>, E> {
+    let w = cam.resolution[0];
+    let (_, frame) = cam.pose();
+    let onto_film = |todo: &Mask, out: &mut Film| {
+        let Some(rays) = trace_round(todo)? else { return Ok(None) };
+        let (mut samples, mut traced) = (0, 0);
+        for i in todo.iter() {
+            let r = &rays[i];
+            if let Some(ray) = cam.ray(i % w, i / w) {
+                let (p, e) = film(r, cam, &ray, frame.forward);
+                out.rgba[i] = p;
+                if let Some(slot) = out.extra.get_mut(i) {
+                    *slot = e;
+                }
+                samples += r.samples;
+                traced += 1;
+            }
+        }
+        Ok(Some((samples, traced)))
+    };
+    in_rounds(cam, it, aovs, onto_film, share)
+}
+
+/// The rounds of adaptive pixels: `trace_round(todo, film)` puts the
+/// pixels `todo` lists on the film and returns the samples taken and the
+/// rays traced, or `None` where this process does not hold the image (a
+/// distributed render's other ranks); the plan then decides the next
+/// round's pixels, which `share` hands to the processes that did not
+/// decide them. Returns the image, its interpolated pixels filled, where
+/// `trace_round` gave it.
+fn in_rounds<E>(
+    cam: &Camera,
+    it: &Integrator,
+    aovs: &AovRequest,
+    mut trace_round: impl FnMut(&Mask, &mut Film) -> std::result::Result<Option<(u64, u64)>, E>,
     mut share: impl FnMut(&mut Mask) -> std::result::Result<(), E>,
 ) -> std::result::Result<Option<(Image, RenderStats)>, E> {
     let [w, h] = cam.resolution;
-    let (_, frame) = cam.pose();
     let mut img = Image::new(w, h);
+    // Depth and optical depth per pixel only when an AOV asks for them
+    // (8 bytes a pixel: half a GB for one eye of an 8K dome master).
     let mut extra = vec![(NO_DEPTH, 0f32); if aovs.any() { w * h } else { 0 }];
     let mut plan = PixelPlan::new(w, h, frame_tolerance(w, h, it.pixel_tolerance));
     let mut stats = RenderStats { rays: (w * h) as u64, ..Default::default() };
     let mut todo = plan.todo().clone();
     let mut holds_image = false;
     loop {
-        if let Some(rays) = trace_round(&todo)? {
+        let mut film = Film { rgba: &mut img.rgba, extra: &mut extra };
+        if let Some((samples, traced)) = trace_round(&todo, &mut film)? {
             holds_image = true;
-            for i in todo.iter() {
-                let r = &rays[i];
-                if let Some(ray) = cam.ray(i % w, i / w) {
-                    let (p, e) = film(r, cam, &ray, frame.forward);
-                    img.rgba[i] = p;
-                    if let Some(slot) = extra.get_mut(i) {
-                        *slot = e;
-                    }
-                    stats.samples += r.samples;
-                    stats.traced += 1;
-                }
-            }
-            let more = plan.decide(&Film { rgba: &mut img.rgba, extra: &mut extra }, |x, y| cam.has_ray(x, y));
+            stats.samples += samples;
+            stats.traced += traced;
+            let more = plan.decide(&film, |x, y| cam.has_ray(x, y));
             todo.clone_from(plan.todo());
             debug_assert_eq!(more, todo.any());
         }
