@@ -116,6 +116,10 @@ class AmrcastSceneSettings(bpy.types.PropertyGroup):
                                                precision=6, description="Early ray termination")
     depth_opacity: bpy.props.FloatProperty(name="Depth Opacity", default=0.5, min=0.0, max=1.0,
                                            description="Opacity at which the Depth pass records a ray's distance")
+    pixel_tolerance: bpy.props.FloatProperty(
+        name="Pixel Tolerance", default=2.0 ** -8, min=0.0, max=1.0, precision=6,
+        description="Adaptive pixels, for frames from 2048 pixels on: a block of pixels whose traced corners agree "
+                    "to this fraction of the frame's peak is interpolated; 0 traces every pixel")
 
 
 class AmrcastViewLayerSettings(bpy.types.PropertyGroup):
@@ -240,7 +244,7 @@ class AmrcastRenderEngine(bpy.types.RenderEngine):
             "volume": {"file": path, "field": field},
             "transfer": transfer.table,
             "render": {"step_density": settings.step_density, "min_transmittance": settings.min_transmittance,
-                       "fps": r.fps / r.fps_base},
+                       "pixel_tolerance": settings.pixel_tolerance, "fps": r.fps / r.fps_base},
             "camera": {},
             "output": [],
         }
@@ -495,6 +499,7 @@ class RENDER_PT_amrcast(AmrcastPanel, bpy.types.Panel):
         col.prop(s, "step_density")
         col.prop(s, "min_transmittance")
         col.prop(s, "depth_opacity")
+        col.prop(s, "pixel_tolerance")
 
 
 class RENDER_PT_amrcast_transfer(AmrcastPanel, bpy.types.Panel):

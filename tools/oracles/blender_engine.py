@@ -64,6 +64,7 @@ def build(case, path):
     s = sc.amrcast
     s.step_density = 2.0
     s.depth_opacity = 0.25
+    s.pixel_tolerance = case.get("pixel_tolerance", 2.0 ** -8)
     vl = bpy.context.view_layer
     vl.use_pass_z = True
     vl.amrcast.use_pass_optical_depth = True

@@ -99,6 +99,11 @@ cases = [
     # (every view rendered the scene camera).
     {"name": "multiview", "camera": PERSP, "poses": {"1": pose([1.3, 0.9, 1.5])},
      "multiview_right": pose([0.4, 1.1, 1.7]), "resolution": [48, 32, 100], "transfer": TEXT},
+    # Adaptive pixels (frames from 2048 pixels on): Render Properties >
+    # amrcast > Pixel Tolerance reaches the render (the default's
+    # interpolated pixels would differ from these).
+    {"name": "persp_adaptive", "camera": PERSP, "poses": {"1": pose([1.3, 0.9, 1.5])}, "resolution": [2048, 24, 100],
+     "transfer": TEXT, "pixel_tolerance": 0.02},
     {"name": "persp_vertical", "camera": dict(PERSP, sensor_fit="VERTICAL", sensor_height=24.0, shift_x=-0.12),
      "poses": {"1": pose([-0.3, 0.7, 1.4])}, "resolution": [30, 45, 100], "transfer": TEXT},
     {"name": "ortho", "camera": {"type": "ORTHO", "ortho_scale": 1.4, "shift_x": -0.08, "shift_y": 0.04,
@@ -136,9 +141,10 @@ cases = [
      "poses": {"1": pose([1.3, 0.9, 1.5]), "3": pose([1.3, 0.9, 1.5])}, "dolly": [-0.375, 0.25, -0.5],
      "resolution": [40, 30, 100], "transfer": TEXT},
     # Large enough that the render is still running when Esc comes after 1 s
-    # (at 1600x1200 an idle machine finished it first).
+    # (at 1600x1200 an idle machine finished it first), every pixel traced
+    # (with adaptive pixels a release build had finished it too).
     {"name": "cancel", "camera": PERSP, "poses": {"1": pose([1.6, 1.1, 2.4])}, "resolution": [3200, 2400, 100],
-     "transfer": TEXT, "cancel_after": 1.0},
+     "transfer": TEXT, "cancel_after": 1.0, "pixel_tolerance": 0.0},
     # Orientation of the panoramas against Cycles: an emission-only volume,
     # the same in both, off the view's centre in both directions.
     {"name": "cycles_fisheye", "cycles": True,
@@ -230,7 +236,9 @@ def scene_file(name, transfer, cameras, outputs, paths=""):
         lines.append("[transfer]\n" + transfer["text"])
     else:
         lines.append(open(transfer["file"]).read())
-    lines.append(f"[render]\nstep_density = 2.0\nmin_transmittance = {f32(1e-4)!r}\nfps = 24.0\n")
+    tolerance = f32(next((c for c in cases if c["name"] == name), {}).get("pixel_tolerance", 2.0 ** -8))
+    lines.append(f"[render]\nstep_density = 2.0\nmin_transmittance = {f32(1e-4)!r}\npixel_tolerance = {tolerance!r}\n"
+                 "fps = 24.0\n")
     depth = 'depth_opacity = 0.25\n'  # the test's Render Properties > amrcast > Depth Opacity
     for cname, keys in cameras.items():
         lines.append(f"[camera.{cname}]\n" + "".join(f"{k} = {toml(v)}\n" for k, v in keys.items()))
@@ -289,7 +297,7 @@ def expected(case):
 
     if name == "multiview":
         return camera_per_view({"left": ev["camera"], "right": ev["camera_right"]})
-    if name in ("persp", "persp_vertical", "persp_border"):
+    if name in ("persp", "persp_vertical", "persp_border", "persp_adaptive"):
         cam = dict(base, lens="perspective", clipping_range=[c["clip_start"] / k, c["clip_end"] / k],
                    **lens_keys(c, size))
         scene_file(name, tf, {"main": cam}, [("main", f"{TMP}/expected/{name}.exr", "1")])
