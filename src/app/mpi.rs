@@ -20,7 +20,7 @@ use crate::dist::{Decomposition, Subtrees};
 use crate::output::Image;
 use crate::render::kdtree::KdTree;
 use crate::render::volume::VolumeOptions;
-use crate::render::{depth_tau, render_rounds, trace_part, AovRequest, RenderStats};
+use crate::render::{depth_tau, part_batches, render_rounds, round_bar, trace_batches, AovRequest, RenderStats};
 use crate::render::{Integrator, RayResult, Volume};
 use crate::scene::{Bounds, Scene};
 use crate::transfer::TransferFunction;
@@ -201,19 +201,25 @@ impl ViewRenderer for Distributed<'_> {
         // Adaptive pixels round by round: every rank traces its part of the
         // round's pixels, the parts are composited on rank 0, which decides
         // the next round and broadcasts it, so the frame is the serial one.
-        render_rounds(
+        // The part's batches are listed once; rank 0's bar runs over every
+        // round's passes.
+        let batches = part_batches(vol, cam, &part)?;
+        let bar = round_bar(progress && self.rank == 0, cam, it, batches.len(), "rendering part");
+        let out = render_rounds(
             cam,
             it,
             aovs,
             |todo| -> anyhow::Result<_> {
-                let rays = trace_part(vol, cam, it, dtau, &part, Some(todo), progress && self.rank == 0)?;
+                let rays = trace_batches(vol, cam, it, dtau, &batches, Some(todo), &bar)?;
                 Ok(execute(world, &schedule, rays))
             },
             |todo| {
                 root.broadcast_into(todo.words_mut());
                 Ok(())
             },
-        )
+        );
+        bar.finish();
+        out
     }
 
     fn agree(&mut self, todo: Vec<bool>) -> anyhow::Result<Vec<bool>> {

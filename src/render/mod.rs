@@ -26,6 +26,7 @@ pub mod volume;
 pub use error::{Error, Result};
 pub use integrate::{Integrator, Kernel, RayResult};
 pub use tiles::{
-    depth_tau, finish, render, render_rounds, render_with, trace, trace_part, AovRequest, RenderStats, NO_DEPTH,
+    depth_tau, finish, part_batches, render, render_rounds, render_with, round_bar, trace, trace_batches, trace_part,
+    AovRequest, RenderStats, NO_DEPTH,
 };
 pub use volume::{prepare, prepare_with, Volume, VolumeOptions};

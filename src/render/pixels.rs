@@ -84,6 +84,15 @@ impl Mask {
         Mask { words: vec![0; n.div_ceil(64)] }
     }
 
+    /// The set of all `n` pixels.
+    pub fn full(n: usize) -> Mask {
+        let mut words = vec![u64::MAX; n.div_ceil(64)];
+        if let Some(last) = words.last_mut().filter(|_| !n.is_multiple_of(64)) {
+            *last = (1 << (n % 64)) - 1;
+        }
+        Mask { words }
+    }
+
     /// Whether pixel `i` is in the set.
     #[inline]
     pub fn get(&self, i: usize) -> bool {
@@ -166,31 +175,39 @@ impl PixelPlan {
     /// of block corners (every pixel with tolerance 0).
     pub fn new(width: usize, height: usize, tolerance: f64) -> PixelPlan {
         let spacing = if tolerance > 0.0 { SPACING } else { 1 };
-        let xs = lattice(width, spacing);
-        let ys = lattice(height, spacing);
-        let mut todo = Mask::new(width * height);
-        for &y in &ys {
-            for &x in &xs {
-                todo.set(y as usize * width + x as usize);
-            }
-        }
-        // Only blocks with pixels between their corners (none at spacing
-        // 1: an 8K eye would otherwise list 67 M empty blocks, 1 GB).
-        let mut open = Vec::new();
-        for y in ys.windows(2) {
-            for x in xs.windows(2) {
-                let b = Block { x: [x[0], x[1]], y: [y[0], y[1]] };
-                if b.has_inside() {
-                    open.push(b);
+        let n = width * height;
+        // Every pixel in one round: the set in words, and no blocks to
+        // decide (an 8K eye would otherwise list 67 M empty ones, 1 GB; a
+        // 512² frame's serial bit-by-bit set-up cost a tenth of its render).
+        let (todo, open) = if spacing == 1 {
+            (Mask::full(n), Vec::new())
+        } else {
+            let xs = lattice(width, spacing);
+            let ys = lattice(height, spacing);
+            let mut todo = Mask::new(n);
+            for &y in &ys {
+                for &x in &xs {
+                    todo.set(y as usize * width + x as usize);
                 }
             }
-        }
+            // Only blocks with pixels between their corners.
+            let mut open = Vec::new();
+            for y in ys.windows(2) {
+                for x in xs.windows(2) {
+                    let b = Block { x: [x[0], x[1]], y: [y[0], y[1]] };
+                    if b.has_inside() {
+                        open.push(b);
+                    }
+                }
+            }
+            (todo, open)
+        };
         PixelPlan {
             width,
             height,
             spacing,
             tolerance: tolerance as f32,
-            traced: Mask::new(width * height),
+            traced: Mask::new(n),
             todo,
             open,
             smooth: Vec::new(),
@@ -218,11 +235,18 @@ impl PixelPlan {
     /// split. `has_ray(x, y)` says whether the lens has a ray at a pixel.
     /// Returns whether another round has pixels to trace.
     pub fn decide(&mut self, film: &Film, has_ray: impl Fn(usize, usize) -> bool) -> bool {
-        let bounds = *self.bounds.get_or_insert_with(|| peaks(film, &self.todo, self.tolerance));
+        // No blocks to decide (every pixel traced in one round): no peaks
+        // to find either.
+        let bounds = if self.open.is_empty() {
+            None
+        } else {
+            Some(*self.bounds.get_or_insert_with(|| peaks(film, &self.todo, self.tolerance)))
+        };
         for (t, d) in self.traced.words.iter_mut().zip(&mut self.todo.words) {
             *t |= *d;
             *d = 0;
         }
+        let Some(bounds) = bounds else { return false };
         let w = self.width;
         let mut next = Vec::new();
         for b in std::mem::take(&mut self.open) {
@@ -447,6 +471,17 @@ mod tests {
             assert_eq!(rounds, plan.max_rounds(), "{w}x{h}");
         }
         assert_eq!(PixelPlan::new(8, 8, 0.0).max_rounds(), 1);
+    }
+
+    #[test]
+    fn the_full_mask_holds_exactly_its_pixels() {
+        for n in [0usize, 1, 63, 64, 65, 130] {
+            let full = Mask::full(n);
+            assert!(full.iter().eq(0..n), "{n} pixels");
+            let mut set = Mask::new(n);
+            (0..n).for_each(|i| set.set(i));
+            assert_eq!(full, set, "{n} pixels");
+        }
     }
 
     #[test]

@@ -72,10 +72,7 @@ pub fn render_with(
     let dtau = depth_tau(aovs);
     let coherent = vol.coherent_axis(cam, it);
     let occupied = vol.occupancy(&vol.bricks);
-    // One bar over every round's bands, so that it only moves forward (a
-    // frame that needs fewer rounds jumps to the end).
-    let rounds_at_most = PixelPlan::new(w, h, frame_tolerance(w, h, it.pixel_tolerance)).max_rounds();
-    let bar = Progress::new(progress, (h.div_ceil(ROWS) * rounds_at_most) as u64, "rendering");
+    let bar = round_bar(progress, cam, it, 1, "rendering");
     let trace_round = |todo: &Mask, film: &mut Film| {
         let extra_bands: Vec<&mut [(f32, f32)]> = if film.extra.is_empty() {
             (0..h.div_ceil(ROWS)).map(|_| &mut [][..]).collect()
@@ -238,41 +235,32 @@ fn tile_crossings<'a>(vol: &'a Volume, cam: &Camera, xs: [usize; 2], ys: [usize;
 /// in one pass when the volume is resident, else in passes over batches
 /// that fit its budget (bit-identical; see `Volume::integrate_pass`).
 pub fn trace(vol: &Volume, cam: &Camera, it: &Integrator, depth_tau: f64, progress: bool) -> Result<Vec<RayResult>> {
-    trace_pixels(vol, cam, it, depth_tau, None, progress)
+    let [w, h] = cam.resolution;
+    if vol.resident {
+        let mut rays = vec![RayResult::default(); w * h];
+        let bar = Progress::new(progress, h.div_ceil(ROWS) as u64, "rendering");
+        pass(vol, cam, it, depth_tau, &vol.bricks, None, &mut rays, &bar);
+        bar.finish();
+        return Ok(rays);
+    }
+    let batches = batched_order(vol, cam)?;
+    let bar = Progress::new(progress, (h.div_ceil(ROWS) * batches.len()) as u64, "rendering (batched)");
+    let rays = trace_batches(vol, cam, it, depth_tau, &batches, None, &bar);
+    bar.finish();
+    rays
 }
 
-/// [`trace`] of the pixels `todo` lists (all without it); the others stay
-/// clear.
-fn trace_pixels(
-    vol: &Volume,
-    cam: &Camera,
-    it: &Integrator,
-    depth_tau: f64,
-    todo: Option<&Mask>,
-    progress: bool,
-) -> Result<Vec<RayResult>> {
-    let [w, h] = cam.resolution;
-    let mut rays = vec![RayResult::default(); w * h];
-    if vol.resident {
-        let bar = Progress::new(progress, h.div_ceil(ROWS) as u64, "rendering");
-        pass(vol, cam, it, depth_tau, &vol.bricks, todo, &mut rays, &bar);
-        bar.finish();
-    } else {
-        ensure_one_order(cam)?;
-        let batches = vol.batches(cam.view());
-        let bar = Progress::new(progress, (h.div_ceil(ROWS) * batches.len()) as u64, "rendering (batched)");
-        for batch in &batches {
-            let data = vol.load(batch)?;
-            pass(vol, cam, it, depth_tau, &data, todo, &mut rays, &bar);
-        }
-        bar.finish();
-    }
-    Ok(rays)
+/// The bricks of a volume that is not resident, front to back from `cam`,
+/// in batches that fit its budget.
+fn batched_order(vol: &Volume, cam: &Camera) -> Result<Vec<Vec<u32>>> {
+    ensure_one_order(cam)?;
+    Ok(vol.batches(cam.view()))
 }
 
 /// A render from bricks built batch by batch (`--memory`): each round of
 /// adaptive pixels passes over every batch, so the frame is the resident
-/// render's.
+/// render's. The batches are listed once, and one bar runs over every
+/// round's passes.
 fn trace_batched(
     vol: &Volume,
     cam: &Camera,
@@ -281,14 +269,26 @@ fn trace_batched(
     progress: bool,
 ) -> Result<(Image, RenderStats)> {
     let dtau = depth_tau(aovs);
+    let batches = batched_order(vol, cam)?;
+    let bar = round_bar(progress, cam, it, batches.len(), "rendering (batched)");
     let out = render_rounds(
         cam,
         it,
         aovs,
-        |todo| trace_pixels(vol, cam, it, dtau, Some(todo), progress).map(Some),
+        |todo| trace_batches(vol, cam, it, dtau, &batches, Some(todo), &bar).map(Some),
         |_| Ok(()),
     )?;
+    bar.finish();
     Ok(out.expect("a serial render has the image"))
+}
+
+/// One bar over the passes of every round a frame of `cam` may take, each
+/// over `batches` batches of bricks: a frame that needs fewer rounds jumps
+/// to the end when the bar finishes, so the bar only moves forward.
+pub fn round_bar(progress: bool, cam: &Camera, it: &Integrator, batches: usize, what: &str) -> Progress {
+    let [w, h] = cam.resolution;
+    let rounds_at_most = PixelPlan::new(w, h, frame_tolerance(w, h, it.pixel_tolerance)).max_rounds();
+    Progress::new(progress, (h.div_ceil(ROWS) * batches * rounds_at_most) as u64, what)
 }
 
 /// A render in rounds of adaptive pixels (see `pixels.rs`) whose rays are
@@ -375,9 +375,7 @@ fn in_rounds<E>(
 /// Integrates the rays of `cam` that `todo` lists (every pixel without
 /// it) through the bricks `part` only, from a clear start (T = 1): one
 /// rank's share of a distributed render, to be composited with the other
-/// parts in visibility order. Bricks that are not resident are built (in
-/// front-to-back batches within the volume's budget) and released
-/// afterwards.
+/// parts in visibility order (see [`trace_batches`]).
 pub fn trace_part(
     vol: &Volume,
     cam: &Camera,
@@ -387,8 +385,17 @@ pub fn trace_part(
     todo: Option<&Mask>,
     progress: bool,
 ) -> Result<Vec<RayResult>> {
-    let [w, h] = cam.resolution;
-    let mut rays = vec![RayResult::default(); w * h];
+    let batches = part_batches(vol, cam, part)?;
+    let bar = Progress::new(progress, (cam.resolution[1].div_ceil(ROWS) * batches.len()) as u64, "rendering part");
+    let rays = trace_batches(vol, cam, it, depth_tau, &batches, todo, &bar);
+    bar.finish();
+    rays
+}
+
+/// The bricks of `part` front to back from `cam`, in the batches of the
+/// volume's budget (one batch when it is resident; batches without a brick
+/// of the part dropped).
+pub fn part_batches(vol: &Volume, cam: &Camera, part: &[u32]) -> Result<Vec<Vec<u32>>> {
     if !vol.resident {
         ensure_one_order(cam)?;
     }
@@ -396,14 +403,31 @@ pub fn trace_part(
     for &b in part {
         wanted[b as usize] = true;
     }
-    let batches: Vec<Vec<u32>> = vol
+    Ok(vol
         .batches(cam.view())
         .into_iter()
         .map(|b| b.into_iter().filter(|&i| wanted[i as usize]).collect::<Vec<u32>>())
         .filter(|b| !b.is_empty())
-        .collect();
-    let bar = Progress::new(progress, (h.div_ceil(ROWS) * batches.len()) as u64, "rendering part");
-    for batch in &batches {
+        .collect())
+}
+
+/// Integrates the rays of `cam` that `todo` lists (every pixel without it)
+/// through the bricks of `batches` only, batch after batch front to back,
+/// from a clear start (T = 1). Bricks that are not resident are built a
+/// batch at a time and released afterwards. One step of `bar` per band of
+/// rows and batch.
+pub fn trace_batches(
+    vol: &Volume,
+    cam: &Camera,
+    it: &Integrator,
+    depth_tau: f64,
+    batches: &[Vec<u32>],
+    todo: Option<&Mask>,
+    bar: &Progress,
+) -> Result<Vec<RayResult>> {
+    let [w, h] = cam.resolution;
+    let mut rays = vec![RayResult::default(); w * h];
+    for batch in batches {
         let data = if vol.resident {
             let mut d = vec![None; vol.bricks.len()];
             for &b in batch {
@@ -413,9 +437,8 @@ pub fn trace_part(
         } else {
             vol.load(batch)?
         };
-        pass(vol, cam, it, depth_tau, &data, todo, &mut rays, &bar);
+        pass(vol, cam, it, depth_tau, &data, todo, &mut rays, bar);
     }
-    bar.finish();
     Ok(rays)
 }
 
