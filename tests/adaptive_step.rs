@@ -7,7 +7,7 @@ mod common;
 
 use amrcast::amr::{synthetic, Hierarchy, Selection};
 use amrcast::camera::{Camera, Frame, Lens, Planar};
-use amrcast::render::bricks::step_scale;
+use amrcast::render::bricks::{step_scale, SHARP_STEP_SCALE};
 use amrcast::render::{prepare, render, Integrator, Volume};
 use amrcast::transfer::{TransferFunction, TransferSpec};
 
@@ -68,13 +68,21 @@ fn smooth_data_takes_coarser_steps_turbulent_data_keeps_most_of_its_own() {
 #[test]
 fn scales_are_refused_where_the_bound_does_not_hold() {
     let h = synthetic::generate("gauss:64", &Selection::all()).unwrap();
-    // Narrow layers: sharp (refined) bricks, or steep ones, keep their step.
+    // Narrow layers: sharp (refined) bricks take half the step, and only
+    // they take less than the whole.
     let narrow = "scale = \"log\"\nrange = [-3.5, 3.5]\nlayers = [{ center = 1.0, width = 0.007, color = [1, 1, 1], \
                   emission = 100.0, absorption = 20.0 }]";
     let vol = prepare(&h, "density", tf(narrow)).unwrap();
+    let mut sharp = 0;
     for vb in vol.bricks.iter().flatten() {
-        assert!(vb.sharp_blocks.is_none() || vb.step_scale == 1.0, "a sharp brick took scale {}", vb.step_scale);
+        if vb.sharp_blocks.is_some() {
+            sharp += 1;
+            assert_eq!(vb.step_scale, SHARP_STEP_SCALE, "a sharp brick's scale");
+        } else {
+            assert!(vb.step_scale >= 1.0, "a brick without sharp blocks took scale {}", vb.step_scale);
+        }
     }
+    assert!(sharp > 0, "the narrow layer makes bricks sharp");
     // Emission-only: a projection along an axis stays exact.
     let projection = "scale = \"linear\"\nrange = [0.0, 1e4]\nmode = \"emission-only\"\npoints = [{ value = 0.0, \
                       emission = [0, 0, 0], absorption = 0.0 }, { value = 1e4, emission = [1e4, 1e4, 1e4], absorption = 0.0 }]";

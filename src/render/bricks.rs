@@ -59,6 +59,18 @@ pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> Built
 /// level's (see [`step_scale`]).
 pub const STEP_SCALES: [f64; 2] = [2.0, 4.0];
 
+/// The step of bricks with sharp blocks, as a multiple of their level's:
+/// half. Refinement cuts a segment by how far its field leaves the chord
+/// (which goes as the square of its length) against its span; at half
+/// the step far fewer segments are cut, and each piece is shorter, so
+/// refinement can hold a looser tolerance ([`REFINE_TOLERANCE`]) with a
+/// smaller error than the full step at a tight one (docs/rendering.md,
+/// "Refinement"; the study in docs/performance.md). Always on, as
+/// refinement is: `adaptive_step` governs the coarser steps only.
+///
+/// [`REFINE_TOLERANCE`]: crate::transfer::segment::REFINE_TOLERANCE
+pub const SHARP_STEP_SCALE: f64 = 0.5;
+
 /// The error the linear model may be predicted to make, at most, where a
 /// brick takes a coarser step: the most the field can leave the straight
 /// line between two samples anywhere in the brick (`reconstruct::bend`)
@@ -73,16 +85,17 @@ pub const STEP_SCALES: [f64; 2] = [2.0, 4.0];
 pub const STEP_ERROR: f64 = 1.0 / 16.0;
 
 /// The multiple of its level's lattice step a brick's segments may take
-/// (1, or one of [`STEP_SCALES`]): the largest with which the linear model
+/// (1, [`SHARP_STEP_SCALE`] or one of [`STEP_SCALES`]): for a brick without
+/// sharp blocks, the largest with which the linear model
 /// of the field between two samples is predicted to misjudge the transfer
 /// function by at most [`STEP_ERROR`] at the default step density. A
 /// segment of `l` cells leaves the straight line by at most `bend(K, l)`,
 /// `K` the brick's [`VertexBox::curvature`]; the transfer function turns
 /// that into at most `S bend(K, l)` of a channel's peak, `S` its
 /// [`TransferFunction::max_slope_on`] the brick's values. Bricks with
-/// sharp blocks (whose segments are refined instead) keep their step, and
-/// so do bricks with non-finite values, and every brick of an
-/// emission-only transfer function: a projection along a grid axis is
+/// sharp blocks (whose segments are refined) take [`SHARP_STEP_SCALE`];
+/// bricks with non-finite values keep their step, and so does every brick
+/// of an emission-only transfer function: a projection along a grid axis is
 /// exact at whole step densities (the field is linear between cell faces),
 /// which a scale would give up wherever `density / scale` is not whole
 /// (and the projection is cheap anyway). The scale depends on the data and
@@ -91,7 +104,10 @@ pub const STEP_ERROR: f64 = 1.0 / 16.0;
 /// continuous; the lattices of the scales nest (powers of two).
 pub fn step_scale(vb: &VertexBox, tf: &TransferFunction) -> f64 {
     let [lo, hi] = vb.range;
-    if vb.sharp_blocks.is_some() || lo > hi || tf.emission_only() {
+    if vb.sharp_blocks.is_some() {
+        return SHARP_STEP_SCALE;
+    }
+    if lo > hi || tf.emission_only() {
         return 1.0;
     }
     let slope = tf.max_slope_on(lo, hi);

@@ -52,7 +52,8 @@ pub struct Integrator {
     pub kernel: Kernel,
     /// Whether bricks where the field is smooth take the coarser steps
     /// their `step_scale` allows (`bricks::step_scale`); off, every brick
-    /// steps `h / step_density`.
+    /// without sharp blocks steps `h / step_density` (bricks with them
+    /// take `bricks::SHARP_STEP_SCALE` of it either way).
     pub adaptive_step: bool,
     /// Adaptive pixels: a block of pixels whose traced corners agree to
     /// this fraction of the frame's peak is interpolated (`pixels.rs`); 0
@@ -228,7 +229,9 @@ impl Volume {
                 m.finish(out);
                 return more;
             }
-            let scale = if it.adaptive_step { vb.step_scale } else { 1.0 };
+            // Sharp bricks' finer step belongs to refinement, always on;
+            // `adaptive_step` governs the coarser steps of smooth bricks.
+            let scale = if it.adaptive_step || vb.step_scale < 1.0 { vb.step_scale } else { 1.0 };
             let step = lattice.step(self.cell_size[brick.level] * scale / it.step_density);
             let run = BrickRun::new(vb, ray, ta, tb, lattice.base(ta, step), step);
             let mut m = March::starting(out, stop_tau, depth_tau);

@@ -77,8 +77,12 @@ pub const THIN_PIECE_TAU: f64 = 1.0 / 32.0;
 /// Largest optical depth of a segment integrated by the O(1) series.
 pub const SERIES_TAU: f64 = 0.01;
 /// The relative error of a curved segment's light that refinement aims at
-/// ([`TransferFunction::subdivisions`]).
-pub const REFINE_TOLERANCE: f64 = 2e-3;
+/// ([`TransferFunction::subdivisions`]); with the half step of bricks that
+/// refine (`render::bricks::SHARP_STEP_SCALE`), chosen from the study in
+/// docs/performance.md: 8e-3 there renders narrow layers on turbulence with
+/// half the largest error of 2e-3 at the full step, in 40 % fewer
+/// instructions.
+pub const REFINE_TOLERANCE: f64 = 8e-3;
 /// The most pieces refinement cuts a segment into.
 pub const MAX_SUBDIVISIONS: f64 = 16.0;
 
