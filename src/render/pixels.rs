@@ -225,6 +225,16 @@ impl PixelPlan {
         }
     }
 
+    /// [`PixelPlan::max_rounds`] of a plan with `tolerance`, without making
+    /// it (an 8K eye's plan lists a million blocks).
+    pub fn rounds_at_most(tolerance: f64) -> usize {
+        if tolerance > 0.0 {
+            SPACING.trailing_zeros() as usize + 1
+        } else {
+            1
+        }
+    }
+
     /// The pixels this round traces (pixel `y * width + x`).
     pub fn todo(&self) -> &Mask {
         &self.todo
@@ -469,8 +479,10 @@ mod tests {
                 rounds += 1;
             }
             assert_eq!(rounds, plan.max_rounds(), "{w}x{h}");
+            assert_eq!(PixelPlan::rounds_at_most(DEFAULT_PIXEL_TOLERANCE), rounds, "{w}x{h}");
         }
         assert_eq!(PixelPlan::new(8, 8, 0.0).max_rounds(), 1);
+        assert_eq!(PixelPlan::rounds_at_most(0.0), 1);
     }
 
     #[test]

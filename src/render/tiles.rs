@@ -287,8 +287,8 @@ fn trace_batched(
 /// to the end when the bar finishes, so the bar only moves forward.
 pub fn round_bar(progress: bool, cam: &Camera, it: &Integrator, batches: usize, what: &str) -> Progress {
     let [w, h] = cam.resolution;
-    let rounds_at_most = PixelPlan::new(w, h, frame_tolerance(w, h, it.pixel_tolerance)).max_rounds();
-    Progress::new(progress, (h.div_ceil(ROWS) * batches * rounds_at_most) as u64, what)
+    let rounds = PixelPlan::rounds_at_most(frame_tolerance(w, h, it.pixel_tolerance));
+    Progress::new(progress, (h.div_ceil(ROWS) * batches * rounds) as u64, what)
 }
 
 /// A render in rounds of adaptive pixels (see `pixels.rs`) whose rays are
