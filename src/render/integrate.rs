@@ -231,7 +231,7 @@ impl Volume {
             }
             // Sharp bricks' finer step belongs to refinement, always on;
             // `adaptive_step` governs the coarser steps of smooth bricks.
-            let scale = if it.adaptive_step || vb.step_scale < 1.0 { vb.step_scale } else { 1.0 };
+            let scale = if it.adaptive_step || vb.sharp_blocks.is_some() { vb.step_scale } else { 1.0 };
             let step = lattice.step(self.cell_size[brick.level] * scale / it.step_density);
             let run = BrickRun::new(vb, ray, ta, tb, lattice.base(ta, step), step);
             let mut m = March::starting(out, stop_tau, depth_tau);

@@ -72,7 +72,8 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     // longer than a block. `front_sharp`: whether sample `i`'s block is.
     let sharp = run.vb.sharp_blocks.as_ref();
     let everywhere = sharp.is_some() && run.refines_everywhere();
-    let mut front_sharp = sharp.is_some_and(|b| b.has(run.locate(i).0));
+    let in_sharp_block = |i: u64| sharp.is_some_and(|b| b.has(run.locate(i).0));
+    let mut front_sharp = in_sharp_block(i);
     while i < n {
         let lanes = (n - i).min(8) as usize;
         // The ray parameters of samples i .. i + 8, as four overlapping
@@ -152,7 +153,7 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
             break;
         }
         if skip_empty_blocks(run, tf, &mut i, &mut prev, m) {
-            front_sharp = sharp.is_some_and(|b| b.has(run.locate(i).0));
+            front_sharp = in_sharp_block(i);
         }
     }
     true

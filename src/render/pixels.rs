@@ -174,7 +174,7 @@ impl PixelPlan {
     /// The plan of a `width × height` frame; its first round is the lattice
     /// of block corners (every pixel with tolerance 0).
     pub fn new(width: usize, height: usize, tolerance: f64) -> PixelPlan {
-        let spacing = if tolerance > 0.0 { SPACING } else { 1 };
+        let spacing = spacing_for(tolerance);
         let n = width * height;
         // Every pixel in one round: the set in words, and no blocks to
         // decide (an 8K eye would otherwise list 67 M empty ones, 1 GB; a
@@ -218,21 +218,13 @@ impl PixelPlan {
     /// The most rounds the plan can take: the lattice, then one per
     /// halving of the spacing.
     pub fn max_rounds(&self) -> usize {
-        if self.spacing > 1 {
-            self.spacing.trailing_zeros() as usize + 1
-        } else {
-            1
-        }
+        self.spacing.trailing_zeros() as usize + 1
     }
 
     /// [`PixelPlan::max_rounds`] of a plan with `tolerance`, without making
     /// it (an 8K eye's plan lists a million blocks).
     pub fn rounds_at_most(tolerance: f64) -> usize {
-        if tolerance > 0.0 {
-            SPACING.trailing_zeros() as usize + 1
-        } else {
-            1
-        }
+        spacing_for(tolerance).trailing_zeros() as usize + 1
     }
 
     /// The pixels this round traces (pixel `y * width + x`).
@@ -393,6 +385,15 @@ impl Midpoints for [u32; 2] {
         } else {
             vec![a, b]
         }
+    }
+}
+
+/// The first round's spacing at `tolerance`: every pixel at 0.
+fn spacing_for(tolerance: f64) -> usize {
+    if tolerance > 0.0 {
+        SPACING
+    } else {
+        1
     }
 }
 
