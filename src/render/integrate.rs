@@ -376,6 +376,75 @@ impl<'a> BrickRun<'a> {
         (self.base + i as f64 * self.step).max(self.ta).min(self.tb)
     }
 
+    /// How fast the field can change along the ray, per unit of the ray
+    /// parameter (`VertexBox::slopes` along its direction, a little
+    /// generous for their rounding), if the brick knows.
+    #[inline]
+    pub fn value_rate(&self) -> Option<f64> {
+        let g = self.vb.slopes?;
+        Some((0..3).map(|a| self.dp[a].abs() * g[a] as f64).sum::<f64>() * (1.0 + 1e-3))
+    }
+
+    /// If sample `i`'s value `s` lies inside a zero run of the transfer
+    /// function ([`TransferFunction::zero_reach`]), the last sample the
+    /// field cannot leave that run before, `per_value` samples at most per
+    /// unit of the value's change — at most `n`, the exit: the segments in
+    /// between add exactly nothing, so the ray goes on from there. `None`
+    /// when that is not beyond `i` (a step of one sample pays: measured
+    /// against two and four, it took the fewest instructions and time).
+    #[inline(always)]
+    pub fn skip_zero(&self, tf: &TransferFunction, per_value: f64, i: u64, s: f32) -> Option<u64> {
+        let reach = tf.zero_reach(s);
+        if reach <= 0.0 {
+            return None;
+        }
+        // Kept clear of the run's end by the f32 rounding of the samples
+        // (a few ulps of the value) and of the reach itself. Positive or
+        // not, the conversion truncates towards zero (NaN gives 0, ∞ the
+        // largest integer).
+        let room = reach * (1.0 - 1e-4) - 1e-5 * (s.abs() as f64 + 1.0);
+        let k = (room * per_value).max(0.0) as u64;
+        (k >= 1).then(|| i.saturating_add(k).min(self.n))
+    }
+
+    /// Moves the front sample `i` (value `s`) over the segments that add
+    /// exactly nothing, as far as it can: over zero runs
+    /// ([`skip_zero`](Self::skip_zero), the brick's field changing at most
+    /// at `rate`, [`value_rate`](Self::value_rate)) and past empty blocks
+    /// ([`skip_empty`](Self::skip_empty)), sampling the field where it
+    /// lands (counted in `m`) unless that is the exit. Whether it moved.
+    #[inline(always)]
+    pub(super) fn skip_ahead(
+        &self,
+        tf: &TransferFunction,
+        rate: Option<f64>,
+        i: &mut u64,
+        s: &mut f32,
+        m: &mut March,
+    ) -> bool {
+        // Samples per unit of the value's change, at most.
+        let per_value = rate.map(|r| 1.0 / (r * self.step));
+        let mut cell = None; // sample i's cell, once located
+        let mut moved = false;
+        while *i < self.n {
+            let mut next = per_value.and_then(|p| self.skip_zero(tf, p, *i, *s));
+            if next.is_none() && self.vb.empty_blocks.is_some() {
+                let c = cell.unwrap_or_else(|| self.locate(*i).0);
+                next = self.skip_empty(c, *i);
+            }
+            let Some(j) = next else { break };
+            *i = j;
+            moved = true;
+            if j < self.n {
+                let (c, f) = self.locate(j);
+                *s = self.vb.sample_cell(c, f);
+                cell = Some(c);
+                m.taken += 1;
+            }
+        }
+        moved
+    }
+
     /// The field at a third and two thirds along segment `i`.
     pub fn thirds(&self, i: u64) -> [f32; 2] {
         let (a, b) = (self.t(i), self.t(i + 1));
@@ -580,33 +649,21 @@ pub(super) fn cut_values(run: &BrickRun, at: &[f64], out: &mut [f32]) {
 /// scalar segment integrator. False once the ray stops.
 pub(super) fn march_scalar(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let n = run.n;
-    let (c, f) = run.locate(0);
-    let mut s_front = tf.sample(run.vb.sample_cell(c, f));
-    m.taken += 1;
+    let rate = run.value_rate();
     let mut i = 0u64; // the front sample's index
-    if let Some(j) = run.skip_empty(c, 0) {
-        i = j;
-        s_front = tf.sample(run.value(i));
-        m.taken += 1;
-    }
+    let mut v = run.value(0);
+    m.taken += 1;
+    run.skip_ahead(tf, rate, &mut i, &mut v, m);
+    let mut s_front = tf.sample(v);
     while i < n {
-        let (c, f) = run.locate(i + 1);
-        let s_back = tf.sample(run.vb.sample_cell(c, f));
+        let mut v = run.value(i + 1);
+        let s_back = tf.sample(v);
         m.taken += 1;
         if !m.segment(run, tf, i, &s_front, &s_back) {
             return false;
         }
         i += 1;
-        s_front = s_back;
-        // Segments wholly inside an empty block add exactly nothing
-        // (both ends' values lie in the block's range, where the
-        // transfer function is zero): go on from the last sample
-        // before the block's exit.
-        if let Some(j) = run.skip_empty(c, i) {
-            i = j;
-            s_front = tf.sample(run.value(i));
-            m.taken += 1;
-        }
+        s_front = if run.skip_ahead(tf, rate, &mut i, &mut v, m) { tf.sample(v) } else { s_back };
     }
     true
 }
@@ -614,6 +671,71 @@ pub(super) fn march_scalar(run: &BrickRun, tf: &TransferFunction, m: &mut March)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `skip_zero` steps only over values that map to nothing: on a
+    /// wavy field with narrow layers, every value densely sampled along
+    /// a stretch it skips lies where the transfer function is zero, and
+    /// the segments there integrate to exactly nothing.
+    #[test]
+    fn skipped_stretches_hold_only_values_that_map_to_nothing() {
+        use crate::amr::IndexBox;
+        use crate::transfer::spec::{LayerSpec, TransferSpec};
+        let dims = [16i64, 12, 20];
+        let (sx, sy) = (((dims[1] + 1) * (dims[2] + 1)) as usize, (dims[2] + 1) as usize);
+        let count = (dims[0] + 1) as usize * sx;
+        let values: Vec<f32> = (0..count)
+            .map(|o| {
+                let (i, j, k) = ((o / sx) as f64, ((o % sx) / sy) as f64, (o % sy) as f64);
+                (0.11 * i + 0.07 * j - 0.05 * k + 0.3 * (0.4 * i + 0.3 * k).sin() * (0.5 * j).cos()) as f32
+            })
+            .collect();
+        let mut vb = VertexBox::trilinear(IndexBox::new([0, 0, 0], dims), values, [-2.0, 3.0]);
+        vb.slopes = vb.slopes();
+        let mut spec = TransferSpec::bare([-1.0, 2.0]);
+        for c in [-0.4, 0.5, 1.1] {
+            spec.layers.push(LayerSpec::plain(c, 0.01));
+        }
+        let tf = TransferFunction::from_spec(&spec).unwrap();
+        let mut state = 0x5EEDu64;
+        let mut uniform = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut skips, mut skipped) = (0, 0);
+        for _ in 0..200 {
+            let d = [uniform() - 0.5, uniform() - 0.5, uniform() - 0.5];
+            let norm = d.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let ray = Ray {
+                origin: [0, 1, 2].map(|a| uniform() * dims[a] as f64),
+                dir: d.map(|v| v / norm),
+                t0: 0.0,
+                t1: f64::INFINITY,
+            };
+            let step = 0.05 + 0.4 * uniform();
+            let run = BrickRun::new(&vb, &ray, 0.0, 12.0, 0.0, step);
+            let per_value = 1.0 / (run.value_rate().unwrap() * step);
+            for i in 0..run.n {
+                let Some(j) = run.skip_zero(&tf, per_value, i, run.value(i)) else { continue };
+                assert!(j > i && j <= run.n);
+                skips += 1;
+                skipped += j - i;
+                let (a, b) = (run.t(i), run.t(j));
+                for q in 0..=256 {
+                    let v = run.value_at(a + (b - a) * q as f64 / 256.0);
+                    assert!(tf.zero_reach(v) > 0.0, "value {v} at {q}/256 of samples {i}..{j}");
+                }
+                for k in i..j {
+                    let mut light = Light { rgb: [0.0; 3], tau: 0.0, trans: 1.0 };
+                    let (sf, sb) = (tf.sample(run.value(k)), tf.sample(run.value(k + 1)));
+                    tf.integrate_between(&sf, &sb, run.length(k), &mut light, f64::INFINITY);
+                    assert_eq!((light.rgb, light.tau, light.trans), ([0.0; 3], 0.0, 1.0), "segment {k}");
+                }
+            }
+        }
+        // The test means something: the field crosses the layers, and
+        // stretches between them are stepped over.
+        assert!(skips > 500 && skipped > 4 * skips, "{skips} skips over {skipped} segments");
+    }
 
     #[test]
     fn segment_weight_is_stable_at_both_ends() {

@@ -58,14 +58,10 @@ pub(super) fn march(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> boo
 fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let n = run.n;
     let mut i = 0u64; // the front sample's index
-    let (c, f) = run.locate(0);
-    let mut s_front = run.vb.sample_cell(c, f);
+    let rate = run.value_rate();
+    let mut s_front = run.value(0);
     m.taken += 1;
-    if let Some(j) = run.skip_empty(c, 0) {
-        i = j;
-        s_front = run.value(i);
-        m.taken += 1;
-    }
+    run.skip_ahead(tf, rate, &mut i, &mut s_front, m);
     let mut prev = tf.lanes(_mm256_set1_ps(s_front));
     // Refinement is decided only for segments that start in a sharp block
     // (`BrickRun::refines`), everywhere in the brick when its segments are
@@ -152,7 +148,11 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         if lanes < 8 {
             break;
         }
-        if skip_empty_blocks(run, tf, &mut i, &mut prev, m) {
+        // Empty blocks and zero runs, as in the reference (checked per
+        // packet, from its last sample).
+        let mut s = _mm256_cvtss_f32(_mm256_permutevar8x32_ps(values, _mm256_set1_epi32(7)));
+        if run.skip_ahead(tf, rate, &mut i, &mut s, m) {
+            prev = tf.lanes(_mm256_set1_ps(s));
             front_sharp = in_sharp_block(i);
         }
     }
@@ -182,23 +182,6 @@ fn cut_values_avx2(run: &BrickRun, at: &[f64], out: &mut [f32]) {
         unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), v) };
         o.copy_from_slice(&lanes[..o.len()]);
     }
-}
-
-/// Empty blocks, as in the reference (checked per packet): moves the front
-/// sample `i` past them. Whether it moved.
-#[inline(always)]
-fn skip_empty_blocks(run: &BrickRun, tf: &TransferFunction, i: &mut u64, prev: &mut Lanes, m: &mut March) -> bool {
-    if run.vb.empty_blocks.is_some() {
-        let (c, _) = run.locate(*i);
-        if let Some(j) = run.skip_empty(c, *i) {
-            *i = j;
-            // SAFETY: the packet kernel runs only where AVX2 is available.
-            *prev = unsafe { tf.lanes(_mm256_set1_ps(run.value(j))) };
-            m.taken += 1;
-            return true;
-        }
-    }
-    false
 }
 
 /// Eight plain segments composited front to back: their light as seen from

@@ -86,6 +86,12 @@ pub struct VertexBox {
     /// The brick's lattice step as a multiple of the level's (1, 2 or 4):
     /// coarser where the field is smooth enough (see `bricks::keep`).
     pub step_scale: f64,
+    /// The largest change of the vertex values between neighbours along
+    /// each axis ([`VertexBox::slopes`]), where the transfer function maps
+    /// some of the brick's values to nothing (`None` otherwise, or where a
+    /// value is not finite): how fast the field can change along a ray,
+    /// for stepping over the values that add nothing (`BrickRun::skip_zero`).
+    pub slopes: Option<[f32; 3]>,
 }
 
 /// The most a field of curvature `[J, M]` ([`VertexBox::curvature`]) can
@@ -157,6 +163,25 @@ fn cell_of(p: [f64; 3], dims: [i64; 3]) -> ([i64; 3], [f32; 3]) {
 }
 
 impl VertexBox {
+    /// A trilinear brick of unit cells at the origin over `cells`, with
+    /// vertex values `values` of range `range`, nothing marked (for tests).
+    #[cfg(test)]
+    pub(crate) fn trilinear(cells: IndexBox, values: Vec<f32>, range: [f32; 2]) -> VertexBox {
+        VertexBox {
+            cells,
+            left_edge: [0.0; 3],
+            inv_cell: [1.0; 3],
+            values,
+            range,
+            empty_blocks: None,
+            sharp_blocks: None,
+            columns: Default::default(),
+            reconstruction: Reconstruction::Trilinear,
+            step_scale: 1.0,
+            slopes: None,
+        }
+    }
+
     fn stride(&self) -> (usize, usize) {
         let ny = self.cells.dims[1] as usize + 1;
         let nz = self.cells.dims[2] as usize + 1;
@@ -186,6 +211,26 @@ impl VertexBox {
         trilinear(&self.values, i[0] as usize * sx + i[1] as usize * sy + i[2] as usize, sx, sy, f)
     }
 
+    /// The largest |difference| between neighbouring vertex values along
+    /// x, y and z: inside a cell the trilinear field's partial derivative
+    /// along an axis interpolates the four differences on the cell's edges
+    /// along it, so it never exceeds this (per cell). `None` for a box of
+    /// cells or a non-finite value.
+    pub fn slopes(&self) -> Option<[f32; 3]> {
+        let (sx, sy) = self.stride();
+        let v = &self.values;
+        let mut m = [0f32; 3];
+        let finite = self.scan_vertices(|o, after| {
+            for (a, step) in [sx, sy, 1].into_iter().enumerate() {
+                if after[a] >= 1 {
+                    m[a] = m[a].max((v[o + step] - v[o]).abs());
+                }
+            }
+            true
+        });
+        finite.then_some(m)
+    }
+
     /// How much the brick's field can bend along a line, as `[J, M]`: `J`
     /// the sum over the axes of the largest second difference of the
     /// vertex values along each, `M` the sum over the pairs of axes of the
@@ -200,51 +245,53 @@ impl VertexBox {
     /// `None` for a box of cells, a non-finite value, or once `fits(J, M)`
     /// fails (the sums only grow as the scan goes on).
     pub fn curvature(&self, fits: impl Fn(f32, f32) -> bool) -> Option<[f32; 2]> {
-        if self.reconstruction != Reconstruction::Trilinear {
-            return None;
-        }
         let (sx, sy) = self.stride();
-        let d = self.cells.dims.map(|d| d as usize + 1);
         let v = &self.values;
         // Largest |second difference| along x, y, z, then mixed xy, xz, yz.
         let mut m = [0f32; 6];
+        let strides = [sx, sy, 1];
+        let done = self.scan_vertices(|o, after| {
+            let x = v[o];
+            for a in 0..3 {
+                if after[a] >= 2 {
+                    let s = strides[a];
+                    m[a] = m[a].max((v[o + 2 * s] - 2.0 * v[o + s] + x).abs());
+                }
+            }
+            for (slot, (p, q)) in [(0, 1), (0, 2), (1, 2)].into_iter().enumerate() {
+                if after[p] >= 1 && after[q] >= 1 {
+                    let (a, b) = (strides[p], strides[q]);
+                    m[3 + slot] = m[3 + slot].max((v[o + a + b] - v[o + a] - v[o + b] + x).abs());
+                }
+            }
+            // Checked at each row's end: the sums only grow.
+            after[2] > 0 || fits(m[0] + m[1] + m[2], m[3] + m[4] + m[5])
+        });
+        done.then_some([m[0] + m[1] + m[2], m[3] + m[4] + m[5]])
+    }
+
+    /// Visits every vertex, x slowest, with its offset in `values` and how
+    /// many vertices follow it along each axis, while `visit` says go on.
+    /// False when `visit` stopped, a value is not finite, or the brick is a
+    /// box of cells (no vertices).
+    fn scan_vertices(&self, mut visit: impl FnMut(usize, [usize; 3]) -> bool) -> bool {
+        if self.reconstruction != Reconstruction::Trilinear {
+            return false;
+        }
+        let (sx, sy) = self.stride();
+        let d = self.cells.dims.map(|d| d as usize + 1);
         for i in 0..d[0] {
             for j in 0..d[1] {
                 let row = i * sx + j * sy;
                 for k in 0..d[2] {
                     let o = row + k;
-                    let x = v[o];
-                    if !x.is_finite() {
-                        return None;
+                    if !self.values[o].is_finite() || !visit(o, [d[0] - 1 - i, d[1] - 1 - j, d[2] - 1 - k]) {
+                        return false;
                     }
-                    let second = |a: usize| (v[o + 2 * a] - 2.0 * v[o + a] + x).abs();
-                    let mixed = |a: usize, b: usize| (v[o + a + b] - v[o + a] - v[o + b] + x).abs();
-                    if i + 2 < d[0] {
-                        m[0] = m[0].max(second(sx));
-                    }
-                    if j + 2 < d[1] {
-                        m[1] = m[1].max(second(sy));
-                    }
-                    if k + 2 < d[2] {
-                        m[2] = m[2].max(second(1));
-                    }
-                    if i + 1 < d[0] && j + 1 < d[1] {
-                        m[3] = m[3].max(mixed(sx, sy));
-                    }
-                    if i + 1 < d[0] && k + 1 < d[2] {
-                        m[4] = m[4].max(mixed(sx, 1));
-                    }
-                    if j + 1 < d[1] && k + 1 < d[2] {
-                        m[5] = m[5].max(mixed(sy, 1));
-                    }
-                }
-                // Checked per row: the sums only grow.
-                if !fits(m[0] + m[1] + m[2], m[3] + m[4] + m[5]) {
-                    return None;
                 }
             }
         }
-        Some([m[0] + m[1] + m[2], m[3] + m[4] + m[5]])
+        true
     }
 
     /// Marks the sharp blocks, and the empty ones if `is_zero` is given,
@@ -490,6 +537,7 @@ impl Reconstructor<'_> {
             columns: Default::default(),
             reconstruction,
             step_scale: 1.0,
+            slopes: None,
         }
     }
 
@@ -748,18 +796,7 @@ mod tests {
                 }
             })
             .collect();
-        let mut vb = VertexBox {
-            cells: IndexBox::new([3, -2, 5], dims),
-            left_edge: [0.0; 3],
-            inv_cell: [1.0; 3],
-            values,
-            range: [0.0, 1.0],
-            empty_blocks: None,
-            sharp_blocks: None,
-            columns: Default::default(),
-            reconstruction: Reconstruction::Trilinear,
-            step_scale: 1.0,
-        };
+        let mut vb = VertexBox::trilinear(IndexBox::new([3, -2, 5], dims), values, [0.0, 1.0]);
         for width in [0.35, 0.45] {
             vb.mark_blocks(|lo, hi| hi - lo > width, None);
             let got = vb.sharp_blocks.as_ref().map(|f| f.flags.clone());

@@ -58,6 +58,7 @@ mod proportional;
 pub mod segment;
 mod sharpness;
 pub mod spec;
+mod zero;
 
 use anyhow::{bail, ensure};
 
@@ -214,6 +215,8 @@ pub struct TransferFunction {
     /// Emission-only: the runs of collinear knot pieces per knot
     /// ([`TransferFunction::linear_piece_on`]).
     linear_runs: Box<[segment::EmissionRun]>,
+    /// Where the table is zero ([`TransferFunction::zero_reach`]).
+    zero_runs: zero::ZeroRuns,
 }
 
 impl std::fmt::Debug for TransferFunction {
@@ -375,6 +378,7 @@ impl TransferFunction {
             sharpness: Default::default(),
             proportional: Default::default(),
             linear_runs: Box::new([]),
+            zero_runs: Default::default(),
         };
         let mut table = Vec::with_capacity(n + 1);
         for i in 0..n {
@@ -394,6 +398,7 @@ impl TransferFunction {
         tf.knots_above_at = n;
         tf.cumulative = segment::cumulative_table(&table[..n], span / (n - 1) as f64);
         tf.sharpness = sharpness::Sharpness::new(&table[..n]);
+        tf.zero_runs = zero::ZeroRuns::new(&table[..n]);
         tf.proportional = proportional::Proportional::new(&table[..n], |p| knots.binary_search(&p).is_ok());
         tf.block_max = table
             .chunks(BLOCK)
@@ -534,6 +539,24 @@ impl TransferFunction {
         }
         let m = self.node_max(self.cell(a), self.cell(b) + 1);
         m.map(|v| if v > 0.0 { (v * (1.0 + 1e-6)).next_up() } else { 0.0 })
+    }
+
+    /// How far (in scaled units) scaled value `s` lies inside a stretch of
+    /// values the transfer function maps to nothing: every value closer
+    /// to `s` than this (outside the range included) gives a segment no
+    /// light and no optical depth. 0 where `s` maps to something, or is
+    /// NaN; ∞ where everything from `s` on, in one direction, maps to
+    /// nothing and so does the other way.
+    #[inline]
+    pub fn zero_reach(&self, s: f32) -> f64 {
+        self.zero_runs.reach(self.table_x(s)) / self.inv_step64
+    }
+
+    /// Whether some values in `[a, b]` map to nothing (a brick whose
+    /// values can sit in a zero run may step over them,
+    /// [`zero_reach`](Self::zero_reach)).
+    pub fn zero_somewhere_on(&self, a: f32, b: f32) -> bool {
+        !(a.is_nan() || b.is_nan()) && self.zero_runs.any_in(self.table_x(a.min(b)), self.table_x(a.max(b)))
     }
 
     /// True when [`lookup`](Self::lookup) returns exactly `[0; 4]` for every `s` in `[a, b]`

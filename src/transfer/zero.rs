@@ -1,0 +1,132 @@
+//! Where the transfer function is zero, and how far a value is from
+//! anything else: the integrator steps over the stretches of a ray whose
+//! values cannot leave a zero run of the table (`BrickRun::skip_zero` in
+//! `render/integrate.rs`; docs/rendering.md, "Empty space").
+//!
+//! A narrow layer maps all but a sliver of the values near it to nothing,
+//! yet the blocks its shell passes through are not empty: their values
+//! span the layer. Most segments there carry exactly no light (95 % on the
+//! Gaussian GDF's narrow layers); a ray can step over them as soon as it
+//! knows how far its values are from the nearest value that is not zero.
+
+/// Per table cell, the zero run that holds it.
+#[derive(Clone, Default)]
+pub(super) struct ZeroRuns {
+    /// `runs[j]`: for a cell whose two nodes are zero, the table
+    /// coordinates `[a, b]` of the longest stretch of zero nodes around it
+    /// (`a = −∞` when it reaches the range's low end, below which values
+    /// map to nothing too; `b = +∞` at the high end); NaN for other cells.
+    runs: Box<[[f64; 2]]>,
+    /// Values below the range map to nothing up to this table coordinate
+    /// (0, or the end of a zero run from the first node).
+    below: f64,
+    /// Values above the range map to nothing from this table coordinate.
+    above: f64,
+    /// `zero_before[j]`: how many of cells `0 .. j` are in a zero run.
+    zero_before: Box<[u32]>,
+}
+
+impl ZeroRuns {
+    /// From the table's `n` nodes.
+    pub(super) fn new(nodes: &[[f32; 4]]) -> Self {
+        let last = nodes.len().saturating_sub(1);
+        let zero = |j: usize| nodes[j] == [0.0; 4];
+        let mut runs = vec![[f64::NAN; 2]; last];
+        let mut j = 0;
+        while j < last {
+            if !(zero(j) && zero(j + 1)) {
+                j += 1;
+                continue;
+            }
+            // Cells j .. end (exclusive) have zero nodes at both ends.
+            let mut end = j + 1;
+            while end < last && zero(end + 1) {
+                end += 1;
+            }
+            let a = if j == 0 { f64::NEG_INFINITY } else { j as f64 };
+            let b = if end == last { f64::INFINITY } else { end as f64 };
+            runs[j..end].fill([a, b]);
+            j = end;
+        }
+        let below = match runs.first() {
+            Some(r) if r[0] == f64::NEG_INFINITY => r[1],
+            _ => 0.0,
+        };
+        let above = match runs.last() {
+            Some(r) if r[1] == f64::INFINITY => r[0],
+            _ => last as f64,
+        };
+        let mut zero_before = Vec::with_capacity(last + 1);
+        zero_before.push(0);
+        for r in &runs {
+            zero_before.push(zero_before[zero_before.len() - 1] + !r[0].is_nan() as u32);
+        }
+        ZeroRuns { runs: runs.into_boxed_slice(), below, above, zero_before: zero_before.into_boxed_slice() }
+    }
+
+    /// Whether a zero run (or the outside of the range) meets table
+    /// coordinates `[lo, hi]`.
+    pub(super) fn any_in(&self, lo: f64, hi: f64) -> bool {
+        let cells = self.runs.len();
+        if lo < 0.0 || hi > cells as f64 {
+            return true;
+        }
+        let cell = |x: f64| (x as usize).min(cells.saturating_sub(1));
+        cells > 0 && self.zero_before[cell(hi) + 1] > self.zero_before[cell(lo)]
+    }
+
+    /// How far, in table units, table coordinate `x` lies inside a zero
+    /// run: every value closer to it than that maps to nothing (0 where
+    /// `x` is not in one, or is NaN).
+    #[inline]
+    pub(super) fn reach(&self, x: f64) -> f64 {
+        if x < 0.0 {
+            return self.below - x;
+        }
+        let last = self.runs.len() as f64;
+        if x > last {
+            return x - self.above;
+        }
+        if x.is_nan() || self.runs.is_empty() {
+            return 0.0;
+        }
+        let [a, b] = self.runs[(x as usize).min(self.runs.len() - 1)];
+        // NaN (no run) compares false: 0.
+        (x - a).min(b - x).max(0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_reach_is_the_distance_to_the_nearest_node_that_is_not_zero() {
+        // Nodes: zero, zero, one, zero, zero, zero, one, zero (8 nodes, 7 cells).
+        let v = |x: f32| [x, 0.0, 0.0, 0.0];
+        let nodes: Vec<[f32; 4]> = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0].map(v).to_vec();
+        let z = ZeroRuns::new(&nodes);
+        let brute = |x: f64| -> f64 {
+            // The distance to the nearest place the interpolated table is
+            // not zero: nodes 2 and 6, with the open cells around them.
+            [2.0f64, 6.0].iter().map(|&c| ((x - c).abs() - 1.0).max(0.0)).fold(f64::INFINITY, f64::min)
+        };
+        for k in -40..=120 {
+            let x = k as f64 / 10.0 + 0.013;
+            let want = brute(x);
+            let got = z.reach(x);
+            assert!((got - want).abs() < 1e-12, "x {x}: got {got}, want {want}");
+        }
+        assert_eq!(z.reach(f64::NAN), 0.0);
+        assert!(z.any_in(0.2, 0.4) && z.any_in(1.5, 3.5) && !z.any_in(1.5, 2.9) && !z.any_in(5.1, 6.9));
+        assert!(z.any_in(-1.0, -0.5) && z.any_in(6.5, 7.5));
+        // A table zero everywhere reaches everywhere; one nowhere zero, nowhere.
+        let all = ZeroRuns::new(&[[0.0; 4]; 5]);
+        assert_eq!(all.reach(2.5), f64::INFINITY);
+        assert_eq!(all.reach(-3.0), f64::INFINITY);
+        let none = ZeroRuns::new(&[[1.0, 0.0, 0.0, 0.0]; 5]);
+        assert_eq!(none.reach(2.5), 0.0);
+        assert_eq!(none.reach(-3.0), 3.0);
+        assert_eq!(none.reach(4.5), 0.5);
+    }
+}
