@@ -387,13 +387,13 @@ impl<'a> BrickRun<'a> {
 
     /// If sample `i`'s value `s` lies inside a zero run of the transfer
     /// function ([`TransferFunction::zero_reach`]), the last sample the
-    /// field cannot leave that run before, `per_value` samples at most per
-    /// unit of the value's change — at most `n`, the exit: the segments in
+    /// field cannot leave that run before, changing at most at `rate`
+    /// ([`value_rate`](Self::value_rate)) — at most `n`, the exit: the segments in
     /// between add exactly nothing, so the ray goes on from there. `None`
     /// when that is not beyond `i` (a step of one sample pays: measured
     /// against two and four, it took the fewest instructions and time).
     #[inline(always)]
-    pub fn skip_zero(&self, tf: &TransferFunction, per_value: f64, i: u64, s: f32) -> Option<u64> {
+    pub fn skip_zero(&self, tf: &TransferFunction, rate: f64, i: u64, s: f32) -> Option<u64> {
         let reach = tf.zero_reach(s);
         if reach <= 0.0 {
             return None;
@@ -403,7 +403,7 @@ impl<'a> BrickRun<'a> {
         // not, the conversion truncates towards zero (NaN gives 0, ∞ the
         // largest integer).
         let room = reach * (1.0 - 1e-4) - 1e-5 * (s.abs() as f64 + 1.0);
-        let k = (room * per_value).max(0.0) as u64;
+        let k = (room / (rate * self.step)).max(0.0) as u64;
         (k >= 1).then(|| i.saturating_add(k).min(self.n))
     }
 
@@ -422,12 +422,10 @@ impl<'a> BrickRun<'a> {
         s: &mut f32,
         m: &mut March,
     ) -> bool {
-        // Samples per unit of the value's change, at most.
-        let per_value = rate.map(|r| 1.0 / (r * self.step));
         let mut cell = None; // sample i's cell, once located
         let mut moved = false;
         while *i < self.n {
-            let mut next = per_value.and_then(|p| self.skip_zero(tf, p, *i, *s));
+            let mut next = rate.and_then(|r| self.skip_zero(tf, r, *i, *s));
             if next.is_none() && self.vb.empty_blocks.is_some() {
                 let c = cell.unwrap_or_else(|| self.locate(*i).0);
                 next = self.skip_empty(c, *i);
@@ -713,9 +711,9 @@ mod tests {
             };
             let step = 0.05 + 0.4 * uniform();
             let run = BrickRun::new(&vb, &ray, 0.0, 12.0, 0.0, step);
-            let per_value = 1.0 / (run.value_rate().unwrap() * step);
+            let rate = run.value_rate().unwrap();
             for i in 0..run.n {
-                let Some(j) = run.skip_zero(&tf, per_value, i, run.value(i)) else { continue };
+                let Some(j) = run.skip_zero(&tf, rate, i, run.value(i)) else { continue };
                 assert!(j > i && j <= run.n);
                 skips += 1;
                 skipped += j - i;

@@ -149,9 +149,11 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
             break;
         }
         // Empty blocks and zero runs, as in the reference (checked per
-        // packet, from its last sample).
+        // packet, from its last sample). Zero runs only after a packet
+        // that added nothing: elsewhere the lookup would cost every
+        // packet, on the path to the next one, and seldom find a run.
         let mut s = _mm256_cvtss_f32(_mm256_permutevar8x32_ps(values, _mm256_set1_epi32(7)));
-        if run.skip_ahead(tf, rate, &mut i, &mut s, m) {
+        if run.skip_ahead(tf, rate.filter(|_| dark8(&seg)), &mut i, &mut s, m) {
             prev = tf.lanes(_mm256_set1_ps(s));
             front_sharp = in_sharp_block(i);
         }
@@ -182,6 +184,16 @@ fn cut_values_avx2(run: &BrickRun, at: &[f64], out: &mut [f32]) {
         unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), v) };
         o.copy_from_slice(&lanes[..o.len()]);
     }
+}
+
+/// Whether all eight lanes of `seg` hold no light and no optical depth
+/// (lanes left to the scalar integrator hold what the lanes made of them).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn dark8(seg: &Segments8) -> bool {
+    // The lanes are ≥ 0 or NaN: their bits are all zero only where zero.
+    let any = _mm256_or_ps(_mm256_or_ps(seg.rgb[0], seg.rgb[1]), _mm256_or_ps(seg.rgb[2], seg.tau));
+    _mm256_testz_si256(_mm256_castps_si256(any), _mm256_castps_si256(any)) == 1
 }
 
 /// Eight plain segments composited front to back: their light as seen from

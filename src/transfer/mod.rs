@@ -197,6 +197,8 @@ pub struct TransferFunction {
     last: f32,
     /// `(n - 1) / (hi - lo)` in f64, for the segment integrator.
     inv_step64: f64,
+    /// `(hi - lo) / (n - 1)`: a table cell in scaled units.
+    step64: f64,
     /// Per node `j`, the last knot at or below `j` (entry `j`), then the
     /// first knot at or above `j` (entry `n + j`), see
     /// [`TransferFunction::simplify`]: one array, so the packet kernel's
@@ -372,6 +374,7 @@ impl TransferFunction {
             inv_step,
             last: (n - 1) as f32,
             inv_step64: (n - 1) as f64 / span,
+            step64: span / (n - 1) as f64,
             knot_walk: Box::new([]),
             knots_above_at: 0,
             cumulative: Box::new([]),
@@ -549,7 +552,7 @@ impl TransferFunction {
     /// nothing and so does the other way.
     #[inline]
     pub fn zero_reach(&self, s: f32) -> f64 {
-        self.zero_runs.reach(self.table_x(s)) / self.inv_step64
+        self.zero_runs.reach(self.table_x(s)) * self.step64
     }
 
     /// Whether some values in `[a, b]` map to nothing (a brick whose
