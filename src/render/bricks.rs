@@ -52,7 +52,11 @@ pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> Built
     let is_zero = |a: f32, b: f32| tf.is_zero_on(a, b);
     vb.mark_blocks(|a, b| tf.sharp_between(a, b), (!keep_empty).then_some(&is_zero as &dyn Fn(f32, f32) -> bool));
     vb.step_scale = step_scale(&vb, tf);
-    if tf.zero_somewhere_on(lo, hi) {
+    // Zero runs are stepped over where a narrow feature makes blocks that
+    // are mostly zero non-empty (`BrickRun::skip_zero`). Elsewhere the empty
+    // blocks do that work: with wide layers the skips' one-by-one samples
+    // cost more time than the packets they save (docs/performance.md).
+    if vb.sharp_blocks.is_some() && tf.zero_somewhere_on(lo, hi) {
         vb.slopes = vb.slopes();
     }
     Some(Arc::new(vb))

@@ -87,10 +87,11 @@ pub struct VertexBox {
     /// coarser where the field is smooth enough (see `bricks::keep`).
     pub step_scale: f64,
     /// The largest change of the vertex values between neighbours along
-    /// each axis ([`VertexBox::slopes`]), where the transfer function maps
-    /// some of the brick's values to nothing (`None` otherwise, or where a
-    /// value is not finite): how fast the field can change along a ray,
-    /// for stepping over the values that add nothing (`BrickRun::skip_zero`).
+    /// each axis ([`VertexBox::slopes`]), in bricks with sharp blocks where
+    /// the transfer function maps some of the values to nothing (`None`
+    /// otherwise, or where a value is not finite): how fast the field can
+    /// change along a ray, for stepping over the values that add nothing
+    /// (`BrickRun::skip_zero`).
     pub slopes: Option<[f32; 3]>,
 }
 
