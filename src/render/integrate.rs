@@ -399,10 +399,12 @@ impl<'a> BrickRun<'a> {
             return None;
         }
         // Kept clear of the run's end by the f32 rounding of the samples
-        // (a few ulps of the value) and of the reach itself. Positive or
-        // not, the conversion truncates towards zero (NaN gives 0, ∞ the
-        // largest integer).
-        let room = reach * (1.0 - 1e-4) - 1e-5 * (s.abs() as f64 + 1.0);
+        // (a trilinear value is off by a few ulps of the largest vertex it
+        // interpolates, bounded by the brick's range) and of the reach
+        // itself. Positive or not, the conversion truncates towards zero
+        // (NaN gives 0, ∞ the largest integer).
+        let [lo, hi] = self.vb.range;
+        let room = reach * (1.0 - 1e-4) - 1e-5 * (lo.abs().max(hi.abs()).max(s.abs()) as f64 + 1.0);
         let k = (room / (rate * self.step)).max(0.0) as u64;
         (k >= 1).then(|| i.saturating_add(k).min(self.n))
     }
