@@ -548,8 +548,7 @@ impl TransferFunction {
     /// values the transfer function maps to nothing: every value closer
     /// to `s` than this (outside the range included) gives a segment no
     /// light and no optical depth. 0 where `s` maps to something, or is
-    /// NaN; ∞ where everything from `s` on, in one direction, maps to
-    /// nothing and so does the other way.
+    /// NaN; ∞ only where the transfer function maps every value to nothing.
     #[inline]
     pub fn zero_reach(&self, s: f32) -> f64 {
         self.zero_runs.reach(self.table_x(s)) * self.step64
