@@ -218,13 +218,13 @@ impl PixelPlan {
     /// The most rounds the plan can take: the lattice, then one per
     /// halving of the spacing.
     pub fn max_rounds(&self) -> usize {
-        self.spacing.trailing_zeros() as usize + 1
+        rounds_from(self.spacing)
     }
 
     /// [`PixelPlan::max_rounds`] of a plan with `tolerance`, without making
     /// it (an 8K eye's plan lists a million blocks).
     pub fn rounds_at_most(tolerance: f64) -> usize {
-        spacing_for(tolerance).trailing_zeros() as usize + 1
+        rounds_from(spacing_for(tolerance))
     }
 
     /// The pixels this round traces (pixel `y * width + x`).
@@ -395,6 +395,12 @@ fn spacing_for(tolerance: f64) -> usize {
     } else {
         1
     }
+}
+
+/// The most rounds from a first round at `spacing` (a power of two): it,
+/// then one per halving.
+fn rounds_from(spacing: usize) -> usize {
+    spacing.trailing_zeros() as usize + 1
 }
 
 /// Every `spacing`-th coordinate of `0..n`, and the last.

@@ -238,13 +238,13 @@ pub fn trace(vol: &Volume, cam: &Camera, it: &Integrator, depth_tau: f64, progre
     let [w, h] = cam.resolution;
     if vol.resident {
         let mut rays = vec![RayResult::default(); w * h];
-        let bar = Progress::new(progress, h.div_ceil(ROWS) as u64, "rendering");
+        let bar = pass_bar(progress, cam, 1, "rendering");
         pass(vol, cam, it, depth_tau, &vol.bricks, None, &mut rays, &bar);
         bar.finish();
         return Ok(rays);
     }
     let batches = batched_order(vol, cam)?;
-    let bar = Progress::new(progress, (h.div_ceil(ROWS) * batches.len()) as u64, "rendering (batched)");
+    let bar = pass_bar(progress, cam, batches.len(), "rendering (batched)");
     let rays = trace_batches(vol, cam, it, depth_tau, &batches, None, &bar);
     bar.finish();
     rays
@@ -288,7 +288,12 @@ fn trace_batched(
 pub fn round_bar(progress: bool, cam: &Camera, it: &Integrator, batches: usize, what: &str) -> Progress {
     let [w, h] = cam.resolution;
     let rounds = PixelPlan::rounds_at_most(frame_tolerance(w, h, it.pixel_tolerance));
-    Progress::new(progress, (h.div_ceil(ROWS) * batches * rounds) as u64, what)
+    pass_bar(progress, cam, batches * rounds, what)
+}
+
+/// A bar of one step per band of rows of `cam` in each of `passes` passes.
+fn pass_bar(progress: bool, cam: &Camera, passes: usize, what: &str) -> Progress {
+    Progress::new(progress, (cam.resolution[1].div_ceil(ROWS) * passes) as u64, what)
 }
 
 /// A render in rounds of adaptive pixels (see `pixels.rs`) whose rays are
@@ -386,7 +391,7 @@ pub fn trace_part(
     progress: bool,
 ) -> Result<Vec<RayResult>> {
     let batches = part_batches(vol, cam, part)?;
-    let bar = Progress::new(progress, (cam.resolution[1].div_ceil(ROWS) * batches.len()) as u64, "rendering part");
+    let bar = pass_bar(progress, cam, batches.len(), "rendering part");
     let rays = trace_batches(vol, cam, it, depth_tau, &batches, todo, &bar);
     bar.finish();
     rays
