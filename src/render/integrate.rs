@@ -409,6 +409,22 @@ impl<'a> BrickRun<'a> {
         (k >= 1).then(|| i.saturating_add(k).min(self.n))
     }
 
+    /// Where the next samples' values may lie for every segment between
+    /// them and a front sample of value `s` to add exactly nothing: the
+    /// table coordinates at least half a step's change of the field
+    /// (`rate · step / 2`, and the samples' rounding) inside the zero run
+    /// that holds `s` ([`TransferFunction::zero_window`]). A point of a
+    /// segment no longer than a step lies within half a step of one of
+    /// its ends, so with both ends in the window the field along it stays
+    /// in the run: its pre-integrated light, and any pieces refinement
+    /// would cut it into, are exactly nothing.
+    #[inline]
+    pub fn dark_window(&self, tf: &TransferFunction, rate: f64, s: f32) -> Option<[f64; 2]> {
+        let [lo, hi] = self.vb.range;
+        let margin = 0.5 * rate * self.step * (1.0 + 1e-4) + 1e-5 * (lo.abs().max(hi.abs()) as f64 + 1.0);
+        tf.zero_window(s, margin)
+    }
+
     /// Moves the front sample `i` (value `s`) over the segments that add
     /// exactly nothing, as far as it can: over zero runs
     /// ([`skip_zero`](Self::skip_zero), the brick's field changing at most
@@ -672,12 +688,10 @@ pub(super) fn march_scalar(run: &BrickRun, tf: &TransferFunction, m: &mut March)
 mod tests {
     use super::*;
 
-    /// `skip_zero` steps only over values that map to nothing: on a
-    /// wavy field with narrow layers, every value densely sampled along
-    /// a stretch it skips lies where the transfer function is zero, and
-    /// the segments there integrate to exactly nothing.
-    #[test]
-    fn skipped_stretches_hold_only_values_that_map_to_nothing() {
+    /// A wavy field over a 16 × 12 × 20 brick (unit cells), its slopes
+    /// known, and three narrow layers over its values; `wave` the
+    /// frequency of its waves (per cell).
+    fn wavy_brick(wave: f64) -> (VertexBox, TransferFunction) {
         use crate::amr::IndexBox;
         use crate::transfer::spec::{LayerSpec, TransferSpec};
         let dims = [16i64, 12, 20];
@@ -686,7 +700,7 @@ mod tests {
         let values: Vec<f32> = (0..count)
             .map(|o| {
                 let (i, j, k) = ((o / sx) as f64, ((o % sx) / sy) as f64, (o % sy) as f64);
-                (0.11 * i + 0.07 * j - 0.05 * k + 0.3 * (0.4 * i + 0.3 * k).sin() * (0.5 * j).cos()) as f32
+                (0.11 * i + 0.07 * j - 0.05 * k + 0.3 * (wave * (i + 0.75 * k)).sin() * (1.25 * wave * j).cos()) as f32
             })
             .collect();
         let mut vb = VertexBox::trilinear(IndexBox::new([0, 0, 0], dims), values, [-2.0, 3.0]);
@@ -695,14 +709,19 @@ mod tests {
         for c in [-0.4, 0.5, 1.1] {
             spec.layers.push(LayerSpec::plain(c, 0.01));
         }
-        let tf = TransferFunction::from_spec(&spec).unwrap();
+        (vb, TransferFunction::from_spec(&spec).unwrap())
+    }
+
+    /// Random rays through `vb`, each with a random step of up to `longest`
+    /// cells, as brick runs.
+    fn random_runs(vb: &VertexBox, count: usize, longest: f64, mut visit: impl FnMut(&BrickRun)) {
+        let dims = vb.cells.dims;
         let mut state = 0x5EEDu64;
         let mut uniform = || {
             state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
-        let (mut skips, mut skipped) = (0, 0);
-        for _ in 0..200 {
+        for _ in 0..count {
             let d = [uniform() - 0.5, uniform() - 0.5, uniform() - 0.5];
             let norm = d.iter().map(|v| v * v).sum::<f64>().sqrt();
             let ray = Ray {
@@ -711,30 +730,81 @@ mod tests {
                 t0: 0.0,
                 t1: f64::INFINITY,
             };
-            let step = 0.05 + 0.4 * uniform();
-            let run = BrickRun::new(&vb, &ray, 0.0, 12.0, 0.0, step);
+            let step = 0.05 + (longest - 0.05) * uniform();
+            visit(&BrickRun::new(vb, &ray, 0.0, 12.0, 0.0, step));
+        }
+    }
+
+    /// Asserts that the stretch of `run` from sample `i` to `j` holds only
+    /// values that map to nothing (257 of them along it) and that each of
+    /// its segments integrates to exactly nothing.
+    fn assert_dark(run: &BrickRun, tf: &TransferFunction, i: u64, j: u64) {
+        let (a, b) = (run.t(i), run.t(j));
+        for q in 0..=256 {
+            let v = run.value_at(a + (b - a) * q as f64 / 256.0);
+            assert!(tf.zero_reach(v) > 0.0, "value {v} at {q}/256 of samples {i}..{j}");
+        }
+        for k in i..j {
+            let mut light = Light { rgb: [0.0; 3], tau: 0.0, trans: 1.0 };
+            let (sf, sb) = (tf.sample(run.value(k)), tf.sample(run.value(k + 1)));
+            tf.integrate_between(&sf, &sb, run.length(k), &mut light, f64::INFINITY);
+            assert_eq!((light.rgb, light.tau, light.trans), ([0.0; 3], 0.0, 1.0), "segment {k}");
+        }
+    }
+
+    /// `skip_zero` steps only over values that map to nothing: on a
+    /// wavy field with narrow layers, every value densely sampled along
+    /// a stretch it skips lies where the transfer function is zero, and
+    /// the segments there integrate to exactly nothing.
+    #[test]
+    fn skipped_stretches_hold_only_values_that_map_to_nothing() {
+        let (vb, tf) = wavy_brick(0.4);
+        let (mut skips, mut skipped) = (0, 0);
+        random_runs(&vb, 200, 0.45, |run| {
             let rate = run.value_rate().unwrap();
             for i in 0..run.n {
                 let Some(j) = run.skip_zero(&tf, rate, i, run.value(i)) else { continue };
                 assert!(j > i && j <= run.n);
                 skips += 1;
                 skipped += j - i;
-                let (a, b) = (run.t(i), run.t(j));
-                for q in 0..=256 {
-                    let v = run.value_at(a + (b - a) * q as f64 / 256.0);
-                    assert!(tf.zero_reach(v) > 0.0, "value {v} at {q}/256 of samples {i}..{j}");
-                }
-                for k in i..j {
-                    let mut light = Light { rgb: [0.0; 3], tau: 0.0, trans: 1.0 };
-                    let (sf, sb) = (tf.sample(run.value(k)), tf.sample(run.value(k + 1)));
-                    tf.integrate_between(&sf, &sb, run.length(k), &mut light, f64::INFINITY);
-                    assert_eq!((light.rgb, light.tau, light.trans), ([0.0; 3], 0.0, 1.0), "segment {k}");
-                }
+                assert_dark(run, &tf, i, j);
             }
-        }
+        });
         // The test means something: the field crosses the layers, and
         // stretches between them are stepped over.
         assert!(skips > 500 && skipped > 4 * skips, "{skips} skips over {skipped} segments");
+    }
+
+    /// A packet whose eight samples lie in the dark window of its front
+    /// sample (`dark_window`, tested as the packet kernel tests it) holds
+    /// only values that map to nothing; and the window is no formality:
+    /// it passes packets the skips stop short of.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn packets_in_the_dark_window_hold_only_values_that_map_to_nothing() {
+        if !crate::render::packet::available() {
+            return;
+        }
+        // Waves short enough that a segment with both ends in the run can
+        // bend into a layer: without the half step's margin the window
+        // passes such packets (and this test fails).
+        let (vb, tf) = wavy_brick(1.3);
+        let (mut dark, mut short) = (0, 0);
+        random_runs(&vb, 400, 1.5, |run| {
+            let rate = run.value_rate().unwrap();
+            for i in 0..run.n.saturating_sub(8) {
+                let Some(w) = run.dark_window(&tf, rate, run.value(i)) else { continue };
+                let values: [f32; 8] = std::array::from_fn(|k| run.value(i + 1 + k as u64));
+                // SAFETY: AVX2 and FMA are there (checked above); an 8-float array.
+                if !unsafe { tf.all_within(std::arch::x86_64::_mm256_loadu_ps(values.as_ptr()), w) } {
+                    continue;
+                }
+                dark += 1;
+                short += run.skip_zero(&tf, rate, i, run.value(i)).is_none_or(|j| j < i + 8) as usize;
+                assert_dark(run, &tf, i, i + 8);
+            }
+        });
+        assert!(dark > 500 && short > dark / 4, "{dark} dark packets, {short} of them past the skips");
     }
 
     #[test]

@@ -48,17 +48,25 @@ pub(super) fn march(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> boo
     #[cfg(target_arch = "x86_64")]
     if available() {
         // SAFETY: the CPU has AVX2 and FMA.
-        return unsafe { march_avx2(run, tf, m) };
+        return unsafe {
+            // Two kernels: one for the bricks that step over zero runs
+            // (narrow features), one without that code in the loop.
+            if run.vb.slopes.is_some() {
+                march_avx2::<true>(run, tf, m)
+            } else {
+                march_avx2::<false>(run, tf, m)
+            }
+        };
     }
     march_scalar(run, tf, m)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
+fn march_avx2<const ZERO_SKIPS: bool>(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let n = run.n;
     let mut i = 0u64; // the front sample's index
-    let rate = run.value_rate();
+    let rate = run.value_rate().filter(|_| ZERO_SKIPS);
     let mut s_front = run.value(0);
     m.taken += 1;
     run.skip_ahead(tf, rate, &mut i, &mut s_front, m);
@@ -70,6 +78,9 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let everywhere = sharp.is_some() && run.refines_everywhere();
     let in_sharp_block = |i: u64| sharp.is_some_and(|b| b.has(run.locate(i).0));
     let mut front_sharp = in_sharp_block(i);
+    // `prev` holds the front sample's lanes unless a packet that added
+    // nothing was passed over without them (then `s_front` alone).
+    let mut prev_stale = false;
     while i < n {
         let lanes = (n - i).min(8) as usize;
         // The ray parameters of samples i .. i + 8, as four overlapping
@@ -77,10 +88,32 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         // their thirds all come from these.
         let times = Times8::at(run, i);
         let (values, cells) = values_cells_at8(run, [times.back[0], times.back[1]]);
+        // Inside a zero run, far enough from its ends that no segment can
+        // leave it (`BrickRun::dark_window`): the packet adds exactly
+        // nothing, and neither the table nor refinement is consulted.
+        let window = rate.filter(|_| ZERO_SKIPS).and_then(|r| run.dark_window(tf, r, s_front));
+        if ZERO_SKIPS && window.is_some_and(|w| tf.all_within(values, w)) {
+            m.taken += lanes as u64;
+            i += lanes as u64;
+            if lanes < 8 {
+                break;
+            }
+            s_front = lane7(values);
+            front_sharp = sharp.is_some_and(|b| flagged8(b, &cells) & 0x80 != 0);
+            if run.skip_ahead(tf, rate, &mut i, &mut s_front, m) {
+                front_sharp = in_sharp_block(i);
+            }
+            prev_stale = true;
+            continue;
+        }
+        if ZERO_SKIPS && prev_stale {
+            prev = tf.lanes(_mm256_set1_ps(s_front));
+            prev_stale = false;
+        }
         let back = tf.lanes(values);
         m.taken += lanes as u64;
         let front = back.fronts(&prev);
-        let seg = tf.segments8(&front, &back, times.lengths());
+        let seg = tf.segments8::<ZERO_SKIPS>(&front, &back, times.lengths());
         // How many pieces refinement cuts each segment into: decided here
         // from the thirds the lanes measured, as the scalar kernel decides
         // it (`March::segment`), for packets with a segment that starts in
@@ -152,13 +185,20 @@ fn march_avx2(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
         // packet, from its last sample). Zero runs only after a packet
         // that added nothing: elsewhere the lookup would cost every
         // packet, on the path to the next one, and seldom find a run.
-        let mut s = _mm256_cvtss_f32(_mm256_permutevar8x32_ps(values, _mm256_set1_epi32(7)));
-        if run.skip_ahead(tf, rate.filter(|_| dark8(&seg)), &mut i, &mut s, m) {
-            prev = tf.lanes(_mm256_set1_ps(s));
+        s_front = lane7(values);
+        if run.skip_ahead(tf, rate.filter(|_| dark8(&seg)), &mut i, &mut s_front, m) {
+            prev = tf.lanes(_mm256_set1_ps(s_front));
             front_sharp = in_sharp_block(i);
         }
     }
     true
+}
+
+/// The last of eight lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn lane7(v: __m256) -> f32 {
+    _mm256_cvtss_f32(_mm256_permutevar8x32_ps(v, _mm256_set1_epi32(7)))
 }
 
 /// A refined segment's cut points, eight at a time (`values_at8`: the same

@@ -206,6 +206,10 @@ pub struct TransferFunction {
     knot_walk: Box<[u32]>,
     /// Where `knot_walk`'s second half (the knots above) starts: `n`.
     knots_above_at: usize,
+    /// Per node `j`, how many knots lie at or below it: the packet kernel
+    /// hands a lane that must cross too many to the scalar walk without
+    /// walking it.
+    knots_upto: Box<[u32]>,
     /// Cumulative integrals of the table's function at every node, for the
     /// segment integrator's series (see `segment.rs`).
     cumulative: Box<[segment::Cumulative]>,
@@ -376,6 +380,7 @@ impl TransferFunction {
             inv_step64: (n - 1) as f64 / span,
             step64: span / (n - 1) as f64,
             knot_walk: Box::new([]),
+            knots_upto: Box::new([]),
             knots_above_at: 0,
             cumulative: Box::new([]),
             sharpness: Default::default(),
@@ -399,6 +404,7 @@ impl TransferFunction {
         table.push(table[n - 1]);
         tf.knot_walk = [knot_index(&knots, n, false), knot_index(&knots, n, true)].concat().into_boxed_slice();
         tf.knots_above_at = n;
+        tf.knots_upto = (0..n).map(|j| knots.partition_point(|&k| k <= j) as u32).collect();
         tf.cumulative = segment::cumulative_table(&table[..n], span / (n - 1) as f64);
         tf.sharpness = sharpness::Sharpness::new(&table[..n]);
         tf.zero_runs = zero::ZeroRuns::new(&table[..n]);
@@ -552,6 +558,18 @@ impl TransferFunction {
     #[inline]
     pub fn zero_reach(&self, s: f32) -> f64 {
         self.zero_runs.reach(self.table_x(s)) * self.step64
+    }
+
+    /// The table coordinates of the values that lie at least `margin`
+    /// (scaled units) inside the stretch of values mapping to nothing that
+    /// holds `s`, if `s` lies among them (`None` otherwise): any value
+    /// within `margin` of one in the window maps to nothing.
+    #[inline]
+    pub fn zero_window(&self, s: f32, margin: f64) -> Option<[f64; 2]> {
+        let x = self.table_x(s);
+        let [a, b] = self.zero_runs.span(x)?;
+        let m = margin * self.inv_step64;
+        (a + m <= x && x <= b - m).then_some([a + m, b - m])
     }
 
     /// Whether some values in `[a, b]` map to nothing (a brick whose

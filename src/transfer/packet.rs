@@ -186,6 +186,22 @@ impl TransferFunction {
         Lanes { s, j, f, inside, nan, below, above, v }
     }
 
+    /// Whether the table coordinates of all eight scaled values of `s` lie
+    /// in `window` ([`zero_window`](Self::zero_window)); false for NaN.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(crate) fn all_within(&self, s: __m256, window: [f64; 2]) -> bool {
+        let (lo, inv) = (_mm256_set1_pd(self.lo), _mm256_set1_pd(self.inv_step64));
+        let (a, b) = (_mm256_set1_pd(window[0]), _mm256_set1_pd(window[1]));
+        let halves = [_mm256_cvtps_pd(_mm256_castps256_ps128(s)), _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s))];
+        halves.iter().all(|&h| {
+            // As `table_x`.
+            let x = _mm256_mul_pd(_mm256_sub_pd(h, lo), inv);
+            let inside = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(x, a), _mm256_cmp_pd::<_CMP_LE_OQ>(x, b));
+            _mm256_movemask_pd(inside) == 0xf
+        })
+    }
+
     /// Per lane, how many pieces refinement cuts the segment from `front`
     /// to `back` into (`subdivisions`, 1 for the lanes it leaves whole),
     /// with the values `thirds` at a third and two thirds of it. First a
@@ -276,7 +292,7 @@ impl TransferFunction {
     /// The segments of lengths `len[k]` from `a[k]` to `b[k]`, `k < 8`.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    pub(crate) fn segments8(&self, a: &Lanes, b: &Lanes, len: __m256) -> Segments8 {
+    pub(crate) fn segments8<const COUNT_KNOTS: bool>(&self, a: &Lanes, b: &Lanes, len: __m256) -> Segments8 {
         let (front, back) = (a.s, b.s);
         let transparent = a.nan | b.nan | (a.below & b.below) | (a.above & b.above);
         let walk = a.inside & b.inside & !transparent & 0xff;
@@ -313,7 +329,8 @@ impl TransferFunction {
         let (mut from_u, mut from_v) = (zero, a.v);
         let mut out = Piece { light: [zero; 3], tau: zero, att: one, thin: 0xff };
         let mut open = walk;
-        for _ in 0..MAX_PIECES {
+        let mut walk = walk;
+        for piece in 0..MAX_PIECES {
             // Is the knot strictly between here and the back?
             let ahead_up = !beyond(knot, b.j, b.f);
             let ahead_down = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(knot, b.j))) as u32
@@ -338,6 +355,29 @@ impl TransferFunction {
             if open == 0 {
                 break;
             }
+            if COUNT_KNOTS && piece == 0 {
+                // Lanes with at least MAX_PIECES knots between their ends
+                // need more pieces than the walk takes: to the scalar walk
+                // now (their pieces from here on are empty).
+                let many = self.many_knots(a.j, b.j) & open;
+                if many != 0 {
+                    (open, walk) = (open & !many, walk & !many);
+                    from_u = _mm256_blendv_ps(to_u, one, lane_mask(many));
+                    if open == 0 {
+                        break;
+                    }
+                    from_v = to_v;
+                    knot = self.knots(_mm256_blendv_epi8(
+                        clamp(_mm256_sub_epi32(knot, _mm256_set1_epi32(1))),
+                        above(_mm256_add_epi32(
+                            _mm256_min_epi32(knot, _mm256_set1_epi32(last - 1)),
+                            _mm256_set1_epi32(1),
+                        )),
+                        up,
+                    ));
+                    continue;
+                }
+            }
             (from_u, from_v) = (to_u, to_v);
             // The next knot: knot_above[K + 1] upwards, knot_below[K − 1]
             // downwards (clamped for the lanes that are done).
@@ -349,6 +389,32 @@ impl TransferFunction {
         }
         // Lanes still between knots after MAX_PIECES go to the scalar walk.
         finish(transparent, walk & !open & out.thin, out)
+    }
+
+    /// Bits of the lanes with at least [`MAX_PIECES`] knots strictly
+    /// between table cells `ja` and `jb` (either order): the nodes of the
+    /// cells between them, whose knots `knots_upto` counts.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn many_knots(&self, ja: __m256i, jb: __m256i) -> u32 {
+        let (lo, hi) = (_mm256_min_epi32(ja, jb), _mm256_max_epi32(ja, jb));
+        // Nodes lo + 1 ..= hi − 1 lie strictly inside any segment from
+        // cell lo to cell hi.
+        let inner = _mm256_max_epi32(_mm256_sub_epi32(hi, _mm256_set1_epi32(1)), lo);
+        let count = |j: __m256i| {
+            let mut idx = [0i32; 8];
+            // SAFETY: an 8-int array.
+            unsafe { _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, j) };
+            let upto = &self.knots_upto;
+            debug_assert!(idx.iter().all(|&j| j >= 0 && (j as usize) < upto.len()));
+            // SAFETY: cells are clamped onto the table (`lanes`), so
+            // 0 ≤ j ≤ last − 1 < n, the length of `knots_upto`.
+            let k = |l: usize| unsafe { *upto.get_unchecked(idx[l] as usize) } as i32;
+            _mm256_setr_epi32(k(0), k(1), k(2), k(3), k(4), k(5), k(6), k(7))
+        };
+        let between = _mm256_sub_epi32(count(inner), count(lo));
+        let many = _mm256_cmpgt_epi32(between, _mm256_set1_epi32(MAX_PIECES as i32 - 1));
+        _mm256_movemask_ps(_mm256_castsi256_ps(many)) as u32
     }
 
     /// `knot_walk[e]` per lane, for entries `e` of `knot_walk` (a knot
@@ -535,7 +601,7 @@ mod tests {
         unsafe {
             let a = tf.lanes(_mm256_loadu_ps(fronts.as_ptr()));
             let b = tf.lanes(_mm256_loadu_ps(backs.as_ptr()));
-            let seg = tf.segments8(&a, &b, _mm256_loadu_ps(lens.as_ptr())).stored();
+            let seg = tf.segments8::<true>(&a, &b, _mm256_loadu_ps(lens.as_ptr())).stored();
             for k in 0..8 {
                 let mut want = Light::default();
                 tf.integrate_segment(fronts[k], backs[k], lens[k] as f64, &mut want, f64::INFINITY);
@@ -548,6 +614,25 @@ mod tests {
         worst
     }
 
+    /// Narrow layers of several widths and a wide one over [-3.5, 3.5].
+    fn four_layers() -> TransferFunction {
+        let mut spec = TransferSpec::bare([-3.5, 3.5]);
+        spec.layers = [(-2.0, 0.007), (-0.5, 0.02), (1.0, 0.004), (2.5, 0.3)]
+            .map(|(centre, width)| crate::transfer::LayerSpec::plain(centre, width))
+            .into();
+        TransferFunction::from_spec(&spec).unwrap()
+    }
+
+    /// Uniform numbers in [0, 1) from a xorshift generator.
+    fn xorshift(mut x: u64) -> impl FnMut() -> f64 {
+        move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     #[test]
     fn curved_lanes_are_cut_as_the_scalar_kernel_cuts_them() {
         assert!(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"));
@@ -555,18 +640,8 @@ mod tests {
         // segments also leave: the lanes' quick bound must never pass over
         // a segment `subdivisions` cuts, whatever its values (near a layer,
         // far from all, across two, outside the range, NaN).
-        let mut spec = TransferSpec::bare([-3.5, 3.5]);
-        spec.layers = [(-2.0, 0.007), (-0.5, 0.02), (1.0, 0.004), (2.5, 0.3)]
-            .map(|(centre, width)| crate::transfer::LayerSpec::plain(centre, width))
-            .into();
-        let tf = TransferFunction::from_spec(&spec).unwrap();
-        let mut x = 0x2545_f491_4f6c_dd1du64;
-        let mut uniform = move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let tf = four_layers();
+        let mut uniform = xorshift(0x2545_f491_4f6c_dd1du64);
         let (mut cut, mut asked) = (0, 0);
         for _ in 0..40_000 {
             let lane = |u: &mut dyn FnMut() -> f64| -> [f32; 4] {
@@ -600,6 +675,48 @@ mod tests {
         }
         // Both outcomes are exercised.
         assert!(cut > asked / 50 && cut < asked / 2, "{cut} of {asked} cut");
+    }
+
+    /// Counting the knots first hands the lanes with too many to the
+    /// scalar walk exactly where walking them would: the same lanes go to
+    /// the scalar integrator, and the others' light is the walk's (up to
+    /// the series order, which their own pieces now choose).
+    #[test]
+    fn lanes_with_too_many_knots_go_to_the_scalar_walk_as_before() {
+        assert!(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"));
+        let tf = four_layers();
+        let mut uniform = xorshift(0x9e37_79b9_7f4a_7c15u64);
+        let (mut handed, mut walked) = (0, 0);
+        for _ in 0..20_000 {
+            let ends: [[f32; 2]; 8] = std::array::from_fn(|_| {
+                let centre = [-2.0, -0.5, 1.0, 2.5][(uniform() * 4.0) as usize];
+                let span = [0.002, 0.01, 0.05, 0.3][(uniform() * 4.0) as usize];
+                [(centre + span * (uniform() - 0.5)) as f32, (centre + span * (uniform() - 0.5)) as f32]
+            });
+            let lens: [f32; 8] = std::array::from_fn(|_| (1e-4 * uniform()) as f32);
+            let column = |e: usize| -> [f32; 8] { std::array::from_fn(|k| ends[k][e]) };
+            // SAFETY: the test asserts AVX2 and FMA first.
+            let (scalar, c, p) = unsafe {
+                let a = tf.lanes(_mm256_loadu_ps(column(0).as_ptr()));
+                let b = tf.lanes(_mm256_loadu_ps(column(1).as_ptr()));
+                let len = _mm256_loadu_ps(lens.as_ptr());
+                let (counted, plain) = (tf.segments8::<true>(&a, &b, len), tf.segments8::<false>(&a, &b, len));
+                assert_eq!(counted.scalar, plain.scalar, "ends {ends:?}");
+                (counted.scalar, counted.stored(), plain.stored())
+            };
+            for k in 0..8 {
+                if scalar >> k & 1 == 1 {
+                    handed += 1;
+                    continue;
+                }
+                walked += 1;
+                for ch in 0..3 {
+                    assert!((c.rgb[ch][k] - p.rgb[ch][k]).abs() <= 1e-6 * p.rgb[ch][k].abs() + 1e-30, "lane {k}");
+                }
+                assert!((c.tau[k] - p.tau[k]).abs() <= 1e-6 * p.tau[k] + 1e-30 && (c.att[k] - p.att[k]).abs() <= 1e-6);
+            }
+        }
+        assert!(handed > 10_000 && walked > 10_000, "{handed} lanes handed on, {walked} walked");
     }
 
     #[test]

@@ -75,24 +75,32 @@ impl ZeroRuns {
         cells > 0 && self.zero_before[cell(hi) + 1] > self.zero_before[cell(lo)]
     }
 
+    /// The zero run (or the outside of the range) that holds table
+    /// coordinate `x`, as `[a, b]`: every coordinate in it maps to nothing
+    /// (`a = −∞` below the range, `b = ∞` above it). `None` where `x` is
+    /// in none, or is NaN.
+    #[inline]
+    pub(super) fn span(&self, x: f64) -> Option<[f64; 2]> {
+        if x < 0.0 {
+            return Some([f64::NEG_INFINITY, self.below]);
+        }
+        let last = self.runs.len() as f64;
+        if x > last {
+            return Some([self.above, f64::INFINITY]);
+        }
+        if x.is_nan() || self.runs.is_empty() {
+            return None;
+        }
+        let r = self.runs[(x as usize).min(self.runs.len() - 1)];
+        (!r[0].is_nan()).then_some(r)
+    }
+
     /// How far, in table units, table coordinate `x` lies inside a zero
     /// run: every value closer to it than that maps to nothing (0 where
     /// `x` is not in one, or is NaN).
     #[inline]
     pub(super) fn reach(&self, x: f64) -> f64 {
-        if x < 0.0 {
-            return self.below - x;
-        }
-        let last = self.runs.len() as f64;
-        if x > last {
-            return x - self.above;
-        }
-        if x.is_nan() || self.runs.is_empty() {
-            return 0.0;
-        }
-        let [a, b] = self.runs[(x as usize).min(self.runs.len() - 1)];
-        // NaN (no run) compares false: 0.
-        (x - a).min(b - x).max(0.0)
+        self.span(x).map_or(0.0, |[a, b]| (x - a).min(b - x).max(0.0))
     }
 }
 
@@ -118,6 +126,11 @@ mod tests {
             assert!((got - want).abs() < 1e-12, "x {x}: got {got}, want {want}");
         }
         assert_eq!(z.reach(f64::NAN), 0.0);
+        assert_eq!(z.span(0.5), Some([f64::NEG_INFINITY, 1.0]));
+        assert_eq!(z.span(-2.0), Some([f64::NEG_INFINITY, 1.0]));
+        assert_eq!(z.span(3.5), Some([3.0, 5.0]));
+        assert_eq!(z.span(7.5), Some([7.0, f64::INFINITY]));
+        assert_eq!(z.span(2.5), None);
         assert!(z.any_in(0.2, 0.4) && z.any_in(1.5, 3.5) && !z.any_in(1.5, 2.9) && !z.any_in(5.1, 6.9));
         assert!(z.any_in(-1.0, -0.5) && z.any_in(6.5, 7.5));
         // A table zero everywhere reaches everywhere; one nowhere zero, nowhere.
