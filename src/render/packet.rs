@@ -24,6 +24,13 @@
 //! exactly as in the scalar reference (`integrate.rs`).
 //! Positions and table coordinates are computed in f64 like the reference;
 //! what differs is the f32 rounding of the common segments' light.
+//!
+//! Bricks near a narrow feature (those that step over zero runs,
+//! `BrickRun::skip_zero`) get a kernel of their own (`ZERO_SKIPS`): there a
+//! packet whose eight values lie in the front sample's dark window
+//! (`BrickRun::dark_window`) is passed over as adding exactly nothing, and
+//! lanes with too many knots to walk go to the scalar walk at once. The
+//! other bricks run the loop without that code.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
@@ -91,7 +98,7 @@ fn march_avx2<const ZERO_SKIPS: bool>(run: &BrickRun, tf: &TransferFunction, m: 
         // Inside a zero run, far enough from its ends that no segment can
         // leave it (`BrickRun::dark_window`): the packet adds exactly
         // nothing, and neither the table nor refinement is consulted.
-        let window = rate.filter(|_| ZERO_SKIPS).and_then(|r| run.dark_window(tf, r, s_front));
+        let window = rate.and_then(|r| run.dark_window(tf, r, s_front));
         if ZERO_SKIPS && window.is_some_and(|w| tf.all_within(values, w)) {
             m.taken += lanes as u64;
             i += lanes as u64;
