@@ -403,8 +403,7 @@ impl<'a> BrickRun<'a> {
         // interpolates, bounded by the brick's range) and of the reach
         // itself. Positive or not, the conversion truncates towards zero
         // (NaN gives 0, ∞ the largest integer).
-        let [lo, hi] = self.vb.range;
-        let room = reach * (1.0 - 1e-4) - 1e-5 * (lo.abs().max(hi.abs()).max(s.abs()) as f64 + 1.0);
+        let room = reach * (1.0 - 1e-4) - self.rounding_margin(s);
         let k = (room / (rate * self.step)).max(0.0) as u64;
         (k >= 1).then(|| i.saturating_add(k).min(self.n))
     }
@@ -420,9 +419,17 @@ impl<'a> BrickRun<'a> {
     /// would cut it into, are exactly nothing.
     #[inline]
     pub fn dark_window(&self, tf: &TransferFunction, rate: f64, s: f32) -> Option<[f64; 2]> {
+        tf.zero_window(s, 0.5 * rate * self.step * (1.0 + 1e-4) + self.rounding_margin(0.0))
+    }
+
+    /// How far (scaled units) a sample may lie off the trilinear field by
+    /// its f32 rounding: a few ulps of the largest vertex it interpolates,
+    /// bounded by the brick's range (and by `s`, when that is larger),
+    /// generously.
+    #[inline(always)]
+    fn rounding_margin(&self, s: f32) -> f64 {
         let [lo, hi] = self.vb.range;
-        let margin = 0.5 * rate * self.step * (1.0 + 1e-4) + 1e-5 * (lo.abs().max(hi.abs()) as f64 + 1.0);
-        tf.zero_window(s, margin)
+        1e-5 * (lo.abs().max(hi.abs()).max(s.abs()) as f64 + 1.0)
     }
 
     /// Moves the front sample `i` (value `s`) over the segments that add

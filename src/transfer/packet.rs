@@ -159,14 +159,11 @@ impl TransferFunction {
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     pub(crate) fn lanes(&self, s: __m256) -> Lanes {
-        let (lo, inv, last) = (_mm256_set1_pd(self.lo), _mm256_set1_pd(self.inv_step64), self.last as f64);
-        let halves = [_mm256_cvtps_pd(_mm256_castps256_ps128(s)), _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s))];
+        let last = self.last as f64;
         let (mut j4, mut f4) = ([_mm_setzero_si128(); 2], [_mm_setzero_ps(); 2]);
         let (mut inside, mut nan, mut below, mut above) = (0u32, 0u32, 0u32, 0u32);
         let last_v = _mm256_set1_pd(last);
-        for (h, &sh) in halves.iter().enumerate() {
-            // As `table_x`: (s − lo) · inv_step in f64.
-            let x = _mm256_mul_pd(_mm256_sub_pd(sh, lo), inv);
+        for (h, &x) in self.table_x8(s).iter().enumerate() {
             let zero = _mm256_setzero_pd();
             let bits = |m: __m256d| (_mm256_movemask_pd(m) as u32) << (4 * h);
             inside |= bits(_mm256_and_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(x, zero), _mm256_cmp_pd::<_CMP_LE_OQ>(x, last_v)));
@@ -186,17 +183,24 @@ impl TransferFunction {
         Lanes { s, j, f, inside, nan, below, above, v }
     }
 
+    /// The table coordinates of the eight scaled values of `s`, as
+    /// `table_x` computes them ((s − lo) · inv_step in f64), in halves of
+    /// four.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn table_x8(&self, s: __m256) -> [__m256d; 2] {
+        let (lo, inv) = (_mm256_set1_pd(self.lo), _mm256_set1_pd(self.inv_step64));
+        let halves = [_mm256_cvtps_pd(_mm256_castps256_ps128(s)), _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s))];
+        halves.map(|h| _mm256_mul_pd(_mm256_sub_pd(h, lo), inv))
+    }
+
     /// Whether the table coordinates of all eight scaled values of `s` lie
     /// in `window` ([`zero_window`](Self::zero_window)); false for NaN.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     pub(crate) fn all_within(&self, s: __m256, window: [f64; 2]) -> bool {
-        let (lo, inv) = (_mm256_set1_pd(self.lo), _mm256_set1_pd(self.inv_step64));
         let (a, b) = (_mm256_set1_pd(window[0]), _mm256_set1_pd(window[1]));
-        let halves = [_mm256_cvtps_pd(_mm256_castps256_ps128(s)), _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(s))];
-        halves.iter().all(|&h| {
-            // As `table_x`.
-            let x = _mm256_mul_pd(_mm256_sub_pd(h, lo), inv);
+        self.table_x8(s).iter().all(|&x| {
             let inside = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(x, a), _mm256_cmp_pd::<_CMP_LE_OQ>(x, b));
             _mm256_movemask_pd(inside) == 0xf
         })
@@ -355,6 +359,7 @@ impl TransferFunction {
             if open == 0 {
                 break;
             }
+            let mut next_from = to_u;
             if COUNT_KNOTS && piece == 0 {
                 // Lanes with at least MAX_PIECES knots between their ends
                 // need more pieces than the walk takes: to the scalar walk
@@ -362,23 +367,13 @@ impl TransferFunction {
                 let many = self.many_knots(a.j, b.j) & open;
                 if many != 0 {
                     (open, walk) = (open & !many, walk & !many);
-                    from_u = _mm256_blendv_ps(to_u, one, lane_mask(many));
+                    next_from = _mm256_blendv_ps(to_u, one, lane_mask(many));
                     if open == 0 {
                         break;
                     }
-                    from_v = to_v;
-                    knot = self.knots(_mm256_blendv_epi8(
-                        clamp(_mm256_sub_epi32(knot, _mm256_set1_epi32(1))),
-                        above(_mm256_add_epi32(
-                            _mm256_min_epi32(knot, _mm256_set1_epi32(last - 1)),
-                            _mm256_set1_epi32(1),
-                        )),
-                        up,
-                    ));
-                    continue;
                 }
             }
-            (from_u, from_v) = (to_u, to_v);
+            (from_u, from_v) = (next_from, to_v);
             // The next knot: knot_above[K + 1] upwards, knot_below[K − 1]
             // downwards (clamped for the lanes that are done).
             knot = self.knots(_mm256_blendv_epi8(
@@ -401,17 +396,9 @@ impl TransferFunction {
         // Nodes lo + 1 ..= hi − 1 lie strictly inside any segment from
         // cell lo to cell hi.
         let inner = _mm256_max_epi32(_mm256_sub_epi32(hi, _mm256_set1_epi32(1)), lo);
-        let count = |j: __m256i| {
-            let mut idx = [0i32; 8];
-            // SAFETY: an 8-int array.
-            unsafe { _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, j) };
-            let upto = &self.knots_upto;
-            debug_assert!(idx.iter().all(|&j| j >= 0 && (j as usize) < upto.len()));
-            // SAFETY: cells are clamped onto the table (`lanes`), so
-            // 0 ≤ j ≤ last − 1 < n, the length of `knots_upto`.
-            let k = |l: usize| unsafe { *upto.get_unchecked(idx[l] as usize) } as i32;
-            _mm256_setr_epi32(k(0), k(1), k(2), k(3), k(4), k(5), k(6), k(7))
-        };
+        // SAFETY: cells are clamped onto the table (`lanes`), so
+        // 0 ≤ j ≤ last − 1 < n, the length of `knots_upto`.
+        let count = |j: __m256i| unsafe { gather8(&self.knots_upto, j) };
         let between = _mm256_sub_epi32(count(inner), count(lo));
         let many = _mm256_cmpgt_epi32(between, _mm256_set1_epi32(MAX_PIECES as i32 - 1));
         _mm256_movemask_ps(_mm256_castsi256_ps(many)) as u32
@@ -422,16 +409,10 @@ impl TransferFunction {
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn knots(&self, e: __m256i) -> __m256i {
-        let mut idx = [0i32; 8];
-        // SAFETY: an 8-int array.
-        unsafe { _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, e) };
-        let index = &self.knot_walk;
-        debug_assert!(idx.iter().all(|&e| e >= 0 && (e as usize) < index.len()));
         // SAFETY: callers pass entries 0 ≤ j ≤ last below, n + j with
         // 1 ≤ j ≤ last above (clamped in `segments8`), and `knot_walk`
         // has 2n entries.
-        let k = |l: usize| unsafe { *index.get_unchecked(idx[l] as usize) } as i32;
-        _mm256_setr_epi32(k(0), k(1), k(2), k(3), k(4), k(5), k(6), k(7))
+        unsafe { gather8(&self.knot_walk, e) }
     }
 
     /// The table's nodes `j` (`j ≤ last`), as four channel vectors.
@@ -459,6 +440,23 @@ impl TransferFunction {
         let rows = std::array::from_fn(|k| unsafe { _mm256_loadu_ps(table.add(4 * jj[k] as usize)) });
         transpose8(rows)
     }
+}
+
+/// `table[idx[k]]` per lane, by eight loads (gathers are slower on many
+/// CPUs).
+///
+/// # Safety
+/// Every lane of `idx` must index `table`; the CPU must have AVX2.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gather8(table: &[u32], idx: __m256i) -> __m256i {
+    let mut at = [0i32; 8];
+    // SAFETY: an 8-int array.
+    unsafe { _mm256_storeu_si256(at.as_mut_ptr() as *mut __m256i, idx) };
+    debug_assert!(at.iter().all(|&j| j >= 0 && (j as usize) < table.len()));
+    // SAFETY: the caller's promise.
+    let k = |l: usize| unsafe { *table.get_unchecked(at[l] as usize) } as i32;
+    _mm256_setr_epi32(k(0), k(1), k(2), k(3), k(4), k(5), k(6), k(7))
 }
 
 /// The walked pieces as [`Segments8`]: lanes in `fast` keep their light;
