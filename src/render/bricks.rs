@@ -38,7 +38,7 @@ enum Cells {
 
 /// A built brick's data, or `None` if the transfer function is zero over
 /// all its values (all NaN maps to nothing too) and `keep_empty` is off.
-/// Otherwise its empty blocks are marked, unless `keep_empty`.
+/// Its sharp blocks and its dark cells are marked.
 pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> BuiltBrick {
     let [lo, hi] = vb.range;
     if !keep_empty && (lo > hi || tf.is_zero_on(lo, hi)) {
@@ -47,17 +47,21 @@ pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> Built
     if vb.reconstruction == Reconstruction::Cells {
         return Some(Arc::new(vb)); // crossed cell by cell: no blocks to mark
     }
-    // Refinement is part of the integrator's model: marked whatever
+    // Refinement is part of the integrator's model, and the dark cells
+    // only pass over what adds exactly nothing: both marked whatever
     // `keep_empty` says, so every way of building bricks renders alike.
-    let is_zero = |a: f32, b: f32| tf.is_zero_on(a, b);
-    vb.mark_blocks(|a, b| tf.sharp_between(a, b), (!keep_empty).then_some(&is_zero as &dyn Fn(f32, f32) -> bool));
+    vb.mark_sharp_blocks(|a, b| tf.sharp_between(a, b));
     vb.step_scale = step_scale(&vb, tf);
-    // Zero runs are stepped over where a narrow feature makes blocks that
-    // are mostly zero non-empty (`BrickRun::skip_zero`). Elsewhere the empty
-    // blocks do that work: with wide layers the skips' one-by-one samples
-    // cost more time than the packets they save (docs/performance.md).
-    if vb.sharp_blocks.is_some() && tf.zero_somewhere_on(lo, hi) {
-        vb.slopes = vb.slopes();
+    if tf.zero_somewhere_on(lo, hi) {
+        // Rays step over the cells whose values all map to nothing
+        // (`BrickRun::skip_dark_cells`); near a narrow feature the packet
+        // kernel also passes over packets that stay clear of it
+        // (`BrickRun::dark_window`), which needs the field's slopes.
+        let margin = vb.rounding_margin();
+        vb.dark_cells = vb.dark_cells(|a, b| tf.zero_window(a, margin).is_some_and(|w| tf.values_within([a, b], w)));
+        if vb.sharp_blocks.is_some() {
+            vb.slopes = vb.slopes();
+        }
     }
     Some(Arc::new(vb))
 }
@@ -222,11 +226,13 @@ impl BrickSource {
     }
 
     /// Bytes a brick costs while it is built and resident: its vertex
-    /// array, plus (for a `.vdb`) the voxel leaves (8³ floats) its cells and
-    /// their margin touch, which OpenVDB keeps until the batch ends.
+    /// array and a bit per cell (the dark cells, `VertexBox::bytes`), plus
+    /// (for a `.vdb`) the voxel leaves (8³ floats) its cells and their
+    /// margin touch, which OpenVDB keeps until the batch ends.
     pub fn estimate_bytes(&self, b: &Brick) -> usize {
         let vertices: i64 = b.cells.dims.iter().map(|d| d + 1).product();
-        let mut bytes = vertices as usize * 4 + std::mem::size_of::<VertexBox>();
+        let cells: i64 = b.cells.dims.iter().product();
+        let mut bytes = vertices as usize * 4 + (cells as usize).div_ceil(64) * 8 + std::mem::size_of::<VertexBox>();
         if !self.is_in_memory() {
             let grown = IndexBox::new(b.cells.lo.map(|v| v - 3), b.cells.dims.map(|d| d + 6));
             let leaves: i64 = (0..3).map(|a| grown.hi()[a].div_euclid(8) - grown.lo[a].div_euclid(8) + 1).product();

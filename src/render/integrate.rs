@@ -385,27 +385,60 @@ impl<'a> BrickRun<'a> {
         Some((0..3).map(|a| self.dp[a].abs() * g[a] as f64).sum::<f64>() * (1.0 + 1e-3))
     }
 
-    /// If sample `i`'s value `s` lies inside a zero run of the transfer
-    /// function ([`TransferFunction::zero_reach`]), the last sample the
-    /// field cannot leave that run before, changing at most at `rate`
-    /// ([`value_rate`](Self::value_rate)) — at most `n`, the exit: the segments in
-    /// between add exactly nothing, so the ray goes on from there. `None`
-    /// when that is not beyond `i` (a step of one sample pays: measured
-    /// against two and four, it took the fewest instructions and time).
-    #[inline(always)]
-    pub fn skip_zero(&self, tf: &TransferFunction, rate: f64, i: u64, s: f32) -> Option<u64> {
-        let reach = tf.zero_reach(s);
-        if reach <= 0.0 {
+    /// In a brick with dark cells ([`VertexBox::dark_cells`]), from sample
+    /// `i` on, walks the cells the ray crosses while they are dark (a
+    /// cell-by-cell traversal, Amanatides & Woo 1987, testing a bit per
+    /// cell): every segment inside them adds exactly nothing, and so does
+    /// every piece refinement would cut one into. The last sample before
+    /// the first cell that is not dark (at most `n`, the exit), when that
+    /// is beyond `i`.
+    #[inline]
+    pub fn skip_dark_cells(&self, i: u64) -> Option<u64> {
+        let bits = self.vb.dark_cells.as_ref()?;
+        let (p0, dp, dims) = (self.p0, self.dp, self.vb.cells.dims);
+        let (mut c, _) = self.locate(i);
+        let mut at = bits.index(c);
+        if !bits.has(at) {
             return None;
         }
-        // Kept clear of the run's end by the f32 rounding of the samples
-        // (a trilinear value is off by a few ulps of the largest vertex it
-        // interpolates, bounded by the brick's range) and of the reach
-        // itself. Positive or not, the conversion truncates towards zero
-        // (NaN gives 0, ∞ the largest integer).
-        let room = reach * (1.0 - 1e-4) - self.rounding_margin(s);
-        let k = (room / (rate * self.step)).max(0.0) as u64;
-        (k >= 1).then(|| i.saturating_add(k).min(self.n))
+        // Where the ray leaves the current cell through each axis's next
+        // face (ray parameter), how far apart those faces are, and the
+        // step of the cell and its bit along each axis.
+        let mut next = [f64::INFINITY; 3];
+        let mut apart = [f64::INFINITY; 3];
+        let mut dir = [0i64; 3];
+        for a in 0..3 {
+            if dp[a] != 0.0 {
+                dir[a] = if dp[a] > 0.0 { 1 } else { -1 };
+                next[a] = ((c[a] + (dir[a] > 0) as i64) as f64 - p0[a]) / dp[a];
+                apart[a] = (1.0 / dp[a]).abs();
+            }
+        }
+        let enter = loop {
+            let a = if next[0] <= next[1] && next[0] <= next[2] {
+                0
+            } else if next[1] <= next[2] {
+                1
+            } else {
+                2
+            };
+            let exit = next[a];
+            c[a] += dir[a];
+            if exit >= self.tb || c[a] < 0 || c[a] >= dims[a] {
+                // Dark to the brick's exit (samples past its last cell are
+                // clamped onto it).
+                return Some(self.n);
+            }
+            at += dir[a] * bits.strides[a];
+            next[a] += apart[a];
+            if !bits.has(at) {
+                break exit;
+            }
+        };
+        // Rounded down a little: no sample past the dark cells' end is
+        // passed (the faces' parameters carry a few ulps of rounding).
+        let last = ((enter - self.base) / self.step - 1e-6).floor();
+        (last > i as f64).then(|| (last as u64).min(self.n))
     }
 
     /// Where the next samples' values may lie for every segment between
@@ -419,53 +452,25 @@ impl<'a> BrickRun<'a> {
     /// would cut it into, are exactly nothing.
     #[inline]
     pub fn dark_window(&self, tf: &TransferFunction, rate: f64, s: f32) -> Option<[f64; 2]> {
-        tf.zero_window(s, 0.5 * rate * self.step * (1.0 + 1e-4) + self.rounding_margin(0.0))
-    }
-
-    /// How far (scaled units) a sample may lie off the trilinear field by
-    /// its f32 rounding: a few ulps of the largest vertex it interpolates,
-    /// bounded by the brick's range (and by `s`, when that is larger),
-    /// generously.
-    #[inline(always)]
-    fn rounding_margin(&self, s: f32) -> f64 {
-        let [lo, hi] = self.vb.range;
-        1e-5 * (lo.abs().max(hi.abs()).max(s.abs()) as f64 + 1.0)
+        tf.zero_window(s, 0.5 * rate * self.step * (1.0 + 1e-4) + self.vb.rounding_margin())
     }
 
     /// Moves the front sample `i` (value `s`) over the segments that add
-    /// exactly nothing, as far as it can: over zero runs
-    /// ([`skip_zero`](Self::skip_zero), the brick's field changing at most
-    /// at `rate`, [`value_rate`](Self::value_rate)) and past empty blocks
-    /// ([`skip_empty`](Self::skip_empty)), sampling the field where it
-    /// lands (counted in `m`) unless that is the exit. Whether it moved.
+    /// exactly nothing ([`skip_dark_cells`](Self::skip_dark_cells)),
+    /// sampling the field where it lands (counted in `m`) unless that is
+    /// the exit. Whether it moved.
     #[inline(always)]
-    pub(super) fn skip_ahead(
-        &self,
-        tf: &TransferFunction,
-        rate: Option<f64>,
-        i: &mut u64,
-        s: &mut f32,
-        m: &mut March,
-    ) -> bool {
-        let mut cell = None; // sample i's cell, once located
-        let mut moved = false;
-        while *i < self.n {
-            let mut next = rate.and_then(|r| self.skip_zero(tf, r, *i, *s));
-            if next.is_none() && self.vb.empty_blocks.is_some() {
-                let c = cell.unwrap_or_else(|| self.locate(*i).0);
-                next = self.skip_empty(c, *i);
-            }
-            let Some(j) = next else { break };
-            *i = j;
-            moved = true;
-            if j < self.n {
-                let (c, f) = self.locate(j);
-                *s = self.vb.sample_cell(c, f);
-                cell = Some(c);
-                m.taken += 1;
-            }
+    pub(super) fn skip_ahead(&self, i: &mut u64, s: &mut f32, m: &mut March) -> bool {
+        if *i >= self.n {
+            return false;
         }
-        moved
+        let Some(j) = self.skip_dark_cells(*i) else { return false };
+        *i = j;
+        if j < self.n {
+            *s = self.value(j);
+            m.taken += 1;
+        }
+        true
     }
 
     /// The field at a third and two thirds along segment `i`.
@@ -518,19 +523,6 @@ impl<'a> BrickRun<'a> {
     pub fn value(&self, i: u64) -> f32 {
         let (c, f) = self.locate(i);
         self.vb.sample_cell(c, f)
-    }
-
-    /// If sample `i` (in cell `c`) lies in an empty block, the index of the
-    /// last sample before the block's exit when that is beyond `i` (rounded
-    /// down a little, so no sample outside the block is passed).
-    #[inline]
-    pub fn skip_empty(&self, c: [i64; 3], i: u64) -> Option<u64> {
-        let blocks = self.vb.empty_blocks.as_ref()?;
-        if i >= self.n || !blocks.has(c) {
-            return None;
-        }
-        let last = ((self.vb.block_exit(c, self.p0, self.dp) - self.base) / self.step - 1e-6).floor();
-        (last > i as f64).then(|| (last as u64).min(self.n))
     }
 }
 
@@ -672,11 +664,10 @@ pub(super) fn cut_values(run: &BrickRun, at: &[f64], out: &mut [f32]) {
 /// scalar segment integrator. False once the ray stops.
 pub(super) fn march_scalar(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let n = run.n;
-    let rate = run.value_rate();
     let mut i = 0u64; // the front sample's index
     let mut v = run.value(0);
     m.taken += 1;
-    run.skip_ahead(tf, rate, &mut i, &mut v, m);
+    run.skip_ahead(&mut i, &mut v, m);
     let mut s_front = tf.sample(v);
     while i < n {
         let mut v = run.value(i + 1);
@@ -686,7 +677,7 @@ pub(super) fn march_scalar(run: &BrickRun, tf: &TransferFunction, m: &mut March)
             return false;
         }
         i += 1;
-        s_front = if run.skip_ahead(tf, rate, &mut i, &mut v, m) { tf.sample(v) } else { s_back };
+        s_front = if run.skip_ahead(&mut i, &mut v, m) { tf.sample(v) } else { s_back };
     }
     true
 }
@@ -710,13 +701,18 @@ mod tests {
                 (0.11 * i + 0.07 * j - 0.05 * k + 0.3 * (wave * (i + 0.75 * k)).sin() * (1.25 * wave * j).cos()) as f32
             })
             .collect();
-        let mut vb = VertexBox::trilinear(IndexBox::new([0, 0, 0], dims), values, [-2.0, 3.0]);
-        vb.slopes = vb.slopes();
+        let range = values.iter().fold([f32::INFINITY, f32::NEG_INFINITY], |[lo, hi], &v| [lo.min(v), hi.max(v)]);
+        let vb = VertexBox::trilinear(IndexBox::new([0, 0, 0], dims), values, range);
         let mut spec = TransferSpec::bare([-1.0, 2.0]);
         for c in [-0.4, 0.5, 1.1] {
             spec.layers.push(LayerSpec::plain(c, 0.01));
         }
-        (vb, TransferFunction::from_spec(&spec).unwrap())
+        let tf = TransferFunction::from_spec(&spec).unwrap();
+        // Marked as the renderer marks its bricks (sharp blocks, slopes,
+        // dark cells).
+        let vb = crate::render::bricks::keep(vb, &tf, true).unwrap();
+        assert!(vb.slopes.is_some() && vb.dark_cells.is_some());
+        (std::sync::Arc::unwrap_or_clone(vb), tf)
     }
 
     /// Random rays through `vb`, each with a random step of up to `longest`
@@ -738,7 +734,18 @@ mod tests {
                 t1: f64::INFINITY,
             };
             let step = 0.05 + (longest - 0.05) * uniform();
-            visit(&BrickRun::new(vb, &ray, 0.0, 12.0, 0.0, step));
+            // To where the ray leaves the brick (at most 12 cells on), as
+            // the traversal hands a brick its part of a ray.
+            let exit = (0..3)
+                .map(|a| {
+                    if ray.dir[a] > 0.0 {
+                        (dims[a] as f64 - ray.origin[a]) / ray.dir[a]
+                    } else {
+                        -ray.origin[a] / ray.dir[a]
+                    }
+                })
+                .fold(12.0f64, f64::min);
+            visit(&BrickRun::new(vb, &ray, 0.0, exit, 0.0, step));
         }
     }
 
@@ -749,7 +756,7 @@ mod tests {
         let (a, b) = (run.t(i), run.t(j));
         for q in 0..=256 {
             let v = run.value_at(a + (b - a) * q as f64 / 256.0);
-            assert!(tf.zero_reach(v) > 0.0, "value {v} at {q}/256 of samples {i}..{j}");
+            assert!(tf.zero_window(v, 0.0).is_some(), "value {v} at {q}/256 of samples {i}..{j}");
         }
         for k in i..j {
             let mut light = Light { rgb: [0.0; 3], tau: 0.0, trans: 1.0 };
@@ -759,18 +766,32 @@ mod tests {
         }
     }
 
-    /// `skip_zero` steps only over values that map to nothing: on a
-    /// wavy field with narrow layers, every value densely sampled along
-    /// a stretch it skips lies where the transfer function is zero, and
-    /// the segments there integrate to exactly nothing.
+    /// `skip_dark_cells` steps only over values that map to nothing: on a
+    /// wavy field with narrow layers, every value densely sampled along a
+    /// stretch it skips lies where the transfer function is zero, and the
+    /// segments there integrate to exactly nothing. And the dark cells are
+    /// those whose eight vertices lie in one zero run (clear of its ends
+    /// by the rounding margin), as a brute-force look at every cell finds.
     #[test]
     fn skipped_stretches_hold_only_values_that_map_to_nothing() {
         let (vb, tf) = wavy_brick(0.4);
+        let bits = vb.dark_cells.as_ref().unwrap();
+        let d = vb.cells.dims;
+        let (sx, sy) = (((d[1] + 1) * (d[2] + 1)) as usize, (d[2] + 1) as usize);
+        let margin = vb.rounding_margin();
+        let mut dark_cells = 0;
+        for c in (0..d[0]).flat_map(|i| (0..d[1]).flat_map(move |j| (0..d[2]).map(move |k| [i, j, k]))) {
+            let o = c[0] as usize * sx + c[1] as usize * sy + c[2] as usize;
+            let corners = [0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1].map(|q| vb.values[o + q]);
+            let runs = corners.map(|v| tf.zero_window(v, margin));
+            let dark = runs.iter().all(|r| r.is_some() && *r == runs[0]);
+            assert_eq!(bits.has(bits.index(c)), dark, "cell {c:?}, corners {corners:?}");
+            dark_cells += dark as usize;
+        }
         let (mut skips, mut skipped) = (0, 0);
         random_runs(&vb, 200, 0.45, |run| {
-            let rate = run.value_rate().unwrap();
             for i in 0..run.n {
-                let Some(j) = run.skip_zero(&tf, rate, i, run.value(i)) else { continue };
+                let Some(j) = run.skip_dark_cells(i) else { continue };
                 assert!(j > i && j <= run.n);
                 skips += 1;
                 skipped += j - i;
@@ -779,13 +800,15 @@ mod tests {
         });
         // The test means something: the field crosses the layers, and
         // stretches between them are stepped over.
+        let cells = (d[0] * d[1] * d[2]) as usize;
+        assert!(dark_cells > cells / 2 && dark_cells < cells, "{dark_cells} of {cells} cells dark");
         assert!(skips > 500 && skipped > 4 * skips, "{skips} skips over {skipped} segments");
     }
 
     /// A packet whose eight samples lie in the dark window of its front
     /// sample (`dark_window`, tested as the packet kernel tests it) holds
     /// only values that map to nothing; and the window is no formality:
-    /// it passes packets the skips stop short of.
+    /// it passes packets the dark cells stop short of.
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn packets_in_the_dark_window_hold_only_values_that_map_to_nothing() {
@@ -807,7 +830,7 @@ mod tests {
                     continue;
                 }
                 dark += 1;
-                short += run.skip_zero(&tf, rate, i, run.value(i)).is_none_or(|j| j < i + 8) as usize;
+                short += run.skip_dark_cells(i).is_none_or(|j| j < i + 8) as usize;
                 assert_dark(run, &tf, i, i + 8);
             }
         });

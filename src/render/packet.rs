@@ -25,9 +25,10 @@
 //! Positions and table coordinates are computed in f64 like the reference;
 //! what differs is the f32 rounding of the common segments' light.
 //!
-//! Bricks near a narrow feature (those that step over zero runs,
-//! `BrickRun::skip_zero`) get a kernel of their own (`ZERO_SKIPS`): there a
-//! packet whose eight values lie in the front sample's dark window
+//! Both kernels step over dark cells (`BrickRun::skip_dark_cells`). Bricks
+//! near a narrow feature (sharp blocks and values that map to nothing:
+//! those with `slopes`) get a loop of their own (`NARROW`): there a packet
+//! whose eight values lie in the front sample's dark window
 //! (`BrickRun::dark_window`) is passed over as adding exactly nothing, and
 //! lanes with too many knots to walk go to the scalar walk at once. The
 //! other bricks run the loop without that code.
@@ -56,8 +57,8 @@ pub(super) fn march(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> boo
     if available() {
         // SAFETY: the CPU has AVX2 and FMA.
         return unsafe {
-            // Two kernels: one for the bricks that step over zero runs
-            // (narrow features), one without that code in the loop.
+            // Two loops: one for the bricks near a narrow feature (dark
+            // windows, knots counted), one without that code.
             if run.vb.slopes.is_some() {
                 march_avx2::<true>(run, tf, m)
             } else {
@@ -70,13 +71,14 @@ pub(super) fn march(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> boo
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn march_avx2<const ZERO_SKIPS: bool>(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
+fn march_avx2<const NARROW: bool>(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let n = run.n;
     let mut i = 0u64; // the front sample's index
-    let rate = run.value_rate().filter(|_| ZERO_SKIPS);
+    let rate = run.value_rate().filter(|_| NARROW);
     let mut s_front = run.value(0);
     m.taken += 1;
-    run.skip_ahead(tf, rate, &mut i, &mut s_front, m);
+    let dark_cells = run.vb.dark_cells.is_some();
+    run.skip_ahead(&mut i, &mut s_front, m);
     let mut prev = tf.lanes(_mm256_set1_ps(s_front));
     // Refinement is decided only for segments that start in a sharp block
     // (`BrickRun::refines`), everywhere in the brick when its segments are
@@ -99,7 +101,7 @@ fn march_avx2<const ZERO_SKIPS: bool>(run: &BrickRun, tf: &TransferFunction, m: 
         // leave it (`BrickRun::dark_window`): the packet adds exactly
         // nothing, and neither the table nor refinement is consulted.
         let window = rate.and_then(|r| run.dark_window(tf, r, s_front));
-        if ZERO_SKIPS && window.is_some_and(|w| tf.all_within(values, w)) {
+        if NARROW && window.is_some_and(|w| tf.all_within(values, w)) {
             m.taken += lanes as u64;
             i += lanes as u64;
             if lanes < 8 {
@@ -107,20 +109,20 @@ fn march_avx2<const ZERO_SKIPS: bool>(run: &BrickRun, tf: &TransferFunction, m: 
             }
             s_front = lane7(values);
             front_sharp = sharp.is_some_and(|b| flagged8(b, &cells) & 0x80 != 0);
-            if run.skip_ahead(tf, rate, &mut i, &mut s_front, m) {
+            if run.skip_ahead(&mut i, &mut s_front, m) {
                 front_sharp = in_sharp_block(i);
             }
             prev_stale = true;
             continue;
         }
-        if ZERO_SKIPS && prev_stale {
+        if NARROW && prev_stale {
             prev = tf.lanes(_mm256_set1_ps(s_front));
             prev_stale = false;
         }
         let back = tf.lanes(values);
         m.taken += lanes as u64;
         let front = back.fronts(&prev);
-        let seg = tf.segments8::<ZERO_SKIPS>(&front, &back, times.lengths());
+        let seg = tf.segments8::<NARROW>(&front, &back, times.lengths());
         // How many pieces refinement cuts each segment into: decided here
         // from the thirds the lanes measured, as the scalar kernel decides
         // it (`March::segment`), for packets with a segment that starts in
@@ -188,12 +190,11 @@ fn march_avx2<const ZERO_SKIPS: bool>(run: &BrickRun, tf: &TransferFunction, m: 
         if lanes < 8 {
             break;
         }
-        // Empty blocks and zero runs, as in the reference (checked per
-        // packet, from its last sample). Zero runs only after a packet
-        // that added nothing: elsewhere the lookup would cost every
-        // packet, on the path to the next one, and seldom find a run.
+        // Dark cells, as in the reference, from the packet's last sample,
+        // after a packet that added nothing (elsewhere the look costs every
+        // packet and seldom finds a dark cell).
         s_front = lane7(values);
-        if run.skip_ahead(tf, rate.filter(|_| dark8(&seg)), &mut i, &mut s_front, m) {
+        if dark_cells && dark8(&seg) && run.skip_ahead(&mut i, &mut s_front, m) {
             prev = tf.lanes(_mm256_set1_ps(s_front));
             front_sharp = in_sharp_block(i);
         }

@@ -72,11 +72,8 @@ pub struct VertexBox {
     pub values: Vec<f32>,
     /// Smallest and largest non-NaN vertex value (for empty-space skipping).
     pub range: [f32; 2],
-    /// Blocks of cells the transfer function maps to nothing, if marked
-    /// (see [`VertexBox::mark_blocks`]).
-    pub empty_blocks: Option<BlockFlags>,
     /// Blocks whose segments the integrator refines, if any (see
-    /// [`VertexBox::mark_blocks`]).
+    /// [`VertexBox::mark_sharp_blocks`]).
     pub sharp_blocks: Option<BlockFlags>,
     /// Column integrals for axis-aligned projections, built on first use
     /// (`column.rs`).
@@ -90,9 +87,37 @@ pub struct VertexBox {
     /// each axis ([`VertexBox::slopes`]), in bricks with sharp blocks where
     /// the transfer function maps some of the values to nothing (`None`
     /// otherwise, or where a value is not finite): how fast the field can
-    /// change along a ray, for stepping over the values that add nothing
-    /// (`BrickRun::skip_zero`).
+    /// change along a ray, for passing over packets that add nothing
+    /// (`BrickRun::dark_window`).
     pub slopes: Option<[f32; 3]>,
+    /// The cells where the transfer function maps every value to nothing,
+    /// in bricks where it maps some of them to nothing
+    /// ([`VertexBox::dark_cells`]): a ray steps over them
+    /// (`BrickRun::skip_dark_cells`).
+    pub dark_cells: Option<CellBits>,
+}
+
+/// A bit per cell of a brick, x slowest (as the cells' vertices are laid
+/// out).
+#[derive(Debug, Clone)]
+pub struct CellBits {
+    words: Box<[u64]>,
+    /// Cells between neighbours along x, y and z in the bit order.
+    pub strides: [i64; 3],
+}
+
+impl CellBits {
+    /// Whether the cell at index `i` (from `strides`) has its bit set.
+    #[inline(always)]
+    pub fn has(&self, i: i64) -> bool {
+        self.words[(i >> 6) as usize] >> (i & 63) & 1 != 0
+    }
+
+    /// The index of cell `c`.
+    #[inline(always)]
+    pub fn index(&self, c: [i64; 3]) -> i64 {
+        c[0] * self.strides[0] + c[1] * self.strides[1] + c[2]
+    }
 }
 
 /// The most a field of curvature `[J, M]` ([`VertexBox::curvature`]) can
@@ -101,16 +126,14 @@ pub fn bend([j, m]: [f64; 2], l: f64) -> f64 {
     j * (l * l / 8.0 + l / 4.0) + m * l * l / 8.0
 }
 
-/// Edge of an empty-space block, in cells (a power of two: the packet
-/// kernel finds a cell's block by a shift).
+/// Edge of a block of cells flagged sharp, in cells (a power of two: the
+/// packet kernel finds a cell's block by a shift).
 pub const BLOCK: i64 = 1 << BLOCK_SHIFT;
 /// log2 of [`BLOCK`].
 pub const BLOCK_SHIFT: u32 = 3;
 
-/// A flag per `BLOCK³`-cell block of a brick: the empty blocks (only
-/// values the transfer function maps to zero: samples in them add exactly
-/// nothing, so a ray steps over them), or the sharp ones (values near a
-/// narrow transfer-function feature: segments there are refined).
+/// A flag per `BLOCK³`-cell block of a brick: the sharp ones (values near
+/// a narrow transfer-function feature: segments there are refined).
 #[derive(Debug, Clone)]
 pub struct BlockFlags {
     /// Blocks per axis.
@@ -174,12 +197,12 @@ impl VertexBox {
             inv_cell: [1.0; 3],
             values,
             range,
-            empty_blocks: None,
             sharp_blocks: None,
             columns: Default::default(),
             reconstruction: Reconstruction::Trilinear,
             step_scale: 1.0,
             slopes: None,
+            dark_cells: None,
         }
     }
 
@@ -210,6 +233,54 @@ impl VertexBox {
     pub fn sample_cell(&self, i: [i64; 3], f: [f32; 3]) -> f32 {
         let (sx, sy) = self.stride();
         trilinear(&self.values, i[0] as usize * sx + i[1] as usize * sy + i[2] as usize, sx, sy, f)
+    }
+
+    /// How far (scaled units) a trilinear sample may lie outside the
+    /// range of the vertices it interpolates, by its f32 rounding: a few
+    /// ulps of the largest of them, bounded by the brick's range,
+    /// generously.
+    #[inline(always)]
+    pub fn rounding_margin(&self) -> f64 {
+        let [lo, hi] = self.range;
+        1e-5 * (lo.abs().max(hi.abs()) as f64 + 1.0)
+    }
+
+    /// The cells whose eight vertex values `dark(lo, hi)` says lie, with
+    /// every value within [`rounding_margin`](Self::rounding_margin) of
+    /// them, in one stretch the transfer function maps to nothing: the
+    /// trilinear field anywhere in such a cell is a convex combination of
+    /// its vertices, so every sample there, and every segment between two
+    /// samples in a string of them, adds exactly nothing. (Neighbouring
+    /// cells share four vertices, so a string of dark cells lies in one
+    /// stretch.) `None` for a box of cells.
+    pub fn dark_cells(&self, dark: impl Fn(f32, f32) -> bool) -> Option<CellBits> {
+        if self.reconstruction != Reconstruction::Trilinear {
+            return None;
+        }
+        let (sx, sy) = self.stride();
+        let d = self.cells.dims.map(|d| d as usize);
+        let count = d[0] * d[1] * d[2];
+        let mut words = vec![0u64; count.div_ceil(64)].into_boxed_slice();
+        let v = &self.values;
+        let mut bit = 0usize;
+        for i in 0..d[0] {
+            for j in 0..d[1] {
+                for k in 0..d[2] {
+                    let o = i * sx + j * sy + k;
+                    let corners = [v[o], v[o + 1], v[o + sy], v[o + sy + 1]];
+                    let far = [v[o + sx], v[o + sx + 1], v[o + sx + sy], v[o + sx + sy + 1]];
+                    let (lo, hi) = corners
+                        .iter()
+                        .chain(&far)
+                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| (lo.min(x), hi.max(x)));
+                    if dark(lo, hi) {
+                        words[bit >> 6] |= 1 << (bit & 63);
+                    }
+                    bit += 1;
+                }
+            }
+        }
+        Some(CellBits { words, strides: [(d[1] * d[2]) as i64, d[2] as i64, 1] })
     }
 
     /// The largest |difference| between neighbouring vertex values along
@@ -295,32 +366,20 @@ impl VertexBox {
         true
     }
 
-    /// Marks the sharp blocks, and the empty ones if `is_zero` is given,
-    /// from one pass over the vertices (each block's vertex range).
-    ///
-    /// Sharp: `sharp(lo, hi)` says the transfer function has a sharp
-    /// feature within the vertex values of the block *and its neighbours*
-    /// (a segment no longer than `BLOCK` cells that starts in a block stays
-    /// inside them, so the flag of its front sample's block bounds every
-    /// value along it). `sharp` must hold on an interval whenever it holds
-    /// on a part of it: a brick whose whole range has no sharp feature is
-    /// passed over without a scan. Empty: every vertex value (every sample
-    /// in a block interpolates them) lies where `is_zero(lo, hi)` says the
-    /// transfer function is zero. A set left unset (`None`) flags nothing.
-    pub fn mark_blocks(&mut self, sharp: impl Fn(f32, f32) -> bool, is_zero: Option<&dyn Fn(f32, f32) -> bool>) {
+    /// Marks the sharp blocks, from one pass over the vertices (each
+    /// block's vertex range): `sharp(lo, hi)` says the transfer function
+    /// has a sharp feature within the vertex values of the block *and its
+    /// neighbours* (a segment no longer than `BLOCK` cells that starts in a
+    /// block stays inside them, so the flag of its front sample's block
+    /// bounds every value along it). `sharp` must hold on an interval
+    /// whenever it holds on a part of it: a brick whose whole range has no
+    /// sharp feature is passed over without a scan.
+    pub fn mark_sharp_blocks(&mut self, sharp: impl Fn(f32, f32) -> bool) {
         let [lo, hi] = self.range;
-        let any_sharp = lo <= hi && sharp(lo, hi);
         self.sharp_blocks = None;
-        if !any_sharp && is_zero.is_none() {
-            return;
-        }
-        let (n, ranges) = self.block_ranges();
-        if any_sharp {
+        if lo <= hi && sharp(lo, hi) {
+            let (n, ranges) = self.block_ranges();
             self.sharp_blocks = grown_flags(n, &ranges, |[a, b]| a <= b && sharp(a, b));
-        }
-        if let Some(is_zero) = is_zero {
-            let flags: Vec<bool> = ranges.iter().map(|&[a, b]| a > b || is_zero(a, b)).collect();
-            self.empty_blocks = flags.iter().any(|&e| e).then_some(BlockFlags { n, flags });
         }
     }
 
@@ -339,25 +398,6 @@ impl VertexBox {
             }
         }
         (n, ranges)
-    }
-
-    /// The ray parameter where `p0 + t·dp` (local positions) leaves the
-    /// block holding cell `c`.
-    #[inline]
-    pub fn block_exit(&self, c: [i64; 3], p0: [f64; 3], dp: [f64; 3]) -> f64 {
-        let mut t = f64::INFINITY;
-        for a in 0..3 {
-            let lo = c[a] / BLOCK * BLOCK;
-            let face = if dp[a] > 0.0 {
-                (lo + BLOCK).min(self.cells.dims[a]) as f64
-            } else if dp[a] < 0.0 {
-                lo as f64
-            } else {
-                continue;
-            };
-            t = t.min((face - p0[a]) / dp[a]);
-        }
-        t
     }
 
     /// Smallest and largest non-NaN vertex value over the vertices of
@@ -384,9 +424,11 @@ impl VertexBox {
         self.sample_local([0, 1, 2].map(|a| (x[a] - self.left_edge[a]) * self.inv_cell[a]))
     }
 
-    /// Bytes held (what `--memory` counts).
+    /// Bytes held (what `--memory` counts): the vertex values and the dark
+    /// cells' bits.
     pub fn bytes(&self) -> usize {
-        self.values.len() * std::mem::size_of::<f32>() + std::mem::size_of::<Self>()
+        let bits = self.dark_cells.as_ref().map_or(0, |b| b.words.len() * 8);
+        self.values.len() * std::mem::size_of::<f32>() + bits + std::mem::size_of::<Self>()
     }
 }
 
@@ -533,12 +575,12 @@ impl Reconstructor<'_> {
             inv_cell: h.cell_size(l).map(|d| 1.0 / d),
             values,
             range,
-            empty_blocks: None,
             sharp_blocks: None,
             columns: Default::default(),
             reconstruction,
             step_scale: 1.0,
             slopes: None,
+            dark_cells: None,
         }
     }
 
@@ -799,7 +841,7 @@ mod tests {
             .collect();
         let mut vb = VertexBox::trilinear(IndexBox::new([3, -2, 5], dims), values, [0.0, 1.0]);
         for width in [0.35, 0.45] {
-            vb.mark_blocks(|lo, hi| hi - lo > width, None);
+            vb.mark_sharp_blocks(|lo, hi| hi - lo > width);
             let got = vb.sharp_blocks.as_ref().map(|f| f.flags.clone());
             let n = dims.map(|d| ((d + BLOCK - 1) / BLOCK) as usize);
             let mut want = Vec::new();

@@ -197,8 +197,6 @@ pub struct TransferFunction {
     last: f32,
     /// `(n - 1) / (hi - lo)` in f64, for the segment integrator.
     inv_step64: f64,
-    /// `(hi - lo) / (n - 1)`: a table cell in scaled units.
-    step64: f64,
     /// Per node `j`, the last knot at or below `j` (entry `j`), then the
     /// first knot at or above `j` (entry `n + j`), see
     /// [`TransferFunction::simplify`]: one array, so the packet kernel's
@@ -221,7 +219,7 @@ pub struct TransferFunction {
     /// Emission-only: the runs of collinear knot pieces per knot
     /// ([`TransferFunction::linear_piece_on`]).
     linear_runs: Box<[segment::EmissionRun]>,
-    /// Where the table is zero ([`TransferFunction::zero_reach`]).
+    /// Where the table is zero ([`TransferFunction::zero_window`]).
     zero_runs: zero::ZeroRuns,
 }
 
@@ -378,7 +376,6 @@ impl TransferFunction {
             inv_step,
             last: (n - 1) as f32,
             inv_step64: (n - 1) as f64 / span,
-            step64: span / (n - 1) as f64,
             knot_walk: Box::new([]),
             knots_upto: Box::new([]),
             knots_above_at: 0,
@@ -550,16 +547,6 @@ impl TransferFunction {
         m.map(|v| if v > 0.0 { (v * (1.0 + 1e-6)).next_up() } else { 0.0 })
     }
 
-    /// How far (in scaled units) scaled value `s` lies inside a stretch of
-    /// values the transfer function maps to nothing: every value closer
-    /// to `s` than this (outside the range included) gives a segment no
-    /// light and no optical depth. 0 where `s` maps to something, or is
-    /// NaN; ∞ only where the transfer function maps every value to nothing.
-    #[inline]
-    pub fn zero_reach(&self, s: f32) -> f64 {
-        self.zero_runs.reach(self.table_x(s)) * self.step64
-    }
-
     /// The table coordinates of the values that lie at least `margin`
     /// (scaled units) inside the stretch of values mapping to nothing that
     /// holds `s`, if `s` lies among them (`None` otherwise): any value
@@ -572,9 +559,17 @@ impl TransferFunction {
         (a + m <= x && x <= b - m).then_some([a + m, b - m])
     }
 
+    /// Whether every value in `[lo, hi]` lies in `window` (table
+    /// coordinates, from [`zero_window`](Self::zero_window)); false when
+    /// either is NaN.
+    #[inline]
+    pub fn values_within(&self, [lo, hi]: [f32; 2], window: [f64; 2]) -> bool {
+        self.table_x(lo) >= window[0] && self.table_x(hi) <= window[1]
+    }
+
     /// Whether some values in `[a, b]` map to nothing (a brick whose
-    /// values can sit in a zero run may step over them,
-    /// [`zero_reach`](Self::zero_reach)).
+    /// values can sit in a zero run has cells to step over,
+    /// `VertexBox::dark_cells`).
     pub fn zero_somewhere_on(&self, a: f32, b: f32) -> bool {
         !(a.is_nan() || b.is_nan()) && self.zero_runs.any_in(self.table_x(a.min(b)), self.table_x(a.max(b)))
     }

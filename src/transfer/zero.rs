@@ -1,13 +1,14 @@
-//! Where the transfer function is zero, and how far a value is from
-//! anything else: the integrator steps over the stretches of a ray whose
-//! values cannot leave a zero run of the table (`BrickRun::skip_zero` in
-//! `render/integrate.rs`; docs/rendering.md, "Empty space").
+//! Where the transfer function is zero: the runs of zero table nodes, and
+//! which one holds a value. The renderer marks the cells of a brick whose
+//! vertex values all lie in one run (`VertexBox::dark_cells`), which rays
+//! step over (`BrickRun::skip_dark_cells` in `render/integrate.rs`), and
+//! passes over packets whose values stay inside one
+//! (`BrickRun::dark_window`; docs/rendering.md, "Empty space").
 //!
 //! A narrow layer maps all but a sliver of the values near it to nothing,
 //! yet the blocks its shell passes through are not empty: their values
 //! span the layer. Most segments there carry exactly no light (95 % on the
-//! Gaussian GDF's narrow layers); a ray can step over them as soon as it
-//! knows how far its values are from the nearest value that is not zero.
+//! Gaussian GDF's narrow layers).
 
 /// Per table cell, the zero run that holds it.
 #[derive(Clone, Default)]
@@ -94,14 +95,6 @@ impl ZeroRuns {
         let r = self.runs[(x as usize).min(self.runs.len() - 1)];
         (!r[0].is_nan()).then_some(r)
     }
-
-    /// How far, in table units, table coordinate `x` lies inside a zero
-    /// run: every value closer to it than that maps to nothing (0 where
-    /// `x` is not in one, or is NaN).
-    #[inline]
-    pub(super) fn reach(&self, x: f64) -> f64 {
-        self.span(x).map_or(0.0, |[a, b]| (x - a).min(b - x).max(0.0))
-    }
 }
 
 #[cfg(test)]
@@ -109,23 +102,20 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_reach_is_the_distance_to_the_nearest_node_that_is_not_zero() {
+    fn each_coordinate_gets_the_run_of_zero_nodes_that_holds_it() {
         // Nodes: zero, zero, one, zero, zero, zero, one, zero (8 nodes, 7 cells).
         let v = |x: f32| [x, 0.0, 0.0, 0.0];
         let nodes: Vec<[f32; 4]> = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0].map(v).to_vec();
         let z = ZeroRuns::new(&nodes);
-        let brute = |x: f64| -> f64 {
-            // The distance to the nearest place the interpolated table is
-            // not zero: nodes 2 and 6, with the open cells around them.
-            [2.0f64, 6.0].iter().map(|&c| ((x - c).abs() - 1.0).max(0.0)).fold(f64::INFINITY, f64::min)
-        };
+        // By brute force: the interpolated table is zero on [-∞, 1],
+        // [3, 5] and [7, ∞] (the open cells around nodes 2 and 6 are not).
+        let runs = [[f64::NEG_INFINITY, 1.0], [3.0, 5.0], [7.0, f64::INFINITY]];
         for k in -40..=120 {
             let x = k as f64 / 10.0 + 0.013;
-            let want = brute(x);
-            let got = z.reach(x);
-            assert!((got - want).abs() < 1e-12, "x {x}: got {got}, want {want}");
+            let want = runs.iter().copied().find(|r| r[0] <= x && x <= r[1]);
+            assert_eq!(z.span(x), want, "x {x}");
         }
-        assert_eq!(z.reach(f64::NAN), 0.0);
+        assert_eq!(z.span(f64::NAN), None);
         assert_eq!(z.span(0.5), Some([f64::NEG_INFINITY, 1.0]));
         assert_eq!(z.span(-2.0), Some([f64::NEG_INFINITY, 1.0]));
         assert_eq!(z.span(3.5), Some([3.0, 5.0]));
@@ -133,13 +123,14 @@ mod tests {
         assert_eq!(z.span(2.5), None);
         assert!(z.any_in(0.2, 0.4) && z.any_in(1.5, 3.5) && !z.any_in(1.5, 2.9) && !z.any_in(5.1, 6.9));
         assert!(z.any_in(-1.0, -0.5) && z.any_in(6.5, 7.5));
-        // A table zero everywhere reaches everywhere; one nowhere zero, nowhere.
+        // A table zero everywhere is one run; one nowhere zero has only
+        // the outside of its range.
         let all = ZeroRuns::new(&[[0.0; 4]; 5]);
-        assert_eq!(all.reach(2.5), f64::INFINITY);
-        assert_eq!(all.reach(-3.0), f64::INFINITY);
+        assert_eq!(all.span(2.5), Some([f64::NEG_INFINITY, f64::INFINITY]));
+        assert_eq!(all.span(-3.0), Some([f64::NEG_INFINITY, f64::INFINITY]));
         let none = ZeroRuns::new(&[[1.0, 0.0, 0.0, 0.0]; 5]);
-        assert_eq!(none.reach(2.5), 0.0);
-        assert_eq!(none.reach(-3.0), 3.0);
-        assert_eq!(none.reach(4.5), 0.5);
+        assert_eq!(none.span(2.5), None);
+        assert_eq!(none.span(-3.0), Some([f64::NEG_INFINITY, 0.0]));
+        assert_eq!(none.span(4.5), Some([4.0, f64::INFINITY]));
     }
 }
