@@ -202,8 +202,12 @@ pub fn depth_tau(aovs: &AovRequest) -> f64 {
 /// Rows per parallel work item.
 const ROWS: usize = 8;
 
-/// Columns of a tile whose rays may share their brick crossings.
-const TILE: usize = 8;
+/// Columns of a tile whose rays may share their brick crossings: 16, the
+/// four corners' crossings and the bricks' closed forms spread over 128
+/// pixels (a projection of the GDF at 1024²: 29 M instructions fewer than
+/// with 8, and 49 M more with 32, where more tiles straddle a brick's
+/// face and are traced ray by ray; docs/performance.md).
+const TILE: usize = 16;
 
 /// The bricks every ray of the pixel rectangle `xs × ys` (inclusive
 /// ranges) crosses, in closed form, if the four corner rays cross the same
