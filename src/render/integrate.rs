@@ -108,6 +108,24 @@ impl Default for Integrator {
     }
 }
 
+/// The optical depths at which a ray stops (`min_transmittance`) and at
+/// which the depth AOV is recorded, worked out once for a film of rays
+/// (a logarithm per ray was 1.4 % of a render's instructions).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Taus {
+    /// `−ln(min_transmittance)`.
+    pub stop: f64,
+    /// `−ln(1 − depth opacity)`, ∞ without the depth AOV.
+    pub depth: f64,
+}
+
+impl Taus {
+    /// The thresholds of `it`, with the depth AOV's at `depth`.
+    pub fn new(it: &Integrator, depth: f64) -> Taus {
+        Taus { stop: -it.min_transmittance.ln(), depth }
+    }
+}
+
 /// What a ray brings back.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RayResult {
@@ -170,7 +188,8 @@ impl Volume {
     /// [`Volume::integrate_pass`] per ray.
     pub fn integrate_with_depth(&self, ray: &Ray, it: &Integrator, depth_tau: f64) -> RayResult {
         let mut out = RayResult::default();
-        self.integrate_pass(ray, it, depth_tau, &self.bricks, &self.occupancy(&self.bricks), &mut out);
+        let taus = Taus::new(it, depth_tau);
+        self.integrate_pass(ray, it, taus, &self.bricks, &self.occupancy(&self.bricks), &mut out);
         out
     }
 
@@ -190,12 +209,12 @@ impl Volume {
         &self,
         ray: &Ray,
         it: &Integrator,
-        depth_tau: f64,
+        taus: Taus,
         data: &[BuiltBrick],
         occupied: &Occupancy,
         out: &mut RayResult,
     ) {
-        let stop_tau = -it.min_transmittance.ln();
+        let Taus { stop: stop_tau, depth: depth_tau } = taus;
         if out.tau > stop_tau {
             return;
         }
@@ -544,7 +563,8 @@ impl March {
     #[inline(always)]
     pub fn starting(out: &RayResult, stop_tau: f64, depth_tau: f64) -> March {
         March {
-            light: Light { rgb: out.rgb, tau: out.tau, trans: (-out.tau).exp() },
+            // e^(−0) is 1 exactly: most rays enter their first brick clear.
+            light: Light { rgb: out.rgb, tau: out.tau, trans: if out.tau == 0.0 { 1.0 } else { (-out.tau).exp() } },
             depth_t: out.depth_t,
             taken: 0,
             stop_tau,

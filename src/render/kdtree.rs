@@ -1051,11 +1051,12 @@ impl KdTree {
         t1: f64,
         f: &mut impl FnMut(u32, f64, f64) -> bool,
     ) {
-        // Explicit stack of (node, t_enter, t_exit). A split pops one entry
-        // and pushes at most two, so it never holds more than depth + 1:
-        // on the call stack (uninitialised, no per-ray allocation) unless
-        // the tree is unusually deep.
-        type Entry = (Child, f64, f64);
+        // Explicit stack of (node, t_enter, t_exit), nodes packed as
+        // stored (unpacking each child costs a match). A split pops one
+        // entry and pushes at most two, so it never holds more than
+        // depth + 1: on the call stack (uninitialised, no per-ray
+        // allocation) unless the tree is unusually deep.
+        type Entry = (u32, f64, f64);
         const INLINE: usize = 64;
         if self.depth + 2 <= INLINE {
             let mut stack = [MaybeUninit::<Entry>::uninit(); INLINE];
@@ -1069,7 +1070,7 @@ impl KdTree {
     #[allow(clippy::too_many_arguments)]
     fn walk_ray(
         &self,
-        stack: &mut [MaybeUninit<(Child, f64, f64)>],
+        stack: &mut [MaybeUninit<(u32, f64, f64)>],
         occupied: Option<&Occupancy>,
         origin: [f64; 3],
         dir: [f64; 3],
@@ -1078,7 +1079,7 @@ impl KdTree {
         f: &mut impl FnMut(u32, f64, f64) -> bool,
     ) {
         let inv = dir.map(|d| 1.0 / d);
-        stack[0] = MaybeUninit::new((self.root, t0, t1));
+        stack[0] = MaybeUninit::new((self.root.pack(), t0, t1));
         let mut top = 1;
         while top > 0 {
             top -= 1;
@@ -1088,22 +1089,19 @@ impl KdTree {
             if ta > tb {
                 continue;
             }
-            match node {
-                Child::Empty => {}
-                Child::Leaf(b) => {
-                    if !f(b, ta, tb) {
-                        return;
-                    }
-                }
-                Child::Split(s) => {
+            let index = node & INDEX_MASK;
+            match node >> 30 {
+                // False: the ray stops (early termination).
+                LEAF if !f(index, ta, tb) => return,
+                SPLIT => {
                     // A subtree without data adds nothing: passing over it
                     // leaves the parameters of the bricks after it as they were.
-                    if occupied.is_some_and(|o| !o.0[s as usize]) {
+                    if occupied.is_some_and(|o| !o.0[index as usize]) {
                         continue;
                     }
-                    let n = &self.splits[s as usize];
+                    let n = &self.splits[index as usize];
                     let axis = n.axis();
-                    let (left, right) = (n.left(), n.right());
+                    let (left, right) = (n.left & !(3 << INDEX_BITS), n.right);
                     let (o, d) = (origin[axis], dir[axis]);
                     let ts = (n.position - o) * inv[axis];
                     if ts > ta && ts < tb {
@@ -1120,6 +1118,7 @@ impl KdTree {
                         top += 1;
                     }
                 }
+                _ => {} // a leaf the ray goes on from, or empty space
             }
         }
     }

@@ -10,6 +10,7 @@ use super::pixels::{frame_tolerance, Film, Mask, PixelPlan};
 use crate::camera::{Camera, Lens, Ray};
 use crate::monitor::Progress;
 use crate::output::{Aov, Image};
+use crate::render::integrate::Taus;
 use crate::render::{Error, Integrator, RayResult, Result, Volume};
 
 /// Statistics of a render.
@@ -120,6 +121,7 @@ fn trace_band(
     let (_, frame) = cam.pose();
     let rows = px.len() / w;
     let first = band * ROWS * w;
+    let taus = Taus::new(it, dtau);
     let (mut samples, mut traced) = (0, 0);
     // Tiles of TILE × ROWS pixels, left to right (each pixel is computed on
     // its own, so the order does not matter; a tile's shared crossings do
@@ -141,7 +143,7 @@ fn trace_band(
                 let mut r = RayResult::default();
                 let done = shared.as_ref().is_some_and(|c| vol.integrate_columns(&ray, c, &mut r));
                 if !done {
-                    vol.integrate_pass(&ray, it, dtau, &vol.bricks, occupied, &mut r);
+                    vol.integrate_pass(&ray, it, taus, &vol.bricks, occupied, &mut r);
                 }
                 samples += r.samples;
                 traced += 1;
@@ -479,13 +481,14 @@ fn pass(
 ) {
     let w = cam.resolution[0];
     let occupied = vol.occupancy(data);
+    let taus = Taus::new(it, depth_tau);
     rays.par_chunks_mut(w * ROWS).enumerate().for_each(|(band, px)| {
         for (i, r) in px.iter_mut().enumerate() {
             if todo.is_some_and(|t| !t.get(band * ROWS * w + i)) {
                 continue;
             }
             if let Some(ray) = cam.ray(i % w, band * ROWS + i / w) {
-                vol.integrate_pass(&ray, it, depth_tau, data, &occupied, r);
+                vol.integrate_pass(&ray, it, taus, data, &occupied, r);
             }
         }
         bar.inc();
