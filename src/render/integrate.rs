@@ -825,6 +825,39 @@ mod tests {
         assert!(skips > 500 && skipped > 4 * skips, "{skips} skips over {skipped} segments");
     }
 
+    /// Marching a brick with its dark cells gives the scalar kernel's
+    /// light bit for bit as marching it without them (the cells passed add
+    /// exactly zero, and f64 sums of zeros change nothing), and the packet
+    /// kernel's to its f32 rounding; on rays that cross the layers, so
+    /// there is light to get wrong.
+    #[test]
+    fn dark_cells_change_no_ray_s_light() {
+        let (vb, tf) = wavy_brick(0.4);
+        let plain = VertexBox { dark_cells: None, ..vb.clone() };
+        let (mut lit, mut walked) = (0, 0);
+        random_runs(&vb, 300, 0.45, |run| {
+            let bare = BrickRun { vb: &plain, ..*run };
+            let light = |r: &BrickRun, packets: bool| {
+                let mut m = March::starting(&RayResult::default(), f64::INFINITY, f64::INFINITY);
+                if packets {
+                    super::super::packet::march(r, &tf, &mut m);
+                } else {
+                    march_scalar(r, &tf, &mut m);
+                }
+                (m.light.rgb, m.light.tau, m.taken)
+            };
+            let (with, without) = (light(run, false), light(&bare, false));
+            assert_eq!((with.0, with.1), (without.0, without.1), "scalar kernel");
+            let (with, without) = (light(run, true), light(&bare, true));
+            for c in 0..3 {
+                assert!((with.0[c] - without.0[c]).abs() <= 1e-6 * without.0[c].abs().max(1e-30), "packets {c}");
+            }
+            lit += (without.1 > 0.0) as usize;
+            walked += (with.2 < without.2) as usize;
+        });
+        assert!(lit > 100 && walked > 100, "{lit} rays lit, {walked} of them walked over dark cells");
+    }
+
     /// A packet whose eight samples lie in the dark window of its front
     /// sample (`dark_window`, tested as the packet kernel tests it) holds
     /// only values that map to nothing; and the window is no formality:
