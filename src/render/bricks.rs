@@ -56,7 +56,7 @@ pub fn keep(mut vb: VertexBox, tf: &TransferFunction, keep_empty: bool) -> Built
         // Rays step over the cells whose values all map to nothing
         // (`BrickRun::skip_dark_cells`); near a narrow feature the packet
         // kernel also passes over packets that stay clear of it
-        // (`BrickRun::dark_window`), which needs the field's slopes.
+        // (`BrickRun::dark_margin`), which needs the field's slopes.
         let margin = vb.rounding_margin();
         vb.dark_cells = vb.dark_cells(|a, b| tf.zero_window(a, margin).is_some_and(|w| tf.values_within([a, b], w)));
         if vb.sharp_blocks.is_some() {

@@ -395,15 +395,6 @@ impl<'a> BrickRun<'a> {
         (self.base + i as f64 * self.step).max(self.ta).min(self.tb)
     }
 
-    /// How fast the field can change along the ray, per unit of the ray
-    /// parameter (`VertexBox::slopes` along its direction, a little
-    /// generous for their rounding), if the brick knows.
-    #[inline]
-    pub fn value_rate(&self) -> Option<f64> {
-        let g = self.vb.slopes?;
-        Some((0..3).map(|a| self.dp[a].abs() * g[a] as f64).sum::<f64>() * (1.0 + 1e-3))
-    }
-
     /// In a brick with dark cells ([`VertexBox::dark_cells`]), from sample
     /// `i` on, walks the cells the ray crosses while they are dark (a
     /// cell-by-cell traversal, Amanatides & Woo 1987, testing a bit per
@@ -460,18 +451,22 @@ impl<'a> BrickRun<'a> {
         (last > i as f64).then(|| (last as u64).min(self.n))
     }
 
-    /// Where the next samples' values may lie for every segment between
-    /// them and a front sample of value `s` to add exactly nothing: the
-    /// table coordinates at least half a step's change of the field
-    /// (`rate · step / 2`, and the samples' rounding) inside the zero run
-    /// that holds `s` ([`TransferFunction::zero_window`]). A point of a
-    /// segment no longer than a step lies within half a step of one of
-    /// its ends, so with both ends in the window the field along it stays
-    /// in the run: its pre-integrated light, and any pieces refinement
-    /// would cut it into, are exactly nothing.
+    /// The dark window's margin, if the brick knows its slopes: how far
+    /// (scaled units) inside the zero run that holds a front sample the
+    /// next samples' values must lie ([`TransferFunction::zero_window`])
+    /// for every segment between them to add exactly nothing. Half a
+    /// step's change of the field (`rate · step / 2`, the rate from
+    /// `VertexBox::slopes` along the ray's direction, a little generous for
+    /// their rounding), and the samples' rounding: a point of a segment no
+    /// longer than a step lies within half a step of one of its ends, so
+    /// with both ends in the window the field along it stays in the run,
+    /// and so do its pre-integrated light and any pieces refinement would
+    /// cut it into. The same for every packet of the run.
     #[inline]
-    pub fn dark_window(&self, tf: &TransferFunction, rate: f64, s: f32) -> Option<[f64; 2]> {
-        tf.zero_window(s, 0.5 * rate * self.step * (1.0 + 1e-4) + self.vb.rounding_margin())
+    pub fn dark_margin(&self) -> Option<f64> {
+        let g = self.vb.slopes?;
+        let rate = (0..3).map(|a| self.dp[a].abs() * g[a] as f64).sum::<f64>() * (1.0 + 1e-3);
+        Some(0.5 * rate * self.step * (1.0 + 1e-4) + self.vb.rounding_margin())
     }
 
     /// Moves the front sample `i` (value `s`) over the segments that add
@@ -859,7 +854,7 @@ mod tests {
     }
 
     /// A packet whose eight samples lie in the dark window of its front
-    /// sample (`dark_window`, tested as the packet kernel tests it) holds
+    /// sample (`dark_margin`, tested as the packet kernel tests it) holds
     /// only values that map to nothing; and the window is no formality:
     /// it passes packets the dark cells stop short of.
     #[cfg(target_arch = "x86_64")]
@@ -874,9 +869,9 @@ mod tests {
         let (vb, tf) = wavy_brick(1.3);
         let (mut dark, mut short) = (0, 0);
         random_runs(&vb, 400, 1.5, |run| {
-            let rate = run.value_rate().unwrap();
+            let margin = run.dark_margin().unwrap();
             for i in 0..run.n.saturating_sub(8) {
-                let Some(w) = run.dark_window(&tf, rate, run.value(i)) else { continue };
+                let Some(w) = tf.zero_window(run.value(i), margin) else { continue };
                 let values: [f32; 8] = std::array::from_fn(|k| run.value(i + 1 + k as u64));
                 // SAFETY: AVX2 and FMA are there (checked above); an 8-float array.
                 if !unsafe { tf.all_within(std::arch::x86_64::_mm256_loadu_ps(values.as_ptr()), w) } {

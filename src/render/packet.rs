@@ -29,7 +29,7 @@
 //! near a narrow feature (sharp blocks and values that map to nothing:
 //! those with `slopes`) get a loop of their own (`NARROW`): there a packet
 //! whose eight values lie in the front sample's dark window
-//! (`BrickRun::dark_window`) is passed over as adding exactly nothing, and
+//! (`BrickRun::dark_margin`) is passed over as adding exactly nothing, and
 //! lanes with too many knots to walk go to the scalar walk at once. The
 //! other bricks run the loop without that code.
 
@@ -74,7 +74,7 @@ pub(super) fn march(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> boo
 fn march_avx2<const NARROW: bool>(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let n = run.n;
     let mut i = 0u64; // the front sample's index
-    let rate = run.value_rate().filter(|_| NARROW);
+    let margin = run.dark_margin().filter(|_| NARROW);
     let mut s_front = run.value(0);
     m.taken += 1;
     let dark_cells = run.vb.dark_cells.is_some();
@@ -98,9 +98,9 @@ fn march_avx2<const NARROW: bool>(run: &BrickRun, tf: &TransferFunction, m: &mut
         let times = Times8::at(run, i);
         let (values, cells) = values_cells_at8(run, [times.back[0], times.back[1]]);
         // Inside a zero run, far enough from its ends that no segment can
-        // leave it (`BrickRun::dark_window`): the packet adds exactly
+        // leave it (`BrickRun::dark_margin`): the packet adds exactly
         // nothing, and neither the table nor refinement is consulted.
-        let window = rate.and_then(|r| run.dark_window(tf, r, s_front));
+        let window = margin.and_then(|m| tf.zero_window(s_front, m));
         if NARROW && window.is_some_and(|w| tf.all_within(values, w)) {
             m.taken += lanes as u64;
             i += lanes as u64;

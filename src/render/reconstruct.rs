@@ -88,7 +88,7 @@ pub struct VertexBox {
     /// the transfer function maps some of the values to nothing (`None`
     /// otherwise, or where a value is not finite): how fast the field can
     /// change along a ray, for passing over packets that add nothing
-    /// (`BrickRun::dark_window`).
+    /// (`BrickRun::dark_margin`).
     pub slopes: Option<[f32; 3]>,
     /// The cells where the transfer function maps every value to nothing,
     /// in bricks where it maps some of them to nothing
@@ -267,12 +267,9 @@ impl VertexBox {
             for j in 0..d[1] {
                 for k in 0..d[2] {
                     let o = i * sx + j * sy + k;
-                    let corners = [v[o], v[o + 1], v[o + sy], v[o + sy + 1]];
-                    let far = [v[o + sx], v[o + sx + 1], v[o + sx + sy], v[o + sx + sy + 1]];
-                    let (lo, hi) = corners
-                        .iter()
-                        .chain(&far)
-                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| (lo.min(x), hi.max(x)));
+                    let corners = [0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1].map(|q| v[o + q]);
+                    let (lo, hi) =
+                        corners.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| (lo.min(x), hi.max(x)));
                     if dark(lo, hi) {
                         words[bit >> 6] |= 1 << (bit & 63);
                     }

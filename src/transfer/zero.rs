@@ -3,7 +3,7 @@
 //! vertex values all lie in one run (`VertexBox::dark_cells`), which rays
 //! step over (`BrickRun::skip_dark_cells` in `render/integrate.rs`), and
 //! passes over packets whose values stay inside one
-//! (`BrickRun::dark_window`; docs/rendering.md, "Empty space").
+//! (`BrickRun::dark_margin`; docs/rendering.md, "Empty space").
 //!
 //! A narrow layer maps all but a sliver of the values near it to nothing,
 //! yet the blocks its shell passes through are not empty: their values
