@@ -30,7 +30,10 @@ For the projection yt's off_axis_projection (exact for its cell-constant model) 
 amrcast with reconstruction = "cells" (the same model) against it.
 Timings: medians of --runs renders at --threads threads; amrcast's own report of the
 render (excluding load), yt's Scene.render() (excluding load and the first render that
-builds its bricks).
+builds its bricks). Where yt renders the case, amrcast's default setting is timed --runs
+times before yt and --runs times again right after it, and its time is the median of
+both: the ratio then compares renders that bracket yt's in time, on a host whose speed
+drifts over minutes.
 
 Writes OUT_DIR/results.json, prints Markdown tables, and draws the plot.
 """
@@ -119,9 +122,14 @@ def amrcast(args, scene_path, runs, binary=None):
             sys.exit(f"no timing line from amrcast:\n{p.stderr}")
         times.append(float(m.group(1)))
         msps.append(float(m.group(2)))
+    return summary(times, msps)
+
+
+def summary(times, msps):
+    """Median time of a setting's runs and its samples (from amrcast's samples/s)."""
     t = statistics.median(times)
     samples = statistics.median(msps) * 1e6 * t
-    return {"s": t, "spread": (max(times) - min(times)) / t, "samples": samples}
+    return {"s": t, "spread": (max(times) - min(times)) / t, "samples": samples, "times": times, "msps": msps}
 
 
 def load_rgb(path):
@@ -222,10 +230,20 @@ def main(argv):
                 t = amrcast(args, sp, args.runs, binary)
                 t.update(errors(exr, ref_exr))
                 t["density"] = dens
+                t["exr"] = exr
+                t["scene"] = sp
+                return per_sample(t)
+
+            def per_sample(t):
                 t["ns_per_sample"] = t["s"] * args.threads / t["samples"] * 1e9
                 t["samples_per_ray"] = t["samples"] / (res * res)
-                t["exr"] = exr
                 return t
+
+            def after_yt(t):
+                """Setting `t` timed --runs times more (after yt's renders), all its runs pooled."""
+                more = amrcast(args, t["scene"], args.runs)
+                t.update(summary(t["times"] + more["times"], t["msps"] + more["msps"]))
+                return per_sample(t)
 
             for dens in densities:
                 t = timed(f"d{dens}", dens)
@@ -273,6 +291,15 @@ def main(argv):
                 for y in case["yt"]:
                     print(f"bench_integrator: {dname} {cname} yt {y['method']}: {y['s']:.3f} s, L1 {y['l1']:.2e}",
                           file=sys.stderr)
+                # The default setting again, right after yt: its time is the median of the runs
+                # before and after yt's.
+                for t in case["amrcast"]:
+                    if t["density"] == args.default_density:
+                        after_yt(t)
+                        print(f"bench_integrator: {dname} {cname} d={t['density']} before and after yt: "
+                              f"{t['s']:.3f} s (median of {len(t['times'])})", file=sys.stderr)
+                if "cells" in case:
+                    after_yt(case["cells"])
             results.append(case)
             json.dump({"res": res, "threads": args.threads, "datasets": datasets, "results": results},
                       open(os.path.join(out, "results.json"), "w"), indent=1)
