@@ -234,6 +234,94 @@ impl<'a> BrickColumn<'a> {
     }
 }
 
+/// Four rays' [`BrickColumn::light`] at once, in f64 AVX2 lanes.
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod lanes {
+    use std::arch::x86_64::*;
+
+    use super::{BrickColumn, Reconstruction};
+
+    /// Four rays' light, per channel, and the bits of the rays that lie
+    /// near a column leaving the piece (which [`BrickColumn::light`] turns
+    /// away: they are integrated the usual way).
+    pub(crate) struct Light4 {
+        pub rgb: [__m256d; 3],
+        pub refused: u32,
+    }
+
+    impl BrickColumn<'_> {
+        /// [`light`](BrickColumn::light) of four rays of those this was
+        /// made for, given their origins: the same operations in the same
+        /// order in each lane (no fused multiply-adds), so the same bits.
+        ///
+        /// # Safety
+        /// The CPU must have AVX2.
+        #[inline]
+        #[target_feature(enable = "avx2")]
+        pub(crate) unsafe fn light4(&self, origins: &[[f64; 3]; 4]) -> Light4 {
+            let vb = self.vb;
+            let (u, v) = self.across;
+            let zero = _mm256_setzero_pd();
+            let one = _mm256_set1_pd(1.0);
+            // As `cell`: the local coordinate clamped onto 0 ..= dims (max
+            // first maps NaN to 0), truncated, capped at dims − 1.
+            let cell = |ax: usize| {
+                let o = _mm256_setr_pd(origins[0][ax], origins[1][ax], origins[2][ax], origins[3][ax]);
+                let local =
+                    _mm256_mul_pd(_mm256_sub_pd(o, _mm256_set1_pd(vb.left_edge[ax])), _mm256_set1_pd(vb.inv_cell[ax]));
+                let dims = vb.cells.dims[ax];
+                let x = _mm256_min_pd(_mm256_max_pd(local, zero), _mm256_set1_pd(dims as f64));
+                let i = _mm_min_epi32(_mm256_cvttpd_epi32(x), _mm_set1_epi32(dims as i32 - 1));
+                (i, _mm256_sub_pd(x, _mm256_cvtepi32_pd(i)))
+            };
+            let ((cu, fu), (cv, fv)) = (cell(u), cell(v));
+            let vertices = vb.reconstruction != Reconstruction::Cells;
+            let nv = vb.cells.dims[v] as i32 + i32::from(vertices);
+            let at = _mm_add_epi32(_mm_mullo_epi32(cu, _mm_set1_epi32(nv)), cv);
+            let mut index = [0i32; 4];
+            // SAFETY: a 4-int array.
+            unsafe { _mm_storeu_si128(index.as_mut_ptr() as *mut __m128i, at) };
+            let columns = self.columns.as_ptr();
+            if !vertices {
+                // The column of the cell each ray runs through.
+                // SAFETY: cu < dims[u] and cv < dims[v]: in the table of
+                // dims[u]·dims[v] cell columns `new` checked.
+                let c = |k: usize| unsafe { *columns.add(index[k] as usize) };
+                return self.light_of(_mm256_setr_pd(c(0), c(1), c(2), c(3)));
+            }
+            // SAFETY: as in `light`: cu < dims[u] and cv < dims[v] per lane,
+            // so columns (cu, cv), (cu, cv + 1), (cu + 1, cv) and (cu + 1,
+            // cv + 1) are in the table whose length `new` checked; each
+            // pair is two adjacent f64.
+            let pair = |k: usize, row: i32| unsafe { _mm_loadu_pd(columns.add((index[k] + row) as usize)) };
+            // Lanes' pairs (c(cu, cv), c(cu, cv + 1)) to one vector per corner.
+            let corners = |row: i32| {
+                let (a, b) =
+                    (_mm256_set_m128d(pair(2, row), pair(0, row)), _mm256_set_m128d(pair(3, row), pair(1, row)));
+                (_mm256_unpacklo_pd(a, b), _mm256_unpackhi_pd(a, b))
+            };
+            let ((c00, c01), (c10, c11)) = (corners(0), corners(nv));
+            let (gv, gu) = (_mm256_sub_pd(one, fv), _mm256_sub_pd(one, fu));
+            let mix = |a: __m256d, b: __m256d| _mm256_add_pd(_mm256_mul_pd(a, gv), _mm256_mul_pd(b, fv));
+            self.light_of(_mm256_add_pd(_mm256_mul_pd(mix(c00, c01), gu), _mm256_mul_pd(mix(c10, c11), fu)))
+        }
+
+        /// The light of four rays from their columns' integrals (in cell
+        /// lengths), as [`light`](BrickColumn::light) takes it.
+        #[inline]
+        #[target_feature(enable = "avx2")]
+        fn light_of(&self, cells: __m256d) -> Light4 {
+            let refused = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_UNORD_Q>(cells, cells)) as u32;
+            let integral = _mm256_mul_pd(cells, _mm256_set1_pd(self.per_length));
+            let (ea, eb) = self.emission;
+            let rgb = std::array::from_fn(|k| {
+                _mm256_add_pd(_mm256_set1_pd(ea[k] * self.length), _mm256_mul_pd(_mm256_set1_pd(eb[k]), integral))
+            });
+            Light4 { rgb, refused }
+        }
+    }
+}
+
 /// The cell of a local coordinate (clamped onto `0 ..= dims`) and the
 /// fraction inside it.
 fn cell(x: f64, dims: i64) -> (usize, f64) {
@@ -248,6 +336,99 @@ fn cell(x: f64, dims: i64) -> (usize, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Four rays in the lanes (`light4`) get the bits each gets alone
+    /// (`light`), and the lanes refuse exactly the rays `light` turns
+    /// away: random bricks of both reconstructions with NaN vertices or
+    /// cells, along every axis both ways, rays across the whole face and
+    /// beyond it (clamped onto the edge columns).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn four_rays_in_the_lanes_get_the_light_of_each_alone() {
+        use crate::amr::IndexBox;
+        use crate::transfer::spec::{Mode, TransferSpec};
+        if !crate::render::packet::available() {
+            return;
+        }
+        let state = std::cell::Cell::new(0x00c0_ffeeu64);
+        let uniform = || {
+            state.set(state.get().wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407));
+            (state.get() >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut spec = TransferSpec::two_points(([0.0, 0.0, 0.0], 0.0), ([3.0, 2.0, 0.5], 0.0));
+        spec.mode = Mode::EmissionOnly;
+        let tf = TransferFunction::from_spec(&spec).unwrap();
+        let (mut checked, mut refused) = (0, 0);
+        for trial in 0..40 {
+            let dims = [0; 3].map(|_| 1 + (uniform() * 9.0) as i64);
+            let cells = trial % 2 == 1;
+            let count = dims.iter().map(|&d| (d + i64::from(!cells)) as usize).product();
+            let values: Vec<f32> =
+                (0..count).map(|_| if uniform() < 0.02 { f32::NAN } else { (0.05 + 0.9 * uniform()) as f32 }).collect();
+            let mut vb = VertexBox::trilinear(IndexBox::new([0, 0, 0], dims), values, [0.05, 0.95]);
+            if cells {
+                vb.reconstruction = Reconstruction::Cells;
+            }
+            vb.left_edge = [0.1, -0.2, 0.3];
+            vb.inv_cell = [3.0, 4.0, 2.5];
+            let extent = |a: usize| [vb.left_edge[a], vb.left_edge[a] + dims[a] as f64 / vb.inv_cell[a]];
+            for a in 0..3 {
+                for sign in [1.0, -1.0] {
+                    let [lo, hi] = extent(a);
+                    let mut dir = [0.0; 3];
+                    dir[a] = sign * (0.5 + uniform());
+                    // Start outside the brick, before it along the ray.
+                    let start = if sign > 0.0 { lo - 0.3 } else { hi + 0.3 };
+                    let (fa, fb) = ((lo - start) / dir[a], (hi - start) / dir[a]);
+                    let (ta, tb) = (fa.min(fb), fa.max(fb));
+                    let origin = |_: usize| {
+                        let mut o = [0; 3].map(|_| 0.0);
+                        for ax in (0..3).filter(|&ax| ax != a) {
+                            let [l, h] = extent(ax);
+                            o[ax] = l - 0.1 + (h - l + 0.2) * uniform();
+                        }
+                        o[a] = start;
+                        o
+                    };
+                    let ray = |o: [f64; 3]| Ray { origin: o, dir, t0: -10.0, t1: 10.0 };
+                    let first = ray(origin(0));
+                    let Some(column) = BrickColumn::new(&vb, [lo, hi], &tf, &first, a, ta, tb) else {
+                        panic!("trial {trial}: axis {a}: no closed form")
+                    };
+                    for _ in 0..25 {
+                        let origins: [[f64; 3]; 4] = std::array::from_fn(origin);
+                        // SAFETY: the CPU has AVX2 (checked above).
+                        let got = unsafe { column.light4(&origins) };
+                        for (k, &o) in origins.iter().enumerate() {
+                            let lanes: [f64; 3] = std::array::from_fn(|c| {
+                                let mut out = [0f64; 4];
+                                // SAFETY: as above; a 4-double array.
+                                unsafe { std::arch::x86_64::_mm256_storeu_pd(out.as_mut_ptr(), got.rgb[c]) };
+                                out[k]
+                            });
+                            match column.light(&ray(o)) {
+                                Some(alone) => {
+                                    assert_eq!(got.refused >> k & 1, 0, "trial {trial}, axis {a}, lane {k} refused");
+                                    let bits = |v: [f64; 3]| v.map(f64::to_bits);
+                                    assert_eq!(bits(lanes), bits(alone), "trial {trial}, axis {a}, lane {k}, {o:?}");
+                                    checked += 1;
+                                }
+                                None => {
+                                    assert_eq!(
+                                        got.refused >> k & 1,
+                                        1,
+                                        "trial {trial}, axis {a}, lane {k} not refused"
+                                    );
+                                    refused += 1;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(checked > 10_000 && refused > 200, "{checked} rays checked, {refused} refused");
+    }
 
     #[test]
     fn only_rays_along_one_axis_have_one() {

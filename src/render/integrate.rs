@@ -334,6 +334,52 @@ impl Volume {
         *out = r;
         true
     }
+
+    /// [`Volume::integrate_columns`] of four rays from their origins, in
+    /// AVX2 lanes (`BrickColumn::light4`), each from an empty
+    /// [`RayResult`]: the four results and the bits of the rays that must
+    /// be integrated the usual way. `None` without AVX2.
+    pub(crate) fn integrate_columns4(
+        &self,
+        origins: &[[f64; 3]; 4],
+        columns: &[BrickColumn],
+    ) -> Option<([RayResult; 4], u32)> {
+        #[cfg(target_arch = "x86_64")]
+        if super::packet::available() {
+            // SAFETY: the CPU has AVX2.
+            return Some(unsafe { columns4_avx2(origins, columns) });
+        }
+        let _ = (origins, columns);
+        None
+    }
+}
+
+/// [`Volume::integrate_columns4`] on a CPU with AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn columns4_avx2(origins: &[[f64; 3]; 4], columns: &[BrickColumn]) -> ([RayResult; 4], u32) {
+    use std::arch::x86_64::*;
+    let mut rgb = [_mm256_setzero_pd(); 3];
+    let mut refused = 0;
+    for c in columns {
+        // SAFETY: the CPU has AVX2 (this function's feature).
+        let l = unsafe { c.light4(origins) };
+        refused |= l.refused;
+        // Lane by lane the sums `integrate_columns` takes.
+        rgb = std::array::from_fn(|k| _mm256_add_pd(rgb[k], l.rgb[k]));
+    }
+    let mut lanes = [[0f64; 4]; 3];
+    for (k, v) in rgb.iter().enumerate() {
+        // SAFETY: a 4-double array.
+        unsafe { _mm256_storeu_pd(lanes[k].as_mut_ptr(), *v) };
+    }
+    let samples = columns.len() as u64;
+    let results = std::array::from_fn(|j| RayResult {
+        rgb: [lanes[0][j], lanes[1][j], lanes[2][j]],
+        samples,
+        ..RayResult::default()
+    });
+    (results, refused)
 }
 
 /// The scene-anchored sample lattice of one ray (see the module notes).

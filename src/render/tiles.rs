@@ -133,25 +133,52 @@ fn trace_band(
         }
         let shared =
             if coherent { tile_crossings(vol, cam, [x0, x1 - 1], [band * ROWS, band * ROWS + rows - 1]) } else { None };
+        // A pixel's ray, its result so far and whether that result is
+        // final (else it is integrated the usual way) onto the film.
+        let mut put = |i: usize, mut r: RayResult, ray: &Ray, done: bool| {
+            if !done {
+                r = RayResult::default();
+                vol.integrate_pass(ray, it, taus, &vol.bricks, occupied, &mut r);
+            }
+            samples += r.samples;
+            traced += 1;
+            let (rgba, e) = film(&r, cam, ray, frame.forward);
+            px[i] = rgba;
+            if let Some(slot) = ex.get_mut(i) {
+                *slot = e;
+            }
+        };
         for row in 0..rows {
-            for x in x0..x1 {
-                let (i, y) = (row * w + x, band * ROWS + row);
+            let y = band * ROWS + row;
+            let mut x = x0;
+            while x < x1 {
+                // Four rays of the row through the tile's closed forms at
+                // once, where they apply (the same bits as one by one).
+                if let Some(c) = shared.as_ref().filter(|_| x + 4 <= x1) {
+                    let rays: [Option<Ray>; 4] = std::array::from_fn(|k| cam.ray(x + k, y));
+                    if let [Some(r0), Some(r1), Some(r2), Some(r3)] = rays {
+                        let rays = [r0, r1, r2, r3];
+                        if let Some((results, refused)) = vol.integrate_columns4(&rays.map(|r| r.origin), c) {
+                            for (k, ray) in rays.iter().enumerate() {
+                                let i = row * w + x + k;
+                                if todo.get(first + i) {
+                                    put(i, results[k], ray, refused >> k & 1 == 0);
+                                }
+                            }
+                            x += 4;
+                            continue;
+                        }
+                    }
+                }
+                let i = row * w + x;
+                x += 1;
                 if !todo.get(first + i) {
                     continue;
                 }
-                let Some(ray) = cam.ray(x, y) else { continue };
+                let Some(ray) = cam.ray(x - 1, y) else { continue };
                 let mut r = RayResult::default();
                 let done = shared.as_ref().is_some_and(|c| vol.integrate_columns(&ray, c, &mut r));
-                if !done {
-                    vol.integrate_pass(&ray, it, taus, &vol.bricks, occupied, &mut r);
-                }
-                samples += r.samples;
-                traced += 1;
-                let (rgba, e) = film(&r, cam, &ray, frame.forward);
-                px[i] = rgba;
-                if let Some(slot) = ex.get_mut(i) {
-                    *slot = e;
-                }
+                put(i, r, &ray, done);
             }
         }
     }
