@@ -40,6 +40,7 @@ Writes OUT_DIR/results.json, prints Markdown tables, and draws the plot.
 
 import argparse
 import json
+import math
 import os
 import re
 import statistics
@@ -405,6 +406,12 @@ def plot(results, datasets, res, args):
             ax.tick_params(labelsize=7)
             # Minor ticks unlabelled: a short log axis labels them all, on top of each other.
             ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            lo, hi = ax.get_xlim()
+            if math.floor(math.log10(hi)) == math.floor(math.log10(lo)):
+                # No power of ten on the axis, so no labelled tick: label the fastest and
+                # slowest times instead.
+                xs = sorted([x["s"] for x in a] + [y["s"] for y in case["yt"]])
+                ax.set_xticks([xs[0], xs[-1]], [f"{xs[0]:.2g}", f"{xs[-1]:.2g}"])
             ax.legend(fontsize=6)
     fig.suptitle(f"Speed against error, {res}² pixels, {args.threads} threads (tools/bench_integrator.py)", fontsize=10)
     fig.tight_layout()
