@@ -212,30 +212,61 @@ fn a_column_density_map_conserves_mass() {
     assert!((mean - mass).abs() < 1e-6 * mass, "mean column {mean} against mass {mass}");
 }
 
-/// An axis-aligned emission-only view shares each tile's bricks between its
-/// rays (tiles.rs); that gives the bits of tracing every ray on its own
-/// (`trace`, which the batched and distributed renders use), for both
-/// reconstructions, along two axes, with partial tiles at the edges.
-#[test]
-fn tiles_of_parallel_rays_give_the_bits_of_single_rays() {
+/// Renders `h`'s density along `views` at `res` pixels (`width` across)
+/// tiled, as the film does, and ray by ray (`trace`, which the batched and
+/// distributed renders use), for both reconstructions with `tf`; asserts
+/// the same bits and samples, and that over half of the pixels are lit.
+/// Returns the tiled renders' samples.
+fn assert_tiles_give_single_rays(
+    h: &Hierarchy,
+    tf: impl Fn() -> TransferFunction,
+    views: &[([f64; 3], [f64; 3])],
+    width: [f64; 2],
+    res: [usize; 2],
+) -> Vec<u64> {
     use amrcast::render::{finish, trace, AovRequest};
-    let h = synthetic::generate("gauss:16", &Selection::all()).unwrap();
+    let mut samples = Vec::new();
     for reconstruction in [Reconstruction::Trilinear, Reconstruction::Cells] {
-        let vol = volume_with(&h, ramp("log", [-5.0, 5.0], [1.0, 2.0, 3.0]), reconstruction);
-        for (forward, up) in [([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]), ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0])] {
+        let vol = volume_with(h, tf(), reconstruction);
+        for &(forward, up) in views {
             let frame = Frame::new(forward, up).unwrap();
-            let cam = Camera::new(Lens::Planar(Planar { focus: [0.5; 3], frame, width: [1.1, 0.9, 2.0] }), [45, 37]);
+            let cam =
+                Camera::new(Lens::Planar(Planar { focus: [0.5; 3], frame, width: [width[0], width[1], 2.0] }), res);
             let it = Integrator::default();
             let (tiled, stats) = render(&vol, &cam, &it, false).unwrap();
             let rays = trace(&vol, &cam, &it, f64::INFINITY, false).unwrap();
             let (single, single_stats) = finish(&rays, &cam, &AovRequest::default());
             assert_eq!(tiled.rgba, single.rgba, "{reconstruction:?} along {forward:?}");
             assert_eq!(stats.samples, single_stats.samples);
-            // Closed forms: one sample per brick crossed, far fewer than cells.
-            assert!(stats.samples < 8 * 45 * 37, "{reconstruction:?}: {} samples", stats.samples);
-            assert!(tiled.rgba.iter().filter(|p| p[0] > 0.0).count() > 45 * 37 / 2);
+            assert!(tiled.rgba.iter().filter(|p| p[0] > 0.0).count() > res[0] * res[1] / 2);
+            samples.push(stats.samples);
         }
     }
+    samples
+}
+
+/// An axis-aligned emission-only view shares each tile's bricks between its
+/// rays (tiles.rs); that gives the bits of tracing every ray on its own,
+/// for both reconstructions, along two axes, with partial tiles at the edges.
+#[test]
+fn tiles_of_parallel_rays_give_the_bits_of_single_rays() {
+    let h = synthetic::generate("gauss:16", &Selection::all()).unwrap();
+    let views = [([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]), ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0])];
+    let tf = || ramp("log", [-5.0, 5.0], [1.0, 2.0, 3.0]);
+    for samples in assert_tiles_give_single_rays(&h, tf, &views, [1.1, 0.9], [45, 37]) {
+        // Closed forms: one sample per brick crossed, far fewer than cells.
+        assert!(samples < 8 * 45 * 37, "{samples} samples");
+    }
+}
+
+/// Many small bricks (synthetic:turbulence's grids): most tiles' corner
+/// rays cross different bricks, and the tiles are tried again in strips
+/// of four columns (tiles.rs); strips too give the bits of single rays.
+#[test]
+fn strips_of_tiles_over_many_grids_give_the_bits_of_single_rays() {
+    let h = synthetic::generate("turbulence:16", &Selection::all()).unwrap();
+    let views = [([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]), ([0.0, 1.0, 0.0], [1.0, 0.0, 0.0])];
+    assert_tiles_give_single_rays(&h, || ramp("linear", [0.0, 1e3], [1.0, 2.0, 3.0]), &views, [1.0, 0.8], [150, 90]);
 }
 
 /// The tiles' shortcut where it could go wrong: the domain, and the bright

@@ -131,8 +131,23 @@ fn trace_band(
         if !(0..rows).any(|row| todo.any_in(first + row * w + x0..first + row * w + x1)) {
             continue;
         }
-        let shared =
-            if coherent { tile_crossings(vol, cam, [x0, x1 - 1], [band * ROWS, band * ROWS + rows - 1]) } else { None };
+        let ys = [band * ROWS, band * ROWS + rows - 1];
+        let whole = if coherent { tile_crossings(vol, cam, [x0, x1 - 1], ys) } else { None };
+        // Where the whole tile's corner rays cross different bricks (small
+        // bricks, many grids), each strip of STRIP columns may still share
+        // its crossings.
+        let strips: Vec<Option<Vec<BrickColumn>>> = if coherent && whole.is_none() {
+            (x0..x1).step_by(STRIP).map(|xs| tile_crossings(vol, cam, [xs, (xs + STRIP).min(x1) - 1], ys)).collect()
+        } else {
+            Vec::new()
+        };
+        let shared_at = |x: usize| whole.as_deref().or_else(|| strips.get((x - x0) / STRIP)?.as_deref());
+        // Four rays from `x` on that share one set of crossings.
+        let group_at = |x: usize| match &whole {
+            _ if x + 4 > x1 => None,
+            Some(c) => Some(&c[..]),
+            None => shared_at(x).filter(|_| (x - x0).is_multiple_of(STRIP)),
+        };
         // A pixel's ray, its result so far and whether that result is
         // final (else it is integrated the usual way) onto the film.
         let mut put = |i: usize, mut r: RayResult, ray: &Ray, done: bool| {
@@ -154,7 +169,7 @@ fn trace_band(
             while x < x1 {
                 // Four rays of the row through the tile's closed forms at
                 // once, where they apply (the same bits as one by one).
-                if let Some(c) = shared.as_ref().filter(|_| x + 4 <= x1) {
+                if let Some(c) = group_at(x) {
                     let rays: [Option<Ray>; 4] = std::array::from_fn(|k| cam.ray(x + k, y));
                     if let [Some(r0), Some(r1), Some(r2), Some(r3)] = rays {
                         let rays = [r0, r1, r2, r3];
@@ -177,7 +192,7 @@ fn trace_band(
                 }
                 let Some(ray) = cam.ray(x - 1, y) else { continue };
                 let mut r = RayResult::default();
-                let done = shared.as_ref().is_some_and(|c| vol.integrate_columns(&ray, c, &mut r));
+                let done = shared_at(x - 1).is_some_and(|c| vol.integrate_columns(&ray, c, &mut r));
                 put(i, r, &ray, done);
             }
         }
@@ -237,6 +252,10 @@ const ROWS: usize = 8;
 /// with 8, and 49 M more with 32, where more tiles straddle a brick's
 /// face and are traced ray by ray; docs/performance.md).
 const TILE: usize = 16;
+
+/// Columns of the strips a tile whose corner rays disagree is tried in
+/// again: four, one group of the lanes (`BrickColumn::light4`).
+const STRIP: usize = 4;
 
 /// The bricks every ray of the pixel rectangle `xs × ys` (inclusive
 /// ranges) crosses, in closed form, if the four corner rays cross the same
