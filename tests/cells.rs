@@ -261,7 +261,8 @@ fn tiles_of_parallel_rays_give_the_bits_of_single_rays() {
 
 /// Many small bricks (synthetic:turbulence's grids): most tiles' corner
 /// rays cross different bricks, and the tiles are tried again in strips
-/// of four columns (tiles.rs); strips too give the bits of single rays.
+/// of four columns, then in half strips (tiles.rs); these too give the
+/// bits of single rays.
 #[test]
 fn strips_of_tiles_over_many_grids_give_the_bits_of_single_rays() {
     let h = synthetic::generate("turbulence:16", &Selection::all()).unwrap();

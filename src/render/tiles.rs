@@ -135,18 +135,35 @@ fn trace_band(
         let whole = if coherent { tile_crossings(vol, cam, [x0, x1 - 1], ys) } else { None };
         // Where the whole tile's corner rays cross different bricks (small
         // bricks, many grids), each strip of STRIP columns may still share
-        // its crossings.
-        let strips: Vec<Option<Vec<BrickColumn>>> = if coherent && whole.is_none() {
-            (x0..x1).step_by(STRIP).map(|xs| tile_crossings(vol, cam, [xs, (xs + STRIP).min(x1) - 1], ys)).collect()
+        // its crossings, or failing that each half of the strip's rows.
+        let halves = [[ys[0], ys[1].min(ys[0] + HALF - 1)], [ys[0] + HALF, ys[1]]];
+        let strips: Vec<Strip> = if coherent && whole.is_none() {
+            (x0..x1)
+                .step_by(STRIP)
+                .map(|xs| {
+                    let xs = [xs, (xs + STRIP).min(x1) - 1];
+                    match tile_crossings(vol, cam, xs, ys) {
+                        Some(c) => Strip::Whole(c),
+                        None if rows > HALF => Strip::Halves(halves.map(|y| tile_crossings(vol, cam, xs, y))),
+                        None => Strip::Halves([None, None]),
+                    }
+                })
+                .collect()
         } else {
             Vec::new()
         };
-        let shared_at = |x: usize| whole.as_deref().or_else(|| strips.get((x - x0) / STRIP)?.as_deref());
-        // Four rays from `x` on that share one set of crossings.
-        let group_at = |x: usize| match &whole {
+        // The crossings the ray of pixel (x, row) shares, if any.
+        let shared_at = |x: usize, row: usize| {
+            whole.as_deref().or_else(|| match strips.get((x - x0) / STRIP)? {
+                Strip::Whole(c) => Some(&c[..]),
+                Strip::Halves(h) => h[row / HALF].as_deref(),
+            })
+        };
+        // Four rays from (x, row) on that share one set of crossings.
+        let group_at = |x: usize, row: usize| match &whole {
             _ if x + 4 > x1 => None,
             Some(c) => Some(&c[..]),
-            None => shared_at(x).filter(|_| (x - x0).is_multiple_of(STRIP)),
+            None => shared_at(x, row).filter(|_| (x - x0).is_multiple_of(STRIP)),
         };
         // A pixel's ray, its result so far and whether that result is
         // final (else it is integrated the usual way) onto the film.
@@ -169,7 +186,7 @@ fn trace_band(
             while x < x1 {
                 // Four rays of the row through the tile's closed forms at
                 // once, where they apply (the same bits as one by one).
-                if let Some(c) = group_at(x) {
+                if let Some(c) = group_at(x, row) {
                     let rays: [Option<Ray>; 4] = std::array::from_fn(|k| cam.ray(x + k, y));
                     if let [Some(r0), Some(r1), Some(r2), Some(r3)] = rays {
                         let rays = [r0, r1, r2, r3];
@@ -192,7 +209,7 @@ fn trace_band(
                 }
                 let Some(ray) = cam.ray(x - 1, y) else { continue };
                 let mut r = RayResult::default();
-                let done = shared_at(x - 1).is_some_and(|c| vol.integrate_columns(&ray, c, &mut r));
+                let done = shared_at(x - 1, row).is_some_and(|c| vol.integrate_columns(&ray, c, &mut r));
                 put(i, r, &ray, done);
             }
         }
@@ -256,6 +273,17 @@ const TILE: usize = 16;
 /// Columns of the strips a tile whose corner rays disagree is tried in
 /// again: four, one group of the lanes (`BrickColumn::light4`).
 const STRIP: usize = 4;
+
+/// Rows of the half strips a strip whose corner rays disagree is tried in.
+const HALF: usize = ROWS / 2;
+
+/// What the rays of a strip of a tile share.
+enum Strip<'a> {
+    /// One set of crossings for all its rows.
+    Whole(Vec<BrickColumn<'a>>),
+    /// One for each half of its rows whose corner rays agree.
+    Halves([Option<Vec<BrickColumn<'a>>>; 2]),
+}
 
 /// The bricks every ray of the pixel rectangle `xs × ys` (inclusive
 /// ranges) crosses, in closed form, if the four corner rays cross the same
