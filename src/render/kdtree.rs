@@ -155,6 +155,13 @@ impl Split {
         Child::unpack(self.right)
     }
 
+    /// Both children as packed [`Child`]ren (the axis bits cleared), for
+    /// the ray walk's stack.
+    #[inline(always)]
+    fn packed_children(&self) -> (u32, u32) {
+        (self.left & !(3 << INDEX_BITS), self.right)
+    }
+
     #[inline(always)]
     fn axis(&self) -> usize {
         (self.left >> INDEX_BITS & 3) as usize
@@ -1101,7 +1108,7 @@ impl KdTree {
                     }
                     let n = &self.splits[index as usize];
                     let axis = n.axis();
-                    let (left, right) = (n.left & !(3 << INDEX_BITS), n.right);
+                    let (left, right) = n.packed_children();
                     let (o, d) = (origin[axis], dir[axis]);
                     let ts = (n.position - o) * inv[axis];
                     if ts > ta && ts < tb {

@@ -110,6 +110,11 @@ impl Mask {
         range.into_iter().any(|i| self.get(i))
     }
 
+    /// How many pixels of `range` are in the set.
+    pub fn count_in(&self, range: std::ops::Range<usize>) -> usize {
+        range.into_iter().filter(|&i| self.get(i)).count()
+    }
+
     /// Whether the set has a pixel.
     pub fn any(&self) -> bool {
         self.words.iter().any(|&w| w != 0)

@@ -132,7 +132,22 @@ fn trace_band(
             continue;
         }
         let ys = [band * ROWS, band * ROWS + rows - 1];
-        let whole = if coherent { tile_crossings(vol, cam, [x0, x1 - 1], ys) } else { None };
+        // The crossings the pixels xs × ys (inclusive) share, if their
+        // corner rays agree; not looked for where fewer than SHARED_FROM
+        // of them are left to trace (adaptive pixels' later rounds), as
+        // four corner rays would cost more than tracing those alone.
+        let crossings = |xs: [usize; 2], ys: [usize; 2]| {
+            let left: usize = (ys[0]..=ys[1])
+                .map(|y| (y - band * ROWS) * w)
+                .map(|row| todo.count_in(first + row + xs[0]..first + row + xs[1] + 1))
+                .sum();
+            if coherent && left >= SHARED_FROM {
+                tile_crossings(vol, cam, xs, ys)
+            } else {
+                None
+            }
+        };
+        let whole = crossings([x0, x1 - 1], ys);
         // Where the whole tile's corner rays cross different bricks (small
         // bricks, many grids), each strip of STRIP columns may still share
         // its crossings, or failing that each half of the strip's rows.
@@ -142,9 +157,9 @@ fn trace_band(
                 .step_by(STRIP)
                 .map(|xs| {
                     let xs = [xs, (xs + STRIP).min(x1) - 1];
-                    match tile_crossings(vol, cam, xs, ys) {
+                    match crossings(xs, ys) {
                         Some(c) => Strip::Whole(c),
-                        None if rows > HALF => Strip::Halves(halves.map(|y| tile_crossings(vol, cam, xs, y))),
+                        None if rows > HALF => Strip::Halves(halves.map(|y| crossings(xs, y))),
                         None => Strip::Halves([None, None]),
                     }
                 })
@@ -276,6 +291,10 @@ const STRIP: usize = 4;
 
 /// Rows of the half strips a strip whose corner rays disagree is tried in.
 const HALF: usize = ROWS / 2;
+
+/// The fewest pixels left to trace in a tile, strip or half strip for
+/// which its four corner rays are traced to share their crossings.
+const SHARED_FROM: usize = 8;
 
 /// What the rays of a strip of a tile share.
 enum Strip<'a> {
