@@ -30,9 +30,9 @@ For the projection yt's off_axis_projection (exact for its cell-constant model) 
 amrcast with reconstruction = "cells" (the same model) against it.
 Timings: medians of --runs renders at --threads threads; amrcast's own report of the
 render (excluding load), yt's Scene.render() (excluding load and the first render that
-builds its bricks). Where yt renders the case, amrcast's default setting is timed --runs
-times before yt and --runs times again right after it, and its time is the median of
-both: the ratio then compares renders that bracket yt's in time, on a host whose speed
+builds its bricks). Where yt renders the case, amrcast's default setting (and --before's
+build, and the projection's reconstruction = "cells") is timed --runs times before yt and
+--runs times again right after it, and its time is the median of both: the ratio then compares renders that bracket yt's in time, on a host whose speed
 drifts over minutes.
 
 Writes OUT_DIR/results.json, prints Markdown tables, and draws the plot.
@@ -233,6 +233,7 @@ def main(argv):
                 t["density"] = dens
                 t["exr"] = exr
                 t["scene"] = sp
+                t["binary"] = binary
                 return per_sample(t)
 
             def per_sample(t):
@@ -242,7 +243,7 @@ def main(argv):
 
             def after_yt(t):
                 """Setting `t` timed --runs times more (after yt's renders), all its runs pooled."""
-                more = amrcast(args, t["scene"], args.runs)
+                more = amrcast(args, t["scene"], args.runs, t["binary"])
                 t.update(summary(t["times"] + more["times"], t["msps"] + more["msps"]))
                 return per_sample(t)
 
@@ -299,8 +300,11 @@ def main(argv):
                         after_yt(t)
                         print(f"bench_integrator: {dname} {cname} d={t['density']} before and after yt: "
                               f"{t['s']:.3f} s (median of {len(t['times'])})", file=sys.stderr)
-                if "cells" in case:
-                    after_yt(case["cells"])
+                # The earlier build and the cell-constant projection too, so that every time
+                # compared with another spans the same window.
+                for other in ("before", "cells"):
+                    if other in case:
+                        after_yt(case[other])
             results.append(case)
             json.dump({"res": res, "threads": args.threads, "datasets": datasets, "results": results},
                       open(os.path.join(out, "results.json"), "w"), indent=1)
