@@ -214,6 +214,44 @@ impl Volume {
         occupied: &Occupancy,
         out: &mut RayResult,
     ) {
+        #[cfg(target_arch = "x86_64")]
+        if super::packet::available() {
+            // SAFETY: the CPU has AVX2 and FMA.
+            return unsafe { self.integrate_pass_avx2(ray, it, taus, data, occupied, out) };
+        }
+        self.walk(ray, it, taus, data, occupied, out)
+    }
+
+    /// [`Volume::integrate_pass`] compiled for AVX2 and FMA: the walk,
+    /// the traversal and every brick's set-up inlined here get the VEX
+    /// encodings and `roundsd` for `floor` and `ceil` (the baseline has no
+    /// rounding instruction and calls libm). No operation changes (Rust
+    /// never fuses a multiply and an add on its own), so the light is the
+    /// same bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn integrate_pass_avx2(
+        &self,
+        ray: &Ray,
+        it: &Integrator,
+        taus: Taus,
+        data: &[BuiltBrick],
+        occupied: &Occupancy,
+        out: &mut RayResult,
+    ) {
+        self.walk(ray, it, taus, data, occupied, out)
+    }
+
+    #[inline(always)]
+    fn walk(
+        &self,
+        ray: &Ray,
+        it: &Integrator,
+        taus: Taus,
+        data: &[BuiltBrick],
+        occupied: &Occupancy,
+        out: &mut RayResult,
+    ) {
         let Taus { stop: stop_tau, depth: depth_tau } = taus;
         if out.tau > stop_tau {
             return;

@@ -1049,6 +1049,7 @@ impl KdTree {
     /// subtrees it marks as holding no brick are passed over whole: `f` is
     /// then called for every brick `occupied` counts (with the same
     /// parameters) and perhaps some others.
+    #[inline(always)]
     pub fn traverse(
         &self,
         occupied: Option<&Occupancy>,
@@ -1075,6 +1076,7 @@ impl KdTree {
     }
 
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn walk_ray(
         &self,
         stack: &mut [MaybeUninit<(u32, f64, f64)>],
