@@ -127,9 +127,12 @@ def amrcast(args, scene_path, runs, binary=None):
 
 
 def summary(times, msps):
-    """Median time of a setting's runs and its samples (from amrcast's samples/s)."""
+    """Median time of a setting's runs and its samples (from amrcast's samples/s).
+
+    The samples are the same in every run; each run's rate times its own time gives them
+    (the median rate times the median time would mix two runs)."""
     t = statistics.median(times)
-    samples = statistics.median(msps) * 1e6 * t
+    samples = statistics.median(m * 1e6 * s for m, s in zip(msps, times))
     return {"s": t, "spread": (max(times) - min(times)) / t, "samples": samples, "times": times, "msps": msps}
 
 
