@@ -219,15 +219,17 @@ impl Volume {
             // SAFETY: the CPU has AVX2 and FMA.
             return unsafe { self.integrate_pass_avx2(ray, it, taus, data, occupied, out) };
         }
-        self.walk(ray, it, taus, data, occupied, out)
+        let Some(pass) = RayPass::new(self, ray, it, taus, data, out) else { return };
+        let (t0, t1) = pass.span;
+        self.tree.traverse(Some(occupied), ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| pass.brick(b, ta, tb, out));
     }
 
-    /// [`Volume::integrate_pass`] compiled for AVX2 and FMA: the walk,
-    /// the traversal and every brick's set-up inlined here get the VEX
-    /// encodings and `roundsd` for `floor` and `ceil` (the baseline has no
-    /// rounding instruction and calls libm). No operation changes (Rust
-    /// never fuses a multiply and an add on its own), so the light is the
-    /// same bit for bit.
+    /// [`Volume::integrate_pass`] compiled for AVX2 and FMA. The traversal
+    /// and the callback defined here (a closure takes the features of the
+    /// function it is written in) get the VEX encodings and `roundsd` for
+    /// each brick run's `floor` and `ceil`, which baseline x86-64 calls out
+    /// for. No operation changes (Rust never fuses a multiply and an add on
+    /// its own), so the light is the same bit for bit.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn integrate_pass_avx2(
@@ -239,63 +241,90 @@ impl Volume {
         occupied: &Occupancy,
         out: &mut RayResult,
     ) {
-        self.walk(ray, it, taus, data, occupied, out)
+        let Some(pass) = RayPass::new(self, ray, it, taus, data, out) else { return };
+        let (t0, t1) = pass.span;
+        self.tree.traverse(Some(occupied), ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| pass.brick(b, ta, tb, out));
     }
+}
 
+/// One ray's pass through the bricks of a batch ([`Volume::integrate_pass`]):
+/// what each of its brick runs needs.
+struct RayPass<'a> {
+    vol: &'a Volume,
+    ray: &'a Ray,
+    it: &'a Integrator,
+    data: &'a [BuiltBrick],
+    lattice: Lattice,
+    /// The axis of an axis-aligned emission-only ray, whose bricks may be
+    /// taken in closed form.
+    axis: Option<usize>,
+    packets: bool,
+    taus: Taus,
+    /// The ray's parameters where it enters and leaves the domain.
+    span: (f64, f64),
+}
+
+impl<'a> RayPass<'a> {
+    /// None when the ray has already stopped or misses the domain.
     #[inline(always)]
-    fn walk(
-        &self,
-        ray: &Ray,
-        it: &Integrator,
+    fn new(
+        vol: &'a Volume,
+        ray: &'a Ray,
+        it: &'a Integrator,
         taus: Taus,
-        data: &[BuiltBrick],
-        occupied: &Occupancy,
-        out: &mut RayResult,
-    ) {
-        let Taus { stop: stop_tau, depth: depth_tau } = taus;
-        if out.tau > stop_tau {
-            return;
+        data: &'a [BuiltBrick],
+        out: &RayResult,
+    ) -> Option<Self> {
+        if out.tau > taus.stop {
+            return None;
         }
-        let Some((t0, t1)) = self.clip(ray) else { return };
-        let bricks = self.tree.bricks();
-        let tf = &self.transfer;
-        let packets = it.kernel.packets();
-        let lattice = Lattice::new(ray, &self.domain_left, &self.domain_right);
+        let span = vol.clip(ray)?;
+        let lattice = Lattice::new(ray, &vol.domain_left, &vol.domain_right);
         // Axis-aligned emission-only rays take whole bricks in closed form
         // where the emission is linear over them (`column.rs`); the scalar
         // kernel stays the march the packets are tested against.
-        let axis = if it.kernel == Kernel::Packets && tf.emission_only() { super::column::axis_of(ray) } else { None };
-        self.tree.traverse(Some(occupied), ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| {
-            // No data: empty space (the transfer function is exactly zero
-            // over the brick's values), or not this pass's brick.
-            let Some(vb) = data[b as usize].as_deref() else { return true };
-            if tb <= ta {
-                return true;
-            }
-            let brick = &bricks[b as usize];
-            if let Some(rgb) = axis.and_then(|a| {
-                super::column::brick_light(vb, [brick.left_edge[a], brick.right_edge[a]], tf, ray, a, ta, tb)
-            }) {
-                (0..3).for_each(|c| out.rgb[c] += rgb[c]);
-                out.samples += 1;
-                return true;
-            }
-            if vb.reconstruction == Reconstruction::Cells {
-                let mut m = March::starting(out, stop_tau, depth_tau);
-                let more = super::cells::march_cells(vb, ray, ta, tb, tf, &mut m);
-                m.finish(out);
-                return more;
-            }
-            // Sharp bricks' finer step belongs to refinement, always on;
-            // `adaptive_step` governs the coarser steps of smooth bricks.
-            let scale = if it.adaptive_step || vb.sharp_blocks.is_some() { vb.step_scale } else { 1.0 };
-            let step = lattice.step(self.cell_size[brick.level] * scale / it.step_density);
-            let run = BrickRun::new(vb, ray, ta, tb, lattice.base(ta, step), step);
+        let closed_form = it.kernel == Kernel::Packets && vol.transfer.emission_only();
+        let axis = if closed_form { super::column::axis_of(ray) } else { None };
+        Some(RayPass { vol, ray, it, data, lattice, axis, packets: it.kernel.packets(), taus, span })
+    }
+
+    /// Continues `out` through brick `b`, entered at `ta` and left at `tb`;
+    /// false once the ray stops.
+    #[inline(always)]
+    fn brick(&self, b: u32, ta: f64, tb: f64, out: &mut RayResult) -> bool {
+        let RayPass { vol, ray, it, .. } = *self;
+        let Taus { stop: stop_tau, depth: depth_tau } = self.taus;
+        let tf = &vol.transfer;
+        // No data: empty space (the transfer function is exactly zero
+        // over the brick's values), or not this pass's brick.
+        let Some(vb) = self.data[b as usize].as_deref() else { return true };
+        if tb <= ta {
+            return true;
+        }
+        let brick = &vol.tree.bricks()[b as usize];
+        if let Some(rgb) = self
+            .axis
+            .and_then(|a| super::column::brick_light(vb, [brick.left_edge[a], brick.right_edge[a]], tf, ray, a, ta, tb))
+        {
+            (0..3).for_each(|c| out.rgb[c] += rgb[c]);
+            out.samples += 1;
+            return true;
+        }
+        if vb.reconstruction == Reconstruction::Cells {
             let mut m = March::starting(out, stop_tau, depth_tau);
-            let more = if packets { super::packet::march(&run, tf, &mut m) } else { march_scalar(&run, tf, &mut m) };
+            let more = super::cells::march_cells(vb, ray, ta, tb, tf, &mut m);
             m.finish(out);
-            more
-        });
+            return more;
+        }
+        // Sharp bricks' finer step belongs to refinement, always on;
+        // `adaptive_step` governs the coarser steps of smooth bricks.
+        let scale = if it.adaptive_step || vb.sharp_blocks.is_some() { vb.step_scale } else { 1.0 };
+        let step = self.lattice.step(vol.cell_size[brick.level] * scale / it.step_density);
+        let run = BrickRun::new(vb, ray, ta, tb, self.lattice.base(ta, step), step);
+        let mut m = March::starting(out, stop_tau, depth_tau);
+        let more = if self.packets { super::packet::march(&run, tf, &mut m) } else { march_scalar(&run, tf, &mut m) };
+        m.finish(out);
+        more
     }
 }
 
@@ -429,6 +458,7 @@ struct Lattice {
 }
 
 impl Lattice {
+    #[inline(always)]
     fn new(ray: &Ray, lo: &[f64; 3], hi: &[f64; 3]) -> Self {
         let d = ray.dir;
         let speed2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
@@ -438,11 +468,13 @@ impl Lattice {
     }
 
     /// The lattice step in ray parameter for a world-length step.
+    #[inline(always)]
     fn step(&self, world: f64) -> f64 {
         world * self.inv_speed
     }
 
     /// The last lattice point at or before `ta`.
+    #[inline(always)]
     fn base(&self, ta: f64, step: f64) -> f64 {
         self.t_ref + ((ta - self.t_ref) / step).floor() * step
     }
@@ -466,6 +498,7 @@ pub(super) struct BrickRun<'a> {
 }
 
 impl<'a> BrickRun<'a> {
+    #[inline(always)]
     fn new(vb: &'a VertexBox, ray: &Ray, ta: f64, tb: f64, base: f64, step: f64) -> Self {
         let p0 = [0, 1, 2].map(|a| (ray.origin[a] - vb.left_edge[a]) * vb.inv_cell[a]);
         let dp = [0, 1, 2].map(|a| ray.dir[a] * vb.inv_cell[a]);
