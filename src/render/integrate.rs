@@ -219,6 +219,19 @@ impl Volume {
             // SAFETY: the CPU has AVX2 and FMA.
             return unsafe { self.integrate_pass_avx2(ray, it, taus, data, occupied, out) };
         }
+        self.integrate_pass_baseline(ray, it, taus, data, occupied, out)
+    }
+
+    /// [`Volume::integrate_pass`] as baseline code, for any CPU.
+    fn integrate_pass_baseline(
+        &self,
+        ray: &Ray,
+        it: &Integrator,
+        taus: Taus,
+        data: &[BuiltBrick],
+        occupied: &Occupancy,
+        out: &mut RayResult,
+    ) {
         let Some(pass) = RayPass::new(self, ray, it, taus, data, out) else { return };
         let (t0, t1) = pass.span;
         self.tree.traverse(Some(occupied), ray.origin, ray.dir, t0, t1, &mut |b, ta, tb| pass.brick(b, ta, tb, out));
@@ -817,6 +830,73 @@ pub(super) fn march_scalar(run: &BrickRun, tf: &TransferFunction, m: &mut March)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX2 copy of the walk (`integrate_pass_avx2`) performs the
+    /// baseline walk's operations: on rays in every direction through a
+    /// three-level hierarchy, with both kernels, the depth AOV, a colormap,
+    /// narrow layers and an emission-only projection (axis-aligned rays
+    /// included, for the bricks taken in closed form), every result is the
+    /// same bit for bit. It would fail if either copy rounded differently,
+    /// e.g. with a fused multiply-add.
+    #[test]
+    fn the_avx2_walk_gives_the_baseline_walk_s_bits() {
+        if !super::super::packet::available() {
+            return; // tests/packets.rs asserts that this machine has AVX2 and FMA
+        }
+        let h = crate::amr::synthetic::generate("gauss:16", &crate::amr::Selection::all()).unwrap();
+        let functions = [
+            "scale = \"log\"\nrange = [-3.5, 3.5]\ncolormap = { name = \"inferno\", emission = 1.0, absorption = 0.5 }",
+            "scale = \"log\"\nrange = [-3.5, 3.5]\nlayers = [{ center = -1.0, width = 0.007, emission = 20.0, \
+             absorption = 4.0, color = [1.0, 0.5, 0.2] }, { center = 0.5, width = 0.007, emission = 40.0, \
+             absorption = 8.0, color = [0.2, 0.5, 1.0] }]",
+            "scale = \"linear\"\nrange = [0.0, 1e4]\nmode = \"emission-only\"\npoints = [{ value = 0.0, \
+             emission = [0, 0, 0], absorption = 0.0 }, { value = 1e4, emission = [1e4, 1e4, 1e4], absorption = 0.0 }]",
+        ];
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut unit = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut lit = 0;
+        for text in functions {
+            let spec: crate::transfer::TransferSpec = toml::from_str(text).unwrap();
+            let tf = TransferFunction::from_spec(&spec).unwrap();
+            let vol = super::super::prepare(&h, "density", tf).unwrap();
+            let occupied = vol.occupancy(&vol.bricks);
+            for kernel in [Kernel::Packets, Kernel::Scalar] {
+                let it = Integrator { kernel, ..Integrator::default() };
+                let taus = Taus::new(&it, 0.7);
+                for k in 0..400 {
+                    // Aimed at a point of the domain from outside it; every
+                    // fourth ray along an axis.
+                    let target = [unit(), unit(), unit()];
+                    let dir = if k % 4 == 0 {
+                        let mut d = [0.0; 3];
+                        d[k / 4 % 3] = if k % 8 == 0 { 1.0 } else { -1.0 };
+                        d
+                    } else {
+                        let d = [unit() - 0.5, unit() - 0.5, unit() - 0.5];
+                        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                        d.map(|c| c / n)
+                    };
+                    let origin = [0, 1, 2].map(|a| target[a] - 2.0 * dir[a]);
+                    let ray = Ray { origin, dir, t0: 0.0, t1: f64::INFINITY };
+                    let (mut a, mut b) = (RayResult::default(), RayResult::default());
+                    vol.integrate_pass_baseline(&ray, &it, taus, &vol.bricks, &occupied, &mut a);
+                    // SAFETY: the CPU has AVX2 and FMA (checked above).
+                    unsafe { vol.integrate_pass_avx2(&ray, &it, taus, &vol.bricks, &occupied, &mut b) };
+                    let bits = |r: &RayResult| {
+                        (r.rgb.map(f64::to_bits), r.tau.to_bits(), r.depth_t.map(f64::to_bits), r.samples)
+                    };
+                    assert_eq!(bits(&a), bits(&b), "{text}, {kernel:?}, ray {ray:?}");
+                    lit += (a.rgb[0] > 0.0) as usize;
+                }
+            }
+        }
+        assert!(lit > 1500, "only {lit} of 2400 rays picked up light");
+    }
 
     /// A wavy field over a 16 × 12 × 20 brick (unit cells), its slopes
     /// known, and three narrow layers over its values; `wave` the
