@@ -222,7 +222,11 @@ impl Volume {
         self.integrate_pass_baseline(ray, it, taus, data, occupied, out)
     }
 
-    /// [`Volume::integrate_pass`] as baseline code, for any CPU.
+    /// [`Volume::integrate_pass`] as baseline code, for any CPU. Its twin
+    /// `integrate_pass_avx2` repeats these lines on purpose: the callback
+    /// must be written in each to be compiled with that function's
+    /// features (building the `RayPass` once before the dispatch instead
+    /// cost 1.3 % more instructions, docs/performance.md).
     fn integrate_pass_baseline(
         &self,
         ray: &Ray,
