@@ -34,7 +34,7 @@
 use super::bricks::BuiltBrick;
 use super::column::BrickColumn;
 use super::kdtree::Occupancy;
-use super::reconstruct::{Reconstruction, VertexBox, BLOCK};
+use super::reconstruct::{CellBits, Reconstruction, VertexBox, BLOCK};
 use super::volume::Volume;
 use crate::camera::Ray;
 use crate::transfer::segment::{constant_segment, Sample};
@@ -540,44 +540,15 @@ impl<'a> BrickRun<'a> {
     pub fn skip_dark_cells(&self, i: u64) -> Option<u64> {
         let bits = self.vb.dark_cells.as_ref()?;
         let (p0, dp, dims) = (self.p0, self.dp, self.vb.cells.dims);
-        let (mut c, _) = self.locate(i);
-        let mut at = bits.index(c);
+        let (c, _) = self.locate(i);
+        let at = bits.index(c);
         if !bits.has(at) {
             return None;
         }
-        // Where the ray leaves the current cell through each axis's next
-        // face (ray parameter), how far apart those faces are, and the
-        // step of the cell and its bit along each axis.
-        let mut next = [f64::INFINITY; 3];
-        let mut apart = [f64::INFINITY; 3];
-        let mut dir = [0i64; 3];
-        for a in 0..3 {
-            if dp[a] != 0.0 {
-                dir[a] = if dp[a] > 0.0 { 1 } else { -1 };
-                next[a] = ((c[a] + (dir[a] > 0) as i64) as f64 - p0[a]) / dp[a];
-                apart[a] = (1.0 / dp[a]).abs();
-            }
-        }
-        let enter = loop {
-            let a = if next[0] <= next[1] && next[0] <= next[2] {
-                0
-            } else if next[1] <= next[2] {
-                1
-            } else {
-                2
-            };
-            let exit = next[a];
-            c[a] += dir[a];
-            if exit >= self.tb || c[a] < 0 || c[a] >= dims[a] {
-                // Dark to the brick's exit (samples past its last cell are
-                // clamped onto it).
-                return Some(self.n);
-            }
-            at += dir[a] * bits.strides[a];
-            next[a] += apart[a];
-            if !bits.has(at) {
-                break exit;
-            }
+        let Some(enter) = DarkWalk::new(c, at, p0, dp, bits).enter(bits, dims, self.tb) else {
+            // Dark to the brick's exit (samples past its last cell are
+            // clamped onto it).
+            return Some(self.n);
         };
         // Rounded down a little: no sample past the dark cells' end is
         // passed (the faces' parameters carry a few ulps of rounding).
@@ -671,6 +642,120 @@ impl<'a> BrickRun<'a> {
     pub fn value(&self, i: u64) -> f32 {
         let (c, f) = self.locate(i);
         self.vb.sample_cell(c, f)
+    }
+}
+
+/// The cell-by-cell walk of [`BrickRun::skip_dark_cells`] (Amanatides &
+/// Woo 1987) from a dark cell: per axis, where the ray leaves the current
+/// cell through the next face (ray parameter), how far apart those faces
+/// are, and the step of the cell and of its bit.
+struct DarkWalk {
+    c: [i64; 3],
+    at: i64,
+    next: [f64; 3],
+    apart: [f64; 3],
+    dir: [i64; 3],
+    stride: [i64; 3],
+}
+
+impl DarkWalk {
+    /// From cell `c` (bit `at`) of a brick whose positions (in cells) are
+    /// `p0 + t·dp`.
+    #[inline(always)]
+    fn new(c: [i64; 3], at: i64, p0: [f64; 3], dp: [f64; 3], bits: &CellBits) -> Self {
+        let mut w =
+            DarkWalk { c, at, next: [f64::INFINITY; 3], apart: [f64::INFINITY; 3], dir: [0; 3], stride: [0; 3] };
+        for a in 0..3 {
+            if dp[a] != 0.0 {
+                w.dir[a] = if dp[a] > 0.0 { 1 } else { -1 };
+                w.next[a] = ((c[a] + (w.dir[a] > 0) as i64) as f64 - p0[a]) / dp[a];
+                w.apart[a] = (1.0 / dp[a]).abs();
+                w.stride[a] = w.dir[a] * bits.strides[a];
+            }
+        }
+        w
+    }
+
+    /// The ray parameter where the ray enters the first cell that is not
+    /// dark; None when it leaves the brick (of `dims` cells) or passes `tb`
+    /// first.
+    #[inline(always)]
+    fn enter(self, bits: &CellBits, dims: [i64; 3], tb: f64) -> Option<f64> {
+        #[cfg(target_arch = "x86_64")]
+        return self.enter_masked(bits, dims, tb);
+        #[cfg(not(target_arch = "x86_64"))]
+        self.enter_branching(bits, dims, tb)
+    }
+
+    /// [`enter`](Self::enter) one axis at a time, branching on which face
+    /// comes first (ties to the lowest axis): the reference.
+    #[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+    fn enter_branching(mut self, bits: &CellBits, dims: [i64; 3], tb: f64) -> Option<f64> {
+        loop {
+            let a = if self.next[0] <= self.next[1] && self.next[0] <= self.next[2] {
+                0
+            } else if self.next[1] <= self.next[2] {
+                1
+            } else {
+                2
+            };
+            let exit = self.next[a];
+            self.c[a] += self.dir[a];
+            if exit >= tb || self.c[a] < 0 || self.c[a] >= dims[a] {
+                return None;
+            }
+            self.at += self.stride[a];
+            self.next[a] += self.apart[a];
+            if !bits.has(self.at) {
+                return Some(exit);
+            }
+        }
+    }
+
+    /// [`enter`](Self::enter) with the axis chosen by masks, not branches:
+    /// along an oblique ray it changes from cell to cell in no pattern a
+    /// branch predictor learns (half the steps were mispredicted), and the
+    /// faces' parameters stay in registers. Every axis takes the step
+    /// masked to its share (an axis not stepped adds +0), so the result is
+    /// [`enter_branching`](Self::enter_branching)'s bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    fn enter_masked(self, bits: &CellBits, dims: [i64; 3], tb: f64) -> Option<f64> {
+        use std::arch::x86_64::*;
+        let DarkWalk { mut c, mut at, next, apart, dir, stride } = self;
+        // SAFETY: SSE2 is part of x86-64. (The scalar compares are
+        // intrinsics so LLVM keeps them as masks; written as selects it
+        // turns them back into branches.)
+        unsafe {
+            let mut n = next.map(|x| _mm_set_sd(x));
+            let step = apart.map(|x| _mm_set_sd(x));
+            let bits_of = |m: __m128d| _mm_cvtsi128_si64(_mm_castpd_si128(m));
+            loop {
+                // The axis whose face comes first, ties to the lowest.
+                let (le01, le02, le12) = (_mm_cmple_sd(n[0], n[1]), _mm_cmple_sd(n[0], n[2]), _mm_cmple_sd(n[1], n[2]));
+                let first = [
+                    _mm_and_pd(le01, le02),
+                    _mm_andnot_pd(le01, le12),
+                    _mm_and_pd(_mm_cmplt_sd(n[2], n[0]), _mm_cmplt_sd(n[2], n[1])),
+                ];
+                let exit = _mm_cvtsd_f64(_mm_min_sd(n[0], _mm_min_sd(n[1], n[2])));
+                let mut outside = false;
+                for a in 0..3 {
+                    let m = bits_of(first[a]);
+                    c[a] += dir[a] & m;
+                    at += stride[a] & m;
+                    n[a] = _mm_add_sd(n[a], _mm_and_pd(step[a], first[a]));
+                    // (A cell index below 0 wraps to one past any size.)
+                    outside |= c[a] as u64 >= dims[a] as u64;
+                }
+                if exit >= tb || outside {
+                    return None;
+                }
+                if !bits.has(at) {
+                    return Some(exit);
+                }
+            }
+        }
     }
 }
 
@@ -929,6 +1014,59 @@ mod tests {
         let vb = crate::render::bricks::keep(vb, &tf, true).unwrap();
         assert!(vb.slopes.is_some() && vb.dark_cells.is_some());
         (std::sync::Arc::unwrap_or_clone(vb), tf)
+    }
+
+    /// The masked walk over dark cells enters where the branching walk
+    /// (the reference) does, at the same ray parameter bit for bit: along
+    /// random rays, and along axes and diagonals from cell centres, where
+    /// faces tie.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_masked_dark_walk_enters_where_the_branching_walk_does() {
+        let (vb, _) = wavy_brick(0.4);
+        let bits = vb.dark_cells.as_ref().unwrap();
+        let dims = vb.cells.dims;
+        let (mut walks, mut entered, mut long) = (0, 0, 0);
+        let mut check = |run: &BrickRun| {
+            for i in 0..run.n {
+                let (c, _) = run.locate(i);
+                let at = bits.index(c);
+                if !bits.has(at) {
+                    continue;
+                }
+                let walk = || DarkWalk::new(c, at, run.p0, run.dp, bits);
+                let want = walk().enter_branching(bits, dims, run.tb);
+                let got = walk().enter_masked(bits, dims, run.tb);
+                assert_eq!(
+                    got.map(f64::to_bits),
+                    want.map(f64::to_bits),
+                    "sample {i} of {:?} + t {:?}",
+                    run.p0,
+                    run.dp
+                );
+                walks += 1;
+                entered += want.is_some() as usize;
+                long += want.is_some_and(|t| t > run.t(i) + 3.0) as usize;
+            }
+        };
+        random_runs(&vb, 300, 0.45, &mut check);
+        let dirs =
+            [[1., 0., 0.], [0., -1., 0.], [0., 0., 1.], [1., 1., 0.], [0., -1., 1.], [1., -1., 1.], [-1., -1., -1.]];
+        for (k, d) in dirs.iter().enumerate() {
+            let norm = d.iter().map(|v: &f64| v * v).sum::<f64>().sqrt();
+            for o in 0..40 {
+                let origin = [0, 1, 2].map(|a| ((o * (a + 3) + k) as i64 % dims[a]) as f64 + 0.5);
+                let ray = Ray { origin, dir: d.map(|v| v / norm), t0: 0.0, t1: f64::INFINITY };
+                let exit = (0..3)
+                    .filter(|&a| ray.dir[a] != 0.0)
+                    .map(|a| if ray.dir[a] > 0.0 { dims[a] as f64 - origin[a] } else { -origin[a] } / ray.dir[a])
+                    .fold(f64::INFINITY, f64::min);
+                check(&BrickRun::new(&vb, &ray, 0.0, exit, 0.0, 0.3));
+            }
+        }
+        // The test means something: walks that end inside the brick, and
+        // walks over more than three cells.
+        assert!(walks > 2000 && entered > walks / 4 && long > 200, "{walks} walks, {entered} entered, {long} long");
     }
 
     /// Random rays through `vb`, each with a random step of up to `longest`
