@@ -899,9 +899,13 @@ pub(super) fn cut_values(run: &BrickRun, at: &[f64], out: &mut [f32]) {
 pub(super) fn march_scalar(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let n = run.n;
     let mut i = 0u64; // the front sample's index
-    let mut v = run.value(0);
-    m.taken += 1;
-    run.skip_ahead(&mut i, &mut v, m);
+                      // The front sample: where the run starts in dark cells, where they end
+                      // (`skip_ahead` samples it there), else at the entry.
+    let mut v = 0.0;
+    if !run.skip_ahead(&mut i, &mut v, m) {
+        v = run.value(0);
+        m.taken += 1;
+    }
     let mut s_front = tf.sample(v);
     while i < n {
         let mut v = run.value(i + 1);

@@ -75,10 +75,14 @@ fn march_avx2<const NARROW: bool>(run: &BrickRun, tf: &TransferFunction, m: &mut
     let n = run.n;
     let mut i = 0u64; // the front sample's index
     let margin = run.dark_margin().filter(|_| NARROW);
-    let mut s_front = run.value(0);
-    m.taken += 1;
     let dark_cells = run.vb.dark_cells.is_some();
-    run.skip_ahead(&mut i, &mut s_front, m);
+    // The front sample: where the run starts in dark cells, where they end
+    // (`skip_ahead` samples it there), else at the entry.
+    let mut s_front = 0.0;
+    if !run.skip_ahead(&mut i, &mut s_front, m) {
+        s_front = run.value(0);
+        m.taken += 1;
+    }
     let mut prev = tf.lanes(_mm256_set1_ps(s_front));
     // Refinement is decided only for segments that start in a sharp block
     // (`BrickRun::refines`), everywhere in the brick when its segments are
