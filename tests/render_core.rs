@@ -692,8 +692,15 @@ fn empty_space_skipping_is_exact() {
     assert!(skipped > n / 2, "{skipped} of {n} bricks skipped");
     let cam = planar([0.5; 3], [0.2, -0.1, -1.0], [0.0, 1.0, 0.0], [1.2, 1.2, 3.0], [24, 24]);
     let (a, sa) = render(&vol, &cam, &Integrator::default(), false).unwrap();
-    let all = amrcast::render::prepare_with(&h, "density", tf(t), true).unwrap();
+    let mut all = amrcast::render::prepare_with(&h, "density", tf(t), true).unwrap();
     assert!(all.bricks.iter().all(|b| b.is_some()));
+    // The empty ones without their dark cells too, so the rays sample them
+    // (a run that starts in dark cells walks them without a sample).
+    for (b, kept) in all.bricks.iter_mut().zip(&vol.bricks) {
+        if let (Some(b), None) = (b, kept) {
+            *b = std::sync::Arc::new(amrcast::render::reconstruct::VertexBox { dark_cells: None, ..(**b).clone() });
+        }
+    }
     let (b, sb) = render(&all, &cam, &Integrator::default(), false).unwrap();
     assert!(a.rgba == b.rgba, "skipping changed the image");
     assert!(a.rgba.iter().any(|p| p[3] > 0.1), "the core shows");
