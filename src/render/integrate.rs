@@ -905,6 +905,9 @@ pub(super) fn march_scalar(run: &BrickRun, tf: &TransferFunction, m: &mut March)
     if !run.skip_ahead(&mut i, &mut v, m) {
         v = run.value(0);
         m.taken += 1;
+    } else if i >= n {
+        // Dark to the exit: nothing to look up.
+        return true;
     }
     let mut s_front = tf.sample(v);
     while i < n {

@@ -82,6 +82,9 @@ fn march_avx2<const NARROW: bool>(run: &BrickRun, tf: &TransferFunction, m: &mut
     if !run.skip_ahead(&mut i, &mut s_front, m) {
         s_front = run.value(0);
         m.taken += 1;
+    } else if i >= n {
+        // Dark to the exit: nothing to look up.
+        return true;
     }
     let mut prev = tf.lanes(_mm256_set1_ps(s_front));
     // Refinement is decided only for segments that start in a sharp block
