@@ -28,6 +28,8 @@ is compared with its own converged render (num_samples --yt-ref), as the two ren
 reconstruct the field differently (yt's vertex averages of densities, amrcast's of log10).
 For the projection yt's off_axis_projection (exact for its cell-constant model) is timed, and
 amrcast with reconstruction = "cells" (the same model) against it.
+A last table splits each emission-absorption case's time per ray into a fixed part and a
+part per sample (a line fitted over the densities from the default up; `cost_model`).
 Timings: medians of --runs renders at --threads threads; amrcast's own report of the
 render (excluding load), yt's Scene.render() (excluding load and the first render that
 builds its bricks). Where yt renders the case, amrcast's default setting (and --before's
@@ -313,6 +315,7 @@ def main(argv):
                       open(os.path.join(out, "results.json"), "w"), indent=1)
     tables(results, datasets, res, args)
     cells_table(results)
+    cost_model(results, res, args)
     before_after(results, args)
     plot(results, datasets, res, args)
 
@@ -362,6 +365,43 @@ def cells_table(results):
         x = c["cells"]
         print(f'| {c["dataset"]} | {x["s"]:.3f} | {x["yt_s"]:.3f} | {x["yt_s"] / x["s"]:.1f}× | '
               f'{x["vs_yt"]["l1"]:.1e} | {x["vs_yt"]["max"]:.1e} |')
+
+
+def cost_model(results, res, args):
+    """Each case's time per ray split into a fixed part and a part per sample.
+
+    A straight line through (samples/ray, time × threads / rays) over the densities at and above
+    the default, least squares: its slope is what one more sample costs a thread (the marginal
+    ns/sample), its intercept what a ray costs with no samples (camera, kD traversal, brick
+    set-up, film). Below the default a segment crosses more of the transfer function's knots,
+    so a sample costs more there and the line would not fit."""
+    rows = []
+    for c in results:
+        pts = [(a["samples_per_ray"], a["s"] * args.threads / (res * res) * 1e9)
+               for a in c["amrcast"] if a["density"] >= args.default_density]
+        if len(pts) < 2 or c["class"] == "projection":
+            continue
+        n = len(pts)
+        mx, my = sum(x for x, _ in pts) / n, sum(y for _, y in pts) / n
+        sxx = sum((x - mx) ** 2 for x, _ in pts)
+        if sxx == 0:
+            continue
+        slope = sum((x - mx) * (y - my) for x, y in pts) / sxx
+        at = next(a for a in c["amrcast"] if a["density"] == args.default_density)
+        fixed = my - slope * mx
+        share = fixed / (at["s"] * args.threads / (res * res) * 1e9)
+        dens = ", ".join(f'{a["density"]:g}' for a in c["amrcast"] if a["density"] >= args.default_density)
+        rows.append(f'| {c["dataset"]} | {c["class"]} | {dens} | {fixed:.0f} | {slope:.1f} | '
+                    f'{at["ns_per_sample"]:.1f} | {100 * share:.0f} % |')
+    if not rows:
+        return
+    print(f"\nTime per ray and thread as fixed + marginal × samples/ray (least squares over the step densities "
+          f"from the default {args.default_density:g} up), same run:\n")
+    print("| dataset | class | densities fitted | fixed (ns/ray/thread) | marginal (ns/sample/thread) | "
+          "ns/sample/thread at the default | fixed share at the default |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(r)
 
 
 def before_after(results, args):
