@@ -7,6 +7,7 @@ Usage:
         [--runs 3] [--densities 0.5,1,2,4] [--ref-density 16] [--default-density 2] [--yt-samples 2,10]
         [--yt-ref 64] [--threads 2] [--no-yt] [--turbulence] [--before BIN [--before-density 2]]
         [--classes narrow,wide,dense,projection] [--plot PNG (default OUT_DIR/integrator.png)]
+        [--cost-plot PNG (default OUT_DIR/cost_model.png)]
 
 Datasets (tools/yt_render.py make): the 3-level Gaussian GDF (synthetic:gauss:64's layout,
 1.02 M cells, 4 grids) and the same cells cut into grids of at most 8 cells per axis
@@ -29,7 +30,8 @@ reconstruct the field differently (yt's vertex averages of densities, amrcast's 
 For the projection yt's off_axis_projection (exact for its cell-constant model) is timed, and
 amrcast with reconstruction = "cells" (the same model) against it.
 A last table splits each emission-absorption case's time per ray into a fixed part and a
-part per sample (a line fitted over the densities from the default up; `cost_model`).
+part per sample (a line fitted over the densities from the default up; `cost_model`), drawn in
+--cost-plot.
 Timings: medians of --runs renders at --threads threads; amrcast's own report of the
 render (excluding load), yt's Scene.render() (excluding load and the first render that
 builds its bricks). Where yt renders the case, amrcast's default setting (and --before's
@@ -186,6 +188,7 @@ def main(argv):
     # replace the documented plot (docs/images/integrator.png, drawn with
     # --plot from a full run).
     ap.add_argument("--plot", help="where to draw the plot (default OUT_DIR/integrator.png)")
+    ap.add_argument("--cost-plot", help="where to draw the cost model (default OUT_DIR/cost_model.png)")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     out = os.path.abspath(args.out)
@@ -318,6 +321,7 @@ def main(argv):
     cost_model(results, res, args)
     before_after(results, args)
     plot(results, datasets, res, args)
+    plot_cost(results, res, args, args.cost_plot or os.path.join(out, "cost_model.png"))
 
 
 def tables(results, datasets, res, args):
@@ -367,6 +371,22 @@ def cells_table(results):
               f'{x["vs_yt"]["l1"]:.1e} | {x["vs_yt"]["max"]:.1e} |')
 
 
+def cost_fit(case, res, args):
+    """The line of `cost_model` for one case: (fixed ns/ray, marginal ns/sample, the points
+    fitted as (samples/ray, ns/ray), all of them per thread), or None."""
+    pts = [(a["samples_per_ray"], a["s"] * args.threads / (res * res) * 1e9)
+           for a in case["amrcast"] if a["density"] >= args.default_density]
+    if len(pts) < 2 or case["class"] == "projection":
+        return None
+    n = len(pts)
+    mx, my = sum(x for x, _ in pts) / n, sum(y for _, y in pts) / n
+    sxx = sum((x - mx) ** 2 for x, _ in pts)
+    if sxx == 0:
+        return None
+    slope = sum((x - mx) * (y - my) for x, y in pts) / sxx
+    return my - slope * mx, slope, pts
+
+
 def cost_model(results, res, args):
     """Each case's time per ray split into a fixed part and a part per sample.
 
@@ -377,18 +397,11 @@ def cost_model(results, res, args):
     so a sample costs more there and the line would not fit."""
     rows = []
     for c in results:
-        pts = [(a["samples_per_ray"], a["s"] * args.threads / (res * res) * 1e9)
-               for a in c["amrcast"] if a["density"] >= args.default_density]
-        if len(pts) < 2 or c["class"] == "projection":
+        fit = cost_fit(c, res, args)
+        if fit is None:
             continue
-        n = len(pts)
-        mx, my = sum(x for x, _ in pts) / n, sum(y for _, y in pts) / n
-        sxx = sum((x - mx) ** 2 for x, _ in pts)
-        if sxx == 0:
-            continue
-        slope = sum((x - mx) * (y - my) for x, y in pts) / sxx
+        fixed, slope, _ = fit
         at = next(a for a in c["amrcast"] if a["density"] == args.default_density)
-        fixed = my - slope * mx
         share = fixed / (at["s"] * args.threads / (res * res) * 1e9)
         dens = ", ".join(f'{a["density"]:g}' for a in c["amrcast"] if a["density"] >= args.default_density)
         rows.append(f'| {c["dataset"]} | {c["class"]} | {dens} | {fixed:.0f} | {slope:.1f} | '
@@ -402,6 +415,39 @@ def cost_model(results, res, args):
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         print(r)
+
+
+def plot_cost(results, res, args, path):
+    """`cost_model` drawn: time per ray against samples per ray, each case's points and its
+    line, beside what 10 ns per sample would allow."""
+    fits = [(c, cost_fit(c, res, args)) for c in results]
+    fits = [(c, f) for c, f in fits if f is not None]
+    if not fits:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    top = max(p[0] for _, (_, _, pts) in fits for p in pts) * 1.05
+    for k, (c, (fixed, slope, pts)) in enumerate(fits):
+        colour, marker = f"C{k % 10}", "o" if c["dataset"] == "gauss" else "s"
+        ax.plot([x for x, _ in pts], [y for _, y in pts], marker, color=colour, ms=4)
+        ax.plot([0, top], [fixed, fixed + slope * top], "-", color=colour, lw=0.9,
+                label=f'{c["dataset"]} {c["class"]}: {fixed:.0f} ns + {slope:.1f} ns × samples')
+    ax.plot([0, top], [0, 10 * top], "k--", lw=0.9, label="10 ns per sample (the dense target)")
+    ax.set_xlim(0, top)
+    ax.set_ylim(0, None)
+    ax.set_xlabel("samples per ray", fontsize=8)
+    ax.set_ylabel("ns per ray per thread", fontsize=8)
+    ax.set_title(f"time per ray against samples per ray, {res}², {args.threads} threads "
+                 f"(step densities from {args.default_density:g} up)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    print(f"bench_integrator: cost plot in {path}", file=sys.stderr)
 
 
 def before_after(results, args):
