@@ -373,10 +373,12 @@ def cells_table(results):
 
 def cost_fit(case, res, args):
     """The line of `cost_model` for one case: (fixed ns/ray, marginal ns/sample, the points
-    fitted as (samples/ray, ns/ray), all of them per thread), or None."""
+    fitted as (samples/ray, ns/ray), all of them per thread), or None (the projection, or
+    fewer than three densities from the default up)."""
     pts = [(a["samples_per_ray"], a["s"] * args.threads / (res * res) * 1e9)
            for a in case["amrcast"] if a["density"] >= args.default_density]
-    if len(pts) < 2 or case["class"] == "projection":
+    # Two points always fit, noise and all (this host's runs move by ±15 %): at least three.
+    if len(pts) < 3 or case["class"] == "projection":
         return None
     n = len(pts)
     mx, my = sum(x for x, _ in pts) / n, sum(y for _, y in pts) / n
