@@ -592,6 +592,21 @@ impl<'a> BrickRun<'a> {
         true
     }
 
+    /// The run's front sample, index and value: where the run starts in
+    /// dark cells, where they end (`skip_ahead` samples it there), else at
+    /// the entry. None when the run is dark to its exit: nothing to look up.
+    #[inline(always)]
+    pub(super) fn front(&self, m: &mut March) -> Option<(u64, f32)> {
+        let (mut i, mut v) = (0, 0.0);
+        if !self.skip_ahead(&mut i, &mut v, m) {
+            v = self.value(0);
+            m.taken += 1;
+        } else if i >= self.n {
+            return None;
+        }
+        Some((i, v))
+    }
+
     /// The field at a third and two thirds along segment `i`.
     pub fn thirds(&self, i: u64) -> [f32; 2] {
         let (a, b) = (self.t(i), self.t(i + 1));
@@ -898,17 +913,8 @@ pub(super) fn cut_values(run: &BrickRun, at: &[f64], out: &mut [f32]) {
 /// scalar segment integrator. False once the ray stops.
 pub(super) fn march_scalar(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let n = run.n;
-    let mut i = 0u64; // the front sample's index
-                      // The front sample: where the run starts in dark cells, where they end
-                      // (`skip_ahead` samples it there), else at the entry.
-    let mut v = 0.0;
-    if !run.skip_ahead(&mut i, &mut v, m) {
-        v = run.value(0);
-        m.taken += 1;
-    } else if i >= n {
-        // Dark to the exit: nothing to look up.
-        return true;
-    }
+    // `i`: the front sample's index.
+    let Some((mut i, v)) = run.front(m) else { return true };
     let mut s_front = tf.sample(v);
     while i < n {
         let mut v = run.value(i + 1);

@@ -73,19 +73,10 @@ pub(super) fn march(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> boo
 #[target_feature(enable = "avx2,fma")]
 fn march_avx2<const NARROW: bool>(run: &BrickRun, tf: &TransferFunction, m: &mut March) -> bool {
     let n = run.n;
-    let mut i = 0u64; // the front sample's index
     let margin = run.dark_margin().filter(|_| NARROW);
     let dark_cells = run.vb.dark_cells.is_some();
-    // The front sample: where the run starts in dark cells, where they end
-    // (`skip_ahead` samples it there), else at the entry.
-    let mut s_front = 0.0;
-    if !run.skip_ahead(&mut i, &mut s_front, m) {
-        s_front = run.value(0);
-        m.taken += 1;
-    } else if i >= n {
-        // Dark to the exit: nothing to look up.
-        return true;
-    }
+    // `i`: the front sample's index (`BrickRun::front`).
+    let Some((mut i, mut s_front)) = run.front(m) else { return true };
     let mut prev = tf.lanes(_mm256_set1_ps(s_front));
     // Refinement is decided only for segments that start in a sharp block
     // (`BrickRun::refines`), everywhere in the brick when its segments are
