@@ -371,11 +371,16 @@ def cells_table(results):
               f'{x["vs_yt"]["l1"]:.1e} | {x["vs_yt"]["max"]:.1e} |')
 
 
+def ns_per_ray(setting, res, args):
+    """A setting's render time per ray and thread, in ns."""
+    return setting["s"] * args.threads / (res * res) * 1e9
+
+
 def cost_fit(case, res, args):
     """The line of `cost_model` for one case: (fixed ns/ray, marginal ns/sample, the points
     fitted as (samples/ray, ns/ray), all of them per thread), or None (the projection, or
     fewer than three densities from the default up)."""
-    pts = [(a["samples_per_ray"], a["s"] * args.threads / (res * res) * 1e9)
+    pts = [(a["samples_per_ray"], ns_per_ray(a, res, args))
            for a in case["amrcast"] if a["density"] >= args.default_density]
     # Two points always fit, noise and all (this host's runs move by ±15 %): at least three.
     if len(pts) < 3 or case["class"] == "projection":
@@ -403,11 +408,12 @@ def cost_model(results, res, args):
         if fit is None:
             continue
         fixed, slope, _ = fit
-        at = next(a for a in c["amrcast"] if a["density"] == args.default_density)
-        share = fixed / (at["s"] * args.threads / (res * res) * 1e9)
         dens = ", ".join(f'{a["density"]:g}' for a in c["amrcast"] if a["density"] >= args.default_density)
-        rows.append(f'| {c["dataset"]} | {c["class"]} | {dens} | {fixed:.0f} | {slope:.1f} | '
-                    f'{at["ns_per_sample"]:.1f} | {100 * share:.0f} % |')
+        # The default itself may not have been run (--densities above it only).
+        at = next((a for a in c["amrcast"] if a["density"] == args.default_density), None)
+        at_default = (f'{at["ns_per_sample"]:.1f} | {100 * fixed / ns_per_ray(at, res, args):.0f} %' if at
+                      else "— | —")
+        rows.append(f'| {c["dataset"]} | {c["class"]} | {dens} | {fixed:.0f} | {slope:.1f} | {at_default} |')
     if not rows:
         return
     print(f"\nTime per ray and thread as fixed + marginal × samples/ray (least squares over the step densities "
